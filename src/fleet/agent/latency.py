@@ -1,0 +1,95 @@
+"""Sense-to-command latency and cycle time, as shared/DESIGN.md defines them.
+
+On each accepted command that answers a sample, latency = ``now_ns - answers_stamp_ns`` on the
+agent's own monotonic clock (no clock sync between laptops needed); cycle time = interval between
+successive such commands. Both live in bounded windows (the newest ``window`` values) so a
+long run keeps constant memory. Times in integer ns inside, milliseconds in reports.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["LatencyRecorder", "Percentiles", "write_summary"]
+
+
+@dataclass(frozen=True)
+class Percentiles:
+    """p50, p99 and max (ms) of a window of ``n`` values; all 0 when empty."""
+
+    n: int
+    p50_ms: float
+    p99_ms: float
+    max_ms: float
+
+    def as_json(self) -> dict[str, float]:
+        """``{"p50", "p99", "max"}`` in ms, rounded to µs."""
+        return {"p50": round(self.p50_ms, 3), "p99": round(self.p99_ms, 3),
+                "max": round(self.max_ms, 3)}  # fmt: skip
+
+
+def _percentiles(values: deque[int]) -> Percentiles:
+    if not values:
+        return Percentiles(0, 0.0, 0.0, 0.0)
+    arr = np.fromiter(values, dtype=np.int64, count=len(values)) / 1e6
+    p50, p99 = np.percentile(arr, [50.0, 99.0])
+    return Percentiles(int(arr.size), float(p50), float(p99), float(arr.max()))
+
+
+class LatencyRecorder:
+    """Bounded windows of sense-to-command latency and cycle time (thread-safe).
+
+    Args:
+        window: how many of the newest values each window keeps.
+    """
+
+    def __init__(self, window: int = 10_000) -> None:
+        if window < 1:
+            raise ValueError(f"window must be >= 1, got {window}")
+        self._lock = threading.Lock()
+        self._latency: deque[int] = deque(maxlen=window)
+        self._cycle: deque[int] = deque(maxlen=window)
+        self._last_ns: int | None = None
+        self.samples = 0
+
+    def record(self, now_ns: int, answers_stamp_ns: int) -> None:
+        """One accepted command at ``now_ns`` answering the sample stamped ``answers_stamp_ns``."""
+        with self._lock:
+            self._latency.append(now_ns - answers_stamp_ns)
+            if self._last_ns is not None:
+                self._cycle.append(now_ns - self._last_ns)
+            self._last_ns = now_ns
+            self.samples += 1
+
+    def latency(self) -> Percentiles:
+        """Sense-to-command latency over the window."""
+        with self._lock:
+            return _percentiles(self._latency)
+
+    def cycle(self) -> Percentiles:
+        """Cycle time over the window."""
+        with self._lock:
+            return _percentiles(self._cycle)
+
+    def summary(self, **extra: Any) -> dict[str, Any]:
+        """A JSON-ready summary: ``extra`` fields, then samples, latency_ms and cycle_ms."""
+        out: dict[str, Any] = dict(extra)
+        out["samples"] = self.samples
+        out["latency_ms"] = self.latency().as_json()
+        out["cycle_ms"] = self.cycle().as_json()
+        return out
+
+
+def write_summary(path: Path, summary: dict[str, Any]) -> None:
+    """Write ``summary`` as indented JSON to ``path`` (parents created), atomically."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    tmp.replace(path)

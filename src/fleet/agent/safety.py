@@ -1,0 +1,241 @@
+"""The agent's safety gate: which velocity commands may move the robot, and for how long.
+
+A pure, thread-safe class with no Zenoh and no robot link, so every rule is unit tested alone:
+
+- payloads that fail to decode are dropped and counted (``dropped_invalid``), never obeyed;
+- commands are clamped to the robot model's speed limits;
+- a command answering a sample older than ``command_timeout_s`` on the agent's monotonic clock is
+  stale and rejected; so is one that claims to answer a sample from the future;
+- sources: centralized/sequential accept ``master`` (and ``teleop`` with ``allow_teleop``);
+  decentralized accepts ``agent`` from the in-process controller only (and ``teleop`` with
+  ``allow_teleop``); ``agent`` from the wire is always rejected, so no other process can pose as
+  the robot's own controller;
+- teleop commands carry ``answers_stamp_ns = 0``: each is valid for ``command_timeout_s`` after it
+  arrives;
+- with no fresh accepted command the output is zero (stop);
+- an engaged e-stop rejects everything and outputs zero until it is released.
+
+All times are integer nanoseconds of the agent's monotonic clock (``time.monotonic_ns``).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from dataclasses import dataclass
+from enum import StrEnum
+from typing import Literal
+
+from fleet.control.models import RobotModel
+from fleet.schemas.config import SafetyConfig
+from fleet.schemas.errors import SchemaError
+from fleet.schemas.messages import VelocityCommand, decode
+
+__all__ = [
+    "GateCounters",
+    "GateDecision",
+    "Mode",
+    "Rejection",
+    "SafetyGate",
+    "allowed_sources",
+]
+
+log = logging.getLogger(__name__)
+
+Mode = Literal["centralized", "sequential", "decentralized"]
+
+
+class Rejection(StrEnum):
+    """Why a decoded command was not accepted."""
+
+    STALE = "stale"
+    FUTURE = "future"
+    SOURCE = "source"
+    WRONG_ROBOT = "wrong_robot"
+    ESTOPPED = "estopped"
+
+
+@dataclass(frozen=True)
+class GateDecision:
+    """The gate's answer to one command.
+
+    Attributes:
+        accepted: the command is now the one the robot follows.
+        reason: why it was rejected (None when accepted).
+        v_m_s, omega_rad_s: the clamped command (m/s, rad/s); 0 when rejected.
+        age_ns: ``now - answers_stamp_ns`` (ns) for sample-answering sources, None for teleop.
+    """
+
+    accepted: bool
+    reason: Rejection | None
+    v_m_s: float = 0.0
+    omega_rad_s: float = 0.0
+    age_ns: int | None = None
+
+
+@dataclass(frozen=True)
+class GateCounters:
+    """Totals since the gate was made; ``rejected_by`` maps each :class:`Rejection` to a count."""
+
+    accepted: int
+    rejected: int
+    dropped_invalid: int
+    rejected_by: dict[str, int]
+
+
+def allowed_sources(mode: Mode, allow_teleop: bool) -> frozenset[str]:
+    """Command sources accepted in ``mode`` (``agent`` only ever from the in-process controller)."""
+    base = {"agent"} if mode == "decentralized" else {"master"}
+    if allow_teleop:
+        base.add("teleop")
+    return frozenset(base)
+
+
+@dataclass(frozen=True)
+class _Active:
+    v_m_s: float
+    omega_rad_s: float
+    arrived_ns: int
+    deadline_ns: int
+
+
+class SafetyGate:
+    """Validates, clamps and times out velocity commands for one robot; holds the e-stop.
+
+    Args:
+        robot_id: the robot this agent drives; commands for another id are rejected.
+        model: limits used to clamp commands.
+        mode: fleet mode, which decides the accepted sources.
+        safety: command timeout (s) and whether teleop is allowed.
+    """
+
+    def __init__(self, robot_id: int, model: RobotModel, mode: Mode, safety: SafetyConfig) -> None:
+        self.robot_id = robot_id
+        self.mode: Mode = mode
+        self.timeout_ns = int(safety.command_timeout_s * 1e9)
+        self.sources = allowed_sources(mode, safety.allow_teleop)
+        self._model = model
+        self._lock = threading.Lock()
+        self._active: _Active | None = None
+        self._last_accept_ns: int | None = None
+        self._estopped = False
+        self._accepted = 0
+        self._dropped_invalid = 0
+        self._rejected_by: dict[str, int] = {r.value: 0 for r in Rejection}
+        self._logged_sources: set[str] = set()
+
+    @property
+    def model(self) -> RobotModel:
+        """The model whose limits clamp commands."""
+        return self._model
+
+    def set_model(self, model: RobotModel) -> None:
+        """Clamp to ``model`` from now on (the link reports the real model when it connects)."""
+        with self._lock:
+            self._model = model
+
+    @property
+    def estopped(self) -> bool:
+        """True while an e-stop is held."""
+        return self._estopped
+
+    def drop_invalid(self, source: str, reason: str) -> None:
+        """Count one undecodable payload from ``source``; log the reason once per source."""
+        with self._lock:
+            self._dropped_invalid += 1
+            first = source not in self._logged_sources
+            self._logged_sources.add(source)
+        if first:
+            log.warning("dropped invalid payload on %s: %s", source, reason)
+
+    def submit_payload(self, data: bytes, now_ns: int, source: str) -> GateDecision | None:
+        """Decode a ``cmd_vel`` payload and :meth:`submit` it; None when it did not decode."""
+        try:
+            cmd = decode(data, VelocityCommand)
+        except SchemaError as exc:
+            self.drop_invalid(source, str(exc))
+            return None
+        return self.submit(cmd, now_ns)
+
+    def submit(self, cmd: VelocityCommand, now_ns: int, *, local: bool = False) -> GateDecision:
+        """Judge ``cmd`` arriving at ``now_ns``; ``local`` marks the in-process controller."""
+        reason, age_ns = self._judge(cmd, now_ns, local)
+        with self._lock:
+            if reason is None and self._estopped:
+                # Checked under the lock so that an e-stop racing this command always wins.
+                reason = Rejection.ESTOPPED
+            if reason is not None:
+                self._rejected_by[reason.value] += 1
+                return GateDecision(False, reason, age_ns=age_ns)
+            v, w = self._model.clamp(cmd.v_m_s, cmd.omega_rad_s)
+            if cmd.source == "teleop":
+                deadline = now_ns + self.timeout_ns
+            else:
+                # Valid only while the sample it answers is fresh: at most timeout of blind driving.
+                deadline = cmd.answers_stamp_ns + self.timeout_ns
+            self._active = _Active(v, w, now_ns, deadline)
+            self._last_accept_ns = now_ns
+            self._accepted += 1
+        return GateDecision(True, None, v, w, age_ns)
+
+    def _judge(
+        self, cmd: VelocityCommand, now_ns: int, local: bool
+    ) -> tuple[Rejection | None, int | None]:
+        if cmd.robot_id != self.robot_id:
+            return Rejection.WRONG_ROBOT, None
+        if cmd.source not in self.sources or local != (cmd.source == "agent"):
+            return Rejection.SOURCE, None
+        if cmd.source == "teleop":
+            return None, None
+        age_ns = now_ns - cmd.answers_stamp_ns
+        if age_ns < 0:
+            return Rejection.FUTURE, age_ns
+        if age_ns > self.timeout_ns:
+            return Rejection.STALE, age_ns
+        return None, age_ns
+
+    def output(self, now_ns: int) -> tuple[float, float]:
+        """The velocity to send now (m/s, rad/s): the active command while fresh, else zero."""
+        with self._lock:
+            active = self._active
+            if self._estopped or active is None:
+                return 0.0, 0.0
+            if now_ns >= active.deadline_ns:
+                self._active = None
+                return 0.0, 0.0
+            return active.v_m_s, active.omega_rad_s
+
+    def commanding(self, now_ns: int) -> bool:
+        """True while a fresh accepted command (possibly zero) is in force."""
+        with self._lock:
+            active = self._active
+            return not self._estopped and active is not None and now_ns < active.deadline_ns
+
+    def set_estop(self, engaged: bool) -> bool:
+        """Engage or release the e-stop; True when the state changed.
+
+        Engaging drops the active command, so release never resumes an old command: the robot
+        moves again only after a new accepted one.
+        """
+        with self._lock:
+            changed = engaged != self._estopped
+            self._estopped = engaged
+            if engaged:
+                self._active = None
+        return changed
+
+    def clear_command(self) -> None:
+        """Forget the active command (the link dropped: never resume motion from before)."""
+        with self._lock:
+            self._active = None
+
+    def last_command_age_s(self, now_ns: int) -> float:
+        """Seconds since the last accepted command, -1 when none yet."""
+        last = self._last_accept_ns
+        return -1.0 if last is None else max(0.0, (now_ns - last) / 1e9)
+
+    def counters(self) -> GateCounters:
+        """Accepted, rejected and dropped totals."""
+        with self._lock:
+            by = dict(self._rejected_by)
+            return GateCounters(self._accepted, sum(by.values()), self._dropped_invalid, by)

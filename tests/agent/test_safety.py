@@ -1,0 +1,163 @@
+"""SafetyGate rules without Zenoh or a robot: clamp, staleness, sources, timeout, e-stop."""
+
+import math
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from fleet.agent.safety import Rejection, SafetyGate, allowed_sources
+from fleet.control.models import P3AT, P3DX
+from fleet.schemas.config import SafetyConfig
+from fleet.schemas.messages import VelocityCommand, encode
+
+S = 1_000_000_000
+T0 = 100 * S  # an arbitrary "now" on the agent's monotonic clock
+
+
+def cmd(v=0.3, w=0.1, *, stamp=T0, source="master", robot_id=1) -> VelocityCommand:
+    return VelocityCommand(robot_id=robot_id, v_m_s=v, omega_rad_s=w, answers_seq=1,
+                           answers_stamp_ns=stamp, source=source)  # fmt: skip
+
+
+def gate(mode="centralized", *, teleop=False, model=P3DX, timeout_s=0.5) -> SafetyGate:
+    return SafetyGate(1, model, mode, SafetyConfig(command_timeout_s=timeout_s,
+                                                   allow_teleop=teleop))  # fmt: skip
+
+
+def test_accepts_fresh_master_command_and_outputs_it():
+    g = gate()
+    d = g.submit(cmd(stamp=T0), T0 + S // 100)
+    assert d.accepted
+    assert d.age_ns == S // 100
+    assert g.output(T0 + S // 50) == (0.3, 0.1)
+    assert g.counters().accepted == 1
+
+
+def test_clamps_to_model_limits():
+    g = gate(model=P3AT)
+    d = g.submit(cmd(v=5.0, w=-10.0), T0)
+    assert d.accepted
+    assert d.v_m_s == pytest.approx(0.7)
+    assert d.omega_rad_s == pytest.approx(-math.radians(140.0))
+    assert g.output(T0) == (d.v_m_s, d.omega_rad_s)
+
+
+@given(v=st.floats(allow_nan=False, allow_infinity=False, width=32),
+       w=st.floats(allow_nan=False, allow_infinity=False, width=32))  # fmt: skip
+def test_output_never_exceeds_limits(v, w):
+    g = gate()
+    g.submit(cmd(v=v, w=w), T0)
+    out_v, out_w = g.output(T0)
+    assert abs(out_v) <= P3DX.max_v_m_s
+    assert abs(out_w) <= P3DX.max_omega_rad_s
+
+
+def test_stale_command_rejected_and_counted():
+    g = gate()
+    d = g.submit(cmd(stamp=T0), T0 + S // 2 + 1)
+    assert not d.accepted
+    assert d.reason is Rejection.STALE
+    assert g.output(T0 + S // 2 + 2) == (0.0, 0.0)
+    c = g.counters()
+    assert (c.accepted, c.rejected, c.rejected_by["stale"]) == (0, 1, 1)
+
+
+def test_command_from_the_future_rejected():
+    d = gate().submit(cmd(stamp=T0 + S), T0)
+    assert d.reason is Rejection.FUTURE
+
+
+def test_wrong_robot_rejected():
+    assert gate().submit(cmd(robot_id=2), T0).reason is Rejection.WRONG_ROBOT
+
+
+@pytest.mark.parametrize(
+    ("mode", "teleop", "allowed"),
+    [
+        ("centralized", False, {"master"}),
+        ("sequential", False, {"master"}),
+        ("centralized", True, {"master", "teleop"}),
+        ("decentralized", False, {"agent"}),
+        ("decentralized", True, {"agent", "teleop"}),
+    ],
+)
+def test_allowed_sources(mode, teleop, allowed):
+    assert allowed_sources(mode, teleop) == allowed
+
+
+def test_source_rules_centralized():
+    g = gate("centralized")
+    assert g.submit(cmd(source="teleop", stamp=0), T0).reason is Rejection.SOURCE
+    assert g.submit(cmd(source="agent"), T0).reason is Rejection.SOURCE
+    assert g.submit(cmd(source="agent"), T0, local=True).reason is Rejection.SOURCE
+    assert g.counters().rejected_by["source"] == 3
+
+
+def test_source_rules_decentralized():
+    g = gate("decentralized")
+    assert g.submit(cmd(source="master"), T0).reason is Rejection.SOURCE
+    # "agent" from the wire could be anyone: only the in-process controller counts.
+    assert g.submit(cmd(source="agent"), T0).reason is Rejection.SOURCE
+    assert g.submit(cmd(source="agent"), T0, local=True).accepted
+    assert g.submit(cmd(source="teleop", stamp=0), T0).reason is Rejection.SOURCE
+
+
+def test_timeout_stops_master_command():
+    g = gate()
+    g.submit(cmd(stamp=T0), T0 + S // 10)
+    assert g.output(T0 + S // 2 - 1) == (0.3, 0.1)
+    assert g.commanding(T0 + S // 2 - 1)
+    # Valid only while the sample it answers is fresh: stop at stamp + timeout.
+    assert g.output(T0 + S // 2) == (0.0, 0.0)
+    assert not g.commanding(T0 + S // 2)
+
+
+def test_teleop_judged_by_arrival():
+    g = gate(teleop=True)
+    d = g.submit(cmd(source="teleop", stamp=0), T0)
+    assert d.accepted
+    assert d.age_ns is None
+    assert g.output(T0 + S // 2 - 1) == (0.3, 0.1)
+    assert g.output(T0 + S // 2) == (0.0, 0.0)
+    # A later teleop command extends the motion by another timeout from its own arrival.
+    g.submit(cmd(v=0.2, source="teleop", stamp=0), T0 + S)
+    assert g.output(T0 + S + S // 4) == (0.2, 0.1)
+
+
+def test_estop_holds_until_release():
+    g = gate()
+    g.submit(cmd(stamp=T0), T0)
+    assert g.set_estop(True)
+    assert not g.set_estop(True)
+    assert g.estopped
+    assert g.output(T0 + 1) == (0.0, 0.0)
+    assert g.submit(cmd(stamp=T0 + 2), T0 + 3).reason is Rejection.ESTOPPED
+    assert g.set_estop(False)
+    # Release does not resume the old command: only a new accepted one moves the robot.
+    assert g.output(T0 + 4) == (0.0, 0.0)
+    assert g.submit(cmd(v=0.1, stamp=T0 + 5), T0 + 6).accepted
+    assert g.output(T0 + 7) == (0.1, 0.1)
+
+
+def test_invalid_payloads_dropped_and_counted():
+    g = gate()
+    assert g.submit_payload(b"\x00garbage", T0, "k") is None
+    assert g.submit_payload(b"\x81\xa1a\x01", T0, "k") is None
+    assert g.output(T0) == (0.0, 0.0)
+    assert g.counters().dropped_invalid == 2
+    assert g.submit_payload(encode(cmd()), T0, "k").accepted
+
+
+def test_non_finite_clamp_to_stop():
+    # pydantic forbids inf/nan on the wire; the clamp still maps any that reach it to a stop.
+    assert P3DX.clamp(math.inf, 0.0) == (0.0, 0.0)
+
+
+def test_clear_command_and_last_age():
+    g = gate()
+    assert g.last_command_age_s(T0) == -1.0
+    g.submit(cmd(stamp=T0), T0)
+    assert g.last_command_age_s(T0 + S // 4) == pytest.approx(0.25)
+    g.clear_command()
+    assert g.output(T0 + 1) == (0.0, 0.0)
