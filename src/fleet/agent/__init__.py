@@ -1,0 +1,1 @@
+"""The robot-side agent: ARCOS robot link and its process."""

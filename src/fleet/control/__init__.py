@@ -1,0 +1,51 @@
+"""The paper's algorithms as pure code: graphs and consensus (eq. 1-2), position and hand-position
+control (III-B, eq. 3-6), sonar-based fuzzy avoidance (IV-B), robot models.
+
+Free of middleware: imports only ``fleet.schemas`` and numpy, never zenoh or pyserial.
+"""
+
+from fleet.control.consensus import (
+    DistributedConsensus,
+    closed_form_goals,
+    consensus_update,
+    integrate_consensus,
+    scenario_goals,
+)
+from fleet.control.errors import ControlError
+from fleet.control.fuzzy import AvoidanceConfig, Decision, Rule, build_regions, evaluate, new_way
+from fleet.control.graph import adjacency, is_strongly_connected, laplacian
+from fleet.control.models import MODELS, P3AT, P3DX, RobotModel, get_model
+from fleet.control.navigator import NavCommand, Navigator, NavStatus, hand_consensus_input
+from fleet.control.position import PGains, hand_position, hand_to_unicycle, p_control, wrap_angle
+
+__all__ = [
+    "MODELS",
+    "P3AT",
+    "P3DX",
+    "AvoidanceConfig",
+    "ControlError",
+    "Decision",
+    "DistributedConsensus",
+    "NavCommand",
+    "NavStatus",
+    "Navigator",
+    "PGains",
+    "RobotModel",
+    "Rule",
+    "adjacency",
+    "build_regions",
+    "closed_form_goals",
+    "consensus_update",
+    "evaluate",
+    "get_model",
+    "hand_consensus_input",
+    "hand_position",
+    "hand_to_unicycle",
+    "integrate_consensus",
+    "is_strongly_connected",
+    "laplacian",
+    "new_way",
+    "p_control",
+    "scenario_goals",
+    "wrap_angle",
+]

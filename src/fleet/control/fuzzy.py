@@ -1,0 +1,306 @@
+"""Sonar-based fuzzy avoidance controller, paper section IV-B (Fig. 5, 6, 7).
+
+Inputs are the sonar ranges, the pose, the goal and the robot number; outputs (v, ω).
+
+Predicates (Fig. 5 legend) come from static safety regions after the bubble-rebound method
+(Fig. 6): a *front* detection function over the front discs (|heading| <= 35°) and a *side*
+detection function over the side discs (35° < |heading| <= 95°), each with its own thresholds.
+Each predicate is a graded membership in [0, 1]:
+
+- FO  front obstacle: max over front discs of ramp(r_i; B_i, band).
+- TP  turn possible: the side region on the side the P controller turns to is free.
+- GV  goal visible: the disc looking toward the goal reads beyond min(goal distance, gv range).
+- S   start: supplied by the caller (the first alignment toward the goal).
+- U   U-shape: front and both side regions blocked.
+
+``ramp(r; B, band)`` is 1 for r <= B and 0 for r >= B + band. Rule strengths use min for AND and
+1 - μ for NOT; the output is the zero-order Sugeno weighted average of the rule consequents. With
+``crisp=True`` every membership is a step at its threshold, exactly one rule fires, and the output
+is exactly the table's row. Distances in m, angles in rad, speeds in m/s and rad/s.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from enum import IntEnum
+
+from fleet.control.models import RobotModel
+from fleet.control.position import PGains, p_control, wrap_angle
+
+__all__ = [
+    "AvoidanceConfig",
+    "Decision",
+    "Predicates",
+    "Regions",
+    "Rule",
+    "build_regions",
+    "evaluate",
+    "new_way",
+]
+
+_FRONT_MAX_RAD = math.radians(35.0)
+_SIDE_MAX_RAD = math.radians(95.0)
+
+
+class Rule(IntEnum):
+    """The seven rows of the paper's Fig. 5, in table order."""
+
+    FREE_TURN = 0  # FOx & TPo -> P control
+    OBSTACLE_GOAL_VISIBLE = 1  # FOo & GVo -> P control
+    NO_TURN_HIDDEN = 2  # FOx & TPx & Sx & GVx -> v P control, ω = 0
+    NO_TURN_VISIBLE = 3  # FOx & TPx & Sx & GVo -> P control
+    U_SHAPE = 4  # FOo & GVx & U -> v = 0, 180° rotation
+    START_INVERSE = 5  # FOx & TPx & So -> P control, inverse rotation to align to the goal
+    NEW_WAY = 6  # FOo & GVx & no U -> v = 0.015 x robot number, NewWay steering
+
+
+@dataclass(frozen=True)
+class AvoidanceConfig:
+    """Tuning of the avoidance controller.
+
+    Thresholds are sonar ranges (m, from the disc) at which a region counts as occupied:
+    ``front_near_m`` for front discs within 15° of forward, ``front_wide_m`` for the other front
+    discs, ``side_front_m`` for side discs within 60°, ``side_m`` for the rest. ``band_m`` is
+    the width of the graded ramp above each threshold. ``newway_speed_m_s`` times the robot
+    number is the NewWay linear speed (paper: 0.015). ``speed_offset_frac`` lowers each robot's
+    cruise speed by that fraction per robot number, so that robots avoiding each other do not
+    mirror each other forever (section IV-C).
+    """
+
+    front_near_m: float = 0.8
+    front_wide_m: float = 0.6
+    side_front_m: float = 0.45
+    side_m: float = 0.3
+    band_m: float = 0.15
+    gv_range_m: float = 1.5
+    newway_speed_m_s: float = 0.015
+    k_beta: float = 1.5
+    omega_avoid_max_rad_s: float = 1.0
+    u_turn_omega_rad_s: float = 0.8
+    stop_distance_m: float = 0.15
+    turn_deadband_rad: float = math.radians(10.0)
+    speed_offset_frac: float = 0.05
+    crisp: bool = False
+    gains: PGains = field(default_factory=PGains)
+
+
+@dataclass(frozen=True)
+class Regions:
+    """Static safety regions of one model: (disc index, heading rad, threshold m) per region."""
+
+    front: tuple[tuple[int, float, float], ...]
+    left: tuple[tuple[int, float, float], ...]
+    right: tuple[tuple[int, float, float], ...]
+    headings: tuple[float, ...]
+    half_beam_rad: float
+    max_range_m: float
+
+
+def build_regions(model: RobotModel, config: AvoidanceConfig) -> Regions:
+    """Assign every disc of ``model`` to the front or a side region with its threshold (Fig. 6)."""
+    front, left, right = [], [], []
+    headings = tuple(float(h) for h in model.sonar_heading_rad)
+    for i, h in enumerate(headings):
+        a = abs(h)
+        if a <= _FRONT_MAX_RAD:
+            thr = config.front_near_m if a <= math.radians(15.0) else config.front_wide_m
+            front.append((i, h, thr))
+        elif a <= _SIDE_MAX_RAD:
+            thr = config.side_front_m if a <= math.radians(60.0) else config.side_m
+            (left if h > 0 else right).append((i, h, thr))
+    return Regions(
+        front=tuple(front),
+        left=tuple(left),
+        right=tuple(right),
+        headings=headings,
+        half_beam_rad=0.5 * model.sonar_beam_rad,
+        max_range_m=model.sonar_max_m,
+    )
+
+
+@dataclass(frozen=True)
+class Predicates:
+    """Memberships in [0, 1] of the Fig. 5 inputs, and the side-region occupancies."""
+
+    fo: float
+    tp: float
+    gv: float
+    s: float
+    u: float
+    left: float
+    right: float
+
+
+@dataclass(frozen=True)
+class Decision:
+    """One controller output: speeds, the strongest rule, all strengths and the inputs."""
+
+    v_m_s: float
+    omega_rad_s: float
+    rule: Rule
+    strengths: tuple[float, ...]
+    predicates: Predicates
+    goal_distance_m: float
+    goal_bearing_rad: float
+
+
+def _occupied(r: float, thr: float, band: float, crisp: bool) -> float:
+    if crisp or band <= 0.0:
+        return 1.0 if r <= thr else 0.0
+    if r <= thr:
+        return 1.0
+    if r >= thr + band:
+        return 0.0
+    return (thr + band - r) / band
+
+
+def _region(ranges: Sequence[float], region, band: float, crisp: bool) -> float:
+    best = 0.0
+    for i, _h, thr in region:
+        m = _occupied(ranges[i], thr, band, crisp)
+        if m > best:
+            best = m
+    return best
+
+
+def _goal_visible(
+    ranges: Sequence[float], regions: Regions, bearing: float, dist: float, cfg: AvoidanceConfig
+) -> float:
+    best_i, best_gap = -1, math.inf
+    for i, h in enumerate(regions.headings):
+        gap = abs(wrap_angle(h - bearing))
+        if gap < best_gap:
+            best_i, best_gap = i, gap
+    if best_i < 0 or best_gap > regions.half_beam_rad + math.radians(10.0):
+        # No disc looks that way (the P3-AT has no rear ring): nothing is seen, so "visible".
+        return 1.0
+    need = min(dist, cfg.gv_range_m)
+    return 1.0 - _occupied(ranges[best_i], need - cfg.band_m, cfg.band_m, cfg.crisp)
+
+
+def new_way(
+    ranges: Sequence[float], regions: Regions, goal_bearing_rad: float, cfg: AvoidanceConfig
+) -> tuple[int, float]:
+    """The NewWay function of Fig. 7.
+
+    The detecting sonar is the front disc most inside its region. The robot passes on the side
+    (+1 left, -1 right) that has no obstacle; if both sides have one, on the goal's side (ties go
+    right, so two robots meeting head-on both keep right). The new steering angle β is the
+    smallest rotation that frees the detecting sonar: the heading gap, toward the chosen side, to
+    the first disc whose reading is free; if none is free, to the disc with the furthest reading.
+
+    Returns:
+        (side, beta_rad).
+    """
+    band, crisp = cfg.band_m, cfg.crisp
+    det_i, det_h, det_m = -1, 0.0, -1.0
+    for i, h, thr in regions.front:
+        m = _occupied(ranges[i], thr, band, crisp)
+        if m > det_m:
+            det_i, det_h, det_m = i, h, m
+    left_blocked = right_blocked = False
+    for i, h, thr in (*regions.front, *regions.left, *regions.right):
+        if _occupied(ranges[i], thr, band, crisp) >= 0.5:
+            if h > 0:
+                left_blocked = True
+            elif h < 0:
+                right_blocked = True
+    if left_blocked and not right_blocked:
+        side = -1
+    elif right_blocked and not left_blocked:
+        side = 1
+    else:
+        side = 1 if goal_bearing_rad > math.radians(5.0) else -1
+    free_m = cfg.front_near_m + band
+    candidates = sorted(
+        (h - det_h, i)
+        for i, h in enumerate(regions.headings)
+        if (h - det_h) * side > 0 and abs(h) <= _SIDE_MAX_RAD
+    )
+    if side < 0:
+        candidates.reverse()
+    beta, furthest = side * math.radians(90.0), -1.0
+    for gap, i in candidates:
+        if ranges[i] >= free_m:
+            return side, gap
+        if ranges[i] > furthest:
+            furthest, beta = ranges[i], gap
+    if det_i < 0:
+        return side, side * math.radians(90.0)
+    return side, beta
+
+
+def evaluate(
+    ranges_m: Sequence[float],
+    x_m: float,
+    y_m: float,
+    theta_rad: float,
+    goal_x_m: float,
+    goal_y_m: float,
+    robot_number: int,
+    start: bool,
+    regions: Regions,
+    model: RobotModel,
+    cfg: AvoidanceConfig,
+) -> Decision:
+    """One decision of the fuzzy avoidance controller (Fig. 5 rules, zero-order Sugeno).
+
+    ``robot_number`` is 1 for the first robot, 2 for the second, ... (NewWay speed and the
+    per-robot speed offset). ``start`` is the S input.
+    """
+    gains = cfg.gains
+    scale = max(0.1, 1.0 - cfg.speed_offset_frac * (robot_number - 1))
+    cruise = PGains(gains.k_v, gains.k_omega, gains.cruise_m_s * scale)
+    v_p, w_p, dist, bearing = p_control(x_m, y_m, theta_rad, goal_x_m, goal_y_m, cruise, model)
+    band, crisp = cfg.band_m, cfg.crisp
+
+    fo = _region(ranges_m, regions.front, band, crisp)
+    left = _region(ranges_m, regions.left, band, crisp)
+    right = _region(ranges_m, regions.right, band, crisp)
+    turning = 1.0 if abs(bearing) > cfg.turn_deadband_rad else 0.0
+    tp = 1.0 - turning * (left if bearing > 0 else right)
+    gv = _goal_visible(ranges_m, regions, bearing, dist, cfg)
+    s = 1.0 if start else 0.0
+    u = min(fo, left, right)
+    fox, tpx, gvx, sx, ux = 1.0 - fo, 1.0 - tp, 1.0 - gv, 1.0 - s, 1.0 - u
+
+    w = (
+        min(fox, tp),
+        min(fo, gv),
+        min(fox, tpx, sx, gvx),
+        min(fox, tpx, sx, gv),
+        min(fo, gvx, u),
+        min(fox, tpx, s),
+        min(fo, gvx, ux),
+    )
+    # Consequents: only the rules that fire are computed (NewWay scans the ring).
+    turn_sign = 1.0 if bearing >= 0.0 else -1.0
+    w_inverse = -turn_sign * gains.k_omega * (math.tau - abs(bearing))
+    v_sum = w[0] * v_p + w[1] * v_p + w[2] * v_p + w[3] * v_p + w[5] * v_p
+    w_sum = w[0] * w_p + w[1] * w_p + w[3] * w_p
+    w_sum += w[4] * turn_sign * cfg.u_turn_omega_rad_s + w[5] * w_inverse
+    if w[6] > 0.0:
+        _side, beta = new_way(ranges_m, regions, bearing, cfg)
+        w_nw = max(-cfg.omega_avoid_max_rad_s, min(cfg.omega_avoid_max_rad_s, cfg.k_beta * beta))
+        v_sum += w[6] * cfg.newway_speed_m_s * robot_number
+        w_sum += w[6] * w_nw
+    total = sum(w)
+    v, omega = (v_sum / total, w_sum / total) if total > 0.0 else (0.0, 0.0)
+    # Safety beyond the paper: never advance onto something already at the bumper.
+    for i, _h, _thr in regions.front:
+        if ranges_m[i] <= cfg.stop_distance_m:
+            v = 0.0
+            break
+    v, omega = model.clamp(v, omega)
+    best = max(range(7), key=w.__getitem__)
+    return Decision(
+        v_m_s=v,
+        omega_rad_s=omega,
+        rule=Rule(best),
+        strengths=w,
+        predicates=Predicates(fo=fo, tp=tp, gv=gv, s=s, u=u, left=left, right=right),
+        goal_distance_m=dist,
+        goal_bearing_rad=bearing,
+    )

@@ -1,0 +1,133 @@
+"""Robot models: speed and acceleration limits, footprints and sonar geometry.
+
+Limits are the paper's (section II-A): P3-DX 1.2 m/s and 300 deg/s, P3-AT 0.7 m/s and 140 deg/s.
+Footprints and sonar disc poses are ARIA's params files (shared/reference/arcos.md). The P3-AT carries
+the 8 front discs only, as in the paper. All lengths in m, angles in rad, robot frame x forward, y left.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from fleet.control.errors import ControlError
+
+__all__ = ["MODELS", "P3AT", "P3DX", "RobotModel", "get_model"]
+
+
+@dataclass(frozen=True)
+class RobotModel:
+    """A differential-drive robot's limits, body and sonar ring.
+
+    Attributes:
+        name: ARCOS subclass name ("p3dx", "p3at").
+        max_v_m_s: top linear speed (m/s).
+        max_omega_rad_s: top angular speed (rad/s).
+        max_accel_m_s2: linear acceleration limit (m/s^2).
+        max_decel_m_s2: linear deceleration limit (m/s^2).
+        max_alpha_rad_s2: angular acceleration limit (rad/s^2).
+        length_m, width_m: rectangular footprint, centred on the wheel axis centre (m).
+        sonar_xy_m: (K, 2) disc positions in the robot frame (m).
+        sonar_heading_rad: (K,) disc headings, counter-clockwise from forward (rad).
+        sonar_min_m, sonar_max_m: sonar range limits (m).
+        sonar_beam_rad: full beam width (rad).
+    """
+
+    name: str
+    max_v_m_s: float
+    max_omega_rad_s: float
+    max_accel_m_s2: float
+    max_decel_m_s2: float
+    max_alpha_rad_s2: float
+    length_m: float
+    width_m: float
+    sonar_xy_m: np.ndarray = field(repr=False)
+    sonar_heading_rad: np.ndarray = field(repr=False)
+    sonar_min_m: float = 0.1
+    sonar_max_m: float = 5.0
+    sonar_beam_rad: float = math.radians(30.0)
+
+    @property
+    def n_sonars(self) -> int:
+        """Number of sonar discs."""
+        return int(self.sonar_heading_rad.shape[0])
+
+    @property
+    def radius_m(self) -> float:
+        """Radius of the circle that encloses the footprint (m)."""
+        return 0.5 * math.hypot(self.length_m, self.width_m)
+
+    def clamp(self, v_m_s: float, omega_rad_s: float) -> tuple[float, float]:
+        """Clamp a command to the model's speed limits; non-finite values become 0 (stop)."""
+        if not (math.isfinite(v_m_s) and math.isfinite(omega_rad_s)):
+            return 0.0, 0.0
+        v = min(max(v_m_s, -self.max_v_m_s), self.max_v_m_s)
+        w = min(max(omega_rad_s, -self.max_omega_rad_s), self.max_omega_rad_s)
+        return v, w
+
+
+def _ring(rows: list[tuple[int, int, int]]) -> tuple[np.ndarray, np.ndarray]:
+    table = np.asarray(rows, dtype=float)
+    xy = table[:, :2] / 1000.0
+    heading = np.radians(table[:, 2])
+    xy.setflags(write=False)
+    heading.setflags(write=False)
+    return xy, heading
+
+
+_P3DX_SONAR = [
+    (69, 136, 90), (114, 119, 50), (148, 78, 30), (166, 27, 10),
+    (166, -27, -10), (148, -78, -30), (114, -119, -50), (69, -136, -90),
+    (-157, -136, -90), (-203, -119, -130), (-237, -78, -150), (-255, -27, -170),
+    (-255, 27, 170), (-237, 78, 150), (-203, 119, 130), (-157, 136, 90),
+]  # fmt: skip
+_P3AT_SONAR = [
+    (147, 136, 90), (193, 119, 50), (227, 79, 30), (245, 27, 10),
+    (245, -27, -10), (227, -79, -30), (193, -119, -50), (147, -136, -90),
+]  # fmt: skip
+
+_dx_xy, _dx_th = _ring(_P3DX_SONAR)
+_at_xy, _at_th = _ring(_P3AT_SONAR)
+
+P3DX = RobotModel(
+    name="p3dx",
+    max_v_m_s=1.2,
+    max_omega_rad_s=math.radians(300.0),
+    max_accel_m_s2=0.5,
+    max_decel_m_s2=0.8,
+    max_alpha_rad_s2=math.radians(300.0),
+    length_m=0.511,
+    width_m=0.425,
+    sonar_xy_m=_dx_xy,
+    sonar_heading_rad=_dx_th,
+)
+
+P3AT = RobotModel(
+    name="p3at",
+    max_v_m_s=0.7,
+    max_omega_rad_s=math.radians(140.0),
+    max_accel_m_s2=0.5,
+    max_decel_m_s2=0.8,
+    max_alpha_rad_s2=math.radians(200.0),
+    length_m=0.626,
+    width_m=0.505,
+    sonar_xy_m=_at_xy,
+    sonar_heading_rad=_at_th,
+)
+
+MODELS: dict[str, RobotModel] = {"p3dx": P3DX, "p3at": P3AT}
+
+
+def get_model(name: str) -> RobotModel:
+    """The model for an ARCOS subclass name; "-sh" variants share their base model.
+
+    Raises:
+        ControlError: the name is not a known model.
+    """
+    base = name.lower().removesuffix("-sh")
+    try:
+        return MODELS[base]
+    except KeyError:
+        raise ControlError(f"unknown robot model {name!r}; known: {sorted(MODELS)}") from None

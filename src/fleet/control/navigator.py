@@ -1,0 +1,156 @@
+"""Per-robot navigation: goal tracking with fuzzy avoidance, the paper's cascaded controller (IV-C).
+
+A :class:`Navigator` is the one controller object that the master (centralized and sequential),
+the decentralized agent and the in-process runner all call, so the three paths cannot drift
+apart. It holds the little state the rules need: the start flag S, a committed U-shape turn, and
+whether the goal has been reached. Units: m, rad, s.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from enum import StrEnum
+
+import numpy as np
+
+from fleet.control.fuzzy import AvoidanceConfig, Decision, Rule, build_regions, evaluate
+from fleet.control.models import RobotModel
+from fleet.control.position import hand_to_unicycle, wrap_angle
+
+__all__ = ["NavCommand", "NavStatus", "Navigator", "hand_consensus_input"]
+
+
+class NavStatus(StrEnum):
+    """Outcome of a navigation step."""
+
+    DRIVING = "driving"
+    AVOIDING = "avoiding"
+    U_TURN = "u_turn"
+    REACHED = "reached"
+
+
+@dataclass(frozen=True)
+class NavCommand:
+    """A velocity command (m/s, rad/s), the navigation status and the rule that drove it."""
+
+    v_m_s: float
+    omega_rad_s: float
+    status: NavStatus
+    rule: Rule | None
+    goal_distance_m: float
+
+
+_FREE_RULES = (Rule.FREE_TURN, Rule.OBSTACLE_GOAL_VISIBLE, Rule.NO_TURN_VISIBLE)
+
+
+class Navigator:
+    """Drive one robot to a goal with the Fig. 5 rules.
+
+    ``robot_number`` is the robot's 1-based rank in the scenario (NewWay speed, speed offset).
+    ``tolerance_m`` is the goal tolerance; once reached the robot holds still until the goal
+    moves more than twice the tolerance away.
+    """
+
+    def __init__(
+        self,
+        model: RobotModel,
+        robot_number: int,
+        tolerance_m: float,
+        config: AvoidanceConfig | None = None,
+    ) -> None:
+        self.model = model
+        self.robot_number = robot_number
+        self.tolerance_m = tolerance_m
+        self.config = config or AvoidanceConfig()
+        self.regions = build_regions(model, self.config)
+        self.goal: tuple[float, float] | None = None
+        self.start = True
+        self.reached = False
+        self._u_turn_target: float | None = None
+        self._start_xy: tuple[float, float] | None = None
+        self.last_decision: Decision | None = None
+
+    def set_goal(self, x_m: float, y_m: float) -> None:
+        """Set or move the goal; moving it far re-arms the controller."""
+        if self.goal is not None and math.dist(self.goal, (x_m, y_m)) > 2 * self.tolerance_m:
+            self.reached = False
+        self.goal = (float(x_m), float(y_m))
+
+    def step(
+        self,
+        x_m: float,
+        y_m: float,
+        theta_rad: float,
+        ranges_m: Sequence[float],
+        hand_input: tuple[float, float] | None = None,
+        hand_length_m: float = 0.1,
+    ) -> NavCommand:
+        """One control step from the newest pose and sonar ranges.
+
+        With ``hand_input`` (u_x, u_y in m/s, the online consensus style of section III-C) the
+        free-path rules follow eq. (5) instead of the P controller; avoidance rules are unchanged.
+        """
+        if self.goal is None:
+            return NavCommand(0.0, 0.0, NavStatus.REACHED, None, 0.0)
+        gx, gy = self.goal
+        dist = math.hypot(gx - x_m, gy - y_m)
+        if self._start_xy is None:
+            self._start_xy = (x_m, y_m)
+        if hand_input is None:
+            if self.reached and dist <= 2 * self.tolerance_m:
+                return NavCommand(0.0, 0.0, NavStatus.REACHED, None, dist)
+            if dist <= self.tolerance_m:
+                self.reached = True
+                return NavCommand(0.0, 0.0, NavStatus.REACHED, None, dist)
+        ranges = ranges_m.tolist() if isinstance(ranges_m, np.ndarray) else ranges_m
+
+        if self._u_turn_target is not None:
+            err = wrap_angle(self._u_turn_target - theta_rad)
+            if abs(err) > math.radians(10.0):
+                w = math.copysign(self.config.u_turn_omega_rad_s, err)
+                return NavCommand(0.0, w, NavStatus.U_TURN, Rule.U_SHAPE, dist)
+            self._u_turn_target = None
+
+        d = evaluate(ranges, x_m, y_m, theta_rad, gx, gy, self.robot_number, self.start,
+                     self.regions, self.model, self.config)  # fmt: skip
+        self.last_decision = d
+        if self.start and (
+            abs(d.goal_bearing_rad) < math.radians(15.0)
+            or math.dist(self._start_xy, (x_m, y_m)) > 0.3
+        ):
+            self.start = False
+        if d.rule is Rule.U_SHAPE and d.strengths[Rule.U_SHAPE] >= 0.5:
+            self._u_turn_target = wrap_angle(theta_rad + math.pi)
+            return NavCommand(d.v_m_s, d.omega_rad_s, NavStatus.U_TURN, d.rule, dist)
+        v, w = d.v_m_s, d.omega_rad_s
+        if hand_input is not None and d.rule in _FREE_RULES:
+            v, w = hand_to_unicycle(theta_rad, hand_input[0], hand_input[1], hand_length_m)
+            v, w = self.model.clamp(max(0.0, v), w)
+        status = NavStatus.DRIVING if d.rule in _FREE_RULES else NavStatus.AVOIDING
+        return NavCommand(v, w, status, d.rule, dist)
+
+
+def hand_consensus_input(
+    hand_m: np.ndarray,
+    offset_m: np.ndarray,
+    neighbour_hands_m: dict[int, np.ndarray],
+    neighbour_offsets_m: dict[int, np.ndarray],
+    weights: dict[int, float],
+    gain: float,
+    max_speed_m_s: float,
+) -> tuple[float, float]:
+    """Eq. (2) applied to hand positions (section III-C): u_i = -k sum_j a_ij (h_i - h_j - Δ_ij).
+
+    The result is capped at ``max_speed_m_s`` (m/s) so that eq. (5) stays within the model limits.
+    """
+    u = np.zeros(2)
+    for j, a in weights.items():
+        u -= a * ((hand_m - offset_m) - (neighbour_hands_m[j] - neighbour_offsets_m[j]))
+    u *= gain
+    speed = float(np.hypot(u[0], u[1]))
+    if speed > max_speed_m_s:
+        u *= max_speed_m_s / speed
+    return float(u[0]), float(u[1])
+

@@ -1,0 +1,1 @@
+"""Wire formats, messages and scenario files: pure data, no I/O."""

@@ -1,0 +1,343 @@
+"""Scenario and fleet config files (TOML), validated by pydantic.
+
+A bad file raises :class:`SchemaError` whose text names the file, the field and the reason, e.g.
+``case9.toml: robots.1.offset_m: offset must have 2 values, got 3``.
+
+Graph connectivity is checked here with a small reachability test so that a file is rejected as a
+whole at load time; the Laplacian algebra itself lives in ``fleet.control.graph``.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from importlib import resources
+from pathlib import Path
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from fleet.schemas.errors import SchemaError
+
+__all__ = [
+    "BUILTIN_SCENARIOS",
+    "Box",
+    "Circle",
+    "FleetConfig",
+    "FleetRobot",
+    "NoiseConfig",
+    "Obstacles",
+    "RobotSpec",
+    "SafetyConfig",
+    "Scenario",
+    "Wall",
+    "ZenohSettings",
+    "builtin_scenario_names",
+    "load_fleet_config",
+    "load_scenario",
+    "parse_scenario",
+]
+
+KNOWN_MODELS = ("p3dx", "p3at")
+BUILTIN_SCENARIOS = ("fig2", "fig4", "case1", "case2", "case3")
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+
+def _pair(name: str):
+    def check(value: tuple[float, ...]) -> tuple[float, float]:
+        if len(value) != 2:
+            raise ValueError(f"{name} must have 2 values, got {len(value)}")
+        return (float(value[0]), float(value[1]))
+
+    return check
+
+
+Vec = tuple[float, ...]
+
+
+class RobotSpec(_Strict):
+    """One robot: id, model, start pose and formation offset δ_i (eq. 2)."""
+
+    id: int = Field(ge=1, le=10_000)
+    model: str
+    start_m: Vec
+    heading_deg: float = 0.0
+    offset_m: Vec = (0.0, 0.0)
+
+    @field_validator("model")
+    @classmethod
+    def _known_model(cls, value: str) -> str:
+        if value.lower().removesuffix("-sh") not in KNOWN_MODELS:
+            raise ValueError(f"unknown model {value!r}; known: {', '.join(KNOWN_MODELS)}")
+        return value.lower()
+
+    _start = field_validator("start_m")(classmethod(lambda cls, v: _pair("start_m")(v)))
+    _offset = field_validator("offset_m")(classmethod(lambda cls, v: _pair("offset")(v)))
+
+    @property
+    def heading_rad(self) -> float:
+        """Start heading (rad)."""
+        return math.radians(self.heading_deg)
+
+
+class Box(_Strict):
+    """A rectangular box: centre (m), size (m, full lengths along its own x and y), yaw (deg)."""
+
+    center_m: Vec
+    size_m: Vec
+    yaw_deg: float = 0.0
+
+    _center = field_validator("center_m")(classmethod(lambda cls, v: _pair("center_m")(v)))
+
+    @field_validator("size_m")
+    @classmethod
+    def _positive(cls, value: Vec) -> tuple[float, float]:
+        pair = _pair("size_m")(value)
+        if min(pair) <= 0.0:
+            raise ValueError(f"box size must be positive, got {list(pair)}")
+        return pair
+
+
+class Circle(_Strict):
+    """A round obstacle: centre (m) and radius (m)."""
+
+    center_m: Vec
+    radius_m: float = Field(gt=0.0)
+
+    _center = field_validator("center_m")(classmethod(lambda cls, v: _pair("center_m")(v)))
+
+
+class Wall(_Strict):
+    """A wall segment from ``start_m`` to ``end_m`` (m), ``thickness_m`` thick."""
+
+    start_m: Vec
+    end_m: Vec
+    thickness_m: float = Field(default=0.05, gt=0.0)
+
+    _start = field_validator("start_m")(classmethod(lambda cls, v: _pair("start_m")(v)))
+    _end = field_validator("end_m")(classmethod(lambda cls, v: _pair("end_m")(v)))
+
+
+class Obstacles(_Strict):
+    """Every static obstacle in the world."""
+
+    boxes: tuple[Box, ...] = ()
+    circles: tuple[Circle, ...] = ()
+    walls: tuple[Wall, ...] = ()
+
+
+class NoiseConfig(_Strict):
+    """Sensor and odometry noise of the simulated world (all default to a perfect world)."""
+
+    sonar_range_std_m: float = Field(default=0.0, ge=0.0)
+    sonar_dropout_prob: float = Field(default=0.0, ge=0.0, le=1.0)
+    # Incidence angle (deg, from the surface normal) beyond which a sonar echo is lost.
+    specular_max_incidence_deg: float = Field(default=90.0, gt=0.0, le=90.0)
+    odom_v_std_frac: float = Field(default=0.0, ge=0.0)
+    odom_omega_std_frac: float = Field(default=0.0, ge=0.0)
+
+
+GraphKind = Literal["cycle", "complete", "line", "explicit"]
+
+
+class Scenario(_Strict):
+    """A whole experiment: robots, graph, consensus style, obstacles, noise and limits."""
+
+    name: str
+    description: str = ""
+    robots: tuple[RobotSpec, ...] = Field(min_length=1)
+    graph: GraphKind = "cycle"
+    adjacency: tuple[tuple[float, ...], ...] | None = None
+    consensus: Literal["goal", "online"] = "goal"
+    hand_length_m: float = Field(default=0.1, gt=0.0)
+    goal_tolerance_m: float = Field(default=0.1, gt=0.0)
+    time_limit_s: float = Field(default=120.0, gt=0.0)
+    obstacles: Obstacles = Obstacles()
+    noise: NoiseConfig = NoiseConfig()
+
+    @model_validator(mode="after")
+    def _check(self) -> Scenario:
+        ids = [r.id for r in self.robots]
+        dupes = sorted({i for i in ids if ids.count(i) > 1})
+        if dupes:
+            raise ValueError(f"duplicate robot ids {dupes}")
+        n = len(self.robots)
+        if self.graph == "explicit":
+            if self.adjacency is None:
+                raise ValueError("graph 'explicit' needs an adjacency matrix")
+            if len(self.adjacency) != n or any(len(row) != n for row in self.adjacency):
+                raise ValueError(f"adjacency must be {n}x{n} for {n} robots")
+            if any(a < 0 or not math.isfinite(a) for row in self.adjacency for a in row):
+                raise ValueError("adjacency entries must be finite and >= 0")
+            if n > 1 and not _strongly_connected(self.adjacency):
+                raise ValueError("graph is not strongly connected: consensus would not be reached")
+        return self
+
+    @property
+    def ids(self) -> tuple[int, ...]:
+        """Robot ids in file order."""
+        return tuple(r.id for r in self.robots)
+
+    def robot(self, robot_id: int) -> RobotSpec:
+        """The spec of robot ``robot_id``; KeyError if absent."""
+        for r in self.robots:
+            if r.id == robot_id:
+                return r
+        raise KeyError(robot_id)
+
+
+def _strongly_connected(adj: tuple[tuple[float, ...], ...]) -> bool:
+    """Every node reaches every other along edges i->j where a_ij > 0 (i listens to j)."""
+    n = len(adj)
+
+    def reach(forward: bool) -> set[int]:
+        seen, todo = {0}, [0]
+        while todo:
+            i = todo.pop()
+            for j in range(n):
+                edge = adj[i][j] if forward else adj[j][i]
+                if edge > 0 and j not in seen:
+                    seen.add(j)
+                    todo.append(j)
+        return seen
+
+    return len(reach(True)) == n and len(reach(False)) == n
+
+
+class ZenohSettings(_Strict):
+    """How a process joins Zenoh: peer on loopback by default, or a router's endpoints."""
+
+    mode: Literal["peer", "client", "router"] = "peer"
+    listen: tuple[str, ...] = ()
+    connect: tuple[str, ...] = ()
+    multicast_scouting: bool = False
+
+
+class SafetyConfig(_Strict):
+    """Agent safety: command timeout (s) and which command sources are accepted."""
+
+    command_timeout_s: float = Field(default=0.5, gt=0.0, le=10.0)
+    allow_teleop: bool = False
+
+
+class FleetRobot(_Strict):
+    """One robot laptop: robot id and its ARCOS link (``tcp:HOST:PORT`` or ``serial:DEV``)."""
+
+    id: int = Field(ge=1, le=10_000)
+    link: str
+
+    @field_validator("link")
+    @classmethod
+    def _link(cls, value: str) -> str:
+        kind = value.split(":", 1)[0]
+        if kind not in ("tcp", "serial") or ":" not in value:
+            raise ValueError(f"link must be 'tcp:HOST:PORT' or 'serial:DEVICE', got {value!r}")
+        return value
+
+
+class FleetConfig(_Strict):
+    """A fleet: its name, scenario, mode, Zenoh settings, safety and robot links."""
+
+    fleet: str = Field(pattern=r"^[A-Za-z0-9_\-]+$")
+    scenario: str
+    mode: Literal["centralized", "sequential", "decentralized"] = "centralized"
+    zenoh: ZenohSettings = ZenohSettings()
+    safety: SafetyConfig = SafetyConfig()
+    robots: tuple[FleetRobot, ...] = Field(min_length=1)
+    control_rate_hz: float = Field(default=10.0, gt=0.0, le=100.0)
+    source_dir: Annotated[str, Field(exclude=True)] = "."
+
+    @model_validator(mode="after")
+    def _unique(self) -> FleetConfig:
+        ids = [r.id for r in self.robots]
+        dupes = sorted({i for i in ids if ids.count(i) > 1})
+        if dupes:
+            raise ValueError(f"duplicate robot ids {dupes}")
+        return self
+
+    def link_for(self, robot_id: int) -> str:
+        """The link spec of ``robot_id``; KeyError if absent."""
+        for r in self.robots:
+            if r.id == robot_id:
+                return r.link
+        raise KeyError(robot_id)
+
+    def load_scenario(self) -> Scenario:
+        """The scenario this fleet runs: a built-in name or a path relative to the config file."""
+        return load_scenario(self.scenario, base_dir=Path(self.source_dir))
+
+
+def _describe(label: str, exc: ValidationError) -> str:
+    parts = []
+    for err in exc.errors()[:3]:
+        loc = ".".join(str(p) for p in err.get("loc", ())) or "<file>"
+        msg = str(err.get("msg", "invalid")).removeprefix("Value error, ")
+        parts.append(f"{loc}: {msg}")
+    return f"{label}: " + "; ".join(parts)
+
+
+def _read_toml(text: str, label: str) -> dict:
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise SchemaError(f"{label}: not valid TOML: {exc}") from None
+
+
+def parse_scenario(text: str, label: str = "<scenario>") -> Scenario:
+    """Parse scenario TOML text; ``label`` names the source in errors.
+
+    Raises:
+        SchemaError: the text is not TOML or not a valid scenario.
+    """
+    data = _read_toml(text, label)
+    try:
+        return Scenario.model_validate(data)
+    except ValidationError as exc:
+        raise SchemaError(_describe(label, exc)) from None
+
+
+def builtin_scenario_names() -> tuple[str, ...]:
+    """Names of the scenarios shipped in the package."""
+    return BUILTIN_SCENARIOS
+
+
+def load_scenario(name_or_path: str | Path, base_dir: Path | None = None) -> Scenario:
+    """A built-in scenario by name, or a scenario TOML file.
+
+    Raises:
+        SchemaError: the file is missing, unreadable, not TOML or invalid.
+    """
+    if str(name_or_path) in BUILTIN_SCENARIOS:
+        ref = resources.files("fleet.schemas").joinpath(f"scenarios/{name_or_path}.toml")
+        return parse_scenario(ref.read_text(encoding="utf-8"), f"{name_or_path}.toml (built-in)")
+    path = Path(name_or_path)
+    if not path.is_absolute() and base_dir is not None:
+        path = base_dir / path
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise SchemaError(f"{path}: cannot read scenario: {exc}") from None
+    return parse_scenario(text, str(path))
+
+
+def load_fleet_config(path: str | Path) -> FleetConfig:
+    """A fleet config TOML file.
+
+    Raises:
+        SchemaError: the file is missing, unreadable, not TOML or invalid.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise SchemaError(f"{path}: cannot read fleet config: {exc}") from None
+    data = _read_toml(text, str(path))
+    if isinstance(data, dict):
+        data["source_dir"] = str(path.resolve().parent)
+    try:
+        return FleetConfig.model_validate(data)
+    except ValidationError as exc:
+        raise SchemaError(_describe(str(path), exc)) from None

@@ -1,0 +1,298 @@
+"""Zenoh message models (pydantic v2) and their msgpack codec.
+
+Every payload is a msgpack map carrying ``schema`` (e.g. ``"fleet.Pose"``) and ``version`` beside
+its fields. Units are SI: m, rad, s, m/s, rad/s; times are integer nanoseconds of the sender's
+monotonic clock (``stamp_ns``) unless a field says otherwise.
+"""
+
+from __future__ import annotations
+
+from enum import StrEnum
+from typing import Any, ClassVar, Literal, TypeVar
+
+import msgpack
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from fleet.schemas.errors import SchemaError
+
+__all__ = [
+    "MESSAGE_TYPES",
+    "ConsensusState",
+    "EStop",
+    "Goal",
+    "Message",
+    "Pose",
+    "RobotPhase",
+    "RobotStatus",
+    "RobotTruth",
+    "SimTruth",
+    "SonarScan",
+    "State",
+    "VelocityCommand",
+    "decode",
+    "decode_any",
+    "encode",
+]
+
+_I64 = 2**63 - 1
+
+
+class Message(BaseModel):
+    """Base of every wire message: frozen, no unknown fields, finite floats only."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False, strict=False)
+
+    schema_name: ClassVar[str] = "fleet.Message"
+    schema_version: ClassVar[int] = 1
+
+
+RobotId = Field(ge=1, le=10_000, description="robot id, a positive integer")
+
+
+class Pose(Message):
+    """Odometry pose of one robot, stamped when its SIP arrived at the agent."""
+
+    schema_name: ClassVar[str] = "fleet.Pose"
+    robot_id: int = RobotId
+    seq: int = Field(ge=0, le=_I64)
+    stamp_ns: int = Field(ge=0, le=_I64)
+    x_m: float
+    y_m: float
+    theta_rad: float
+    v_m_s: float
+    omega_rad_s: float
+
+
+class SonarScan(Message):
+    """Latest range of every sonar disc and its age (s) at ``stamp_ns``."""
+
+    schema_name: ClassVar[str] = "fleet.SonarScan"
+    robot_id: int = RobotId
+    seq: int = Field(ge=0, le=_I64)
+    stamp_ns: int = Field(ge=0, le=_I64)
+    model: Literal["p3dx", "p3at"]
+    ranges_m: tuple[float, ...] = Field(max_length=32)
+    # A disc never read has age 1e9 s (msgpack and pydantic forbid inf here).
+    ages_s: tuple[float, ...] = Field(max_length=32)
+
+
+class CommandSource(StrEnum):
+    """Who computed a velocity command."""
+
+    MASTER = "master"
+    AGENT = "agent"
+    TELEOP = "teleop"
+
+
+class VelocityCommand(Message):
+    """A velocity command and the sample (``answers_seq``, ``answers_stamp_ns``) it answers."""
+
+    schema_name: ClassVar[str] = "fleet.VelocityCommand"
+    robot_id: int = RobotId
+    v_m_s: float
+    omega_rad_s: float
+    answers_seq: int = Field(ge=0, le=_I64)
+    answers_stamp_ns: int = Field(ge=0, le=_I64)
+    source: Literal["master", "agent", "teleop"]
+
+
+class Goal(Message):
+    """A robot's consensus goal (m), and whether it has been reached."""
+
+    schema_name: ClassVar[str] = "fleet.Goal"
+    robot_id: int = RobotId
+    x_m: float
+    y_m: float
+    tolerance_m: float = Field(gt=0.0)
+    reached: bool = False
+    source: Literal["master", "agent"] = "master"
+
+
+class RobotPhase(StrEnum):
+    """What an agent is doing."""
+
+    CONNECTING = "connecting"
+    IDLE = "idle"
+    CONSENSUS = "consensus"
+    WAITING_NEIGHBOURS = "waiting_neighbours"
+    DRIVING = "driving"
+    REACHED = "reached"
+    ESTOPPED = "estopped"
+    LINK_DOWN = "link_down"
+
+
+class RobotStatus(Message):
+    """Agent status, published at about 2 Hz.
+
+    Fields: model, mode, phase, link_up, motors_enabled, estopped, last_command_age_s (s since the
+    last accepted command, -1 when none yet), latency_p50_ms and latency_p99_ms (sense-to-command,
+    shared/DESIGN.md), cycle_p50_ms, commands_accepted, commands_rejected, dropped_invalid (payloads
+    that failed to decode), dropped_packets (bad ARCOS packets), neighbour_age_ms (decentralized:
+    age of the oldest neighbour state used), waiting_for (neighbour ids being waited for), note.
+    """
+
+    schema_name: ClassVar[str] = "fleet.RobotStatus"
+    robot_id: int = RobotId
+    stamp_ns: int = Field(ge=0, le=_I64)
+    model: str
+    mode: Literal["centralized", "sequential", "decentralized"]
+    phase: RobotPhase
+    link_up: bool
+    motors_enabled: bool
+    estopped: bool
+    x_m: float = 0.0
+    y_m: float = 0.0
+    theta_rad: float = 0.0
+    last_command_age_s: float = -1.0
+    latency_p50_ms: float = 0.0
+    latency_p99_ms: float = 0.0
+    latency_max_ms: float = 0.0
+    cycle_p50_ms: float = 0.0
+    cycle_p99_ms: float = 0.0
+    commands_accepted: int = Field(default=0, ge=0)
+    commands_rejected: int = Field(default=0, ge=0)
+    dropped_invalid: int = Field(default=0, ge=0)
+    dropped_packets: int = Field(default=0, ge=0)
+    published: int = Field(default=0, ge=0)
+    neighbour_age_ms: float = 0.0
+    waiting_for: tuple[int, ...] = ()
+    note: str = ""
+
+
+class ConsensusState(Message):
+    """One agent's information state in decentralized consensus (eq. 2), in the offset frame.
+
+    ``x_m``/``y_m`` is the agent's state x_i; ``iteration`` counts its updates; ``origin``
+    is the agent's start position (m) so neighbours can check the closed form; ``converged``
+    says the agent considers consensus reached.
+    """
+
+    schema_name: ClassVar[str] = "fleet.ConsensusState"
+    robot_id: int = RobotId
+    iteration: int = Field(ge=0, le=_I64)
+    stamp_ns: int = Field(ge=0, le=_I64)
+    x_m: float
+    y_m: float
+    converged: bool = False
+    style: Literal["goal", "online"] = "goal"
+
+
+class State(Message):
+    """Reply of a robot's ``state`` queryable: its newest pose and sonar."""
+
+    schema_name: ClassVar[str] = "fleet.State"
+    pose: Pose
+    sonar: SonarScan | None = None
+
+
+class EStop(Message):
+    """Fleet emergency stop: ``engaged`` True stops every robot until a False arrives."""
+
+    schema_name: ClassVar[str] = "fleet.EStop"
+    engaged: bool
+    stamp_ns: int = Field(ge=0, le=_I64)
+    reason: str = ""
+
+
+class RobotTruth(Message):
+    """Ground-truth state of one simulated robot."""
+
+    schema_name: ClassVar[str] = "fleet.RobotTruth"
+    robot_id: int = RobotId
+    model: str
+    x_m: float
+    y_m: float
+    theta_rad: float
+    v_m_s: float
+    omega_rad_s: float
+    odom_x_m: float
+    odom_y_m: float
+    odom_theta_rad: float
+    in_contact: bool = False
+
+
+class SimTruth(Message):
+    """Simulator ground truth at simulated time ``sim_time_ns``, with contact counts."""
+
+    schema_name: ClassVar[str] = "fleet.SimTruth"
+    sim_time_ns: int = Field(ge=0, le=_I64)
+    robots: tuple[RobotTruth, ...]
+    contacts_robot_robot: int = Field(ge=0)
+    contacts_robot_obstacle: int = Field(ge=0)
+    contact_pairs: tuple[tuple[str, str], ...] = ()
+
+
+MESSAGE_TYPES: dict[str, type[Message]] = {
+    cls.schema_name: cls
+    for cls in (
+        Pose,
+        SonarScan,
+        VelocityCommand,
+        Goal,
+        RobotStatus,
+        ConsensusState,
+        State,
+        EStop,
+        RobotTruth,
+        SimTruth,
+    )
+}
+
+M = TypeVar("M", bound=Message)
+
+
+def encode(msg: Message) -> bytes:
+    """A message as a msgpack map with its ``schema`` and ``version``."""
+    body: dict[str, Any] = {"schema": msg.schema_name, "version": msg.schema_version}
+    body.update(msg.model_dump(mode="json"))
+    return msgpack.packb(body, use_bin_type=True)
+
+
+def _unpack(data: bytes | bytearray | memoryview) -> dict[str, Any]:
+    try:
+        obj = msgpack.unpackb(bytes(data), raw=False, strict_map_key=True, max_bin_len=1 << 16)
+    except (ValueError, TypeError, msgpack.UnpackException, RecursionError) as exc:
+        raise SchemaError(f"not msgpack: {type(exc).__name__}: {exc}") from None
+    if not isinstance(obj, dict):
+        raise SchemaError(f"not a msgpack map but {type(obj).__name__}")
+    return obj
+
+
+def _validate(obj: dict[str, Any], cls: type[M]) -> M:
+    version = obj.pop("version", None)
+    obj.pop("schema", None)
+    if version != cls.schema_version:
+        raise SchemaError(f"{cls.schema_name}: version {version!r}, expected {cls.schema_version}")
+    try:
+        return cls.model_validate(obj)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        where = ".".join(str(p) for p in first.get("loc", ())) or "<root>"
+        raise SchemaError(f"{cls.schema_name}: field {where}: {first.get('msg')}") from None
+
+
+def decode(data: bytes | bytearray | memoryview, cls: type[M]) -> M:
+    """Decode ``data`` as a ``cls`` message.
+
+    Raises:
+        SchemaError: the bytes are not msgpack, not a map, another schema, or invalid fields.
+    """
+    obj = _unpack(data)
+    schema = obj.get("schema")
+    if schema != cls.schema_name:
+        raise SchemaError(f"schema {schema!r}, expected {cls.schema_name!r}")
+    return _validate(obj, cls)
+
+
+def decode_any(data: bytes | bytearray | memoryview) -> Message:
+    """Decode a message of any known schema (for tools such as ``fleet echo``).
+
+    Raises:
+        SchemaError: as :func:`decode`, or an unknown schema name.
+    """
+    obj = _unpack(data)
+    schema = obj.get("schema")
+    cls = MESSAGE_TYPES.get(schema) if isinstance(schema, str) else None
+    if cls is None:
+        raise SchemaError(f"unknown schema {schema!r}")
+    return _validate(obj, cls)
