@@ -75,17 +75,19 @@ def test_ray_rect_hit_lies_on_outline(x, y, hx, hy, yaw, ox, oy, ray_angle):
 
 def test_ray_rect_incidence_is_face_normal():
     c, h, u = rect(2.0, 0.0, 0.5, 0.5, 0.0)
-    d = unit(math.radians(30.0))
+    d = unit(math.radians(15.0))
     t, cos_inc = ray_rect_hits(np.zeros(2), d, c, h, u)
-    assert math.isclose(float(t), 1.5 / math.cos(math.radians(30.0)))
-    assert math.isclose(float(cos_inc), math.cos(math.radians(30.0)))
+    assert math.isclose(float(t), 1.5 / math.cos(math.radians(15.0)))
+    assert math.isclose(float(cos_inc), math.cos(math.radians(15.0)))
 
 
 def test_ray_circle():
     t, cos_inc = ray_circle_hits(np.zeros(2), unit(0.0), np.array([2.0, 0.0]), np.array(0.5))
-    assert math.isclose(float(t), 1.5) and math.isclose(float(cos_inc), 1.0)
+    assert math.isclose(float(t), 1.5)
+    assert math.isclose(float(cos_inc), 1.0)
     t, cos_inc = ray_circle_hits(np.zeros(2), unit(0.0), np.array([2.0, 0.5]), np.array(0.5))
-    assert math.isclose(float(t), 2.0) and float(cos_inc) < 1e-6
+    assert math.isclose(float(t), 2.0)
+    assert float(cos_inc) < 1e-6
     t, _ = ray_circle_hits(np.zeros(2), unit(math.pi), np.array([2.0, 0.0]), np.array(0.5))
     assert math.isinf(float(t))
     t, _ = ray_circle_hits(np.array([2.0, 0.1]), unit(0.3), np.array([2.0, 0.0]), np.array(0.5))

@@ -184,7 +184,8 @@ def test_robots_driving_into_each_other_stop_with_one_event():
     w.step(250)
     assert w.contact_events_robot_robot == 1
     assert w.contact_pairs() == (("robot1", "robot7"),)
-    assert w.in_contact(1) and w.in_contact(7)
+    assert w.in_contact(1)
+    assert w.in_contact(7)
     assert w.robot_separation(1, 7) < 0.01
     assert w.truth(1).x_m < w.truth(7).x_m
 
@@ -194,10 +195,12 @@ def test_specular_miss_at_grazing_angle():
     # from its normal.
     wall = "[[obstacles.walls]]\nstart_m = [-1.0, -1.0]\nend_m = [5.0, 0.608]\n"
     seen = world(obstacles=wall).sonar_ranges(1)
-    assert seen[3] < 2.0 and seen[4] < 2.0
+    assert seen[3] < 2.0
+    assert seen[4] < 2.0
     missed = world(obstacles=wall, noise="[noise]\nspecular_max_incidence_deg = 30.0\n")
     r = missed.sonar_ranges(1)
-    assert r[3] == P3DX.sonar_max_m and r[4] == P3DX.sonar_max_m
+    assert r[3] == P3DX.sonar_max_m
+    assert r[4] == P3DX.sonar_max_m
     # A wall faced head on is still seen under the same limit.
     facing = world(
         obstacles=box_face_at(DISC_X + 1.0), noise="[noise]\nspecular_max_incidence_deg = 30.0\n"

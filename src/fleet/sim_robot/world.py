@@ -296,7 +296,9 @@ class World:
         rect = rects_overlap(
             c[:, None], h, u[:, None], self._obs_c[None], self._obs_h[None], self._obs_u[None]
         )
-        circ = rect_circle_overlap(c[:, None], h, u[:, None], self._circ_c[None], self._circ_r[None])
+        circ = rect_circle_overlap(
+            c[:, None], h, u[:, None], self._circ_c[None], self._circ_r[None]
+        )
         return np.concatenate((rect, circ), axis=1)
 
     def _robot_overlap(self, c: np.ndarray, u: np.ndarray) -> np.ndarray:
