@@ -95,7 +95,10 @@ def integrate_consensus(
 
 
 def consensus_update(
-    xi_i: np.ndarray, neighbours: Mapping[int, np.ndarray], weights: Mapping[int, float], dt_s: float
+    xi_i: np.ndarray,
+    neighbours: Mapping[int, np.ndarray],
+    weights: Mapping[int, float],
+    dt_s: float,
 ) -> np.ndarray:
     """One agent's Euler step of eq. (1) in the offset frame ξ = x - δ.
 
@@ -128,7 +131,7 @@ def iterations_for_tolerance(a: np.ndarray, dt_s: float, spread_m: float, tol_m:
     if rho >= 1.0:
         raise ControlError(f"consensus iteration does not converge (rate {rho:.3f} >= 1)")
     # The non-normal iteration matrix can transiently amplify; a factor 4 margin covers it.
-    return int(math.ceil(math.log(tol_m / (4.0 * spread_m * a.shape[0])) / math.log(rho))) + 1
+    return math.ceil(math.log(tol_m / (4.0 * spread_m * a.shape[0])) / math.log(rho)) + 1
 
 
 @dataclass
@@ -194,7 +197,9 @@ class DistributedConsensus:
         """Current estimate of this agent's goal x_i = ξ_i + δ_i (m)."""
         return self.xi + self.offset
 
-    def accept(self, j: int, iteration: int, xi_j: np.ndarray, prev_xi_j: np.ndarray | None) -> None:
+    def accept(
+        self, j: int, iteration: int, xi_j: np.ndarray, prev_xi_j: np.ndarray | None
+    ) -> None:
         """Store neighbour ``j``'s state at ``iteration`` (and at ``iteration - 1`` if given)."""
         self._progress[j] = max(self._progress.get(j, -1), iteration)
         if j in self.weights:

@@ -185,7 +185,8 @@ def new_way(
 ) -> tuple[int, float]:
     """The NewWay function of Fig. 7.
 
-    The detecting sonar is the front disc most inside its region. The robot passes on the side
+    The detecting sonar is the front disc deepest inside its region (smallest range/threshold).
+    The robot passes on the side
     (+1 left, -1 right) that has no obstacle; if both sides have one, on the goal's side (ties go
     right, so two robots meeting head-on both keep right). The new steering angle β is the
     smallest rotation that frees the detecting sonar: the heading gap, toward the chosen side, to
@@ -195,11 +196,11 @@ def new_way(
         (side, beta_rad).
     """
     band, crisp = cfg.band_m, cfg.crisp
-    det_i, det_h, det_m = -1, 0.0, -1.0
+    det_i, det_h, det_depth = -1, 0.0, math.inf
     for i, h, thr in regions.front:
-        m = _occupied(ranges[i], thr, band, crisp)
-        if m > det_m:
-            det_i, det_h, det_m = i, h, m
+        depth = ranges[i] / thr  # how far inside its region the reading is (< 1: inside)
+        if depth < det_depth:
+            det_i, det_h, det_depth = i, h, depth
     left_blocked = right_blocked = False
     for i, h, thr in (*regions.front, *regions.left, *regions.right):
         if _occupied(ranges[i], thr, band, crisp) >= 0.5:

@@ -153,4 +153,3 @@ def hand_consensus_input(
     if speed > max_speed_m_s:
         u *= max_speed_m_s / speed
     return float(u[0]), float(u[1])
-

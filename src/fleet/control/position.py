@@ -79,7 +79,9 @@ def unicycle_to_hand_velocity(
 ) -> np.ndarray:
     """Eq. (4): dh/dt = [[cos θ, -L sin θ], [sin θ, L cos θ]] (v, ω)."""
     c, s = math.cos(theta_rad), math.sin(theta_rad)
-    return np.array([c * v_m_s - length_m * s * omega_rad_s, s * v_m_s + length_m * c * omega_rad_s])
+    return np.array(
+        [c * v_m_s - length_m * s * omega_rad_s, s * v_m_s + length_m * c * omega_rad_s]
+    )
 
 
 def hand_to_unicycle(

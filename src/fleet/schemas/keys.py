@@ -6,10 +6,10 @@ One fleet is one prefix ``fleet/<fleet>``. Robot ids are positive integers.
 from __future__ import annotations
 
 __all__ = [
-    "all_robots",
     "alive_master",
     "alive_robot",
     "alive_robots",
+    "all_robots",
     "cmd_vel",
     "consensus",
     "consensus_all",

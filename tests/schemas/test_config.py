@@ -1,0 +1,103 @@
+"""Scenario and fleet files: built-ins load; bad files name the file, the field and the reason."""
+
+import pytest
+
+from fleet.schemas.config import (
+    builtin_scenario_names,
+    load_fleet_config,
+    load_scenario,
+    parse_scenario,
+)
+from fleet.schemas.errors import SchemaError
+
+GOOD = """
+name = "t"
+graph = "cycle"
+[[robots]]
+id = 1
+model = "p3dx"
+start_m = [0.0, 0.0]
+offset_m = [0.0, 0.0]
+[[robots]]
+id = 2
+model = "p3at"
+start_m = [1.0, 0.0]
+offset_m = [1.0, 0.0]
+[[obstacles.boxes]]
+center_m = [3.0, 3.0]
+size_m = [1.0, 0.5]
+"""
+
+
+def _write(tmp_path, text, name="bad.toml"):
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.parametrize("name", builtin_scenario_names())
+def test_builtins_load(name):
+    scenario = load_scenario(name)
+    assert scenario.name == name
+    assert len(scenario.robots) >= 2
+
+
+def test_good_file_loads(tmp_path):
+    scenario = load_scenario(_write(tmp_path, GOOD, "good.toml"))
+    assert scenario.ids == (1, 2)
+    assert scenario.obstacles.boxes[0].size_m == (1.0, 0.5)
+
+
+@pytest.mark.parametrize(
+    ("edit", "field", "reason"),
+    [
+        (lambda t: t.replace("id = 1\n", "", 1), "robots.0.id", "Field required"),
+        (lambda t: t.replace("id = 2", "id = 1"), "<file>", "duplicate robot ids"),
+        (lambda t: t.replace('"p3at"', '"roomba"'), "robots.1.model", "unknown model 'roomba'"),
+        (lambda t: t.replace("offset_m = [1.0, 0.0]", "offset_m = [1.0, 0.0, 2.0]"),
+         "robots.1.offset_m", "offset must have 2 values, got 3"),
+        (lambda t: t.replace('graph = "cycle"', 'graph = "explicit"\nadjacency = [[0, 1], [0, 0]]'),
+         "<file>", "not strongly connected"),
+        (lambda t: t.replace("size_m = [1.0, 0.5]", "size_m = [-1.0, 0.5]"),
+         "obstacles.boxes.0.size_m", "box size must be positive"),
+        (lambda t: t + "\nthis is = not [ toml", "", "not valid TOML"),
+    ],
+)  # fmt: skip
+def test_bad_files_name_file_field_reason(tmp_path, edit, field, reason):
+    path = _write(tmp_path, edit(GOOD))
+    with pytest.raises(SchemaError) as info:
+        load_scenario(path)
+    text = str(info.value)
+    assert str(path) in text
+    assert field in text
+    assert reason in text
+
+
+def test_missing_file(tmp_path):
+    with pytest.raises(SchemaError, match="cannot read scenario"):
+        load_scenario(tmp_path / "nope.toml")
+
+
+def test_parse_label_in_error():
+    with pytest.raises(SchemaError, match=r"^mine: robots"):
+        parse_scenario('name = "x"\nrobots = []', "mine")
+
+
+def test_fleet_config(tmp_path):
+    path = _write(tmp_path, """
+fleet = "lab"
+scenario = "case1"
+[[robots]]
+id = 1
+link = "tcp:127.0.0.1:8101"
+[[robots]]
+id = 2
+link = "serial:/dev/ttyUSB0"
+""", "fleet.toml")  # fmt: skip
+    conf = load_fleet_config(path)
+    assert conf.link_for(2) == "serial:/dev/ttyUSB0"
+    assert conf.load_scenario().name == "case1"
+    assert conf.zenoh.multicast_scouting is False
+    bad = _write(tmp_path, 'fleet = "lab"\nscenario = "case1"\n[[robots]]\nid = 1\nlink = "usb"\n')
+    with pytest.raises(SchemaError, match=r"robots\.0\.link: link must be"):
+        load_fleet_config(bad)

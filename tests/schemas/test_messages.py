@@ -1,0 +1,95 @@
+"""Message models round-trip through msgpack; arbitrary bytes only ever raise SchemaError."""
+
+import contextlib
+
+import msgpack
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from fleet.schemas.errors import SchemaError
+from fleet.schemas.messages import (
+    MESSAGE_TYPES,
+    ConsensusState,
+    EStop,
+    Goal,
+    Pose,
+    RobotStatus,
+    SonarScan,
+    VelocityCommand,
+    decode,
+    decode_any,
+    encode,
+)
+
+finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
+ids = st.integers(1, 10_000)
+stamps = st.integers(0, 2**63 - 1)
+
+poses = st.builds(Pose, robot_id=ids, seq=stamps, stamp_ns=stamps, x_m=finite, y_m=finite,
+                  theta_rad=finite, v_m_s=finite, omega_rad_s=finite)  # fmt: skip
+sonars = st.integers(0, 16).flatmap(
+    lambda n: st.builds(
+        SonarScan, robot_id=ids, seq=stamps, stamp_ns=stamps,
+        model=st.sampled_from(["p3dx", "p3at"]),
+        ranges_m=st.tuples(*[finite] * n), ages_s=st.tuples(*[finite] * n),
+    )
+)  # fmt: skip
+commands = st.builds(VelocityCommand, robot_id=ids, v_m_s=finite, omega_rad_s=finite,
+                     answers_seq=stamps, answers_stamp_ns=stamps,
+                     source=st.sampled_from(["master", "agent", "teleop"]))  # fmt: skip
+goals = st.builds(Goal, robot_id=ids, x_m=finite, y_m=finite,
+                  tolerance_m=st.floats(0.001, 10), reached=st.booleans())  # fmt: skip
+consensus = st.builds(ConsensusState, robot_id=ids, iteration=stamps, stamp_ns=stamps,
+                      x_m=finite, y_m=finite, converged=st.booleans())  # fmt: skip
+statuses = st.builds(RobotStatus, robot_id=ids, stamp_ns=stamps, model=st.text(max_size=8),
+                     mode=st.sampled_from(["centralized", "sequential", "decentralized"]),
+                     link_up=st.booleans(), motors_enabled=st.booleans(), estopped=st.booleans(),
+                     latency_p99_ms=finite, waiting_for=st.tuples(ids))  # fmt: skip
+estops = st.builds(EStop, engaged=st.booleans(), stamp_ns=stamps, reason=st.text(max_size=20))
+
+any_message = st.one_of(poses, sonars, commands, goals, consensus, statuses, estops)
+
+
+@given(any_message)
+def test_every_model_round_trips(msg):
+    raw = encode(msg)
+    assert decode(raw, type(msg)) == msg
+    assert decode_any(raw) == msg
+    body = msgpack.unpackb(raw)
+    assert body["schema"] == msg.schema_name
+    assert body["version"] == msg.schema_version
+
+
+@given(st.binary(max_size=300))
+def test_random_bytes_raise_only_schema_error(data):
+    for cls in MESSAGE_TYPES.values():
+        with contextlib.suppress(SchemaError):
+            decode(data, cls)
+    with contextlib.suppress(SchemaError):
+        decode_any(data)
+
+
+@given(st.dictionaries(st.text(max_size=12), st.one_of(finite, st.text(), st.integers(-(2**63), 2**63 - 1)),
+                       max_size=8))  # fmt: skip
+def test_random_maps_raise_only_schema_error(obj):
+    obj["schema"] = "fleet.Pose"
+    obj["version"] = 1
+    with contextlib.suppress(SchemaError):
+        decode(msgpack.packb(obj), Pose)
+
+
+def test_errors_say_what_is_wrong():
+    good = Pose(robot_id=1, seq=0, stamp_ns=1, x_m=0, y_m=0, theta_rad=0, v_m_s=0, omega_rad_s=0)
+    body = msgpack.unpackb(encode(good))
+    body["x_m"] = float("nan")
+    with pytest.raises(SchemaError, match="x_m"):
+        decode(msgpack.packb(body), Pose)
+    with pytest.raises(SchemaError, match=r"expected 'fleet\.SonarScan'"):
+        decode(encode(good), SonarScan)
+    with pytest.raises(SchemaError, match="not msgpack"):
+        decode(b"\xc1", Pose)
+    body = msgpack.unpackb(encode(good))
+    body["version"] = 99
+    with pytest.raises(SchemaError, match="version 99"):
+        decode(msgpack.packb(body), Pose)
