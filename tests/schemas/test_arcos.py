@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 import struct
 
@@ -436,7 +437,7 @@ def test_random_streams_never_raise(data: bytes, cuts: list[int]) -> None:
     p = StreamParser()
     bounds = sorted({0, len(data), *(c for c in cuts if c <= len(data))})
     good_bytes = 0
-    for a, b in zip(bounds, bounds[1:], strict=False):
+    for a, b in itertools.pairwise(bounds):
         for body in p.feed(data[a:b]):
             good_bytes += len(body) + 5
         assert p.pending <= arcos.MAX_LENGTH_BYTE + 3

@@ -28,6 +28,7 @@ Every malformed input raises :class:`fleet.schemas.errors.SchemaError`, except
 
 from __future__ import annotations
 
+import itertools
 import math
 import struct
 from dataclasses import dataclass
@@ -850,7 +851,7 @@ def encode_sip(sip: Sip) -> bytes:
     )
     tail = (sip.battery_x10, sip.charge_state, sip.rot_vel_raw)
     present = [v is not None for v in tail] + [bool(sip.extra_tail)]
-    if any(later and not earlier for earlier, later in zip(present, present[1:], strict=False)):
+    if any(later and not earlier for earlier, later in itertools.pairwise(present)):
         raise SchemaError(
             "SIP tail fields must be filled in order: battery_x10, charge_state, "
             "rot_vel_raw, extra_tail"
@@ -882,7 +883,9 @@ def decode_sip(body: bytes, factors: ConversionFactors | None) -> Sip:
     if not is_sip(body):
         raise SchemaError("not a standard SIP (type byte is not 0x32/0x33)")
     if len(body) < _SIP_HEAD.size:
-        raise SchemaError(f"SIP of {len(body)} bytes is shorter than its {_SIP_HEAD.size}-byte head")
+        raise SchemaError(
+            f"SIP of {len(body)} bytes is shorter than its {_SIP_HEAD.size}-byte head"
+        )
     (typ, x, y, th, lv, rv, batt, stall, control, flags, compass, count) = _SIP_HEAD.unpack_from(
         body, 0
     )

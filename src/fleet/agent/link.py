@@ -1,0 +1,864 @@
+"""The robot link: an ARCOS client for a Pioneer over a serial port, or MobileSim/AMRISim over TCP.
+
+Pieces:
+    * transports: :class:`TcpTransport`, :class:`SerialTransport` (pyserial), both with
+      ``write(bytes)``, ``read(timeout_s) -> bytes`` (``b""`` on timeout), ``close()`` and a
+      ``name`` for messages; :func:`parse_link` turns ``"tcp:HOST:PORT"`` or
+      ``"serial:/dev/ttyUSB0[@BAUD]"`` into a :class:`LinkSpec` whose ``open`` is a
+      transport factory;
+    * :class:`ArcosClient`: the SYNC0/1/2 handshake, OPEN, (serial) HOSTBAUD, ENABLE,
+      SONAR; SIPs as :class:`RobotSample` in SI units with odometry rollover; a
+      :class:`SonarBank` of the latest range and age of every disc; velocity commands and
+      the keepalive that keeps the robot's 2 s watchdog from tripping; dead-link detection;
+      an idempotent :meth:`ArcosClient.close`.
+
+The client does blocking I/O with timeouts and starts no threads. One thread reads
+(:meth:`ArcosClient.read_sip`); any thread may send commands: writes are serialised by a
+lock. All firmware units stay in :mod:`fleet.schemas.arcos`; this module speaks SI.
+Every failure is an :class:`~fleet.agent.errors.AgentError` naming the link.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import math
+import re
+import select
+import socket
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Literal, Protocol, runtime_checkable
+
+import numpy as np
+import serial
+
+from fleet.agent.errors import AgentError
+from fleet.control.errors import ControlError
+from fleet.control.models import RobotModel, get_model
+from fleet.schemas import arcos
+from fleet.schemas.arcos import Command, ConversionFactors, Rollover, StreamParser
+from fleet.schemas.errors import SchemaError
+
+__all__ = [
+    "ArcosClient",
+    "BaudTransport",
+    "LinkSpec",
+    "RobotSample",
+    "SerialTransport",
+    "SonarBank",
+    "TcpTransport",
+    "Transport",
+    "parse_link",
+]
+
+_log = logging.getLogger(__name__)
+
+_NS = 1_000_000_000
+
+# --------------------------------------------------------------------------- transports
+
+
+@runtime_checkable
+class Transport(Protocol):
+    """A byte pipe to a robot."""
+
+    @property
+    def name(self) -> str:
+        """The device path or host:port, for messages."""
+        ...
+
+    def write(self, data: bytes) -> None:
+        """Send all bytes; raise AgentError on failure."""
+        ...
+
+    def read(self, timeout_s: float) -> bytes:
+        """Up to a few hundred bytes, waiting at most timeout_s (s); ``b""`` on timeout.
+
+        Raises AgentError on end of stream or a device error.
+        """
+        ...
+
+    def close(self) -> None:
+        """Release the device; idempotent, never raises."""
+        ...
+
+
+@runtime_checkable
+class BaudTransport(Transport, Protocol):
+    """A transport whose bit rate can change (a serial port)."""
+
+    @property
+    def baud(self) -> int:
+        """Current bit rate (bit/s)."""
+        ...
+
+    def set_baud(self, baud: int) -> None:
+        """Change the bit rate (bit/s) after pending output has gone out."""
+        ...
+
+
+class TcpTransport:
+    """A TCP connection (MobileSim/AMRISim: first robot on port 8101, the next 8102, ...)."""
+
+    def __init__(
+        self, host: str, port: int, connect_timeout_s: float = 3.0, write_timeout_s: float = 2.0
+    ) -> None:
+        """Connect to host:port.
+
+        Raises:
+            AgentError: the connection could not be made (the text names host:port).
+        """
+        self._name = f"{host}:{port}"
+        try:
+            self._sock: socket.socket | None = socket.create_connection(
+                (host, port), timeout=connect_timeout_s
+            )
+            self._sock.settimeout(write_timeout_s)
+            self._sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        except OSError as exc:
+            raise AgentError(f"cannot connect to {self._name}: {exc}") from exc
+
+    @property
+    def name(self) -> str:
+        """``host:port``."""
+        return self._name
+
+    def _socket(self) -> socket.socket:
+        if self._sock is None:
+            raise AgentError(f"link {self._name} is closed")
+        return self._sock
+
+    def write(self, data: bytes) -> None:
+        """Send all bytes; AgentError on failure."""
+        try:
+            self._socket().sendall(data)
+        except OSError as exc:
+            raise AgentError(f"write to {self._name} failed: {exc}") from exc
+
+    def read(self, timeout_s: float) -> bytes:
+        """Bytes available within timeout_s (s), ``b""`` on timeout; AgentError on EOF."""
+        sock = self._socket()
+        try:
+            ready, _, _ = select.select([sock], [], [], max(0.0, timeout_s))
+            if not ready:
+                return b""
+            data = sock.recv(4096)
+        except (OSError, ValueError) as exc:
+            raise AgentError(f"read from {self._name} failed: {exc}") from exc
+        if not data:
+            raise AgentError(f"connection closed by {self._name}")
+        return data
+
+    def close(self) -> None:
+        """Close the socket; idempotent."""
+        sock, self._sock = self._sock, None
+        if sock is not None:
+            with contextlib.suppress(OSError):
+                sock.shutdown(socket.SHUT_RDWR)
+            sock.close()
+
+
+class SerialTransport:
+    """A serial port through pyserial, 8N1, starting at ``baud`` (a Pioneer starts at 9600)."""
+
+    _POLL_S = 0.02
+
+    def __init__(self, port: str, baud: int = 9600, write_timeout_s: float = 2.0) -> None:
+        """Open the port.
+
+        Raises:
+            AgentError: the port could not be opened (the text names it).
+        """
+        self._name = port
+        try:
+            self._ser: serial.Serial | None = serial.Serial(
+                port=port,
+                baudrate=baud,
+                bytesize=serial.EIGHTBITS,
+                parity=serial.PARITY_NONE,
+                stopbits=serial.STOPBITS_ONE,
+                timeout=self._POLL_S,
+                write_timeout=write_timeout_s,
+                exclusive=True,
+            )
+        except (serial.SerialException, OSError, ValueError) as exc:
+            raise AgentError(f"cannot open serial port {port}: {exc}") from exc
+
+    @property
+    def name(self) -> str:
+        """The device path."""
+        return self._name
+
+    @property
+    def baud(self) -> int:
+        """Current bit rate (bit/s)."""
+        return int(self._port().baudrate)
+
+    def _port(self) -> serial.Serial:
+        if self._ser is None:
+            raise AgentError(f"serial port {self._name} is closed")
+        return self._ser
+
+    def set_baud(self, baud: int) -> None:
+        """Wait for pending output, then switch to ``baud`` (bit/s)."""
+        ser = self._port()
+        try:
+            ser.flush()
+            ser.baudrate = baud
+        except (serial.SerialException, OSError, ValueError) as exc:
+            raise AgentError(f"cannot set {self._name} to {baud} baud: {exc}") from exc
+
+    def write(self, data: bytes) -> None:
+        """Send all bytes; AgentError on failure or write timeout."""
+        try:
+            self._port().write(data)
+        except (serial.SerialException, OSError) as exc:
+            raise AgentError(f"write to {self._name} failed: {exc}") from exc
+
+    def read(self, timeout_s: float) -> bytes:
+        """Bytes available within timeout_s (s, 20 ms granularity), ``b""`` on timeout."""
+        ser = self._port()
+        deadline = time.monotonic() + max(0.0, timeout_s)
+        try:
+            while True:
+                waiting = ser.in_waiting
+                if waiting:
+                    return ser.read(waiting)
+                first = ser.read(1)  # waits up to _POLL_S
+                if first:
+                    more = ser.in_waiting
+                    return first + ser.read(more) if more else first
+                if time.monotonic() >= deadline:
+                    return b""
+        except (serial.SerialException, OSError) as exc:
+            raise AgentError(f"read from {self._name} failed: {exc}") from exc
+
+    def close(self) -> None:
+        """Close the port; idempotent."""
+        ser, self._ser = self._ser, None
+        if ser is not None:
+            try:
+                ser.close()
+            except (serial.SerialException, OSError) as exc:
+                _log.debug("closing %s: %s", self._name, exc)
+
+
+@dataclass(frozen=True)
+class LinkSpec:
+    """A parsed link spec; :meth:`open` is a transport factory for :class:`ArcosClient`.
+
+    Attributes:
+        kind: "tcp" or "serial".
+        address: host name/address (tcp) or device path (serial).
+        port: TCP port (tcp only; 0 for serial).
+        baud: initial bit rate for serial (bit/s; 9600 unless given as ``@BAUD``).
+    """
+
+    kind: Literal["tcp", "serial"]
+    address: str
+    port: int = 0
+    baud: int = 9600
+
+    @property
+    def name(self) -> str:
+        """``host:port`` or the device path."""
+        return f"{self.address}:{self.port}" if self.kind == "tcp" else self.address
+
+    def __str__(self) -> str:
+        return f"{self.kind}:{self.name}" + (f"@{self.baud}" if self.kind == "serial" else "")
+
+    def open(self) -> Transport:
+        """Open a new transport; AgentError when the device or host does not answer."""
+        if self.kind == "tcp":
+            return TcpTransport(self.address, self.port)
+        return SerialTransport(self.address, self.baud)
+
+
+_TCP_RE = re.compile(r"^tcp:(?:\[(?P<v6>[^\]]+)\]|(?P<host>[^:\[\]]+)):(?P<port>\d+)$")
+_SERIAL_RE = re.compile(r"^serial:(?P<path>[^@]+?)(?:@(?P<baud>\d+))?$")
+
+
+def parse_link(spec: str) -> LinkSpec:
+    """Parse ``"tcp:HOST:PORT"`` (``"tcp:[::1]:8101"`` for IPv6) or ``"serial:PATH[@BAUD]"``.
+
+    Raises:
+        AgentError: the spec does not match either form, or the port/baud is out of range.
+    """
+    text = spec.strip()
+    m = _TCP_RE.match(text)
+    if m:
+        port = int(m["port"])
+        if not 1 <= port <= 65535:
+            raise AgentError(f"bad link {spec!r}: TCP port {port} is outside 1..65535")
+        return LinkSpec("tcp", m["v6"] or m["host"], port)
+    m = _SERIAL_RE.match(text)
+    if m:
+        baud = int(m["baud"]) if m["baud"] else 9600
+        if baud <= 0:
+            raise AgentError(f"bad link {spec!r}: baud must be positive")
+        return LinkSpec("serial", m["path"], 0, baud)
+    raise AgentError(f"bad link {spec!r}: expected 'tcp:HOST:PORT' or 'serial:/dev/ttyX[@BAUD]'")
+
+
+# --------------------------------------------------------------------------- samples
+
+
+@dataclass(frozen=True)
+class RobotSample:
+    """One SIP in SI units.
+
+    Attributes:
+        t_ns: time.monotonic_ns() when the SIP was parsed.
+        x_m, y_m: odometry position (m), rollover-accumulated since the connection's first
+            SIP (AMRISim and a freshly SETO'd robot start at 0).
+        theta_rad: odometry heading (rad, counter-clockwise), wrapped to (-pi, pi].
+        v_m_s: translational speed (m/s).
+        omega_rad_s: rotational speed (rad/s, + counter-clockwise).
+        left_m_s, right_m_s: wheel speeds (m/s).
+        left_stalled, right_stalled: motor stall flags.
+        front_bumpers, rear_bumpers: 7-bit bumper masks.
+        motors_enabled: FLAGS bit 0.
+        moving: SIP type 0x33.
+        battery_v: battery voltage (V).
+        sonar_m: disc number -> range (m) for the discs fired since the previous SIP.
+    """
+
+    t_ns: int
+    x_m: float
+    y_m: float
+    theta_rad: float
+    v_m_s: float
+    omega_rad_s: float
+    left_m_s: float
+    right_m_s: float
+    left_stalled: bool
+    right_stalled: bool
+    front_bumpers: int
+    rear_bumpers: int
+    motors_enabled: bool
+    moving: bool
+    battery_v: float
+    sonar_m: dict[int, float]
+
+    @property
+    def stalled(self) -> bool:
+        """Either motor stalled."""
+        return self.left_stalled or self.right_stalled
+
+
+class SonarBank:
+    """The latest range (m) of every sonar disc and when it was read (monotonic ns).
+
+    Discs never read report ``max_range_m`` and an infinite age. Thread-safe.
+    """
+
+    def __init__(self, n_discs: int, max_range_m: float) -> None:
+        self._lock = threading.Lock()
+        self._max = float(max_range_m)
+        self._range_m = np.full(n_discs, self._max, dtype=float)
+        self._t_ns = np.zeros(n_discs, dtype=np.int64)
+        self._seen = np.zeros(n_discs, dtype=bool)
+
+    @property
+    def n_discs(self) -> int:
+        """Number of discs."""
+        return int(self._range_m.shape[0])
+
+    def update(self, disc: int, range_m: float, t_ns: int) -> bool:
+        """Record one reading; False (ignored) for a disc number the model does not have."""
+        if not 0 <= disc < self.n_discs:
+            return False
+        with self._lock:
+            self._range_m[disc] = range_m
+            self._t_ns[disc] = t_ns
+            self._seen[disc] = True
+        return True
+
+    def ranges_m(self) -> np.ndarray:
+        """Copy of the latest range per disc (m); ``max_range_m`` for discs never read."""
+        with self._lock:
+            return self._range_m.copy()
+
+    def ages_s(self, now_ns: int) -> np.ndarray:
+        """Age of each disc's latest reading at now_ns (s); inf for discs never read."""
+        with self._lock:
+            age = (now_ns - self._t_ns).astype(float) / _NS
+            return np.where(self._seen, age, math.inf)
+
+
+# --------------------------------------------------------------------------- client
+
+
+class ArcosClient:
+    """ARCOS client for one robot.
+
+    Usage::
+
+        client = ArcosClient(parse_link("tcp:127.0.0.1:8101").open)
+        client.connect(timeout_s=10)
+        while True:
+            sample = client.read_sip(0.2)      # RobotSample | None; AgentError if dead
+            client.keepalive(time.monotonic_ns())
+            ...
+        client.close()
+
+    Counters: :attr:`sips_received`, :attr:`packets_dropped` (bad length/checksum),
+    :attr:`garbage_bytes`, :attr:`bad_sips` (SIPs that did not decode), :attr:`other_packets`.
+    """
+
+    def __init__(
+        self,
+        transport_factory: Callable[[], Transport],
+        *,
+        reply_timeout_s: float = 1.0,
+        sync_attempts: int = 3,
+        dead_after_s: float = 2.0,
+        refresh_s: float = 0.5,
+        switch_baud: int | None = 38400,
+    ) -> None:
+        """Args:
+        transport_factory: opens a fresh transport (e.g. ``parse_link(spec).open``).
+        reply_timeout_s: wait for each SYNC echo, and for the first SIP at a new baud (s).
+        sync_attempts: full SYNC0..SYNC2 attempts before connect gives up.
+        dead_after_s: no SIP for longer than this (s) means the link is dead.
+        refresh_s: keepalive period (s): motion resent, PULSE when otherwise silent.
+        switch_baud: bit rate to move a serial link to with HOSTBAUD after OPEN (bit/s),
+            or None to stay at the opening rate.
+        """
+        if sync_attempts < 1:
+            raise AgentError(f"sync_attempts must be >= 1, got {sync_attempts}")
+        if switch_baud is not None and switch_baud not in arcos.HOSTBAUD_CODES:
+            raise AgentError(
+                f"switch_baud {switch_baud} is not one of {sorted(arcos.HOSTBAUD_CODES)}"
+            )
+        self._factory = transport_factory
+        self._reply_timeout_s = float(reply_timeout_s)
+        self._sync_attempts = int(sync_attempts)
+        self._dead_after_ns = int(dead_after_s * _NS)
+        self._refresh_ns = int(refresh_s * _NS)
+        self._switch_baud = switch_baud
+
+        self._tx_lock = threading.Lock()
+        self._transport: Transport | None = None
+        self._name = "robot link"
+        self._parser = StreamParser()
+        self._pending: deque[bytes] = deque()
+        self._connected = False
+        self._dead = False
+
+        self._robot_name = ""
+        self._robot_class = ""
+        self._subclass = ""
+        self._factors: ConversionFactors | None = None
+        self._model: RobotModel | None = None
+        self._sonars: SonarBank | None = None
+        self._roll_x = Rollover()
+        self._roll_y = Rollover()
+
+        self._last_sip_ns = 0
+        self._last_tx_ns = 0
+        self._last_motion_ns = 0
+        self._motion: tuple[float, float] | None = None
+
+        self._dropped_before = 0
+        self._garbage_before = 0
+        self.sips_received = 0
+        self.bad_sips = 0
+        self.other_packets = 0
+
+    # ----------------------------------------------------------------- properties
+
+    @property
+    def name(self) -> str:
+        """The link's name (device path or host:port) once a transport has been opened."""
+        return self._name
+
+    @property
+    def connected(self) -> bool:
+        """True between a successful :meth:`connect` and :meth:`close` or a dead link."""
+        return self._connected and not self._dead
+
+    @property
+    def alive(self) -> bool:
+        """Connected, no I/O error seen, and a SIP within ``dead_after_s``."""
+        if not self.connected:
+            return False
+        return time.monotonic_ns() - self._last_sip_ns <= self._dead_after_ns
+
+    @property
+    def robot_name(self) -> str:
+        """SYNC2 robot name (e.g. "AMRISim")."""
+        return self._robot_name
+
+    @property
+    def robot_class(self) -> str:
+        """SYNC2 class (e.g. "Pioneer")."""
+        return self._robot_class
+
+    @property
+    def subclass(self) -> str:
+        """SYNC2 subclass as sent (e.g. "p3dx", "p3at-sh")."""
+        return self._subclass
+
+    @property
+    def model_name(self) -> str:
+        """The robot model's name ("p3dx", "p3at"); "" before the first connect."""
+        return self._model.name if self._model is not None else ""
+
+    @property
+    def model(self) -> RobotModel:
+        """The connected robot's model; AgentError before the first connect."""
+        if self._model is None:
+            raise AgentError(f"{self._name}: not connected yet, robot model unknown")
+        return self._model
+
+    @property
+    def factors(self) -> ConversionFactors:
+        """The conversion factors chosen from the SYNC2 subclass."""
+        if self._factors is None:
+            raise AgentError(f"{self._name}: not connected yet, conversion factors unknown")
+        return self._factors
+
+    @property
+    def packets_dropped(self) -> int:
+        """Packets the stream parser rejected (bad length or checksum), all connections."""
+        return self._dropped_before + self._parser.dropped
+
+    @property
+    def garbage_bytes(self) -> int:
+        """Bytes outside valid packets, all connections."""
+        return self._garbage_before + self._parser.garbage_bytes
+
+    # ----------------------------------------------------------------- low level
+
+    def _reset_parser(self) -> None:
+        self._dropped_before += self._parser.dropped
+        self._garbage_before += self._parser.garbage_bytes
+        self._parser = StreamParser()
+        self._pending.clear()
+
+    def _write(self, packet: bytes, *, motion: tuple[float, float] | None = None) -> None:
+        with self._tx_lock:
+            transport = self._transport
+            if transport is None:
+                raise AgentError(f"{self._name}: not connected")
+            try:
+                transport.write(packet)
+            except AgentError:
+                self._dead = True
+                raise
+            now = time.monotonic_ns()
+            self._last_tx_ns = now
+            if motion is not None:
+                self._motion = motion
+                self._last_motion_ns = now
+
+    def _send(self, cmd: int, arg: int | None = None) -> None:
+        self._write(arcos.encode_command(cmd, arg))
+
+    def _next_packet(self, deadline_ns: int) -> bytes | None:
+        """The next packet body, or None when deadline_ns passes; AgentError on I/O errors."""
+        while not self._pending:
+            transport = self._transport
+            if transport is None:
+                raise AgentError(f"{self._name}: not connected")
+            remaining_s = (deadline_ns - time.monotonic_ns()) / _NS
+            if remaining_s <= 0:
+                return None
+            try:
+                data = transport.read(remaining_s)
+            except AgentError:
+                self._dead = True
+                raise
+            if data:
+                self._pending.extend(self._parser.feed(data))
+        return self._pending.popleft()
+
+    def _await(self, accept: Callable[[bytes], bool], timeout_s: float) -> bytes | None:
+        """The first packet for which accept() is true within timeout_s (s); others skipped."""
+        deadline = time.monotonic_ns() + int(max(0.0, timeout_s) * _NS)
+        while True:
+            body = self._next_packet(deadline)
+            if body is None or accept(body):
+                return body
+
+    def _drain(self, quiet_s: float, limit_s: float) -> None:
+        """Discard input until quiet_s (s) passes without a packet, for at most limit_s."""
+        end = time.monotonic_ns() + int(limit_s * _NS)
+        while time.monotonic_ns() < end:
+            if self._await(lambda _b: True, quiet_s) is None:
+                return
+
+    # ----------------------------------------------------------------- connection
+
+    def connect(self, timeout_s: float = 10.0) -> None:
+        """Open the transport and bring the robot up: SYNC0/1/2, OPEN, HOSTBAUD (serial),
+        ENABLE 1, SONAR 1; then wait for the first SIP.
+
+        A robot already open (a SIP arrives during the sync) is sent CLOSE and the sync
+        restarts. Each SYNC waits ``reply_timeout_s`` for its echo; a missing echo restarts
+        at SYNC0, at most ``sync_attempts`` times and within ``timeout_s`` (s) overall.
+        Reconnecting resets odometry (rollover) and the sonar bank.
+
+        Raises:
+            AgentError: naming the link and what did not answer (e.g. "no answer to SYNC0
+                from /dev/pts/5 after 3 attempts"), an unknown robot model, or an I/O error.
+        """
+        self._shutdown_transport(polite=True)  # a reconnect first closes the old link
+        deadline = time.monotonic_ns() + int(max(0.0, timeout_s) * _NS)
+        transport = self._factory()  # raises AgentError naming the device
+        self._name = transport.name
+        self._transport = transport
+        self._reset_parser()
+        self._dead = False
+        self._connected = False
+        opened = False
+        try:
+            name, cls, sub = self._sync(deadline)
+            self._setup_model(name, cls, sub)
+            self._send(Command.OPEN)
+            opened = True
+            first = self._await(arcos.is_sip, self._remaining_s(deadline, cap_s=self._dead_s))
+            if first is None:
+                raise AgentError(f"no SIP from {self._name} after OPEN")
+            self._pending.appendleft(first)
+            if isinstance(transport, BaudTransport):
+                self._switch_baud_rate(transport, deadline)
+            self._send(Command.ENABLE, 1)
+            self._send(Command.SONAR, 1)
+        except BaseException:
+            if opened and not self._dead:
+                with contextlib.suppress(AgentError):
+                    self._send(Command.CLOSE)
+            self._shutdown_transport(polite=False)
+            raise
+        self._roll_x.reset()
+        self._roll_y.reset()
+        self._motion = None
+        self._last_sip_ns = time.monotonic_ns()
+        self._connected = True
+        _log.info("connected to %s: %s %s %s", self._name, self._robot_name, cls, self._subclass)
+
+    @property
+    def _dead_s(self) -> float:
+        return self._dead_after_ns / _NS
+
+    @staticmethod
+    def _remaining_s(deadline_ns: int, cap_s: float) -> float:
+        return max(0.0, min(cap_s, (deadline_ns - time.monotonic_ns()) / _NS))
+
+    def _sync(self, deadline_ns: int) -> tuple[str, str, str]:
+        failures = 0
+        while True:
+            problem = ""
+            for stage in (arcos.SYNC0, arcos.SYNC1, arcos.SYNC2):
+                self._send(stage)
+                wait_s = self._remaining_s(deadline_ns, cap_s=self._reply_timeout_s)
+                reply = self._await(
+                    lambda b, s=stage: b[0] == s or arcos.is_sip(b),
+                    wait_s,
+                )
+                if reply is None:
+                    problem = f"no answer to SYNC{stage}"
+                    break
+                if arcos.is_sip(reply):
+                    _log.warning("%s: robot already open (SIP during sync); CLOSE", self._name)
+                    self._send(Command.CLOSE)
+                    self._drain(quiet_s=0.2, limit_s=self._reply_timeout_s)
+                    problem = f"SIPs instead of a SYNC{stage} echo (sent CLOSE)"
+                    break
+                if stage == arcos.SYNC2:
+                    try:
+                        return arcos.decode_sync2_reply(reply)
+                    except SchemaError as exc:
+                        problem = f"bad SYNC2 reply ({exc})"
+            failures += 1
+            if failures >= self._sync_attempts or time.monotonic_ns() >= deadline_ns:
+                plural = "s" if failures != 1 else ""
+                raise AgentError(f"{problem} from {self._name} after {failures} attempt{plural}")
+
+    def _setup_model(self, name: str, cls: str, sub: str) -> None:
+        try:
+            factors = arcos.factors_for(sub)
+            model = get_model(sub.strip())
+        except (SchemaError, ControlError) as exc:
+            raise AgentError(f"{self._name} is a robot this link does not know: {exc}") from exc
+        self._robot_name, self._robot_class, self._subclass = name, cls, sub
+        self._factors = factors
+        self._model = model
+        self._sonars = SonarBank(model.n_sonars, model.sonar_max_m)
+
+    def _switch_baud_rate(self, transport: BaudTransport, deadline_ns: int) -> None:
+        target = self._switch_baud
+        old = transport.baud
+        if target is None or target == old:
+            return
+        self._send(Command.HOSTBAUD, arcos.HOSTBAUD_CODES[target])
+        transport.set_baud(target)
+        self._reset_parser()
+        wait_s = self._remaining_s(deadline_ns, cap_s=max(self._reply_timeout_s, 0.5))
+        first = self._await(arcos.is_sip, wait_s)
+        if first is not None:
+            self._pending.appendleft(first)
+            _log.info("%s: now at %d baud", self._name, target)
+            return
+        _log.warning("%s: no SIP at %d baud, back to %d", self._name, target, old)
+        transport.set_baud(old)
+        self._reset_parser()
+        first = self._await(arcos.is_sip, self._remaining_s(deadline_ns, cap_s=self._dead_s))
+        if first is None:
+            raise AgentError(f"no SIP from {self._name} at {target} or {old} baud after HOSTBAUD")
+        self._pending.appendleft(first)
+
+    # ----------------------------------------------------------------- reading
+
+    def read_sip(self, timeout_s: float) -> RobotSample | None:
+        """The next SIP as a :class:`RobotSample`, or None if none arrives within timeout_s (s).
+
+        Non-SIP packets are skipped (counted in :attr:`other_packets`). Updates the sonar
+        bank. Not for concurrent use from several threads.
+
+        Raises:
+            AgentError: not connected, a read error or end of stream, or no SIP for more
+                than ``dead_after_s`` (the link is then dead: reconnect with :meth:`connect`).
+        """
+        if not self.connected:
+            raise AgentError(f"{self._name}: not connected")
+        deadline = time.monotonic_ns() + int(max(0.0, timeout_s) * _NS)
+        while True:
+            silent_ns = time.monotonic_ns() - self._last_sip_ns
+            if silent_ns > self._dead_after_ns:
+                self._dead = True
+                raise AgentError(f"no SIP from {self._name} for {silent_ns / _NS:.1f} s")
+            body = self._next_packet(min(deadline, self._last_sip_ns + self._dead_after_ns + 1))
+            if body is None:
+                if time.monotonic_ns() >= deadline:
+                    return None
+                continue
+            if not arcos.is_sip(body):
+                self.other_packets += 1
+                continue
+            try:
+                sip = arcos.decode_sip(body, self._factors)
+            except SchemaError as exc:
+                self.bad_sips += 1
+                _log.debug("%s: bad SIP: %s", self._name, exc)
+                continue
+            return self._sample(sip)
+
+    def _sample(self, sip: arcos.Sip) -> RobotSample:
+        now = time.monotonic_ns()
+        self._last_sip_ns = now
+        self.sips_received += 1
+        f = self.factors
+        sonar_m = sip.sonar_ranges_m
+        bank = self._sonars
+        if bank is not None:
+            for disc, range_m in sonar_m.items():
+                bank.update(disc, range_m, now)
+        return RobotSample(
+            t_ns=now,
+            x_m=arcos.dist_raw_to_m(self._roll_x.update(sip.x_raw), f),
+            y_m=arcos.dist_raw_to_m(self._roll_y.update(sip.y_raw), f),
+            theta_rad=sip.theta_rad,
+            v_m_s=sip.v_m_s,
+            omega_rad_s=sip.omega_rad_s,
+            left_m_s=sip.left_m_s,
+            right_m_s=sip.right_m_s,
+            left_stalled=sip.left_stalled,
+            right_stalled=sip.right_stalled,
+            front_bumpers=sip.front_bumpers,
+            rear_bumpers=sip.rear_bumpers,
+            motors_enabled=sip.motors_enabled,
+            moving=sip.moving,
+            battery_v=sip.battery_v,
+            sonar_m=sonar_m,
+        )
+
+    def sonar_ranges_m(self) -> np.ndarray:
+        """Latest range per sonar disc (m), sized to the model; sonar_max_m if never read."""
+        if self._sonars is None:
+            raise AgentError(f"{self._name}: not connected yet, sonar ring unknown")
+        return self._sonars.ranges_m()
+
+    def sonar_ages_s(self, now_ns: int) -> np.ndarray:
+        """Age of each disc's latest reading at now_ns (monotonic ns), in s; inf if never."""
+        if self._sonars is None:
+            raise AgentError(f"{self._name}: not connected yet, sonar ring unknown")
+        return self._sonars.ages_s(now_ns)
+
+    # ----------------------------------------------------------------- commands
+
+    def send_velocity(self, v_m_s: float, omega_rad_s: float) -> None:
+        """Send VEL (v, m/s -> mm/s) and RVEL (omega, rad/s -> deg/s, + counter-clockwise).
+
+        Non-finite values send a stop instead. The command is remembered and resent by
+        :meth:`keepalive`. Thread-safe. Raises AgentError when the write fails.
+        """
+        if not (math.isfinite(v_m_s) and math.isfinite(omega_rad_s)):
+            _log.warning(
+                "%s: non-finite velocity (%r, %r); stopping", self._name, v_m_s, omega_rad_s
+            )
+            v_m_s, omega_rad_s = 0.0, 0.0
+        self._write(
+            arcos.encode_vel(v_m_s) + arcos.encode_rvel(omega_rad_s), motion=(v_m_s, omega_rad_s)
+        )
+
+    def stop(self, hard: bool = False) -> None:
+        """Send VEL 0 and RVEL 0 (kept up by :meth:`keepalive`); ``hard`` adds STOP (29)."""
+        self.send_velocity(0.0, 0.0)
+        if hard:
+            self._send(Command.STOP)
+
+    def pulse(self) -> None:
+        """Send PULSE (0)."""
+        self._send(Command.PULSE)
+
+    def send_command(self, cmd: int, arg: int | str | bytes | None = None) -> None:
+        """Send any ARCOS command (see :func:`fleet.schemas.arcos.encode_command`)."""
+        try:
+            packet = arcos.encode_command(cmd, arg)
+        except SchemaError as exc:
+            raise AgentError(f"{self._name}: {exc}") from exc
+        self._write(packet)
+
+    def keepalive(self, now_ns: int) -> None:
+        """Call often (>= 4 Hz). Resends the last motion every ``refresh_s`` and sends PULSE
+        when nothing went out for ``refresh_s``, as ARIA does, so the robot's 2 s watchdog
+        never trips. ``now_ns`` is time.monotonic_ns(). Raises AgentError on a failed write.
+        """
+        if not self.connected:
+            return
+        motion = self._motion
+        if motion is not None and now_ns - self._last_motion_ns >= self._refresh_ns:
+            self.send_velocity(*motion)
+        elif now_ns - self._last_tx_ns >= self._refresh_ns:
+            self.pulse()
+
+    # ----------------------------------------------------------------- shutdown
+
+    def _shutdown_transport(self, polite: bool) -> None:
+        transport = self._transport
+        if transport is None:
+            return
+        if polite and not self._dead:
+            try:
+                self._send(Command.ENABLE, 0)
+                time.sleep(0.1)  # ARCOS shutdown: ENABLE 0, ~100 ms, CLOSE
+                self._send(Command.CLOSE)
+            except AgentError as exc:
+                _log.debug("%s: shutdown commands not sent: %s", self._name, exc)
+        with self._tx_lock:
+            self._transport = None
+        transport.close()
+        self._connected = False
+        self._motion = None
+
+    def close(self) -> None:
+        """ENABLE 0, ~100 ms, CLOSE, then close the transport. Idempotent; never raises
+        for I/O errors (a dead link is just closed)."""
+        self._shutdown_transport(polite=True)
