@@ -71,8 +71,8 @@ class AvoidanceConfig:
 
     front_near_m: float = 0.8
     front_wide_m: float = 0.6
-    side_front_m: float = 0.45
-    side_m: float = 0.3
+    side_front_m: float = 0.5
+    side_m: float = 0.4
     band_m: float = 0.15
     gv_range_m: float = 1.5
     newway_speed_m_s: float = 0.015
@@ -135,7 +135,10 @@ class Predicates:
 
 @dataclass(frozen=True)
 class Decision:
-    """One controller output: speeds, the strongest rule, all strengths and the inputs."""
+    """One controller output: speeds, the strongest rule, all strengths and the inputs.
+
+    ``new_way_side`` is the side NewWay chose (+1 left, -1 right), 0 when it did not fire.
+    """
 
     v_m_s: float
     omega_rad_s: float
@@ -144,6 +147,7 @@ class Decision:
     predicates: Predicates
     goal_distance_m: float
     goal_bearing_rad: float
+    new_way_side: int = 0
 
 
 def _occupied(r: float, thr: float, band: float, crisp: bool) -> float:
@@ -181,14 +185,21 @@ def _goal_visible(
 
 
 def new_way(
-    ranges: Sequence[float], regions: Regions, goal_bearing_rad: float, cfg: AvoidanceConfig
+    ranges: Sequence[float],
+    regions: Regions,
+    goal_bearing_rad: float,
+    cfg: AvoidanceConfig,
+    side_hint: int = 0,
 ) -> tuple[int, float]:
     """The NewWay function of Fig. 7.
 
     The detecting sonar is the front disc deepest inside its region (smallest range/threshold).
     The robot passes on the side
     (+1 left, -1 right) that has no obstacle; if both sides have one, on the goal's side (ties go
-    right, so two robots meeting head-on both keep right). The new steering angle β is the
+    right, so two robots meeting head-on both keep right). ``side_hint`` (+1/-1, 0 for none) is
+    the side chosen earlier in the same avoidance manoeuvre: when both sides are blocked it wins
+    over the goal's side, so that the robot does not swing back and forth as it turns. The new
+    steering angle β is the
     smallest rotation that frees the detecting sonar: the heading gap, toward the chosen side, to
     the first disc whose reading is free; if none is free, to the disc with the furthest reading.
 
@@ -212,6 +223,8 @@ def new_way(
         side = -1
     elif right_blocked and not left_blocked:
         side = 1
+    elif side_hint:
+        side = 1 if side_hint > 0 else -1
     else:
         side = 1 if goal_bearing_rad > math.radians(5.0) else -1
     free_m = cfg.front_near_m + band
@@ -245,11 +258,12 @@ def evaluate(
     regions: Regions,
     model: RobotModel,
     cfg: AvoidanceConfig,
+    side_hint: int = 0,
 ) -> Decision:
     """One decision of the fuzzy avoidance controller (Fig. 5 rules, zero-order Sugeno).
 
     ``robot_number`` is 1 for the first robot, 2 for the second, ... (NewWay speed and the
-    per-robot speed offset). ``start`` is the S input.
+    per-robot speed offset). ``start`` is the S input; ``side_hint`` goes to :func:`new_way`.
     """
     gains = cfg.gains
     scale = max(0.1, 1.0 - cfg.speed_offset_frac * (robot_number - 1))
@@ -282,8 +296,9 @@ def evaluate(
     v_sum = w[0] * v_p + w[1] * v_p + w[2] * v_p + w[3] * v_p + w[5] * v_p
     w_sum = w[0] * w_p + w[1] * w_p + w[3] * w_p
     w_sum += w[4] * turn_sign * cfg.u_turn_omega_rad_s + w[5] * w_inverse
+    side = 0
     if w[6] > 0.0:
-        _side, beta = new_way(ranges_m, regions, bearing, cfg)
+        side, beta = new_way(ranges_m, regions, bearing, cfg, side_hint)
         w_nw = max(-cfg.omega_avoid_max_rad_s, min(cfg.omega_avoid_max_rad_s, cfg.k_beta * beta))
         v_sum += w[6] * cfg.newway_speed_m_s * robot_number
         w_sum += w[6] * w_nw
@@ -304,4 +319,5 @@ def evaluate(
         predicates=Predicates(fo=fo, tp=tp, gv=gv, s=s, u=u, left=left, right=right),
         goal_distance_m=dist,
         goal_bearing_rad=bearing,
+        new_way_side=side,
     )

@@ -42,6 +42,8 @@ class NavCommand:
     goal_distance_m: float
 
 
+# Control steps (100 ms each) with a clear front after which a NewWay side is forgotten.
+_SIDE_MEMORY_STEPS = 30
 _FREE_RULES = (Rule.FREE_TURN, Rule.OBSTACLE_GOAL_VISIBLE, Rule.NO_TURN_VISIBLE)
 
 
@@ -69,13 +71,13 @@ class Navigator:
         self.start = True
         self.reached = False
         self._u_turn_target: float | None = None
+        self._side = 0
+        self._clear_steps = 0
         self._start_xy: tuple[float, float] | None = None
         self.last_decision: Decision | None = None
 
     def set_goal(self, x_m: float, y_m: float) -> None:
-        """Set or move the goal; moving it far re-arms the controller."""
-        if self.goal is not None and math.dist(self.goal, (x_m, y_m)) > 2 * self.tolerance_m:
-            self.reached = False
+        """Set or move the goal (m); :meth:`step` re-arms when it moves beyond the tolerance."""
         self.goal = (float(x_m), float(y_m))
 
     def step(
@@ -98,12 +100,10 @@ class Navigator:
         dist = math.hypot(gx - x_m, gy - y_m)
         if self._start_xy is None:
             self._start_xy = (x_m, y_m)
-        if hand_input is None:
-            if self.reached and dist <= 2 * self.tolerance_m:
-                return NavCommand(0.0, 0.0, NavStatus.REACHED, None, dist)
-            if dist <= self.tolerance_m:
-                self.reached = True
-                return NavCommand(0.0, 0.0, NavStatus.REACHED, None, dist)
+        if (self.reached and dist <= 2 * self.tolerance_m) or dist <= self.tolerance_m:
+            self.reached = True
+            return NavCommand(0.0, 0.0, NavStatus.REACHED, None, dist)
+        self.reached = False
         ranges = ranges_m.tolist() if isinstance(ranges_m, np.ndarray) else ranges_m
 
         if self._u_turn_target is not None:
@@ -114,8 +114,15 @@ class Navigator:
             self._u_turn_target = None
 
         d = evaluate(ranges, x_m, y_m, theta_rad, gx, gy, self.robot_number, self.start,
-                     self.regions, self.model, self.config)  # fmt: skip
+                     self.regions, self.model, self.config, self._side)  # fmt: skip
         self.last_decision = d
+        # Keep the NewWay side for the whole manoeuvre: it ends once the front stays clear.
+        if d.new_way_side:
+            self._side, self._clear_steps = d.new_way_side, 0
+        elif d.predicates.fo < 0.5:
+            self._clear_steps += 1
+            if self._clear_steps >= _SIDE_MEMORY_STEPS:
+                self._side = 0
         if self.start and (
             abs(d.goal_bearing_rad) < math.radians(15.0)
             or math.dist(self._start_xy, (x_m, y_m)) > 0.3

@@ -1,0 +1,183 @@
+"""One robot's controller in a fleet: the cascade of section IV-C, shared by every execution path.
+
+The master (centralized and sequential), a decentralized agent and the in-process runner all
+build a :class:`RobotController` per robot and call :meth:`RobotController.step` with the
+newest pose and sonar; they differ only in how poses, neighbour states and commands travel.
+
+Consensus styles (shared/DESIGN.md):
+- ``goal`` (III-B): goals are computed first (closed form or distributed rounds, eq. 2) and set
+  with :meth:`RobotController.set_goal`; the navigator drives there with fuzzy avoidance.
+- ``online`` (III-C): hand-position consensus in the loop. Each step the robot's hand h_i
+  (eq. 3, L = ``hand_length_m``) moves by u_i = -k sum_j a_ij (ξ_i - ξ_j), ξ = h - δ, mapped
+  through eq. (5); the avoidance rules see the point h_i + u_i / k (where the robot would be in
+  formation with its neighbours) as their goal and take over when an obstacle is near.
+Units: m, rad, s.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from fleet.control.consensus import closed_form_goals
+from fleet.control.errors import ControlError
+from fleet.control.fuzzy import AvoidanceConfig
+from fleet.control.graph import adjacency, in_neighbours
+from fleet.control.models import RobotModel, get_model
+from fleet.control.navigator import NavCommand, Navigator, hand_consensus_input
+from fleet.control.position import hand_position
+
+__all__ = ["FleetSpec", "RobotController", "fleet_spec"]
+
+
+@dataclass(frozen=True)
+class FleetSpec:
+    """What every controller needs to know of the fleet, from the scenario.
+
+    Attributes:
+        ids: robot ids in scenario order (robot number = position + 1).
+        models: model of each robot.
+        offsets_m: (N, 2) formation offsets δ_i.
+        adjacency: (N, N) graph, a_ij > 0 when i listens to j.
+        style: "goal" or "online".
+        hand_length_m: L of eq. (3).
+        tolerance_m: goal tolerance.
+        online_gain: k of the online hand consensus (1/s).
+    """
+
+    ids: tuple[int, ...]
+    models: tuple[RobotModel, ...]
+    offsets_m: np.ndarray
+    adjacency: np.ndarray
+    style: str
+    hand_length_m: float
+    tolerance_m: float
+    online_gain: float = 0.3
+
+    def index(self, robot_id: int) -> int:
+        """0-based position of ``robot_id``.
+
+        Raises:
+            ControlError: unknown id.
+        """
+        try:
+            return self.ids.index(robot_id)
+        except ValueError:
+            raise ControlError(f"robot {robot_id} is not in this fleet {list(self.ids)}") from None
+
+    def neighbours(self, robot_id: int) -> dict[int, float]:
+        """Robot id -> a_ij of the robots ``robot_id`` listens to."""
+        return {
+            self.ids[j]: w for j, w in in_neighbours(self.adjacency, self.index(robot_id)).items()
+        }
+
+    def goals_from(self, positions_m: Sequence[Sequence[float]]) -> np.ndarray:
+        """Closed-form goals (N, 2) of eq. (2) from the robots' positions, in scenario order."""
+        return closed_form_goals(
+            self.adjacency, np.asarray(positions_m, dtype=float), self.offsets_m
+        )
+
+
+def fleet_spec(scenario: object, style: str | None = None, graph: str | None = None) -> FleetSpec:
+    """The :class:`FleetSpec` of a :class:`~fleet.schemas.config.Scenario`.
+
+    ``style`` and ``graph`` override the scenario's consensus style and graph kind.
+    """
+    robots = scenario.robots  # type: ignore[attr-defined]
+    kind = graph or scenario.graph  # type: ignore[attr-defined]
+    matrix = scenario.adjacency if kind == "explicit" else None  # type: ignore[attr-defined]
+    return FleetSpec(
+        ids=tuple(r.id for r in robots),
+        models=tuple(get_model(r.model) for r in robots),
+        offsets_m=np.array([r.offset_m for r in robots], dtype=float),
+        adjacency=adjacency(kind, len(robots), matrix),
+        style=style or scenario.consensus,  # type: ignore[attr-defined]
+        hand_length_m=scenario.hand_length_m,  # type: ignore[attr-defined]
+        tolerance_m=scenario.goal_tolerance_m,  # type: ignore[attr-defined]
+    )
+
+
+class RobotController:
+    """The controller of robot ``robot_id``: goal tracking or online consensus, with avoidance."""
+
+    def __init__(
+        self, spec: FleetSpec, robot_id: int, config: AvoidanceConfig | None = None
+    ) -> None:
+        self.spec = spec
+        self.robot_id = robot_id
+        self.index = spec.index(robot_id)
+        self.model = spec.models[self.index]
+        self.offset_m = spec.offsets_m[self.index]
+        self.weights = spec.neighbours(robot_id)
+        self.navigator = Navigator(self.model, self.index + 1, spec.tolerance_m, config)
+
+    @property
+    def online(self) -> bool:
+        """True in the online (hand-position consensus) style."""
+        return self.spec.style == "online"
+
+    @property
+    def reached(self) -> bool:
+        """The goal (goal style) or the formation slot (online style) is reached."""
+        return self.navigator.reached
+
+    @property
+    def goal(self) -> tuple[float, float] | None:
+        """The current goal of the robot centre (m); moves every step in the online style."""
+        return self.navigator.goal
+
+    def set_goal(self, x_m: float, y_m: float) -> None:
+        """Set the goal (goal style)."""
+        self.navigator.set_goal(x_m, y_m)
+
+    def xi(self, x_m: float, y_m: float, theta_rad: float) -> np.ndarray:
+        """This robot's online information state ξ = h - δ (m), shared with neighbours."""
+        return hand_position(x_m, y_m, theta_rad, self.spec.hand_length_m) - self.offset_m
+
+    def step(
+        self,
+        x_m: float,
+        y_m: float,
+        theta_rad: float,
+        ranges_m: Sequence[float],
+        neighbour_xi: Mapping[int, Sequence[float]] | None = None,
+    ) -> NavCommand:
+        """One control step from the newest pose and sonar.
+
+        ``neighbour_xi`` (robot id -> ξ_j, online style only) must hold every neighbour.
+
+        Raises:
+            ControlError: online style without every neighbour's state.
+        """
+        if not self.online:
+            return self.navigator.step(x_m, y_m, theta_rad, ranges_m)
+        missing = [j for j in self.weights if neighbour_xi is None or j not in neighbour_xi]
+        if missing:
+            raise ControlError(f"robot {self.robot_id} lacks neighbour states {missing}")
+        length = self.spec.hand_length_m
+        h = hand_position(x_m, y_m, theta_rad, length)
+        xi_n = {j: np.asarray(neighbour_xi[j], dtype=float) for j in self.weights}  # type: ignore[index]
+        # Neighbour states are already in the offset frame, so their offsets are zero here.
+        zero = {j: np.zeros(2) for j in self.weights}
+        cap = self.navigator.config.gains.cruise_m_s
+        ux, uy = hand_consensus_input(
+            h, self.offset_m, xi_n, zero, self.weights, self.spec.online_gain, cap
+        )
+        # Where the hand would be in formation with its neighbours, as the robot centre's goal.
+        target = _formation_target(h - self.offset_m, xi_n, self.weights) + self.offset_m
+        cx = target[0] - length * math.cos(theta_rad)
+        cy = target[1] - length * math.sin(theta_rad)
+        self.navigator.set_goal(cx, cy)
+        return self.navigator.step(x_m, y_m, theta_rad, ranges_m, (ux, uy), length)
+
+
+def _formation_target(
+    xi_i: np.ndarray, xi_n: Mapping[int, np.ndarray], weights: Mapping[int, float]
+) -> np.ndarray:
+    """ξ_i - sum_j a_ij (ξ_i - ξ_j) / sum_j a_ij: the neighbours' weighted agreement point."""
+    total = sum(weights.values())
+    drift = sum(w * (xi_i - xi_n[j]) for j, w in weights.items())
+    return xi_i - drift / total
