@@ -19,7 +19,7 @@ def test_latency_and_cycle():
     rec = LatencyRecorder()
     for i in range(101):
         now = i * 100 * MS
-        rec.record(now, now - (i % 10 + 1) * MS)
+        rec.record(now, (i % 10 + 1) * MS)
     lat = rec.latency()
     assert lat.n == 101
     assert lat.max_ms == pytest.approx(10.0)
@@ -33,7 +33,7 @@ def test_latency_and_cycle():
 def test_window_is_bounded():
     rec = LatencyRecorder(window=5)
     for i in range(50):
-        rec.record(i * MS, i * MS - (100 if i < 45 else 1) * MS)
+        rec.record(i * MS, (100 if i < 45 else 1) * MS)
     assert rec.latency().n == 5
     assert rec.latency().max_ms == pytest.approx(1.0)
     assert rec.samples == 50
@@ -46,7 +46,7 @@ def test_bad_window():
 
 def test_write_summary(tmp_path):
     rec = LatencyRecorder()
-    rec.record(10 * MS, 8 * MS)
+    rec.record(10 * MS, 2 * MS)
     out = tmp_path / "sub" / "lat.json"
     write_summary(out, rec.summary(robot_id=3, mode="centralized"))
     data = json.loads(out.read_text())

@@ -59,10 +59,10 @@ class LatencyRecorder:
         self._last_ns: int | None = None
         self.samples = 0
 
-    def record(self, now_ns: int, answers_stamp_ns: int) -> None:
-        """One accepted command at ``now_ns`` answering the sample stamped ``answers_stamp_ns``."""
+    def record(self, now_ns: int, latency_ns: int) -> None:
+        """One accepted command at ``now_ns`` whose sense-to-command latency is ``latency_ns``."""
         with self._lock:
-            self._latency.append(now_ns - answers_stamp_ns)
+            self._latency.append(latency_ns)
             if self._last_ns is not None:
                 self._cycle.append(now_ns - self._last_ns)
             self._last_ns = now_ns

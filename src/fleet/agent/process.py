@@ -1,0 +1,538 @@
+"""The per-robot agent process: robot link loop, Zenoh publishing and subscribing, safety.
+
+Threads (all stopped through one :class:`threading.Event`):
+
+- **link** (the caller of :meth:`Agent.run`): connects the :class:`~fleet.agent.link.ArcosClient`
+  with backoff, reads SIPs, stamps each with ``time.monotonic_ns()`` at arrival and a ``seq``,
+  publishes :class:`Pose` and :class:`SonarScan` (express), keeps the newest pair for the
+  ``state`` queryable and, in decentralized mode, runs the :class:`LocalController`; reconnects
+  after the link drops, keeping the robot stopped (phase ``link_down``);
+- **tick** (``output_rate_hz``, 20 Hz): sends the :class:`SafetyGate` output whenever it changes
+  (so a timed-out command becomes a stop within one tick), calls the client's keepalive so the
+  robot's watchdog never trips, and publishes :class:`RobotStatus` at ``status_rate_hz``;
+- **Zenoh callbacks**: ``cmd_vel`` commands go through the gate and, once accepted, are sent at
+  once; an engaged ``estop`` stops the robot at once from the callback itself.
+
+The gate decision and the write to the robot happen under one lock so that the robot always
+receives the gate's latest output, in order.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import signal
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import zenoh
+from pydantic import ValidationError
+
+from fleet.agent.errors import AgentError
+from fleet.agent.latency import LatencyRecorder, write_summary
+from fleet.agent.link import ArcosClient, RobotSample, parse_link
+from fleet.agent.local import ControllerContext, ControllerFactory, LocalController
+from fleet.agent.safety import GateDecision, Mode, SafetyGate
+from fleet.bus import TypedPublisher, open_session
+from fleet.control.models import P3DX, RobotModel
+from fleet.schemas import keys
+from fleet.schemas.config import FleetConfig, SafetyConfig, ZenohSettings
+from fleet.schemas.errors import SchemaError
+from fleet.schemas.messages import (
+    EStop,
+    Pose,
+    RobotPhase,
+    RobotStatus,
+    SonarScan,
+    State,
+    VelocityCommand,
+    decode,
+    encode,
+)
+
+__all__ = ["Agent", "AgentOptions", "options_from_config", "run_agent"]
+
+log = logging.getLogger(__name__)
+
+_NS = 1_000_000_000
+# SonarScan forbids inf: a disc never read is reported with this age (s), as the schema says.
+NEVER_READ_AGE_S = 1e9
+_READ_SLICE_S = 0.2
+
+
+@dataclass(frozen=True)
+class AgentOptions:
+    """Everything one agent needs; built from the fleet config and the command line.
+
+    Attributes:
+        robot_id: the robot this agent drives.
+        link: ARCOS link spec, ``tcp:HOST:PORT`` or ``serial:DEVICE[@BAUD]``.
+        fleet: fleet name (Zenoh key prefix).
+        mode: centralized, sequential or decentralized.
+        zenoh: how to join Zenoh.
+        safety: command timeout (s) and teleop permission.
+        config: the whole fleet config, for a local controller.
+        latency_out: where to write the JSON latency summary at exit, or None.
+        output_rate_hz: velocity output loop rate (Hz).
+        status_rate_hz: status publishing rate (Hz).
+        connect_timeout_s: limit of one connect attempt (s).
+        backoff_s: (first, longest) wait between failed connect attempts (s), doubling.
+        latency_window: newest latency/cycle values kept for percentiles.
+        controller_factory: builds the decentralized-mode controller, or None.
+    """
+
+    robot_id: int
+    link: str
+    fleet: str
+    mode: Mode
+    zenoh: ZenohSettings
+    safety: SafetyConfig
+    config: FleetConfig
+    latency_out: Path | None = None
+    output_rate_hz: float = 20.0
+    status_rate_hz: float = 2.0
+    connect_timeout_s: float = 5.0
+    backoff_s: tuple[float, float] = (0.25, 2.0)
+    latency_window: int = 10_000
+    controller_factory: ControllerFactory | None = field(default=None, compare=False)
+
+
+def options_from_config(
+    config: FleetConfig,
+    robot_id: int,
+    *,
+    link: str | None = None,
+    mode: Mode | None = None,
+    allow_teleop: bool = False,
+    zenoh: ZenohSettings | None = None,
+    latency_out: Path | None = None,
+    controller_factory: ControllerFactory | None = None,
+) -> AgentOptions:
+    """Agent options for ``robot_id`` from ``config``; keyword arguments override the file.
+
+    Raises:
+        AgentError: ``robot_id`` is not in the config and no ``link`` is given, or the link spec
+            is malformed.
+    """
+    if link is None:
+        try:
+            link = config.link_for(robot_id)
+        except KeyError:
+            ids = [r.id for r in config.robots]
+            raise AgentError(
+                f"robot {robot_id} is not in fleet {config.fleet!r} (robots {ids}); "
+                "add it to the config or give --link"
+            ) from None
+    parse_link(link)  # fail now, naming the spec, rather than on every reconnect
+    safety = config.safety
+    if allow_teleop and not safety.allow_teleop:
+        safety = safety.model_copy(update={"allow_teleop": True})
+    return AgentOptions(
+        robot_id=robot_id,
+        link=link,
+        fleet=config.fleet,
+        mode=mode or config.mode,
+        zenoh=zenoh or config.zenoh,
+        safety=safety,
+        config=config,
+        latency_out=latency_out,
+        controller_factory=controller_factory,
+    )
+
+
+def _finite_ages(ages_s: Any) -> tuple[float, ...]:
+    return tuple(float(a) if math.isfinite(a) else NEVER_READ_AGE_S for a in ages_s)
+
+
+class Agent:
+    """One robot's agent on an open Zenoh session. Call :meth:`run` from one thread.
+
+    Args:
+        options: what to drive and how.
+        session: an open Zenoh session; the caller owns it (and closes it after :meth:`run`).
+    """
+
+    def __init__(self, options: AgentOptions, session: zenoh.Session) -> None:
+        self.options = options
+        self._session = session
+        self._client = ArcosClient(parse_link(options.link).open)
+        # Until the robot reports its model, clamp to the P3-DX limits (the wider pair is fine:
+        # nothing is sent before the link is up, and the gate re-clamps once it is known).
+        self.gate = SafetyGate(options.robot_id, P3DX, options.mode, options.safety)
+        self.latency = LatencyRecorder(options.latency_window)
+        self._stop = threading.Event()
+        self._tx_lock = threading.Lock()
+        self._last_sent: tuple[float, float] | None = None
+        self._sample_lock = threading.Lock()
+        self._latest: tuple[Pose, SonarScan] | None = None
+        self._latest_sample: RobotSample | None = None
+        self._seq = 0
+        self._ever_connected = False
+        self._link_note = ""
+        self._logged_rejections: set[str] = set()
+        self._controller: LocalController | None = None
+        self._pose_pub: TypedPublisher | None = None
+        self._sonar_pub: TypedPublisher | None = None
+        self._status_pub: TypedPublisher | None = None
+
+    # ------------------------------------------------------------------ properties
+
+    @property
+    def link_up(self) -> bool:
+        """True while the robot link is connected."""
+        return self._client.connected
+
+    @property
+    def published(self) -> int:
+        """Pose and sonar messages published so far."""
+        pubs = (self._pose_pub, self._sonar_pub)
+        return sum(p.published for p in pubs if p is not None)
+
+    @property
+    def model(self) -> RobotModel:
+        """The model the gate clamps to (the robot's once connected)."""
+        return self.gate.model
+
+    def stop(self) -> None:
+        """Ask :meth:`run` to shut down (safe from signal handlers and other threads)."""
+        self._stop.set()
+
+    # ------------------------------------------------------------------ main
+
+    def run(self) -> int:
+        """Serve until :meth:`stop`; then stop the robot, close the link, undeclare. Exit code."""
+        o = self.options
+        s = self._session
+        rid = o.robot_id
+        self._pose_pub = TypedPublisher(s, keys.pose(o.fleet, rid))
+        self._sonar_pub = TypedPublisher(s, keys.sonar(o.fleet, rid))
+        self._status_pub = TypedPublisher(s, keys.status(o.fleet, rid), express=False)
+        entities: list[Any] = [self._pose_pub, self._sonar_pub, self._status_pub]
+        tick = threading.Thread(target=self._tick_loop, name=f"agent-{rid}-tick", daemon=True)
+        try:
+            entities.append(s.declare_subscriber(keys.cmd_vel(o.fleet, rid), self._on_cmd_vel))
+            entities.append(s.declare_subscriber(keys.estop(o.fleet), self._on_estop))
+            entities.append(s.declare_queryable(keys.state(o.fleet, rid), self._on_state_query))
+            entities.append(s.liveliness().declare_token(keys.alive_robot(o.fleet, rid)))
+            if o.mode == "decentralized" and o.controller_factory is not None:
+                ctx = ControllerContext(session=s, fleet=o.fleet, robot_id=rid, config=o.config)
+                self._controller = o.controller_factory(ctx)
+            log.info("robot %d: agent up (fleet %s, mode %s, link %s)", rid, o.fleet, o.mode,
+                     o.link)  # fmt: skip
+            tick.start()
+            self._link_loop()
+        finally:
+            self._stop.set()
+            if tick.is_alive():
+                tick.join(timeout=2.0)
+            self._shutdown_link()
+            if self._controller is not None:
+                self._controller.close()
+            for entity in reversed(entities):
+                entity.undeclare()
+            if o.latency_out is not None:
+                write_summary(o.latency_out, self.summary())
+                log.info("robot %d: latency summary written to %s", rid, o.latency_out)
+        return 0
+
+    def summary(self) -> dict[str, Any]:
+        """The JSON latency summary (shared/DESIGN.md figures plus counters)."""
+        c = self.gate.counters()
+        return self.latency.summary(
+            robot_id=self.options.robot_id,
+            mode=self.options.mode,
+            commands_accepted=c.accepted,
+            commands_rejected=c.rejected,
+            rejected_by=c.rejected_by,
+            dropped_invalid=c.dropped_invalid,
+            published=self.published,
+        )
+
+    # ------------------------------------------------------------------ link loop
+
+    def _link_loop(self) -> None:
+        first_s, longest_s = self.options.backoff_s
+        backoff_s = first_s
+        while not self._stop.is_set():
+            try:
+                self._client.connect(timeout_s=self.options.connect_timeout_s)
+            except AgentError as exc:
+                self._link_note = str(exc)
+                log.warning("robot %d: connect failed: %s (retry in %.2f s)",
+                            self.options.robot_id, exc, backoff_s)  # fmt: skip
+                self._stop.wait(backoff_s)
+                backoff_s = min(2.0 * backoff_s, longest_s)
+                continue
+            backoff_s = first_s
+            try:
+                self._on_connected()
+                self._read_loop()
+            except AgentError as exc:
+                self._link_note = str(exc)
+                log.warning("robot %d: link lost: %s", self.options.robot_id, exc)
+            finally:
+                # Never resume motion commanded before the drop.
+                self.gate.clear_command()
+
+    def _on_connected(self) -> None:
+        client = self._client
+        self.gate.set_model(client.model)
+        self._ever_connected = True
+        self._link_note = ""
+        with self._tx_lock:
+            # A (re)connected robot starts stopped and stays so until a fresh accepted command.
+            client.stop()
+            self._last_sent = (0.0, 0.0)
+        log.info("robot %d: link up to %s (%s)", self.options.robot_id, client.name,
+                 client.model_name)  # fmt: skip
+
+    def _read_loop(self) -> None:
+        while not self._stop.is_set():
+            sample = self._client.read_sip(_READ_SLICE_S)
+            if sample is not None:
+                self._on_sample(sample)
+
+    def _on_sample(self, sample: RobotSample) -> None:
+        o = self.options
+        self._seq += 1
+        stamp = sample.t_ns
+        pose = Pose(robot_id=o.robot_id, seq=self._seq, stamp_ns=stamp, x_m=sample.x_m,
+                    y_m=sample.y_m, theta_rad=sample.theta_rad, v_m_s=sample.v_m_s,
+                    omega_rad_s=sample.omega_rad_s)  # fmt: skip
+        ranges = self._client.sonar_ranges_m()
+        sonar = SonarScan(robot_id=o.robot_id, seq=self._seq, stamp_ns=stamp,
+                          model=self._client.model.name,
+                          ranges_m=tuple(float(r) for r in ranges[:32]),
+                          ages_s=_finite_ages(self._client.sonar_ages_s(stamp)[:32]))  # fmt: skip
+        with self._sample_lock:
+            self._latest = (pose, sonar)
+            self._latest_sample = sample
+        if self._pose_pub is not None and self._sonar_pub is not None:
+            try:
+                self._pose_pub.put(pose)
+                self._sonar_pub.put(sonar)
+            except zenoh.ZError as exc:
+                log.warning("robot %d: sample %d not published: %s", o.robot_id, self._seq, exc)
+        if self._controller is not None:
+            self._run_controller(pose, sonar)
+
+    def _run_controller(self, pose: Pose, sonar: SonarScan) -> None:
+        controller = self._controller
+        if controller is None:
+            return
+        result = controller.on_sample(pose, sonar)
+        if result is None:
+            return
+        try:
+            cmd = VelocityCommand(robot_id=pose.robot_id, v_m_s=result[0],
+                                  omega_rad_s=result[1], answers_seq=pose.seq,
+                                  answers_stamp_ns=pose.stamp_ns, source="agent")  # fmt: skip
+        except ValidationError as exc:
+            # A non-finite command from the controller is treated like garbage on the wire.
+            self.gate.drop_invalid("local controller", str(exc.errors()[0].get("msg")))
+            return
+        self._apply(lambda now: self.gate.submit(cmd, now, local=True), "local controller")
+
+    def _shutdown_link(self) -> None:
+        client = self._client
+        if client.connected:
+            try:
+                with self._tx_lock:
+                    client.stop()
+            except AgentError as exc:
+                log.info("robot %d: final stop not sent: %s", self.options.robot_id, exc)
+        # ENABLE 0, ~100 ms, CLOSE; idempotent and quiet on a dead link.
+        client.close()
+        log.info("robot %d: link closed", self.options.robot_id)
+
+    # ------------------------------------------------------------------ commands
+
+    def _send_locked(self, out: tuple[float, float]) -> None:
+        """Send ``out`` to the robot; the caller holds ``_tx_lock``."""
+        if not self._client.connected:
+            return
+        try:
+            self._client.send_velocity(*out)
+            self._last_sent = out
+        except AgentError as exc:
+            # The link loop sees the dead link on its next read and reconnects.
+            log.debug("robot %d: velocity not sent: %s", self.options.robot_id, exc)
+
+    def _apply(
+        self, judge: Callable[[int], GateDecision | None], source: str
+    ) -> GateDecision | None:
+        """Run ``judge(now_ns)`` (a gate call) and send the gate's output, under the tx lock."""
+        with self._tx_lock:
+            now = time.monotonic_ns()
+            decision = judge(now)
+            if decision is not None and decision.accepted:
+                self._send_locked(self.gate.output(now))
+        if decision is None:
+            return None
+        if decision.accepted:
+            if decision.age_ns is not None:
+                self.latency.record(now, decision.age_ns)
+        else:
+            reason = f"{source}:{decision.reason}"
+            if reason not in self._logged_rejections:
+                self._logged_rejections.add(reason)
+                log.warning("robot %d: rejected command from %s: %s (first of its kind)",
+                            self.options.robot_id, source, decision.reason)  # fmt: skip
+        return decision
+
+    def _on_cmd_vel(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        data = sample.payload.to_bytes()
+        self._apply(lambda now: self.gate.submit_payload(data, now, key), key)
+
+    def _on_estop(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        try:
+            msg = decode(sample.payload.to_bytes(), EStop)
+        except SchemaError as exc:
+            self.gate.drop_invalid(key, str(exc))
+            return
+        with self._tx_lock:
+            changed = self.gate.set_estop(msg.engaged)
+            if msg.engaged and self._client.connected:
+                try:
+                    # Stop at once from the callback: VEL 0, RVEL 0 and ARCOS STOP.
+                    self._client.stop(hard=True)
+                    self._last_sent = (0.0, 0.0)
+                except AgentError as exc:
+                    log.debug("robot %d: e-stop not sent: %s", self.options.robot_id, exc)
+        if changed:
+            what = "ENGAGED" if msg.engaged else "released"
+            log.warning("robot %d: e-stop %s (%s)", self.options.robot_id, what,
+                        msg.reason or "no reason given")  # fmt: skip
+
+    def _on_state_query(self, query: zenoh.Query) -> None:
+        with self._sample_lock:
+            latest = self._latest
+        if latest is None:
+            query.reply_err(b"no sample from the robot yet")
+            return
+        pose, sonar = latest
+        query.reply(keys.state(self.options.fleet, self.options.robot_id),
+                    encode(State(pose=pose, sonar=sonar)))  # fmt: skip
+
+    # ------------------------------------------------------------------ tick loop
+
+    def _tick_loop(self) -> None:
+        period_ns = int(_NS / self.options.output_rate_hz)
+        status_every_ns = int(_NS / self.options.status_rate_hz)
+        next_ns = time.monotonic_ns()
+        next_status_ns = next_ns
+        while not self._stop.is_set():
+            now = time.monotonic_ns()
+            self._tick(now)
+            if now >= next_status_ns:
+                self._publish_status(now)
+                next_status_ns = now + status_every_ns
+            next_ns += period_ns
+            # After a stall, skip the missed ticks instead of bursting to catch up.
+            next_ns = max(next_ns, time.monotonic_ns())
+            self._stop.wait((next_ns - time.monotonic_ns()) / _NS)
+
+    def _tick(self, now_ns: int) -> None:
+        client = self._client
+        if not client.connected:
+            return
+        with self._tx_lock:
+            out = self.gate.output(now_ns)
+            if out != self._last_sent:
+                self._send_locked(out)
+            try:
+                client.keepalive(now_ns)
+            except AgentError as exc:
+                log.debug("robot %d: keepalive not sent: %s", self.options.robot_id, exc)
+
+    def status(self, now_ns: int) -> RobotStatus:
+        """The agent's status at ``now_ns`` (what goes out on ``keys.status`` at 2 Hz)."""
+        o = self.options
+        c = self.gate.counters()
+        lat = self.latency.latency()
+        cyc = self.latency.cycle()
+        with self._sample_lock:
+            latest = self._latest
+            sample = self._latest_sample
+        report = self._controller.report() if self._controller is not None else None
+        link_up = self.link_up
+        if not link_up:
+            phase = RobotPhase.LINK_DOWN if self._ever_connected else RobotPhase.CONNECTING
+        elif self.gate.estopped:
+            phase = RobotPhase.ESTOPPED
+        elif report is not None:
+            phase = report.phase
+        elif self.gate.output(now_ns) != (0.0, 0.0):
+            phase = RobotPhase.DRIVING
+        else:
+            phase = RobotPhase.IDLE
+        note = self._link_note if not link_up else (report.note if report is not None else "")
+        if o.mode == "decentralized" and self._controller is None and link_up:
+            note = "decentralized mode without a local controller: holding still"
+        pose = latest[0] if latest is not None else None
+        return RobotStatus(
+            robot_id=o.robot_id,
+            stamp_ns=now_ns,
+            model=self._client.model_name or "unknown",
+            mode=o.mode,
+            phase=phase,
+            link_up=link_up,
+            motors_enabled=bool(sample.motors_enabled) if sample is not None and link_up else False,
+            estopped=self.gate.estopped,
+            x_m=pose.x_m if pose is not None else 0.0,
+            y_m=pose.y_m if pose is not None else 0.0,
+            theta_rad=pose.theta_rad if pose is not None else 0.0,
+            last_command_age_s=self.gate.last_command_age_s(now_ns),
+            latency_p50_ms=lat.p50_ms,
+            latency_p99_ms=lat.p99_ms,
+            latency_max_ms=lat.max_ms,
+            cycle_p50_ms=cyc.p50_ms,
+            cycle_p99_ms=cyc.p99_ms,
+            commands_accepted=c.accepted,
+            commands_rejected=c.rejected,
+            dropped_invalid=c.dropped_invalid,
+            dropped_packets=self._client.packets_dropped + self._client.bad_sips,
+            published=self.published,
+            neighbour_age_ms=report.neighbour_age_ms if report is not None else 0.0,
+            waiting_for=report.waiting_for if report is not None else (),
+            note=note[:200],
+        )
+
+    def _publish_status(self, now_ns: int) -> None:
+        if self._status_pub is None:
+            return
+        try:
+            self._status_pub.put(self.status(now_ns))
+        except zenoh.ZError as exc:
+            # Keep the tick loop (and with it the command timeout) alive whatever Zenoh does.
+            log.warning("robot %d: status not published: %s", self.options.robot_id, exc)
+
+
+def run_agent(options: AgentOptions) -> int:
+    """Run one agent until SIGINT or SIGTERM (from the main thread); the process exit code.
+
+    Opens the Zenoh session in a ``with`` block, shuts down cleanly on either signal (robot
+    stopped, motors disabled, link closed, latency summary written) and returns 0.
+
+    Raises:
+        BusError: the Zenoh session could not be opened.
+    """
+    with open_session(options.zenoh) as session:
+        agent = Agent(options, session)
+
+        def on_signal(signum: int, _frame: object) -> None:
+            log.info("robot %d: signal %d, shutting down", options.robot_id, signum)
+            agent.stop()
+
+        previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            return agent.run()
+        finally:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
