@@ -68,8 +68,8 @@ def test_row3_no_turn_goal_hidden_goes_straight():
 
 
 def test_row4_no_turn_goal_visible_is_p_control():
-    goal = (2.0, 2.0)  # 45° left, disc 1 sees it; disc 0 (90°) blocks the turn
-    d = decide(ranges(s0=0.25), goal)
+    goal = (2.0, 0.728)  # 20° left: the path is clear, but disc 0 (90°) blocks the turn
+    d = decide(ranges(s0=0.35), goal)
     only(d, Rule.NO_TURN_VISIBLE)
     assert (d.v_m_s, d.omega_rad_s) == pytest.approx(p_out(goal))
 
@@ -154,6 +154,15 @@ def test_graded_blends_between_rules():
     assert 0.03 < d.v_m_s < p_out(goal, robot=2)[0]
     assert d.strengths[Rule.FREE_TURN] == pytest.approx(0.5)
     assert d.strengths[Rule.NEW_WAY] == pytest.approx(0.5)
+
+
+def test_goal_hidden_by_echo_in_the_body_corridor():
+    # An echo 0.6 m ahead and 0.25 m to the left lies in the corridor of a goal 3 m ahead.
+    assert decide(ranges(s3=0.6), (3.0, 0.0)).predicates.gv == 0.0
+    # Beyond the goal it does not hide it.
+    assert decide(ranges(s3=0.6), (0.3, 0.0)).predicates.gv == 1.0
+    # Abeam at 1 m it is outside the corridor of a goal straight ahead.
+    assert decide(ranges(s0=1.0), (3.0, 0.0)).predicates.gv == 1.0
 
 
 def test_outputs_always_within_limits_and_stop_at_bumper():

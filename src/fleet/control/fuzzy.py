@@ -42,6 +42,7 @@ __all__ = [
 
 _FRONT_MAX_RAD = math.radians(35.0)
 _SIDE_MAX_RAD = math.radians(95.0)
+_GUARD_RAD = math.radians(60.0)
 
 
 class Rule(IntEnum):
@@ -75,11 +76,12 @@ class AvoidanceConfig:
     side_m: float = 0.4
     band_m: float = 0.15
     gv_range_m: float = 1.5
+    corridor_margin_m: float = 0.1
     newway_speed_m_s: float = 0.015
     k_beta: float = 1.5
     omega_avoid_max_rad_s: float = 1.0
     u_turn_omega_rad_s: float = 0.8
-    stop_distance_m: float = 0.15
+    stop_distance_m: float = 0.2
     turn_deadband_rad: float = math.radians(10.0)
     speed_offset_frac: float = 0.05
     crisp: bool = False
@@ -96,6 +98,9 @@ class Regions:
     headings: tuple[float, ...]
     half_beam_rad: float
     max_range_m: float
+    half_width_m: float
+    disc_x_m: tuple[float, ...]
+    disc_y_m: tuple[float, ...]
 
 
 def build_regions(model: RobotModel, config: AvoidanceConfig) -> Regions:
@@ -117,6 +122,9 @@ def build_regions(model: RobotModel, config: AvoidanceConfig) -> Regions:
         headings=headings,
         half_beam_rad=0.5 * model.sonar_beam_rad,
         max_range_m=model.sonar_max_m,
+        half_width_m=0.5 * model.width_m,
+        disc_x_m=tuple(float(v) for v in model.sonar_xy_m[:, 0]),
+        disc_y_m=tuple(float(v) for v in model.sonar_xy_m[:, 1]),
     )
 
 
@@ -172,16 +180,31 @@ def _region(ranges: Sequence[float], region, band: float, crisp: bool) -> float:
 def _goal_visible(
     ranges: Sequence[float], regions: Regions, bearing: float, dist: float, cfg: AvoidanceConfig
 ) -> float:
-    best_i, best_gap = -1, math.inf
+    """GV: no echo nearer than the goal inside the corridor the body sweeps toward the goal.
+
+    Each echo is placed at its range along the edge of its beam nearest the goal direction; it
+    blocks when it lies ahead along that direction, nearer than the goal, and within the body's
+    half width plus ``corridor_margin_m`` of the line. Directions no disc covers (the P3-AT has
+    no rear ring) count as visible.
+    """
+    need = min(dist, cfg.gv_range_m) - cfg.band_m
+    half_corridor = regions.half_width_m + cfg.corridor_margin_m
+    half_beam = regions.half_beam_rad
+    ux, uy = math.cos(bearing), math.sin(bearing)
+    blocked = 0.0
     for i, h in enumerate(regions.headings):
-        gap = abs(wrap_angle(h - bearing))
-        if gap < best_gap:
-            best_i, best_gap = i, gap
-    if best_i < 0 or best_gap > regions.half_beam_rad + math.radians(10.0):
-        # No disc looks that way (the P3-AT has no rear ring): nothing is seen, so "visible".
-        return 1.0
-    need = min(dist, cfg.gv_range_m)
-    return 1.0 - _occupied(ranges[best_i], need - cfg.band_m, cfg.band_m, cfg.crisp)
+        gap = wrap_angle(bearing - h)
+        edge = h + max(-half_beam, min(half_beam, gap))
+        r = ranges[i]
+        px = regions.disc_x_m[i] + r * math.cos(edge)
+        py = regions.disc_y_m[i] + r * math.sin(edge)
+        along = px * ux + py * uy
+        if along <= 0.0 or abs(py * ux - px * uy) > half_corridor:
+            continue
+        m = _occupied(along, need, cfg.band_m, cfg.crisp)
+        if m > blocked:
+            blocked = m
+    return 1.0 - blocked
 
 
 def new_way(
@@ -305,8 +328,8 @@ def evaluate(
     total = sum(w)
     v, omega = (v_sum / total, w_sum / total) if total > 0.0 else (0.0, 0.0)
     # Safety beyond the paper: never advance onto something already at the bumper.
-    for i, _h, _thr in regions.front:
-        if ranges_m[i] <= cfg.stop_distance_m:
+    for i, h, _thr in (*regions.front, *regions.left, *regions.right):
+        if abs(h) <= _GUARD_RAD and ranges_m[i] <= cfg.stop_distance_m:
             v = 0.0
             break
     v, omega = model.clamp(v, omega)

@@ -42,6 +42,8 @@ class NavCommand:
     goal_distance_m: float
 
 
+_ALIGNED_RAD = math.radians(15.0)
+_BEHIND_RAD = math.radians(100.0)
 # Control steps (100 ms each) with a clear front after which a NewWay side is forgotten.
 _SIDE_MEMORY_STEPS = 30
 _FREE_RULES = (Rule.FREE_TURN, Rule.OBSTACLE_GOAL_VISIBLE, Rule.NO_TURN_VISIBLE)
@@ -73,7 +75,6 @@ class Navigator:
         self._u_turn_target: float | None = None
         self._side = 0
         self._clear_steps = 0
-        self._start_xy: tuple[float, float] | None = None
         self.last_decision: Decision | None = None
 
     def set_goal(self, x_m: float, y_m: float) -> None:
@@ -98,8 +99,6 @@ class Navigator:
             return NavCommand(0.0, 0.0, NavStatus.REACHED, None, 0.0)
         gx, gy = self.goal
         dist = math.hypot(gx - x_m, gy - y_m)
-        if self._start_xy is None:
-            self._start_xy = (x_m, y_m)
         if (self.reached and dist <= 2 * self.tolerance_m) or dist <= self.tolerance_m:
             self.reached = True
             return NavCommand(0.0, 0.0, NavStatus.REACHED, None, dist)
@@ -123,11 +122,13 @@ class Navigator:
             self._clear_steps += 1
             if self._clear_steps >= _SIDE_MEMORY_STEPS:
                 self._side = 0
-        if self.start and (
-            abs(d.goal_bearing_rad) < math.radians(15.0)
-            or math.dist(self._start_xy, (x_m, y_m)) > 0.3
-        ):
+        # S marks an alignment phase: the first turn toward the goal, and a new one whenever
+        # avoidance has left the goal behind the robot (else "cannot turn" and "goal behind"
+        # would hold it still for ever: v = 0 from the P law and ω = 0 from rule 3).
+        if self.start and abs(d.goal_bearing_rad) < _ALIGNED_RAD:
             self.start = False
+        elif not self.start and abs(d.goal_bearing_rad) > _BEHIND_RAD:
+            self.start = True
         if d.rule is Rule.U_SHAPE and d.strengths[Rule.U_SHAPE] >= 0.5:
             self._u_turn_target = wrap_angle(theta_rad + math.pi)
             return NavCommand(d.v_m_s, d.omega_rad_s, NavStatus.U_TURN, d.rule, dist)

@@ -69,7 +69,7 @@ def run_inproc(
             recorder.set_goal(rid, float(g[0]), float(g[1]))
 
     limit_s = time_limit_s if time_limit_s is not None else scenario.time_limit_s
-    max_steps = int(math.ceil(limit_s / world.dt_s))
+    max_steps = math.ceil(limit_s / world.dt_s)
     outcome = Outcome.TIMEOUT
     for step in range(max_steps + 1):
         if step % _FIRE_EVERY == 0:
