@@ -45,6 +45,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=_cmd_consensus)
 
+    from fleet.sim_robot.server import build_parser as add_sim_parser
+
+    add_sim_parser(sub)
+
+    from fleet.agent.commands import add_parsers as add_agent_parsers
+
+    add_agent_parsers(sub)
+
     return parser
 
 

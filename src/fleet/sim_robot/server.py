@@ -1,0 +1,697 @@
+"""``fleet sim``: serve every robot of a simulated world as a Pioneer running ARCOS over TCP.
+
+Robot k (k-th in the scenario, 1-based) listens on ``host:(port_base + k - 1)`` (MobileSim's
+convention: 8101, 8102, ...). Each port takes one client at a time and behaves as ARCOS
+(shared/reference/arcos.md):
+
+- SYNC0/SYNC1/SYNC2 are echoed (SYNC2 with name "fleet-sim", class "Pioneer", subclass the
+  model); OPEN starts SIPs; CLOSE stops them and waits for a new handshake.
+- Motors start disabled until ENABLE 1. VEL (mm/s), RVEL and ROTATE (deg/s), VEL2 (20 mm/s
+  per wheel), STOP and E_STOP set the target velocities; SETO resets odometry; SONAR 0/1 turns
+  the arrays off/on (on at connect); SIM_SET_POSE moves the true pose; CONFIG gets a short
+  type-0x20 reply ("Pioneer", model, "SIM"). SETA/SETV/SETRV/SETRA, MOVE/HEAD/DHEAD and the
+  other simulator commands are accepted and ignored (counted): the world keeps its model limits.
+- SIPs every 100 ms of simulated time, type 0x33 while moving else 0x32, carrying the world
+  odometry (which starts at the scenario start pose in the world frame and carries over across
+  reconnects; SETO sets it to 0), wheel speeds, stall bits 0x0101 while blocked, flags (bit 0
+  motors, bits 1-4 sonar), the discs fired since the last SIP (one disc of each 8-disc array
+  every 40 ms, each with its range at firing time) and the tail up to ROTVEL.
+- Watchdog: 2 s of simulated time without a packet stops the robot (as a real Pioneer, unlike
+  MobileSim); commands are accepted again as soon as packets return.
+- A disconnect leaves the robot stopped with its motors disabled; the port accepts a new client.
+- Malformed packets are dropped and counted, never fatal.
+
+One thread runs the world and every socket: it steps the world at ``dt_s`` paced to wall
+time / ``time_scale`` and services non-blocking sockets with a selector between steps, so the
+world is never touched concurrently. Other threads (tests) read the world under
+:attr:`SimServer.lock`. Ground truth (:class:`~fleet.schemas.messages.SimTruth`) goes out on
+Zenoh key ``fleet/<fleet>/sim/truth`` at 10 Hz of simulated time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import selectors
+import signal
+import socket
+import sys
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from fleet.bus import BusError, TypedPublisher, open_session
+from fleet.schemas import arcos
+from fleet.schemas import keys as wire_keys
+from fleet.schemas.arcos import Command
+from fleet.schemas.config import Scenario, ZenohSettings, load_scenario
+from fleet.schemas.errors import SchemaError
+from fleet.schemas.messages import RobotTruth, SimTruth
+from fleet.sim_robot.errors import SimError
+from fleet.sim_robot.sonar import FIRING_PERIOD_NS, FiringSchedule
+from fleet.sim_robot.world import World
+
+__all__ = [
+    "DEFAULT_FLEET",
+    "DEFAULT_PORT_BASE",
+    "SIP_PERIOD_NS",
+    "WATCHDOG_NS",
+    "SimServer",
+    "build_parser",
+    "cli",
+    "main",
+    "run_server",
+]
+
+log = logging.getLogger(__name__)
+
+DEFAULT_PORT_BASE = 8101
+DEFAULT_FLEET = "default"
+SIP_PERIOD_NS = 100_000_000
+TRUTH_PERIOD_NS = 100_000_000
+WATCHDOG_NS = 2_000_000_000
+ROBOT_NAME = "fleet-sim"
+_BATTERY_DV = 130
+_SONAR_FLAGS = 0x1E
+_STALL_BITS = 0x0101
+_MOVING_EPS = 1e-3
+# ARCOS's SIP holds a bounded number of readings; MobileSim caps them at 32.
+_MAX_SONAR_PER_SIP = 32
+# A client that stops reading is disconnected once this much output is queued for it.
+_MAX_OUTBUF = 256 * 1024
+# Steps run per loop iteration before sockets are serviced again (0.5 s of simulated time).
+_MAX_BATCH = 25
+_MAX_TIME_SCALE = 1e6
+_MOTION = frozenset(
+    {Command.VEL, Command.RVEL, Command.ROTATE, Command.VEL2, Command.STOP, Command.E_STOP}
+)
+_IGNORED = frozenset(
+    {
+        Command.SETA, Command.SETV, Command.SETRV, Command.SETRA, Command.MOVE, Command.HEAD,
+        Command.DHEAD, Command.BUMPSTALL, Command.SONAR_CYCLE, Command.HOSTBAUD, Command.ESTALL,
+        Command.SIM_RESET, Command.SIM_STAT, Command.SIM_EXIT,
+    }
+)  # fmt: skip
+
+
+@dataclass(eq=False)
+class _Client:
+    """One TCP client of one robot port and its ARCOS session state."""
+
+    sock: socket.socket
+    peer: str
+    slot: _Slot
+    schedule: FiringSchedule
+    parser: arcos.StreamParser = field(default_factory=arcos.StreamParser)
+    out: bytearray = field(default_factory=bytearray)
+    synced: bool = False
+    open: bool = False
+    sonar_on: bool = True
+    v_m_s: float = 0.0
+    omega_rad_s: float = 0.0
+    last_rx_ns: int = 0
+    watchdog_tripped: bool = False
+    undecodable: int = 0
+    sonar: list[tuple[int, int]] = field(default_factory=list)
+
+
+@dataclass(eq=False)
+class _Slot:
+    """One robot's listening socket and its current client, if any."""
+
+    robot_id: int
+    model: str
+    factors: arcos.ConversionFactors
+    listener: socket.socket
+    port: int
+    client: _Client | None = None
+
+
+class SimServer:
+    """The simulator: a :class:`World` plus one ARCOS TCP port per robot and a truth publisher.
+
+    Use ``start()``/``stop()`` or a ``with`` block. Read :attr:`world` only while holding
+    :attr:`lock` (the server thread steps it under that lock).
+
+    Args:
+        scenario: the world to simulate.
+        port_base: robot k listens on ``port_base + k - 1``; 0 gives every robot a free port.
+        host: address to listen on.
+        time_scale: simulated seconds per wall second (0 < K <= 1e6; large K runs as fast as
+            the machine can while still serving sockets every 0.5 s of simulated time).
+        seed: seed of the world's random generator (noise).
+        fleet: fleet name, the Zenoh key prefix ``fleet/<fleet>``.
+        zenoh: Zenoh settings for the truth publisher, or None for no Zenoh at all.
+        dt_s: world step (s), at most 0.02.
+    """
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        *,
+        port_base: int = DEFAULT_PORT_BASE,
+        host: str = "127.0.0.1",
+        time_scale: float = 1.0,
+        seed: int = 0,
+        fleet: str = DEFAULT_FLEET,
+        zenoh: ZenohSettings | None = None,
+        dt_s: float = 0.02,
+    ) -> None:
+        if not (math.isfinite(time_scale) and 0.0 < time_scale <= _MAX_TIME_SCALE):
+            raise SimError(f"time_scale must be in (0, {_MAX_TIME_SCALE:g}], got {time_scale}")
+        if not 0 <= port_base <= 65535 - len(scenario.robots):
+            raise SimError(f"port_base {port_base} leaves no room for {len(scenario.robots)} ports")
+        self.scenario = scenario
+        self.world = World(scenario, np.random.default_rng(seed), dt_s=dt_s)
+        self.lock = threading.Lock()
+        self.time_scale = float(time_scale)
+        self.fleet = fleet
+        self._port_base = port_base
+        self._host = host
+        self._zenoh_settings = zenoh
+        self._session = None
+        self._publisher: TypedPublisher | None = None
+        self._selector: selectors.BaseSelector | None = None
+        self._slots: list[_Slot] = []
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self.stopped = threading.Event()
+        self.crashed = False
+        self._closed_dropped = 0
+        self.ignored_commands = 0
+        self.truth_published = 0
+        self._next_fire_ns = 0
+        self._next_sip_ns = SIP_PERIOD_NS
+        self._next_truth_ns = 0
+
+    # --------------------------------------------------------------------- lifecycle
+    @property
+    def ports(self) -> tuple[int, ...]:
+        """The TCP port of each robot, in scenario order (known after :meth:`start`)."""
+        return tuple(s.port for s in self._slots)
+
+    @property
+    def dropped_packets(self) -> int:
+        """Client packets dropped so far: bad length or checksum, or an undecodable command."""
+        with self.lock:
+            live = sum(
+                s.client.parser.dropped + s.client.undecodable for s in self._slots if s.client
+            )
+            return self._closed_dropped + live
+
+    def connected(self, robot_id: int) -> bool:
+        """Whether a client is connected to ``robot_id``'s port."""
+        with self.lock:
+            return any(s.client is not None for s in self._slots if s.robot_id == robot_id)
+
+    def start(self) -> None:
+        """Listen on every robot port, open Zenoh if configured and start the server thread.
+
+        Raises:
+            SimError: a port cannot be bound or Zenoh cannot be opened.
+        """
+        if self._thread is not None:
+            raise SimError("server already started")
+        self._selector = selectors.DefaultSelector()
+        try:
+            for k, spec in enumerate(self.scenario.robots):
+                port = 0 if self._port_base == 0 else self._port_base + k
+                self._slots.append(self._listen(spec.id, spec.model, port))
+            if self._zenoh_settings is not None:
+                self._session = open_session(self._zenoh_settings)
+                self._publisher = TypedPublisher(
+                    self._session, wire_keys.sim_truth(self.fleet), express=False
+                )
+        except (OSError, SchemaError, BusError) as exc:
+            self._close_all()
+            raise SimError(f"cannot start the simulator: {exc}") from exc
+        for slot in self._slots:
+            log.info(
+                "robot %d (%s) listening on %s:%d", slot.robot_id, slot.model, self._host, slot.port
+            )
+        self._thread = threading.Thread(target=self._run, name="fleet-sim", daemon=True)
+        self._thread.start()
+
+    def _listen(self, robot_id: int, model: str, port: int) -> _Slot:
+        sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            sock.bind((self._host, port))
+            sock.listen(4)
+            sock.setblocking(False)
+        except OSError:
+            sock.close()
+            raise
+        slot = _Slot(robot_id, model, arcos.factors_for(model), sock, sock.getsockname()[1])
+        self._selector.register(sock, selectors.EVENT_READ, slot)
+        return slot
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        """Stop the server thread, close every socket and the Zenoh session."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout_s)
+        self._close_all()
+
+    def __enter__(self) -> SimServer:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    def _close_all(self) -> None:
+        with self.lock:
+            for slot in self._slots:
+                if slot.client is not None:
+                    self._drop_client(slot.client, "server shutting down")
+                if self._selector is not None:
+                    self._selector.unregister(slot.listener)
+                slot.listener.close()
+            self._slots = []
+            if self._selector is not None:
+                self._selector.close()
+                self._selector = None
+            if self._publisher is not None:
+                self._publisher.undeclare()
+                self._publisher = None
+            if self._session is not None:
+                self._session.close()
+                self._session = None
+
+    # --------------------------------------------------------------------- main loop
+    def _run(self) -> None:
+        clean = False
+        try:
+            self._loop()
+            clean = True
+        finally:
+            self.crashed = not clean
+            self.stopped.set()
+
+    def _loop(self) -> None:
+        world = self.world
+        dt_ns = world.dt_ns
+        wall0 = time.monotonic_ns()
+        sim0 = world.time_ns
+        while not self._stop.is_set():
+            due = sim0 + int((time.monotonic_ns() - wall0) * self.time_scale)
+            behind = (due - world.time_ns) // dt_ns
+            if behind > 4 * _MAX_BATCH:
+                # Too slow for the requested time scale: drop the backlog rather than burst.
+                wall0, sim0 = time.monotonic_ns(), world.time_ns
+                behind = _MAX_BATCH
+            if behind > 0:
+                timeout = 0.0
+            else:
+                wait_ns = (world.time_ns + dt_ns - due) / self.time_scale
+                timeout = min(max(wait_ns / 1e9, 0.0), 0.05)
+            events = self._selector.select(timeout)
+            with self.lock:
+                for key, mask in events:
+                    self._on_event(key, mask)
+                for _ in range(min(behind, _MAX_BATCH)):
+                    world.step()
+                    self._after_step()
+                self._flush()
+
+    def _after_step(self) -> None:
+        now = self.world.time_ns
+        if now >= self._next_fire_ns:
+            self._fire_sonars()
+            self._next_fire_ns += FIRING_PERIOD_NS
+        for slot in self._slots:
+            c = slot.client
+            silent = c is not None and c.open and now - c.last_rx_ns > WATCHDOG_NS
+            if silent and not c.watchdog_tripped:
+                c.watchdog_tripped = True
+                c.v_m_s = c.omega_rad_s = 0.0
+                self.world.set_command(slot.robot_id, 0.0, 0.0)
+                log.info("robot %d: watchdog: no packet for 2 s, stopping", slot.robot_id)
+        if now >= self._next_sip_ns:
+            for slot in self._slots:
+                if slot.client is not None and slot.client.open:
+                    self._send_sip(slot)
+            self._next_sip_ns += SIP_PERIOD_NS
+        if now >= self._next_truth_ns:
+            self._publish_truth()
+            self._next_truth_ns += TRUTH_PERIOD_NS
+
+    def _fire_sonars(self) -> None:
+        firing = {
+            s.robot_id: s.client
+            for s in self._slots
+            if s.client is not None and s.client.open and s.client.sonar_on
+        }
+        if not firing:
+            return
+        requests = {rid: c.schedule.next() for rid, c in firing.items()}
+        ranges = self.world.sonar_batch(requests)
+        for rid, client in firing.items():
+            f = client.slot.factors
+            for disc, r in zip(requests[rid].tolist(), ranges[rid].tolist(), strict=True):
+                client.sonar.append((disc, arcos.range_m_to_raw(r, f)))
+            del client.sonar[:-_MAX_SONAR_PER_SIP]
+
+    def _send_sip(self, slot: _Slot) -> None:
+        client = slot.client
+        rid = slot.robot_id
+        odo = self.world.odometry(rid)
+        f = slot.factors
+        left, right = arcos.twist_to_wheel_speeds(odo.v_m_s, odo.omega_rad_s, f)
+        moving = abs(odo.v_m_s) > _MOVING_EPS or abs(odo.omega_rad_s) > _MOVING_EPS
+        flags = (1 if self.world.motors_enabled(rid) else 0) | (
+            _SONAR_FLAGS if client.sonar_on else 0
+        )
+        sip = arcos.Sip(
+            type=arcos.SIP_MOVING if moving else arcos.SIP_STOPPED,
+            x_raw=arcos.dist_m_to_raw(odo.x_m, f),
+            y_raw=arcos.dist_m_to_raw(odo.y_m, f),
+            th_raw=arcos.theta_rad_to_raw(odo.theta_rad, f),
+            left_vel_raw=arcos.vel_m_s_to_raw(left, f),
+            right_vel_raw=arcos.vel_m_s_to_raw(right, f),
+            battery_dv=_BATTERY_DV,
+            stall_bump=_STALL_BITS if self.world.is_stalled(rid) else 0,
+            control=0,
+            flags=flags,
+            compass=0,
+            sonars=tuple(client.sonar),
+            battery_x10=_BATTERY_DV,
+            charge_state=0,
+            rot_vel_raw=arcos.rot_vel_rad_s_to_raw(odo.omega_rad_s),
+        )
+        client.sonar.clear()
+        self._queue(client, arcos.encode_sip(sip))
+
+    def _publish_truth(self) -> None:
+        if self._publisher is None:
+            return
+        w = self.world
+        robots = []
+        for rid, model in zip(w.ids, w.models, strict=True):
+            t, o = w.truth(rid), w.odometry(rid)
+            robots.append(
+                RobotTruth(
+                    robot_id=rid,
+                    model=model.name,
+                    x_m=t.x_m,
+                    y_m=t.y_m,
+                    theta_rad=t.theta_rad,
+                    v_m_s=t.v_m_s,
+                    omega_rad_s=t.omega_rad_s,
+                    odom_x_m=o.x_m,
+                    odom_y_m=o.y_m,
+                    odom_theta_rad=o.theta_rad,
+                    in_contact=w.in_contact(rid),
+                )
+            )
+        msg = SimTruth(
+            sim_time_ns=w.time_ns,
+            robots=tuple(robots),
+            contacts_robot_robot=w.contact_events_robot_robot,
+            contacts_robot_obstacle=w.contact_events_robot_obstacle,
+            contact_pairs=w.contact_pairs(),
+        )
+        self._publisher.put(msg)
+        self.truth_published += 1
+
+    # --------------------------------------------------------------------- sockets
+    def _on_event(self, key: selectors.SelectorKey, mask: int) -> None:
+        data = key.data
+        if isinstance(data, _Slot):
+            self._accept(data)
+            return
+        client: _Client = data
+        if client.slot.client is not client:
+            return  # dropped earlier in this batch of events
+        if mask & selectors.EVENT_READ:
+            try:
+                chunk = client.sock.recv(4096)
+            except (BlockingIOError, InterruptedError):
+                chunk = None
+            except OSError as exc:
+                self._drop_client(client, f"receive failed: {exc}")
+                return
+            if chunk == b"":
+                self._drop_client(client, "client closed the connection")
+                return
+            if chunk:
+                for body in client.parser.feed(chunk):
+                    self._on_packet(client, body)
+                    if client.slot.client is not client:
+                        return
+
+    def _accept(self, slot: _Slot) -> None:
+        try:
+            sock, addr = slot.listener.accept()
+        except (BlockingIOError, InterruptedError):
+            return
+        peer = f"{addr[0]}:{addr[1]}"
+        if slot.client is not None:
+            log.warning(
+                "robot %d: refused %s: %s is connected", slot.robot_id, peer, slot.client.peer
+            )
+            sock.close()
+            return
+        sock.setblocking(False)
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        model = self.world.model(slot.robot_id)
+        client = _Client(sock, peer, slot, FiringSchedule(model.n_sonars))
+        client.last_rx_ns = self.world.time_ns
+        slot.client = client
+        self._selector.register(sock, selectors.EVENT_READ, client)
+        log.info(
+            "robot %d (%s) port %d: client %s connected", slot.robot_id, slot.model, slot.port, peer
+        )
+
+    def _drop_client(self, client: _Client, reason: str) -> None:
+        slot = client.slot
+        slot.client = None
+        self._closed_dropped += client.parser.dropped + client.undecodable
+        if self._selector is not None:
+            self._selector.unregister(client.sock)
+        client.sock.close()
+        self.world.set_motors(slot.robot_id, False)
+        log.info(
+            "robot %d port %d: client %s disconnected (%s); robot stopped, motors disabled",
+            slot.robot_id,
+            slot.port,
+            client.peer,
+            reason,
+        )
+
+    def _queue(self, client: _Client, packet: bytes) -> None:
+        client.out += packet
+
+    def _flush(self) -> None:
+        for slot in self._slots:
+            client = slot.client
+            if client is None or not client.out:
+                continue
+            try:
+                sent = client.sock.send(client.out)
+            except (BlockingIOError, InterruptedError):
+                sent = 0
+            except OSError as exc:
+                self._drop_client(client, f"send failed: {exc}")
+                continue
+            del client.out[:sent]
+            if len(client.out) > _MAX_OUTBUF:
+                self._drop_client(client, "client is not reading")
+
+    # --------------------------------------------------------------------- ARCOS
+    def _on_packet(self, client: _Client, body: bytes) -> None:
+        try:
+            cmd, arg = arcos.decode_command(body)
+        except SchemaError:
+            client.undecodable += 1
+            return
+        client.last_rx_ns = self.world.time_ns
+        if client.watchdog_tripped:
+            client.watchdog_tripped = False
+            log.info("robot %d: packets again, accepting commands", client.slot.robot_id)
+        if not client.open:
+            self._on_handshake(client, cmd)
+            return
+        self._on_command(client, cmd, arg)
+
+    def _on_handshake(self, client: _Client, cmd: int) -> None:
+        # OPEN and SYNC1 are the same packet: after SYNC2 it opens, before it is echoed.
+        if cmd == Command.OPEN and client.synced:
+            client.open = True
+            client.sonar_on = True
+            client.schedule.reset()
+            client.sonar.clear()
+        elif cmd in (arcos.SYNC0, arcos.SYNC1):
+            client.synced = False
+            self._queue(client, arcos.encode_command(cmd))
+        elif cmd == arcos.SYNC2:
+            self._queue(client, arcos.encode_sync2_reply(ROBOT_NAME, "Pioneer", client.slot.model))
+            client.synced = True
+        else:
+            self.ignored_commands += 1
+
+    def _on_command(self, client: _Client, cmd: int, arg: object) -> None:
+        rid = client.slot.robot_id
+        world = self.world
+        num = arg if isinstance(arg, int) else 0
+        if cmd == Command.PULSE or cmd == Command.OPEN:
+            return
+        if cmd == Command.CLOSE:
+            client.open = client.synced = False
+            client.v_m_s = client.omega_rad_s = 0.0
+            world.set_motors(rid, False)
+        elif cmd == Command.ENABLE:
+            world.set_motors(rid, num != 0)
+            client.v_m_s = client.omega_rad_s = 0.0
+        elif cmd == Command.VEL:
+            client.v_m_s = arcos.vel_arg_to_m_s(num)
+        elif cmd in (Command.RVEL, Command.ROTATE):
+            client.omega_rad_s = arcos.rvel_arg_to_rad_s(num)
+        elif cmd == Command.VEL2:
+            left, right = arcos.decode_vel2(num)
+            client.v_m_s, client.omega_rad_s = arcos.wheel_speeds_to_twist(
+                left * 0.02, right * 0.02, client.slot.factors
+            )
+        elif cmd in (Command.STOP, Command.E_STOP):
+            client.v_m_s = client.omega_rad_s = 0.0
+        elif cmd == Command.SETO:
+            world.reset_odometry(rid)
+        elif cmd == Command.SONAR:
+            client.sonar_on = num != 0
+        elif cmd == Command.SIM_SET_POSE and isinstance(arg, tuple):
+            x_mm, y_mm, th_deg = arg
+            world.set_pose(rid, x_mm / 1000.0, y_mm / 1000.0, math.radians(th_deg))
+        elif cmd == Command.CONFIG:
+            body = b"%cPioneer\0%s\0SIM\0" % (arcos.CONFIG_REPLY, client.slot.model.encode())
+            self._queue(client, arcos.frame(body))
+        else:
+            self.ignored_commands += 1
+            if cmd not in _IGNORED:
+                log.debug("robot %d: unknown command %d ignored", rid, cmd)
+            return
+        if cmd in _MOTION:
+            world.set_command(rid, client.v_m_s, client.omega_rad_s)
+
+
+# ------------------------------------------------------------------------- CLI
+def run_server(
+    scenario: Scenario,
+    port_base: int = DEFAULT_PORT_BASE,
+    time_scale: float = 1.0,
+    seed: int = 0,
+    zenoh_settings: ZenohSettings | None = None,
+    fleet: str = DEFAULT_FLEET,
+) -> int:
+    """Run a :class:`SimServer` in the foreground until SIGINT/SIGTERM; returns an exit code.
+
+    Must be called from the main thread (it installs the signal handlers).
+    """
+    server = SimServer(
+        scenario,
+        port_base=port_base,
+        time_scale=time_scale,
+        seed=seed,
+        fleet=fleet,
+        zenoh=zenoh_settings,
+    )
+    stop = threading.Event()
+
+    def on_signal(signum: int, _frame: object) -> None:
+        log.info("signal %d: shutting down", signum)
+        stop.set()
+
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        server.start()
+        # Bounded waits so signals are handled promptly and a dead server thread is noticed.
+        while not stop.wait(0.2):
+            if server.stopped.is_set():
+                break
+    finally:
+        server.stop()
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+    return 1 if server.crashed else 0
+
+
+def build_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Add the ``sim`` subcommand to a ``fleet`` CLI's subparsers."""
+    p = subparsers.add_parser(
+        "sim", help="simulate a scenario's robots as ARCOS robots on TCP ports"
+    )
+    p.add_argument("scenario", help="built-in scenario name or a TOML path")
+    p.add_argument(
+        "--port-base",
+        type=int,
+        default=DEFAULT_PORT_BASE,
+        help="TCP port of the first robot (default 8101; 0: any free ports)",
+    )
+    p.add_argument(
+        "--time-scale",
+        type=float,
+        default=1.0,
+        help="simulated seconds per wall second (default 1)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
+    p.add_argument("--fleet", default=DEFAULT_FLEET, help="fleet name (Zenoh key prefix)")
+    p.add_argument(
+        "--zenoh-listen",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="Zenoh endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable)",
+    )
+    p.add_argument(
+        "--zenoh-connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="Zenoh endpoint to connect to (repeatable)",
+    )
+    p.add_argument("--no-zenoh", action="store_true", help="do not publish ground truth")
+    p.set_defaults(func=cli)
+    return p
+
+
+def cli(args: argparse.Namespace) -> int:
+    """Run ``fleet sim`` with parsed arguments."""
+    if not logging.getLogger().handlers:
+        logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    scenario = load_scenario(args.scenario)
+    settings = None
+    if not args.no_zenoh:
+        settings = ZenohSettings(
+            mode="peer",
+            listen=tuple(args.zenoh_listen),
+            connect=tuple(args.zenoh_connect),
+            multicast_scouting=False,
+        )
+    try:
+        return run_server(
+            scenario,
+            port_base=args.port_base,
+            time_scale=args.time_scale,
+            seed=args.seed,
+            zenoh_settings=settings,
+            fleet=args.fleet,
+        )
+    except SimError as exc:
+        log.error("fleet sim: %s", exc)
+        return 2
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``fleet sim`` as a stand-alone entry point (``python -m fleet.sim_robot.server``)."""
+    parser = argparse.ArgumentParser(prog="fleet")
+    build_parser(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(["sim", *(argv if argv is not None else [])])
+    return int(args.func(args))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,399 @@
+"""The ARCOS simulator server over real TCP sockets, its Zenoh truth and the ``fleet sim`` process."""
+
+from __future__ import annotations
+
+import contextlib
+import itertools
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import pytest
+
+from fleet.bus import DropCounter, free_port, open_session, subscribe_typed
+from fleet.schemas import arcos, keys
+from fleet.schemas.arcos import Command
+from fleet.schemas.config import ZenohSettings, parse_scenario
+from fleet.schemas.messages import SimTruth
+from fleet.sim_robot.errors import SimError
+from fleet.sim_robot.server import SimServer
+
+TIME_SCALE = 10.0  # 2 s of simulated silence is 0.2 s of wall time
+WALL_TIMEOUT_S = 10.0
+REPO = Path(__file__).resolve().parents[2]
+
+ONE_FACING_BOX = """
+name = "box"
+[[robots]]
+id = 1
+model = "p3dx"
+start_m = [0.0, 0.0]
+[[obstacles.boxes]]
+center_m = [1.666, 0.0]   # face at x = 0.166 + 1.0: 1.0 m from discs 3 and 4
+size_m = [1.0, 2.0]
+"""
+
+OPEN_FLOOR = """
+name = "open"
+[[robots]]
+id = 1
+model = "p3dx"
+start_m = [0.0, 0.0]
+[[robots]]
+id = 2
+model = "p3at"
+start_m = [0.0, 10.0]
+"""
+
+FACING_PAIR = """
+name = "pair"
+[[robots]]
+id = 4
+model = "p3dx"
+start_m = [0.0, 0.0]
+[[robots]]
+id = 9
+model = "p3dx"
+start_m = [2.0, 0.0]
+heading_deg = 180.0
+"""
+
+
+class Client:
+    """A minimal ARCOS client on a real socket, for tests."""
+
+    def __init__(self, port: int) -> None:
+        self.sock = socket.create_connection(("127.0.0.1", port), timeout=WALL_TIMEOUT_S)
+        self.sock.settimeout(0.05)
+        self.parser = arcos.StreamParser()
+        self.bodies: list[bytes] = []
+        self.factors: arcos.ConversionFactors | None = None
+        self.subclass = ""
+        self.ranges: dict[int, float] = {}
+        self.x = arcos.Rollover()
+
+    def close(self) -> None:
+        self.sock.close()
+
+    def send(self, packet: bytes) -> None:
+        self.sock.sendall(packet)
+
+    def cmd(self, cmd: int, arg: int | None = None) -> None:
+        self.send(arcos.encode_command(cmd, arg))
+
+    def next_body(self, accept: Callable[[bytes], bool], pulse: bool = False) -> bytes:
+        """The next received body that ``accept`` takes; PULSE every 50 ms wall if asked."""
+        deadline = time.monotonic() + WALL_TIMEOUT_S
+        while time.monotonic() < deadline:
+            while self.bodies:
+                body = self.bodies.pop(0)
+                if accept(body):
+                    return body
+            if pulse:
+                self.cmd(Command.PULSE)
+            try:
+                chunk = self.sock.recv(4096)
+            except TimeoutError:
+                continue
+            if not chunk:
+                raise ConnectionError("server closed the connection")
+            self.bodies.extend(self.parser.feed(chunk))
+        raise TimeoutError("no matching packet from the server")
+
+    def handshake(self) -> None:
+        for sync in (arcos.SYNC0, arcos.SYNC1):
+            self.cmd(sync)
+            assert self.next_body(lambda b, s=sync: b == bytes((s,))) == bytes((sync,))
+        self.cmd(arcos.SYNC2)
+        reply = self.next_body(lambda b: b[:1] == bytes((arcos.SYNC2,)))
+        name, cls, self.subclass = arcos.decode_sync2_reply(reply)
+        assert (name, cls) == ("fleet-sim", "Pioneer")
+        self.factors = arcos.factors_for(self.subclass)
+        self.cmd(Command.OPEN)
+
+    def sip(self, pulse: bool = True) -> arcos.Sip:
+        sip = arcos.decode_sip(self.next_body(arcos.is_sip, pulse=pulse), self.factors)
+        self.ranges.update(sip.sonar_ranges_m)
+        self.x.update(sip.x_raw)
+        return sip
+
+    def x_m(self) -> float:
+        return arcos.dist_raw_to_m(self.x.total, self.factors)
+
+    def sip_until(self, cond: Callable[[arcos.Sip], bool], limit: int = 400, pulse: bool = True):
+        """SIPs until ``cond`` holds, at most ``limit`` of them; returns (sip, count)."""
+        for n in range(1, limit + 1):
+            sip = self.sip(pulse)
+            if cond(sip):
+                return sip, n
+        raise AssertionError(f"condition not met within {limit} SIPs")
+
+
+@contextlib.contextmanager
+def serving(text: str, **kw) -> Iterator[SimServer]:
+    server = SimServer(parse_scenario(text), port_base=0, time_scale=kw.pop("ts", TIME_SCALE), **kw)
+    server.start()
+    try:
+        yield server
+    finally:
+        server.stop()
+
+
+@contextlib.contextmanager
+def connected(port: int) -> Iterator[Client]:
+    c = Client(port)
+    try:
+        c.handshake()
+        yield c
+    finally:
+        c.close()
+
+
+def wait_for(cond: Callable[[], bool], timeout_s: float = WALL_TIMEOUT_S) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not cond():
+        if time.monotonic() > deadline:
+            raise AssertionError("condition not met in time")
+        time.sleep(0.01)
+
+
+def test_handshake_then_drive_at_commanded_speed():
+    with serving(OPEN_FLOOR) as server, connected(server.ports[0]) as c:
+        assert c.subclass == "p3dx"
+        first = c.sip()
+        assert not first.motors_enabled
+        assert first.flags & 0x1E == 0x1E
+        assert first.type == arcos.SIP_STOPPED
+        assert first.rot_vel_raw is not None
+        c.cmd(Command.ENABLE, 1)
+        c.cmd(Command.VEL, 300)
+        sip, _ = c.sip_until(lambda s: s.motors_enabled and s.v_m_s > 0.29)
+        assert sip.type == arcos.SIP_MOVING
+        x0 = c.x_m()
+        for _ in range(20):  # 2 s of simulated time
+            sip = c.sip()
+        assert c.x_m() - x0 == pytest.approx(0.6, abs=0.03)
+        assert sip.left_vel_raw == pytest.approx(300, abs=2)
+        assert sip.right_vel_raw == pytest.approx(300, abs=2)
+        c.cmd(Command.RVEL, 30)
+        sip, _ = c.sip_until(lambda s: s.omega_rad_s > math.radians(29))
+        assert sip.rot_vel_raw == pytest.approx(300, abs=3)
+        c.cmd(Command.STOP)
+        c.sip_until(lambda s: s.type == arcos.SIP_STOPPED)
+        c.cmd(Command.SETO)
+        c.sip_until(lambda s: s.x_raw == 0 and s.y_raw == 0 and s.th_raw == 0)
+
+
+def test_vel2_and_sim_set_pose():
+    with serving(OPEN_FLOOR) as server, connected(server.ports[1]) as c:
+        assert c.subclass == "p3at"
+        c.cmd(Command.ENABLE, 1)
+        c.send(arcos.encode_vel2(10, 10))  # 200 mm/s each wheel
+        c.sip_until(lambda s: abs(s.v_m_s - 0.2) < 0.005 and abs(s.omega_rad_s) < 1e-3)
+        c.send(arcos.encode_sim_set_pose(5000, -2000, 90))
+        c.sip()
+
+        def moved() -> bool:
+            with server.lock:
+                t = server.world.truth(2)
+            return abs(t.x_m - 5.0) < 0.5 and abs(t.theta_rad - math.pi / 2) < 0.1
+
+        wait_for(moved)
+
+
+def test_watchdog_stops_after_two_simulated_seconds():
+    with serving(OPEN_FLOOR) as server, connected(server.ports[0]) as c:
+        c.cmd(Command.ENABLE, 1)
+        c.cmd(Command.VEL, 300)
+        c.sip_until(lambda s: s.v_m_s > 0.29)
+        # Silence from here: SIPs keep coming, one per 100 ms of simulated time.
+        _, n = c.sip_until(lambda s: s.v_m_s < 0.29, pulse=False)
+        assert 18 <= n <= 24
+        _, m = c.sip_until(lambda s: s.type == arcos.SIP_STOPPED, pulse=False)
+        assert n + m <= 30
+        with server.lock:
+            assert server.world.truth(1).v_m_s == 0.0
+        # Packets again: commands are accepted again.
+        c.cmd(Command.VEL, 200)
+        c.sip_until(lambda s: s.v_m_s > 0.19)
+
+
+def test_sonar_box_face_at_one_metre_over_the_wire():
+    with serving(ONE_FACING_BOX) as server, connected(server.ports[0]) as c:
+        counts = []
+        for _ in range(8):  # 800 ms: more than two full 320 ms sweeps
+            counts.append(len(c.sip().sonars))
+        assert set(c.ranges) == set(range(16))
+        assert c.ranges[3] == pytest.approx(1.0, abs=0.02)
+        assert c.ranges[4] == pytest.approx(1.0, abs=0.02)
+        assert c.ranges[12] == pytest.approx(5.0)
+        # Two arrays, one disc each per 40 ms: 4 or 6 readings per 100 ms SIP.
+        assert set(counts[1:]) <= {4, 6}
+        c.cmd(Command.SONAR, 0)
+        c.sip()
+        sip, _ = c.sip_until(lambda s: not s.sonars)
+        assert sip.flags & 0x1E == 0
+
+
+def test_driving_into_box_registers_contact_and_stall():
+    with serving(ONE_FACING_BOX, ts=20.0) as server, connected(server.ports[0]) as c:
+        c.cmd(Command.ENABLE, 1)
+        c.cmd(Command.VEL, 400)
+        sip, _ = c.sip_until(lambda s: s.stall_bump == 0x0101)
+        assert sip.left_stalled
+        assert sip.right_stalled
+        with server.lock:
+            assert server.world.contact_events_robot_obstacle == 1
+            assert server.world.in_contact(1)
+
+
+def test_two_clients_see_each_others_robots():
+    with (
+        serving(FACING_PAIR) as server,
+        connected(server.ports[0]) as a,
+        connected(server.ports[1]) as b,
+    ):
+        for _ in range(5):
+            a.sip()
+            b.sip()
+        # Each robot's front face is 0.2555 m from its axle; the other's discs 3/4 are 0.166 ahead.
+        expected = 2.0 - 0.2555 - 0.166
+        for client in (a, b):
+            assert client.ranges[3] == pytest.approx(expected, abs=0.02)
+            assert client.ranges[4] == pytest.approx(expected, abs=0.02)
+
+
+def test_malformed_bytes_are_dropped_and_counted():
+    with serving(OPEN_FLOOR) as server, connected(server.ports[0]) as c:
+        c.sip()
+        good = arcos.encode_command(Command.VEL, 100)
+        bad_checksum = good[:-1] + bytes(((good[-1] + 1) & 0xFF,))
+        bad_argument = arcos.frame(bytes((Command.VEL, 0x77, 1, 2)))
+        c.send(b"\x00garbage\xfa\xfb\xff" + bad_checksum + bad_argument + os.urandom(64))
+        wait_for(lambda: server.dropped_packets >= 3)
+        c.send(bytes(arcos.MAX_LENGTH_BYTE))  # flush any header hidden in the random bytes
+        c.cmd(Command.ENABLE, 1)
+        c.cmd(Command.VEL, 250)
+        sip, _ = c.sip_until(lambda s: s.v_m_s > 0.24)
+        assert sip.motors_enabled
+
+
+def test_disconnect_stops_robot_and_reconnect_handshakes_again():
+    with serving(OPEN_FLOOR) as server:
+        with connected(server.ports[0]) as c:
+            c.cmd(Command.ENABLE, 1)
+            c.cmd(Command.VEL, 300)
+            c.sip_until(lambda s: s.v_m_s > 0.29)
+            second = socket.create_connection(("127.0.0.1", server.ports[0]), timeout=5.0)
+            with second:  # one client per robot: the second is refused
+                second.settimeout(WALL_TIMEOUT_S)
+                assert second.recv(16) == b""
+        wait_for(lambda: not server.connected(1))
+
+        def stopped() -> bool:
+            with server.lock:
+                return server.world.truth(1).v_m_s == 0.0 and not server.world.motors_enabled(1)
+
+        wait_for(stopped)
+        with connected(server.ports[0]) as c:
+            sip = c.sip()
+            assert not sip.motors_enabled
+            assert c.x_m() > 0.1  # world odometry carries over across connections
+
+
+def test_close_returns_to_handshake():
+    with serving(OPEN_FLOOR) as server, connected(server.ports[0]) as c:
+        c.sip()
+        c.cmd(Command.CLOSE)
+        c.handshake()
+        c.sip()
+
+
+def test_bad_options_rejected():
+    sc = parse_scenario(OPEN_FLOOR)
+    with pytest.raises(SimError):
+        SimServer(sc, time_scale=0.0)
+    with pytest.raises(SimError):
+        SimServer(sc, port_base=65535)
+    with serving(OPEN_FLOOR) as server:
+        busy = SimServer(sc, port_base=server.ports[0])
+        with pytest.raises(SimError):
+            busy.start()
+
+
+def test_truth_on_zenoh():
+    port = free_port()
+    fleet = f"simtest{os.getpid()}"
+    listen = ZenohSettings(listen=(f"tcp/127.0.0.1:{port}",))
+    received: list[SimTruth] = []
+    lock = threading.Lock()
+
+    def on_truth(msg: SimTruth, _key: str) -> None:
+        with lock:
+            received.append(msg)
+
+    with serving(FACING_PAIR, zenoh=listen, fleet=fleet) as server:
+        session = open_session(ZenohSettings(connect=(f"tcp/127.0.0.1:{port}",)))
+        try:
+            sub = subscribe_typed(session, keys.sim_truth(fleet), SimTruth, on_truth, DropCounter())
+            wait_for(lambda: len(received) >= 3)
+            sub.undeclare()
+        finally:
+            session.close()
+        assert server.truth_published >= 3
+    with lock:
+        msg = received[-1]
+        times = [m.sim_time_ns for m in received]
+    assert [r.robot_id for r in msg.robots] == [4, 9]
+    assert msg.robots[1].x_m == pytest.approx(2.0)
+    assert msg.robots[1].odom_x_m == pytest.approx(2.0)
+    assert msg.contacts_robot_robot == 0
+    # Published every 100 ms of simulated time (best effort: a sample may be dropped).
+    assert all(b > a for a, b in itertools.pairwise(times))
+    assert all(t % 100_000_000 == 0 for t in times)
+
+
+def test_fleet_sim_subprocess_exits_cleanly_on_sigterm(tmp_path: Path):
+    path = tmp_path / "one.toml"
+    path.write_text(ONE_FACING_BOX, encoding="utf-8")
+    port = free_port()
+    cmd = [
+        sys.executable, "-m", "fleet.cli", "sim", str(path), "--port-base", str(port),
+        "--time-scale", "5", "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}",
+    ]  # fmt: skip
+    proc = subprocess.Popen(
+        cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+    )
+    try:
+        deadline = time.monotonic() + 20.0
+        client = None
+        while client is None:
+            assert proc.poll() is None, proc.communicate(timeout=5)[0]
+            try:
+                client = Client(port)
+            except OSError:
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.05)
+        try:
+            client.handshake()
+            sip = client.sip()
+            assert sip.type in arcos.SIP_TYPES
+        finally:
+            client.close()
+        proc.send_signal(signal.SIGTERM)
+        out, _ = proc.communicate(timeout=10)
+        assert proc.returncode == 0, out
+        assert "connected" in out
+        assert "disconnected" in out
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate(timeout=5)
