@@ -1,1 +1,47 @@
-"""The robot-side agent: ARCOS robot link and its process."""
+"""The robot-side agent: ARCOS robot link and its process.
+
+- :mod:`~fleet.agent.link`: ARCOS over serial or TCP (:class:`ArcosClient`, :func:`parse_link`);
+- :mod:`~fleet.agent.safety`: :class:`SafetyGate` (clamp, staleness, sources, timeout, e-stop);
+- :mod:`~fleet.agent.latency`: :class:`LatencyRecorder` (sense-to-command latency, cycle time);
+- :mod:`~fleet.agent.process`: :class:`Agent` and :func:`run_agent`, the ``fleet agent`` process;
+- :mod:`~fleet.agent.local`: the decentralized-mode hook (:class:`LocalController`);
+- :mod:`~fleet.agent.tools`: ``fleet echo``, ``drive``, ``status`` and ``estop``.
+
+Layering: imports ``fleet.schemas``, ``fleet.control`` and ``fleet.bus``; never ``fleet.master``
+or ``fleet.sim_robot``.
+"""
+
+from fleet.agent.errors import AgentError
+from fleet.agent.latency import LatencyRecorder, Percentiles
+from fleet.agent.link import ArcosClient, RobotSample, parse_link
+from fleet.agent.local import (
+    ControllerContext,
+    ControllerFactory,
+    ControllerReport,
+    LocalController,
+    load_controller_factory,
+)
+from fleet.agent.process import Agent, AgentOptions, options_from_config, run_agent
+from fleet.agent.safety import GateDecision, Rejection, SafetyGate, allowed_sources
+
+__all__ = [
+    "Agent",
+    "AgentError",
+    "AgentOptions",
+    "ArcosClient",
+    "ControllerContext",
+    "ControllerFactory",
+    "ControllerReport",
+    "GateDecision",
+    "LatencyRecorder",
+    "LocalController",
+    "Percentiles",
+    "Rejection",
+    "RobotSample",
+    "SafetyGate",
+    "allowed_sources",
+    "load_controller_factory",
+    "options_from_config",
+    "parse_link",
+    "run_agent",
+]

@@ -79,11 +79,15 @@ class LatencyRecorder:
             return _percentiles(self._cycle)
 
     def summary(self, **extra: Any) -> dict[str, Any]:
-        """A JSON-ready summary: ``extra`` fields, then samples, latency_ms and cycle_ms."""
+        """A JSON-ready summary: ``extra``, samples, latency_ms, cycle_ms and the raw windows (ms)."""
         out: dict[str, Any] = dict(extra)
         out["samples"] = self.samples
         out["latency_ms"] = self.latency().as_json()
         out["cycle_ms"] = self.cycle().as_json()
+        # The raw windows let a run pool every robot's values into fleet-wide percentiles.
+        with self._lock:
+            out["latency_samples_ms"] = [round(v / 1e6, 4) for v in self._latency]
+            out["cycle_samples_ms"] = [round(v / 1e6, 4) for v in self._cycle]
         return out
 
 

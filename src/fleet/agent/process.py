@@ -106,6 +106,7 @@ def options_from_config(
     robot_id: int,
     *,
     link: str | None = None,
+    fleet: str | None = None,
     mode: Mode | None = None,
     allow_teleop: bool = False,
     zenoh: ZenohSettings | None = None,
@@ -134,7 +135,7 @@ def options_from_config(
     return AgentOptions(
         robot_id=robot_id,
         link=link,
-        fleet=config.fleet,
+        fleet=fleet or config.fleet,
         mode=mode or config.mode,
         zenoh=zenoh or config.zenoh,
         safety=safety,

@@ -1,0 +1,197 @@
+"""Argument parsing for ``fleet agent|echo|drive|status|estop``; the work is in the package.
+
+:func:`add_parsers` adds the subcommands to the ``fleet`` CLI (``fleet/cli.py``). Every
+subcommand takes ``--config``, ``--fleet`` and the Zenoh overrides ``--zenoh-connect``,
+``--zenoh-listen``, ``--zenoh-mode`` and ``--multicast on|off``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import sys
+from pathlib import Path
+
+from fleet.agent.errors import AgentError
+from fleet.agent.local import load_controller_factory
+from fleet.agent.process import options_from_config, run_agent
+from fleet.agent.tools import (
+    collect_status,
+    drive,
+    echo,
+    fleet_name,
+    format_status,
+    resolve_zenoh,
+    send_estop,
+)
+from fleet.bus import BusError, open_session
+from fleet.schemas import keys
+from fleet.schemas.config import FleetConfig, ZenohSettings, load_fleet_config
+
+__all__ = ["add_parsers"]
+
+
+def _zenoh_args(p: argparse.ArgumentParser, *, config_required: bool = False) -> None:
+    p.add_argument("--config", type=Path, required=config_required, metavar="FLEET.toml",
+                   help="fleet config file (fleet name, Zenoh settings, robots)")  # fmt: skip
+    p.add_argument("--fleet", default=None, metavar="NAME",
+                   help="fleet name (default: the config's, else 'default')")  # fmt: skip
+    p.add_argument("--zenoh-connect", action="append", default=[], metavar="ENDPOINT",
+                   help="Zenoh endpoint to connect to, e.g. tcp/10.0.0.1:7447 (repeatable; "
+                        "replaces the config's list)")  # fmt: skip
+    p.add_argument("--zenoh-listen", action="append", default=[], metavar="ENDPOINT",
+                   help="Zenoh endpoint to listen on (repeatable; replaces the config's list)")  # fmt: skip
+    p.add_argument("--zenoh-mode", choices=["peer", "client", "router"], default=None,
+                   help="Zenoh mode (default: the config's, else peer)")  # fmt: skip
+    p.add_argument("--multicast", choices=["on", "off"], default=None,
+                   help="multicast scouting (default: the config's, else off)")  # fmt: skip
+
+
+def _setup(args: argparse.Namespace) -> tuple[FleetConfig | None, ZenohSettings, str]:
+    """The config (if any), the Zenoh settings with overrides, and the fleet name."""
+    config = load_fleet_config(args.config) if args.config is not None else None
+    settings = resolve_zenoh(
+        config.zenoh if config is not None else None,
+        connect=tuple(args.zenoh_connect),
+        listen=tuple(args.zenoh_listen),
+        mode=args.zenoh_mode,
+        multicast=None if args.multicast is None else args.multicast == "on",
+    )
+    return config, settings, fleet_name(args.fleet, config)
+
+
+def _logging(level: str) -> None:
+    if not logging.getLogger().handlers:
+        logging.basicConfig(level=level.upper(), format="%(asctime)s %(name)s %(levelname)s "
+                            "%(message)s")  # fmt: skip
+
+
+def _fail(exc: Exception) -> int:
+    print(f"fleet: error: {exc}", file=sys.stderr)
+    return 2
+
+
+def _cmd_agent(args: argparse.Namespace) -> int:
+    _logging(args.log_level)
+    config, settings, fleet = _setup(args)
+    if config is None:
+        return _fail(AgentError("fleet agent needs --config"))
+    try:
+        factory = load_controller_factory(args.controller) if args.controller else None
+        options = options_from_config(
+            config, args.robot, link=args.link, fleet=fleet, mode=args.mode,
+            allow_teleop=args.allow_teleop, zenoh=settings, latency_out=args.latency_out,
+            controller_factory=factory,
+        )  # fmt: skip
+        return run_agent(options)
+    except (AgentError, BusError) as exc:
+        return _fail(exc)
+
+
+def _cmd_echo(args: argparse.Namespace) -> int:
+    _config, settings, fleet = _setup(args)
+    keyexpr = args.keyexpr or keys.all_robots(fleet, "**")
+    try:
+        with open_session(settings) as session:
+            echo(session, keyexpr, sys.stdout, count=args.count, duration_s=args.duration)
+    except BusError as exc:
+        return _fail(exc)
+    except KeyboardInterrupt:
+        return 0
+    return 0
+
+
+def _cmd_drive(args: argparse.Namespace) -> int:
+    _config, settings, fleet = _setup(args)
+    if not (math.isfinite(args.v) and math.isfinite(args.omega)) or not args.duration > 0:
+        return _fail(ValueError("--v and --omega must be finite and --for positive"))
+    try:
+        with open_session(settings) as session:
+            n = drive(session, fleet, args.robot, args.v, args.omega, args.duration)
+    except BusError as exc:
+        return _fail(exc)
+    print(f"sent {n} teleop commands to robot {args.robot} of fleet {fleet} (last one zero)")
+    return 0
+
+
+def _cmd_status(args: argparse.Namespace) -> int:
+    _config, settings, fleet = _setup(args)
+    try:
+        with open_session(settings) as session:
+            rows = collect_status(session, fleet, wait_s=args.wait)
+    except BusError as exc:
+        return _fail(exc)
+    if not rows:
+        print(f"no live robots in fleet {fleet}", file=sys.stderr)
+        return 1
+    for row in rows:
+        if args.json:
+            body = row.status.model_dump(mode="json") if row.status else {"robot_id": row.robot_id}
+            print(json.dumps(body))
+        else:
+            print(format_status(row))
+    return 0
+
+
+def _cmd_estop(args: argparse.Namespace) -> int:
+    _config, settings, fleet = _setup(args)
+    engaged = not args.release
+    try:
+        with open_session(settings) as session:
+            send_estop(session, fleet, engaged, reason=args.reason)
+    except BusError as exc:
+        return _fail(exc)
+    print(f"e-stop {'ENGAGED' if engaged else 'released'} for fleet {fleet}")
+    return 0
+
+
+def add_parsers(sub: argparse._SubParsersAction) -> None:
+    """Add ``agent``, ``echo``, ``drive``, ``status`` and ``estop`` to the CLI's subparsers."""
+    p = sub.add_parser("agent", help="run one robot's agent (robot link <-> Zenoh, safety)")
+    _zenoh_args(p, config_required=True)
+    p.add_argument("--robot", type=int, required=True, metavar="ID", help="robot id")
+    p.add_argument("--link", default=None, metavar="SPEC",
+                   help="tcp:HOST:PORT or serial:/dev/ttyUSB0[@BAUD] (overrides the config)")  # fmt: skip
+    p.add_argument("--mode", choices=["centralized", "sequential", "decentralized"],
+                   default=None, help="control mode (default: the config's)")  # fmt: skip
+    p.add_argument("--allow-teleop", action="store_true",
+                   help="accept teleop commands (fleet drive)")  # fmt: skip
+    p.add_argument("--latency-out", type=Path, default=None, metavar="FILE",
+                   help="write a JSON latency summary here at exit")  # fmt: skip
+    p.add_argument("--controller", default=None, metavar="MODULE:CALLABLE",
+                   help="decentralized mode: factory of the local controller")  # fmt: skip
+    p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
+    p.set_defaults(func=_cmd_agent)
+
+    p = sub.add_parser("echo", help="print messages under a key expression as JSON lines")
+    p.add_argument("keyexpr", nargs="?", default=None,
+                   help="Zenoh key expression (default: every robot topic of the fleet)")  # fmt: skip
+    _zenoh_args(p)
+    p.add_argument("--count", type=int, default=None, metavar="N", help="stop after N messages")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="stop after S seconds")  # fmt: skip
+    p.set_defaults(func=_cmd_echo)
+
+    p = sub.add_parser("drive", help="teleoperate one robot for a while (needs --allow-teleop)")
+    _zenoh_args(p)
+    p.add_argument("--robot", type=int, required=True, metavar="ID")
+    p.add_argument("--v", type=float, required=True, metavar="M_S", help="linear speed (m/s)")
+    p.add_argument("--omega", type=float, default=0.0, metavar="RAD_S",
+                   help="angular speed (rad/s, + counter-clockwise)")  # fmt: skip
+    p.add_argument("--for", dest="duration", type=float, required=True, metavar="SECONDS")
+    p.set_defaults(func=_cmd_drive)
+
+    p = sub.add_parser("status", help="one line per live robot")
+    _zenoh_args(p)
+    p.add_argument("--wait", type=float, default=1.0, metavar="S",
+                   help="how long to collect (s, default 1)")  # fmt: skip
+    p.add_argument("--json", action="store_true", help="one JSON RobotStatus per line")
+    p.set_defaults(func=_cmd_status)
+
+    p = sub.add_parser("estop", help="engage (or --release) the fleet's emergency stop")
+    _zenoh_args(p)
+    p.add_argument("--release", action="store_true", help="release instead of engage")
+    p.add_argument("--reason", default="", help="free text carried in the message")
+    p.set_defaults(func=_cmd_estop)

@@ -1,0 +1,286 @@
+"""Operator tools on the fleet's Zenoh key space: echo, drive, status, e-stop.
+
+Each tool takes an open Zenoh session (the CLI opens it in a ``with`` block) and an output
+stream, so tests can run them in-process. Times in s at the interface, ns inside.
+"""
+
+from __future__ import annotations
+
+import json
+import queue
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any, Literal, TextIO
+
+import zenoh
+
+from fleet.schemas import keys
+from fleet.schemas.config import FleetConfig, ZenohSettings
+from fleet.schemas.errors import SchemaError
+from fleet.schemas.messages import (
+    EStop,
+    Message,
+    RobotStatus,
+    VelocityCommand,
+    decode,
+    decode_any,
+    encode,
+)
+
+__all__ = [
+    "DEFAULT_FLEET",
+    "RobotRow",
+    "collect_status",
+    "drive",
+    "echo",
+    "echo_line",
+    "fleet_name",
+    "format_status",
+    "resolve_zenoh",
+    "send_estop",
+]
+
+DEFAULT_FLEET = "default"
+_NS = 1_000_000_000
+# How long a tool waits for its publisher to find a subscriber before sending anyway (s).
+_MATCH_WAIT_S = 1.0
+_ECHO_QUEUE = 10_000
+
+
+def resolve_zenoh(
+    base: ZenohSettings | None,
+    *,
+    connect: tuple[str, ...] = (),
+    listen: tuple[str, ...] = (),
+    mode: Literal["peer", "client", "router"] | None = None,
+    multicast: bool | None = None,
+) -> ZenohSettings:
+    """``base`` (the fleet config's, or the default: peer, scouting off) with CLI overrides.
+
+    Non-empty ``connect``/``listen`` replace the file's lists; ``mode`` and ``multicast`` replace
+    its values when given.
+    """
+    settings = base or ZenohSettings()
+    update: dict[str, Any] = {}
+    if connect:
+        update["connect"] = tuple(connect)
+    if listen:
+        update["listen"] = tuple(listen)
+    if mode is not None:
+        update["mode"] = mode
+    if multicast is not None:
+        update["multicast_scouting"] = multicast
+    return settings.model_copy(update=update) if update else settings
+
+
+def fleet_name(explicit: str | None, config: FleetConfig | None) -> str:
+    """``--fleet`` if given, else the config's fleet, else ``"default"``."""
+    if explicit:
+        return explicit
+    return config.fleet if config is not None else DEFAULT_FLEET
+
+
+def echo_line(key: str, payload: bytes) -> str:
+    """One JSON line for a sample: ``{"key", "schema", ...fields}`` or ``{"key", "error"}``."""
+    try:
+        msg: Message = decode_any(payload)
+    except SchemaError as exc:
+        return json.dumps({"key": key, "error": str(exc), "bytes": len(payload)})
+    body: dict[str, Any] = {"key": key, "schema": msg.schema_name}
+    body.update(msg.model_dump(mode="json"))
+    return json.dumps(body)
+
+
+def echo(
+    session: zenoh.Session,
+    keyexpr: str,
+    out: TextIO,
+    *,
+    count: int | None = None,
+    duration_s: float | None = None,
+    stop: threading.Event | None = None,
+) -> int:
+    """Print every sample under ``keyexpr`` as a JSON line until ``count`` lines, ``duration_s``
+    (s) or ``stop``; returns the number of lines printed.
+
+    Samples are queued by the Zenoh callback and printed here, so a slow terminal never blocks
+    Zenoh; beyond 10,000 queued samples new ones are dropped.
+    """
+    pending: queue.Queue[tuple[str, bytes]] = queue.Queue(maxsize=_ECHO_QUEUE)
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        try:
+            pending.put_nowait((str(sample.key_expr), sample.payload.to_bytes()))
+        except queue.Full:
+            return
+
+    stop = stop or threading.Event()
+    deadline = None if duration_s is None else time.monotonic_ns() + int(duration_s * _NS)
+    printed = 0
+    sub = session.declare_subscriber(keyexpr, on_sample)
+    try:
+        while not stop.is_set() and (count is None or printed < count):
+            if deadline is not None and time.monotonic_ns() >= deadline:
+                break
+            try:
+                key, payload = pending.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            print(echo_line(key, payload), file=out, flush=True)
+            printed += 1
+    finally:
+        sub.undeclare()
+    return printed
+
+
+def _wait_matching(pub: zenoh.Publisher, timeout_s: float) -> bool:
+    """Wait up to ``timeout_s`` (s) for a subscriber, so the first messages are not lost."""
+    ev = threading.Event()
+    for _ in range(int(timeout_s / 0.02) + 1):
+        if pub.matching_status.matching:
+            return True
+        ev.wait(0.02)
+    return False
+
+
+def drive(
+    session: zenoh.Session,
+    fleet: str,
+    robot_id: int,
+    v_m_s: float,
+    omega_rad_s: float,
+    duration_s: float,
+    *,
+    rate_hz: float = 10.0,
+    stop: threading.Event | None = None,
+) -> int:
+    """Send teleop commands (v m/s, omega rad/s) at ``rate_hz`` for ``duration_s`` (s), then a
+    zero command; returns the number of commands sent.
+
+    Teleop commands answer no sample (``answers_stamp_ns = 0``): the agent accepts them only with
+    ``allow_teleop`` and keeps each for its command timeout after arrival.
+    """
+    stop = stop or threading.Event()
+    pub = session.declare_publisher(
+        keys.cmd_vel(fleet, robot_id),
+        express=True,
+        congestion_control=zenoh.CongestionControl.BLOCK,
+        priority=zenoh.Priority.REAL_TIME,
+    )
+
+    def command(v: float, w: float, seq: int) -> bytes:
+        return encode(VelocityCommand(robot_id=robot_id, v_m_s=v, omega_rad_s=w,
+                                      answers_seq=seq, answers_stamp_ns=0, source="teleop"))  # fmt: skip
+
+    sent = 0
+    try:
+        _wait_matching(pub, _MATCH_WAIT_S)
+        period_ns = int(_NS / rate_hz)
+        start = time.monotonic_ns()
+        end = start + int(duration_s * _NS)
+        for k in range(int(duration_s * rate_hz) + 1):
+            tick = start + k * period_ns
+            if tick >= end or stop.is_set():
+                break
+            stop.wait(max(0.0, (tick - time.monotonic_ns()) / _NS))
+            pub.put(command(v_m_s, omega_rad_s, k))
+            sent += 1
+        # The stop is sent a few times: it is the one command that must land.
+        for k in range(3):
+            pub.put(command(0.0, 0.0, sent + k))
+            sent += 1
+            time.sleep(0.02)
+    finally:
+        pub.undeclare()
+    return sent
+
+
+def send_estop(
+    session: zenoh.Session,
+    fleet: str,
+    engaged: bool,
+    *,
+    reason: str = "",
+    repeats: int = 5,
+    period_s: float = 0.1,
+) -> int:
+    """Publish EStop(engaged) ``repeats`` times ``period_s`` (s) apart; returns how many."""
+    pub = session.declare_publisher(
+        keys.estop(fleet),
+        express=True,
+        congestion_control=zenoh.CongestionControl.BLOCK,
+        priority=zenoh.Priority.REAL_TIME,
+    )
+    try:
+        _wait_matching(pub, _MATCH_WAIT_S)
+        for k in range(repeats):
+            pub.put(encode(EStop(engaged=engaged, stamp_ns=time.monotonic_ns(), reason=reason)))
+            if k + 1 < repeats:
+                time.sleep(period_s)
+    finally:
+        pub.undeclare()
+    return repeats
+
+
+@dataclass(frozen=True)
+class RobotRow:
+    """One live robot: its id and its latest status (None if none arrived while collecting)."""
+
+    robot_id: int
+    status: RobotStatus | None
+
+
+def collect_status(session: zenoh.Session, fleet: str, wait_s: float = 1.0) -> list[RobotRow]:
+    """Live robots (liveliness tokens) and their newest status, collected over ``wait_s`` (s)."""
+    latest: dict[int, RobotStatus] = {}
+    lock = threading.Lock()
+
+    def on_status(sample: zenoh.Sample) -> None:
+        try:
+            msg = decode(sample.payload.to_bytes(), RobotStatus)
+        except SchemaError:
+            return
+        with lock:
+            old = latest.get(msg.robot_id)
+            if old is None or msg.stamp_ns >= old.stamp_ns:
+                latest[msg.robot_id] = msg
+
+    sub = session.declare_subscriber(keys.all_robots(fleet, "status"), on_status)
+    try:
+        alive: set[int] = set()
+        for reply in session.liveliness().get(keys.alive_robots(fleet), timeout=wait_s):
+            if reply.ok is not None:
+                rid = keys.robot_id_from_key(str(reply.ok.key_expr))
+                if rid is not None:
+                    alive.add(rid)
+        # Status comes at 2 Hz: wait out the rest of the window so every robot has sent one.
+        deadline = time.monotonic_ns() + int(wait_s * _NS)
+        ev = threading.Event()
+        while time.monotonic_ns() < deadline:
+            with lock:
+                if alive and alive <= set(latest):
+                    break
+            ev.wait(0.05)
+    finally:
+        sub.undeclare()
+    with lock:
+        return [RobotRow(rid, latest.get(rid)) for rid in sorted(alive)]
+
+
+def format_status(row: RobotRow) -> str:
+    """One human line for a live robot."""
+    s = row.status
+    if s is None:
+        return f"robot {row.robot_id}: alive, no status yet"
+    link = "link up" if s.link_up else "LINK DOWN"
+    age = "none" if s.last_command_age_s < 0 else f"{s.last_command_age_s:.2f} s"
+    line = (
+        f"robot {s.robot_id}: {s.model} {s.mode} {s.phase.value} {link}"
+        f"{' ESTOPPED' if s.estopped else ''} | pose ({s.x_m:.3f}, {s.y_m:.3f}) m "
+        f"{s.theta_rad:.3f} rad | last cmd {age} | latency p50 {s.latency_p50_ms:.2f} ms "
+        f"p99 {s.latency_p99_ms:.2f} ms | accepted {s.commands_accepted} "
+        f"rejected {s.commands_rejected} | dropped {s.dropped_invalid} invalid "
+        f"{s.dropped_packets} packets"
+    )
+    return line + (f" | {s.note}" if s.note else "")

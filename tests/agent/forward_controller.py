@@ -1,0 +1,41 @@
+"""A LocalController for tests: drive forward until 0.3 m from the first pose, then stop."""
+
+from __future__ import annotations
+
+from fleet.agent.local import ControllerContext, ControllerReport
+from fleet.schemas.messages import Pose, RobotPhase, SonarScan
+
+DISTANCE_M = 0.3
+
+
+class ForwardController:
+    """Forward at 0.3 m/s for DISTANCE_M, then (0, 0) and phase REACHED."""
+
+    def __init__(self, ctx: ControllerContext) -> None:
+        self.ctx = ctx
+        self.start_x: float | None = None
+        self.phase = RobotPhase.DRIVING
+        self.closed = False
+
+    def on_sample(self, pose: Pose, sonar: SonarScan) -> tuple[float, float] | None:
+        if self.start_x is None:
+            self.start_x = pose.x_m
+        if pose.x_m - self.start_x >= DISTANCE_M:
+            self.phase = RobotPhase.REACHED
+            return 0.0, 0.0
+        return 0.3, 0.0
+
+    def report(self) -> ControllerReport:
+        return ControllerReport(
+            phase=self.phase,
+            neighbour_age_ms=1.5,
+            waiting_for=(2,),
+            note=f"robot {self.ctx.robot_id} of {self.ctx.fleet}",
+        )
+
+    def close(self) -> None:
+        self.closed = True
+
+
+def make(ctx: ControllerContext) -> ForwardController:
+    return ForwardController(ctx)
