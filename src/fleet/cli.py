@@ -53,18 +53,27 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_agent_parsers(sub)
 
+    from fleet.master.commands import add_parsers as add_master_parsers
+
+    add_master_parsers(sub)
+
+    from fleet.runner.commands import add_parsers as add_run_parsers
+
+    add_run_parsers(sub)
+
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``fleet`` console script."""
     from fleet.control.errors import ControlError
+    from fleet.runner.errors import RunError
     from fleet.schemas.errors import SchemaError
 
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (SchemaError, ControlError) as exc:
+    except (SchemaError, ControlError, RunError) as exc:
         print(f"fleet: error: {exc}", file=sys.stderr)
         return 2
 

@@ -1,0 +1,93 @@
+"""``fleet run``: argument parsing and the summary table; the work is in inproc/launch."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import time
+from pathlib import Path
+
+from fleet.runner.inproc import InprocResult, run_inproc
+from fleet.runner.launch import LaunchOptions, run_distributed
+from fleet.runner.report import Outcome
+from fleet.schemas.config import load_scenario
+
+__all__ = ["add_parsers", "exit_code", "summary_table"]
+
+
+def summary_table(result: InprocResult) -> str:
+    """The end-of-run table: one line per robot, then the fleet figures."""
+    rep = result.report
+    lines = [
+        f"scenario {rep['scenario']}  mode {rep['mode']}  style {rep['consensus_style']}  "
+        f"outcome {rep['outcome']}  collisions {rep['collisions']}  "
+        f"sim {rep['duration_s']:.1f} s  wall {rep['wall_s']:.1f} s",
+        f"{'robot':>5} {'model':<5} {'reached':<7} {'t_goal s':>8} {'error m':>7} {'path m':>7} "
+        f"{'clear m':>7} {'sep m':>6}",
+    ]
+    for r in rep["robots"]:
+
+        def fmt(v, spec):
+            return format(v, spec) if isinstance(v, int | float) else "-"
+
+        lines.append(
+            f"{r['id']:>5} {r['model']:<5} {('yes' if r['reached'] else 'no'):<7} "
+            f"{fmt(r['time_to_goal_s'], '8.1f'):>8} {fmt(r['final_error_m'], '7.3f'):>7} "
+            f"{r['path_length_m']:7.2f} {fmt(r['min_obstacle_clearance_m'], '7.3f'):>7} "
+            f"{fmt(r['min_robot_separation_m'], '6.3f'):>6}"
+        )
+    lat = rep["latency"]["sense_to_command_ms"]
+    cyc = rep["latency"]["cycle_ms"]
+    lines.append(f"sense-to-command latency ms: p50 {lat['p50']:.3f}  p99 {lat['p99']:.3f}  "
+                 f"max {lat['max']:.3f};  cycle ms: p50 {cyc['p50']:.1f}  p99 {cyc['p99']:.1f}")  # fmt: skip
+    for note in rep.get("notes", []):
+        lines.append(f"note: {note}")
+    return "\n".join(lines)
+
+
+def exit_code(result: InprocResult) -> int:
+    """0 only if every robot reached its goal with no collision."""
+    rep = result.report
+    return (
+        0
+        if result.outcome is Outcome.REACHED and rep["all_reached"] and rep["collisions"] == 0
+        else 1
+    )
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(levelname)s %(message)s")
+    scenario = load_scenario(args.scenario)
+    mode = "inproc" if args.inproc else args.mode
+    out = args.out or Path("runs") / f"{scenario.name}-{mode}-{time.strftime('%Y%m%d-%H%M%S')}"
+    if args.inproc:
+        result = run_inproc(scenario, seed=args.seed, style=args.style, out_dir=out)
+    else:
+        result = run_distributed(LaunchOptions(
+            scenario_ref=args.scenario, scenario=scenario, mode=args.mode, out_dir=out,
+            time_scale=args.time_scale, seed=args.seed, style=args.style,
+            progress=not args.quiet,
+        ))  # fmt: skip
+    print(summary_table(result))
+    print(f"report: {out / 'report.json'}")
+    print(f"figures: {out / 'trajectory.png'}  {out / 'speeds.png'}")
+    return exit_code(result)
+
+
+def add_parsers(sub: argparse._SubParsersAction) -> None:
+    """Add ``run`` to the CLI's subparsers."""
+    p = sub.add_parser("run", help="run a scenario end to end and write a report and figures")
+    p.add_argument("scenario", help="built-in scenario name or a TOML path")
+    p.add_argument("--mode", choices=["centralized", "sequential", "decentralized"],
+                   default="centralized")  # fmt: skip
+    p.add_argument("--inproc", action="store_true",
+                   help="same controllers and world in one process, lockstep, no Zenoh")  # fmt: skip
+    p.add_argument("--style", choices=["goal", "online"], default=None,
+                   help="consensus style (default: the scenario's)")  # fmt: skip
+    p.add_argument("--out", type=Path, default=None, metavar="DIR",
+                   help="output folder (default runs/<scenario>-<mode>-<timestamp>)")  # fmt: skip
+    p.add_argument("--time-scale", type=float, default=1.0, metavar="K",
+                   help="simulated seconds per wall second (distributed runs)")  # fmt: skip
+    p.add_argument("--seed", type=int, default=0, help="simulator seed")
+    p.add_argument("--quiet", action="store_true", help="no progress line")
+    p.set_defaults(func=_cmd_run)

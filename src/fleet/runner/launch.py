@@ -1,0 +1,329 @@
+"""``fleet run SCENARIO --mode M``: the whole distributed system as separate OS processes.
+
+The runner opens a Zenoh session in router mode on a fresh loopback port (multicast scouting
+off); ``fleet sim``, one ``fleet agent`` per robot and, except in decentralized mode, ``fleet
+master`` connect to it. The runner records the simulator's ground truth and the goals, shows a
+progress line, stops when every robot holds its goal or the scenario's time limit (simulated)
+passes, then stops every child (SIGTERM, then SIGKILL) and writes the report.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import queue
+import signal
+import socket
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from fleet.bus import DropCounter, free_port, open_session, subscribe_typed
+from fleet.runner.errors import RunError
+from fleet.runner.inproc import InprocResult
+from fleet.runner.processes import ProcessGroup
+from fleet.runner.report import Outcome, RunRecorder, write_outputs
+from fleet.schemas import keys
+from fleet.schemas.config import Scenario, ZenohSettings
+from fleet.schemas.messages import Goal, SimTruth
+from fleet.sim_robot.world import World
+
+__all__ = ["LaunchOptions", "free_port_block", "run_distributed"]
+
+log = logging.getLogger(__name__)
+
+DECENTRALIZED_CONTROLLER = "fleet.agent.decentralized:make_controller"
+_POLL_S = 0.05
+
+
+@dataclass(frozen=True)
+class LaunchOptions:
+    """A distributed run.
+
+    Attributes:
+        scenario_ref: built-in scenario name or TOML path (passed on to the children).
+        scenario: the loaded scenario.
+        mode: centralized, sequential or decentralized.
+        out_dir: where report, CSV, figures and process logs go.
+        time_scale: simulated seconds per wall second.
+        seed: simulator seed.
+        style: consensus style override, None for the scenario's.
+        progress: print a progress line on stderr.
+        startup_timeout_s: wall time allowed for every robot to show up.
+    """
+
+    scenario_ref: str
+    scenario: Scenario
+    mode: str
+    out_dir: Path
+    time_scale: float = 1.0
+    seed: int = 0
+    style: str | None = None
+    progress: bool = True
+    startup_timeout_s: float = 60.0
+
+
+def free_port_block(n: int, rng: np.random.Generator, attempts: int = 200) -> int:
+    """A base port b such that b .. b+n-1 were all free on 127.0.0.1 a moment ago.
+
+    Raises:
+        RunError: no such block found.
+    """
+    for _ in range(attempts):
+        base = int(rng.integers(20_000, 60_000 - n))
+        socks = []
+        try:
+            for p in range(base, base + n):
+                s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+                socks.append(s)
+                s.bind(("127.0.0.1", p))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RunError(f"no block of {n} free TCP ports found on 127.0.0.1")
+
+
+def _fleet_toml(fleet: str, scenario_ref: str, mode: str, endpoint: str, base: int, ids) -> str:
+    robots = "\n".join(f'[[robots]]\nid = {rid}\nlink = "tcp:127.0.0.1:{base + k}"\n'
+                       for k, rid in enumerate(ids))  # fmt: skip
+    return (
+        "# Written by fleet run: every process of this run reads it.\n"
+        f'fleet = "{fleet}"\nscenario = {json.dumps(scenario_ref)}\nmode = "{mode}"\n\n'
+        f'[zenoh]\nmode = "peer"\nconnect = ["{endpoint}"]\nmulticast_scouting = false\n\n'
+        f"{robots}"
+    )
+
+
+class _Monitor:
+    """Ground truth and goals from Zenoh into a :class:`RunRecorder` (on the runner's thread)."""
+
+    def __init__(self, scenario: Scenario, recorder: RunRecorder) -> None:
+        self.scenario = scenario
+        self.recorder = recorder
+        self.inbox: queue.Queue = queue.Queue(maxsize=10_000)
+        self.drops = DropCounter()
+        # A private world used only as a geometry probe for clearances and separations.
+        self.probe = World(scenario, np.random.default_rng(0))
+        self.sim_time_s = 0.0
+        self.truth_seen = 0
+        self.goals: dict[int, Goal] = {}
+        self.dist: dict[int, float] = {}
+
+    def on_truth(self, msg: SimTruth, _key: str) -> None:
+        self._offer(msg)
+
+    def on_goal(self, msg: Goal, _key: str) -> None:
+        self._offer(msg)
+
+    def _offer(self, msg: object) -> None:
+        try:
+            self.inbox.put_nowait(msg)
+        except queue.Full:
+            self.drops.drop("monitor", "inbox full")
+
+    def drain(self) -> None:
+        """Process everything received so far."""
+        for _ in range(self.inbox.qsize()):
+            try:
+                msg = self.inbox.get_nowait()
+            except queue.Empty:
+                return
+            if isinstance(msg, SimTruth):
+                self._truth(msg)
+            elif isinstance(msg, Goal) and msg.robot_id in self.recorder.tracks:
+                self.goals[msg.robot_id] = msg
+                self.recorder.set_goal(msg.robot_id, msg.x_m, msg.y_m)
+                self.recorder.mark_reached(msg.robot_id, self.sim_time_s, msg.reached)
+
+    def _truth(self, msg: SimTruth) -> None:
+        self.truth_seen += 1
+        self.sim_time_s = msg.sim_time_ns / 1e9
+        rec, probe = self.recorder, self.probe
+        robots = [r for r in msg.robots if r.robot_id in rec.tracks]
+        for r in robots:
+            probe.set_pose(r.robot_id, r.x_m, r.y_m, r.theta_rad)
+        for r in robots:
+            sep = min((probe.robot_separation(r.robot_id, o.robot_id) for o in robots
+                       if o.robot_id != r.robot_id), default=math.inf)  # fmt: skip
+            rec.sample(self.sim_time_s, r.robot_id, (r.x_m, r.y_m, r.theta_rad, r.v_m_s, r.omega_rad_s),
+                       (r.odom_x_m, r.odom_y_m, r.odom_theta_rad), probe.min_obstacle_clearance(r.robot_id),
+                       sep)  # fmt: skip
+            goal = rec.tracks[r.robot_id].goal
+            if goal is not None:
+                self.dist[r.robot_id] = math.dist(goal, (r.x_m, r.y_m))
+        rec.collisions = msg.contacts_robot_robot + msg.contacts_robot_obstacle
+        rec.contact_pairs.update(tuple(p) for p in msg.contact_pairs)
+
+
+def run_distributed(options: LaunchOptions) -> InprocResult:
+    """Run the distributed system on ``options.scenario`` and write the report.
+
+    Raises:
+        RunError: the processes could not be started.
+    """
+    o = options
+    wall0 = time.perf_counter()
+    sc = o.scenario
+    style = o.style or sc.consensus
+    out = o.out_dir
+    out.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng()
+    fleet = f"run{rng.integers(1_000_000):06d}"
+    zport = free_port()
+    endpoint = f"tcp/127.0.0.1:{zport}"
+    base = free_port_block(len(sc.robots), rng)
+    config = out / "fleet.toml"
+    config.write_text(
+        _fleet_toml(fleet, o.scenario_ref, o.mode, endpoint, base, sc.ids), encoding="utf-8"
+    )
+    recorder = RunRecorder(sc, o.mode, style, o.seed)
+    monitor = _Monitor(sc, recorder)
+    group = ProcessGroup(out / "logs")
+    outcome = Outcome.FAILED
+    interrupted = threading.Event()
+
+    def on_signal(_signum: int, _frame: object) -> None:
+        interrupted.set()
+
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    hub = ZenohSettings(mode="router", listen=(endpoint,), multicast_scouting=False)
+    try:
+        with open_session(hub) as session:
+            entities = [
+                subscribe_typed(
+                    session, keys.sim_truth(fleet), SimTruth, monitor.on_truth, monitor.drops
+                ),
+                subscribe_typed(
+                    session, keys.all_robots(fleet, "goal"), Goal, monitor.on_goal, monitor.drops
+                ),
+            ]
+            try:
+                _start_children(o, group, fleet, endpoint, base, config, style)
+                outcome = _supervise(o, group, monitor, interrupted)
+            finally:
+                group.stop()
+                monitor.drain()
+                for e in entities:
+                    e.undeclare()
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+    if outcome is Outcome.REACHED and not recorder.all_reached:
+        outcome = Outcome.TIMEOUT
+    _collect_latency(recorder, out, sc.ids)
+    recorder.dropped_invalid += monitor.drops.count
+    report = recorder.report(outcome, time.perf_counter() - wall0)
+    report["time_scale"] = o.time_scale
+    report["processes"] = {c.name: {"pid": c.pid, "exit_code": c.exited(), "log": str(c.log_path)}
+                           for c in group.children}  # fmt: skip
+    write_outputs(recorder, report, out)
+    return InprocResult(outcome, report, recorder, out)
+
+
+def _start_children(o: LaunchOptions, group: ProcessGroup, fleet: str, endpoint: str, base: int,
+                    config: Path, style: str) -> None:  # fmt: skip
+    sc = o.scenario
+    group.start("sim", ["sim", o.scenario_ref, "--port-base", str(base), "--time-scale",
+                        str(o.time_scale), "--seed", str(o.seed), "--fleet", fleet,
+                        "--zenoh-connect", endpoint])  # fmt: skip
+    for rid in sc.ids:
+        args = ["agent", "--config", str(config), "--robot", str(rid), "--mode", o.mode,
+                "--latency-out", str(o.out_dir / f"latency-robot{rid}.json")]  # fmt: skip
+        if o.mode == "decentralized":
+            args += ["--controller", DECENTRALIZED_CONTROLLER]
+        group.start(f"agent{rid}", args, env={"FLEET_STYLE": style})
+    if o.mode != "decentralized":
+        group.start(
+            "master", ["master", "--config", str(config), "--mode", o.mode, "--style", style]
+        )
+
+
+def _supervise(
+    o: LaunchOptions, group: ProcessGroup, monitor: _Monitor, interrupted: threading.Event
+) -> Outcome:
+    sc = o.scenario
+    # Wall-clock guard on top of the simulated limit, in case the simulator stalls.
+    wall_limit = o.startup_timeout_s + 2.0 * sc.time_limit_s / o.time_scale + 10.0
+    t0 = time.monotonic()
+    next_progress = t0
+    rec = monitor.recorder
+    for _ in range(int(wall_limit / _POLL_S) + 1):
+        if interrupted.wait(_POLL_S):
+            _progress_end(o)
+            rec.notes.append("interrupted")
+            return Outcome.INTERRUPTED
+        monitor.drain()
+        dead = group.dead()
+        if dead:
+            _progress_end(o)
+            names = ", ".join(f"{c.name} (exit {c.exited()}, log {c.log_path})" for c in dead)
+            rec.notes.append(f"process exited early: {names}")
+            log.error("fleet run: process exited early: %s", names)
+            return Outcome.FAILED
+        now = time.monotonic()
+        if monitor.truth_seen == 0 and now - t0 > o.startup_timeout_s:
+            rec.notes.append("no ground truth from the simulator")
+            return Outcome.FAILED
+        if rec.all_reached and len(monitor.goals) == len(sc.robots):
+            _progress(o, monitor, now - t0)
+            _progress_end(o)
+            return Outcome.REACHED
+        if monitor.sim_time_s >= sc.time_limit_s:
+            _progress_end(o)
+            rec.notes.append(f"time limit {sc.time_limit_s:g} s (simulated) reached")
+            return Outcome.TIMEOUT
+        if now >= next_progress:
+            _progress(o, monitor, now - t0)
+            next_progress = now + 1.0
+    _progress_end(o)
+    rec.notes.append("wall-clock limit reached")
+    return Outcome.TIMEOUT
+
+
+def _progress(o: LaunchOptions, monitor: _Monitor, wall_s: float) -> None:
+    if not o.progress:
+        return
+    rec = monitor.recorder
+    n_reached = sum(t.reached for t in rec.tracks.values())
+    dists = " ".join(f"{rid}:{monitor.dist.get(rid, math.nan):.2f}" for rid in rec.tracks)
+    sys.stderr.write(f"\r  t={monitor.sim_time_s:6.1f} s  reached {n_reached}/{len(rec.tracks)}  "
+                     f"distance to goal [m] {dists}  wall {wall_s:5.1f} s   ")  # fmt: skip
+    sys.stderr.flush()
+
+
+def _progress_end(o: LaunchOptions) -> None:
+    if o.progress:
+        sys.stderr.write("\n")
+        sys.stderr.flush()
+
+
+def _collect_latency(recorder: RunRecorder, out: Path, ids) -> None:
+    """Pool the agents' latency summaries (raw samples when present) into the report."""
+    lat: list[float] = []
+    cyc: list[float] = []
+    for rid in ids:
+        path = out / f"latency-robot{rid}.json"
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, ValueError) as exc:
+            recorder.notes.append(f"no latency summary from robot {rid}: {exc}")
+            continue
+        lat += _samples(data, "latency")
+        cyc += _samples(data, "cycle")
+        recorder.published += int(data.get("published", 0))
+        recorder.dropped_invalid += int(data.get("dropped_invalid", 0))
+    recorder.latency_ms = lat
+    recorder.cycle_ms = cyc
+
+
+def _samples(data: dict, name: str) -> list[float]:
+    raw = data.get(f"{name}_samples_ms")
+    return [float(v) for v in raw] if isinstance(raw, list) else []

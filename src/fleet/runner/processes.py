@@ -1,0 +1,108 @@
+"""Child processes of a run: started with their own log file, always stopped and reaped.
+
+Every child gets ``PR_SET_PDEATHSIG`` = SIGTERM (Linux), so that even a runner killed with
+SIGKILL leaves no stray process behind; :meth:`ProcessGroup.stop` sends SIGTERM in reverse
+start order, waits, then SIGKILLs what is left.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import logging
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+__all__ = ["Child", "ProcessGroup"]
+
+log = logging.getLogger(__name__)
+_PR_SET_PDEATHSIG = 1
+
+
+def _die_with_parent() -> None:
+    """preexec_fn: ask the kernel to SIGTERM this child when its parent dies."""
+    try:
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+    except OSError:
+        # Not Linux (no libc.so.6): ProcessGroup.stop still cleans up on normal exits.
+        return
+
+
+@dataclass
+class Child:
+    """One started process."""
+
+    name: str
+    proc: subprocess.Popen
+    log_path: Path
+
+    @property
+    def pid(self) -> int:
+        """The child's PID."""
+        return self.proc.pid
+
+    def exited(self) -> int | None:
+        """Its exit code if it has exited, else None."""
+        return self.proc.poll()
+
+
+class ProcessGroup:
+    """The processes of one run, stopped together."""
+
+    def __init__(self, log_dir: Path) -> None:
+        self.log_dir = log_dir
+        self.children: list[Child] = []
+
+    def start(self, name: str, args: list[str], env: dict[str, str] | None = None) -> Child:
+        """Start ``python -m fleet.cli *args`` with stdout and stderr to ``<log_dir>/<name>.log``."""
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        log_path = self.log_dir / f"{name}.log"
+        fh = log_path.open("wb")
+        full_env = dict(os.environ)
+        full_env.update(env or {})
+        full_env.setdefault("PYTHONUNBUFFERED", "1")
+        try:
+            proc = subprocess.Popen(
+                [sys.executable, "-m", "fleet.cli", *args],
+                stdout=fh,
+                stderr=subprocess.STDOUT,
+                stdin=subprocess.DEVNULL,
+                env=full_env,
+                preexec_fn=_die_with_parent,
+            )
+        finally:
+            fh.close()
+        child = Child(name, proc, log_path)
+        self.children.append(child)
+        log.debug("started %s (pid %d): %s", name, proc.pid, " ".join(args))
+        return child
+
+    def dead(self) -> list[Child]:
+        """Children that have exited."""
+        return [c for c in self.children if c.exited() is not None]
+
+    def stop(self, timeout_s: float = 5.0) -> dict[str, int | None]:
+        """SIGTERM every child (last started first), wait up to ``timeout_s``, then SIGKILL.
+
+        Returns:
+            name -> exit code (negative: killed by that signal).
+        """
+        for child in reversed(self.children):
+            if child.exited() is None:
+                child.proc.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + timeout_s
+        for child in reversed(self.children):
+            remaining = max(0.0, deadline - time.monotonic())
+            try:
+                child.proc.wait(timeout=remaining)
+            except subprocess.TimeoutExpired:
+                log.warning("%s (pid %d) did not stop in %.1f s: killing it", child.name, child.pid,
+                            timeout_s)  # fmt: skip
+                child.proc.kill()
+                child.proc.wait(timeout=5.0)
+        return {c.name: c.exited() for c in self.children}
