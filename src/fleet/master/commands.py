@@ -26,7 +26,7 @@ def _cmd_master(args: argparse.Namespace) -> int:
     )
     mode = args.mode or conf.mode
     options = MasterOptions(fleet=conf.fleet, scenario=scenario, mode=mode, zenoh=settings,
-                            style=args.style)  # fmt: skip
+                            style=args.style or conf.consensus)  # fmt: skip
     return run_master(options)
 
 

@@ -6,11 +6,10 @@ import argparse
 import logging
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from fleet.runner.inproc import InprocResult, run_inproc
-from fleet.runner.launch import LaunchOptions, run_distributed
-from fleet.runner.report import Outcome
-from fleet.schemas.config import load_scenario
+if TYPE_CHECKING:
+    from fleet.runner.inproc import InprocResult
 
 __all__ = ["add_parsers", "exit_code", "summary_table"]
 
@@ -47,6 +46,8 @@ def summary_table(result: InprocResult) -> str:
 
 def exit_code(result: InprocResult) -> int:
     """0 only if every robot reached its goal with no collision."""
+    from fleet.runner.report import Outcome
+
     rep = result.report
     return (
         0
@@ -56,6 +57,11 @@ def exit_code(result: InprocResult) -> int:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
+    # Imported here so that ``fleet agent`` and friends never load the simulator.
+    from fleet.runner.inproc import run_inproc
+    from fleet.runner.launch import LaunchOptions, run_distributed
+    from fleet.schemas.config import load_scenario
+
     logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(levelname)s %(message)s")
     scenario = load_scenario(args.scenario)
     mode = "inproc" if args.inproc else args.mode

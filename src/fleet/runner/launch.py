@@ -91,12 +91,14 @@ def free_port_block(n: int, rng: np.random.Generator, attempts: int = 200) -> in
     raise RunError(f"no block of {n} free TCP ports found on 127.0.0.1")
 
 
-def _fleet_toml(fleet: str, scenario_ref: str, mode: str, endpoint: str, base: int, ids) -> str:
+def _fleet_toml(
+    fleet: str, scenario_ref: str, mode: str, style: str, endpoint: str, base: int, ids
+) -> str:
     robots = "\n".join(f'[[robots]]\nid = {rid}\nlink = "tcp:127.0.0.1:{base + k}"\n'
                        for k, rid in enumerate(ids))  # fmt: skip
     return (
         "# Written by fleet run: every process of this run reads it.\n"
-        f'fleet = "{fleet}"\nscenario = {json.dumps(scenario_ref)}\nmode = "{mode}"\n\n'
+        f'fleet = "{fleet}"\nscenario = {json.dumps(scenario_ref)}\nmode = "{mode}"\nconsensus = "{style}"\n\n'
         f'[zenoh]\nmode = "peer"\nconnect = ["{endpoint}"]\nmulticast_scouting = false\n\n'
         f"{robots}"
     )
@@ -182,7 +184,7 @@ def run_distributed(options: LaunchOptions) -> InprocResult:
     base = free_port_block(len(sc.robots), rng)
     config = out / "fleet.toml"
     config.write_text(
-        _fleet_toml(fleet, o.scenario_ref, o.mode, endpoint, base, sc.ids), encoding="utf-8"
+        _fleet_toml(fleet, o.scenario_ref, o.mode, style, endpoint, base, sc.ids), encoding="utf-8"
     )
     recorder = RunRecorder(sc, o.mode, style, o.seed)
     monitor = _Monitor(sc, recorder)
@@ -206,7 +208,7 @@ def run_distributed(options: LaunchOptions) -> InprocResult:
                 ),
             ]
             try:
-                _start_children(o, group, fleet, endpoint, base, config, style)
+                _start_children(o, group, fleet, endpoint, base, config)
                 outcome = _supervise(o, group, monitor, interrupted)
             finally:
                 group.stop()
@@ -229,7 +231,7 @@ def run_distributed(options: LaunchOptions) -> InprocResult:
 
 
 def _start_children(o: LaunchOptions, group: ProcessGroup, fleet: str, endpoint: str, base: int,
-                    config: Path, style: str) -> None:  # fmt: skip
+                    config: Path) -> None:  # fmt: skip
     sc = o.scenario
     group.start("sim", ["sim", o.scenario_ref, "--port-base", str(base), "--time-scale",
                         str(o.time_scale), "--seed", str(o.seed), "--fleet", fleet,
@@ -239,11 +241,9 @@ def _start_children(o: LaunchOptions, group: ProcessGroup, fleet: str, endpoint:
                 "--latency-out", str(o.out_dir / f"latency-robot{rid}.json")]  # fmt: skip
         if o.mode == "decentralized":
             args += ["--controller", DECENTRALIZED_CONTROLLER]
-        group.start(f"agent{rid}", args, env={"FLEET_STYLE": style})
+        group.start(f"agent{rid}", args)
     if o.mode != "decentralized":
-        group.start(
-            "master", ["master", "--config", str(config), "--mode", o.mode, "--style", style]
-        )
+        group.start("master", ["master", "--config", str(config), "--mode", o.mode])
 
 
 def _supervise(

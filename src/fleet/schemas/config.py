@@ -239,11 +239,13 @@ class FleetRobot(_Strict):
 
 
 class FleetConfig(_Strict):
-    """A fleet: its name, scenario, mode, Zenoh settings, safety and robot links."""
+    """A fleet: its name, scenario, mode, consensus style, Zenoh settings, safety and robot links."""
 
     fleet: str = Field(pattern=r"^[A-Za-z0-9_\-]+$")
     scenario: str
     mode: Literal["centralized", "sequential", "decentralized"] = "centralized"
+    # Overrides the scenario's consensus style when set.
+    consensus: Literal["goal", "online"] | None = None
     zenoh: ZenohSettings = ZenohSettings()
     safety: SafetyConfig = SafetyConfig()
     robots: tuple[FleetRobot, ...] = Field(min_length=1)

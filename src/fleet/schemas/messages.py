@@ -162,9 +162,10 @@ class RobotStatus(Message):
 class ConsensusState(Message):
     """One agent's information state in decentralized consensus (eq. 2), in the offset frame.
 
-    ``x_m``/``y_m`` is the agent's state x_i; ``iteration`` counts its updates; ``origin``
-    is the agent's start position (m) so neighbours can check the closed form; ``converged``
-    says the agent considers consensus reached.
+    ``x_m``/``y_m`` is the agent's state ξ_i = x_i - δ_i at round ``iteration`` (goal style)
+    or its current hand position minus δ_i (online style, ``iteration`` = sample seq);
+    ``prev_x_m``/``prev_y_m`` is its state one round earlier, so that a neighbour that missed
+    a message can still step; ``converged`` says the agent has run all its rounds.
     """
 
     schema_name: ClassVar[str] = "fleet.ConsensusState"
@@ -173,6 +174,8 @@ class ConsensusState(Message):
     stamp_ns: int = Field(ge=0, le=_I64)
     x_m: float
     y_m: float
+    prev_x_m: float | None = None
+    prev_y_m: float | None = None
     converged: bool = False
     style: Literal["goal", "online"] = "goal"
 

@@ -1,0 +1,208 @@
+"""Decentralized mode: the agent agrees on goals with its graph neighbours and drives itself.
+
+Built by the agent from ``--controller fleet.agent.decentralized:make_controller``. It uses the
+same :class:`~fleet.control.fleet.RobotController` as the master; only the information differs:
+
+- ``goal`` style: a synchronous, round-based distributed consensus on ξ = x - δ
+  (:class:`~fleet.control.consensus.DistributedConsensus`) over ``fleet/<fleet>/consensus/<id>``.
+  States are published as soon as a round completes (rounds run at network speed, in the
+  subscriber callback) and again with every sample so that a lost message is made good. The
+  robot is held still until every round has run; then it navigates to its goal.
+- ``online`` style: each sample publishes the robot's hand state ξ_i = h_i - δ_i; the controller
+  runs hand-position consensus in the loop with the newest neighbour states.
+
+A neighbour whose state is missing or older than ``stale_after_s`` holds the robot still, and
+the status says which neighbours are awaited. Times are monotonic ns of this machine.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+
+import numpy as np
+
+from fleet.agent.local import ControllerContext, ControllerReport
+from fleet.bus import DropCounter, TypedPublisher, subscribe_typed
+from fleet.control.consensus import DistributedConsensus
+from fleet.control.fleet import RobotController, fleet_spec
+from fleet.schemas import keys
+from fleet.schemas.messages import ConsensusState, Goal, Pose, RobotPhase, SonarScan
+
+__all__ = ["DecentralizedController", "make_controller"]
+
+log = logging.getLogger(__name__)
+
+# Bound on the initial disagreement (m) every agent assumes when sizing its rounds, so that all
+# agents run the same number of rounds without exchanging it.
+_SPREAD_BOUND_M = 100.0
+_GOAL_PERIOD_NS = 500_000_000
+
+
+class DecentralizedController:
+    """One agent's consensus and navigation (a :class:`~fleet.agent.local.LocalController`)."""
+
+    def __init__(
+        self, ctx: ControllerContext, style: str | None = None, stale_after_s: float = 1.0
+    ) -> None:
+        self.ctx = ctx
+        scenario = ctx.config.load_scenario()
+        self.spec = fleet_spec(scenario, style=style)
+        self.rid = ctx.robot_id
+        self.index = self.spec.index(self.rid)
+        self.ctrl = RobotController(self.spec, self.rid)
+        self.stale_after_ns = int(stale_after_s * 1e9)
+        self.drops = DropCounter()
+        self._lock = threading.Lock()
+        self._rounds: DistributedConsensus | None = None
+        self._neighbour: dict[int, tuple[ConsensusState, int]] = {}
+        self._goal_fixed = False
+        self._last_goal_ns = 0
+        self._phase = RobotPhase.CONSENSUS
+        self._waiting: tuple[int, ...] = ()
+        self._age_ms = 0.0
+        s, fleet = ctx.session, ctx.fleet
+        self._state_pub = TypedPublisher(s, keys.consensus(fleet, self.rid))
+        self._goal_pub = TypedPublisher(s, keys.goal(fleet, self.rid), express=False)
+        self._sub = subscribe_typed(
+            s, keys.consensus_all(fleet), ConsensusState, self._on_state, self.drops
+        )
+
+    # ------------------------------------------------------------------ LocalController
+    def on_sample(self, pose: Pose, sonar: SonarScan) -> tuple[float, float] | None:
+        """The command answering this sample; (0, 0) while consensus or a neighbour is awaited."""
+        now = time.monotonic_ns()
+        if self.spec.style == "online":
+            return self._online(pose, sonar, now)
+        with self._lock:
+            if self._rounds is None:
+                self._rounds = DistributedConsensus.create(
+                    self.spec.adjacency, self.index, np.array([pose.x_m, pose.y_m]),
+                    self.spec.offsets_m[self.index], _SPREAD_BOUND_M,
+                )  # fmt: skip
+                self._replay()
+            rounds = self._rounds
+            done = rounds.done
+            if done and not self._goal_fixed:
+                self._goal_fixed = True
+                self.ctrl.set_goal(float(rounds.goal[0]), float(rounds.goal[1]))
+                log.info("robot %d: consensus done after %d rounds: goal (%.3f, %.3f)", self.rid,
+                         rounds.iteration, rounds.goal[0], rounds.goal[1])  # fmt: skip
+            missing = [self.spec.ids[j] for j in rounds.missing()]
+        self._publish_round()
+        if not done:
+            self._waiting = tuple(missing)
+            self._phase = RobotPhase.WAITING_NEIGHBOURS if missing else RobotPhase.CONSENSUS
+            return 0.0, 0.0
+        self._waiting = ()
+        cmd = self.ctrl.step(pose.x_m, pose.y_m, pose.theta_rad, sonar.ranges_m)
+        self._phase = RobotPhase.REACHED if self.ctrl.reached else RobotPhase.DRIVING
+        self._maybe_publish_goal(now)
+        return cmd.v_m_s, cmd.omega_rad_s
+
+    def report(self) -> ControllerReport:
+        """Phase, neighbour age and awaited neighbours, for the agent's status."""
+        note = f"{self.spec.style} consensus"
+        rounds = self._rounds
+        if rounds is not None and self.spec.style == "goal":
+            note += f", round {rounds.iteration}/{rounds.rounds}"
+        return ControllerReport(phase=self._phase, neighbour_age_ms=self._age_ms,
+                                waiting_for=self._waiting, note=note)  # fmt: skip
+
+    def close(self) -> None:
+        """Undeclare the subscriber and publishers."""
+        self._sub.undeclare()
+        self._state_pub.undeclare()
+        self._goal_pub.undeclare()
+
+    # ------------------------------------------------------------------ goal style
+    def _on_state(self, msg: ConsensusState, _key: str) -> None:
+        if msg.robot_id == self.rid or msg.robot_id not in self.spec.ids:
+            return
+        stepped = False
+        with self._lock:
+            self._neighbour[msg.robot_id] = (msg, time.monotonic_ns())
+            if msg.style == "goal" and self._rounds is not None:
+                self._accept(msg)
+                stepped = self._advance()
+        if stepped:
+            self._publish_round()
+
+    def _accept(self, msg: ConsensusState) -> None:
+        prev = (
+            None
+            if msg.prev_x_m is None or msg.prev_y_m is None
+            else np.array([msg.prev_x_m, msg.prev_y_m])
+        )
+        self._rounds.accept(
+            self.spec.index(msg.robot_id), msg.iteration, np.array([msg.x_m, msg.y_m]), prev
+        )
+
+    def _replay(self) -> None:
+        """States that arrived before this agent had its first sample."""
+        for msg, _t in self._neighbour.values():
+            if msg.style == "goal":
+                self._accept(msg)
+        self._advance()
+
+    def _advance(self) -> bool:
+        rounds = self._rounds
+        stepped = False
+        for _ in range(rounds.rounds + 1):
+            if not rounds.try_step():
+                break
+            stepped = True
+        if stepped:
+            now = time.monotonic_ns()
+            ages = [now - t for j, (_m, t) in self._neighbour.items() if j in self.ctrl.weights]
+            self._age_ms = max(ages, default=0) / 1e6
+        return stepped
+
+    def _publish_round(self) -> None:
+        with self._lock:
+            r = self._rounds
+            if r is None:
+                return
+            prev = r.previous_xi
+            msg = ConsensusState(robot_id=self.rid, iteration=r.iteration, stamp_ns=time.monotonic_ns(),
+                                 x_m=float(r.xi[0]), y_m=float(r.xi[1]),
+                                 prev_x_m=None if prev is None else float(prev[0]),
+                                 prev_y_m=None if prev is None else float(prev[1]),
+                                 converged=r.done, style="goal")  # fmt: skip
+        self._state_pub.put(msg)
+
+    # ------------------------------------------------------------------ online style
+    def _online(self, pose: Pose, sonar: SonarScan, now: int) -> tuple[float, float]:
+        xi = self.ctrl.xi(pose.x_m, pose.y_m, pose.theta_rad)
+        self._state_pub.put(ConsensusState(robot_id=self.rid, iteration=pose.seq, stamp_ns=now,
+                                           x_m=float(xi[0]), y_m=float(xi[1]), style="online"))  # fmt: skip
+        with self._lock:
+            fresh = {j: (m, t) for j, (m, t) in self._neighbour.items()
+                     if m.style == "online" and now - t <= self.stale_after_ns}  # fmt: skip
+        missing = tuple(j for j in self.ctrl.weights if j not in fresh)
+        if missing:
+            self._waiting, self._phase = missing, RobotPhase.WAITING_NEIGHBOURS
+            return 0.0, 0.0
+        self._waiting = ()
+        self._age_ms = (
+            max((now - fresh[j][1]) / 1e6 for j in self.ctrl.weights) if self.ctrl.weights else 0.0
+        )
+        neighbours = {j: (fresh[j][0].x_m, fresh[j][0].y_m) for j in self.ctrl.weights}
+        cmd = self.ctrl.step(pose.x_m, pose.y_m, pose.theta_rad, sonar.ranges_m, neighbours)
+        self._phase = RobotPhase.REACHED if self.ctrl.reached else RobotPhase.DRIVING
+        self._maybe_publish_goal(now)
+        return cmd.v_m_s, cmd.omega_rad_s
+
+    def _maybe_publish_goal(self, now: int) -> None:
+        goal = self.ctrl.goal
+        if goal is None or now - self._last_goal_ns < _GOAL_PERIOD_NS:
+            return
+        self._last_goal_ns = now
+        self._goal_pub.put(Goal(robot_id=self.rid, x_m=goal[0], y_m=goal[1], tolerance_m=self.spec.tolerance_m,
+                                reached=self.ctrl.reached, source="agent"))  # fmt: skip
+
+
+def make_controller(ctx: ControllerContext) -> DecentralizedController:
+    """The factory named on the agent's command line (``--controller``)."""
+    return DecentralizedController(ctx, style=ctx.config.consensus)
