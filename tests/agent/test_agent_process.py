@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 from pathlib import Path
 
@@ -242,13 +243,15 @@ def test_status_tool_lists_the_robot(hub, start_agent):
     assert rows[0]["model"] == "p3dx"
 
 
-def test_sigterm_stops_cleanly_and_writes_latency(hub, start_agent, master, sim, tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_signal_stops_cleanly_and_writes_latency(hub, start_agent, master, sim, tmp_path, sig):
     out = tmp_path / "latency.json"
     agent = start_agent("--latency-out", str(out))
     _up(hub, agent)
     master.enabled.set()
     assert wait_for(lambda: _moving(hub), 5.0), agent.output()
-    assert stop_process(agent.proc) == 0, agent.output()
+    agent.proc.send_signal(sig)
+    assert agent.proc.wait(timeout=10) == 0, agent.output()
     summary = json.loads(out.read_text())
     assert summary["robot_id"] == ROBOT
     assert summary["mode"] == "centralized"

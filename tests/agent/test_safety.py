@@ -161,3 +161,11 @@ def test_clear_command_and_last_age():
     assert g.last_command_age_s(T0 + S // 4) == pytest.approx(0.25)
     g.clear_command()
     assert g.output(T0 + 1) == (0.0, 0.0)
+
+
+def test_set_model_drops_command_clamped_to_the_old_model():
+    g = gate(model=P3DX)
+    g.submit(cmd(v=1.0), T0)
+    g.set_model(P3AT)
+    assert g.output(T0 + 1) == (0.0, 0.0)
+    assert g.submit(cmd(v=1.0), T0 + 2).v_m_s == pytest.approx(P3AT.max_v_m_s)

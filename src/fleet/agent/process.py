@@ -161,8 +161,8 @@ class Agent:
         self.options = options
         self._session = session
         self._client = ArcosClient(parse_link(options.link).open)
-        # Until the robot reports its model, clamp to the P3-DX limits (the wider pair is fine:
-        # nothing is sent before the link is up, and the gate re-clamps once it is known).
+        # Until the robot reports its model, clamp to the P3-DX limits: nothing is sent before
+        # the link is up, and connecting sets the real model, which drops any earlier command.
         self.gate = SafetyGate(options.robot_id, P3DX, options.mode, options.safety)
         self.latency = LatencyRecorder(options.latency_window)
         self._stop = threading.Event()
@@ -230,11 +230,12 @@ class Agent:
             self._stop.set()
             if tick.is_alive():
                 tick.join(timeout=2.0)
+            # Undeclare first so that no command from the wire can follow the final stop.
+            for entity in reversed(entities):
+                entity.undeclare()
             self._shutdown_link()
             if self._controller is not None:
                 self._controller.close()
-            for entity in reversed(entities):
-                entity.undeclare()
             if o.latency_out is not None:
                 write_summary(o.latency_out, self.summary())
                 log.info("robot %d: latency summary written to %s", rid, o.latency_out)

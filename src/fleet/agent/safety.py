@@ -130,9 +130,13 @@ class SafetyGate:
         return self._model
 
     def set_model(self, model: RobotModel) -> None:
-        """Clamp to ``model`` from now on (the link reports the real model when it connects)."""
+        """Clamp to ``model`` from now on (the link reports the real model when it connects).
+
+        Drops the active command, which was clamped to the previous model's limits.
+        """
         with self._lock:
             self._model = model
+            self._active = None
 
     @property
     def estopped(self) -> bool:
