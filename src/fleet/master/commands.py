@@ -26,7 +26,8 @@ def _cmd_master(args: argparse.Namespace) -> int:
     )
     mode = args.mode or conf.mode
     options = MasterOptions(fleet=conf.fleet, scenario=scenario, mode=mode, zenoh=settings,
-                            style=args.style or conf.consensus)  # fmt: skip
+                            style=args.style or conf.consensus,
+                            rate_hz=args.rate_hz or conf.control_rate_hz)  # fmt: skip
     return run_master(options)
 
 
@@ -39,6 +40,8 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--scenario", default=None, help="override the config's scenario")
     p.add_argument("--style", choices=["goal", "online"], default=None,
                    help="consensus style (default: the scenario's)")  # fmt: skip
+    p.add_argument("--rate-hz", type=float, default=None,
+                   help="sequential rounds per second at most (default: the config's control_rate_hz)")  # fmt: skip
     p.add_argument("--zenoh-listen", action="append", default=None, metavar="ENDPOINT")
     p.add_argument("--zenoh-connect", action="append", default=None, metavar="ENDPOINT")
     p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])

@@ -47,6 +47,8 @@ class MasterOptions:
         style: consensus style override ("goal" or "online"), None for the scenario's.
         zenoh: Zenoh settings.
         query_timeout_s: sequential mode: how long to wait for one robot's state (s).
+        rate_hz: sequential mode: rounds per second at most (a round that takes longer than
+            1 / rate_hz starts the next at once, so the cycle grows with N and link delay).
     """
 
     fleet: str
@@ -55,6 +57,7 @@ class MasterOptions:
     zenoh: ZenohSettings = field(default_factory=ZenohSettings)
     style: str | None = None
     query_timeout_s: float = 0.5
+    rate_hz: float = 10.0
 
 
 class Master:
@@ -123,9 +126,12 @@ class Master:
             if not self._stop.is_set():
                 self._fix_goals()
             last_goal_ns = 0
+            period_ns = int(1e9 / o.rate_hz)
             while not self._stop.is_set():
                 if o.mode == "sequential":
+                    t0 = time.monotonic_ns()
                     self._sequential_round()
+                    self._stop.wait(max(0.0, (t0 + period_ns - time.monotonic_ns()) / 1e9))
                 else:
                     self._stop.wait(_WAIT_SLICE_S)
                 now = time.monotonic_ns()

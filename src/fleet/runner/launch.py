@@ -243,7 +243,11 @@ def _start_children(o: LaunchOptions, group: ProcessGroup, fleet: str, endpoint:
             args += ["--controller", DECENTRALIZED_CONTROLLER]
         group.start(f"agent{rid}", args)
     if o.mode != "decentralized":
-        group.start("master", ["master", "--config", str(config), "--mode", o.mode])
+        # The SIP period shrinks with the time scale; so does the sequential round period.
+        rate = f"{10.0 * o.time_scale:g}"
+        group.start(
+            "master", ["master", "--config", str(config), "--mode", o.mode, "--rate-hz", rate]
+        )
 
 
 def _supervise(
