@@ -25,9 +25,10 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from enum import IntEnum
+from functools import lru_cache
 
 from fleet.control.models import RobotModel
-from fleet.control.position import PGains, p_control, wrap_angle
+from fleet.control.position import PGains, p_control
 
 __all__ = [
     "AvoidanceConfig",
@@ -169,9 +170,16 @@ def _occupied(r: float, thr: float, band: float, crisp: bool) -> float:
 
 
 def _region(ranges: Sequence[float], region, band: float, crisp: bool) -> float:
+    # _occupied inlined (runs for 3 regions every decision); nothing exceeds 1, so stop there.
     best = 0.0
+    step = crisp or band <= 0.0
     for i, _h, thr in region:
-        m = _occupied(ranges[i], thr, band, crisp)
+        r = ranges[i]
+        if r <= thr:
+            return 1.0
+        if step or r >= thr + band:
+            continue
+        m = (thr + band - r) / band
         if m > best:
             best = m
     return best
@@ -187,21 +195,35 @@ def _goal_visible(
     half width plus ``corridor_margin_m`` of the line. Directions no disc covers (the P3-AT has
     no rear ring) count as visible.
     """
-    need = min(dist, cfg.gv_range_m) - cfg.band_m
+    band = cfg.band_m
+    need = min(dist, cfg.gv_range_m) - band
+    step = cfg.crisp or band <= 0.0
     half_corridor = regions.half_width_m + cfg.corridor_margin_m
     half_beam = regions.half_beam_rad
     ux, uy = math.cos(bearing), math.sin(bearing)
+    cos, sin, remainder, tau, pi = math.cos, math.sin, math.remainder, math.tau, math.pi
     blocked = 0.0
-    for i, h in enumerate(regions.headings):
-        gap = wrap_angle(bearing - h)
-        edge = h + max(-half_beam, min(half_beam, gap))
+    # This loop is about half of a decision's cost (benches/controller.py), so wrap_angle, the
+    # clamp to the beam and _occupied are inlined; each keeps the exact float semantics
+    # (min(a, b) is ``b if b < a else a``, max(a, b) is ``b if b > a else a``).
+    discs = zip(regions.headings, regions.disc_x_m, regions.disc_y_m, strict=True)
+    for i, (h, dx, dy) in enumerate(discs):
+        gap = remainder(bearing - h, tau)
+        if gap == -pi:
+            gap = pi
+        gap = gap if gap < half_beam else half_beam
+        edge = h + (gap if gap > -half_beam else -half_beam)
         r = ranges[i]
-        px = regions.disc_x_m[i] + r * math.cos(edge)
-        py = regions.disc_y_m[i] + r * math.sin(edge)
+        px = dx + r * cos(edge)
+        py = dy + r * sin(edge)
         along = px * ux + py * uy
         if along <= 0.0 or abs(py * ux - px * uy) > half_corridor:
             continue
-        m = _occupied(along, need, cfg.band_m, cfg.crisp)
+        if along <= need:
+            return 0.0  # fully blocked; nothing can block more
+        if step or along >= need + band:
+            continue
+        m = (need + band - along) / band
         if m > blocked:
             blocked = m
     return 1.0 - blocked
@@ -269,6 +291,15 @@ def new_way(
     return side, beta
 
 
+@lru_cache(maxsize=64, typed=True)
+def _cruise_gains(k_v: float, k_omega: float, cruise_m_s: float) -> PGains:
+    # One PGains per (config, robot number) instead of one per decision.
+    return PGains(k_v, k_omega, cruise_m_s)
+
+
+_RULES = tuple(Rule)
+
+
 def evaluate(
     ranges_m: Sequence[float],
     x_m: float,
@@ -290,7 +321,7 @@ def evaluate(
     """
     gains = cfg.gains
     scale = max(0.1, 1.0 - cfg.speed_offset_frac * (robot_number - 1))
-    cruise = PGains(gains.k_v, gains.k_omega, gains.cruise_m_s * scale)
+    cruise = _cruise_gains(gains.k_v, gains.k_omega, gains.cruise_m_s * scale)
     v_p, w_p, dist, bearing = p_control(x_m, y_m, theta_rad, goal_x_m, goal_y_m, cruise, model)
     band, crisp = cfg.band_m, cfg.crisp
 
@@ -337,7 +368,7 @@ def evaluate(
     return Decision(
         v_m_s=v,
         omega_rad_s=omega,
-        rule=Rule(best),
+        rule=_RULES[best],
         strengths=w,
         predicates=Predicates(fo=fo, tp=tp, gv=gv, s=s, u=u, left=left, right=right),
         goal_distance_m=dist,
