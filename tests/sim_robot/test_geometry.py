@@ -63,7 +63,8 @@ def test_ray_rect_hit_lies_on_outline(x, y, hx, hy, yaw, ox, oy, ray_angle):
         assert t == 0.0
         return
     samples = o + np.linspace(0.0, 10.0, 20001)[:, None] * d
-    on = point_rect_distance(samples, c, h, u) == 0.0
+    # Strictly inside: a ray sliding exactly along an edge is a (specular) miss.
+    on = point_rect_distance(samples, c, h - 1e-6, u) == 0.0
     if math.isinf(t):
         assert not on.any()
     else:

@@ -304,3 +304,40 @@ def test_faster_integration_matches():
     a, b = fine.truth(1), coarse.truth(1)
     assert fine.time_ns == coarse.time_ns
     assert math.hypot(a.x_m - b.x_m, a.y_m - b.y_m) < 0.01
+
+
+def test_fire_sonars_follows_the_arcos_schedule():
+    w = world(TWO_FACING)
+    fired = [w.fire_sonars() for _ in range(9)]
+    assert [f[1][0].tolist() for f in fired] == [[k, k + 8] for k in range(8)] + [[0, 8]]
+    assert [f[7][0].tolist() for f in fired] == [[k] for k in range(8)] + [[0]]
+    discs, ranges = fired[3][1]
+    assert ranges.tolist() == w.sonar_ranges(1, discs).tolist()
+    only = w.fire_sonars([7])
+    assert list(only) == [7]
+    assert only[7][0].tolist() == [1]
+    w.reset_sonar_cycle(1)
+    assert w.fire_sonars([1])[1][0].tolist() == [0, 8]
+    assert w.fire_sonars([]) == {}
+
+
+def test_sonar_batch_rejects_foreign_disc_indices():
+    w = world(TWO_FACING)
+    with pytest.raises(SimError, match="robot 7"):
+        w.sonar_batch({1: np.array([15]), 7: np.array([8])})
+    assert w.sonar_batch({}) == {}
+
+
+def test_firing_schedule_matches_world_schedule():
+    from fleet.sim_robot.sonar import FiringSchedule
+
+    w = world(TWO_FACING)
+    dx, at = FiringSchedule(16), FiringSchedule(8)
+    for _ in range(10):
+        fired = w.fire_sonars()
+        assert fired[1][0].tolist() == dx.next().tolist()
+        assert fired[7][0].tolist() == at.next().tolist()
+    dx.reset()
+    assert dx.next().tolist() == [0, 8]
+    with pytest.raises(SimError):
+        FiringSchedule(0)

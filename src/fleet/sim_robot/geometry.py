@@ -30,7 +30,10 @@ _TINY = 1e-12
 def unit(theta_rad: np.ndarray | float) -> np.ndarray:
     """Unit vectors (..., 2) for headings ``theta_rad`` (rad)."""
     theta = np.asarray(theta_rad, dtype=float)
-    return np.stack((np.cos(theta), np.sin(theta)), axis=-1)
+    out = np.empty((*theta.shape, 2))
+    np.cos(theta, out=out[..., 0])
+    np.sin(theta, out=out[..., 1])
+    return out
 
 
 def _to_local(p: np.ndarray, c: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

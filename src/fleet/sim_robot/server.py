@@ -52,7 +52,7 @@ from fleet.schemas.config import Scenario, ZenohSettings, load_scenario
 from fleet.schemas.errors import SchemaError
 from fleet.schemas.messages import RobotTruth, SimTruth
 from fleet.sim_robot.errors import SimError
-from fleet.sim_robot.sonar import FIRING_PERIOD_NS, FiringSchedule
+from fleet.sim_robot.sonar import FIRING_PERIOD_NS
 from fleet.sim_robot.world import World
 
 __all__ = [
@@ -105,7 +105,6 @@ class _Client:
     sock: socket.socket
     peer: str
     slot: _Slot
-    schedule: FiringSchedule
     parser: arcos.StreamParser = field(default_factory=arcos.StreamParser)
     out: bytearray = field(default_factory=bytearray)
     synced: bool = False
@@ -342,18 +341,17 @@ class SimServer:
             self._next_truth_ns += TRUTH_PERIOD_NS
 
     def _fire_sonars(self) -> None:
-        firing = {
-            s.robot_id: s.client
+        firing = [
+            s.robot_id
             for s in self._slots
             if s.client is not None and s.client.open and s.client.sonar_on
-        }
+        ]
         if not firing:
             return
-        requests = {rid: c.schedule.next() for rid, c in firing.items()}
-        ranges = self.world.sonar_batch(requests)
-        for rid, client in firing.items():
+        for rid, (discs, ranges) in self.world.fire_sonars(firing).items():
+            client = self._slots[self.world.index(rid)].client
             f = client.slot.factors
-            for disc, r in zip(requests[rid].tolist(), ranges[rid].tolist(), strict=True):
+            for disc, r in zip(discs.tolist(), ranges.tolist(), strict=True):
                 client.sonar.append((disc, arcos.range_m_to_raw(r, f)))
             del client.sonar[:-_MAX_SONAR_PER_SIP]
 
@@ -459,8 +457,7 @@ class SimServer:
             return
         sock.setblocking(False)
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        model = self.world.model(slot.robot_id)
-        client = _Client(sock, peer, slot, FiringSchedule(model.n_sonars))
+        client = _Client(sock, peer, slot)
         client.last_rx_ns = self.world.time_ns
         slot.client = client
         self._selector.register(sock, selectors.EVENT_READ, client)
@@ -524,7 +521,7 @@ class SimServer:
         if cmd == Command.OPEN and client.synced:
             client.open = True
             client.sonar_on = True
-            client.schedule.reset()
+            self.world.reset_sonar_cycle(client.slot.robot_id)
             client.sonar.clear()
         elif cmd in (arcos.SYNC0, arcos.SYNC1):
             client.synced = False

@@ -14,13 +14,22 @@ import math
 import numpy as np
 
 from fleet.sim_robot.errors import SimError
-from fleet.sim_robot.geometry import ray_circle_hits, ray_rect_hits
+from fleet.sim_robot.geometry import ray_circle_hits, ray_rect_hits, unit
 
-__all__ = ["ARRAY_SIZE", "FIRING_PERIOD_NS", "FiringSchedule", "beam_offsets", "cast_rays"]
+__all__ = [
+    "ARRAY_SIZE",
+    "FIRING_PERIOD_NS",
+    "FiringSchedule",
+    "beam_offsets",
+    "cast_discs",
+    "in_beam",
+]
 
 # One disc of each 8-disc array fires every 40 ms (a full sweep of an array takes 320 ms).
 ARRAY_SIZE = 8
 FIRING_PERIOD_NS = 40_000_000
+# Discs sit within this distance (m) of their robot's centre (P3-AT: 0.28 m).
+_DISC_RADIUS_M = 1.0
 
 
 def beam_offsets(beam_rad: float, rays_per_beam: int) -> np.ndarray:
@@ -38,21 +47,72 @@ def beam_offsets(beam_rad: float, rays_per_beam: int) -> np.ndarray:
     return np.linspace(-0.5 * beam_rad, 0.5 * beam_rad, rays_per_beam)
 
 
-def cast_rays(
+def in_beam(
     origins: np.ndarray,
-    dirs: np.ndarray,
-    ray_owner: np.ndarray,
-    rects: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    heading_u: np.ndarray,
+    cos_half: np.ndarray,
+    sin_half: np.ndarray,
+    reach: np.ndarray,
+    centres: np.ndarray,
+    bounds: np.ndarray,
+) -> np.ndarray:
+    """True where a shape's bounding circle may meet a disc's beam within its reach.
+
+    A conservative narrow-beam test, elementwise over broadcast shapes: a shape (centre (..., 2),
+    bounding radius ``bounds`` in m) can only echo a disc (origin (..., 2), unit heading
+    (..., 2), cos and sin of its half beam width, at most pi/2, reach in m) if its circle comes
+    within ``reach`` of the origin and meets the beam's cone: the centre is inside the cone,
+    within ``bounds`` of the cone's edge ray, or within ``bounds`` of its apex. Trig-free,
+    because it runs on every candidate pair.
+    """
+    wx = centres[..., 0] - origins[..., 0]
+    wy = centres[..., 1] - origins[..., 1]
+    ux, uy = heading_u[..., 0], heading_u[..., 1]
+    along = wx * ux + wy * uy
+    across = np.abs(wy * ux - wx * uy)
+    dist2 = wx * wx + wy * wy
+    # In the frame (along, across) the cone's upper edge is the ray along (cos, sin); the
+    # centre is within `bounds` of that ray (or inside the cone) when its signed distance to
+    # the edge line is at most `bounds` and it projects onto the ray's forward half.
+    meets = (across * cos_half - along * sin_half <= bounds) & (
+        along * cos_half + across * sin_half >= 0.0
+    )
+    meets |= dist2 <= bounds * bounds
+    return meets & (dist2 <= (reach + bounds) ** 2)
+
+
+def cast_discs(
+    origins: np.ndarray,
+    headings: np.ndarray,
+    offsets: np.ndarray,
+    half_beam: np.ndarray,
+    reach: np.ndarray,
+    owner: np.ndarray,
+    robot_xy: np.ndarray,
+    rects: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray],
     circles: tuple[np.ndarray, np.ndarray],
     cos_min_incidence: float,
 ) -> np.ndarray:
-    """Distance (m) to the nearest echoing surface along each ray, ``inf`` when none.
+    """Distance (m) to the nearest echoing surface seen by each disc's rays, ``inf`` when none.
+
+    Two broad phases keep the cost proportional to what the beams can see rather than to
+    discs x shapes: shapes out of reach of a robot's centre are dropped for all its discs,
+    then :func:`in_beam` drops shapes outside each disc's cone; only the rest are ray cast.
+    Gathers use ``np.take`` (much faster than fancy indexing of 2-D arrays) and every
+    trigonometric function is evaluated per disc, never per pair.
 
     Args:
-        origins, dirs: (R, 2) ray origins (m) and unit directions.
-        ray_owner: (R,) index of the robot carrying each ray; a ray never sees its own body.
-        rects: (centres (K, 2), half extents (K, 2), unit x axes (K, 2), owner (K,)) of every
-            rectangle (obstacles have owner -1, robot footprints their robot index).
+        origins: (G, 2) disc positions in the world (m).
+        headings: (G,) disc headings in the world (rad).
+        offsets: (G, B) ray angles relative to the heading (rad).
+        half_beam: (G,) half of each disc's beam width (rad), covering ``offsets``.
+        reach: (G,) distance (m) beyond which echoes do not matter (the maximum range).
+        owner: (G,) index of the robot carrying each disc; a disc never sees its own body.
+        robot_xy: (N, 2) robot centres (m), indexed by ``owner``; every disc of a robot must
+            lie within 1 m of its centre.
+        rects: (centres (K, 2), half extents (K, 2), unit x axes (K, 2), owner (K,),
+            bounding radii (K,)) of every rectangle (obstacles have owner -1, robot
+            footprints their robot index).
         circles: (centres (C, 2), radii (C,)).
         cos_min_incidence: cosine of the specular limit; surfaces hit with a smaller |cos| of
             the incidence angle are not seen (0 sees everything).
@@ -60,34 +120,56 @@ def cast_rays(
     best = np.full(origins.shape[0], np.inf)
     if origins.shape[0] == 0:
         return best
-    o = origins[:, None, :]
-    d = dirs[:, None, :]
-    rc, rh, ru, rown = rects
-    if rc.shape[0]:
-        t, cos_inc = ray_rect_hits(o, d, rc[None], rh[None], ru[None])
-        hidden = ray_owner[:, None] == rown[None, :]
-        if cos_min_incidence > 0.0:
-            hidden |= cos_inc < cos_min_incidence
-        best = np.minimum(best, np.where(hidden, np.inf, t).min(axis=1))
+    robots, disc_robot = np.unique(owner, return_inverse=True)
+    rxy = np.take(robot_xy, robots, axis=0)
+    reach_max = float(reach.max()) + _DISC_RADIUS_M
+    heading_u = unit(headings)
+    ray_u = unit(headings[:, None] + offsets)
+    cos_half, sin_half = np.cos(half_beam), np.sin(half_beam)
+    rc, rh, ru, rown, rbound = rects
     cc, cr = circles
-    if cc.shape[0]:
-        t, cos_inc = ray_circle_hits(o, d, cc[None], cr[None])
+    for kind, centres, bounds in (("rect", rc, rbound), ("circle", cc, cr)):
+        if centres.shape[0] == 0:
+            continue
+        dx = centres[None, :, 0] - rxy[:, 0, None]
+        dy = centres[None, :, 1] - rxy[:, 1, None]
+        near = dx * dx + dy * dy <= (reach_max + bounds[None, :]) ** 2
+        if kind == "rect":
+            near &= robots[:, None] != rown[None, :]
+        g, k = np.nonzero(np.take(near, disc_robot, axis=0))
+        keep = in_beam(
+            np.take(origins, g, axis=0), np.take(heading_u, g, axis=0), cos_half[g],
+            sin_half[g], reach[g], np.take(centres, k, axis=0), bounds[k],
+        )  # fmt: skip
+        g, k = g[keep], k[keep]
+        if g.shape[0] == 0:
+            continue
+        o = np.take(origins, g, axis=0)[:, None, :]
+        d = np.take(ray_u, g, axis=0)
+        if kind == "rect":
+            t, cos_inc = ray_rect_hits(
+                o, d, np.take(rc, k, axis=0)[:, None], np.take(rh, k, axis=0)[:, None],
+                np.take(ru, k, axis=0)[:, None],
+            )  # fmt: skip
+        else:
+            t, cos_inc = ray_circle_hits(o, d, np.take(cc, k, axis=0)[:, None], cr[k][:, None])
         if cos_min_incidence > 0.0:
             t = np.where(cos_inc < cos_min_incidence, np.inf, t)
-        best = np.minimum(best, t.min(axis=1))
+        np.minimum.at(best, g, t.min(axis=1))
     return best
 
 
 class FiringSchedule:
     """Which discs of one robot fire at each 40 ms tick: one disc of each 8-disc array, in order.
 
-    Disc k belongs to array k // 8 (P3-DX: 0-7 front, 8-15 rear; P3-AT: 0-7 front only).
+    Disc k belongs to array k // 8 (P3-DX: 0-7 front, 8-15 rear; P3-AT: 0-7 front only). The
+    world's :meth:`~fleet.sim_robot.world.World.fire_sonars` runs the same schedule for many
+    robots at once; this class serves callers that schedule one robot at a time.
     """
 
     def __init__(self, n_discs: int) -> None:
         if n_discs < 1:
             raise SimError(f"a sonar ring needs at least one disc, got {n_discs}")
-        self._n = n_discs
         self._arrays = np.arange(0, n_discs, ARRAY_SIZE)
         self._sizes = np.minimum(ARRAY_SIZE, n_discs - self._arrays)
         self._tick = 0

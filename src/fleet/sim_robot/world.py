@@ -27,7 +27,7 @@ Conventions (all SI: m, rad, m/s, rad/s; time is an integer count of ns since th
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -42,7 +42,7 @@ from fleet.sim_robot.geometry import (
     rects_overlap,
     unit,
 )
-from fleet.sim_robot.sonar import beam_offsets, cast_rays
+from fleet.sim_robot.sonar import ARRAY_SIZE, beam_offsets, cast_discs
 
 __all__ = ["CONTACT_RELEASE_M", "STALL_WINDOW_NS", "RobotState", "World"]
 
@@ -108,6 +108,9 @@ class World:
         n = len(self.ids)
         self._rr_contact = np.zeros((n, n), dtype=bool)
         self._ro_contact = np.zeros((n, len(self.obstacle_names)), dtype=bool)
+        # Counts of open contacts, so that a contact-free step skips the bookkeeping.
+        self._n_ro_contacts = 0
+        self._n_rr_contacts = 0
         self.contact_events_robot_robot = 0
         self.contact_events_robot_obstacle = 0
         self._last_block_ns = np.full(n, -(2**62), dtype=np.int64)
@@ -158,6 +161,16 @@ class World:
         # Index order of obstacles everywhere: rectangles (boxes, walls), then circles.
         self.obstacle_names: tuple[str, ...] = tuple(names)
         self._n_rects = self._obs_c.shape[0]
+        self._obs_bound = np.hypot(self._obs_h[:, 0], self._obs_h[:, 1])
+        # Broad phase: squared sums of bounding radii, robot x obstacle and robot x robot.
+        # Pairs farther apart than these cannot touch; the diagonal (and lower triangle) of
+        # the robot matrix is -1 so that each pair is tested once and never with itself.
+        all_c = np.concatenate((self._obs_c, self._circ_c))
+        self._all_obs_x, self._all_obs_y = all_c[:, 0].copy(), all_c[:, 1].copy()
+        all_bound = np.concatenate((self._obs_bound, self._circ_r))
+        self._near_obs2 = (self._bound[:, None] + all_bound[None, :]) ** 2
+        near_rr = (self._bound[:, None] + self._bound[None, :]) ** 2
+        self._near_rr2 = np.where(np.triu(np.ones_like(near_rr, dtype=bool), 1), near_rr, -1.0)
 
     def _init_sonar(self, rays_per_beam: int) -> None:
         xy, th, owner, offsets, lo, hi, base = [], [], [], [], [], [], []
@@ -176,10 +189,21 @@ class World:
         self._disc_th = np.concatenate(th)
         self._disc_owner = np.concatenate(owner)
         self._disc_offsets = np.concatenate(offsets)
+        self._disc_half_beam = np.abs(self._disc_offsets).max(axis=1)
         self._disc_min = np.concatenate(lo)
         self._disc_max = np.concatenate(hi)
         self._disc_base = np.array(base, dtype=np.int64)
         self._all_discs = np.arange(count)
+        # Firing arrays of ARRAY_SIZE consecutive discs, robot by robot (see fire_sonars).
+        arrays = [
+            (i, first, min(ARRAY_SIZE, m.n_sonars - first))
+            for i, m in enumerate(self.models)
+            for first in range(0, m.n_sonars, ARRAY_SIZE)
+        ]
+        self._array_robot = np.array([a[0] for a in arrays], dtype=np.int64)
+        self._array_first = np.array([a[1] for a in arrays], dtype=np.int64)
+        self._array_size = np.array([a[2] for a in arrays], dtype=np.int64)
+        self._fire_tick = np.zeros(len(self.models), dtype=np.int64)
 
     # ------------------------------------------------------------------------- accessors
     def index(self, robot_id: int) -> int:
@@ -290,84 +314,101 @@ class World:
     def _footprints(self, x: np.ndarray, y: np.ndarray, th: np.ndarray):
         return np.stack((x, y), axis=-1), unit(th)
 
-    def _obstacle_overlap(self, c: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """(N, K) overlaps of footprints (centres ``c``, axes ``u``) with every obstacle."""
-        h = self._half[:, None]
-        rect = rects_overlap(
-            c[:, None], h, u[:, None], self._obs_c[None], self._obs_h[None], self._obs_u[None]
-        )
-        circ = rect_circle_overlap(
-            c[:, None], h, u[:, None], self._circ_c[None], self._circ_r[None]
-        )
-        return np.concatenate((rect, circ), axis=1)
-
-    def _robot_overlap(self, c: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """(N, N) overlaps between footprints, False on the diagonal."""
-        h = self._half
-        # Cheap bounding-circle rejection first: most pairs are far apart.
-        dist = np.hypot(c[:, None, 0] - c[None, :, 0], c[:, None, 1] - c[None, :, 1])
-        near = dist < self._bound[:, None] + self._bound[None, :]
-        np.fill_diagonal(near, False)
-        out = np.zeros_like(near)
-        if near.any():
-            i, j = np.nonzero(near)
-            out[i, j] = rects_overlap(c[i], h[i], u[i], c[j], h[j], u[j])
+    def _obstacle_pairs_overlap(
+        self, i: np.ndarray, k: np.ndarray, x: np.ndarray, y: np.ndarray, th: np.ndarray
+    ) -> np.ndarray:
+        """Overlap of robot i (at pose arrays x, y, th) with obstacle k, for each pair."""
+        c, u = self._footprints(x[i], y[i], th[i])
+        h = self._half[i]
+        out = np.empty(i.shape[0], dtype=bool)
+        rect = k < self._n_rects
+        if rect.any():
+            kr = k[rect]
+            out[rect] = rects_overlap(
+                c[rect], h[rect], u[rect], self._obs_c[kr], self._obs_h[kr], self._obs_u[kr]
+            )
+        circ = ~rect
+        if circ.any():
+            kc = k[circ] - self._n_rects
+            out[circ] = rect_circle_overlap(
+                c[circ], h[circ], u[circ], self._circ_c[kc], self._circ_r[kc]
+            )
         return out
+
+    def _robot_pairs_overlap(
+        self, i: np.ndarray, j: np.ndarray, x: np.ndarray, y: np.ndarray, th: np.ndarray
+    ) -> np.ndarray:
+        """Overlap of robots i and j (at pose arrays x, y, th), for each pair."""
+        ci, ui = self._footprints(x[i], y[i], th[i])
+        cj, uj = self._footprints(x[j], y[j], th[j])
+        return rects_overlap(ci, self._half[i], ui, cj, self._half[j], uj)
+
+    def _near_robot_pairs(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Pairs (i < j) of robots whose bounding circles overlap."""
+        dx = x[:, None] - x[None, :]
+        dy = y[:, None] - y[None, :]
+        return np.nonzero(dx * dx + dy * dy < self._near_rr2)
 
     def _step_once(self) -> None:
         dt = self.dt_s
+        x, y, th = self._x, self._y, self._th
         v_t = np.where(self._enabled, self._v_cmd, 0.0)
         w_t = np.where(self._enabled, self._w_cmd, 0.0)
         speeding_up = (np.abs(v_t) > np.abs(self._v)) & (v_t * self._v >= 0.0)
         lim = np.where(speeding_up, self._acc, self._dec) * dt
         v = self._v + np.clip(v_t - self._v, -lim, lim)
         w = self._w + np.clip(w_t - self._w, -self._alpha * dt, self._alpha * dt)
-        mid = self._th + 0.5 * w * dt
-        nx = self._x + v * dt * np.cos(mid)
-        ny = self._y + v * dt * np.sin(mid)
-        nth = _wrap(self._th + w * dt)
+        mid = th + 0.5 * w * dt
+        nx = x + v * dt * np.cos(mid)
+        ny = y + v * dt * np.sin(mid)
+        nth = _wrap(th + w * dt)
         changed = (v != 0.0) | (w != 0.0)
 
-        n = len(self.ids)
-        c_new, u_new = self._footprints(nx, ny, nth)
-        ro_new = self._obstacle_overlap(c_new, u_new)
-        blocked = np.zeros(n, dtype=bool)
-        if ro_new.any():
-            ro_old = self._obstacle_overlap(*self._footprints(self._x, self._y, self._th))
-            blocked = (ro_new & ~ro_old).any(axis=1) & changed
+        # Robot x obstacle: bounding circles first, exact tests only for the few near pairs.
+        dx = nx[:, None] - self._all_obs_x[None, :]
+        dy = ny[:, None] - self._all_obs_y[None, :]
+        ro_i, ro_k = np.nonzero(dx * dx + dy * dy < self._near_obs2)
+        blocked = np.zeros(len(self.ids), dtype=bool)
+        if ro_i.shape[0]:
+            hit = self._obstacle_pairs_overlap(ro_i, ro_k, nx, ny, nth)
+            ro_i, ro_k = ro_i[hit], ro_k[hit]
+            if ro_i.shape[0]:
+                # Pairs already overlapping before the step do not block (drive out freely).
+                old = self._obstacle_pairs_overlap(ro_i, ro_k, x, y, th)
+                stopper = ro_i[~old]
+                blocked[stopper[changed[stopper]]] = True
+
+        # Robot x robot: each pass reverts at least one moving robot, so n + 1 passes always
+        # suffice; with every robot at its old pose only pre-existing overlaps remain.
         moved = ~blocked
-        rr_hit = np.zeros((n, n), dtype=bool)
-        rr_old = None
-        # Each pass reverts at least one moving robot, so n + 1 passes always suffice; a world
-        # with every robot at its old pose has no overlaps other than pre-existing ones.
-        for _ in range(n + 1):
-            c_f, u_f = self._footprints(
-                np.where(moved, nx, self._x), np.where(moved, ny, self._y),
-                np.where(moved, nth, self._th),
-            )  # fmt: skip
-            rr = self._robot_overlap(c_f, u_f)
-            if not rr.any():
+        rr_i, rr_j = np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+        for _ in range(len(self.ids) + 1):
+            fx, fy, fth = np.where(moved, nx, x), np.where(moved, ny, y), np.where(moved, nth, th)
+            i, j = self._near_robot_pairs(fx, fy)
+            if i.shape[0] == 0:
                 break
-            if rr_old is None:
-                rr_old = self._robot_overlap(*self._footprints(self._x, self._y, self._th))
-            rr &= ~rr_old
-            rr_hit |= rr
-            newly = moved & changed & rr.any(axis=1)
-            if not newly.any():
+            ov = self._robot_pairs_overlap(i, j, fx, fy, fth)
+            i, j = i[ov], j[ov]
+            if i.shape[0] == 0:
                 break
-            moved &= ~newly
+            rr_i, rr_j = np.concatenate((rr_i, i)), np.concatenate((rr_j, j))
+            new = ~self._robot_pairs_overlap(i, j, x, y, th)
+            ends = np.concatenate((i[new], j[new]))
+            newly = ends[moved[ends] & changed[ends]]
+            if newly.shape[0] == 0:
+                break
+            moved[newly] = False
         blocked |= ~moved
         v[blocked] = 0.0
         w[blocked] = 0.0
         self._last_block_ns[blocked] = self.time_ns + self.dt_ns
-        self._x = np.where(moved, nx, self._x)
-        self._y = np.where(moved, ny, self._y)
-        self._th = np.where(moved, nth, self._th)
+        self._x = np.where(moved, nx, x)
+        self._y = np.where(moved, ny, y)
+        self._th = np.where(moved, nth, th)
         self._v, self._w = v, w
         self._integrate_odometry(dt)
         self.time_ns += self.dt_ns
-        rr_cand = rr_hit if rr_old is None else rr_hit | rr_old
-        self._update_contacts(ro_new, rr_cand)
+        self._update_contacts(ro_i, ro_k, rr_i, rr_j)
 
     def _integrate_odometry(self, dt: float) -> None:
         ov, ow = self._v, self._w
@@ -381,28 +422,45 @@ class World:
         self._oth = _wrap(self._oth + ow * dt)
         self._ov, self._ow = ov, ow
 
-    def _update_contacts(self, ro_cand: np.ndarray, rr_cand: np.ndarray) -> None:
-        """Open contacts for overlapping pairs, close those now farther than the release gap."""
-        new_ro = ro_cand & ~self._ro_contact
-        self.contact_events_robot_obstacle += int(new_ro.sum())
-        stay = self._ro_contact & ~ro_cand
-        self._ro_contact |= ro_cand
-        if stay.any():
-            i, k = np.nonzero(stay)
-            far = self._robot_obstacle_distance(i, k) > CONTACT_RELEASE_M
-            self._ro_contact[i[far], k[far]] = False
+    def _update_contacts(
+        self, ro_i: np.ndarray, ro_k: np.ndarray, rr_i: np.ndarray, rr_j: np.ndarray
+    ) -> None:
+        """Open contacts for overlapping pairs, close those now farther than the release gap.
 
-        new_rr = np.triu(rr_cand & ~self._rr_contact, 1)
-        self.contact_events_robot_robot += int(new_rr.sum())
-        stay = np.triu(self._rr_contact & ~rr_cand, 1)
-        self._rr_contact |= rr_cand
-        if stay.any():
-            i, j = np.nonzero(stay)
-            c, u = self._footprints(self._x, self._y, self._th)
-            h = self._half
-            far = rect_rect_distance(c[i], h[i], u[i], c[j], h[j], u[j]) > CONTACT_RELEASE_M
-            self._rr_contact[i[far], j[far]] = False
-            self._rr_contact[j[far], i[far]] = False
+        ``ro_i, ro_k`` are the robot-obstacle pairs and ``rr_i < rr_j`` the robot pairs that
+        overlapped (attempted or actual) this step.
+        """
+        if ro_i.shape[0]:
+            fresh = ~self._ro_contact[ro_i, ro_k]
+            self.contact_events_robot_obstacle += int(fresh.sum())
+        if self._n_ro_contacts or ro_i.shape[0]:
+            stay = self._ro_contact.copy()
+            stay[ro_i, ro_k] = False
+            self._ro_contact[ro_i, ro_k] = True
+            if stay.any():
+                i, k = np.nonzero(stay)
+                far = self._robot_obstacle_distance(i, k) > CONTACT_RELEASE_M
+                self._ro_contact[i[far], k[far]] = False
+            self._n_ro_contacts = int(self._ro_contact.sum())
+
+        if rr_i.shape[0]:
+            pairs = np.unique(np.stack((rr_i, rr_j), axis=1), axis=0)
+            rr_i, rr_j = pairs[:, 0], pairs[:, 1]
+            fresh = ~self._rr_contact[rr_i, rr_j]
+            self.contact_events_robot_robot += int(fresh.sum())
+        if self._n_rr_contacts or rr_i.shape[0]:
+            stay = np.triu(self._rr_contact, 1)
+            stay[rr_i, rr_j] = False
+            self._rr_contact[rr_i, rr_j] = True
+            self._rr_contact[rr_j, rr_i] = True
+            if stay.any():
+                i, j = np.nonzero(stay)
+                c, u = self._footprints(self._x, self._y, self._th)
+                h = self._half
+                far = rect_rect_distance(c[i], h[i], u[i], c[j], h[j], u[j]) > CONTACT_RELEASE_M
+                self._rr_contact[i[far], j[far]] = False
+                self._rr_contact[j[far], i[far]] = False
+            self._n_rr_contacts = int(np.triu(self._rr_contact, 1).sum())
 
     # ------------------------------------------------------------------------ clearances
     def _robot_obstacle_distance(self, i: np.ndarray, k: np.ndarray) -> np.ndarray:
@@ -455,24 +513,27 @@ class World:
         Raises:
             SimError: an unknown robot id or a disc index outside the robot's ring.
         """
-        parts = []
+        parts, sizes = [], []
         for rid, discs in requests.items():
             i = self.index(rid)
             n = self.models[i].n_sonars
-            if discs is None:
-                local = np.arange(n)
-            else:
-                local = np.asarray(discs, dtype=np.int64).reshape(-1)
-                if local.size and (local.min() < 0 or local.max() >= n):
-                    raise SimError(f"robot {rid} has discs 0..{n - 1}, asked for {local.tolist()}")
+            local = np.arange(n) if discs is None else np.asarray(discs, dtype=np.int64).ravel()
             parts.append(self._disc_base[i] + local)
-        flat = np.concatenate(parts) if parts else np.zeros(0, dtype=np.int64)
+            sizes.append((i, n, local.shape[0]))
+        if not parts:
+            return {}
+        flat = np.concatenate(parts)
+        # Validate every index at once: each must fall inside its own robot's ring.
+        counts = [c for _, _, c in sizes]
+        base = np.repeat(self._disc_base[[i for i, _, _ in sizes]], counts)
+        ring = np.repeat([n for _, n, _ in sizes], counts)
+        bad = (flat < base) | (flat >= base + ring)
+        if bad.any():
+            rid = list(requests)[int(np.searchsorted(np.cumsum(counts), np.argmax(bad), "right"))]
+            raise SimError(f"robot {rid} was asked for discs outside its ring: {requests[rid]}")
         ranges = self._cast(flat)
-        out, start = {}, 0
-        for rid, idx in zip(requests, parts, strict=True):
-            out[rid] = ranges[start : start + idx.shape[0]]
-            start += idx.shape[0]
-        return out
+        bounds = np.cumsum([0, *counts])
+        return {rid: ranges[bounds[k] : bounds[k + 1]] for k, rid in enumerate(requests)}
 
     def sonar_all(self) -> dict[int, np.ndarray]:
         """Every disc of every robot: {robot_id: ranges (m)}."""
@@ -481,6 +542,39 @@ class World:
             rid: ranges[self._disc_base[i] : self._disc_base[i] + self.models[i].n_sonars]
             for i, rid in enumerate(self.ids)
         }
+
+    def fire_sonars(
+        self, robot_ids: Sequence[int] | None = None
+    ) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+        """Fire the next disc of each 8-disc array of ``robot_ids`` (all when None), as ARCOS.
+
+        Call it every ``FIRING_PERIOD_NS`` (40 ms) of simulated time: each array fires its
+        discs in order (P3-DX: 0-7 front and 8-15 rear; P3-AT: 0-7), one per call, so a sweep
+        takes 320 ms. Returns {robot_id: (disc indices, ranges in m)}.
+        """
+        rows = (
+            np.arange(len(self.ids))
+            if robot_ids is None
+            else np.array([self.index(r) for r in robot_ids], dtype=np.int64)
+        )
+        if rows.shape[0] == 0:
+            return {}
+        sel = np.isin(self._array_robot, rows)
+        arr_robot = self._array_robot[sel]
+        local = self._array_first[sel] + self._fire_tick[arr_robot] % self._array_size[sel]
+        self._fire_tick[rows] += 1
+        ranges = self._cast(self._disc_base[arr_robot] + local)
+        # Arrays are stored robot by robot, so each robot's discs are one contiguous run.
+        starts = np.searchsorted(arr_robot, rows)
+        ends = np.searchsorted(arr_robot, rows, side="right")
+        return {
+            self.ids[r]: (local[a:b], ranges[a:b])
+            for r, a, b in zip(rows.tolist(), starts.tolist(), ends.tolist(), strict=True)
+        }
+
+    def reset_sonar_cycle(self, robot_id: int) -> None:
+        """Restart ``robot_id``'s firing sequence at the first disc of each array."""
+        self._fire_tick[self.index(robot_id)] = 0
 
     def _cast(self, g: np.ndarray) -> np.ndarray:
         """Ranges (m) of the discs with global indices ``g``."""
@@ -491,28 +585,30 @@ class World:
         cos, sin = np.cos(th), np.sin(th)
         dx, dy = self._disc_xy[g, 0], self._disc_xy[g, 1]
         origins = np.stack((self._x[r] + cos * dx - sin * dy, self._y[r] + sin * dx + cos * dy), 1)
-        angles = (th + self._disc_th[g])[:, None] + self._disc_offsets[g]
-        b = angles.shape[1]
         c_rob, u_rob = self._footprints(self._x, self._y, self._th)
         rects = (
             np.concatenate((self._obs_c, c_rob)),
             np.concatenate((self._obs_h, self._half)),
             np.concatenate((self._obs_u, u_rob)),
             np.concatenate((np.full(self._n_rects, -1), np.arange(len(self.ids)))),
+            np.concatenate((self._obs_bound, self._bound)),
         )
-        t = cast_rays(
-            np.repeat(origins, b, axis=0),
-            unit(angles).reshape(-1, 2),
-            np.repeat(r, b),
+        lo, hi = self._disc_min[g], self._disc_max[g]
+        t = cast_discs(
+            origins,
+            th + self._disc_th[g],
+            self._disc_offsets[g],
+            self._disc_half_beam[g],
+            hi,
+            r,
+            c_rob,
             rects,
             (self._circ_c, self._circ_r),
             self._cos_incidence,
         )
-        t = t.reshape(-1, b).min(axis=1)
         hit = np.isfinite(t)
         if self._range_std > 0.0:
             t = t + self._range_std * self._rng.standard_normal(t.shape[0])
-        lo, hi = self._disc_min[g], self._disc_max[g]
         ranges = np.where(hit, np.clip(t, lo, hi), hi)
         if self._dropout > 0.0:
             ranges = np.where(self._rng.random(t.shape[0]) < self._dropout, hi, ranges)
