@@ -1,4 +1,4 @@
-"""The ARCOS simulator server over real TCP sockets, its Zenoh truth and the ``fleet sim`` process."""
+"""The ARCOS simulator server on real TCP sockets, its Zenoh truth, the ``fleet sim`` process."""
 
 from __future__ import annotations
 

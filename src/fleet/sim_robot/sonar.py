@@ -120,8 +120,8 @@ def cast_discs(
     best = np.full(origins.shape[0], np.inf)
     if origins.shape[0] == 0:
         return best
-    robots, disc_robot = np.unique(owner, return_inverse=True)
-    rxy = np.take(robot_xy, robots, axis=0)
+    robots = np.arange(robot_xy.shape[0])
+    rxy = robot_xy
     reach_max = float(reach.max()) + _DISC_RADIUS_M
     heading_u = unit(headings)
     ray_u = unit(headings[:, None] + offsets)
@@ -136,7 +136,7 @@ def cast_discs(
         near = dx * dx + dy * dy <= (reach_max + bounds[None, :]) ** 2
         if kind == "rect":
             near &= robots[:, None] != rown[None, :]
-        g, k = np.nonzero(np.take(near, disc_robot, axis=0))
+        g, k = np.nonzero(np.take(near, owner, axis=0))
         keep = in_beam(
             np.take(origins, g, axis=0), np.take(heading_u, g, axis=0), cos_half[g],
             sin_half[g], reach[g], np.take(centres, k, axis=0), bounds[k],

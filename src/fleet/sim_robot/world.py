@@ -52,6 +52,7 @@ CONTACT_RELEASE_M = 0.03
 # A robot reports a stall if it was blocked within this window (one SIP period).
 STALL_WINDOW_NS = 100_000_000
 _MAX_DT_S = 0.02
+_NO_PAIRS = np.zeros(0, dtype=np.int64)
 
 
 @dataclass(frozen=True)
@@ -131,9 +132,10 @@ class World:
         self._ov = np.zeros(n)
         self._ow = np.zeros(n)
         m = self.models
-        self._acc = np.array([r.max_accel_m_s2 for r in m])
-        self._dec = np.array([r.max_decel_m_s2 for r in m])
-        self._alpha = np.array([r.max_alpha_rad_s2 for r in m])
+        # Largest velocity changes per step (m/s, rad/s).
+        self._acc_dt = np.array([r.max_accel_m_s2 for r in m]) * self.dt_s
+        self._dec_dt = np.array([r.max_decel_m_s2 for r in m]) * self.dt_s
+        self._alpha_dt = np.array([r.max_alpha_rad_s2 for r in m]) * self.dt_s
         self._half = np.array([[0.5 * r.length_m, 0.5 * r.width_m] for r in m])
         self._bound = np.array([r.radius_m for r in m])
 
@@ -204,6 +206,14 @@ class World:
         self._array_first = np.array([a[1] for a in arrays], dtype=np.int64)
         self._array_size = np.array([a[2] for a in arrays], dtype=np.int64)
         self._fire_tick = np.zeros(len(self.models), dtype=np.int64)
+        n = len(self.models)
+        self._sonar_rects = (
+            np.concatenate((self._obs_c, np.zeros((n, 2)))),
+            np.concatenate((self._obs_h, self._half)),
+            np.concatenate((self._obs_u, np.zeros((n, 2)))),
+            np.concatenate((np.full(self._n_rects, -1), np.arange(n))),
+            np.concatenate((self._obs_bound, self._bound)),
+        )
 
     # ------------------------------------------------------------------------- accessors
     def index(self, robot_id: int) -> int:
@@ -351,13 +361,13 @@ class World:
 
     def _step_once(self) -> None:
         dt = self.dt_s
-        x, y, th = self._x, self._y, self._th
-        v_t = np.where(self._enabled, self._v_cmd, 0.0)
-        w_t = np.where(self._enabled, self._w_cmd, 0.0)
-        speeding_up = (np.abs(v_t) > np.abs(self._v)) & (v_t * self._v >= 0.0)
-        lim = np.where(speeding_up, self._acc, self._dec) * dt
-        v = self._v + np.clip(v_t - self._v, -lim, lim)
-        w = self._w + np.clip(w_t - self._w, -self._alpha * dt, self._alpha * dt)
+        x, y, th, v0, w0 = self._x, self._y, self._th, self._v, self._w
+        # Targets are 0 while motors are disabled: set_motors zeroes them, set_command waits.
+        v_t, w_t = self._v_cmd, self._w_cmd
+        speeding_up = (np.abs(v_t) > np.abs(v0)) & (v_t * v0 >= 0.0)
+        lim = np.where(speeding_up, self._acc_dt, self._dec_dt)
+        v = v0 + np.minimum(np.maximum(v_t - v0, -lim), lim)
+        w = w0 + np.minimum(np.maximum(w_t - w0, -self._alpha_dt), self._alpha_dt)
         mid = th + 0.5 * w * dt
         nx = x + v * dt * np.cos(mid)
         ny = y + v * dt * np.sin(mid)
@@ -381,9 +391,13 @@ class World:
         # Robot x robot: each pass reverts at least one moving robot, so n + 1 passes always
         # suffice; with every robot at its old pose only pre-existing overlaps remain.
         moved = ~blocked
-        rr_i, rr_j = np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+        reverted = bool(blocked.any())
+        rr_i, rr_j = _NO_PAIRS, _NO_PAIRS
+        fx, fy, fth = nx, ny, nth
         for _ in range(len(self.ids) + 1):
-            fx, fy, fth = np.where(moved, nx, x), np.where(moved, ny, y), np.where(moved, nth, th)
+            if reverted:
+                fx, fy = np.where(moved, nx, x), np.where(moved, ny, y)
+                fth = np.where(moved, nth, th)
             i, j = self._near_robot_pairs(fx, fy)
             if i.shape[0] == 0:
                 break
@@ -398,13 +412,14 @@ class World:
             if newly.shape[0] == 0:
                 break
             moved[newly] = False
-        blocked |= ~moved
-        v[blocked] = 0.0
-        w[blocked] = 0.0
-        self._last_block_ns[blocked] = self.time_ns + self.dt_ns
-        self._x = np.where(moved, nx, x)
-        self._y = np.where(moved, ny, y)
-        self._th = np.where(moved, nth, th)
+            reverted = True
+        if reverted:
+            blocked |= ~moved
+            v[blocked] = 0.0
+            w[blocked] = 0.0
+            self._last_block_ns[blocked] = self.time_ns + self.dt_ns
+            nx, ny, nth = np.where(moved, nx, x), np.where(moved, ny, y), np.where(moved, nth, th)
+        self._x, self._y, self._th = nx, ny, nth
         self._v, self._w = v, w
         self._integrate_odometry(dt)
         self.time_ns += self.dt_ns
@@ -559,7 +574,12 @@ class World:
         )
         if rows.shape[0] == 0:
             return {}
-        sel = np.isin(self._array_robot, rows)
+        if robot_ids is None:
+            sel = np.ones(self._array_robot.shape[0], dtype=bool)
+        else:
+            wanted = np.zeros(len(self.ids), dtype=bool)
+            wanted[rows] = True
+            sel = wanted[self._array_robot]
         arr_robot = self._array_robot[sel]
         local = self._array_first[sel] + self._fire_tick[arr_robot] % self._array_size[sel]
         self._fire_tick[rows] += 1
@@ -585,14 +605,14 @@ class World:
         cos, sin = np.cos(th), np.sin(th)
         dx, dy = self._disc_xy[g, 0], self._disc_xy[g, 1]
         origins = np.stack((self._x[r] + cos * dx - sin * dy, self._y[r] + sin * dx + cos * dy), 1)
-        c_rob, u_rob = self._footprints(self._x, self._y, self._th)
-        rects = (
-            np.concatenate((self._obs_c, c_rob)),
-            np.concatenate((self._obs_h, self._half)),
-            np.concatenate((self._obs_u, u_rob)),
-            np.concatenate((np.full(self._n_rects, -1), np.arange(len(self.ids)))),
-            np.concatenate((self._obs_bound, self._bound)),
-        )
+        # Every rectangle the sonar can see: the obstacles (fixed), then the robots' footprints.
+        rect_c, rect_u = self._sonar_rects[0], self._sonar_rects[2]
+        m = self._n_rects
+        rect_c[m:, 0], rect_c[m:, 1] = self._x, self._y
+        np.cos(self._th, out=rect_u[m:, 0])
+        np.sin(self._th, out=rect_u[m:, 1])
+        rects = self._sonar_rects
+        c_rob = rect_c[m:]
         lo, hi = self._disc_min[g], self._disc_max[g]
         t = cast_discs(
             origins,
