@@ -61,6 +61,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_run_parsers(sub)
 
+    bench = sub.add_parser("bench", help="benchmarks: controller (and sim, latency when present)")
+    bench_sub = bench.add_subparsers(dest="bench", required=True)
+    from benches.cli import add_bench_parsers
+
+    add_bench_parsers(bench_sub)
+
     return parser
 
 
