@@ -341,3 +341,17 @@ def test_firing_schedule_matches_world_schedule():
     assert dx.next().tolist() == [0, 8]
     with pytest.raises(SimError):
         FiringSchedule(0)
+
+
+def test_vectorized_clearances_match_single_calls():
+    circle = "[[obstacles.circles]]\ncenter_m = [0.0, 3.0]\nradius_m = 0.4\n"
+    w = world(TWO_FACING, obstacles=box_face_at(4.0) + circle)
+    w.set_pose(7, 2.0, 1.0, 0.7)
+    clear = w.obstacle_clearances()
+    assert clear.tolist() == pytest.approx([w.min_obstacle_clearance(r) for r in (1, 7)])
+    seps = w.robot_separations()
+    assert seps[0, 1] == pytest.approx(w.robot_separation(1, 7))
+    assert seps[1, 0] == seps[0, 1]
+    assert math.isinf(seps[0, 0])
+    # Circle at 3 m straight left of robot 1 (half width 0.2125): 3 - 0.4 - 0.2125.
+    assert clear[0] == pytest.approx(3.0 - 0.4 - 0.2125)

@@ -141,11 +141,13 @@ def _rects(world: World, robot_id: int):
     return rects
 
 
-def _time_steps(world: World, sonar: Callable[[], int]) -> tuple[list[int], list[int], int]:
+def _time_steps(
+    world: World, sonar: Callable[[], int], budget_s: float
+) -> tuple[list[int], list[int], int]:
     """Wall times (ns) of each step + sonar, of each sonar alone, and the rays cast."""
     steps, sonars, rays = [], [], 0
     start = time.perf_counter_ns()
-    budget_ns = int(_BUDGET_S * 1e9)
+    budget_ns = int(budget_s * 1e9)
     for _ in range(_MAX_STEPS):
         t0 = time.perf_counter_ns()
         world.step()
@@ -176,38 +178,49 @@ def _row(n: int, label: str, dt_s: float, timed: tuple[list[int], list[int], int
     )
 
 
-def run(counts: Sequence[int] = ROBOT_COUNTS, seed: int = 0) -> list[BenchRow]:
-    """Time every configuration; returns one row each (see the module docstring)."""
+def _full_sonar(world: World) -> Callable[[], int]:
+    """Every disc of every robot each call; returns the rays cast."""
+    rays = sum(m.n_sonars for m in world.models) * world.rays_per_beam
+
+    def sonar() -> int:
+        world.sonar_all()
+        return rays
+
+    return sonar
+
+
+def _arcos_sonar(world: World) -> Callable[[], int]:
+    """The ARCOS schedule: fires one disc per array whenever 40 ms of sim time have passed."""
+    next_fire_ns = 0
+
+    def sonar() -> int:
+        nonlocal next_fire_ns
+        if world.time_ns < next_fire_ns:
+            return 0
+        next_fire_ns += FIRING_PERIOD_NS
+        fired = world.fire_sonars()
+        return world.rays_per_beam * sum(len(d) for d, _ in fired.values())
+
+    return sonar
+
+
+def run(
+    counts: Sequence[int] = ROBOT_COUNTS, seed: int = 0, budget_s: float = _BUDGET_S
+) -> list[BenchRow]:
+    """Time every configuration for about ``budget_s`` s of wall time each; one row each."""
     rows = []
     for n in counts:
-        for label in ("full", "arcos"):
+        for label, schedule in (("full", _full_sonar), ("arcos", _arcos_sonar)):
             world = World(bench_scenario(n), np.random.default_rng(seed))
             _drive(world)
-            rays_per_disc = world.rays_per_beam
-            n_rays_full = sum(m.n_sonars for m in world.models) * rays_per_disc
-            if label == "full":
-
-                def sonar(w: World = world, r: int = n_rays_full) -> int:
-                    w.sonar_all()
-                    return r
-            else:
-                next_fire = [0]
-
-                def sonar(
-                    w: World = world, nf: list[int] = next_fire, b: int = rays_per_disc
-                ) -> int:
-                    if w.time_ns < nf[0]:
-                        return 0
-                    nf[0] += FIRING_PERIOD_NS
-                    return b * sum(len(d) for d, _ in w.fire_sonars().values())
-
-            rows.append(_row(n, label, world.dt_s, _time_steps(world, sonar)))
+            timed = _time_steps(world, schedule(world), budget_s)
+            rows.append(_row(n, label, world.dt_s, timed))
         if n == min(counts):
-            rows.append(_naive_row(n, seed))
+            rows.append(_naive_row(n, seed, budget_s))
     return rows
 
 
-def _naive_row(n: int, seed: int) -> BenchRow:
+def _naive_row(n: int, seed: int, budget_s: float) -> BenchRow:
     world = World(bench_scenario(n), np.random.default_rng(seed))
     _drive(world)
     world.step(10)
@@ -223,7 +236,7 @@ def _naive_row(n: int, seed: int) -> BenchRow:
             naive_sonar(world, rid)
         return n_rays
 
-    return _row(n, "naive", world.dt_s, _time_steps(world, sonar))
+    return _row(n, "naive", world.dt_s, _time_steps(world, sonar, budget_s))
 
 
 def format_table(rows: Sequence[BenchRow]) -> str:
@@ -256,13 +269,15 @@ def build_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentPar
     p.add_argument("--json", action="store_true", help="print machine-readable rows")
     p.add_argument("--robots", type=int, nargs="+", default=list(ROBOT_COUNTS),
                    help="robot counts to time (default 3 10 50)")  # fmt: skip
+    p.add_argument("--budget-s", type=float, default=_BUDGET_S,
+                   help="wall time per configuration (s, default 2)")  # fmt: skip
     p.set_defaults(func=cli)
     return p
 
 
 def cli(args: argparse.Namespace) -> int:
     """Run ``fleet bench sim`` with parsed arguments; prints a table or JSON rows."""
-    rows = run(args.robots)
+    rows = run(args.robots, budget_s=args.budget_s)
     if args.json:
         print(json.dumps([asdict(r) for r in rows]))
     else:

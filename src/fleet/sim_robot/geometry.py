@@ -45,9 +45,16 @@ def _to_local(p: np.ndarray, c: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, 
 
 def rect_vertices(c: np.ndarray, h: np.ndarray, u: np.ndarray) -> np.ndarray:
     """Corners (..., 4, 2) of rectangles, counter-clockwise from (+x, +y)."""
-    ax = u * h[..., 0:1]
-    ay = np.stack((-u[..., 1], u[..., 0]), axis=-1) * h[..., 1:2]
-    return np.stack((c + ax + ay, c - ax + ay, c - ax - ay, c + ax - ay), axis=-2)
+    ax, ay = u[..., 0] * h[..., 0], u[..., 1] * h[..., 0]  # half length along the x axis
+    bx, by = -u[..., 1] * h[..., 1], u[..., 0] * h[..., 1]  # half width along the y axis
+    shape = np.broadcast_shapes(c.shape, h.shape, u.shape)
+    out = np.empty((*shape[:-1], 4, 2))
+    cx, cy = c[..., 0], c[..., 1]
+    out[..., 0, 0], out[..., 0, 1] = cx + ax + bx, cy + ay + by
+    out[..., 1, 0], out[..., 1, 1] = cx - ax + bx, cy - ay + by
+    out[..., 2, 0], out[..., 2, 1] = cx - ax - bx, cy - ay - by
+    out[..., 3, 0], out[..., 3, 1] = cx + ax - bx, cy + ay - by
+    return out
 
 
 def rects_overlap(

@@ -322,7 +322,10 @@ class World:
             self._step_once()
 
     def _footprints(self, x: np.ndarray, y: np.ndarray, th: np.ndarray):
-        return np.stack((x, y), axis=-1), unit(th)
+        """Centres (N, 2) and unit x axes (N, 2) of footprints at poses (x, y, th)."""
+        c = np.empty((x.shape[0], 2))
+        c[:, 0], c[:, 1] = x, y
+        return c, unit(th)
 
     def _obstacle_pairs_overlap(
         self, i: np.ndarray, k: np.ndarray, x: np.ndarray, y: np.ndarray, th: np.ndarray
@@ -500,11 +503,26 @@ class World:
 
         0 when overlapping, ``inf`` in a world without obstacles.
         """
-        i = self.index(robot_id)
-        k = np.arange(len(self.obstacle_names))
-        if k.shape[0] == 0:
-            return math.inf
-        return float(self._robot_obstacle_distance(np.full(k.shape[0], i), k).min())
+        return float(self._clearances(np.array([self.index(robot_id)]))[0])
+
+    def obstacle_clearances(self) -> np.ndarray:
+        """:meth:`min_obstacle_clearance` of every robot at once, (N,) in scenario order (m)."""
+        return self._clearances(np.arange(len(self.ids)))
+
+    def _clearances(self, rows: np.ndarray) -> np.ndarray:
+        c, u = self._footprints(self._x[rows], self._y[rows], self._th[rows])
+        h = self._half[rows]
+        best = np.full(rows.shape[0], np.inf)
+        if self._n_rects:
+            d = rect_rect_distance(
+                c[:, None], h[:, None], u[:, None],
+                self._obs_c[None], self._obs_h[None], self._obs_u[None],
+            )  # fmt: skip
+            best = np.minimum(best, d.min(axis=1))
+        if self._circ_r.shape[0]:
+            d = point_rect_distance(self._circ_c[None], c[:, None], h[:, None], u[:, None])
+            best = np.minimum(best, np.maximum(d - self._circ_r[None], 0.0).min(axis=1))
+        return best
 
     def robot_separation(self, id_a: int, id_b: int) -> float:
         """Footprint-to-footprint distance (m) between two robots (exact; 0 when overlapping)."""
@@ -512,6 +530,14 @@ class World:
         c, u = self._footprints(self._x[ij], self._y[ij], self._th[ij])
         h = self._half[ij]
         return float(rect_rect_distance(c[:1], h[:1], u[:1], c[1:], h[1:], u[1:])[0])
+
+    def robot_separations(self) -> np.ndarray:
+        """(N, N) footprint-to-footprint distances (m) in scenario order; ``inf`` on the diagonal."""
+        c, u = self._footprints(self._x, self._y, self._th)
+        h = self._half
+        d = rect_rect_distance(c[:, None], h[:, None], u[:, None], c[None], h[None], u[None])
+        np.fill_diagonal(d, np.inf)
+        return d
 
     # ----------------------------------------------------------------------------- sonar
     def sonar_ranges(self, robot_id: int, discs: np.ndarray | None = None) -> np.ndarray:
