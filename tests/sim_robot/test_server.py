@@ -311,6 +311,16 @@ def test_disconnect_stops_robot_and_reconnect_handshakes_again():
 def test_close_returns_to_handshake():
     with serving(OPEN_FLOOR) as server, connected(server.ports[0]) as c:
         c.sip()
+        c.cmd(Command.CONFIG)
+        config = c.next_body(lambda b: b[:1] == bytes((arcos.CONFIG_REPLY,)))
+        assert config[1:].split(b"\0")[:3] == [b"Pioneer", b"p3dx", b"SIM"]
+        c.cmd(Command.SETA, 300)  # accepted and ignored
+        c.cmd(Command.ENABLE, 1)
+        c.cmd(Command.VEL, 300)
+        c.sip_until(lambda s: s.v_m_s > 0.1)
+        c.cmd(Command.E_STOP)
+        c.sip_until(lambda s: s.type == arcos.SIP_STOPPED)
+        assert server.ignored_commands >= 1
         c.cmd(Command.CLOSE)
         c.handshake()
         c.sip()

@@ -146,6 +146,14 @@ class SimServer:
         fleet: fleet name, the Zenoh key prefix ``fleet/<fleet>``.
         zenoh: Zenoh settings for the truth publisher, or None for no Zenoh at all.
         dt_s: world step (s), at most 0.02.
+
+    Attributes:
+        world: the simulated :class:`World` (read it under ``lock``).
+        lock: held by the server thread while it steps the world or serves sockets.
+        stopped: set when the server thread has ended; ``crashed`` then says whether it
+            ended on an exception rather than on :meth:`stop`.
+        ignored_commands: client commands accepted but not acted upon.
+        truth_published: SimTruth messages published on Zenoh.
     """
 
     def __init__(
