@@ -37,11 +37,13 @@ def sim() -> Iterator[SimServer]:
 
 @pytest.fixture
 def hub() -> Iterator[Hub]:
-    """A listening Zenoh session subscribed to robot 1's pose, sonar and status."""
+    """A Zenoh router session subscribed to robot 1's pose, sonar and status."""
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     fleet = f"t{os.getpid()}x{next(_fleet_ids)}"
-    with open_session(ZenohSettings(listen=(endpoint,))) as session:
+    # A router, as on the lab network: it routes between the agent and the one-shot tools, which
+    # could otherwise miss each other while peer-to-peer gossip is still connecting them.
+    with open_session(ZenohSettings(mode="router", listen=(endpoint,))) as session:
         h = Hub(session, endpoint, fleet)
 
         def keep(bucket: list) -> Callable[[object, str], None]:

@@ -186,7 +186,7 @@ def _drive(hub: Hub, seconds: float) -> subprocess.Popen:
 def test_drive_with_teleop_allowed_moves_it(hub, start_agent):
     agent = start_agent("--allow-teleop")
     _up(hub, agent)
-    drive = _drive(hub, 3.0)
+    drive = _drive(hub, 2.0)
     try:
         assert wait_for(lambda: _moving(hub), 6.0), agent.output()
         assert drive.wait(timeout=15) == 0
@@ -199,7 +199,7 @@ def test_drive_without_teleop_is_rejected(hub, start_agent):
     agent = start_agent()
     _up(hub, agent)
     n0 = hub.n_poses()
-    drive = _drive(hub, 1.5)
+    drive = _drive(hub, 1.0)
     try:
         assert drive.wait(timeout=15) == 0
     finally:
@@ -232,7 +232,9 @@ def test_status_tool_lists_the_robot(hub, start_agent):
     agent = start_agent()
     _up(hub, agent)
     out = subprocess.run(
-        fleet_cmd("status", "--json", "--fleet", hub.fleet, "--zenoh-connect", hub.endpoint),
+        fleet_cmd(
+            "status", "--json", "--wait", "3", "--fleet", hub.fleet, "--zenoh-connect", hub.endpoint
+        ),
         check=True,
         timeout=20,
         capture_output=True,

@@ -12,7 +12,11 @@ import json
 import logging
 import math
 import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
+
+import zenoh
 
 from fleet.agent.errors import AgentError
 from fleet.agent.local import load_controller_factory
@@ -25,12 +29,15 @@ from fleet.agent.tools import (
     format_status,
     resolve_zenoh,
     send_estop,
+    wait_connected,
 )
 from fleet.bus import BusError, open_session
 from fleet.schemas import keys
 from fleet.schemas.config import FleetConfig, ZenohSettings, load_fleet_config
 
 __all__ = ["add_parsers"]
+
+_CONNECT_WAIT_S = 3.0
 
 
 def _zenoh_args(p: argparse.ArgumentParser, *, config_required: bool = False) -> None:
@@ -60,6 +67,16 @@ def _setup(args: argparse.Namespace) -> tuple[FleetConfig | None, ZenohSettings,
         multicast=None if args.multicast is None else args.multicast == "on",
     )
     return config, settings, fleet_name(args.fleet, config)
+
+
+@contextmanager
+def _tool_session(settings: ZenohSettings) -> Iterator[zenoh.Session]:
+    """An open session that has reached its connect endpoints (or waited 3 s for them)."""
+    with open_session(settings) as session:
+        if settings.connect and not wait_connected(session, _CONNECT_WAIT_S):
+            print(f"fleet: warning: no Zenoh peer reached at {list(settings.connect)} yet",
+                  file=sys.stderr)  # fmt: skip
+        yield session
 
 
 def _logging(level: str) -> None:
@@ -94,7 +111,7 @@ def _cmd_echo(args: argparse.Namespace) -> int:
     _config, settings, fleet = _setup(args)
     keyexpr = args.keyexpr or keys.all_robots(fleet, "**")
     try:
-        with open_session(settings) as session:
+        with _tool_session(settings) as session:
             echo(session, keyexpr, sys.stdout, count=args.count, duration_s=args.duration)
     except BusError as exc:
         return _fail(exc)
@@ -108,7 +125,7 @@ def _cmd_drive(args: argparse.Namespace) -> int:
     if not (math.isfinite(args.v) and math.isfinite(args.omega)) or not args.duration > 0:
         return _fail(ValueError("--v and --omega must be finite and --for positive"))
     try:
-        with open_session(settings) as session:
+        with _tool_session(settings) as session:
             n = drive(session, fleet, args.robot, args.v, args.omega, args.duration)
     except BusError as exc:
         return _fail(exc)
@@ -119,7 +136,7 @@ def _cmd_drive(args: argparse.Namespace) -> int:
 def _cmd_status(args: argparse.Namespace) -> int:
     _config, settings, fleet = _setup(args)
     try:
-        with open_session(settings) as session:
+        with _tool_session(settings) as session:
             rows = collect_status(session, fleet, wait_s=args.wait)
     except BusError as exc:
         return _fail(exc)
@@ -139,11 +156,14 @@ def _cmd_estop(args: argparse.Namespace) -> int:
     _config, settings, fleet = _setup(args)
     engaged = not args.release
     try:
-        with open_session(settings) as session:
-            send_estop(session, fleet, engaged, reason=args.reason)
+        with _tool_session(settings) as session:
+            matched = send_estop(session, fleet, engaged, reason=args.reason)
     except BusError as exc:
         return _fail(exc)
     print(f"e-stop {'ENGAGED' if engaged else 'released'} for fleet {fleet}")
+    if not matched:
+        print("fleet: warning: no agent was subscribed to the e-stop", file=sys.stderr)
+        return 1
     return 0
 
 

@@ -39,12 +39,13 @@ __all__ = [
     "format_status",
     "resolve_zenoh",
     "send_estop",
+    "wait_connected",
 ]
 
 DEFAULT_FLEET = "default"
 _NS = 1_000_000_000
 # How long a tool waits for its publisher to find a subscriber before sending anyway (s).
-_MATCH_WAIT_S = 1.0
+_MATCH_WAIT_S = 2.0
 _ECHO_QUEUE = 10_000
 
 
@@ -134,6 +135,21 @@ def echo(
     return printed
 
 
+def wait_connected(session: zenoh.Session, timeout_s: float) -> bool:
+    """Wait up to ``timeout_s`` (s) until the session has a peer or router.
+
+    ``open_session`` returns before its connect endpoints are reached (it keeps retrying), so a
+    one-shot tool waits here first: otherwise its first query or messages go nowhere.
+    """
+    ev = threading.Event()
+    for _ in range(int(timeout_s / 0.02) + 1):
+        info = session.info
+        if any(True for _ in info.peers_zid()) or any(True for _ in info.routers_zid()):
+            return True
+        ev.wait(0.02)
+    return False
+
+
 def _wait_matching(pub: zenoh.Publisher, timeout_s: float) -> bool:
     """Wait up to ``timeout_s`` (s) for a subscriber, so the first messages are not lost."""
     ev = threading.Event()
@@ -204,8 +220,12 @@ def send_estop(
     reason: str = "",
     repeats: int = 5,
     period_s: float = 0.1,
-) -> int:
-    """Publish EStop(engaged) ``repeats`` times ``period_s`` (s) apart; returns how many."""
+) -> bool:
+    """Publish EStop(engaged) ``repeats`` times ``period_s`` (s) apart.
+
+    Returns:
+        Whether any subscriber (an agent) was matched before publishing.
+    """
     pub = session.declare_publisher(
         keys.estop(fleet),
         express=True,
@@ -213,14 +233,14 @@ def send_estop(
         priority=zenoh.Priority.REAL_TIME,
     )
     try:
-        _wait_matching(pub, _MATCH_WAIT_S)
+        matched = _wait_matching(pub, _MATCH_WAIT_S)
         for k in range(repeats):
             pub.put(encode(EStop(engaged=engaged, stamp_ns=time.monotonic_ns(), reason=reason)))
             if k + 1 < repeats:
                 time.sleep(period_s)
     finally:
         pub.undeclare()
-    return repeats
+    return matched
 
 
 @dataclass(frozen=True)
