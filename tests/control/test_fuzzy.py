@@ -120,10 +120,10 @@ def test_new_way_both_blocked_goes_to_goal_side(bearing, side):
 
 
 def test_new_way_both_blocked_nothing_free_takes_furthest():
-    r = ranges(s0=0.3, s1=0.4, s2=0.5, s3=0.6, s4=0.6, s5=0.5, s6=0.9, s7=0.3, s8=0.3, s15=0.3)
+    r = ranges(s0=0.3, s1=0.4, s2=0.5, s3=0.45, s4=0.6, s5=0.5, s6=0.9, s7=0.3, s8=0.3, s15=0.3)
     side, beta = new_way(r, REG, math.radians(-20), CRISP)
     assert side == -1
-    # Detecting disc 3 (+10°, first of the deepest); disc 6 (-50°) reads furthest.
+    # Detecting disc 3 (+10°, the deepest inside its region); disc 6 (-50°) reads furthest.
     assert beta == pytest.approx(math.radians(-50 - 10))
 
 

@@ -43,7 +43,6 @@ __all__ = [
 
 _FRONT_MAX_RAD = math.radians(35.0)
 _SIDE_MAX_RAD = math.radians(95.0)
-_GUARD_RAD = math.radians(60.0)
 
 
 class Rule(IntEnum):
@@ -72,7 +71,7 @@ class AvoidanceConfig:
     """
 
     front_near_m: float = 0.8
-    front_wide_m: float = 0.6
+    front_wide_m: float = 0.7
     side_front_m: float = 0.5
     side_m: float = 0.4
     band_m: float = 0.15
@@ -83,6 +82,7 @@ class AvoidanceConfig:
     omega_avoid_max_rad_s: float = 1.0
     u_turn_omega_rad_s: float = 0.8
     stop_distance_m: float = 0.2
+    slow_distance_m: float = 1.0
     turn_deadband_rad: float = math.radians(10.0)
     speed_offset_frac: float = 0.05
     crisp: bool = False
@@ -359,8 +359,8 @@ def evaluate(
     total = sum(w)
     v, omega = (v_sum / total, w_sum / total) if total > 0.0 else (0.0, 0.0)
     # Safety beyond the paper: never advance onto something already at the bumper.
-    for i, h, _thr in (*regions.front, *regions.left, *regions.right):
-        if abs(h) <= _GUARD_RAD and ranges_m[i] <= cfg.stop_distance_m:
+    for i, _h, _thr in regions.front:
+        if ranges_m[i] <= cfg.stop_distance_m:
             v = 0.0
             break
     v, omega = model.clamp(v, omega)

@@ -69,6 +69,9 @@ class Navigator:
         self.tolerance_m = tolerance_m
         self.config = config or AvoidanceConfig()
         self.regions = build_regions(model, self.config)
+        self._governed = [
+            i for i, h in enumerate(self.regions.headings) if abs(h) <= math.radians(60.0)
+        ]
         self.goal: tuple[float, float] | None = None
         self.start = True
         self.reached = False
@@ -136,8 +139,24 @@ class Navigator:
         if hand_input is not None and d.rule in _FREE_RULES:
             v, w = hand_to_unicycle(theta_rad, hand_input[0], hand_input[1], hand_length_m)
             v, w = self.model.clamp(max(0.0, v), w)
+        v = min(v, self._governor(ranges))
         status = NavStatus.DRIVING if d.rule in _FREE_RULES else NavStatus.AVOIDING
         return NavCommand(v, w, status, d.rule, dist)
+
+    def _governor(self, ranges: Sequence[float]) -> float:
+        """Speed cap (m/s) from the nearest echo within 60° of forward (a layer beyond the paper).
+
+        The paper's regions are static and its "P control" rules run at full speed beside an
+        obstacle; another robot closing in from the side then has no time to be avoided. As in
+        bubble rebound, where the bubble grows with speed, the cap falls linearly from the cruise
+        speed at ``slow_distance_m`` to the NewWay creep speed at the bumper guard distance.
+        """
+        cfg = self.config
+        near = min(ranges[i] for i in self._governed)
+        span = cfg.slow_distance_m - cfg.stop_distance_m
+        frac = min(1.0, max(0.0, (near - cfg.stop_distance_m) / span))
+        creep = cfg.newway_speed_m_s * self.robot_number
+        return max(creep, frac * cfg.gains.cruise_m_s)
 
 
 def hand_consensus_input(

@@ -1,0 +1,90 @@
+"""Seeded random scenarios for robustness tests and benchmarks.
+
+3-6 robots (mixed models) in a square arena, 0-4 boxes, formation offsets on a ring, and a
+cycle graph. Starts are kept apart from each other and from the boxes; goals (the closed form of
+eq. 2) are kept apart from the boxes, so every scenario is solvable in principle.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from fleet.control.consensus import closed_form_goals
+from fleet.control.graph import cycle_graph
+from fleet.schemas.config import Scenario, parse_scenario
+
+__all__ = ["random_scenario"]
+
+_ROBOT_CLEAR_M = 1.2  # centre-to-centre between starts, and between goals
+_BOX_CLEAR_M = 0.9  # from a start or goal to a box's bounding circle
+
+
+def random_scenario(
+    rng: np.random.Generator, name: str = "random", max_attempts: int = 500
+) -> Scenario:
+    """A random solvable scenario drawn from ``rng``.
+
+    Raises:
+        ValueError: no valid layout found in ``max_attempts`` draws (does not happen in practice).
+    """
+    for _ in range(max_attempts):
+        n = int(rng.integers(3, 7))
+        n_boxes = int(rng.integers(0, 5))
+        arena = 6.0 + n
+        starts = rng.uniform(0.0, arena, (n, 2))
+        if not _apart(starts, _ROBOT_CLEAR_M):
+            continue
+        ring = 0.8 * n / math.pi
+        phase = rng.uniform(0, math.tau)
+        offsets = np.array([[ring * math.cos(phase + math.tau * k / n), ring * math.sin(phase + math.tau * k / n)]
+                            for k in range(n)])  # fmt: skip
+        goals = closed_form_goals(cycle_graph(n), starts, offsets)
+        if not _apart(goals, _ROBOT_CLEAR_M) or np.any(
+            np.linalg.norm(goals - starts, axis=1) < 0.5
+        ):
+            continue
+        boxes = []
+        for _b in range(50):
+            if len(boxes) == n_boxes:
+                break
+            # Boxes go between starts and goals, where they are in the way.
+            k = int(rng.integers(n))
+            t = rng.uniform(0.3, 0.7)
+            centre = starts[k] + t * (goals[k] - starts[k]) + rng.normal(0, 0.3, 2)
+            size = rng.uniform(0.3, 1.0, 2)
+            radius = 0.5 * math.hypot(*size)
+            pts = np.vstack([starts, goals])
+            if np.all(np.linalg.norm(pts - centre, axis=1) > radius + _BOX_CLEAR_M) and all(
+                math.dist(centre, c) > radius + r + 0.8 for c, r, _s, _y in boxes
+            ):
+                boxes.append((tuple(centre), radius, tuple(size), float(rng.uniform(0, 90))))
+        if len(boxes) < n_boxes:
+            continue
+        return parse_scenario(_toml(name, starts, offsets, boxes, rng), f"{name} (generated)")
+    raise ValueError(f"no valid random scenario in {max_attempts} attempts")
+
+
+def _apart(points: np.ndarray, dist_m: float) -> bool:
+    d = np.linalg.norm(points[:, None, :] - points[None, :, :], axis=2)
+    return bool(np.all(d[np.triu_indices(len(points), 1)] > dist_m))
+
+
+def _toml(name: str, starts, offsets, boxes, rng: np.random.Generator) -> str:
+    lines = [
+        f'name = "{name}"',
+        'graph = "cycle"',
+        'consensus = "goal"',
+        "time_limit_s = 240.0",
+        "",
+    ]
+    for k, (s, d) in enumerate(zip(starts, offsets, strict=True)):
+        model = "p3at" if rng.random() < 0.3 else "p3dx"
+        heading = float(rng.uniform(-180, 180))
+        lines += ["[[robots]]", f"id = {k + 1}", f'model = "{model}"', f"start_m = [{s[0]:.3f}, {s[1]:.3f}]",
+                  f"heading_deg = {heading:.1f}", f"offset_m = [{d[0]:.3f}, {d[1]:.3f}]", ""]  # fmt: skip
+    for centre, _r, size, yaw in boxes:
+        lines += ["[[obstacles.boxes]]", f"center_m = [{centre[0]:.3f}, {centre[1]:.3f}]",
+                  f"size_m = [{size[0]:.3f}, {size[1]:.3f}]", f"yaw_deg = {yaw:.1f}", ""]  # fmt: skip
+    return "\n".join(lines)
