@@ -302,10 +302,68 @@ def test_disconnect_stops_robot_and_reconnect_handshakes_again():
                 return server.world.truth(1).v_m_s == 0.0 and not server.world.motors_enabled(1)
 
         wait_for(stopped)
+        with server.lock:
+            x_true = server.world.truth(1).x_m
+        assert x_true > 0.1
         with connected(server.ports[0]) as c:
             sip = c.sip()
             assert not sip.motors_enabled
-            assert c.x_m() > 0.1  # world odometry carries over across connections
+            # As MobileSim: odometry restarts at 0 while the true pose carries over.
+            assert (sip.x_raw, sip.y_raw, sip.th_raw) == (0, 0, 0)
+            with server.lock:
+                assert server.world.truth(1).x_m == pytest.approx(x_true)
+
+
+def _odom(c: Client, sip: arcos.Sip) -> tuple[float, float, float]:
+    """The SIP's odometry (signed 15-bit x/y in m, heading in rad) for small displacements."""
+    return (
+        arcos.dist_raw_to_m(arcos.signed_pos15(sip.x_raw), c.factors),
+        arcos.dist_raw_to_m(arcos.signed_pos15(sip.y_raw), c.factors),
+        sip.theta_rad,
+    )
+
+
+def test_odometry_starts_at_zero_per_connection_and_seto_resets_it():
+    # Robot 3 starts at (1.5, 2.5) facing +y: a world-frame report would start there.
+    text = '[[robots]]\nid = 3\nmodel = "p3dx"\nstart_m = [1.5, 2.5]\nheading_deg = 90.0\n'
+    with serving(f'name = "odo"\n{text}') as server:
+        with connected(server.ports[0]) as c:
+            assert _odom(c, c.sip()) == (0.0, 0.0, 0.0)
+            c.cmd(Command.ENABLE, 1)
+            c.cmd(Command.VEL, 300)
+            c.sip_until(lambda s: s.v_m_s > 0.29)
+            c.cmd(Command.STOP)
+            sip, _ = c.sip_until(lambda s: s.type == arcos.SIP_STOPPED)
+            x, y, th = _odom(c, sip)
+            with server.lock:
+                truth = server.world.truth(3)
+            # Forward in the robot's own frame: +x in odometry, +y in the world.
+            assert x == pytest.approx(truth.y_m - 2.5, abs=0.005)
+            assert x > 0.1
+            assert abs(y) < 0.005
+            assert abs(th) < 0.01
+            assert truth.x_m == pytest.approx(1.5, abs=0.005)
+            c.cmd(Command.SETO)
+            c.sip_until(lambda s: (s.x_raw, s.y_raw, s.th_raw) == (0, 0, 0))
+            # Turn in place: the heading is now counted from the pose at SETO.
+            c.cmd(Command.RVEL, 45)
+            c.sip_until(lambda s: s.th_raw > 0)
+            c.cmd(Command.RVEL, 0)
+            c.sip_until(lambda s: s.type == arcos.SIP_STOPPED)
+        wait_for(lambda: not server.connected(3))
+        with server.lock:
+            before = server.world.truth(3)
+            world_odom = server.world.odometry(3)
+        # The world keeps its own (world-frame) odometry for the truth message.
+        assert world_odom.x_m == pytest.approx(before.x_m, abs=0.005)
+        assert world_odom.y_m == pytest.approx(before.y_m, abs=0.005)
+        with connected(server.ports[0]) as c:
+            assert _odom(c, c.sip()) == (0.0, 0.0, 0.0)
+            with server.lock:
+                after = server.world.truth(3)
+            assert (after.x_m, after.y_m, after.theta_rad) == pytest.approx(
+                (before.x_m, before.y_m, before.theta_rad)
+            )
 
 
 def test_close_returns_to_handshake():

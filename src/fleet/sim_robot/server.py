@@ -7,13 +7,18 @@ convention: 8101, 8102, ...). Each port takes one client at a time and behaves a
 - SYNC0/SYNC1/SYNC2 are echoed (SYNC2 with name "fleet-sim", class "Pioneer", subclass the
   model); OPEN starts SIPs; CLOSE stops them and waits for a new handshake.
 - Motors start disabled until ENABLE 1. VEL (mm/s), RVEL and ROTATE (deg/s), VEL2 (20 mm/s
-  per wheel), STOP and E_STOP set the target velocities; SETO resets odometry; SONAR 0/1 turns
+  per wheel), STOP and E_STOP set the target velocities; SETO resets the reported odometry to
+  (0, 0, 0) at the robot's current pose; SONAR 0/1 turns
   the arrays off/on (on at connect); SIM_SET_POSE moves the true pose; CONFIG gets a short
   type-0x20 reply ("Pioneer", model, "SIM"). SETA/SETV/SETRV/SETRA, MOVE/HEAD/DHEAD and the
   other simulator commands are accepted and ignored (counted): the world keeps its model limits.
-- SIPs every 100 ms of simulated time, type 0x33 while moving else 0x32, carrying the world
-  odometry (which starts at the scenario start pose in the world frame and carries over across
-  reconnects; SETO sets it to 0), wheel speeds, stall bits 0x0101 while blocked, flags (bit 0
+- SIPs every 100 ms of simulated time, type 0x33 while moving else 0x32, carrying the
+  odometry as a real Pioneer or MobileSim reports it: (0, 0, 0) at the robot's pose when the
+  connection OPENs (and again at SETO), while the true pose carries over across reconnects.
+  The server keeps, per connection, the world-frame odometry pose at OPEN/SETO (the origin)
+  and reports ``origin^-1 (+) odometry``, so positions stay small and the 15-bit XPOS/YPOS
+  fields never start near their wrap. The world itself keeps its world-frame odometry, which
+  the Zenoh truth carries. Wheel speeds, stall bits 0x0101 while blocked, flags (bit 0
   motors, bits 1-4 sonar), the discs fired since the last SIP (one disc of each 8-disc array
   every 40 ms, each with its range at firing time) and the tail up to ROTVEL.
 - Watchdog: 2 s of simulated time without a packet stops the robot (as a real Pioneer, unlike
@@ -115,6 +120,8 @@ class _Client:
     last_rx_ns: int = 0
     watchdog_tripped: bool = False
     undecodable: int = 0
+    # World-frame odometry pose (x m, y m, theta rad) at which this connection's odometry is 0.
+    odom_origin: tuple[float, float, float] = (0.0, 0.0, 0.0)
     sonar: list[tuple[int, int]] = field(default_factory=list)
 
 
@@ -363,10 +370,16 @@ class SimServer:
                 client.sonar.append((disc, arcos.range_m_to_raw(r, f)))
             del client.sonar[:-_MAX_SONAR_PER_SIP]
 
+    def _reset_odometry(self, client: _Client) -> None:
+        """Make ``client``'s reported odometry (0, 0, 0) at the robot's current pose."""
+        odo = self.world.odometry(client.slot.robot_id)
+        client.odom_origin = (odo.x_m, odo.y_m, odo.theta_rad)
+
     def _send_sip(self, slot: _Slot) -> None:
         client = slot.client
         rid = slot.robot_id
         odo = self.world.odometry(rid)
+        x_m, y_m, th_rad = _relative_pose(client.odom_origin, (odo.x_m, odo.y_m, odo.theta_rad))
         f = slot.factors
         left, right = arcos.twist_to_wheel_speeds(odo.v_m_s, odo.omega_rad_s, f)
         moving = abs(odo.v_m_s) > _MOVING_EPS or abs(odo.omega_rad_s) > _MOVING_EPS
@@ -375,9 +388,9 @@ class SimServer:
         )
         sip = arcos.Sip(
             type=arcos.SIP_MOVING if moving else arcos.SIP_STOPPED,
-            x_raw=arcos.dist_m_to_raw(odo.x_m, f),
-            y_raw=arcos.dist_m_to_raw(odo.y_m, f),
-            th_raw=arcos.theta_rad_to_raw(odo.theta_rad, f),
+            x_raw=arcos.dist_m_to_raw(x_m, f),
+            y_raw=arcos.dist_m_to_raw(y_m, f),
+            th_raw=arcos.theta_rad_to_raw(th_rad, f),
             left_vel_raw=arcos.vel_m_s_to_raw(left, f),
             right_vel_raw=arcos.vel_m_s_to_raw(right, f),
             battery_dv=_BATTERY_DV,
@@ -529,6 +542,7 @@ class SimServer:
         if cmd == Command.OPEN and client.synced:
             client.open = True
             client.sonar_on = True
+            self._reset_odometry(client)
             self.world.reset_sonar_cycle(client.slot.robot_id)
             client.sonar.clear()
         elif cmd in (arcos.SYNC0, arcos.SYNC1):
@@ -565,7 +579,7 @@ class SimServer:
         elif cmd in (Command.STOP, Command.E_STOP):
             client.v_m_s = client.omega_rad_s = 0.0
         elif cmd == Command.SETO:
-            world.reset_odometry(rid)
+            self._reset_odometry(client)
         elif cmd == Command.SONAR:
             client.sonar_on = num != 0
         elif cmd == Command.SIM_SET_POSE and isinstance(arg, tuple):
@@ -581,6 +595,16 @@ class SimServer:
             return
         if cmd in _MOTION:
             world.set_command(rid, client.v_m_s, client.omega_rad_s)
+
+
+def _relative_pose(
+    origin: tuple[float, float, float], pose: tuple[float, float, float]
+) -> tuple[float, float, float]:
+    """``origin^-1 (+) pose``: ``pose`` (x m, y m, theta rad) seen from the frame ``origin``."""
+    ox, oy, oth = origin
+    c, s = math.cos(oth), math.sin(oth)
+    dx, dy = pose[0] - ox, pose[1] - oy
+    return (c * dx + s * dy, -s * dx + c * dy, arcos.wrap_angle_rad(pose[2] - oth))
 
 
 # ------------------------------------------------------------------------- CLI

@@ -19,9 +19,11 @@ Conventions (all SI: m, rad, m/s, rad/s; time is an integer count of ns since th
   they are more than ``CONTACT_RELEASE_M`` apart; the hysteresis makes a robot resting
   against, or pushing into, a box count once.
 - Odometry is integrated from the robot's actual velocities, optionally with multiplicative
-  noise per step. It starts at the scenario start pose in the world frame (not at (0, 0, 0)
-  as a real Pioneer does) so that poses reported by every robot share one frame;
-  :meth:`World.reset_odometry` (ARCOS SETO) sets it to (0, 0, 0). Ground truth is separate.
+  noise per step. Here it is kept in the world frame, starting at the scenario start pose, so
+  that truth and odometry can be compared (the Zenoh truth carries it); the ARCOS server
+  reports it per connection relative to the pose at OPEN/SETO, starting at (0, 0, 0) as a
+  real Pioneer or MobileSim does. :meth:`World.reset_odometry` sets it to (0, 0, 0). Ground
+  truth is separate.
 """
 
 from __future__ import annotations
