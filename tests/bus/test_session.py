@@ -1,10 +1,19 @@
-"""Two real Zenoh peers on 127.0.0.1 with scouting off: typed pub/sub and drop counting."""
+"""Two real Zenoh peers on 127.0.0.1 with scouting off: typed pub/sub, drop counting, link delay."""
 
 import threading
+import time
 
 import pytest
 
-from fleet.bus import DropCounter, TypedPublisher, free_port, open_session, subscribe_typed
+from fleet.bus import (
+    DelayLine,
+    DropCounter,
+    TypedPublisher,
+    free_port,
+    open_session,
+    reply_after,
+    subscribe_typed,
+)
 from fleet.schemas import keys
 from fleet.schemas.config import ZenohSettings
 from fleet.schemas.messages import Pose
@@ -45,3 +54,76 @@ def test_typed_roundtrip_and_drops(peers):
     raw.put(b"\x00garbage")
     assert _wait(lambda: drops.count >= 1)
     sub.undeclare()
+
+
+def test_delayed_publisher_keeps_order_and_delays(peers):
+    """Link-delay emulation: every message arrives >= delay after put(), in put order."""
+    a, b = peers
+    delay_ns = 80_000_000
+    key = keys.pose("t", 2)
+    got: list[tuple[int, int]] = []  # (seq, arrival monotonic ns)
+    sub = subscribe_typed(
+        b, key, Pose, lambda m, k: got.append((m.seq, time.monotonic_ns())), DropCounter()
+    )
+    probe = TypedPublisher(a, key)
+
+    def pose(seq: int) -> Pose:
+        return Pose(robot_id=2, seq=seq, stamp_ns=seq, x_m=0, y_m=0, theta_rad=0, v_m_s=0,
+                    omega_rad_s=0)  # fmt: skip
+
+    # Wait for the route with undelayed probes (seq 0), then send 20 delayed ones.
+    assert _wait(lambda: (probe.put(pose(0)), bool(got))[1])
+    delayed = TypedPublisher(a, key, delay_ns=delay_ns)
+    sent_ns: dict[int, int] = {}
+    for seq in range(1, 21):
+        sent_ns[seq] = time.monotonic_ns()
+        delayed.put(pose(seq))
+    assert delayed.published == 0  # nothing is on the wire before its due time
+    assert _wait(lambda: sum(1 for s, _t in got if s > 0) == 20)
+    arrivals = [(s, t) for s, t in got if s > 0]
+    assert [s for s, _t in arrivals] == list(range(1, 21))
+    for seq, t in arrivals:
+        assert t - sent_ns[seq] >= delay_ns
+    assert delayed.published == 20
+    delayed.undeclare()
+    probe.undeclare()
+    sub.undeclare()
+
+
+def test_delay_line_bounded_and_closed():
+    line = DelayLine(max_pending=2, name="test-line")
+    ran: list[int] = []
+    far = time.monotonic_ns() + 60 * 1_000_000_000
+    assert line.schedule(far, lambda: ran.append(1))
+    assert line.schedule(far, lambda: ran.append(2))
+    assert not line.schedule(far, lambda: ran.append(3))
+    assert line.dropped == 1
+    line.close()
+    assert line.dropped == 3
+    assert not line.schedule(time.monotonic_ns(), lambda: ran.append(4))
+    assert ran == []
+
+
+def test_delayed_query_reply(peers):
+    a, b = peers
+    delay_ns = 60_000_000
+    key = "t/state/1"
+
+    def handler(query) -> None:
+        reply_after(query, key, b"hello", delay_ns)
+
+    qbl = a.declare_queryable(key, handler)
+    # The queryable needs a moment to propagate: retry until one reply comes back.
+    elapsed: list[int] = []
+
+    def ask() -> bool:
+        t0 = time.monotonic_ns()
+        for reply in b.get(key, timeout=2.0):
+            if reply.ok is not None and reply.ok.payload.to_bytes() == b"hello":
+                elapsed.append(time.monotonic_ns() - t0)
+                return True
+        return False
+
+    assert _wait(ask)
+    assert elapsed[-1] >= delay_ns
+    qbl.undeclare()

@@ -6,20 +6,26 @@ imports this package. Decoding failures are dropped, counted and logged once per
 
 from fleet.bus.session import (
     BusError,
+    DelayLine,
     DropCounter,
     TypedPublisher,
     free_port,
     open_session,
+    reply_after,
+    shared_delay_line,
     subscribe_typed,
     zenoh_config,
 )
 
 __all__ = [
     "BusError",
+    "DelayLine",
     "DropCounter",
     "TypedPublisher",
     "free_port",
     "open_session",
+    "reply_after",
+    "shared_delay_line",
     "subscribe_typed",
     "zenoh_config",
 ]
