@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -145,19 +146,54 @@ def test_garbage_does_not_move_it_and_is_counted(hub, start_agent):
     pub.undeclare()
 
 
-def test_survives_simulator_restart(hub, start_agent, sim):
+def _truth(server) -> tuple[float, float, float]:
+    with server.lock:
+        t = server.world.truth(ROBOT)
+    return (t.x_m, t.y_m, t.theta_rad)
+
+
+def _near(pose, truth, tol_m: float = 0.05) -> bool:
+    return math.dist((pose.x_m, pose.y_m), truth[:2]) < tol_m
+
+
+def test_survives_simulator_restart(hub, start_agent, master, sim):
     agent = start_agent()
     _up(hub, agent)
+    # Drive away from the start so that a pose restarting at the new connection's odometry
+    # (0, 0, 0) would show as a jump.
+    master.enabled.set()
+    assert wait_for(lambda: hub.pose().x_m > 0.4, 10.0), agent.output()
+    master.enabled.clear()
+    assert wait_for(lambda: _stopped(hub), 2.5)
+    n0 = hub.n_poses()
+    assert wait_for(lambda: hub.n_poses() >= n0 + 2, 5.0)
+    before, truth = hub.pose(), _truth(sim)
+    assert _near(before, truth), (before, truth)  # published in the world frame
     port = sim.ports[0]
     sim.stop()
     assert wait_for(lambda: _status(hub, lambda s: s.phase == "link_down" and not s.link_up), 10.0)
     # Each failed reconnect logs the link error, naming the port, while the agent keeps going.
     assert wait_for(lambda: f"cannot connect to 127.0.0.1:{port}" in agent.output(), 10.0)
     seq_before = hub.pose().seq
-    restarted = start_sim(port)
+    # The robot has not moved while its simulator was down; its odometry restarts at 0.
+    restarted = start_sim(port, truth)
     try:
         assert wait_for(lambda: hub.pose().seq > seq_before + 3, 15.0), agent.output()
         assert wait_for(lambda: _status(hub, lambda s: s.link_up), 5.0)
+        after = [p for p in hub.poses_since(0) if p.seq > seq_before]
+        assert after
+        # Continuous across the restart, and still the world pose.
+        assert math.dist((after[0].x_m, after[0].y_m), (before.x_m, before.y_m)) < 0.05
+        assert abs(after[0].theta_rad - before.theta_rad) < 0.02
+        assert _near(after[-1], _truth(restarted))
+        # Driving on: the odometry of the new connection is composed onto the old pose.
+        master.enabled.set()
+        assert wait_for(lambda: hub.pose().x_m > before.x_m + 0.3, 10.0), agent.output()
+        master.enabled.clear()
+        assert wait_for(lambda: _stopped(hub), 2.5)
+        n1 = hub.n_poses()
+        assert wait_for(lambda: hub.n_poses() >= n1 + 2, 5.0)
+        assert _near(hub.pose(), _truth(restarted))
         assert agent.proc.poll() is None
     finally:
         restarted.stop()

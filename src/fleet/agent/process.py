@@ -4,6 +4,9 @@ Threads (all stopped through one :class:`threading.Event`):
 
 - **link** (the caller of :meth:`Agent.run`): connects the :class:`~fleet.agent.link.ArcosClient`
   with backoff, reads SIPs, stamps each with ``time.monotonic_ns()`` at arrival and a ``seq``,
+  maps the link's odometry (0 at every connection) into the world frame
+  (:class:`~fleet.agent.odometry.WorldFrame`: origin = the initial pose on the first
+  connection, the last published pose after a reconnect),
   publishes :class:`Pose` and :class:`SonarScan` (express), keeps the newest pair for the
   ``state`` queryable and, in decentralized mode, runs the :class:`LocalController`; reconnects
   after the link drops, keeping the robot stopped (phase ``link_down``);
@@ -36,6 +39,7 @@ from fleet.agent.errors import AgentError
 from fleet.agent.latency import LatencyRecorder, write_summary
 from fleet.agent.link import ArcosClient, RobotSample, parse_link
 from fleet.agent.local import ControllerContext, ControllerFactory, LocalController
+from fleet.agent.odometry import Pose2D, WorldFrame
 from fleet.agent.safety import GateDecision, Mode, SafetyGate
 from fleet.bus import TypedPublisher, open_session
 from fleet.control.models import P3DX, RobotModel
@@ -81,6 +85,10 @@ class AgentOptions:
         status_rate_hz: status publishing rate (Hz).
         connect_timeout_s: limit of one connect attempt (s).
         backoff_s: (first, longest) wait between failed connect attempts (s), doubling.
+        initial_pose: the robot's world pose (x m, y m, theta rad) at the first connection,
+            where its odometry reads 0; published poses are ``origin (+) odometry`` with this
+            origin, and after a reconnect with the last published pose as origin
+            (:mod:`fleet.agent.odometry`). (0, 0, 0): the odometry frame is the world frame.
         latency_window: newest latency/cycle values kept for percentiles.
         controller_factory: builds the decentralized-mode controller, or None.
     """
@@ -98,6 +106,7 @@ class AgentOptions:
     connect_timeout_s: float = 5.0
     backoff_s: tuple[float, float] = (0.25, 2.0)
     latency_window: int = 10_000
+    initial_pose: Pose2D = (0.0, 0.0, 0.0)
     controller_factory: ControllerFactory | None = field(default=None, compare=False)
 
 
@@ -112,12 +121,17 @@ def options_from_config(
     zenoh: ZenohSettings | None = None,
     latency_out: Path | None = None,
     controller_factory: ControllerFactory | None = None,
+    initial_pose: Pose2D | None = None,
 ) -> AgentOptions:
     """Agent options for ``robot_id`` from ``config``; keyword arguments override the file.
 
+    The initial pose (m, m, rad) is ``initial_pose`` if given, else the robot's
+    ``initial_pose`` in the config, else its start pose in the config's scenario; a robot the
+    scenario does not name starts at (0, 0, 0) (odometry frame = world frame), with a warning.
+
     Raises:
-        AgentError: ``robot_id`` is not in the config and no ``link`` is given, or the link spec
-            is malformed.
+        AgentError: ``robot_id`` is not in the config and no ``link`` is given, the link spec
+            is malformed, or the scenario (needed for the initial pose) cannot be loaded.
     """
     if link is None:
         try:
@@ -132,6 +146,8 @@ def options_from_config(
     safety = config.safety
     if allow_teleop and not safety.allow_teleop:
         safety = safety.model_copy(update={"allow_teleop": True})
+    if initial_pose is None:
+        initial_pose = _initial_pose(config, robot_id)
     return AgentOptions(
         robot_id=robot_id,
         link=link,
@@ -142,7 +158,25 @@ def options_from_config(
         config=config,
         latency_out=latency_out,
         controller_factory=controller_factory,
+        initial_pose=initial_pose,
     )
+
+
+def _initial_pose(config: FleetConfig, robot_id: int) -> Pose2D:
+    try:
+        return config.initial_pose_for(robot_id)
+    except SchemaError as exc:
+        raise AgentError(
+            f"robot {robot_id}: cannot load scenario {config.scenario!r} for its start pose "
+            f"({exc}); give initial_pose in its [[robots]] entry"
+        ) from None
+    except KeyError:
+        log.warning(
+            "robot %d is not in scenario %r and has no initial_pose: odometry frame = world frame",
+            robot_id,
+            config.scenario,
+        )
+        return (0.0, 0.0, 0.0)
 
 
 def _finite_ages(ages_s: Any) -> tuple[float, ...]:
@@ -172,6 +206,7 @@ class Agent:
         self._latest: tuple[Pose, SonarScan] | None = None
         self._latest_sample: RobotSample | None = None
         self._seq = 0
+        self.frame = WorldFrame(options.initial_pose)
         self._ever_connected = False
         self._link_note = ""
         self._logged_rejections: set[str] = set()
@@ -283,6 +318,8 @@ class Agent:
     def _on_connected(self) -> None:
         client = self._client
         self.gate.set_model(client.model)
+        # The odometry restarted at this connection: the next sample re-anchors it.
+        self.frame.new_connection()
         self._ever_connected = True
         self._link_note = ""
         with self._tx_lock:
@@ -302,8 +339,9 @@ class Agent:
         o = self.options
         self._seq += 1
         stamp = sample.t_ns
-        pose = Pose(robot_id=o.robot_id, seq=self._seq, stamp_ns=stamp, x_m=sample.x_m,
-                    y_m=sample.y_m, theta_rad=sample.theta_rad, v_m_s=sample.v_m_s,
+        x_m, y_m, theta_rad = self.frame.to_world((sample.x_m, sample.y_m, sample.theta_rad))
+        pose = Pose(robot_id=o.robot_id, seq=self._seq, stamp_ns=stamp, x_m=x_m, y_m=y_m,
+                    theta_rad=theta_rad, v_m_s=sample.v_m_s,
                     omega_rad_s=sample.omega_rad_s)  # fmt: skip
         ranges = self._client.sonar_ranges_m()
         sonar = SonarScan(robot_id=o.robot_id, seq=self._seq, stamp_ns=stamp,

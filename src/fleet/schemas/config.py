@@ -224,10 +224,24 @@ class SafetyConfig(_Strict):
 
 
 class FleetRobot(_Strict):
-    """One robot laptop: robot id and its ARCOS link (``tcp:HOST:PORT`` or ``serial:DEV``)."""
+    """One robot laptop: robot id, its ARCOS link (``tcp:HOST:PORT`` or ``serial:DEV``) and,
+    optionally, the robot's world pose ``[x_m, y_m, heading_deg]`` at the agent's first
+    connection (where its odometry reads 0), overriding the scenario's start pose."""
 
     id: int = Field(ge=1, le=10_000)
     link: str
+    initial_pose: Vec | None = None
+
+    @field_validator("initial_pose")
+    @classmethod
+    def _pose(cls, value: Vec | None) -> tuple[float, float, float] | None:
+        if value is None:
+            return None
+        if len(value) != 3:
+            raise ValueError(
+                f"initial_pose must be [x_m, y_m, heading_deg], got {len(value)} values"
+            )
+        return (float(value[0]), float(value[1]), float(value[2]))
 
     @field_validator("link")
     @classmethod
@@ -270,6 +284,24 @@ class FleetConfig(_Strict):
     def load_scenario(self) -> Scenario:
         """The scenario this fleet runs: a built-in name or a path relative to the config file."""
         return load_scenario(self.scenario, base_dir=Path(self.source_dir))
+
+    def initial_pose_for(
+        self, robot_id: int, scenario: Scenario | None = None
+    ) -> tuple[float, float, float]:
+        """World pose (x m, y m, theta rad) of ``robot_id`` at its agent's first connection.
+
+        The robot's ``initial_pose`` if its ``[[robots]]`` entry has one, else its start pose in
+        ``scenario`` (default: :meth:`load_scenario`). KeyError if neither knows the robot.
+
+        Raises:
+            SchemaError: the scenario is needed and cannot be loaded.
+        """
+        for r in self.robots:
+            if r.id == robot_id and r.initial_pose is not None:
+                x, y, heading_deg = r.initial_pose
+                return (x, y, math.radians(heading_deg))
+        spec = (scenario if scenario is not None else self.load_scenario()).robot(robot_id)
+        return (spec.start_m[0], spec.start_m[1], spec.heading_rad)
 
 
 def _describe(label: str, exc: ValidationError) -> str:
