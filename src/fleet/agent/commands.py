@@ -95,12 +95,14 @@ def _cmd_agent(args: argparse.Namespace) -> int:
     config, settings, fleet = _setup(args)
     if config is None:
         return _fail(AgentError("fleet agent needs --config"))
+    if not (math.isfinite(args.link_delay_ms) and args.link_delay_ms >= 0):
+        return _fail(AgentError("--link-delay-ms must be finite and >= 0"))
     try:
         factory = load_controller_factory(args.controller) if args.controller else None
         options = options_from_config(
             config, args.robot, link=args.link, fleet=fleet, mode=args.mode,
             allow_teleop=args.allow_teleop, zenoh=settings, latency_out=args.latency_out,
-            controller_factory=factory,
+            controller_factory=factory, link_delay_ns=round(args.link_delay_ms * 1e6),
         )  # fmt: skip
         return run_agent(options)
     except (AgentError, BusError) as exc:
@@ -182,6 +184,9 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
                    help="write a JSON latency summary here at exit")  # fmt: skip
     p.add_argument("--controller", default=None, metavar="MODULE:CALLABLE",
                    help="decentralized mode: factory of the local controller")  # fmt: skip
+    p.add_argument("--link-delay-ms", type=float, default=0.0, metavar="MS",
+                   help="emulate a slow uplink: delay everything this agent puts on Zenoh (pose, "
+                        "sonar, status, consensus, goal, state replies) by MS ms (default 0)")  # fmt: skip
     p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
     p.set_defaults(func=_cmd_agent)
 

@@ -13,6 +13,19 @@ same :class:`~fleet.control.fleet.RobotController` as the master; only the infor
 
 A neighbour whose state is missing or older than ``stale_after_s`` holds the robot still, and
 the status says which neighbours are awaited. Times are monotonic ns of this machine.
+
+Neighbour information age (shared/DESIGN.md), online style: each time a command is computed,
+for each neighbour, the age of the newest :class:`ConsensusState` received from it, kept in
+bounded windows and written to the agent's latency summary (:meth:`latency_extra`):
+
+- ``neighbour_age_samples_ms``: ``now - state.stamp_ns`` (the sender's stamp): the whole age,
+  link delay included; valid when sender and receiver share a monotonic clock (one host, as in
+  ``fleet bench latency``); across laptops it needs synchronized clocks;
+- ``neighbour_arrival_age_samples_ms``: ``now -`` arrival time on this agent (no clock sync
+  needed, transport delay excluded).
+
+In the goal style consensus finishes in a burst of rounds before the robots move and no
+neighbour information is used afterwards, so no samples are recorded (the windows stay empty).
 """
 
 from __future__ import annotations
@@ -20,6 +33,8 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections import deque
+from typing import Any
 
 import numpy as np
 
@@ -38,6 +53,7 @@ log = logging.getLogger(__name__)
 # agents run the same number of rounds without exchanging it.
 _SPREAD_BOUND_M = 100.0
 _GOAL_PERIOD_NS = 500_000_000
+_AGE_WINDOW = 10_000
 
 
 class DecentralizedController:
@@ -62,9 +78,14 @@ class DecentralizedController:
         self._phase = RobotPhase.CONSENSUS
         self._waiting: tuple[int, ...] = ()
         self._age_ms = 0.0
-        s, fleet = ctx.session, ctx.fleet
-        self._state_pub = TypedPublisher(s, keys.consensus(fleet, self.rid))
-        self._goal_pub = TypedPublisher(s, keys.goal(fleet, self.rid), express=False)
+        # Online style: per command and neighbour, age (ns) of its newest state (see module doc).
+        self._ages_ns: deque[int] = deque(maxlen=_AGE_WINDOW)
+        self._arrival_ages_ns: deque[int] = deque(maxlen=_AGE_WINDOW)
+        s, fleet, delay = ctx.session, ctx.fleet, ctx.link_delay_ns
+        self._state_pub = TypedPublisher(s, keys.consensus(fleet, self.rid), delay_ns=delay)
+        self._goal_pub = TypedPublisher(
+            s, keys.goal(fleet, self.rid), express=False, delay_ns=delay
+        )
         self._sub = subscribe_typed(
             s, keys.consensus_all(fleet), ConsensusState, self._on_state, self.drops
         )
@@ -109,6 +130,17 @@ class DecentralizedController:
             note += f", round {rounds.iteration}/{rounds.rounds}"
         return ControllerReport(phase=self._phase, neighbour_age_ms=self._age_ms,
                                 waiting_for=self._waiting, note=note)  # fmt: skip
+
+    def latency_extra(self) -> dict[str, Any]:
+        """Neighbour-age windows (ms) for the agent's latency summary (see the module docstring)."""
+        with self._lock:
+            ages = list(self._ages_ns)
+            arrival = list(self._arrival_ages_ns)
+        return {
+            "consensus_style": self.spec.style,
+            "neighbour_age_samples_ms": [round(v / 1e6, 4) for v in ages],
+            "neighbour_arrival_age_samples_ms": [round(v / 1e6, 4) for v in arrival],
+        }
 
     def close(self) -> None:
         """Undeclare the subscriber and publishers."""
@@ -188,6 +220,10 @@ class DecentralizedController:
         self._age_ms = (
             max((now - fresh[j][1]) / 1e6 for j in self.ctrl.weights) if self.ctrl.weights else 0.0
         )
+        with self._lock:
+            for j in self.ctrl.weights:
+                self._ages_ns.append(now - fresh[j][0].stamp_ns)
+                self._arrival_ages_ns.append(now - fresh[j][1])
         neighbours = {j: (fresh[j][0].x_m, fresh[j][0].y_m) for j in self.ctrl.weights}
         cmd = self.ctrl.step(pose.x_m, pose.y_m, pose.theta_rad, sonar.ranges_m, neighbours)
         self._phase = RobotPhase.REACHED if self.ctrl.reached else RobotPhase.DRIVING

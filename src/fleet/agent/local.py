@@ -46,12 +46,15 @@ class ControllerContext:
         fleet: fleet name, for ``fleet.schemas.keys``.
         robot_id: this robot's id.
         config: the whole fleet config (scenario, robots, control rate).
+        link_delay_ns: the agent's link-delay emulation (ns): the controller's publishers must use
+            it too (``TypedPublisher(..., delay_ns=ctx.link_delay_ns)``); 0 for none.
     """
 
     session: zenoh.Session
     fleet: str
     robot_id: int
     config: FleetConfig
+    link_delay_ns: int = 0
 
 
 @dataclass(frozen=True)

@@ -18,6 +18,14 @@ Threads (all stopped through one :class:`threading.Event`):
 
 The gate decision and the write to the robot happen under one lock so that the robot always
 receives the gate's latest output, in order.
+
+Link-delay emulation (``link_delay_ns`` > 0, ``fleet agent --link-delay-ms``): everything this
+agent puts on Zenoh (pose, sonar, status, the decentralized controller's consensus states and
+goals) goes through :class:`~fleet.bus.TypedPublisher` with that delay, and replies to ``state``
+queries through :func:`~fleet.bus.reply_after`; all are put on the wire by the process's one
+delay-line thread ``link_delay_ns`` after they were produced, in order. Incoming traffic
+(``cmd_vel``, ``estop``, queries) is not delayed. Samples keep their SIP-arrival ``stamp_ns``, so
+the delay shows in the sense-to-command latency of every command computed off the agent.
 """
 
 from __future__ import annotations
@@ -41,7 +49,7 @@ from fleet.agent.link import ArcosClient, RobotSample, parse_link
 from fleet.agent.local import ControllerContext, ControllerFactory, LocalController
 from fleet.agent.odometry import Pose2D, WorldFrame
 from fleet.agent.safety import GateDecision, Mode, SafetyGate
-from fleet.bus import TypedPublisher, open_session
+from fleet.bus import TypedPublisher, open_session, reply_after
 from fleet.control.models import P3DX, RobotModel
 from fleet.schemas import keys
 from fleet.schemas.config import FleetConfig, SafetyConfig, ZenohSettings
@@ -91,6 +99,8 @@ class AgentOptions:
             (:mod:`fleet.agent.odometry`). (0, 0, 0): the odometry frame is the world frame.
         latency_window: newest latency/cycle values kept for percentiles.
         controller_factory: builds the decentralized-mode controller, or None.
+        link_delay_ns: link-delay emulation: delay (ns) of everything this agent publishes or
+            replies on Zenoh (see the module docstring); 0 for none.
     """
 
     robot_id: int
@@ -108,6 +118,7 @@ class AgentOptions:
     latency_window: int = 10_000
     initial_pose: Pose2D = (0.0, 0.0, 0.0)
     controller_factory: ControllerFactory | None = field(default=None, compare=False)
+    link_delay_ns: int = 0
 
 
 def options_from_config(
@@ -122,6 +133,7 @@ def options_from_config(
     latency_out: Path | None = None,
     controller_factory: ControllerFactory | None = None,
     initial_pose: Pose2D | None = None,
+    link_delay_ns: int = 0,
 ) -> AgentOptions:
     """Agent options for ``robot_id`` from ``config``; keyword arguments override the file.
 
@@ -159,6 +171,7 @@ def options_from_config(
         latency_out=latency_out,
         controller_factory=controller_factory,
         initial_pose=initial_pose,
+        link_delay_ns=link_delay_ns,
     )
 
 
@@ -244,9 +257,12 @@ class Agent:
         o = self.options
         s = self._session
         rid = o.robot_id
-        self._pose_pub = TypedPublisher(s, keys.pose(o.fleet, rid))
-        self._sonar_pub = TypedPublisher(s, keys.sonar(o.fleet, rid))
-        self._status_pub = TypedPublisher(s, keys.status(o.fleet, rid), express=False)
+        delay = o.link_delay_ns
+        self._pose_pub = TypedPublisher(s, keys.pose(o.fleet, rid), delay_ns=delay)
+        self._sonar_pub = TypedPublisher(s, keys.sonar(o.fleet, rid), delay_ns=delay)
+        self._status_pub = TypedPublisher(
+            s, keys.status(o.fleet, rid), express=False, delay_ns=delay
+        )
         entities: list[Any] = [self._pose_pub, self._sonar_pub, self._status_pub]
         tick = threading.Thread(target=self._tick_loop, name=f"agent-{rid}-tick", daemon=True)
         try:
@@ -255,7 +271,8 @@ class Agent:
             entities.append(s.declare_queryable(keys.state(o.fleet, rid), self._on_state_query))
             entities.append(s.liveliness().declare_token(keys.alive_robot(o.fleet, rid)))
             if o.mode == "decentralized" and o.controller_factory is not None:
-                ctx = ControllerContext(session=s, fleet=o.fleet, robot_id=rid, config=o.config)
+                ctx = ControllerContext(session=s, fleet=o.fleet, robot_id=rid, config=o.config,
+                                        link_delay_ns=delay)  # fmt: skip
                 self._controller = o.controller_factory(ctx)
             log.info("robot %d: agent up (fleet %s, mode %s, link %s)", rid, o.fleet, o.mode,
                      o.link)  # fmt: skip
@@ -279,6 +296,8 @@ class Agent:
     def summary(self) -> dict[str, Any]:
         """The JSON latency summary (shared/DESIGN.md figures plus counters)."""
         c = self.gate.counters()
+        # A local controller may add its own figures (the decentralized one: neighbour ages).
+        extra = getattr(self._controller, "latency_extra", None)
         return self.latency.summary(
             robot_id=self.options.robot_id,
             mode=self.options.mode,
@@ -287,6 +306,8 @@ class Agent:
             rejected_by=c.rejected_by,
             dropped_invalid=c.dropped_invalid,
             published=self.published,
+            link_delay_ms=self.options.link_delay_ns / 1e6,
+            **(extra() if callable(extra) else {}),
         )
 
     # ------------------------------------------------------------------ link loop
@@ -457,8 +478,9 @@ class Agent:
             query.reply_err(b"no sample from the robot yet")
             return
         pose, sonar = latest
-        query.reply(keys.state(self.options.fleet, self.options.robot_id),
-                    encode(State(pose=pose, sonar=sonar)))  # fmt: skip
+        # With link-delay emulation the reply goes out link_delay_ns later, from the delay line.
+        reply_after(query, keys.state(self.options.fleet, self.options.robot_id),
+                    encode(State(pose=pose, sonar=sonar)), self.options.link_delay_ns)  # fmt: skip
 
     # ------------------------------------------------------------------ tick loop
 
