@@ -5,6 +5,14 @@ off); ``fleet sim``, one ``fleet agent`` per robot and, except in decentralized 
 master`` connect to it. The runner records the simulator's ground truth and the goals, shows a
 progress line, stops when every robot holds its goal or the scenario's time limit (simulated)
 passes, then stops every child (SIGTERM, then SIGKILL) and writes the report.
+
+Benchmark runs (``LaunchOptions.duration_s``, used by ``fleet bench latency``) ignore goals: the
+measurement window opens once every robot's status shows accepted commands (so start-up is left
+out) and closes ``duration_s`` of wall time later (outcome ``timeout`` with a note). The report
+then also holds, per child, the CPU percent over the window (``/proc/<pid>/stat`` utime + stime)
+and, per robot, how many commands preceded the window (``warmup_commands``), which
+:func:`steady_samples` drops from the agents' raw latency windows. ``link_delay_ms`` is passed
+to every agent as ``--link-delay-ms`` (link-delay emulation, see :mod:`fleet.agent.process`).
 """
 
 from __future__ import annotations
@@ -12,6 +20,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import os
 import queue
 import signal
 import socket
@@ -30,10 +39,16 @@ from fleet.runner.processes import ProcessGroup
 from fleet.runner.report import Outcome, RunRecorder, write_outputs
 from fleet.schemas import keys
 from fleet.schemas.config import Scenario, ZenohSettings
-from fleet.schemas.messages import Goal, SimTruth
+from fleet.schemas.messages import Goal, RobotStatus, SimTruth
 from fleet.sim_robot.world import World
 
-__all__ = ["LaunchOptions", "free_port_block", "run_distributed"]
+__all__ = [
+    "LaunchOptions",
+    "free_port_block",
+    "proc_cpu_ticks",
+    "run_distributed",
+    "steady_samples",
+]
 
 log = logging.getLogger(__name__)
 
@@ -55,6 +70,9 @@ class LaunchOptions:
         style: consensus style override, None for the scenario's.
         progress: print a progress line on stderr.
         startup_timeout_s: wall time allowed for every robot to show up.
+        duration_s: benchmark run: stop this much wall time (s) after every robot's status shows
+            accepted commands, whatever the goals (None: stop on goals or the time limit).
+        link_delay_ms: link-delay emulation passed to every agent (``--link-delay-ms``, ms).
     """
 
     scenario_ref: str
@@ -66,6 +84,44 @@ class LaunchOptions:
     style: str | None = None
     progress: bool = True
     startup_timeout_s: float = 60.0
+    duration_s: float | None = None
+    link_delay_ms: float = 0.0
+
+
+def proc_cpu_ticks(pid: int) -> int | None:
+    """utime + stime (clock ticks, ``os.sysconf("SC_CLK_TCK")`` per s) of ``pid`` from /proc.
+
+    None when the process is gone or /proc is unavailable.
+    """
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text(encoding="ascii")
+    except OSError:
+        return None
+    # Fields after the command name (in parentheses, which may hold spaces): state is field 3,
+    # utime and stime are fields 14 and 15.
+    fields = stat[stat.rfind(")") + 2 :].split()
+    try:
+        return int(fields[11]) + int(fields[12])
+    except (IndexError, ValueError):
+        return None
+
+
+def steady_samples(data: dict, name: str) -> list[float]:
+    """An agent summary's raw ``{name}_samples_ms`` window without its warm-up values.
+
+    ``data["warmup_commands"]`` (set by the runner from the report's ``warmup_commands``) is the
+    number of commands accepted before the measurement window opened; the raw window holds the
+    newest values only, so only the warm-up values still in it are dropped.
+    """
+    raw = data.get(f"{name}_samples_ms")
+    if not isinstance(raw, list):
+        return []
+    warm = int(data.get("warmup_commands", 0))
+    # ``samples`` commands were recorded in all; cycle times are one fewer than commands.
+    total = int(data.get("samples", len(raw))) - (1 if name == "cycle" else 0)
+    older = max(0, total - len(raw))  # values already pushed out of the window
+    skip = min(len(raw), max(0, warm - older))
+    return [float(v) for v in raw[skip:]]
 
 
 def free_port_block(n: int, rng: np.random.Generator, attempts: int = 200) -> int:
@@ -118,11 +174,19 @@ class _Monitor:
         self.truth_seen = 0
         self.goals: dict[int, Goal] = {}
         self.dist: dict[int, float] = {}
+        self.accepted: dict[int, int] = {}  # robot id -> commands accepted, from its status
+        # Benchmark runs (duration_s): filled in by _BenchWindow.
+        self.warmup: dict[int, int] = {}
+        self.window_s = 0.0
+        self.cpu_percent: dict[str, float | None] = {}
 
     def on_truth(self, msg: SimTruth, _key: str) -> None:
         self._offer(msg)
 
     def on_goal(self, msg: Goal, _key: str) -> None:
+        self._offer(msg)
+
+    def on_status(self, msg: RobotStatus, _key: str) -> None:
         self._offer(msg)
 
     def _offer(self, msg: object) -> None:
@@ -140,6 +204,8 @@ class _Monitor:
                 return
             if isinstance(msg, SimTruth):
                 self._truth(msg)
+            elif isinstance(msg, RobotStatus):
+                self.accepted[msg.robot_id] = msg.commands_accepted
             elif isinstance(msg, Goal) and msg.robot_id in self.recorder.tracks:
                 self.goals[msg.robot_id] = msg
                 self.recorder.set_goal(msg.robot_id, msg.x_m, msg.y_m)
@@ -152,12 +218,15 @@ class _Monitor:
         robots = [r for r in msg.robots if r.robot_id in rec.tracks]
         for r in robots:
             probe.set_pose(r.robot_id, r.x_m, r.y_m, r.theta_rad)
-        for r in robots:
-            sep = min((probe.robot_separation(r.robot_id, o.robot_id) for o in robots
-                       if o.robot_id != r.robot_id), default=math.inf)  # fmt: skip
+        # All pairs at once (vectorized): per-pair calls cost ~165 ms per message at 24 robots.
+        index = {rid: k for k, rid in enumerate(self.scenario.ids)}
+        rows = np.array([index[r.robot_id] for r in robots], dtype=int)
+        seps = probe.robot_separations()[np.ix_(rows, rows)]  # inf on the diagonal
+        clear = probe.obstacle_clearances()[rows]
+        for k, r in enumerate(robots):
+            sep = float(seps[k].min())
             rec.sample(self.sim_time_s, r.robot_id, (r.x_m, r.y_m, r.theta_rad, r.v_m_s, r.omega_rad_s),
-                       (r.odom_x_m, r.odom_y_m, r.odom_theta_rad), probe.min_obstacle_clearance(r.robot_id),
-                       sep)  # fmt: skip
+                       (r.odom_x_m, r.odom_y_m, r.odom_theta_rad), float(clear[k]), sep)  # fmt: skip
             goal = rec.tracks[r.robot_id].goal
             if goal is not None:
                 self.dist[r.robot_id] = math.dist(goal, (r.x_m, r.y_m))
@@ -207,6 +276,9 @@ def run_distributed(options: LaunchOptions) -> InprocResult:
                     session, keys.all_robots(fleet, "goal"), Goal, monitor.on_goal, monitor.drops
                 ),
             ]
+            if o.duration_s is not None:
+                entities.append(subscribe_typed(session, keys.all_robots(fleet, "status"),
+                                                RobotStatus, monitor.on_status, monitor.drops))  # fmt: skip
             try:
                 _start_children(o, group, fleet, endpoint, base, config)
                 outcome = _supervise(o, group, monitor, interrupted)
@@ -220,10 +292,15 @@ def run_distributed(options: LaunchOptions) -> InprocResult:
             signal.signal(s, handler)
     if outcome is Outcome.REACHED and not recorder.all_reached:
         outcome = Outcome.TIMEOUT
-    _collect_latency(recorder, out, sc.ids)
+    _collect_latency(recorder, out, sc.ids, monitor.warmup)
     recorder.dropped_invalid += monitor.drops.count
     report = recorder.report(outcome, time.perf_counter() - wall0)
     report["time_scale"] = o.time_scale
+    if o.duration_s is not None:
+        report["link_delay_ms"] = o.link_delay_ms
+        report["measured_wall_s"] = round(monitor.window_s, 3)
+        report["warmup_commands"] = {str(k): v for k, v in monitor.warmup.items()}
+        report["cpu_percent"] = monitor.cpu_percent
     report["processes"] = {c.name: {"pid": c.pid, "exit_code": c.exited(), "log": str(c.log_path)}
                            for c in group.children}  # fmt: skip
     write_outputs(recorder, report, out)
@@ -239,6 +316,8 @@ def _start_children(o: LaunchOptions, group: ProcessGroup, fleet: str, endpoint:
     for rid in sc.ids:
         args = ["agent", "--config", str(config), "--robot", str(rid), "--mode", o.mode,
                 "--latency-out", str(o.out_dir / f"latency-robot{rid}.json")]  # fmt: skip
+        if o.link_delay_ms > 0:
+            args += ["--link-delay-ms", f"{o.link_delay_ms:g}"]
         if o.mode == "decentralized":
             args += ["--controller", DECENTRALIZED_CONTROLLER]
         group.start(f"agent{rid}", args)
@@ -250,12 +329,56 @@ def _start_children(o: LaunchOptions, group: ProcessGroup, fleet: str, endpoint:
         )
 
 
+class _BenchWindow:
+    """The measurement window of a benchmark run (``LaunchOptions.duration_s``).
+
+    It opens when every robot's status shows at least one accepted command, recording those
+    counts as the warm-up and each child's CPU ticks, and closes ``duration_s`` of wall time
+    later, setting the monitor's CPU percents (of one core; children and the runner itself) and
+    the window length.
+    """
+
+    def __init__(self, duration_s: float, ids: tuple[int, ...]) -> None:
+        self.duration_ns = int(duration_s * 1e9)
+        self.ids = ids
+        self.start_ns: int | None = None
+        self.ticks0: dict[str, int | None] = {}
+
+    def update(self, group: ProcessGroup, monitor: _Monitor, now_ns: int) -> bool:
+        """Open or close the window at ``now_ns`` (monotonic); True once it is closed."""
+        if self.start_ns is None:
+            if all(monitor.accepted.get(rid, 0) > 0 for rid in self.ids):
+                self.start_ns = now_ns
+                monitor.warmup = {rid: monitor.accepted[rid] for rid in self.ids}
+                self.ticks0 = {c.name: proc_cpu_ticks(c.pid) for c in group.children}
+                self.ticks0["runner"] = proc_cpu_ticks(os.getpid())
+            return False
+        elapsed_ns = now_ns - self.start_ns
+        if elapsed_ns < self.duration_ns:
+            return False
+        hz = os.sysconf("SC_CLK_TCK")
+        cpu: dict[str, float | None] = {}
+        pids = {c.name: c.pid for c in group.children}
+        pids["runner"] = os.getpid()
+        for name, pid in pids.items():
+            t0, t1 = self.ticks0.get(name), proc_cpu_ticks(pid)
+            cpu[name] = (None if t0 is None or t1 is None
+                           else round(100.0 * (t1 - t0) / hz / (elapsed_ns / 1e9), 2))  # fmt: skip
+        monitor.cpu_percent = cpu
+        monitor.window_s = elapsed_ns / 1e9
+        return True
+
+
 def _supervise(
     o: LaunchOptions, group: ProcessGroup, monitor: _Monitor, interrupted: threading.Event
 ) -> Outcome:
     sc = o.scenario
     # Wall-clock guard on top of the simulated limit, in case the simulator stalls.
     wall_limit = o.startup_timeout_s + 2.0 * sc.time_limit_s / o.time_scale + 10.0
+    window = None
+    if o.duration_s is not None:
+        wall_limit = o.startup_timeout_s + o.duration_s + 10.0
+        window = _BenchWindow(o.duration_s, sc.ids)
     t0 = time.monotonic()
     next_progress = t0
     rec = monitor.recorder
@@ -276,7 +399,18 @@ def _supervise(
         if monitor.truth_seen == 0 and now - t0 > o.startup_timeout_s:
             rec.notes.append("no ground truth from the simulator")
             return Outcome.FAILED
-        if rec.all_reached and len(monitor.goals) == len(sc.robots):
+        if window is not None:
+            if window.update(group, monitor, time.monotonic_ns()):
+                _progress_end(o)
+                rec.notes.append(f"benchmark duration {o.duration_s:g} s (wall) elapsed")
+                return Outcome.TIMEOUT
+            if window.start_ns is None and now - t0 > o.startup_timeout_s:
+                _progress_end(o)
+                waiting = [r for r in sc.ids if monitor.accepted.get(r, 0) == 0]
+                rec.notes.append(f"robots {waiting} received no command within "
+                                 f"{o.startup_timeout_s:g} s")  # fmt: skip
+                return Outcome.FAILED
+        elif rec.all_reached and len(monitor.goals) == len(sc.robots):
             _progress(o, monitor, now - t0)
             _progress_end(o)
             return Outcome.REACHED
@@ -309,8 +443,14 @@ def _progress_end(o: LaunchOptions) -> None:
         sys.stderr.flush()
 
 
-def _collect_latency(recorder: RunRecorder, out: Path, ids) -> None:
-    """Pool the agents' latency summaries (raw samples when present) into the report."""
+def _collect_latency(
+    recorder: RunRecorder, out: Path, ids, warmup: dict[int, int] | None = None
+) -> None:
+    """Pool the agents' latency summaries (raw samples when present) into the report.
+
+    ``warmup`` (benchmark runs): robot id -> commands before the measurement window; those are
+    left out, and the count is added to the agent's summary file as ``warmup_commands``.
+    """
     lat: list[float] = []
     cyc: list[float] = []
     for rid in ids:
@@ -320,14 +460,12 @@ def _collect_latency(recorder: RunRecorder, out: Path, ids) -> None:
         except (OSError, ValueError) as exc:
             recorder.notes.append(f"no latency summary from robot {rid}: {exc}")
             continue
-        lat += _samples(data, "latency")
-        cyc += _samples(data, "cycle")
+        if warmup:
+            data["warmup_commands"] = int(warmup.get(rid, 0))
+            path.write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
+        lat += steady_samples(data, "latency")
+        cyc += steady_samples(data, "cycle")
         recorder.published += int(data.get("published", 0))
         recorder.dropped_invalid += int(data.get("dropped_invalid", 0))
     recorder.latency_ms = lat
     recorder.cycle_ms = cyc
-
-
-def _samples(data: dict, name: str) -> list[float]:
-    raw = data.get(f"{name}_samples_ms")
-    return [float(v) for v in raw] if isinstance(raw, list) else []

@@ -15,7 +15,7 @@ from fleet.control.consensus import closed_form_goals
 from fleet.control.graph import cycle_graph
 from fleet.schemas.config import Scenario, parse_scenario
 
-__all__ = ["random_scenario"]
+__all__ = ["bench_scenario", "bench_scenario_toml", "random_scenario"]
 
 _ROBOT_CLEAR_M = 1.2  # centre-to-centre between starts, and between goals
 _BOX_CLEAR_M = 0.9  # from a start or goal to a box's bounding circle
@@ -88,3 +88,56 @@ def _toml(name: str, starts, offsets, boxes, rng: np.random.Generator) -> str:
         lines += ["[[obstacles.boxes]]", f"center_m = [{centre[0]:.3f}, {centre[1]:.3f}]",
                   f"size_m = [{size[0]:.3f}, {size[1]:.3f}]", f"yaw_deg = {yaw:.1f}", ""]  # fmt: skip
     return "\n".join(lines)
+
+
+def bench_scenario_toml(
+    n: int,
+    *,
+    spacing_m: float = 2.0,
+    travel_m: float = 12.0,
+    style: str = "online",
+    time_limit_s: float = 3600.0,
+) -> str:
+    """The TOML text of :func:`bench_scenario` (for child processes, which read scenario files).
+
+    Raises:
+        ValueError: ``n`` < 2, or a non-positive spacing, travel or time limit.
+    """
+    if n < 2:
+        raise ValueError(f"a bench scenario needs at least 2 robots, got {n}")
+    if not (spacing_m > 0 and travel_m > 0 and time_limit_s > 0):
+        raise ValueError("spacing_m, travel_m and time_limit_s must be positive")
+    lines = [
+        f'name = "bench{n}"',
+        f'description = "{n} robots in a row, alternate ones driving {travel_m:g} m up and down"',
+        'graph = "cycle"',
+        f'consensus = "{style}"',
+        f"time_limit_s = {time_limit_s:.1f}",
+        "",
+    ]
+    for k in range(n):
+        x = k * spacing_m
+        sign = 1.0 if k % 2 else -1.0
+        model = "p3at" if k % 3 == 2 else "p3dx"
+        # ξ_k = start - δ_k alternates between (0, -sign·travel) and its opposite along the
+        # cycle, so consensus (ξ -> about 0) sends robot k to (x, sign·travel): parallel lanes.
+        lines += ["[[robots]]", f"id = {k + 1}", f'model = "{model}"', f"start_m = [{x:.3f}, 0.000]",
+                  f"heading_deg = {90.0 * sign:.1f}", f"offset_m = [{x:.3f}, {sign * travel_m:.3f}]",
+                  ""]  # fmt: skip
+    return "\n".join(lines)
+
+
+def bench_scenario(n: int, **kwargs: float | str) -> Scenario:
+    """An ``n``-robot scenario for benchmarks (``fleet bench latency``): no obstacles, no crossing.
+
+    Robots stand in a row along x, ``spacing_m`` (2 m) apart, on a cycle graph; formation offsets
+    make consecutive robots disagree by 2 · ``travel_m`` (12 m) along y, so even-numbered robots
+    drive ``travel_m`` up and the others down, in parallel lanes, at most at the 0.4 m/s cruise
+    speed: they keep driving for well over 20 s. Online consensus style by default (neighbour
+    states used every sample); the time limit (s, simulated) is long. Keyword arguments go to
+    :func:`bench_scenario_toml`.
+
+    Raises:
+        ValueError: bad arguments (see :func:`bench_scenario_toml`).
+    """
+    return parse_scenario(bench_scenario_toml(n, **kwargs), f"bench{n} (generated)")  # type: ignore[arg-type]
