@@ -7,8 +7,8 @@ progress line, stops when every robot holds its goal or the scenario's time limi
 passes, then stops every child (SIGTERM, then SIGKILL) and writes the report.
 
 Benchmark runs (``LaunchOptions.duration_s``, used by ``fleet bench latency``) ignore goals: the
-measurement window opens once every robot's status shows accepted commands (so start-up is left
-out) and closes ``duration_s`` of wall time later (outcome ``timeout`` with a note). The report
+measurement window opens 1 s after every robot's status shows accepted commands (so start-up is
+left out) and closes ``duration_s`` of wall time later (outcome ``timeout`` with a note). The report
 then also holds, per child, the CPU percent over the window (``/proc/<pid>/stat`` utime + stime)
 and, per robot, how many commands preceded the window (``warmup_commands``), which
 :func:`steady_samples` drops from the agents' raw latency windows. ``link_delay_ms`` is passed
@@ -332,22 +332,27 @@ def _start_children(o: LaunchOptions, group: ProcessGroup, fleet: str, endpoint:
 class _BenchWindow:
     """The measurement window of a benchmark run (``LaunchOptions.duration_s``).
 
-    It opens when every robot's status shows at least one accepted command, recording those
-    counts as the warm-up and each child's CPU ticks, and closes ``duration_s`` of wall time
-    later, setting the monitor's CPU percents (of one core; children and the runner itself) and
-    the window length.
+    It opens ``settle_s`` after every robot's status first shows an accepted command (the first
+    commands of a run hit first-use code paths; statuses come at 2 Hz), recording the statuses'
+    counts then as the warm-up and each process's CPU ticks, and closes ``duration_s`` of wall
+    time later, setting the monitor's CPU percents (of one core; children and the runner itself)
+    and the window length.
     """
 
-    def __init__(self, duration_s: float, ids: tuple[int, ...]) -> None:
+    def __init__(self, duration_s: float, ids: tuple[int, ...], settle_s: float = 1.0) -> None:
         self.duration_ns = int(duration_s * 1e9)
+        self.settle_ns = int(settle_s * 1e9)
         self.ids = ids
+        self.ready_ns: int | None = None
         self.start_ns: int | None = None
         self.ticks0: dict[str, int | None] = {}
 
     def update(self, group: ProcessGroup, monitor: _Monitor, now_ns: int) -> bool:
         """Open or close the window at ``now_ns`` (monotonic); True once it is closed."""
         if self.start_ns is None:
-            if all(monitor.accepted.get(rid, 0) > 0 for rid in self.ids):
+            if self.ready_ns is None and all(monitor.accepted.get(r, 0) > 0 for r in self.ids):
+                self.ready_ns = now_ns
+            if self.ready_ns is not None and now_ns - self.ready_ns >= self.settle_ns:
                 self.start_ns = now_ns
                 monitor.warmup = {rid: monitor.accepted[rid] for rid in self.ids}
                 self.ticks0 = {c.name: proc_cpu_ticks(c.pid) for c in group.children}

@@ -94,7 +94,7 @@ def bench_scenario_toml(
     n: int,
     *,
     spacing_m: float = 2.0,
-    travel_m: float = 12.0,
+    travel_m: float = 15.0,
     style: str = "online",
     time_limit_s: float = 3600.0,
 ) -> str:
@@ -131,9 +131,10 @@ def bench_scenario(n: int, **kwargs: float | str) -> Scenario:
     """An ``n``-robot scenario for benchmarks (``fleet bench latency``): no obstacles, no crossing.
 
     Robots stand in a row along x, ``spacing_m`` (2 m) apart, on a cycle graph; formation offsets
-    make consecutive robots disagree by 2 · ``travel_m`` (12 m) along y, so even-numbered robots
-    drive ``travel_m`` up and the others down, in parallel lanes, at most at the 0.4 m/s cruise
-    speed: they keep driving for well over 20 s. Online consensus style by default (neighbour
+    make consecutive robots disagree by 2 · ``travel_m`` (15 m) along y, so even-numbered robots
+    drive about ``travel_m`` up and the others down (odd N: the consensus mean shifts by
+    ``travel_m`` / N, so at least 2/3 of it), in parallel lanes, at most at the 0.4 m/s cruise
+    speed: they keep driving for over 20 s. Online consensus style by default (neighbour
     states used every sample); the time limit (s, simulated) is long. Keyword arguments go to
     :func:`bench_scenario_toml`.
 

@@ -1,0 +1,414 @@
+"""``fleet bench latency``: sense-to-command latency and cycle time, sequential vs centralized vs
+decentralized, against the number of robots and an emulated uplink delay.
+
+Every combination mode x N x link delay is one real distributed run (:func:`run_distributed`):
+``fleet sim``, one ``fleet agent`` per robot and, except in decentralized mode, ``fleet master``,
+as separate processes on loopback Zenoh, at time scale 1, on :func:`bench_scenario` (N robots in
+a row, cycle graph, no obstacles, driving for well over the run). The figures are those of
+shared/DESIGN.md, measured by the agents on their own monotonic clock:
+
+- sense-to-command latency = command receipt - SIP arrival (``stamp_ns``) of the sample it
+  answers; with ``--link-delay-ms D`` every agent's outgoing Zenoh traffic (pose, sonar, status,
+  consensus states, goals, ``state`` replies) leaves D ms late (:mod:`fleet.agent.process`), so
+  a master's commands include D; a decentralized agent's own commands do not;
+- cycle time = interval between successive commands reaching a robot;
+- decentralized only: neighbour information age = now - the sender's stamp of each neighbour's
+  newest consensus state, per command (online style; one host, so one monotonic clock); the age
+  since arrival (no clock sync needed, link delay excluded) is reported beside it.
+
+A run's measurement window opens once every robot has accepted a command (start-up is left out:
+the commands before it are dropped from the agents' raw windows) and lasts ``--duration-s`` of
+wall time. CPU percent (of one core) of each process over the window comes from
+``/proc/<pid>/stat`` (utime + stime). Percentiles pool every robot's values.
+
+Outputs in ``--out`` (default ``benches/results/latency/``): ``results.json`` (the list of rows),
+``summary.json`` (machine, settings, targets, rows), ``latency_vs_robots.png`` and
+``cycle_vs_robots.png`` (p50 solid, p99 dotted, log scales). The runs' own folders (logs,
+reports) go to a temporary folder that is removed afterwards, unless ``--keep-runs DIR``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import shutil
+import sys
+import tempfile
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fleet.runner.launch import LaunchOptions, run_distributed, steady_samples
+from fleet.runner.random_scenarios import bench_scenario_toml
+from fleet.runner.report import Outcome, percentiles
+from fleet.schemas.config import load_scenario
+
+__all__ = ["BenchRun", "evaluate_targets", "format_table", "main", "run_one", "run_sweep"]
+
+MODES = ("sequential", "centralized", "decentralized")
+DEFAULT_OUT = Path("benches/results/latency")
+PAPER_MS_PER_ROBOT = 200.0
+# Targets (2-core machine): centralized p99 latency at N=3 and N=24 without injected delay (ms);
+# decentralized latency independent of N (p50 at the largest N / p50 at the smallest <= 2);
+# with 50 ms injected delay, sequential / centralized cycle p50 at N=12 >= 8.
+CENTRALIZED_P99_MS = {3: 5.0, 24: 20.0}
+DECENTRALIZED_SPREAD = 2.0
+SEQ_CENTRAL_RATIO = 8.0
+RATIO_N = 12
+RATIO_DELAY_MS = 50.0
+
+
+@dataclass(frozen=True)
+class BenchRun:
+    """Settings of one run: mode, robot count, link delay (ms), duration (s of wall time)."""
+
+    mode: str
+    robots: int
+    link_delay_ms: float
+    duration_s: float
+
+    @property
+    def name(self) -> str:
+        """Folder name of the run."""
+        return f"{self.mode}-n{self.robots}-d{self.link_delay_ms:g}"
+
+
+def _csv(kind: type, text: str) -> list:
+    try:
+        values = [kind(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a comma-separated list, got {text!r}") from None
+    if not values:
+        raise argparse.ArgumentTypeError("empty list")
+    return values
+
+
+def _modes(text: str) -> list[str]:
+    modes = _csv(str, text)
+    bad = [m for m in modes if m not in MODES]
+    if bad:
+        raise argparse.ArgumentTypeError(f"unknown modes {bad}; choose from {list(MODES)}")
+    return modes
+
+
+def _robots(text: str) -> list[int]:
+    ns = _csv(int, text)
+    if any(n < 2 for n in ns):
+        raise argparse.ArgumentTypeError("every robot count must be >= 2")
+    return ns
+
+
+def _delays(text: str) -> list[float]:
+    ds = _csv(float, text)
+    if any(not (d >= 0 and np.isfinite(d)) for d in ds):
+        raise argparse.ArgumentTypeError("link delays must be finite and >= 0 (ms)")
+    return ds
+
+
+def _agent_files(run_dir: Path, ids: Sequence[int]) -> dict[int, dict[str, Any]]:
+    files: dict[int, dict[str, Any]] = {}
+    for rid in ids:
+        try:
+            files[rid] = json.loads(
+                (run_dir / f"latency-robot{rid}.json").read_text(encoding="utf-8")
+            )
+        except (OSError, ValueError):
+            continue
+    return files
+
+
+def _raw(data: dict[str, Any], key: str) -> list[float]:
+    raw = data.get(key)
+    return [float(v) for v in raw] if isinstance(raw, list) else []
+
+
+def run_one(run: BenchRun, run_dir: Path, style: str = "online") -> dict[str, Any]:
+    """One run and its row (see the module docstring); never raises for a failed run.
+
+    A run that fails (outcome ``failed``, or no samples) gives a row with ``ok`` false and null
+    figures, with the run's notes.
+    """
+    run_dir.mkdir(parents=True, exist_ok=True)
+    load_before = os.getloadavg()[0]
+    scenario_path = run_dir / "scenario.toml"
+    scenario_path.write_text(bench_scenario_toml(run.robots, style=style), encoding="utf-8")
+    scenario = load_scenario(str(scenario_path))
+    result = run_distributed(LaunchOptions(
+        scenario_ref=str(scenario_path), scenario=scenario, mode=run.mode, out_dir=run_dir,
+        style=style, progress=False, duration_s=run.duration_s, link_delay_ms=run.link_delay_ms,
+    ))  # fmt: skip
+    rep = result.report
+    files = _agent_files(run_dir, scenario.ids)
+    cpu = rep.get("cpu_percent", {})
+    lat: list[float] = []
+    cyc: list[float] = []
+    age: list[float] = []
+    arrival: list[float] = []
+    per_robot = []
+    for rid in scenario.ids:
+        data = files.get(rid)
+        if data is None:
+            continue
+        lat_r, cyc_r = steady_samples(data, "latency"), steady_samples(data, "cycle")
+        lat += lat_r
+        cyc += cyc_r
+        age += _raw(data, "neighbour_age_samples_ms")
+        arrival += _raw(data, "neighbour_arrival_age_samples_ms")
+        per_robot.append({"id": rid, "commands": len(lat_r), "latency_ms": percentiles(lat_r),
+                          "cycle_ms": percentiles(cyc_r), "cpu_percent": cpu.get(f"agent{rid}")})  # fmt: skip
+    agent_cpu = [v for k, v in cpu.items() if k.startswith("agent") and v is not None]
+    ok = result.outcome is not Outcome.FAILED and bool(lat) and len(files) == run.robots
+    decentral = run.mode == "decentralized"
+    notes = list(rep.get("notes", []))
+    if decentral and not age:
+        notes.append(f"{style} style: no neighbour information used while driving (age 0)")
+    return {
+        "mode": run.mode,
+        "robots": run.robots,
+        "link_delay_ms": run.link_delay_ms,
+        "ok": ok,
+        "outcome": rep.get("outcome"),
+        "consensus_style": style,
+        "measured_wall_s": rep.get("measured_wall_s"),
+        "run_wall_s": rep.get("wall_s"),
+        "commands": len(lat),
+        "load_average_1min": [round(load_before, 2), round(os.getloadavg()[0], 2)],
+        "latency_ms": percentiles(lat) if ok else None,
+        "cycle_ms": percentiles(cyc) if ok else None,
+        "neighbour_age_ms": (percentiles(age) if ok else None) if decentral else None,
+        "neighbour_age_since_arrival_ms": (percentiles(arrival) if ok else None)
+        if decentral
+        else None,
+        "cpu_percent_per_agent": {
+            "mean": round(float(np.mean(agent_cpu)), 2) if agent_cpu else None,
+            "max": round(float(np.max(agent_cpu)), 2) if agent_cpu else None,
+        },
+        "cpu_percent": cpu,
+        "per_robot": per_robot,
+        "notes": notes,
+    }
+
+
+def run_sweep(
+    modes: Sequence[str],
+    robots: Sequence[int],
+    delays_ms: Sequence[float],
+    duration_s: float,
+    runs_dir: Path,
+    style: str = "online",
+    log: bool = True,
+) -> list[dict[str, Any]]:
+    """Every delay x N x mode (in that nesting), one row each."""
+    plan = [BenchRun(m, n, d, duration_s) for d in delays_ms for n in robots for m in modes]
+    rows = []
+    t0 = time.monotonic()
+    for k, run in enumerate(plan, 1):
+        row = run_one(run, runs_dir / run.name, style=style)
+        rows.append(row)
+        if log:
+            lat, cyc = row["latency_ms"], row["cycle_ms"]
+            figs = (f"latency p50 {lat['p50']:.2f} p99 {lat['p99']:.2f} ms, cycle p50 "
+                    f"{cyc['p50']:.1f} ms" if row["ok"] else f"FAILED: {row['notes']}")  # fmt: skip
+            print(f"[{k}/{len(plan)}] {run.mode} N={run.robots} delay={run.link_delay_ms:g} ms: "
+                  f"{figs} (run {row['run_wall_s']:.1f} s, total {time.monotonic() - t0:.0f} s)",
+                  file=sys.stderr, flush=True)  # fmt: skip
+    return rows
+
+
+def _find(rows: Sequence[dict[str, Any]], mode: str, n: int, delay: float) -> dict | None:
+    for r in rows:
+        if r["mode"] == mode and r["robots"] == n and r["link_delay_ms"] == delay and r["ok"]:
+            return r
+    return None
+
+
+def evaluate_targets(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The issue's targets that these rows can decide: name, measured value, limit, met."""
+    out: list[dict[str, Any]] = []
+    for n, limit in CENTRALIZED_P99_MS.items():
+        r = _find(rows, "centralized", n, 0.0)
+        if r is not None:
+            v = r["latency_ms"]["p99"]
+            out.append({"target": f"centralized p99 latency at N={n}, no delay <= {limit:g} ms",
+                        "value_ms": v, "met": v <= limit})  # fmt: skip
+    dec = sorted((r for r in rows if r["mode"] == "decentralized" and r["ok"]
+                  and r["link_delay_ms"] == 0.0), key=lambda r: r["robots"])  # fmt: skip
+    if len(dec) >= 2:
+        lo, hi = dec[0], dec[-1]
+        spread = hi["latency_ms"]["p50"] / max(lo["latency_ms"]["p50"], 1e-6)
+        out.append({"target": f"decentralized latency independent of N: p50 at N={hi['robots']} / "
+                              f"p50 at N={lo['robots']} <= {DECENTRALIZED_SPREAD:g}",
+                    "value": round(spread, 3),
+                    "p50_ms_by_n": {r["robots"]: r["latency_ms"]["p50"] for r in dec},
+                    "p99_ms_by_n": {r["robots"]: r["latency_ms"]["p99"] for r in dec},
+                    "met": spread <= DECENTRALIZED_SPREAD})  # fmt: skip
+    seq = _find(rows, "sequential", RATIO_N, RATIO_DELAY_MS)
+    cen = _find(rows, "centralized", RATIO_N, RATIO_DELAY_MS)
+    if seq is not None and cen is not None:
+        ratio = seq["cycle_ms"]["p50"] / max(cen["cycle_ms"]["p50"], 1e-6)
+        out.append({"target": f"sequential / centralized cycle p50 at N={RATIO_N}, "
+                              f"{RATIO_DELAY_MS:g} ms delay >= {SEQ_CENTRAL_RATIO:g}",
+                    "value": round(ratio, 3), "met": ratio >= SEQ_CENTRAL_RATIO})  # fmt: skip
+    for delay in sorted({r["link_delay_ms"] for r in rows}):
+        pts = sorted((r["robots"], r["cycle_ms"]["p50"]) for r in rows
+                     if r["mode"] == "sequential" and r["ok"] and r["link_delay_ms"] == delay)  # fmt: skip
+        if len(pts) >= 2:
+            n = np.array([p[0] for p in pts], dtype=float)
+            c = np.array([p[1] for p in pts], dtype=float)
+            slope, icpt = np.polyfit(n, c, 1)
+            resid = c - (slope * n + icpt)
+            r2 = 1.0 - float(resid @ resid) / max(float(((c - c.mean()) ** 2).sum()), 1e-12)
+            out.append({"fit": f"sequential cycle p50 vs N at {delay:g} ms delay",
+                        "ms_per_robot": round(float(slope), 3), "intercept_ms": round(float(icpt), 3),
+                        "r2": round(r2, 4)})  # fmt: skip
+    return out
+
+
+def format_table(rows: Sequence[dict[str, Any]]) -> str:
+    """One line per row: latency and cycle p50/p99/max, neighbour age, CPU per agent."""
+    head = (f"{'mode':<13} {'N':>3} {'delay':>5} | {'lat p50':>8} {'p99':>8} {'max':>8} | "
+            f"{'cyc p50':>8} {'p99':>8} {'max':>8} | {'nbr age p50':>11} {'p99':>7} | "
+            f"{'cpu/agent':>9} {'master':>6}")  # fmt: skip
+    lines = [head, "-" * len(head)]
+    for r in rows:
+        prefix = f"{r['mode']:<13} {r['robots']:>3} {r['link_delay_ms']:>5g} | "
+        if not r["ok"]:
+            lines.append(prefix + "failed: " + "; ".join(r["notes"])[:80])
+            continue
+        lat, cyc, age = r["latency_ms"], r["cycle_ms"], r["neighbour_age_ms"]
+        ages = f"{age['p50']:>11.1f} {age['p99']:>7.1f}" if age else f"{'-':>11} {'-':>7}"
+        cpu = r["cpu_percent_per_agent"]["mean"]
+        master = r["cpu_percent"].get("master")
+        lines.append(prefix + f"{lat['p50']:>8.2f} {lat['p99']:>8.2f} {lat['max']:>8.2f} | "
+                     f"{cyc['p50']:>8.1f} {cyc['p99']:>8.1f} {cyc['max']:>8.1f} | {ages} | "
+                     f"{(f'{cpu:.1f}' if cpu is not None else '-'):>9} "
+                     f"{(f'{master:.1f}' if master is not None else '-'):>6}")  # fmt: skip
+    lines.append("(ms; delay = injected uplink delay per agent, ms; cpu = % of one core over "
+                 "the window; nbr age = decentralized neighbour information age)")  # fmt: skip
+    return "\n".join(lines)
+
+
+def plot(rows: Sequence[dict[str, Any]], out_dir: Path) -> list[Path]:
+    """Latency and cycle time against N, one colour per mode, one marker per delay (log scales)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    colours = {"sequential": "tab:red", "centralized": "tab:blue", "decentralized": "tab:green"}
+    markers = ["o", "s", "^", "D", "v"]
+    delays = sorted({r["link_delay_ms"] for r in rows})
+    paths = []
+    for field, title, fname in (("latency_ms", "sense-to-command latency", "latency_vs_robots.png"),
+                                ("cycle_ms", "cycle time", "cycle_vs_robots.png")):  # fmt: skip
+        fig, ax = plt.subplots(figsize=(7.0, 4.8))
+        for mode in MODES:
+            for k, d in enumerate(delays):
+                pts = sorted((r["robots"], r[field]) for r in rows if r["ok"] and
+                             r["mode"] == mode and r["link_delay_ms"] == d)  # fmt: skip
+                if not pts:
+                    continue
+                n = [p[0] for p in pts]
+                style = {"color": colours[mode], "marker": markers[k % len(markers)]}
+                ax.plot(n, [max(p[1]["p50"], 1e-3) for p in pts], "-", **style,
+                        label=f"{mode}, {d:g} ms delay (p50)")  # fmt: skip
+                ax.plot(n, [max(p[1]["p99"], 1e-3) for p in pts], ":", **style, alpha=0.6)
+        ns = sorted({r["robots"] for r in rows})
+        if field == "cycle_ms" and ns:
+            ax.plot(ns, [PAPER_MS_PER_ROBOT * n for n in ns], "--", color="grey",
+                    label="paper: 200 ms per robot (sequential)")  # fmt: skip
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xticks(ns, [str(n) for n in ns])
+        ax.minorticks_off()
+        ax.set_xlabel("robots N")
+        ax.set_ylabel(f"{title} (ms)")
+        ax.set_title(f"{title} vs N (solid p50, dotted p99)")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        path = out_dir / fname
+        fig.savefig(path, dpi=120)
+        plt.close(fig)
+        paths.append(path)
+    return paths
+
+
+def _meta(args: argparse.Namespace, wall_s: float) -> dict[str, Any]:
+    return {
+        "bench": "latency",
+        "python": platform.python_version(),
+        "machine": platform.machine(),
+        "cpus": os.cpu_count(),
+        "load_average_at_end": list(os.getloadavg()),
+        "duration_s": args.duration_s,
+        "consensus_style": args.style,
+        "time_scale": 1.0,
+        "total_wall_s": round(wall_s, 1),
+        "date": time.strftime("%Y-%m-%d %H:%M:%S"),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``fleet bench latency``; returns the exit code (0, or 1 when a run failed)."""
+    p = argparse.ArgumentParser(prog="fleet bench latency", description=__doc__.split("\n")[0])
+    p.add_argument("--robots", type=_robots, default=[3, 6, 12, 24], metavar="N,N,...",
+                   help="robot counts (default 3,6,12,24)")  # fmt: skip
+    p.add_argument("--modes", type=_modes, default=list(MODES), metavar="M,M,...",
+                   help="modes (default sequential,centralized,decentralized)")  # fmt: skip
+    p.add_argument("--link-delay-ms", type=_delays, default=[0.0, 50.0], metavar="D,D,...",
+                   help="injected uplink delays per agent, ms (default 0,50)")  # fmt: skip
+    p.add_argument("--duration-s", type=float, default=20.0, metavar="S",
+                   help="measurement window per run, s of wall time (default 20)")  # fmt: skip
+    p.add_argument("--style", choices=["online", "goal"], default="online",
+                   help="consensus style (default online: neighbour states used every sample)")  # fmt: skip
+    p.add_argument("--out", type=Path, default=DEFAULT_OUT, metavar="DIR",
+                   help=f"results folder (default {DEFAULT_OUT})")  # fmt: skip
+    p.add_argument("--keep-runs", type=Path, default=None, metavar="DIR",
+                   help="keep each run's folder (logs, report) under DIR")  # fmt: skip
+    p.add_argument("--no-plots", action="store_true", help="skip the figures")
+    p.add_argument("--json", action="store_true", help="print the results as JSON")
+    args = p.parse_args(argv)
+    if not (args.duration_s > 0 and np.isfinite(args.duration_s)):
+        p.error("--duration-s must be positive")
+    n_runs = len(args.robots) * len(args.modes) * len(args.link_delay_ms)
+    print(f"fleet bench latency: {n_runs} runs of {args.duration_s:g} s (+ start-up each)",
+          file=sys.stderr)  # fmt: skip
+    t0 = time.monotonic()
+    runs_dir = args.keep_runs or Path(tempfile.mkdtemp(prefix="fleet-bench-latency-"))
+    try:
+        rows = run_sweep(args.modes, args.robots, args.link_delay_ms, args.duration_s, runs_dir,
+                         style=args.style)  # fmt: skip
+    finally:
+        if args.keep_runs is None:
+            shutil.rmtree(runs_dir, ignore_errors=True)
+    targets = evaluate_targets(rows)
+    summary = {"meta": _meta(args, time.monotonic() - t0), "targets": targets, "rows": rows}
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "results.json").write_text(json.dumps(rows, indent=2) + "\n", encoding="utf-8")
+    (args.out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    figures = [] if args.no_plots else plot(rows, args.out)
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        print(format_table(rows))
+        for t in targets:
+            if "met" in t:
+                shown = t.get("value_ms", t.get("value"))
+                print(f"target {'MET' if t['met'] else 'MISSED'}: {t['target']} (measured {shown})")
+            else:
+                print(f"{t['fit']}: {t['ms_per_robot']} ms per robot + {t['intercept_ms']} ms "
+                      f"(R² {t['r2']})")  # fmt: skip
+        print(f"results: {args.out / 'results.json'}  "
+              + "  ".join(str(f) for f in figures))  # fmt: skip
+    return 0 if all(r["ok"] for r in rows) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
