@@ -1,0 +1,243 @@
+"""``fleet run`` as separate processes (simulator, agents, master) over real Zenoh, and its CLI.
+
+Multi-process runs are marked slow (they still run in CI) and use a time scale of 3, so that a
+built-in scenario takes a few seconds to a few tens of seconds of wall time on two cores.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fleet.control.consensus import scenario_goals
+from fleet.runner.launch import LaunchOptions, run_distributed
+from fleet.runner.report import Outcome
+from fleet.schemas.config import load_scenario
+
+TIME_SCALE = 3.0
+MODES = ("centralized", "sequential", "decentralized")
+OUTPUT_FILES = ("report.json", "trajectories.csv", "trajectory.png", "speeds.png")
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+# Issue 4: the fig2 rendezvous-in-formation goals.
+FIG2_GOALS = ((0.583, 1.900), (1.333, 3.199), (2.083, 1.900))
+
+GOAL_IN_BOX = """
+name = "goal-in-box"
+description = "Robot 2's formation goal (4.5, 0) is the centre of a box: it can never be reached"
+graph = "complete"
+consensus = "goal"
+time_limit_s = 30.0
+
+[[robots]]
+id = 1
+model = "p3dx"
+start_m = [0.0, 0.0]
+offset_m = [0.0, 0.0]
+
+[[robots]]
+id = 2
+model = "p3dx"
+start_m = [6.0, 0.0]
+heading_deg = 180.0
+offset_m = [3.0, 0.0]
+
+[[obstacles.boxes]]
+center_m = [4.5, 0.0]
+size_m = [1.0, 1.0]
+"""
+
+
+def _fleet(*args: str) -> list[str]:
+    return [sys.executable, "-m", "fleet.cli", *args]
+
+
+def _wait_for(pred: Callable[[], object], timeout_s: float, poll_s: float = 0.1) -> bool:
+    """Poll ``pred`` until it is truthy or ``timeout_s`` passes; its last truthiness."""
+    ev = threading.Event()
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if pred():
+            return True
+        ev.wait(poll_s)
+    return bool(pred())
+
+
+def _fleet_process_alive(pid: int) -> bool:
+    """Whether ``pid`` is still a live fleet process (a reused pid of another program is not)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return False  # another user's process has the pid now
+    try:
+        cmdline = Path(f"/proc/{pid}/cmdline").read_bytes()
+    except OSError:
+        return False
+    return b"fleet.cli" in cmdline
+
+
+def _assert_no_child_left(report: dict) -> None:
+    procs = report["processes"]
+    assert procs, "the report names no process"
+    alive = {name: p["pid"] for name, p in procs.items() if _fleet_process_alive(p["pid"])}
+    assert not alive, f"still running after the run: {alive}"
+    assert all(p["exit_code"] is not None for p in procs.values()), procs
+
+
+def _assert_outputs(out: Path) -> dict:
+    for name in OUTPUT_FILES:
+        assert (out / name).is_file(), name
+    for name in ("trajectory.png", "speeds.png"):
+        assert (out / name).read_bytes().startswith(PNG_MAGIC), name
+    return json.loads((out / "report.json").read_text(encoding="utf-8"))
+
+
+def _assert_reached(report: dict) -> None:
+    assert report["outcome"] == "reached", report["notes"]
+    assert report["all_reached"] is True
+    assert report["collisions"] == 0, report["contact_pairs"]
+    for robot in report["robots"]:
+        assert robot["reached"] is True, robot
+        assert robot["goal"] is not None, robot
+    lat = report["latency"]
+    for key in ("p50", "p99", "max"):
+        value = lat["sense_to_command_ms"][key]
+        assert math.isfinite(value), key
+        assert value > 0.0, key
+    assert lat["cycle_ms"]["p50"] > 0.0
+    assert lat["cycle_ms"]["p99"] >= lat["cycle_ms"]["p50"]
+    assert report["messages"]["published"] > 0
+
+
+def _run(ref: str, mode: str, out: Path, time_scale: float = TIME_SCALE) -> dict:
+    options = LaunchOptions(
+        scenario_ref=ref,
+        scenario=load_scenario(ref),
+        mode=mode,
+        out_dir=out,
+        time_scale=time_scale,
+        progress=False,
+    )
+    result = run_distributed(options)
+    report = _assert_outputs(out)
+    assert report == json.loads(json.dumps(result.report))
+    assert report["mode"] == mode
+    assert (result.outcome is Outcome.REACHED) == (report["outcome"] == "reached")
+    return report
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("mode", MODES)
+@pytest.mark.parametrize("name", ["case1", "case3"])
+def test_builtin_scenario_reaches_distributed(name: str, mode: str, tmp_path: Path) -> None:
+    report = _run(name, mode, tmp_path / "out")
+    try:
+        _assert_reached(report)
+    finally:
+        _assert_no_child_left(report)
+    if mode != "decentralized":
+        assert "master" in report["processes"]
+
+
+@pytest.mark.slow
+def test_decentralized_consensus_reaches_the_fig2_goals(tmp_path: Path) -> None:
+    fig2 = load_scenario("fig2")
+    report = _run("fig2", "decentralized", tmp_path / "out")
+    _assert_no_child_left(report)
+    assert "master" not in report["processes"]
+    goals = np.array([r["goal"] for r in report["robots"]], dtype=float)
+    np.testing.assert_allclose(goals, scenario_goals(fig2), atol=0.01)
+    np.testing.assert_allclose(goals, np.array(FIG2_GOALS), atol=0.01)
+    _assert_reached(report)
+
+
+@pytest.mark.slow
+def test_fleet_run_cli_subprocess(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    proc = subprocess.run(
+        _fleet("run", "case1", "--mode", "centralized", "--time-scale", "3", "--quiet",
+               "--out", str(out)),
+        capture_output=True, text=True, timeout=150,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "outcome reached" in proc.stdout
+    report = _assert_outputs(out)
+    assert report["scenario"] == "case1"
+    _assert_reached(report)
+    _assert_no_child_left(report)
+
+
+_PROGRESS = re.compile(r"t=\s*([0-9]+\.[0-9]) s")
+
+
+def _sim_time_shown(stderr_path: Path) -> float:
+    """The latest simulated time on the progress line (s), -1 before the first one."""
+    try:
+        text = stderr_path.read_text(encoding="utf-8", errors="replace")
+    except OSError:
+        return -1.0
+    times = _PROGRESS.findall(text)
+    return float(times[-1]) if times else -1.0
+
+
+@pytest.mark.slow
+def test_sigint_stops_a_run_promptly_and_reports_it(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    err = tmp_path / "stderr.txt"
+    with err.open("wb") as fh:
+        proc = subprocess.Popen(
+            _fleet("run", "case3", "--mode", "centralized", "--time-scale", "2", "--out", str(out)),
+            stdout=subprocess.PIPE, stderr=fh,
+        )  # fmt: skip
+    try:
+        # The progress line shows simulated time moving: the simulator is up and publishing.
+        assert _wait_for(lambda: _sim_time_shown(err) >= 1.0, 60.0), err.read_text()
+        assert proc.poll() is None
+        t0 = time.monotonic()
+        proc.send_signal(signal.SIGINT)
+        stdout, _ = proc.communicate(timeout=30)
+        elapsed_s = time.monotonic() - t0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=10)
+    assert proc.returncode != 0, stdout
+    assert elapsed_s < 15.0
+    report = _assert_outputs(out)
+    assert report["outcome"] == "interrupted"
+    assert report["all_reached"] is False
+    assert "interrupted" in report["notes"]
+    _assert_no_child_left(report)
+
+
+def test_goal_inside_a_box_ends_with_a_clear_report(tmp_path: Path) -> None:
+    scenario = tmp_path / "goal_in_box.toml"
+    scenario.write_text(GOAL_IN_BOX, encoding="utf-8")
+    out = tmp_path / "out"
+    proc = subprocess.run(
+        _fleet("run", str(scenario), "--inproc", "--out", str(out)),
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    report = _assert_outputs(out)
+    assert report["outcome"] == "timeout"
+    assert report["all_reached"] is False
+    assert report["collisions"] == 0, report["contact_pairs"]
+    by_id = {r["id"]: r for r in report["robots"]}
+    assert by_id[2]["goal"] == pytest.approx([4.5, 0.0], abs=1e-3)
+    assert by_id[2]["reached"] is False
+    assert by_id[1]["reached"] is True
+    assert report["duration_s"] == pytest.approx(30.0, abs=0.2)
