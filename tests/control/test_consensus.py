@@ -97,13 +97,16 @@ def test_distributed_rounds_reach_closed_form(graph):
 def test_distributed_waits_for_missing_neighbour():
     a = cycle_graph(3)  # agent 0 listens to agent 1; agent 2 listens to agent 0
     agent = DistributedConsensus.create(a, 0, STARTS[0], OFFSETS[0], 5.0)
-    assert agent.missing() == [1]
+    # Needs agent 1's round 0, and agent 2 (a listener) must have reached round 0.
+    assert agent.missing() == [1, 2]
     assert not agent.try_step()
     agent.accept(1, 0, STARTS[1] - OFFSETS[1], None)
-    assert agent.try_step()
-    agent.accept(1, 1, STARTS[1] - OFFSETS[1], None)
-    # Agent 2 has not published round 0 yet: do not run two rounds ahead of a listener.
     assert agent.missing() == [2]
     agent.accept(2, 0, STARTS[2] - OFFSETS[2], None)
+    assert agent.try_step()
+    agent.accept(1, 1, STARTS[1] - OFFSETS[1], None)
+    # Agent 2 is still at round 0: stepping again would outrun what we can resend to it.
+    assert agent.missing() == [2]
+    agent.accept(2, 1, STARTS[2] - OFFSETS[2], None)
     assert agent.try_step()
     assert agent.iteration == 2

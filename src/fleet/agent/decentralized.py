@@ -206,7 +206,7 @@ class DecentralizedController:
 
     # ------------------------------------------------------------------ online style
     def _online(self, pose: Pose, sonar: SonarScan, now: int) -> tuple[float, float]:
-        xi = self.ctrl.xi(pose.x_m, pose.y_m, pose.theta_rad)
+        xi = self.ctrl.info_state(pose.x_m, pose.y_m, pose.theta_rad)
         self._state_pub.put(ConsensusState(robot_id=self.rid, iteration=pose.seq, stamp_ns=now,
                                            x_m=float(xi[0]), y_m=float(xi[1]), style="online"))  # fmt: skip
         with self._lock:
@@ -225,7 +225,9 @@ class DecentralizedController:
                 self._ages_ns.append(now - fresh[j][0].stamp_ns)
                 self._arrival_ages_ns.append(now - fresh[j][1])
         neighbours = {j: (fresh[j][0].x_m, fresh[j][0].y_m) for j in self.ctrl.weights}
-        cmd = self.ctrl.step(pose.x_m, pose.y_m, pose.theta_rad, sonar.ranges_m, neighbours)
+        cmd = self.ctrl.step(
+            pose.x_m, pose.y_m, pose.theta_rad, sonar.ranges_m, neighbours, pose.stamp_ns
+        )
         self._phase = RobotPhase.REACHED if self.ctrl.reached else RobotPhase.DRIVING
         self._maybe_publish_goal(now)
         return cmd.v_m_s, cmd.omega_rad_s

@@ -15,7 +15,7 @@ from fleet.control.errors import ControlError
 from fleet.control.fuzzy import AvoidanceConfig, Decision, Rule, build_regions, evaluate, new_way
 from fleet.control.graph import adjacency, is_strongly_connected, laplacian
 from fleet.control.models import MODELS, P3AT, P3DX, RobotModel, get_model
-from fleet.control.navigator import NavCommand, Navigator, NavStatus, hand_consensus_input
+from fleet.control.navigator import NavCommand, Navigator, NavStatus
 from fleet.control.position import PGains, hand_position, hand_to_unicycle, p_control, wrap_angle
 
 __all__ = [
@@ -38,7 +38,6 @@ __all__ = [
     "consensus_update",
     "evaluate",
     "get_model",
-    "hand_consensus_input",
     "hand_position",
     "hand_to_unicycle",
     "integrate_consensus",

@@ -140,9 +140,9 @@ class DistributedConsensus:
 
     Round k: the agent publishes ξ_i^k; once it holds ξ_j^k of every in-neighbour it steps to
     k+1 with :func:`consensus_update`. Because the iteration is the exact Euler discretisation of
-    eq. (1), it converges to the same point as :func:`closed_form_goals`. An agent never runs more
-    than one round ahead of a neighbour that listens to it, so states of rounds k and k-1 suffice
-    (see :meth:`accept`).
+    eq. (1), it converges to the same point as :func:`closed_form_goals`. An agent steps from
+    round k only when every agent listening to it has reached round k, so the states of rounds
+    k+1 and k it then publishes always cover what a listener needs (see :meth:`accept`).
 
     Attributes:
         index: this agent's 0-based index in the scenario.
@@ -212,8 +212,9 @@ class DistributedConsensus:
         if self.done:
             return []
         need = [j for j in self.weights if (j, self.iteration) not in self._seen]
-        # Do not run ahead of a listener by more than one round (it may still need our ξ^k).
-        lag = [j for j in self.listeners if self._progress.get(j, -1) < self.iteration - 1]
+        # Step k -> k+1 only once every listener has reached round k: after the step we publish
+        # ξ^(k+1) and ξ^k, which then covers whatever round a listener still needs.
+        lag = [j for j in self.listeners if self._progress.get(j, -1) < self.iteration]
         return sorted(set(need) | set(lag))
 
     def try_step(self) -> bool:

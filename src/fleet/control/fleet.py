@@ -7,10 +7,10 @@ newest pose and sonar; they differ only in how poses, neighbour states and comma
 Consensus styles (shared/DESIGN.md):
 - ``goal`` (III-B): goals are computed first (closed form or distributed rounds, eq. 2) and set
   with :meth:`RobotController.set_goal`; the navigator drives there with fuzzy avoidance.
-- ``online`` (III-C): hand-position consensus in the loop. Each step the robot's hand h_i
-  (eq. 3, L = ``hand_length_m``) moves by u_i = -k sum_j a_ij (ξ_i - ξ_j), ξ = h - δ, mapped
-  through eq. (5); the avoidance rules see the point h_i + u_i / k (where the robot would be in
-  formation with its neighbours) as their goal and take over when an obstacle is near.
+- ``online`` (III-C): hand-position consensus in the loop. Each robot's information state ξ_i
+  starts at its hand position minus δ_i (eq. 3, L = ``hand_length_m``) and evolves by eq. (2)
+  in real time with its neighbours' states; the hand, a single integrator through eq. (5-6),
+  tracks ξ_i + δ_i, and the avoidance rules see that point as their goal.
 Units: m, rad, s.
 """
 
@@ -27,10 +27,13 @@ from fleet.control.errors import ControlError
 from fleet.control.fuzzy import AvoidanceConfig
 from fleet.control.graph import adjacency, in_neighbours
 from fleet.control.models import RobotModel, get_model
-from fleet.control.navigator import NavCommand, Navigator, hand_consensus_input
+from fleet.control.navigator import NavCommand, Navigator
 from fleet.control.position import hand_position
 
 __all__ = ["FleetSpec", "RobotController", "fleet_spec"]
+
+_K_TRACK = 0.5  # 1/s: hand tracking gain toward its consensus state (online style)
+_MAX_DT_S = 0.5  # a longer gap between samples does not advance the consensus further
 
 
 @dataclass(frozen=True)
@@ -45,7 +48,7 @@ class FleetSpec:
         style: "goal" or "online".
         hand_length_m: L of eq. (3).
         tolerance_m: goal tolerance.
-        online_gain: k of the online hand consensus (1/s).
+        online_gain: k of the online consensus, dξ/dt = -k L ξ (1/s).
     """
 
     ids: tuple[int, ...]
@@ -55,7 +58,7 @@ class FleetSpec:
     style: str
     hand_length_m: float
     tolerance_m: float
-    online_gain: float = 0.3
+    online_gain: float = 0.2
 
     def index(self, robot_id: int) -> int:
         """0-based position of ``robot_id``.
@@ -113,6 +116,8 @@ class RobotController:
         self.offset_m = spec.offsets_m[self.index]
         self.weights = spec.neighbours(robot_id)
         self.navigator = Navigator(self.model, self.index + 1, spec.tolerance_m, config)
+        self._xi: np.ndarray | None = None
+        self._last_ns: int | None = None
 
     @property
     def online(self) -> bool:
@@ -133,9 +138,15 @@ class RobotController:
         """Set the goal (goal style)."""
         self.navigator.set_goal(x_m, y_m)
 
-    def xi(self, x_m: float, y_m: float, theta_rad: float) -> np.ndarray:
-        """This robot's online information state ξ = h - δ (m), shared with neighbours."""
-        return hand_position(x_m, y_m, theta_rad, self.spec.hand_length_m) - self.offset_m
+    def info_state(self, x_m: float, y_m: float, theta_rad: float) -> np.ndarray:
+        """The online information state ξ_i (m) shared with neighbours.
+
+        Initialised from the first pose it is asked about as h_i - δ_i (eq. 3), then advanced
+        by :meth:`step` with eq. (2); in the goal style it is simply h_i - δ_i.
+        """
+        if self._xi is None or not self.online:
+            self._xi = hand_position(x_m, y_m, theta_rad, self.spec.hand_length_m) - self.offset_m
+        return self._xi.copy()
 
     def step(
         self,
@@ -144,10 +155,16 @@ class RobotController:
         theta_rad: float,
         ranges_m: Sequence[float],
         neighbour_xi: Mapping[int, Sequence[float]] | None = None,
+        stamp_ns: int | None = None,
     ) -> NavCommand:
-        """One control step from the newest pose and sonar.
+        """One control step from the newest pose and sonar (``stamp_ns``: the sample's time).
 
-        ``neighbour_xi`` (robot id -> ξ_j, online style only) must hold every neighbour.
+        Online style: ``neighbour_xi`` (robot id -> ξ_j) must hold every neighbour. The state
+        ξ_i advances by eq. (2), dξ_i/dt = -k sum_j a_ij (ξ_i - ξ_j), over the time since the
+        previous step, and the hand is driven as the single integrator of eq. (6) toward
+        ξ_i + δ_i: u = dξ_i/dt + k_p (ξ_i + δ_i - h_i), mapped to (v, ω) by eq. (5). Because the
+        exchanged states are the consensus states themselves, saturation and avoidance detours
+        do not move the agreed point: it stays the closed form of the initial hand positions.
 
         Raises:
             ControlError: online style without every neighbour's state.
@@ -158,26 +175,27 @@ class RobotController:
         if missing:
             raise ControlError(f"robot {self.robot_id} lacks neighbour states {missing}")
         length = self.spec.hand_length_m
+        xi = self.info_state(x_m, y_m, theta_rad)
+        drift = np.zeros(2)
+        for j, a in self.weights.items():
+            drift += a * (np.asarray(neighbour_xi[j], dtype=float) - xi)  # type: ignore[index]
+        rate = self.spec.online_gain * drift
+        dt = 0.0 if stamp_ns is None or self._last_ns is None else (stamp_ns - self._last_ns) / 1e9
+        self._last_ns = stamp_ns
+        self._xi = xi + min(max(dt, 0.0), _MAX_DT_S) * rate
+        target = self._xi + self.offset_m
         h = hand_position(x_m, y_m, theta_rad, length)
-        xi_n = {j: np.asarray(neighbour_xi[j], dtype=float) for j in self.weights}  # type: ignore[index]
-        # Neighbour states are already in the offset frame, so their offsets are zero here.
-        zero = {j: np.zeros(2) for j in self.weights}
+        u = rate + _K_TRACK * (target - h)
         cap = self.navigator.config.gains.cruise_m_s
-        ux, uy = hand_consensus_input(
-            h, self.offset_m, xi_n, zero, self.weights, self.spec.online_gain, cap
+        speed = float(np.hypot(u[0], u[1]))
+        if speed > cap:
+            u *= cap / speed
+        # The centre goal that puts the hand on its target at the current heading.
+        self.navigator.set_goal(
+            target[0] - length * math.cos(theta_rad), target[1] - length * math.sin(theta_rad)
         )
-        # Where the hand would be in formation with its neighbours, as the robot centre's goal.
-        target = _formation_target(h - self.offset_m, xi_n, self.weights) + self.offset_m
-        cx = target[0] - length * math.cos(theta_rad)
-        cy = target[1] - length * math.sin(theta_rad)
-        self.navigator.set_goal(cx, cy)
-        return self.navigator.step(x_m, y_m, theta_rad, ranges_m, (ux, uy), length)
-
-
-def _formation_target(
-    xi_i: np.ndarray, xi_n: Mapping[int, np.ndarray], weights: Mapping[int, float]
-) -> np.ndarray:
-    """ξ_i - sum_j a_ij (ξ_i - ξ_j) / sum_j a_ij: the neighbours' weighted agreement point."""
-    total = sum(weights.values())
-    drift = sum(w * (xi_i - xi_n[j]) for j, w in weights.items())
-    return xi_i - drift / total
+        # The slot is only reached once the consensus itself has settled.
+        settled = float(np.hypot(drift[0], drift[1])) <= self.spec.tolerance_m
+        return self.navigator.step(
+            x_m, y_m, theta_rad, ranges_m, (float(u[0]), float(u[1])), length, settled
+        )

@@ -347,7 +347,10 @@ def evaluate(
     # Consequents: only the rules that fire are computed (NewWay scans the ring).
     turn_sign = 1.0 if bearing >= 0.0 else -1.0
     w_inverse = -turn_sign * gains.k_omega * (math.tau - abs(bearing))
-    v_sum = w[0] * v_p + w[1] * v_p + w[2] * v_p + w[3] * v_p + w[5] * v_p
+    # Rule 3 drives straight past the blocked side; with the goal abeam cos(Δθ) ~ 0 would stop
+    # it there for good, so its P speed keeps at least half of k_v Δr.
+    v_along = min(cruise.cruise_m_s, max(v_p, 0.5 * gains.k_v * dist))
+    v_sum = w[0] * v_p + w[1] * v_p + w[2] * v_along + w[3] * v_p + w[5] * v_p
     w_sum = w[0] * w_p + w[1] * w_p + w[3] * w_p
     w_sum += w[4] * turn_sign * cfg.u_turn_omega_rad_s + w[5] * w_inverse
     side = 0

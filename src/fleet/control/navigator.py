@@ -18,8 +18,9 @@ import numpy as np
 from fleet.control.fuzzy import AvoidanceConfig, Decision, Rule, build_regions, evaluate
 from fleet.control.models import RobotModel
 from fleet.control.position import hand_to_unicycle, wrap_angle
+from fleet.control.safety_filter import FootprintFilter
 
-__all__ = ["NavCommand", "NavStatus", "Navigator", "hand_consensus_input"]
+__all__ = ["NavCommand", "NavStatus", "Navigator"]
 
 
 class NavStatus(StrEnum):
@@ -42,6 +43,8 @@ class NavCommand:
     goal_distance_m: float
 
 
+_DECISIVE_RAD_S = 0.3
+_ESCAPE_STEPS = 20
 _ALIGNED_RAD = math.radians(15.0)
 _BEHIND_RAD = math.radians(100.0)
 # Control steps (100 ms each) with a clear front after which a NewWay side is forgotten.
@@ -69,6 +72,7 @@ class Navigator:
         self.tolerance_m = tolerance_m
         self.config = config or AvoidanceConfig()
         self.regions = build_regions(model, self.config)
+        self.footprint = FootprintFilter(model)
         self._governed = [
             i for i, h in enumerate(self.regions.headings) if abs(h) <= math.radians(60.0)
         ]
@@ -78,6 +82,8 @@ class Navigator:
         self._u_turn_target: float | None = None
         self._side = 0
         self._clear_steps = 0
+        self._turn_dir = 0
+        self._escape_steps = 0
         self.last_decision: Decision | None = None
 
     def set_goal(self, x_m: float, y_m: float) -> None:
@@ -92,17 +98,21 @@ class Navigator:
         ranges_m: Sequence[float],
         hand_input: tuple[float, float] | None = None,
         hand_length_m: float = 0.1,
+        may_reach: bool = True,
     ) -> NavCommand:
         """One control step from the newest pose and sonar ranges.
 
         With ``hand_input`` (u_x, u_y in m/s, the online consensus style of section III-C) the
         free-path rules follow eq. (5) instead of the P controller; avoidance rules are unchanged.
+        ``may_reach`` False (a goal that is still moving) keeps the robot from declaring it reached.
         """
         if self.goal is None:
             return NavCommand(0.0, 0.0, NavStatus.REACHED, None, 0.0)
         gx, gy = self.goal
         dist = math.hypot(gx - x_m, gy - y_m)
-        if (self.reached and dist <= 2 * self.tolerance_m) or dist <= self.tolerance_m:
+        if may_reach and (
+            (self.reached and dist <= 2 * self.tolerance_m) or dist <= self.tolerance_m
+        ):
             self.reached = True
             return NavCommand(0.0, 0.0, NavStatus.REACHED, None, dist)
         self.reached = False
@@ -111,9 +121,21 @@ class Navigator:
         if self._u_turn_target is not None:
             err = wrap_angle(self._u_turn_target - theta_rad)
             if abs(err) > math.radians(10.0):
-                w = math.copysign(self.config.u_turn_omega_rad_s, err)
-                return NavCommand(0.0, w, NavStatus.U_TURN, Rule.U_SHAPE, dist)
+                v, w = self.footprint.filter(
+                    0.0, math.copysign(self.config.u_turn_omega_rad_s, err), ranges
+                )
+                return NavCommand(v, w, NavStatus.U_TURN, Rule.U_SHAPE, dist)
             self._u_turn_target = None
+            self._escape_steps = _ESCAPE_STEPS
+        if self._escape_steps > 0:
+            # After a U-turn, leave the trap before the goal pulls the robot back into it.
+            self._escape_steps -= 1
+            front = min(ranges[i] for i, _h, _t in self.regions.front)
+            if front > self.config.front_near_m + self.config.band_m:
+                v = min(0.5 * self.config.gains.cruise_m_s, self._governor(ranges))
+                v, w = self.footprint.filter(v, 0.0, ranges)
+                return NavCommand(v, w, NavStatus.U_TURN, Rule.U_SHAPE, dist)
+            self._escape_steps = 0
 
         d = evaluate(ranges, x_m, y_m, theta_rad, gx, gy, self.robot_number, self.start,
                      self.regions, self.model, self.config, self._side)  # fmt: skip
@@ -134,14 +156,34 @@ class Navigator:
             self.start = True
         if d.rule is Rule.U_SHAPE and d.strengths[Rule.U_SHAPE] >= 0.5:
             self._u_turn_target = wrap_angle(theta_rad + math.pi)
-            return NavCommand(d.v_m_s, d.omega_rad_s, NavStatus.U_TURN, d.rule, dist)
+            v, w = self.footprint.filter(d.v_m_s, d.omega_rad_s, ranges)
+            return NavCommand(v, w, NavStatus.U_TURN, d.rule, dist)
         v, w = d.v_m_s, d.omega_rad_s
+        w = self._commit_turn(d, w)
         if hand_input is not None and d.rule in _FREE_RULES:
             v, w = hand_to_unicycle(theta_rad, hand_input[0], hand_input[1], hand_length_m)
             v, w = self.model.clamp(max(0.0, v), w)
         v = min(v, self._governor(ranges))
+        v, w = self.footprint.filter(v, w, ranges)
         status = NavStatus.DRIVING if d.rule in _FREE_RULES else NavStatus.AVOIDING
         return NavCommand(v, w, status, d.rule, dist)
+
+    def _commit_turn(self, d: Decision, w: float) -> float:
+        """Keep one rotation direction for a whole alignment phase (S).
+
+        Rules 1 and 6 turn opposite ways (toward the goal, and the long way round); their
+        weighted average can cancel to ω = 0 with the robot stuck in place. The direction of the
+        phase's first step (toward the goal if the turn is possible, else the other way) is kept
+        until the robot is aligned.
+        """
+        if not self.start or d.rule in (Rule.NEW_WAY, Rule.U_SHAPE):
+            self._turn_dir = 0
+            return w
+        if self._turn_dir == 0:
+            toward = 1 if d.goal_bearing_rad >= 0.0 else -1
+            # Turn possible: toward the goal (rule 1); else the long way round (rule 6).
+            self._turn_dir = toward if d.predicates.tp >= 0.5 else -toward
+        return self._turn_dir * max(abs(w), _DECISIVE_RAD_S)
 
     def _governor(self, ranges: Sequence[float]) -> float:
         """Speed cap (m/s) from the nearest echo within 60° of forward (a layer beyond the paper).
@@ -157,26 +199,3 @@ class Navigator:
         frac = min(1.0, max(0.0, (near - cfg.stop_distance_m) / span))
         creep = cfg.newway_speed_m_s * self.robot_number
         return max(creep, frac * cfg.gains.cruise_m_s)
-
-
-def hand_consensus_input(
-    hand_m: np.ndarray,
-    offset_m: np.ndarray,
-    neighbour_hands_m: dict[int, np.ndarray],
-    neighbour_offsets_m: dict[int, np.ndarray],
-    weights: dict[int, float],
-    gain: float,
-    max_speed_m_s: float,
-) -> tuple[float, float]:
-    """Eq. (2) applied to hand positions (section III-C): u_i = -k sum_j a_ij (h_i - h_j - Δ_ij).
-
-    The result is capped at ``max_speed_m_s`` (m/s) so that eq. (5) stays within the model limits.
-    """
-    u = np.zeros(2)
-    for j, a in weights.items():
-        u -= a * ((hand_m - offset_m) - (neighbour_hands_m[j] - neighbour_offsets_m[j]))
-    u *= gain
-    speed = float(np.hypot(u[0], u[1]))
-    if speed > max_speed_m_s:
-        u *= max_speed_m_s / speed
-    return float(u[0]), float(u[1])

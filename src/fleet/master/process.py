@@ -255,10 +255,14 @@ class Master:
         if ctrl.online:
             with self._lock:
                 poses = dict(self._pose)
-            neighbours = {j: self.ctrls[j].xi(p.x_m, p.y_m, p.theta_rad) for j, p in poses.items()}
+            neighbours = {
+                j: self.ctrls[j].info_state(p.x_m, p.y_m, p.theta_rad) for j, p in poses.items()
+            }
             if any(j not in neighbours for j in ctrl.weights):
                 return
-        cmd = ctrl.step(pose.x_m, pose.y_m, pose.theta_rad, sonar.ranges_m, neighbours)
+        cmd = ctrl.step(
+            pose.x_m, pose.y_m, pose.theta_rad, sonar.ranges_m, neighbours, pose.stamp_ns
+        )
         self._send(rid, cmd.v_m_s, cmd.omega_rad_s, pose)
         if ctrl.reached and rid not in self._reported_reached:
             self._reported_reached.add(rid)

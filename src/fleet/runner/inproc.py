@@ -85,7 +85,7 @@ def run_inproc(
         world.step()
 
     if spec.style == "online":
-        _final_online_goals(world, ctrls, recorder)
+        _final_online_goals(ctrls, recorder)
     recorder.collisions = world.contact_events_robot_robot + world.contact_events_robot_obstacle
     report = recorder.report(outcome, time.perf_counter() - wall0)
     if out_dir is not None:
@@ -95,13 +95,17 @@ def run_inproc(
 
 def _control(world: World, ctrls: dict[int, RobotController], banks, recorder, t_s: float) -> bool:
     poses = {rid: world.odometry(rid) for rid in ctrls}
+    # Every controller sees the others' states of the same instant (a synchronous update).
     xis = {
-        rid: c.xi(poses[rid].x_m, poses[rid].y_m, poses[rid].theta_rad) for rid, c in ctrls.items()
+        rid: c.info_state(poses[rid].x_m, poses[rid].y_m, poses[rid].theta_rad)
+        for rid, c in ctrls.items()
     }
     for rid, ctrl in ctrls.items():
         p = poses[rid]
         t0 = time.perf_counter_ns()
-        cmd = ctrl.step(p.x_m, p.y_m, p.theta_rad, banks[rid], xis if ctrl.online else None)
+        cmd = ctrl.step(
+            p.x_m, p.y_m, p.theta_rad, banks[rid], xis if ctrl.online else None, world.time_ns
+        )
         recorder.latency_ms.append((time.perf_counter_ns() - t0) / 1e6)
         recorder.cycle_ms.append(_CONTROL_EVERY * world.dt_s * 1e3)
         world.set_command(rid, cmd.v_m_s, cmd.omega_rad_s)
@@ -110,24 +114,17 @@ def _control(world: World, ctrls: dict[int, RobotController], banks, recorder, t
 
 
 def _record(world: World, recorder: RunRecorder, t_s: float) -> None:
-    ids = world.ids
-    for rid in ids:
+    clearances = world.obstacle_clearances()
+    separations = world.robot_separations().min(axis=1)
+    for k, rid in enumerate(world.ids):
         tr, od = world.truth(rid), world.odometry(rid)
-        sep = min((world.robot_separation(rid, o) for o in ids if o != rid), default=math.inf)
         recorder.sample(t_s, rid, (tr.x_m, tr.y_m, tr.theta_rad, tr.v_m_s, tr.omega_rad_s),
-                        (od.x_m, od.y_m, od.theta_rad), world.min_obstacle_clearance(rid), sep)  # fmt: skip
+                        (od.x_m, od.y_m, od.theta_rad), float(clearances[k]), float(separations[k]))  # fmt: skip
     recorder.contact_pairs.update(world.contact_pairs())
 
 
-def _final_online_goals(
-    world: World, ctrls: dict[int, RobotController], recorder: RunRecorder
-) -> None:
-    """Online style: the goal is the formation slot agreed at the end (mean ξ + δ_i)."""
-    xis = []
+def _final_online_goals(ctrls: dict[int, RobotController], recorder: RunRecorder) -> None:
+    """Online style: the goal is each robot centre's last target, its agreed formation slot."""
     for rid, c in ctrls.items():
-        p = world.odometry(rid)
-        xis.append(c.xi(p.x_m, p.y_m, p.theta_rad))
-    centre = np.mean(xis, axis=0)
-    for rid, c in ctrls.items():
-        slot = centre + c.offset_m
-        recorder.set_goal(rid, float(slot[0]), float(slot[1]))
+        if c.goal is not None:
+            recorder.set_goal(rid, c.goal[0], c.goal[1])
