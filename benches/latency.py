@@ -204,7 +204,11 @@ def run_sweep(
     style: str = "online",
     log: bool = True,
 ) -> list[dict[str, Any]]:
-    """Every delay x N x mode (in that nesting), one row each."""
+    """Every delay x N x mode (in that nesting), one row each; stops after an interrupted run.
+
+    SIGINT/SIGTERM during a run ends that run (the runner catches them); the sweep then returns
+    the rows so far.
+    """
     plan = [BenchRun(m, n, d, duration_s) for d in delays_ms for n in robots for m in modes]
     rows = []
     t0 = time.monotonic()
@@ -218,6 +222,9 @@ def run_sweep(
             print(f"[{k}/{len(plan)}] {run.mode} N={run.robots} delay={run.link_delay_ms:g} ms: "
                   f"{figs} (run {row['run_wall_s']:.1f} s, total {time.monotonic() - t0:.0f} s)",
                   file=sys.stderr, flush=True)  # fmt: skip
+        if row["outcome"] == str(Outcome.INTERRUPTED):
+            print("fleet bench latency: interrupted; rows so far are kept", file=sys.stderr)
+            break
     return rows
 
 
