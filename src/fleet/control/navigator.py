@@ -117,12 +117,13 @@ class Navigator:
             return NavCommand(0.0, 0.0, NavStatus.REACHED, None, dist)
         self.reached = False
         ranges = ranges_m.tolist() if isinstance(ranges_m, np.ndarray) else ranges_m
+        self.footprint.observe(x_m, y_m, theta_rad, ranges)
 
         if self._u_turn_target is not None:
             err = wrap_angle(self._u_turn_target - theta_rad)
             if abs(err) > math.radians(10.0):
                 v, w = self.footprint.filter(
-                    0.0, math.copysign(self.config.u_turn_omega_rad_s, err), ranges
+                    0.0, math.copysign(self.config.u_turn_omega_rad_s, err)
                 )
                 return NavCommand(v, w, NavStatus.U_TURN, Rule.U_SHAPE, dist)
             self._u_turn_target = None
@@ -133,7 +134,7 @@ class Navigator:
             front = min(ranges[i] for i, _h, _t in self.regions.front)
             if front > self.config.front_near_m + self.config.band_m:
                 v = min(0.5 * self.config.gains.cruise_m_s, self._governor(ranges))
-                v, w = self.footprint.filter(v, 0.0, ranges)
+                v, w = self.footprint.filter(v, 0.0)
                 return NavCommand(v, w, NavStatus.U_TURN, Rule.U_SHAPE, dist)
             self._escape_steps = 0
 
@@ -156,7 +157,7 @@ class Navigator:
             self.start = True
         if d.rule is Rule.U_SHAPE and d.strengths[Rule.U_SHAPE] >= 0.5:
             self._u_turn_target = wrap_angle(theta_rad + math.pi)
-            v, w = self.footprint.filter(d.v_m_s, d.omega_rad_s, ranges)
+            v, w = self.footprint.filter(d.v_m_s, d.omega_rad_s)
             return NavCommand(v, w, NavStatus.U_TURN, d.rule, dist)
         v, w = d.v_m_s, d.omega_rad_s
         w = self._commit_turn(d, w)
@@ -164,7 +165,7 @@ class Navigator:
             v, w = hand_to_unicycle(theta_rad, hand_input[0], hand_input[1], hand_length_m)
             v, w = self.model.clamp(max(0.0, v), w)
         v = min(v, self._governor(ranges))
-        v, w = self.footprint.filter(v, w, ranges)
+        v, w = self.footprint.filter(v, w)
         status = NavStatus.DRIVING if d.rule in _FREE_RULES else NavStatus.AVOIDING
         return NavCommand(v, w, status, d.rule, dist)
 

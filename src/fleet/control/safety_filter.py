@@ -19,6 +19,7 @@ from fleet.control.models import RobotModel
 __all__ = ["FootprintFilter"]
 
 _SCALES = ((1.0, 1.0), (0.5, 1.0), (0.0, 1.0), (0.0, 0.5), (0.0, 0.0))
+_MEMORY_CAP = 400  # remembered points at most (16 discs x 3 points x a few scans)
 
 
 @dataclass
@@ -31,6 +32,7 @@ class FootprintFilter:
         step_s: rollout step (s).
         margin_m: clearance kept around the footprint (m).
         back_off_m_s: reversing speed when boxed in, for models with rear discs (m/s).
+        memory_steps: scans an echo is remembered for (see :meth:`observe`).
     """
 
     model: RobotModel
@@ -38,6 +40,7 @@ class FootprintFilter:
     step_s: float = 0.1
     margin_m: float = 0.05
     back_off_m_s: float = 0.1
+    memory_steps: int = 15
 
     def __post_init__(self) -> None:
         m = self.model
@@ -55,6 +58,9 @@ class FootprintFilter:
             for i, h in enumerate(float(t) for t in m.sonar_heading_rad)
         ]  # fmt: skip
         self._steps = max(1, round(self.horizon_s / self.step_s))
+        self._cos_half_beam = math.cos(0.5 * m.sonar_beam_rad)
+        self._memory: list[tuple[float, float, int]] = []
+        self._points: list[tuple[float, float]] = []
         # Echoes further than this cannot be reached within the horizon at top speed.
         self._reach_m = (
             m.max_v_m_s * self.horizon_s + math.hypot(self._hl0, self._hw0) + self.margin_m
@@ -70,6 +76,46 @@ class FootprintFilter:
             for c, s in dirs:
                 pts.append((dx + r * c, dy + r * s))
         return pts
+
+    def observe(self, x_m: float, y_m: float, theta_rad: float, ranges_m: Sequence[float]) -> None:
+        """Take one scan at the (odometry) pose: what :meth:`filter` checks until the next one.
+
+        Echoes are remembered in the odometry frame for ``memory_steps`` scans, so that what the
+        ring saw a moment ago still counts once it is out of every beam (a robot beside or
+        behind a P3-AT, a box corner the rear swings toward). A remembered point that a disc now
+        sees through (its beam reads clearly further) is forgotten: it has moved away.
+        """
+        c, s = math.cos(theta_rad), math.sin(theta_rad)
+        fresh = self.echoes(ranges_m)
+        kept: list[tuple[float, float, int]] = []
+        points = list(fresh)
+        for wx, wy, age in self._memory:
+            if age >= self.memory_steps:
+                continue
+            qx, qy = wx - x_m, wy - y_m
+            px, py = c * qx + s * qy, -s * qx + c * qy
+            if (
+                abs(px) > self._reach_m
+                or abs(py) > self._reach_m
+                or self._seen_through(px, py, ranges_m)
+            ):
+                continue
+            kept.append((wx, wy, age + 1))
+            points.append((px, py))
+        for px, py in fresh:
+            kept.append((x_m + c * px - s * py, y_m + s * px + c * py, 0))
+        self._memory = kept[-_MEMORY_CAP:]
+        self._points = points
+
+    def _seen_through(self, px: float, py: float, ranges_m: Sequence[float]) -> bool:
+        """A disc's beam covers (px, py) and reads clearly further: the point is gone."""
+        for (dx, dy, dirs), r in zip(self._rays, ranges_m, strict=False):
+            ex, ey = px - dx, py - dy
+            dist = math.hypot(ex, ey)
+            cx, cy = dirs[1]
+            if dist > 1e-9 and (ex * cx + ey * cy) / dist >= self._cos_half_beam and r > dist + 0.1:
+                return True
+        return False
 
     def _clearance(self, px: float, py: float, x: float, y: float, c: float, s: float) -> float:
         """Signed distance (m, Chebyshev, conservative outside corners) of an echo to the body."""
@@ -106,15 +152,13 @@ class FootprintFilter:
                     return False
         return True
 
-    def filter(
-        self, v_m_s: float, omega_rad_s: float, ranges_m: Sequence[float]
-    ) -> tuple[float, float]:
+    def filter(self, v_m_s: float, omega_rad_s: float) -> tuple[float, float]:
         """The first of (v, ω), (v/2, ω), (0, ω), (0, ω/2), (0, 0) whose rollout is safe.
 
-        A robot with a rear ring that would have to stop backs off instead (:meth:`_back_off`).
-        The last resort, a stop, is always allowed.
+        Checked against the points of the last :meth:`observe`. A robot with a rear ring that
+        would have to stop backs off instead (:meth:`_back_off`). A stop is always allowed.
         """
-        echoes = self.echoes(ranges_m)
+        echoes = self._points
         for kv, kw in _SCALES:
             v, w = v_m_s * kv, omega_rad_s * kw
             if self.safe(v, w, echoes):
