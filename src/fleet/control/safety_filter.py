@@ -20,6 +20,7 @@ __all__ = ["FootprintFilter"]
 
 _SCALES = ((1.0, 1.0), (0.5, 1.0), (0.0, 1.0), (0.0, 0.5), (0.0, 0.0))
 _MEMORY_CAP = 400  # remembered points at most (16 discs x 3 points x a few scans)
+_CELL_M = 0.05
 
 
 @dataclass
@@ -102,9 +103,14 @@ class FootprintFilter:
                 continue
             kept.append((wx, wy, age + 1))
             points.append((px, py))
+        # One remembered point per 5 cm cell, the newest: a static obstacle is seen every scan.
+        cells: dict[tuple[int, int], tuple[float, float, int]] = {}
         for px, py in fresh:
-            kept.append((x_m + c * px - s * py, y_m + s * px + c * py, 0))
-        self._memory = kept[-_MEMORY_CAP:]
+            wx, wy = x_m + c * px - s * py, y_m + s * px + c * py
+            cells[(math.floor(wx / _CELL_M), math.floor(wy / _CELL_M))] = (wx, wy, 0)
+        for wx, wy, age in kept:
+            cells.setdefault((math.floor(wx / _CELL_M), math.floor(wy / _CELL_M)), (wx, wy, age))
+        self._memory = list(cells.values())[:_MEMORY_CAP]
         self._points = points
 
     def _seen_through(self, px: float, py: float, ranges_m: Sequence[float]) -> bool:
