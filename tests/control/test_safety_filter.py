@@ -38,7 +38,16 @@ def test_far_echo_does_not_slow_down():
 
 
 def test_p3dx_backs_off_when_boxed_in_but_p3at_never_reverses():
-    boxed = dict(s2=0.12, s3=0.1, s4=0.1, s5=0.12, s0=0.1, s7=0.1, s1=0.1, s6=0.1)
+    boxed = {
+        "s2": 0.12,
+        "s3": 0.1,
+        "s4": 0.1,
+        "s5": 0.12,
+        "s0": 0.1,
+        "s7": 0.1,
+        "s1": 0.1,
+        "s6": 0.1,
+    }
     dx = FootprintFilter(P3DX)
     dx.observe(0.0, 0.0, 0.0, ranges(**boxed))
     v, _ = dx.filter(0.3, 0.0)
