@@ -86,9 +86,14 @@ class DecentralizedController:
         self._goal_pub = TypedPublisher(
             s, keys.goal(fleet, self.rid), express=False, delay_ns=delay
         )
-        self._sub = subscribe_typed(
-            s, keys.consensus_all(fleet), ConsensusState, self._on_state, self.drops
-        )
+        # Only the graph neighbours' states: in-neighbours (whose states it uses) and listeners
+        # (whose round progress it waits for). Subscribing to every agent's would make each
+        # agent decode N - 1 states per sample, so its cost would grow with the fleet.
+        adj = self.spec.adjacency
+        linked = np.flatnonzero((adj[self.index] > 0) | (adj[:, self.index] > 0))
+        peers = sorted({self.spec.ids[j] for j in linked} - {self.rid})
+        self._subs = [subscribe_typed(s, keys.consensus(fleet, j), ConsensusState,
+                                      self._on_state, self.drops) for j in peers]  # fmt: skip
 
     # ------------------------------------------------------------------ LocalController
     def on_sample(self, pose: Pose, sonar: SonarScan) -> tuple[float, float] | None:
@@ -143,8 +148,9 @@ class DecentralizedController:
         }
 
     def close(self) -> None:
-        """Undeclare the subscriber and publishers."""
-        self._sub.undeclare()
+        """Undeclare the subscribers and publishers."""
+        for sub in self._subs:
+            sub.undeclare()
         self._state_pub.undeclare()
         self._goal_pub.undeclare()
 
