@@ -269,16 +269,24 @@ def collect_status(session: zenoh.Session, fleet: str, wait_s: float = 1.0) -> l
     sub = session.declare_subscriber(keys.all_robots(fleet, "status"), on_status)
     try:
         alive: set[int] = set()
-        for reply in session.liveliness().get(keys.alive_robots(fleet), timeout=wait_s):
-            if reply.ok is not None:
-                rid = keys.robot_id_from_key(str(reply.ok.key_expr))
-                if rid is not None:
-                    alive.add(rid)
-        # Status comes at 2 Hz: wait out the rest of the window so every robot has sent one.
         deadline = time.monotonic_ns() + int(wait_s * _NS)
         ev = threading.Event()
-        while time.monotonic_ns() < deadline:
+        # Ask again until the window closes: on a loaded machine the first query can go out
+        # before the routes to every agent are in place and come back empty.
+        for _ in range(max(1, int(wait_s / 0.05))):
+            remaining_s = (deadline - time.monotonic_ns()) / _NS
+            if remaining_s <= 0:
+                break
+            if not alive:
+                for reply in session.liveliness().get(
+                    keys.alive_robots(fleet), timeout=min(0.5, remaining_s)
+                ):
+                    if reply.ok is not None:
+                        rid = keys.robot_id_from_key(str(reply.ok.key_expr))
+                        if rid is not None:
+                            alive.add(rid)
             with lock:
+                # Status comes at 2 Hz: wait until every live robot has sent one.
                 if alive and alive <= set(latest):
                     break
             ev.wait(0.05)
