@@ -21,6 +21,7 @@ __all__ = ["FootprintFilter"]
 _SCALES = ((1.0, 1.0), (0.5, 1.0), (0.0, 1.0), (0.0, 0.5), (0.0, 0.0))
 _MEMORY_CAP = 400  # remembered points at most (16 discs x 3 points x a few scans)
 _CELL_M = 0.05
+_SEEN_THROUGH_M = 0.1  # a beam reading this much beyond a remembered point clears it
 
 
 @dataclass
@@ -60,6 +61,15 @@ class FootprintFilter:
         ]  # fmt: skip
         self._steps = max(1, round(self.horizon_s / self.step_s))
         self._cos_half_beam = math.cos(0.5 * m.sonar_beam_rad)
+        self._radius = math.hypot(self._hl0, self._hw0) + self.margin_m + 0.01
+        # Discs whose heading is within 40° of each 5° bearing sector around the centre: the
+        # disc offsets from the centre are small next to the ranges that matter here.
+        headings = [float(h) for h in m.sonar_heading_rad]
+        self._by_sector = [
+            tuple(i for i, h in enumerate(headings)
+                  if abs(math.remainder(math.radians(5 * k + 2.5) - h, math.tau)) <= math.radians(40.0))
+            for k in range(72)
+        ]  # fmt: skip
         self._memory: list[tuple[float, float, int]] = []
         self._points: list[tuple[float, float]] = []
         # Echoes further than this cannot be reached within the horizon at top speed.
@@ -115,11 +125,22 @@ class FootprintFilter:
 
     def _seen_through(self, px: float, py: float, ranges_m: Sequence[float]) -> bool:
         """A disc's beam covers (px, py) and reads clearly further: the point is gone."""
-        for (dx, dy, dirs), r in zip(self._rays, ranges_m, strict=False):
+        cos_half = self._cos_half_beam
+        n = len(ranges_m)
+        # Only the discs looking roughly that way can cover it (from a 5° bearing table).
+        sector = int(math.degrees(math.atan2(py, px)) // 5) % 72
+        for i in self._by_sector[sector]:
+            if i >= n:
+                continue
+            dx, dy, dirs = self._rays[i]
             ex, ey = px - dx, py - dy
-            dist = math.hypot(ex, ey)
             cx, cy = dirs[1]
-            if dist > 1e-9 and (ex * cx + ey * cy) / dist >= self._cos_half_beam and r > dist + 0.1:
+            along = ex * cx + ey * cy
+            r = ranges_m[i]
+            if along <= 0.0 or r <= along:
+                continue  # behind the disc, or not even as far as the reading along the axis
+            dist = math.hypot(ex, ey)
+            if along >= cos_half * dist and r > dist + _SEEN_THROUGH_M:
                 return True
         return False
 
@@ -134,6 +155,10 @@ class FootprintFilter:
         An echo already within the margin (the robot stopped close to something) may not come
         any closer, but the robot may turn or back away from it: that is how it gets out.
         """
+        # Only echoes the body can reach within the horizon at this speed matter.
+        reach = abs(v_m_s) * self.horizon_s + self._radius
+        reach2 = reach * reach
+        echoes = [(px, py) for px, py in echoes if px * px + py * py <= reach2]
         if not echoes:
             return True
         floors = [
