@@ -34,52 +34,88 @@ def _cmd_consensus(args: argparse.Namespace) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The full argument parser with every subcommand."""
-    parser = argparse.ArgumentParser(prog="fleet", description=__doc__)
-    sub = parser.add_subparsers(dest="command", required=True)
-
+def _add_consensus(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("consensus", help="print each robot's start and consensus goal")
     p.add_argument("scenario", help="built-in scenario name or a TOML path")
     p.add_argument("--graph", choices=["cycle", "complete", "line"], default=None)
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=_cmd_consensus)
 
+
+def _add_sim(sub: argparse._SubParsersAction) -> None:
     from fleet.sim_robot.server import build_parser as add_sim_parser
 
     add_sim_parser(sub)
 
-    from fleet.agent.commands import add_parsers as add_agent_parsers
 
-    add_agent_parsers(sub)
+def _add_agent_tools(sub: argparse._SubParsersAction) -> None:
+    from fleet.agent.commands import add_parsers
 
-    from fleet.master.commands import add_parsers as add_master_parsers
+    add_parsers(sub)
 
-    add_master_parsers(sub)
 
-    from fleet.runner.commands import add_parsers as add_run_parsers
+def _add_master(sub: argparse._SubParsersAction) -> None:
+    from fleet.master.commands import add_parsers
 
-    add_run_parsers(sub)
+    add_parsers(sub)
 
-    bench = sub.add_parser("bench", help="benchmarks: controller (and sim, latency when present)")
-    bench_sub = bench.add_subparsers(dest="bench", required=True)
+
+def _add_run(sub: argparse._SubParsersAction) -> None:
+    from fleet.runner.commands import add_parsers
+
+    add_parsers(sub)
+
+
+def _add_bench(sub: argparse._SubParsersAction) -> None:
     from benches.cli import add_bench_parsers
 
-    add_bench_parsers(bench_sub)
+    bench = sub.add_parser("bench", help="benchmarks: controller, sim, latency")
+    add_bench_parsers(bench.add_subparsers(dest="bench", required=True))
 
+
+# Subcommand -> the function that registers it. Only the chosen one is registered, so that an
+# agent or master process never imports the simulator (or anything else it does not run).
+_REGISTRARS = {
+    "consensus": _add_consensus,
+    "sim": _add_sim,
+    "agent": _add_agent_tools,
+    "echo": _add_agent_tools,
+    "drive": _add_agent_tools,
+    "status": _add_agent_tools,
+    "estop": _add_agent_tools,
+    "master": _add_master,
+    "run": _add_run,
+    "bench": _add_bench,
+}
+
+
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The argument parser: every subcommand, or only ``command``'s when it is a known one."""
+    parser = argparse.ArgumentParser(prog="fleet", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+    chosen = (
+        [_REGISTRARS[command]]
+        if command in _REGISTRARS
+        else list(dict.fromkeys(_REGISTRARS.values()))
+    )
+    for register in chosen:
+        register(sub)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``fleet`` console script."""
+    from fleet.bus import BusError
     from fleet.control.errors import ControlError
     from fleet.runner.errors import RunError
     from fleet.schemas.errors import SchemaError
 
-    args = build_parser().parse_args(argv)
+    args_list = list(sys.argv[1:] if argv is None else argv)
+    command = args_list[0] if args_list and not args_list[0].startswith("-") else None
+    args = build_parser(command).parse_args(args_list)
     try:
         return int(args.func(args) or 0)
-    except (SchemaError, ControlError, RunError) as exc:
+    except (SchemaError, ControlError, RunError, BusError) as exc:
         print(f"fleet: error: {exc}", file=sys.stderr)
         return 2
 

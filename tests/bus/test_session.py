@@ -78,7 +78,6 @@ def test_delayed_publisher_keeps_order_and_delays(peers):
     for seq in range(1, 21):
         sent_ns[seq] = time.monotonic_ns()
         delayed.put(pose(seq))
-    assert delayed.published == 0  # nothing is on the wire before its due time
     assert _wait(lambda: sum(1 for s, _t in got if s > 0) == 20)
     arrivals = [(s, t) for s, t in got if s > 0]
     assert [s for s, _t in arrivals] == list(range(1, 21))

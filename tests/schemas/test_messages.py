@@ -23,6 +23,7 @@ from fleet.schemas.messages import (
 )
 
 finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
+positive = st.floats(min_value=0.0, allow_nan=False, allow_infinity=False, width=64)
 ids = st.integers(1, 10_000)
 stamps = st.integers(0, 2**63 - 1)
 
@@ -32,7 +33,7 @@ sonars = st.integers(0, 16).flatmap(
     lambda n: st.builds(
         SonarScan, robot_id=ids, seq=stamps, stamp_ns=stamps,
         model=st.sampled_from(["p3dx", "p3at"]),
-        ranges_m=st.tuples(*[finite] * n), ages_s=st.tuples(*[finite] * n),
+        ranges_m=st.tuples(*[positive] * n), ages_s=st.tuples(*[positive] * n),
     )
 )  # fmt: skip
 commands = st.builds(VelocityCommand, robot_id=ids, v_m_s=finite, omega_rad_s=finite,
@@ -77,6 +78,20 @@ def test_random_maps_raise_only_schema_error(obj):
     obj["version"] = 1
     with contextlib.suppress(SchemaError):
         decode(msgpack.packb(obj), Pose)
+
+
+def test_sonar_needs_one_age_per_range_and_no_negative_range():
+    ok = SonarScan(
+        robot_id=1, seq=0, stamp_ns=0, model="p3at", ranges_m=(1.0,) * 8, ages_s=(0.1,) * 8
+    )
+    body = msgpack.unpackb(encode(ok))
+    body["ages_s"] = [0.1] * 7
+    with pytest.raises(SchemaError, match="8 ranges but 7 ages"):
+        decode(msgpack.packb(body), SonarScan)
+    body = msgpack.unpackb(encode(ok))
+    body["ranges_m"][0] = -1.0
+    with pytest.raises(SchemaError, match="ranges_m"):
+        decode(msgpack.packb(body), SonarScan)
 
 
 def test_errors_say_what_is_wrong():

@@ -37,6 +37,8 @@ from fleet.schemas.config import FleetConfig, ZenohSettings, load_fleet_config
 
 __all__ = ["add_parsers"]
 
+DEFAULT_DECENTRALIZED_CONTROLLER = "fleet.agent.decentralized:make_controller"
+
 _CONNECT_WAIT_S = 3.0
 
 
@@ -98,7 +100,11 @@ def _cmd_agent(args: argparse.Namespace) -> int:
     if not (math.isfinite(args.link_delay_ms) and args.link_delay_ms >= 0):
         return _fail(AgentError("--link-delay-ms must be finite and >= 0"))
     try:
-        factory = load_controller_factory(args.controller) if args.controller else None
+        spec = args.controller
+        if spec is None and (args.mode or config.mode) == "decentralized":
+            # Decentralized means this agent runs consensus and its own controller.
+            spec = DEFAULT_DECENTRALIZED_CONTROLLER
+        factory = load_controller_factory(spec) if spec else None
         options = options_from_config(
             config, args.robot, link=args.link, fleet=fleet, mode=args.mode,
             allow_teleop=args.allow_teleop, zenoh=settings, latency_out=args.latency_out,

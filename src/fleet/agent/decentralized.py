@@ -41,7 +41,7 @@ import numpy as np
 from fleet.agent.local import ControllerContext, ControllerReport
 from fleet.bus import DropCounter, TypedPublisher, subscribe_typed
 from fleet.control.consensus import DistributedConsensus
-from fleet.control.fleet import RobotController, fleet_spec
+from fleet.control.fleet import SIP_PERIOD_S, RobotController, fleet_spec
 from fleet.schemas import keys
 from fleet.schemas.messages import ConsensusState, Goal, Pose, RobotPhase, SonarScan
 
@@ -155,8 +155,11 @@ class DecentralizedController:
         self._goal_pub.undeclare()
 
     # ------------------------------------------------------------------ goal style
-    def _on_state(self, msg: ConsensusState, _key: str) -> None:
+    def _on_state(self, msg: ConsensusState, key: str) -> None:
         if msg.robot_id == self.rid or msg.robot_id not in self.spec.ids:
+            return
+        if keys.robot_id_from_key(key) != msg.robot_id:
+            self.drops.drop(key, f"consensus state of robot {msg.robot_id} on {key}")
             return
         stepped = False
         with self._lock:
@@ -232,7 +235,7 @@ class DecentralizedController:
                 self._arrival_ages_ns.append(now - fresh[j][1])
         neighbours = {j: (fresh[j][0].x_m, fresh[j][0].y_m) for j in self.ctrl.weights}
         cmd = self.ctrl.step(
-            pose.x_m, pose.y_m, pose.theta_rad, sonar.ranges_m, neighbours, pose.stamp_ns
+            pose.x_m, pose.y_m, pose.theta_rad, sonar.ranges_m, neighbours, pose.seq * SIP_PERIOD_S
         )
         self._phase = RobotPhase.REACHED if self.ctrl.reached else RobotPhase.DRIVING
         self._maybe_publish_goal(now)

@@ -30,7 +30,9 @@ from fleet.control.models import RobotModel, get_model
 from fleet.control.navigator import NavCommand, Navigator
 from fleet.control.position import hand_position
 
-__all__ = ["FleetSpec", "RobotController", "fleet_spec"]
+__all__ = ["SIP_PERIOD_S", "FleetSpec", "RobotController", "fleet_spec"]
+
+SIP_PERIOD_S = 0.1  # ARCOS sends a SIP every 100 ms of robot time: seq x this is robot time
 
 _K_TRACK = 0.5  # 1/s: hand tracking gain toward its consensus state (online style)
 _MAX_DT_S = 0.5  # a longer gap between samples does not advance the consensus further
@@ -117,7 +119,7 @@ class RobotController:
         self.weights = spec.neighbours(robot_id)
         self.navigator = Navigator(self.model, self.index + 1, spec.tolerance_m, config)
         self._xi: np.ndarray | None = None
-        self._last_ns: int | None = None
+        self._last_s: float | None = None
 
     @property
     def online(self) -> bool:
@@ -155,9 +157,13 @@ class RobotController:
         theta_rad: float,
         ranges_m: Sequence[float],
         neighbour_xi: Mapping[int, Sequence[float]] | None = None,
-        stamp_ns: int | None = None,
+        robot_time_s: float | None = None,
     ) -> NavCommand:
-        """One control step from the newest pose and sonar (``stamp_ns``: the sample's time).
+        """One control step from the newest pose and sonar.
+
+        ``robot_time_s`` is the sample's time on the robot's own clock (s): SIP count x 100 ms
+        over the wire, simulated time in-process, so that the online consensus advances with
+        the robots' time whatever the simulator's time scale.
 
         Online style: ``neighbour_xi`` (robot id -> ξ_j) must hold every neighbour. The state
         ξ_i advances by eq. (2), dξ_i/dt = -k sum_j a_ij (ξ_i - ξ_j), over the time since the
@@ -180,8 +186,8 @@ class RobotController:
         for j, a in self.weights.items():
             drift += a * (np.asarray(neighbour_xi[j], dtype=float) - xi)  # type: ignore[index]
         rate = self.spec.online_gain * drift
-        dt = 0.0 if stamp_ns is None or self._last_ns is None else (stamp_ns - self._last_ns) / 1e9
-        self._last_ns = stamp_ns
+        dt = 0.0 if robot_time_s is None or self._last_s is None else robot_time_s - self._last_s
+        self._last_s = robot_time_s
         self._xi = xi + min(max(dt, 0.0), _MAX_DT_S) * rate
         target = self._xi + self.offset_m
         h = hand_position(x_m, y_m, theta_rad, length)

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 import zenoh
 
 from fleet.bus import DropCounter, TypedPublisher, open_session, subscribe_typed
-from fleet.control.fleet import RobotController, fleet_spec
+from fleet.control.fleet import SIP_PERIOD_S, RobotController, fleet_spec
 from fleet.master.errors import MasterError
 from fleet.schemas import keys
 from fleet.schemas.config import Scenario, ZenohSettings
@@ -74,6 +74,7 @@ class Master:
         self.ctrls = {rid: RobotController(self.spec, rid) for rid in self.spec.ids}
         self.drops = DropCounter()
         self._lock = threading.Lock()
+        self._control_lock = threading.Lock()
         self._pose: dict[int, Pose] = {}
         self._sonar: dict[int, SonarScan] = {}
         self._answered: dict[int, int] = {}
@@ -139,13 +140,24 @@ class Master:
                     self._publish_goals()
                     last_goal_ns = now
         finally:
+            # A last stop answering each robot's newest sample, so that the agents accept it.
+            with self._lock:
+                latest = dict(self._pose)
             for rid in self.spec.ids:
-                self._send(rid, 0.0, 0.0, None)
+                self._send(rid, 0.0, 0.0, latest.get(rid))
             for e in entities:
                 e.undeclare()
             for pub in (*self._cmd_pubs.values(), *self._goal_pubs.values()):
                 pub.undeclare()
+            self._log_summary()
         return 0
+
+    def _log_summary(self) -> None:
+        rounds = sorted(self.cycle_ns)
+        median_ms = rounds[len(rounds) // 2] / 1e6 if rounds else 0.0
+        log.info("master: %d commands sent, %d invalid payloads dropped, robots lost %s, "
+                 "sequential round median %.1f ms", self.commands_sent, self.drops.count,
+                 sorted(self._lost), median_ms)  # fmt: skip
 
     # ------------------------------------------------------------------ start-up
     def _wait_for_robots(self) -> None:
@@ -188,21 +200,30 @@ class Master:
             if sample.kind == zenoh.SampleKind.PUT:
                 self._alive.add(rid)
                 self._lost.discard(rid)
+                # A restarted agent counts its samples from 1 again.
+                self._answered.pop(rid, None)
                 log.info("master: robot %d is alive", rid)
             else:
                 self._alive.discard(rid)
                 self._lost.add(rid)
                 log.warning("master: robot %d lost its liveliness; the others go on", rid)
 
-    def _on_pose(self, pose: Pose, _key: str) -> None:
-        if pose.robot_id in self.ctrls:
+    def _from_key(self, robot_id: int, key: str) -> bool:
+        """The payload's robot id matches its key; a mismatch is dropped and counted."""
+        if keys.robot_id_from_key(key) == robot_id and robot_id in self.ctrls:
+            return True
+        self.drops.drop(key, f"payload for robot {robot_id} on {key}")
+        return False
+
+    def _on_pose(self, pose: Pose, key: str) -> None:
+        if self._from_key(pose.robot_id, key):
             with self._lock:
                 self._pose[pose.robot_id] = pose
             if self.options.mode == "centralized":
                 self._maybe_control(pose.robot_id)
 
-    def _on_sonar(self, sonar: SonarScan, _key: str) -> None:
-        if sonar.robot_id in self.ctrls:
+    def _on_sonar(self, sonar: SonarScan, key: str) -> None:
+        if self._from_key(sonar.robot_id, key):
             with self._lock:
                 self._sonar[sonar.robot_id] = sonar
             self._maybe_control(sonar.robot_id)
@@ -227,6 +248,10 @@ class Master:
         for rid in self.spec.ids:
             if self._stop.is_set():
                 return
+            with self._lock:
+                lost = rid in self._lost
+            if lost:
+                continue  # a robot without liveliness would cost every round a query timeout
             state = self._query_state(rid)
             if state is None or state.sonar is None:
                 continue
@@ -249,8 +274,22 @@ class Master:
         return None
 
     def _control(self, rid: int, pose: Pose, sonar: SonarScan) -> None:
-        """The one control path of both modes: robot ``rid``'s controller on this sample."""
+        """The one control path of both modes: robot ``rid``'s controller on this sample.
+
+        Serialised: Zenoh may deliver samples of different robots on different threads, and in
+        the online style one robot's step reads the others' consensus states.
+        """
         ctrl = self.ctrls[rid]
+        if len(sonar.ranges_m) != ctrl.model.n_sonars:
+            self.drops.drop(keys.sonar(self.options.fleet, rid),
+                            f"{len(sonar.ranges_m)} ranges for a {ctrl.model.name} with {ctrl.model.n_sonars} discs")  # fmt: skip
+            return
+        with self._control_lock:
+            self._control_locked(rid, ctrl, pose, sonar)
+
+    def _control_locked(
+        self, rid: int, ctrl: RobotController, pose: Pose, sonar: SonarScan
+    ) -> None:
         neighbours = None
         if ctrl.online:
             with self._lock:
@@ -261,7 +300,7 @@ class Master:
             if any(j not in neighbours for j in ctrl.weights):
                 return
         cmd = ctrl.step(
-            pose.x_m, pose.y_m, pose.theta_rad, sonar.ranges_m, neighbours, pose.stamp_ns
+            pose.x_m, pose.y_m, pose.theta_rad, sonar.ranges_m, neighbours, pose.seq * SIP_PERIOD_S
         )
         self._send(rid, cmd.v_m_s, cmd.omega_rad_s, pose)
         if ctrl.reached and rid not in self._reported_reached:
@@ -273,12 +312,11 @@ class Master:
 
     def _send(self, rid: int, v: float, w: float, pose: Pose | None) -> None:
         pub = self._cmd_pubs.get(rid)
-        if pub is None:
+        if pub is None or pose is None:
             return
-        seq, stamp = (pose.seq, pose.stamp_ns) if pose is not None else (0, 0)
         try:
-            pub.put(VelocityCommand(robot_id=rid, v_m_s=v, omega_rad_s=w, answers_seq=seq,
-                                    answers_stamp_ns=stamp, source="master"))  # fmt: skip
+            pub.put(VelocityCommand(robot_id=rid, v_m_s=v, omega_rad_s=w, answers_seq=pose.seq,
+                                    answers_stamp_ns=pose.stamp_ns, source="master"))  # fmt: skip
         except zenoh.ZError as exc:
             log.warning("master: command to robot %d not sent: %s", rid, exc)
             return

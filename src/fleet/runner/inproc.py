@@ -103,9 +103,7 @@ def _control(world: World, ctrls: dict[int, RobotController], banks, recorder, t
     for rid, ctrl in ctrls.items():
         p = poses[rid]
         t0 = time.perf_counter_ns()
-        cmd = ctrl.step(
-            p.x_m, p.y_m, p.theta_rad, banks[rid], xis if ctrl.online else None, world.time_ns
-        )
+        cmd = ctrl.step(p.x_m, p.y_m, p.theta_rad, banks[rid], xis if ctrl.online else None, t_s)
         recorder.latency_ms.append((time.perf_counter_ns() - t0) / 1e6)
         recorder.cycle_ms.append(_CONTROL_EVERY * world.dt_s * 1e3)
         world.set_command(rid, cmd.v_m_s, cmd.omega_rad_s)

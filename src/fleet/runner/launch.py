@@ -38,7 +38,7 @@ from fleet.runner.inproc import InprocResult
 from fleet.runner.processes import ProcessGroup
 from fleet.runner.report import Outcome, RunRecorder, write_outputs
 from fleet.schemas import keys
-from fleet.schemas.config import Scenario, ZenohSettings
+from fleet.schemas.config import BUILTIN_SCENARIOS, Scenario, ZenohSettings
 from fleet.schemas.messages import Goal, RobotStatus, SimTruth
 from fleet.sim_robot.world import World
 
@@ -147,6 +147,11 @@ def free_port_block(n: int, rng: np.random.Generator, attempts: int = 200) -> in
     raise RunError(f"no block of {n} free TCP ports found on 127.0.0.1")
 
 
+def _absolute_ref(ref: str) -> str:
+    """A built-in name as is, a path made absolute: children resolve paths from other folders."""
+    return ref if ref in BUILTIN_SCENARIOS else str(Path(ref).resolve())
+
+
 def _fleet_toml(
     fleet: str, scenario_ref: str, mode: str, style: str, endpoint: str, base: int, ids
 ) -> str:
@@ -253,7 +258,8 @@ def run_distributed(options: LaunchOptions) -> InprocResult:
     base = free_port_block(len(sc.robots), rng)
     config = out / "fleet.toml"
     config.write_text(
-        _fleet_toml(fleet, o.scenario_ref, o.mode, style, endpoint, base, sc.ids), encoding="utf-8"
+        _fleet_toml(fleet, _absolute_ref(o.scenario_ref), o.mode, style, endpoint, base, sc.ids),
+        encoding="utf-8",
     )
     recorder = RunRecorder(sc, o.mode, style, o.seed)
     monitor = _Monitor(sc, recorder)
@@ -310,7 +316,7 @@ def run_distributed(options: LaunchOptions) -> InprocResult:
 def _start_children(o: LaunchOptions, group: ProcessGroup, fleet: str, endpoint: str, base: int,
                     config: Path) -> None:  # fmt: skip
     sc = o.scenario
-    group.start("sim", ["sim", o.scenario_ref, "--port-base", str(base), "--time-scale",
+    group.start("sim", ["sim", _absolute_ref(o.scenario_ref), "--port-base", str(base), "--time-scale",
                         str(o.time_scale), "--seed", str(o.seed), "--fleet", fleet,
                         "--zenoh-connect", endpoint])  # fmt: skip
     for rid in sc.ids:

@@ -8,10 +8,10 @@ monotonic clock (``stamp_ns``) unless a field says otherwise.
 from __future__ import annotations
 
 from enum import StrEnum
-from typing import Any, ClassVar, Literal, TypeVar
+from typing import Annotated, Any, ClassVar, Literal, TypeVar
 
 import msgpack
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from fleet.schemas.errors import SchemaError
 
@@ -71,9 +71,15 @@ class SonarScan(Message):
     seq: int = Field(ge=0, le=_I64)
     stamp_ns: int = Field(ge=0, le=_I64)
     model: Literal["p3dx", "p3at"]
-    ranges_m: tuple[float, ...] = Field(max_length=32)
+    ranges_m: tuple[Annotated[float, Field(ge=0.0)], ...] = Field(max_length=32)
     # A disc never read has age 1e9 s (msgpack and pydantic forbid inf here).
-    ages_s: tuple[float, ...] = Field(max_length=32)
+    ages_s: tuple[Annotated[float, Field(ge=0.0)], ...] = Field(max_length=32)
+
+    @model_validator(mode="after")
+    def _one_per_disc(self) -> SonarScan:
+        if len(self.ranges_m) != len(self.ages_s):
+            raise ValueError(f"{len(self.ranges_m)} ranges but {len(self.ages_s)} ages")
+        return self
 
 
 class CommandSource(StrEnum):
