@@ -314,7 +314,7 @@ def plot(rows: Sequence[dict[str, Any]], out_dir: Path) -> list[Path]:
     paths = []
     for field, title, fname in (("latency_ms", "sense-to-command latency", "latency_vs_robots.png"),
                                 ("cycle_ms", "cycle time", "cycle_vs_robots.png")):  # fmt: skip
-        fig, ax = plt.subplots(figsize=(7.0, 4.8))
+        fig, ax = plt.subplots(figsize=(9.5, 4.8))
         for mode in MODES:
             for k, d in enumerate(delays):
                 pts = sorted((r["robots"], r[field]) for r in rows if r["ok"] and
@@ -338,7 +338,7 @@ def plot(rows: Sequence[dict[str, Any]], out_dir: Path) -> list[Path]:
         ax.set_ylabel(f"{title} (ms)")
         ax.set_title(f"{title} vs N (solid p50, dotted p99)")
         ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=7)
+        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
         fig.tight_layout()
         path = out_dir / fname
         fig.savefig(path, dpi=120)
