@@ -61,15 +61,9 @@ class FootprintFilter:
         ]  # fmt: skip
         self._steps = max(1, round(self.horizon_s / self.step_s))
         self._cos_half_beam = math.cos(0.5 * m.sonar_beam_rad)
-        self._radius = math.hypot(self._hl0, self._hw0) + self.margin_m + 0.01
-        # Discs whose heading is within 40° of each 5° bearing sector around the centre: the
-        # disc offsets from the centre are small next to the ranges that matter here.
-        headings = [float(h) for h in m.sonar_heading_rad]
-        self._by_sector = [
-            tuple(i for i, h in enumerate(headings)
-                  if abs(math.remainder(math.radians(5 * k + 2.5) - h, math.tau)) <= math.radians(40.0))
-            for k in range(72)
-        ]  # fmt: skip
+        # Farthest a point within the margin of the body can be from its centre (the margin box
+        # corner), so that no echo that matters is left out of a rollout.
+        self._radius = math.hypot(self._hl0 + self.margin_m, self._hw0 + self.margin_m) + 0.01
         self._memory: list[tuple[float, float, int]] = []
         self._points: list[tuple[float, float]] = []
         # Echoes further than this cannot be reached within the horizon at top speed.
@@ -126,17 +120,10 @@ class FootprintFilter:
     def _seen_through(self, px: float, py: float, ranges_m: Sequence[float]) -> bool:
         """A disc's beam covers (px, py) and reads clearly further: the point is gone."""
         cos_half = self._cos_half_beam
-        n = len(ranges_m)
-        # Only the discs looking roughly that way can cover it (from a 5° bearing table).
-        sector = int(math.degrees(math.atan2(py, px)) // 5) % 72
-        for i in self._by_sector[sector]:
-            if i >= n:
-                continue
-            dx, dy, dirs = self._rays[i]
+        for (dx, dy, dirs), r in zip(self._rays, ranges_m, strict=False):
             ex, ey = px - dx, py - dy
             cx, cy = dirs[1]
             along = ex * cx + ey * cy
-            r = ranges_m[i]
             if along <= 0.0 or r <= along:
                 continue  # behind the disc, or not even as far as the reading along the axis
             dist = math.hypot(ex, ey)
