@@ -294,8 +294,11 @@ class Master:
         if ctrl.online:
             with self._lock:
                 poses = dict(self._pose)
+            # Only the graph neighbours' states are needed: the cost stays flat in N.
             neighbours = {
-                j: self.ctrls[j].info_state(p.x_m, p.y_m, p.theta_rad) for j, p in poses.items()
+                j: self.ctrls[j].info_state(p.x_m, p.y_m, p.theta_rad)
+                for j, p in poses.items()
+                if j in ctrl.weights
             }
             if any(j not in neighbours for j in ctrl.weights):
                 return

@@ -199,7 +199,7 @@ class SimServer:
         self.ignored_commands = 0
         self.truth_published = 0
         self._next_fire_ns = 0
-        self._next_sip_ns = SIP_PERIOD_NS
+        self._sip_due_ns: list[int] = []
         self._next_truth_ns = 0
 
     # --------------------------------------------------------------------- lifecycle
@@ -346,11 +346,16 @@ class SimServer:
                 c.v_m_s = c.omega_rad_s = 0.0
                 self.world.set_command(slot.robot_id, 0.0, 0.0)
                 log.info("robot %d: watchdog: no packet for 2 s, stopping", slot.robot_id)
-        if now >= self._next_sip_ns:
-            for slot in self._slots:
+        if len(self._sip_due_ns) != len(self._slots):
+            # Real robots are not in step with one another: spread the robots' SIPs over the
+            # period, so that N samples do not all land on the agents in the same instant.
+            n = max(1, len(self._slots))
+            self._sip_due_ns = [now + SIP_PERIOD_NS + k * SIP_PERIOD_NS // n for k in range(n)]
+        for k, slot in enumerate(self._slots):
+            if now >= self._sip_due_ns[k]:
                 if slot.client is not None and slot.client.open:
                     self._send_sip(slot)
-            self._next_sip_ns += SIP_PERIOD_NS
+                self._sip_due_ns[k] += SIP_PERIOD_NS
         if now >= self._next_truth_ns:
             self._publish_truth()
             self._next_truth_ns += TRUTH_PERIOD_NS
