@@ -1,7 +1,8 @@
 """Random scenarios (3-6 robots, 0-4 boxes) run in-process without a single collision.
 
-Seeds 5 and 14 once ended in robot-robot contacts (a P3-AT swinging its blind rear into a
-neighbour, two robots closing side by side at full speed); they stay here as regressions.
+Seeds 5, 13 and 14 once ended in robot-robot contacts (two robots closing side by side at full
+speed; a P3-AT swinging its blind rear into a neighbour it had seen 2 s earlier; a rollout that
+left out echoes near the body's corner); they stay here as regressions.
 """
 
 import numpy as np
@@ -10,7 +11,7 @@ import pytest
 from fleet.runner.inproc import run_inproc
 from fleet.runner.random_scenarios import random_scenario
 
-REGRESSIONS = (5, 14)
+REGRESSIONS = (5, 13, 14)
 
 
 def test_generator_is_seeded_and_valid():

@@ -42,7 +42,7 @@ class FootprintFilter:
     step_s: float = 0.1
     margin_m: float = 0.05
     back_off_m_s: float = 0.1
-    memory_steps: int = 15
+    memory_steps: int = 25
 
     def __post_init__(self) -> None:
         m = self.model
