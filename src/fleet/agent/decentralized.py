@@ -41,7 +41,7 @@ import numpy as np
 from fleet.agent.local import ControllerContext, ControllerReport
 from fleet.bus import DropCounter, TypedPublisher, subscribe_typed
 from fleet.control.consensus import DistributedConsensus
-from fleet.control.fleet import SIP_PERIOD_S, RobotController, fleet_spec
+from fleet.control.fleet import SIP_PERIOD_S, RobotController, fleet_spec, sonar_fresh
 from fleet.schemas import keys
 from fleet.schemas.messages import ConsensusState, Goal, Pose, RobotPhase, SonarScan
 
@@ -74,6 +74,7 @@ class DecentralizedController:
         self._rounds: DistributedConsensus | None = None
         self._neighbour: dict[int, tuple[ConsensusState, int]] = {}
         self._goal_fixed = False
+        self._note = ""
         self._last_goal_ns = 0
         self._phase = RobotPhase.CONSENSUS
         self._waiting: tuple[int, ...] = ()
@@ -99,6 +100,10 @@ class DecentralizedController:
     def on_sample(self, pose: Pose, sonar: SonarScan) -> tuple[float, float] | None:
         """The command answering this sample; (0, 0) while consensus or a neighbour is awaited."""
         now = time.monotonic_ns()
+        if not sonar_fresh(sonar.ages_s, self.ctrl.model.n_sonars):
+            self._note = "waiting for a full sonar sweep"
+            return 0.0, 0.0
+        self._note = ""
         if self.spec.style == "online":
             return self._online(pose, sonar, now)
         with self._lock:
@@ -129,7 +134,7 @@ class DecentralizedController:
 
     def report(self) -> ControllerReport:
         """Phase, neighbour age and awaited neighbours, for the agent's status."""
-        note = f"{self.spec.style} consensus"
+        note = f"{self.spec.style} consensus" + (f"; {self._note}" if self._note else "")
         rounds = self._rounds
         if rounds is not None and self.spec.style == "goal":
             note += f", round {rounds.iteration}/{rounds.rounds}"

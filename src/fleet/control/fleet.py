@@ -30,9 +30,18 @@ from fleet.control.models import RobotModel, get_model
 from fleet.control.navigator import NavCommand, Navigator
 from fleet.control.position import hand_position
 
-__all__ = ["SIP_PERIOD_S", "FleetSpec", "RobotController", "fleet_spec"]
+__all__ = [
+    "SIP_PERIOD_S",
+    "STALE_SONAR_S",
+    "FleetSpec",
+    "RobotController",
+    "fleet_spec",
+    "sonar_fresh",
+]
 
 SIP_PERIOD_S = 0.1  # ARCOS sends a SIP every 100 ms of robot time: seq x this is robot time
+# A disc not read for this long (three 8-disc sweeps) is not trusted: the robot is held still.
+STALE_SONAR_S = 1.0
 
 _K_TRACK = 0.5  # 1/s: hand tracking gain toward its consensus state (online style)
 _MAX_DT_S = 0.5  # a longer gap between samples does not advance the consensus further
@@ -205,3 +214,12 @@ class RobotController:
         return self.navigator.step(
             x_m, y_m, theta_rad, ranges_m, (float(u[0]), float(u[1])), length, settled
         )
+
+
+def sonar_fresh(ages_s: Sequence[float], n_discs: int, max_age_s: float = STALE_SONAR_S) -> bool:
+    """Every one of the ``n_discs`` discs has been read within ``max_age_s`` (s).
+
+    Right after a (re)connect the ring reports discs never read as free at maximum range, and a
+    disc that stopped firing keeps its last range: moving on either would be moving blind.
+    """
+    return len(ages_s) >= n_discs and all(a <= max_age_s for a in ages_s[:n_discs])

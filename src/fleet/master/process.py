@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 import zenoh
 
 from fleet.bus import DropCounter, TypedPublisher, open_session, subscribe_typed
-from fleet.control.fleet import SIP_PERIOD_S, RobotController, fleet_spec
+from fleet.control.fleet import SIP_PERIOD_S, RobotController, fleet_spec, sonar_fresh
 from fleet.master.errors import MasterError
 from fleet.schemas import keys
 from fleet.schemas.config import Scenario, ZenohSettings
@@ -283,6 +283,9 @@ class Master:
         if len(sonar.ranges_m) != ctrl.model.n_sonars:
             self.drops.drop(keys.sonar(self.options.fleet, rid),
                             f"{len(sonar.ranges_m)} ranges for a {ctrl.model.name} with {ctrl.model.n_sonars} discs")  # fmt: skip
+            return
+        if not sonar_fresh(sonar.ages_s, ctrl.model.n_sonars):
+            self._send(rid, 0.0, 0.0, pose)  # hold still until the whole ring has been read
             return
         with self._control_lock:
             self._control_locked(rid, ctrl, pose, sonar)
