@@ -158,22 +158,35 @@ class Scenario(_Strict):
     obstacles: Obstacles = Obstacles()
     noise: NoiseConfig = NoiseConfig()
 
-    @model_validator(mode="after")
-    def _check(self) -> Scenario:
-        ids = [r.id for r in self.robots]
+    @field_validator("robots")
+    @classmethod
+    def _unique_ids(cls, robots: tuple[RobotSpec, ...]) -> tuple[RobotSpec, ...]:
+        ids = [r.id for r in robots]
         dupes = sorted({i for i in ids if ids.count(i) > 1})
         if dupes:
             raise ValueError(f"duplicate robot ids {dupes}")
+        return robots
+
+    @model_validator(mode="after")
+    def _check_graph(self) -> Scenario:
         n = len(self.robots)
-        if self.graph == "explicit":
-            if self.adjacency is None:
-                raise ValueError("graph 'explicit' needs an adjacency matrix")
-            if len(self.adjacency) != n or any(len(row) != n for row in self.adjacency):
-                raise ValueError(f"adjacency must be {n}x{n} for {n} robots")
-            if any(a < 0 or not math.isfinite(a) for row in self.adjacency for a in row):
-                raise ValueError("adjacency entries must be finite and >= 0")
-            if n > 1 and not _strongly_connected(self.adjacency):
-                raise ValueError("graph is not strongly connected: consensus would not be reached")
+        if self.graph != "explicit":
+            if self.adjacency is not None:
+                raise _FieldError(
+                    "adjacency",
+                    f"adjacency is only read with graph = 'explicit', not {self.graph!r}",
+                )
+            return self
+        if self.adjacency is None:
+            raise _FieldError("adjacency", "graph 'explicit' needs an adjacency matrix")
+        if len(self.adjacency) != n or any(len(row) != n for row in self.adjacency):
+            raise _FieldError("adjacency", f"adjacency must be {n}x{n} for {n} robots")
+        if any(a < 0 or not math.isfinite(a) for row in self.adjacency for a in row):
+            raise _FieldError("adjacency", "adjacency entries must be finite and >= 0")
+        if n > 1 and not _strongly_connected(self.adjacency):
+            raise _FieldError(
+                "adjacency", "graph is not strongly connected: consensus would not be reached"
+            )
         return self
 
     @property
@@ -187,6 +200,13 @@ class Scenario(_Strict):
             if r.id == robot_id:
                 return r
         raise KeyError(robot_id)
+
+
+class _FieldError(ValueError):
+    """A whole-model check that belongs to one field: ``_describe`` reports it there."""
+
+    def __init__(self, field: str, reason: str) -> None:
+        super().__init__(f"{field}|{reason}")
 
 
 def _strongly_connected(adj: tuple[tuple[float, ...], ...]) -> bool:
@@ -309,6 +329,8 @@ def _describe(label: str, exc: ValidationError) -> str:
     for err in exc.errors()[:3]:
         loc = ".".join(str(p) for p in err.get("loc", ())) or "<file>"
         msg = str(err.get("msg", "invalid")).removeprefix("Value error, ")
+        if isinstance(err.get("ctx", {}).get("error"), _FieldError):
+            loc, msg = msg.split("|", 1)
         parts.append(f"{loc}: {msg}")
     return f"{label}: " + "; ".join(parts)
 
