@@ -78,6 +78,7 @@ class Master:
         self._pose: dict[int, Pose] = {}
         self._sonar: dict[int, SonarScan] = {}
         self._answered: dict[int, int] = {}
+        self._last_cmd: dict[int, tuple[int, float, float]] = {}
         self._alive: set[int] = set()
         self._lost: set[int] = set()
         self._reported_reached: set[int] = set()
@@ -257,6 +258,12 @@ class Master:
                 continue
             with self._lock:
                 self._pose[rid] = state.pose
+                last = self._last_cmd.get(rid)
+            if last is not None and last[0] == state.pose.seq:
+                # No new sample since the last visit: repeat that command rather than step the
+                # controller twice on one scan (its timers and memory count scans).
+                self._send(rid, last[1], last[2], state.pose)
+                continue
             self._control(rid, state.pose, state.sonar)
         self.cycle_ns.append(time.monotonic_ns() - t0)
         if len(self.cycle_ns) > 10_000:
@@ -320,6 +327,8 @@ class Master:
         pub = self._cmd_pubs.get(rid)
         if pub is None or pose is None:
             return
+        with self._lock:
+            self._last_cmd[rid] = (pose.seq, v, w)
         try:
             pub.put(VelocityCommand(robot_id=rid, v_m_s=v, omega_rad_s=w, answers_seq=pose.seq,
                                     answers_stamp_ns=pose.stamp_ns, source="master"))  # fmt: skip
