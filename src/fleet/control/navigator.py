@@ -44,6 +44,8 @@ class NavCommand:
 
 
 _DECISIVE_RAD_S = 0.3
+_STUCK_STEPS = 30  # 3 s of forward motion refused by the safety filter
+_YIELD_STEPS_PER_NUMBER = 10  # then hold 1 s per robot number
 _ESCAPE_STEPS = 20
 _ALIGNED_RAD = math.radians(15.0)
 _BEHIND_RAD = math.radians(100.0)
@@ -84,6 +86,8 @@ class Navigator:
         self._clear_steps = 0
         self._turn_dir = 0
         self._escape_steps = 0
+        self._stuck_steps = 0
+        self._yield_steps = 0
         self.last_decision: Decision | None = None
 
     def set_goal(self, x_m: float, y_m: float) -> None:
@@ -165,9 +169,33 @@ class Navigator:
             v, w = hand_to_unicycle(theta_rad, hand_input[0], hand_input[1], hand_length_m)
             v, w = self.model.clamp(max(0.0, v), w)
         v = min(v, self._governor(ranges))
-        v, w = self.footprint.filter(v, w)
+        asked = (v, w)
+        v, w = self._yield_when_stuck(*self.footprint.filter(v, w), asked)
         status = NavStatus.DRIVING if d.rule in _FREE_RULES else NavStatus.AVOIDING
         return NavCommand(v, w, status, d.rule, dist)
+
+    def _yield_when_stuck(
+        self, v: float, w: float, asked: tuple[float, float]
+    ) -> tuple[float, float]:
+        """Robots boxed in by each other take turns, by robot number (beyond the paper).
+
+        When the safety filter has cut this robot's forward motion for ``_STUCK_STEPS`` steps in
+        a row, it holds still for 1 s x its robot number, so that robot 1 moves off first and the
+        crowd unwinds instead of every robot backing and filling at once. The paper's per-robot
+        speed offsets serve the same end between two robots.
+        """
+        if self._yield_steps > 0:
+            self._yield_steps -= 1
+            return 0.0, 0.0
+        if asked[0] > 0.0 and v < 0.5 * asked[0]:
+            self._stuck_steps += 1
+            if self._stuck_steps >= _STUCK_STEPS:
+                self._stuck_steps = 0
+                self._yield_steps = _YIELD_STEPS_PER_NUMBER * self.robot_number
+                return 0.0, 0.0
+        else:
+            self._stuck_steps = 0
+        return v, w
 
     def _commit_turn(self, d: Decision, w: float) -> float:
         """Keep one rotation direction for a whole alignment phase (S).
