@@ -54,7 +54,6 @@ import numpy as np
 from fleet.control import fuzzy
 from fleet.control.fuzzy import AvoidanceConfig, Decision, Regions, Rule, build_regions, evaluate
 from fleet.control.models import P3DX, RobotModel
-from fleet.control.position import PGains, p_control
 
 __all__ = [
     "BenchInput",
@@ -169,56 +168,18 @@ class PeerInputs:
 def peer_inputs(
     inp: BenchInput, regions: Regions, model: RobotModel, cfg: AvoidanceConfig
 ) -> PeerInputs:
-    """What the peer needs for one decision, computed with the helpers ``evaluate`` uses.
+    """What the peer needs for one decision: exactly what ``evaluate`` averages.
 
-    This mirrors the first half of :func:`fleet.control.fuzzy.evaluate` (it uses the module's
-    private region helpers on purpose: the peer must see exactly our inputs). :func:`run` checks
-    that the memberships and strengths equal those of ``evaluate``'s decision, so a drift of
-    ``evaluate`` shows up as ``predicate_mismatches`` instead of a silently unfair comparison.
+    It comes from :func:`fleet.control.fuzzy.fire_rules`, the first half of ``evaluate``, so
+    the peer sees our memberships and consequents; :func:`run` still checks the memberships
+    and strengths against ``evaluate``'s decision (``predicate_mismatches``).
     """
-    ranges = inp.ranges_m
-    gains = cfg.gains
-    scale = max(0.1, 1.0 - cfg.speed_offset_frac * (inp.robot_number - 1))
-    cruise = PGains(gains.k_v, gains.k_omega, gains.cruise_m_s * scale)
-    v_p, w_p, dist, bearing = p_control(
-        inp.x_m, inp.y_m, inp.theta_rad, inp.goal_x_m, inp.goal_y_m, cruise, model
-    )
-    band, crisp = cfg.band_m, cfg.crisp
-    fo = fuzzy._region(ranges, regions.front, band, crisp)
-    left = fuzzy._region(ranges, regions.left, band, crisp)
-    right = fuzzy._region(ranges, regions.right, band, crisp)
-    turning = 1.0 if abs(bearing) > cfg.turn_deadband_rad else 0.0
-    tp = 1.0 - turning * (left if bearing > 0 else right)
-    gv = fuzzy._goal_visible(ranges, regions, bearing, dist, cfg)
-    s = 1.0 if inp.start else 0.0
-    u = min(fo, left, right)
-    fox, tpx, gvx, sx, ux = 1.0 - fo, 1.0 - tp, 1.0 - gv, 1.0 - s, 1.0 - u
-    w = (
-        min(fox, tp),
-        min(fo, gv),
-        min(fox, tpx, sx, gvx),
-        min(fox, tpx, sx, gv),
-        min(fo, gvx, u),
-        min(fox, tpx, s),
-        min(fo, gvx, ux),
-    )
-    turn_sign = 1.0 if bearing >= 0.0 else -1.0
-    w_inverse = -turn_sign * gains.k_omega * (math.tau - abs(bearing))
-    w_nw = 0.0
-    if w[6] > 0.0:  # NewWay scans the ring only when its rule fires, as in evaluate
-        _side, beta = fuzzy.new_way(ranges, regions, bearing, cfg, inp.side_hint)
-        w_nw = max(-cfg.omega_avoid_max_rad_s, min(cfg.omega_avoid_max_rad_s, cfg.k_beta * beta))
-    v_nw = cfg.newway_speed_m_s * inp.robot_number
-    return PeerInputs(
-        fo=fo,
-        tp=tp,
-        gv=gv,
-        s=s,
-        u=u,
-        strengths=w,
-        v_m_s=(v_p, v_p, v_p, v_p, 0.0, v_p, v_nw),
-        omega_rad_s=(w_p, w_p, 0.0, w_p, turn_sign * cfg.u_turn_omega_rad_s, w_inverse, w_nw),
-    )
+    f = fuzzy.fire_rules(inp.ranges_m, inp.x_m, inp.y_m, inp.theta_rad, inp.goal_x_m,
+                         inp.goal_y_m, inp.robot_number, inp.start, regions, model, cfg,
+                         inp.side_hint)  # fmt: skip
+    p = f.predicates
+    return PeerInputs(fo=p.fo, tp=p.tp, gv=p.gv, s=p.s, u=p.u, strengths=f.strengths,
+                      v_m_s=f.v_m_s, omega_rad_s=f.omega_rad_s)  # fmt: skip
 
 
 def _sugeno(pi: PeerInputs) -> tuple[float, float]:
@@ -255,7 +216,7 @@ class SkfuzzyPeer:
             ant[name] = a
         v = ctrl.Consequent(self._v_universe, "v")
         w = ctrl.Consequent(self._w_universe, "w")
-        for label in ("p", "zero", "newway"):
+        for label in ("p", "along", "zero", "newway"):
             v[label] = self._tri(self._v_universe, 0.0, self.V_HALF_M_S)
         for label in ("p", "zero", "uturn", "inverse", "newway"):
             w[label] = self._tri(self._w_universe, 0.0, self.W_HALF_RAD_S)
@@ -263,7 +224,7 @@ class SkfuzzyPeer:
         rules = [
             (fo["no"] & tp["yes"], v["p"], w["p"]),
             (fo["yes"] & gv["yes"], v["p"], w["p"]),
-            (fo["no"] & tp["no"] & s["no"] & gv["no"], v["p"], w["zero"]),
+            (fo["no"] & tp["no"] & s["no"] & gv["no"], v["along"], w["zero"]),
             (fo["no"] & tp["no"] & s["no"] & gv["yes"], v["p"], w["p"]),
             (fo["yes"] & gv["no"] & u["yes"], v["zero"], w["uturn"]),
             (fo["no"] & tp["no"] & s["yes"], v["p"], w["inverse"]),
@@ -289,6 +250,8 @@ class SkfuzzyPeer:
     def set_consequents(self, pi: PeerInputs) -> None:
         """Centre the output terms on this decision's crisp consequents (zero terms stay put)."""
         self._v_terms["p"].mf = self._tri(self._v_universe, pi.v_m_s[0], self.V_HALF_M_S)
+        # Rule 3 keeps at least half of k_v Δr (see fuzzy.fire_rules): its own term.
+        self._v_terms["along"].mf = self._tri(self._v_universe, pi.v_m_s[2], self.V_HALF_M_S)
         self._v_terms["newway"].mf = self._tri(self._v_universe, pi.v_m_s[6], self.V_HALF_M_S)
         self._w_terms["p"].mf = self._tri(self._w_universe, pi.omega_rad_s[0], self.W_HALF_RAD_S)
         self._w_terms["uturn"].mf = self._tri(

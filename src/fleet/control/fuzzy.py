@@ -36,8 +36,10 @@ __all__ = [
     "Predicates",
     "Regions",
     "Rule",
+    "RuleFiring",
     "build_regions",
     "evaluate",
+    "fire_rules",
     "new_way",
 ]
 
@@ -300,7 +302,24 @@ def _cruise_gains(k_v: float, k_omega: float, cruise_m_s: float) -> PGains:
 _RULES = tuple(Rule)
 
 
-def evaluate(
+@dataclass(frozen=True)
+class RuleFiring:
+    """The Fig. 5 inputs of one decision, each rule's strength and its crisp consequent.
+
+    ``v_m_s[k]`` and ``omega_rad_s[k]`` are rule k's output (m/s, rad/s, in :class:`Rule`
+    order); NewWay's are 0 when it does not fire (its ring scan is skipped then).
+    """
+
+    predicates: Predicates
+    strengths: tuple[float, ...]
+    v_m_s: tuple[float, ...]
+    omega_rad_s: tuple[float, ...]
+    goal_distance_m: float
+    goal_bearing_rad: float
+    new_way_side: int
+
+
+def fire_rules(
     ranges_m: Sequence[float],
     x_m: float,
     y_m: float,
@@ -313,11 +332,10 @@ def evaluate(
     model: RobotModel,
     cfg: AvoidanceConfig,
     side_hint: int = 0,
-) -> Decision:
-    """One decision of the fuzzy avoidance controller (Fig. 5 rules, zero-order Sugeno).
+) -> RuleFiring:
+    """Memberships, rule strengths (min for AND, 1 - μ for NOT) and consequents of Fig. 5.
 
-    ``robot_number`` is 1 for the first robot, 2 for the second, ... (NewWay speed and the
-    per-robot speed offset). ``start`` is the S input; ``side_hint`` goes to :func:`new_way`.
+    Arguments as :func:`evaluate`, which averages these consequents.
     """
     gains = cfg.gains
     scale = max(0.1, 1.0 - cfg.speed_offset_frac * (robot_number - 1))
@@ -344,23 +362,58 @@ def evaluate(
         min(fox, tpx, s),
         min(fo, gvx, ux),
     )
-    # Consequents: only the rules that fire are computed (NewWay scans the ring).
     turn_sign = 1.0 if bearing >= 0.0 else -1.0
     w_inverse = -turn_sign * gains.k_omega * (math.tau - abs(bearing))
     # Rule 3 drives straight past the blocked side; with the goal abeam cos(Δθ) ~ 0 would stop
     # it there for good, so its P speed keeps at least half of k_v Δr.
     v_along = min(cruise.cruise_m_s, max(v_p, 0.5 * gains.k_v * dist))
-    v_sum = w[0] * v_p + w[1] * v_p + w[2] * v_along + w[3] * v_p + w[5] * v_p
-    w_sum = w[0] * w_p + w[1] * w_p + w[3] * w_p
-    w_sum += w[4] * turn_sign * cfg.u_turn_omega_rad_s + w[5] * w_inverse
-    side = 0
-    if w[6] > 0.0:
+    side, v_nw, w_nw = 0, 0.0, 0.0
+    if w[6] > 0.0:  # NewWay scans the ring: only when its rule fires
         side, beta = new_way(ranges_m, regions, bearing, cfg, side_hint)
         w_nw = max(-cfg.omega_avoid_max_rad_s, min(cfg.omega_avoid_max_rad_s, cfg.k_beta * beta))
-        v_sum += w[6] * cfg.newway_speed_m_s * robot_number
-        w_sum += w[6] * w_nw
-    total = sum(w)
-    v, omega = (v_sum / total, w_sum / total) if total > 0.0 else (0.0, 0.0)
+        v_nw = cfg.newway_speed_m_s * robot_number
+    return RuleFiring(
+        predicates=Predicates(fo=fo, tp=tp, gv=gv, s=s, u=u, left=left, right=right),
+        strengths=w,
+        v_m_s=(v_p, v_p, v_along, v_p, 0.0, v_p, v_nw),
+        omega_rad_s=(w_p, w_p, 0.0, w_p, turn_sign * cfg.u_turn_omega_rad_s, w_inverse, w_nw),
+        goal_distance_m=dist,
+        goal_bearing_rad=bearing,
+        new_way_side=side,
+    )
+
+
+def evaluate(
+    ranges_m: Sequence[float],
+    x_m: float,
+    y_m: float,
+    theta_rad: float,
+    goal_x_m: float,
+    goal_y_m: float,
+    robot_number: int,
+    start: bool,
+    regions: Regions,
+    model: RobotModel,
+    cfg: AvoidanceConfig,
+    side_hint: int = 0,
+) -> Decision:
+    """One decision of the fuzzy avoidance controller (Fig. 5 rules, zero-order Sugeno).
+
+    ``robot_number`` is 1 for the first robot, 2 for the second, ... (NewWay speed and the
+    per-robot speed offset). ``start`` is the S input; ``side_hint`` goes to :func:`new_way`.
+    """
+    f = fire_rules(ranges_m, x_m, y_m, theta_rad, goal_x_m, goal_y_m, robot_number, start,
+                   regions, model, cfg, side_hint)  # fmt: skip
+    w, vk, ok = f.strengths, f.v_m_s, f.omega_rad_s
+    total = w[0] + w[1] + w[2] + w[3] + w[4] + w[5] + w[6]
+    if total > 0.0:
+        # Unrolled: this average runs on every decision of every robot.
+        v = (w[0] * vk[0] + w[1] * vk[1] + w[2] * vk[2] + w[3] * vk[3] + w[4] * vk[4]
+             + w[5] * vk[5] + w[6] * vk[6]) / total  # fmt: skip
+        omega = (w[0] * ok[0] + w[1] * ok[1] + w[2] * ok[2] + w[3] * ok[3] + w[4] * ok[4]
+                 + w[5] * ok[5] + w[6] * ok[6]) / total  # fmt: skip
+    else:
+        v = omega = 0.0
     # Safety beyond the paper: never advance onto something already at the bumper.
     for i, _h, _thr in regions.front:
         if ranges_m[i] <= cfg.stop_distance_m:
@@ -373,8 +426,8 @@ def evaluate(
         omega_rad_s=omega,
         rule=_RULES[best],
         strengths=w,
-        predicates=Predicates(fo=fo, tp=tp, gv=gv, s=s, u=u, left=left, right=right),
-        goal_distance_m=dist,
-        goal_bearing_rad=bearing,
-        new_way_side=side,
+        predicates=f.predicates,
+        goal_distance_m=f.goal_distance_m,
+        goal_bearing_rad=f.goal_bearing_rad,
+        new_way_side=f.new_way_side,
     )
