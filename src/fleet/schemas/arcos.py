@@ -322,9 +322,7 @@ def encode_command(cmd: int, arg: int | str | bytes | None = None) -> bytes:
             longer than :data:`MAX_BODY_LEN`.
     """
     body = bytes((_cmd_byte(cmd),))
-    if arg is None:
-        pass
-    elif isinstance(arg, str | bytes | bytearray):
+    if isinstance(arg, str | bytes | bytearray):
         if isinstance(arg, str):
             try:
                 raw = arg.encode("ascii")
@@ -337,7 +335,7 @@ def encode_command(cmd: int, arg: int | str | bytes | None = None) -> bytes:
                 f"ARCOS string argument of {len(raw)} bytes exceeds {MAX_BODY_LEN - 3}"
             )
         body += bytes((ARG_STR, len(raw))) + raw
-    else:
+    elif arg is not None:
         body += _int_arg(arg)
     return frame(body)
 
