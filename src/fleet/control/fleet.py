@@ -28,6 +28,7 @@ from fleet.control.fuzzy import AvoidanceConfig
 from fleet.control.graph import adjacency, in_neighbours
 from fleet.control.models import RobotModel, get_model
 from fleet.control.navigator import NavCommand, Navigator
+from fleet.control.neighbours import RobotSighting
 from fleet.control.position import hand_position
 
 __all__ = [
@@ -118,7 +119,11 @@ class RobotController:
     """The controller of robot ``robot_id``: goal tracking or online consensus, with avoidance."""
 
     def __init__(
-        self, spec: FleetSpec, robot_id: int, config: AvoidanceConfig | None = None
+        self,
+        spec: FleetSpec,
+        robot_id: int,
+        config: AvoidanceConfig | None = None,
+        navigator: str = "full",
     ) -> None:
         self.spec = spec
         self.robot_id = robot_id
@@ -126,7 +131,9 @@ class RobotController:
         self.model = spec.models[self.index]
         self.offset_m = spec.offsets_m[self.index]
         self.weights = spec.neighbours(robot_id)
-        self.navigator = Navigator(self.model, self.index + 1, spec.tolerance_m, config)
+        self.navigator = Navigator(
+            self.model, self.index + 1, spec.tolerance_m, config, pipeline=navigator
+        )
         self._xi: np.ndarray | None = None
         self._last_s: float | None = None
 
@@ -167,12 +174,15 @@ class RobotController:
         ranges_m: Sequence[float],
         neighbour_xi: Mapping[int, Sequence[float]] | None = None,
         robot_time_s: float | None = None,
+        others: Sequence[RobotSighting] = (),
     ) -> NavCommand:
         """One control step from the newest pose and sonar.
 
         ``robot_time_s`` is the sample's time on the robot's own clock (s): SIP count x 100 ms
         over the wire, simulated time in-process, so that the online consensus advances with
-        the robots' time whatever the simulator's time scale.
+        the robots' time whatever the simulator's time scale. ``others`` are the other robots
+        of the fleet as last seen on the wire (every one within sensing range, not only graph
+        neighbours), used by the full navigator's robot-robot avoidance.
 
         Online style: ``neighbour_xi`` (robot id -> ξ_j) must hold every neighbour. The state
         ξ_i advances by eq. (2), dξ_i/dt = -k sum_j a_ij (ξ_i - ξ_j), over the time since the
@@ -185,7 +195,8 @@ class RobotController:
             ControlError: online style without every neighbour's state.
         """
         if not self.online:
-            return self.navigator.step(x_m, y_m, theta_rad, ranges_m)
+            return self.navigator.step(x_m, y_m, theta_rad, ranges_m, robot_time_s=robot_time_s,
+                                       others=others)  # fmt: skip
         missing = [j for j in self.weights if neighbour_xi is None or j not in neighbour_xi]
         if missing:
             raise ControlError(f"robot {self.robot_id} lacks neighbour states {missing}")
@@ -212,8 +223,9 @@ class RobotController:
         # The slot is only reached once the consensus itself has settled.
         settled = float(np.hypot(drift[0], drift[1])) <= self.spec.tolerance_m
         return self.navigator.step(
-            x_m, y_m, theta_rad, ranges_m, (float(u[0]), float(u[1])), length, settled
-        )
+            x_m, y_m, theta_rad, ranges_m, (float(u[0]), float(u[1])), length, settled,
+            robot_time_s=robot_time_s, others=others,
+        )  # fmt: skip
 
 
 def sonar_fresh(ages_s: Sequence[float], n_discs: int, max_age_s: float = STALE_SONAR_S) -> bool:

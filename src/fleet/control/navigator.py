@@ -15,12 +15,16 @@ from enum import StrEnum
 
 import numpy as np
 
+from fleet.control.errors import ControlError
 from fleet.control.fuzzy import AvoidanceConfig, Decision, Rule, build_regions, evaluate
 from fleet.control.models import RobotModel
+from fleet.control.neighbours import RobotSighting
 from fleet.control.position import hand_to_unicycle, wrap_angle
 from fleet.control.safety_filter import FootprintFilter
 
-__all__ = ["NavCommand", "NavStatus", "Navigator"]
+__all__ = ["NAVIGATORS", "NavCommand", "NavStatus", "Navigator"]
+
+NAVIGATORS = ("full", "paper")
 
 
 class NavStatus(StrEnum):
@@ -68,7 +72,11 @@ class Navigator:
         robot_number: int,
         tolerance_m: float,
         config: AvoidanceConfig | None = None,
+        pipeline: str = "full",
     ) -> None:
+        if pipeline not in NAVIGATORS:
+            raise ControlError(f"navigator must be one of {NAVIGATORS}, not {pipeline!r}")
+        self.pipeline = pipeline
         self.model = model
         self.robot_number = robot_number
         self.tolerance_m = tolerance_m
@@ -103,6 +111,8 @@ class Navigator:
         hand_input: tuple[float, float] | None = None,
         hand_length_m: float = 0.1,
         may_reach: bool = True,
+        robot_time_s: float | None = None,
+        others: Sequence[RobotSighting] = (),
     ) -> NavCommand:
         """One control step from the newest pose and sonar ranges.
 

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from fleet.control.fleet import RobotController, fleet_spec
+from fleet.control.neighbours import RobotSighting
 from fleet.runner.report import Outcome, RunRecorder, write_outputs
 from fleet.schemas.config import Scenario
 from fleet.sim_robot.sonar import FiringSchedule
@@ -45,18 +46,21 @@ def run_inproc(
     style: str | None = None,
     out_dir: Path | None = None,
     time_limit_s: float | None = None,
+    navigator: str = "full",
 ) -> InprocResult:
     """Run ``scenario`` to the end (all reached, or its time limit) and build the report.
 
     ``style`` overrides the scenario's consensus style; ``out_dir`` (if given) receives
-    report.json, trajectories.csv and the figures.
+    report.json, trajectories.csv and the figures. ``navigator`` is "full" (the whole pipeline)
+    or "paper" (the bare Fig. 5 controller).
     """
     wall0 = time.perf_counter()
     rng = np.random.default_rng(seed)
     world = World(scenario, rng, dt_s=_WORLD_DT_S)
     spec = fleet_spec(scenario, style=style)
-    ctrls = {rid: RobotController(spec, rid) for rid in spec.ids}
+    ctrls = {rid: RobotController(spec, rid, navigator=navigator) for rid in spec.ids}
     recorder = RunRecorder(scenario, "inproc", spec.style, seed)
+    recorder.navigator = navigator
     schedules = {rid: FiringSchedule(world.model(rid).n_sonars) for rid in spec.ids}
     banks = {rid: world.sonar_ranges(rid).copy() for rid in spec.ids}
     for rid in spec.ids:
@@ -86,6 +90,8 @@ def run_inproc(
 
     if spec.style == "online":
         _final_online_goals(ctrls, recorder)
+    recorder.contacts_robot_robot = world.contact_events_robot_robot
+    recorder.contacts_robot_obstacle = world.contact_events_robot_obstacle
     recorder.collisions = world.contact_events_robot_robot + world.contact_events_robot_obstacle
     report = recorder.report(outcome, time.perf_counter() - wall0)
     if out_dir is not None:
@@ -100,10 +106,17 @@ def _control(world: World, ctrls: dict[int, RobotController], banks, recorder, t
         rid: c.info_state(poses[rid].x_m, poses[rid].y_m, poses[rid].theta_rad)
         for rid, c in ctrls.items()
     }
+    seen = {
+        rid: RobotSighting(rid, p.x_m, p.y_m, p.theta_rad, p.v_m_s, p.omega_rad_s, 0.0,
+                           ctrls[rid].model.radius_m, ctrls[rid].index + 1)
+        for rid, p in poses.items()
+    }  # fmt: skip
     for rid, ctrl in ctrls.items():
         p = poses[rid]
+        others = [s for j, s in seen.items() if j != rid]
         t0 = time.perf_counter_ns()
-        cmd = ctrl.step(p.x_m, p.y_m, p.theta_rad, banks[rid], xis if ctrl.online else None, t_s)
+        cmd = ctrl.step(p.x_m, p.y_m, p.theta_rad, banks[rid], xis if ctrl.online else None, t_s,
+                        others)  # fmt: skip
         recorder.latency_ms.append((time.perf_counter_ns() - t0) / 1e6)
         recorder.cycle_ms.append(_CONTROL_EVERY * world.dt_s * 1e3)
         world.set_command(rid, cmd.v_m_s, cmd.omega_rad_s)

@@ -71,6 +71,9 @@ class RunRecorder:
             for r in scenario.robots
         }
         self.collisions = 0
+        self.contacts_robot_robot = 0
+        self.contacts_robot_obstacle = 0
+        self.navigator = "full"
         self.contact_pairs: set[tuple[str, str]] = set()
         self.duration_s = 0.0
         self.latency_ms: list[float] = []
@@ -141,7 +144,12 @@ class RunRecorder:
             "seed": self.seed,
             "outcome": str(outcome),
             "all_reached": self.all_reached,
+            "navigator": self.navigator,
             "collisions": int(self.collisions),
+            "contacts": {
+                "robot_robot": int(self.contacts_robot_robot),
+                "robot_obstacle": int(self.contacts_robot_obstacle),
+            },
             "contact_pairs": sorted(list(p) for p in self.contact_pairs),
             "duration_s": round(self.duration_s, 3),
             "wall_s": round(wall_s, 3),
