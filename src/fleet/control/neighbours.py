@@ -11,7 +11,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-__all__ = ["MAX_SIGHTING_AGE_S", "RobotSighting", "extrapolate"]
+__all__ = ["MAX_SIGHTING_AGE_S", "SENSING_RANGE_M", "RobotSighting", "extrapolate"]
+
+# Robots further than this (centre to centre, m) are left out: the sonar's range (paper IV-A).
+SENSING_RANGE_M = 5.0
 
 # A sighting older than this is not used at all (s): ten missed poses mean the robot is gone or
 # its link is down; the sonar and the footprint filter still see it.
