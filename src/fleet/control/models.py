@@ -14,7 +14,32 @@ import numpy as np
 
 from fleet.control.errors import ControlError
 
-__all__ = ["MODELS", "P3AT", "P3DX", "RobotModel", "get_model"]
+__all__ = ["MODELS", "P3AT", "P3DX", "RobotLimits", "RobotModel", "get_model"]
+
+
+@dataclass(frozen=True)
+class RobotLimits:
+    """The speed limits a robot accepts (m/s, rad/s): its model's, or lower ones it reports.
+
+    Every command a controller sends is clamped to these (a non-finite value becomes a stop).
+    """
+
+    max_v_m_s: float
+    max_omega_rad_s: float
+
+    def clamp(self, v_m_s: float, omega_rad_s: float) -> tuple[float, float]:
+        """``(v, ω)`` within the limits; non-finite values become 0 (stop)."""
+        if not (math.isfinite(v_m_s) and math.isfinite(omega_rad_s)):
+            return 0.0, 0.0
+        v = min(max(v_m_s, -self.max_v_m_s), self.max_v_m_s)
+        w = min(max(omega_rad_s, -self.max_omega_rad_s), self.max_omega_rad_s)
+        return v, w
+
+    def tighter(self, other: RobotLimits) -> RobotLimits:
+        """The smaller of both limits, each."""
+        return RobotLimits(
+            min(self.max_v_m_s, other.max_v_m_s), min(self.max_omega_rad_s, other.max_omega_rad_s)
+        )
 
 
 @dataclass(frozen=True)
@@ -59,13 +84,14 @@ class RobotModel:
         """Radius of the circle that encloses the footprint (m)."""
         return 0.5 * math.hypot(self.length_m, self.width_m)
 
+    @property
+    def limits(self) -> RobotLimits:
+        """The model's speed limits (paper section II-A)."""
+        return RobotLimits(self.max_v_m_s, self.max_omega_rad_s)
+
     def clamp(self, v_m_s: float, omega_rad_s: float) -> tuple[float, float]:
         """Clamp a command to the model's speed limits; non-finite values become 0 (stop)."""
-        if not (math.isfinite(v_m_s) and math.isfinite(omega_rad_s)):
-            return 0.0, 0.0
-        v = min(max(v_m_s, -self.max_v_m_s), self.max_v_m_s)
-        w = min(max(omega_rad_s, -self.max_omega_rad_s), self.max_omega_rad_s)
-        return v, w
+        return self.limits.clamp(v_m_s, omega_rad_s)
 
 
 def _ring(rows: list[tuple[int, int, int]]) -> tuple[np.ndarray, np.ndarray]:

@@ -1,9 +1,29 @@
-"""Per-robot navigation: goal tracking with fuzzy avoidance, the paper's cascaded controller (IV-C).
+"""Per-robot navigation: the paper's cascaded controller (IV-C) as an explicit pipeline.
 
 A :class:`Navigator` is the one controller object that the master (centralized and sequential),
-the decentralized agent and the in-process runner all call, so the three paths cannot drift
-apart. It holds the little state the rules need: the start flag S, a committed U-shape turn, and
-whether the goal has been reached. Units: m, rad, s.
+the decentralized agent and the in-process runner all call (through
+:class:`fleet.control.fleet.RobotController`), so the paths cannot drift apart.
+
+``pipeline="paper"`` (``--navigator paper``) is the bare paper controller: the Fig. 5 rules with
+their start flag and U-turn (:class:`~fleet.control.rules.PaperRules` without extras), clamped to
+the robot's limits. ``pipeline="full"`` (the default) runs, every step:
+
+1. **goal check**: reached within the tolerance (held until the goal moves away by twice it),
+   or unreachable (the escape stage found that no route exists);
+2. **others** (:mod:`~fleet.control.neighbours`): the other robots' shared poses, extrapolated
+   to now; their echoes are masked out of the scan for the static stages
+   (:func:`~fleet.control.robot_avoidance.mask_robot_echoes`);
+3. **escape** (:mod:`~fleet.control.escape`): the sonar memory and a route under the freespace
+   assumption give the subgoal the rules head for (the goal itself when the way is clear);
+4. **paper rules** (:mod:`~fleet.control.rules`, Fig. 5) toward the subgoal;
+5. **turn-taking** (:mod:`~fleet.control.turn_taking`): a robot that makes no progress yields
+   to the robots with right of way near it;
+6. **robot-robot avoidance** (:mod:`~fleet.control.robot_avoidance`): ORCA on the hand points;
+7. **footprint filter** (:mod:`~fleet.control.safety_filter`): the command is rolled out
+   against every echo, robots' included, and scaled down until it is safe;
+8. **limits**: clamped to the robot's limits.
+
+Units: m, rad, s.
 """
 
 from __future__ import annotations
@@ -16,15 +36,36 @@ from enum import StrEnum
 import numpy as np
 
 from fleet.control.errors import ControlError
-from fleet.control.fuzzy import AvoidanceConfig, Decision, Rule, build_regions, evaluate
-from fleet.control.models import RobotModel
-from fleet.control.neighbours import RobotSighting
-from fleet.control.position import hand_to_unicycle, wrap_angle
+from fleet.control.escape import EscapeConfig, RoutePlanner
+from fleet.control.fuzzy import AvoidanceConfig, Decision, Rule, build_regions
+from fleet.control.models import RobotLimits, RobotModel
+from fleet.control.neighbours import (
+    MAX_SIGHTING_AGE_S,
+    SENSING_RANGE_M,
+    RobotSighting,
+    extrapolate,
+)
+from fleet.control.position import hand_to_unicycle
+from fleet.control.robot_avoidance import OrcaConfig, RobotAvoidance, mask_robot_echoes
+from fleet.control.rules import FREE_RULES, PaperRules
 from fleet.control.safety_filter import FootprintFilter
+from fleet.control.turn_taking import TurnTaking, TurnTakingConfig
 
 __all__ = ["NAVIGATORS", "NavCommand", "NavStatus", "Navigator"]
 
 NAVIGATORS = ("full", "paper")
+
+# Robot time per step when the caller gives none (s): the SIP period.
+_DEFAULT_DT_S = 0.1
+# A goal with no route for this long is unreachable (s, tuned: a few replans).
+_UNREACHABLE_S = 8.0
+# A robot slower than this (m/s, rad/s) is standing still: routes go around it (tuned).
+_STILL_M_S = 0.03
+_STILL_RAD_S = 0.1
+# Remembered echoes this close to another robot's enclosing circle were that robot (m, tuned).
+_PHANTOM_SLACK_M = 0.15
+# Clearance (m) kept from a robot standing still, beyond both enclosing radii (tuned).
+_STILL_CLEARANCE_M = 0.1
 
 
 class NavStatus(StrEnum):
@@ -33,7 +74,9 @@ class NavStatus(StrEnum):
     DRIVING = "driving"
     AVOIDING = "avoiding"
     U_TURN = "u_turn"
+    YIELDING = "yielding"
     REACHED = "reached"
+    UNREACHABLE = "unreachable"
 
 
 @dataclass(frozen=True)
@@ -47,23 +90,12 @@ class NavCommand:
     goal_distance_m: float
 
 
-_DECISIVE_RAD_S = 0.3
-_STUCK_STEPS = 30  # 3 s of forward motion refused by the safety filter
-_YIELD_STEPS_PER_NUMBER = 10  # then hold 1 s per robot number
-_ESCAPE_STEPS = 20
-_ALIGNED_RAD = math.radians(15.0)
-_BEHIND_RAD = math.radians(100.0)
-# Control steps (100 ms each) with a clear front after which a NewWay side is forgotten.
-_SIDE_MEMORY_STEPS = 30
-_FREE_RULES = (Rule.FREE_TURN, Rule.OBSTACLE_GOAL_VISIBLE, Rule.NO_TURN_VISIBLE)
-
-
 class Navigator:
-    """Drive one robot to a goal with the Fig. 5 rules.
+    """Drive one robot to a goal (see the module docstring for the pipeline).
 
-    ``robot_number`` is the robot's 1-based rank in the scenario (NewWay speed, speed offset).
-    ``tolerance_m`` is the goal tolerance; once reached the robot holds still until the goal
-    moves more than twice the tolerance away.
+    ``robot_number`` is the robot's 1-based rank in the scenario (NewWay speed, speed offset,
+    right of way). ``tolerance_m`` is the goal tolerance. ``limits`` are the robot's speed
+    limits (default: its model's); every command stays within them.
     """
 
     def __init__(
@@ -73,6 +105,8 @@ class Navigator:
         tolerance_m: float,
         config: AvoidanceConfig | None = None,
         pipeline: str = "full",
+        limits: RobotLimits | None = None,
+        hand_length_m: float = 0.1,
     ) -> None:
         if pipeline not in NAVIGATORS:
             raise ControlError(f"navigator must be one of {NAVIGATORS}, not {pipeline!r}")
@@ -81,26 +115,53 @@ class Navigator:
         self.robot_number = robot_number
         self.tolerance_m = tolerance_m
         self.config = config or AvoidanceConfig()
+        self.limits = model.limits if limits is None else model.limits.tighter(limits)
         self.regions = build_regions(model, self.config)
+        full = pipeline == "full"
+        self.rules = PaperRules(model, robot_number, self.config, self.regions, extras=full)
+        self.escape = RoutePlanner(0.5 * model.width_m, model.radius_m, EscapeConfig())
+        self.avoidance = RobotAvoidance(model, hand_length_m, OrcaConfig(),
+                                        self.limits.max_v_m_s, self.limits.max_omega_rad_s)  # fmt: skip
+        self.turns = TurnTaking(robot_number, model.radius_m, TurnTakingConfig())
         self.footprint = FootprintFilter(model)
-        self._governed = [
-            i for i, h in enumerate(self.regions.headings) if abs(h) <= math.radians(60.0)
-        ]
+        self._discs = tuple(
+            (float(model.sonar_xy_m[i, 0]), float(model.sonar_xy_m[i, 1]),
+             float(model.sonar_heading_rad[i]))
+            for i in range(model.n_sonars)
+        )  # fmt: skip
         self.goal: tuple[float, float] | None = None
-        self.start = True
         self.reached = False
-        self._u_turn_target: float | None = None
-        self._side = 0
-        self._clear_steps = 0
-        self._turn_dir = 0
-        self._escape_steps = 0
-        self._stuck_steps = 0
-        self._yield_steps = 0
-        self.last_decision: Decision | None = None
+        self.unreachable = False
+        self._t_s: float | None = None
+        self._steps = 0
+        self._no_route_s = 0.0
+        self.subgoal: tuple[float, float] | None = None
+
+    @property
+    def start(self) -> bool:
+        """The S flag of Fig. 5."""
+        return self.rules.start
+
+    @property
+    def last_decision(self) -> Decision | None:
+        """The last Fig. 5 decision."""
+        return self.rules.last_decision
 
     def set_goal(self, x_m: float, y_m: float) -> None:
         """Set or move the goal (m); :meth:`step` re-arms when it moves beyond the tolerance."""
-        self.goal = (float(x_m), float(y_m))
+        goal = (float(x_m), float(y_m))
+        if self.goal is not None and math.dist(goal, self.goal) > 2 * self.tolerance_m:
+            self.unreachable = False
+            self._no_route_s = 0.0
+        self.goal = goal
+
+    def _clock(self, robot_time_s: float | None) -> tuple[float, float]:
+        """(now, time since the previous step) in s of robot time."""
+        self._steps += 1
+        now = robot_time_s if robot_time_s is not None else self._steps * _DEFAULT_DT_S
+        dt = _DEFAULT_DT_S if self._t_s is None else min(max(now - self._t_s, 0.0), 1.0)
+        self._t_s = now
+        return now, dt
 
     def step(
         self,
@@ -118,123 +179,98 @@ class Navigator:
 
         With ``hand_input`` (u_x, u_y in m/s, the online consensus style of section III-C) the
         free-path rules follow eq. (5) instead of the P controller; avoidance rules are unchanged.
-        ``may_reach`` False (a goal that is still moving) keeps the robot from declaring it reached.
+        ``may_reach`` False (a goal that is still moving) keeps the robot from declaring it
+        reached. ``robot_time_s`` is the sample's robot time (s; timers run on it);
+        ``others`` the other robots' sightings (full navigator only).
         """
+        t_s, dt_s = self._clock(robot_time_s)
         if self.goal is None:
             return NavCommand(0.0, 0.0, NavStatus.REACHED, None, 0.0)
-        gx, gy = self.goal
-        dist = math.hypot(gx - x_m, gy - y_m)
+        goal = self.goal
+        dist = math.hypot(goal[0] - x_m, goal[1] - y_m)
         if may_reach and (
             (self.reached and dist <= 2 * self.tolerance_m) or dist <= self.tolerance_m
         ):
             self.reached = True
             return NavCommand(0.0, 0.0, NavStatus.REACHED, None, dist)
         self.reached = False
-        ranges = ranges_m.tolist() if isinstance(ranges_m, np.ndarray) else ranges_m
-        self.footprint.observe(x_m, y_m, theta_rad, ranges)
+        if self.unreachable:
+            return NavCommand(0.0, 0.0, NavStatus.UNREACHABLE, None, dist)
+        ranges = ranges_m.tolist() if isinstance(ranges_m, np.ndarray) else list(ranges_m)
+        if self.pipeline == "paper":
+            out = self.rules.step(x_m, y_m, theta_rad, ranges, goal, dt_s, hand_input,
+                                  hand_length_m)  # fmt: skip
+            v, w = self.limits.clamp(out.v_m_s, out.omega_rad_s)
+            return NavCommand(v, w, _status(out.rule, out.u_turn), out.rule, dist)
+        return self._full(x_m, y_m, theta_rad, ranges, goal, dist, t_s, dt_s, hand_input,
+                          hand_length_m, others)  # fmt: skip
 
-        if self._u_turn_target is not None:
-            err = wrap_angle(self._u_turn_target - theta_rad)
-            if abs(err) > math.radians(10.0):
-                v, w = self.footprint.filter(
-                    0.0, math.copysign(self.config.u_turn_omega_rad_s, err)
-                )
-                return NavCommand(v, w, NavStatus.U_TURN, Rule.U_SHAPE, dist)
-            self._u_turn_target = None
-            self._escape_steps = _ESCAPE_STEPS
-        if self._escape_steps > 0:
-            # After a U-turn, leave the trap before the goal pulls the robot back into it.
-            self._escape_steps -= 1
-            front = min(ranges[i] for i, _h, _t in self.regions.front)
-            if front > self.config.front_near_m + self.config.band_m:
-                v = min(0.5 * self.config.gains.cruise_m_s, self._governor(ranges))
-                v, w = self.footprint.filter(v, 0.0)
-                return NavCommand(v, w, NavStatus.U_TURN, Rule.U_SHAPE, dist)
-            self._escape_steps = 0
-
-        d = evaluate(ranges, x_m, y_m, theta_rad, gx, gy, self.robot_number, self.start,
-                     self.regions, self.model, self.config, self._side)  # fmt: skip
-        self.last_decision = d
-        # Keep the NewWay side for the whole manoeuvre: it ends once the front stays clear.
-        if d.new_way_side:
-            self._side, self._clear_steps = d.new_way_side, 0
-        elif d.predicates.fo < 0.5:
-            self._clear_steps += 1
-            if self._clear_steps >= _SIDE_MEMORY_STEPS:
-                self._side = 0
-        # S marks an alignment phase: the first turn toward the goal, and a new one whenever
-        # avoidance has left the goal behind the robot (else "cannot turn" and "goal behind"
-        # would hold it still for ever: v = 0 from the P law and ω = 0 from rule 3).
-        if self.start and abs(d.goal_bearing_rad) < _ALIGNED_RAD:
-            self.start = False
-        elif not self.start and abs(d.goal_bearing_rad) > _BEHIND_RAD:
-            self.start = True
-        if d.rule is Rule.U_SHAPE and d.strengths[Rule.U_SHAPE] >= 0.5:
-            self._u_turn_target = wrap_angle(theta_rad + math.pi)
-            v, w = self.footprint.filter(d.v_m_s, d.omega_rad_s)
-            return NavCommand(v, w, NavStatus.U_TURN, d.rule, dist)
-        v, w = d.v_m_s, d.omega_rad_s
-        w = self._commit_turn(d, w)
-        if hand_input is not None and d.rule in _FREE_RULES:
-            v, w = hand_to_unicycle(theta_rad, hand_input[0], hand_input[1], hand_length_m)
-            v, w = self.model.clamp(max(0.0, v), w)
-        v = min(v, self._governor(ranges))
-        asked = (v, w)
-        v, w = self._yield_when_stuck(*self.footprint.filter(v, w), asked)
-        status = NavStatus.DRIVING if d.rule in _FREE_RULES else NavStatus.AVOIDING
-        return NavCommand(v, w, status, d.rule, dist)
-
-    def _yield_when_stuck(
-        self, v: float, w: float, asked: tuple[float, float]
-    ) -> tuple[float, float]:
-        """Robots boxed in by each other take turns, by robot number (beyond the paper).
-
-        When the safety filter has cut this robot's forward motion for ``_STUCK_STEPS`` steps in
-        a row, it holds still for 1 s x its robot number, so that robot 1 moves off first and the
-        crowd unwinds instead of every robot backing and filling at once. The paper's per-robot
-        speed offsets serve the same end between two robots.
-        """
-        if self._yield_steps > 0:
-            self._yield_steps -= 1
-            return 0.0, 0.0
-        if asked[0] > 0.0 and v < 0.5 * asked[0]:
-            self._stuck_steps += 1
-            if self._stuck_steps >= _STUCK_STEPS:
-                self._stuck_steps = 0
-                self._yield_steps = _YIELD_STEPS_PER_NUMBER * self.robot_number
-                return 0.0, 0.0
+    def _full(
+        self,
+        x_m: float,
+        y_m: float,
+        theta_rad: float,
+        ranges: list[float],
+        goal: tuple[float, float],
+        dist: float,
+        t_s: float,
+        dt_s: float,
+        hand_input: tuple[float, float] | None,
+        hand_length_m: float,
+        others: Sequence[RobotSighting],
+    ) -> NavCommand:
+        # 2. others, extrapolated to now; their echoes out of the static stages' scan.
+        seen = [
+            extrapolate(o) for o in others
+            if o.age_s <= MAX_SIGHTING_AGE_S
+            and math.hypot(o.x_m - x_m, o.y_m - y_m) <= SENSING_RANGE_M
+        ]  # fmt: skip
+        static = mask_robot_echoes(ranges, x_m, y_m, theta_rad, self.model, seen)
+        # 3. escape: the memory and the route give the subgoal; robots standing still are in
+        # the way like obstacles.
+        own = self.model.radius_m + _STILL_CLEARANCE_M
+        self.escape.set_discs([
+            (o.x_m, o.y_m, o.radius_m + own) for o in seen
+            if abs(o.v_m_s) < _STILL_M_S and abs(o.omega_rad_s) < _STILL_RAD_S
+        ])  # fmt: skip
+        self.escape.observe(x_m, y_m, theta_rad, static, self._discs, self.model.sonar_max_m,
+                            t_s)  # fmt: skip
+        self.escape.clear_around([(o.x_m, o.y_m, o.radius_m + _PHANTOM_SLACK_M) for o in seen])
+        sub, route = self.escape.subgoal((x_m, y_m), goal, t_s)
+        self.subgoal = sub
+        if route is not None and not route.reachable:
+            self._no_route_s += dt_s
+            if self._no_route_s >= _UNREACHABLE_S:
+                self.unreachable = True
+                return NavCommand(0.0, 0.0, NavStatus.UNREACHABLE, None, dist)
         else:
-            self._stuck_steps = 0
-        return v, w
+            self._no_route_s = 0.0
+        # 4. the paper's rules toward the subgoal.
+        hand = hand_input if route is None else None
+        out = self.rules.step(x_m, y_m, theta_rad, static, sub, dt_s, hand, hand_length_m)
+        v, w = out.v_m_s, out.omega_rad_s
+        status = _status(out.rule, out.u_turn)
+        # 5. turn-taking: no progress and a robot with right of way near: move out of its way.
+        yielding = self.turns.update(t_s, x_m, y_m, dist, seen)
+        if yielding is not None:
+            speed = self.turns.config.yield_speed_m_s
+            ux, uy = yielding.away[0] * speed, yielding.away[1] * speed
+            v, w = hand_to_unicycle(theta_rad, ux, uy, hand_length_m)
+            status = NavStatus.YIELDING
+        # 6. robot-robot avoidance on the hand points.
+        cruise = self.config.gains.cruise_m_s
+        v, w = self.avoidance.step(x_m, y_m, theta_rad, v, w, seen, cruise,
+                                   yielding.to if yielding is not None else frozenset())  # fmt: skip
+        # 7. footprint filter against every echo.
+        v, w = self.limits.clamp(v, w)
+        self.footprint.observe(x_m, y_m, theta_rad, ranges)
+        v, w = self.footprint.filter(v, w)
+        # 8. limits.
+        v, w = self.limits.clamp(v, w)
+        return NavCommand(v, w, status, out.rule, dist)
 
-    def _commit_turn(self, d: Decision, w: float) -> float:
-        """Keep one rotation direction for a whole alignment phase (S).
 
-        Rules 1 and 6 turn opposite ways (toward the goal, and the long way round); their
-        weighted average can cancel to ω = 0 with the robot stuck in place. The direction of the
-        phase's first step (toward the goal if the turn is possible, else the other way) is kept
-        until the robot is aligned.
-        """
-        if not self.start or d.rule in (Rule.NEW_WAY, Rule.U_SHAPE):
-            self._turn_dir = 0
-            return w
-        if self._turn_dir == 0:
-            toward = 1 if d.goal_bearing_rad >= 0.0 else -1
-            # Turn possible: toward the goal (rule 1); else the long way round (rule 6).
-            self._turn_dir = toward if d.predicates.tp >= 0.5 else -toward
-        return self._turn_dir * max(abs(w), _DECISIVE_RAD_S)
-
-    def _governor(self, ranges: Sequence[float]) -> float:
-        """Speed cap (m/s) from the nearest echo within 60° of forward (a layer beyond the paper).
-
-        The paper's regions are static and its "P control" rules run at full speed beside an
-        obstacle; another robot closing in from the side then has no time to be avoided. As in
-        bubble rebound, where the bubble grows with speed, the cap falls linearly from the cruise
-        speed at ``slow_distance_m`` to the NewWay creep speed at the bumper guard distance.
-        """
-        cfg = self.config
-        near = min(ranges[i] for i in self._governed)
-        span = cfg.slow_distance_m - cfg.stop_distance_m
-        frac = min(1.0, max(0.0, (near - cfg.stop_distance_m) / span))
-        creep = cfg.newway_speed_m_s * self.robot_number
-        return max(creep, frac * cfg.gains.cruise_m_s)
+def _status(rule: Rule, u_turn: bool) -> NavStatus:
+    if u_turn:
+        return NavStatus.U_TURN
+    return NavStatus.DRIVING if rule in FREE_RULES else NavStatus.AVOIDING

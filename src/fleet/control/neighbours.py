@@ -53,10 +53,10 @@ class RobotSighting:
 
 
 def extrapolate(sighting: RobotSighting, extra_s: float = 0.0) -> RobotSighting:
-    """``sighting`` moved forward to the moment of use (age plus ``extra_s``) along its twist.
+    """``sighting`` with its pose predicted to the moment of use (age plus ``extra_s`` later).
 
-    The arc of a constant twist (exact unicycle integration); the result has age 0 but keeps
-    the margin of the original age, so callers take ``margin_m`` from the input.
+    The arc of a constant twist (exact unicycle integration), at most ``MAX_SIGHTING_AGE_S``
+    ahead. ``age_s`` is kept: it still says how old the information is, and so the margin.
     """
     dt = max(0.0, min(sighting.age_s + extra_s, MAX_SIGHTING_AGE_S))
     v, w, th = sighting.v_m_s, sighting.omega_rad_s, sighting.theta_rad
@@ -68,5 +68,5 @@ def extrapolate(sighting: RobotSighting, extra_s: float = 0.0) -> RobotSighting:
         th2 = th
         x = sighting.x_m + v * dt * math.cos(th)
         y = sighting.y_m + v * dt * math.sin(th)
-    return RobotSighting(sighting.robot_id, x, y, th2, v, w, 0.0, sighting.radius_m,
+    return RobotSighting(sighting.robot_id, x, y, th2, v, w, sighting.age_s, sighting.radius_m,
                          sighting.robot_number)  # fmt: skip

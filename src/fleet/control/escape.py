@@ -1,0 +1,462 @@
+"""Escape with a progress guarantee: a route through the sonar memory under the freespace assumption.
+
+Beyond the paper. The Fig. 5 rules are reactive: a robot in a U-shaped pocket that opens away
+from its goal turns back into it for ever, and two robots before a gap stop for good. Here the
+sonar echoes (in the odometry frame, after removing those explained by other robots' shared
+poses) go into an :class:`ObstacleMemory` of 0.1 m cells, each remembered for ``memory_s``.
+The route is the cheapest 8-connected grid path from the robot to the goal through that memory,
+with every cell not yet seen taken as free (the freespace assumption of planning in unknown
+terrain: Stentz's D*, Koenig and Likhachev's D* Lite). The rules then drive toward the
+farthest point of that route the robot can see in a straight line (the *subgoal*), so that
+they keep doing what the paper designed them for, locally, and the route does the rest.
+
+Progress guarantee: in a static world, every time the route is blocked the robot has seen a
+new obstacle cell; there are finitely many, so the robot either reaches the goal or finds that
+no route exists (the goal is enclosed or inside an obstacle), which is reported as unreachable
+rather than reached. This holds while cells are remembered (``memory_s`` is longer than any
+detour takes); cells a disc now sees through are forgotten at once (something moved away).
+
+Cells within the robot's half width plus ``clearance_m`` of an echo are *lethal* (the body
+would touch); cells within its enclosing radius plus ``comfort_m`` cost extra, so routes keep
+off walls and pass gaps in the middle. Units: m, s.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["EscapeConfig", "ObstacleMemory", "Route", "RoutePlanner"]
+
+_SQRT2 = math.sqrt(2.0)
+_NEIGHBOURS = ((1, 0, 1.0), (-1, 0, 1.0), (0, 1, 1.0), (0, -1, 1.0),
+               (1, 1, _SQRT2), (1, -1, _SQRT2), (-1, 1, _SQRT2), (-1, -1, _SQRT2))  # fmt: skip
+
+
+@dataclass(frozen=True)
+class EscapeConfig:
+    """Tuning of the memory and the route (all tuned on `fleet bench nav` scenarios).
+
+    Attributes:
+        cell_m: grid cell size (m).
+        memory_s: how long an echo cell is remembered without being seen again (s).
+        clearance_m: lethal margin beyond the half width (m).
+        comfort_m: costly margin beyond the enclosing radius (m).
+        comfort_cost: extra cost per cell step inside the comfort margin (cells).
+        window_margin_m: the route is searched in the box around robot and goal grown by this (m).
+        max_window_m: largest side of that box (m); a goal further away is approached first.
+        lookahead_m: the subgoal is at most this far along the route (m).
+        replan_s: a route is reused for this long unless it becomes blocked (s).
+        max_expansions: bound on the search (cells).
+        echo_range_m: readings beyond this are not put into the memory (m): a 30° beam
+            places its echo ever less precisely with range.
+        free_short_m: cells this far short of an echo along the beam are cleared (m).
+    """
+
+    cell_m: float = 0.1
+    memory_s: float = 40.0
+    clearance_m: float = 0.06
+    comfort_m: float = 0.2
+    comfort_cost: float = 3.0
+    window_margin_m: float = 3.0
+    max_window_m: float = 26.0
+    lookahead_m: float = 2.5
+    replan_s: float = 1.0
+    max_expansions: int = 40_000
+    echo_range_m: float = 2.5
+    free_short_m: float = 0.25
+
+
+class ObstacleMemory:
+    """Echo cells in the odometry frame (cell -> time last seen, s), and their lethal zone.
+
+    ``lethal_offsets`` are the cell offsets around an echo cell that a robot's centre may not
+    enter; the memory keeps, per cell, how many echo cells make it lethal, so that a lookup
+    costs one dictionary access whatever the robot's size.
+    """
+
+    def __init__(
+        self, cell_m: float, memory_s: float, lethal_offsets: tuple[tuple[int, int], ...]
+    ) -> None:
+        self.cell_m = cell_m
+        self.memory_s = memory_s
+        self.cells: dict[tuple[int, int], float] = {}
+        self._offsets = lethal_offsets
+        self._lethal: dict[tuple[int, int], int] = {}
+
+    def cell(self, x_m: float, y_m: float) -> tuple[int, int]:
+        """The grid cell of a point (m)."""
+        return (math.floor(x_m / self.cell_m), math.floor(y_m / self.cell_m))
+
+    def lethal(self, key: tuple[int, int]) -> bool:
+        """Whether a robot centre in cell ``key`` would be within the lethal margin of an echo."""
+        return key in self._lethal
+
+    def add(self, keys: Iterable[tuple[int, int]], t_s: float) -> int:
+        """Mark echo cells seen at ``t_s``; returns how many are new."""
+        new = 0
+        cells, lethal = self.cells, self._lethal
+        for key in keys:
+            if key not in cells:
+                new += 1
+                i, j = key
+                for di, dj in self._offsets:
+                    k = (i + di, j + dj)
+                    lethal[k] = lethal.get(k, 0) + 1
+            cells[key] = t_s
+        return new
+
+    def clear(self, keys: Iterable[tuple[int, int]]) -> None:
+        """Forget cells (seen through, or too old)."""
+        cells, lethal = self.cells, self._lethal
+        for key in keys:
+            if cells.pop(key, None) is None:
+                continue
+            i, j = key
+            for di, dj in self._offsets:
+                k = (i + di, j + dj)
+                n = lethal[k] - 1
+                if n:
+                    lethal[k] = n
+                else:
+                    del lethal[k]
+
+    def expire(self, t_s: float) -> None:
+        """Forget cells not seen for ``memory_s``."""
+        old = t_s - self.memory_s
+        stale = [k for k, t in self.cells.items() if t < old]
+        if stale:
+            self.clear(stale)
+
+
+@dataclass(frozen=True)
+class Route:
+    """A planned route: grid path points (m), whether it reaches the goal (``found``), whether the
+    goal itself is lethal, when it was planned (s), and whether the goal is reachable at all
+    once stopped robots are left out (they may move: only static echoes make it unreachable)."""
+
+    points: tuple[tuple[float, float], ...]
+    found: bool
+    goal_blocked: bool
+    t_s: float
+    reachable: bool = True
+
+
+class RoutePlanner:
+    """Routes and subgoals for one robot (see the module docstring).
+
+    ``half_width_m`` and ``radius_m`` are the robot's half width and enclosing radius (m).
+    """
+
+    def __init__(self, half_width_m: float, radius_m: float, config: EscapeConfig) -> None:
+        self.config = config
+        c = config.cell_m
+        self._lethal = _disc_offsets(half_width_m + config.clearance_m, c)
+        self._comfort = _disc_offsets(radius_m + config.comfort_m, c)
+        self.memory = ObstacleMemory(c, config.memory_s, self._lethal)
+        self.route: Route | None = None
+        self._goal: tuple[float, float] | None = None
+        self._discs: tuple[tuple[float, float, float], ...] = ()
+        step = 0.5 * c
+        self._free_steps = np.arange(step, config.echo_range_m + step, step)
+
+    def observe(
+        self,
+        x_m: float,
+        y_m: float,
+        theta_rad: float,
+        ranges_m: Sequence[float],
+        discs: Sequence[tuple[float, float, float]],
+        max_range_m: float,
+        t_s: float,
+    ) -> int:
+        """Put one scan (static echoes only) into the memory; returns how many cells are new.
+
+        ``discs`` are (x, y, heading) of each disc in the robot frame (m, rad). Each reading
+        below ``echo_range_m`` marks the cell at the beam centre; remembered cells that a beam
+        centre passed through on its way to its reading are cleared (they were seen free).
+        """
+        cfg = self.config
+        mem = self.memory
+        c, s = math.cos(theta_rad), math.sin(theta_rad)
+        inv = 1.0 / cfg.cell_m
+        hits: list[tuple[int, int]] = []
+        free_x: list[float] = []
+        free_y: list[float] = []
+        free_len: list[float] = []
+        for (dx, dy, h), r in zip(discs, ranges_m, strict=False):
+            ox, oy = x_m + c * dx - s * dy, y_m + s * dx + c * dy
+            ux, uy = math.cos(theta_rad + h), math.sin(theta_rad + h)
+            if r < min(max_range_m - 1e-6, cfg.echo_range_m):
+                hits.append((math.floor((ox + r * ux) * inv), math.floor((oy + r * uy) * inv)))
+            free_x.append(ox)
+            free_y.append(oy)
+            free_len.append(min(r, cfg.echo_range_m) - cfg.free_short_m)
+        if mem.cells:
+            # Sample every beam centre at half cells, all beams at once.
+            t = self._free_steps
+            lengths = np.array(free_len)
+            heads = theta_rad + np.array([h for _x, _y, h in discs[: len(free_len)]])
+            px = np.array(free_x)[:, None] + np.cos(heads)[:, None] * t[None, :]
+            py = np.array(free_y)[:, None] + np.sin(heads)[:, None] * t[None, :]
+            keep = t[None, :] <= lengths[:, None]
+            ii = np.floor(px[keep] * inv).astype(np.int64).tolist()
+            jj = np.floor(py[keep] * inv).astype(np.int64).tolist()
+            seen_free = set(zip(ii, jj, strict=True)) - set(hits)
+            mem.clear([k for k in seen_free if k in mem.cells])
+        new = mem.add(hits, t_s)
+        mem.expire(t_s)
+        return new
+
+    # ------------------------------------------------------------------ grids
+    def _grids(
+        self,
+        lo: tuple[int, int],
+        shape: tuple[int, int],
+        discs: Sequence[tuple[float, float, float]],
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Lethal (bool) and cost (float) grids of the window starting at cell ``lo``."""
+        lethal = np.zeros(shape, dtype=bool)
+        cost = np.ones(shape, dtype=float)
+        c = self.config.cell_m
+        if discs:
+            ci = (np.arange(shape[0]) + lo[0] + 0.5) * c
+            cj = (np.arange(shape[1]) + lo[1] + 0.5) * c
+            for dx, dy, r in discs:
+                lethal |= (ci[:, None] - dx) ** 2 + (cj[None, :] - dy) ** 2 < r * r
+        if not self.memory.cells:
+            return lethal, cost
+        pts = np.array(list(self.memory.cells), dtype=np.int64) - np.array(lo)
+        for offsets, mark in ((self._comfort, "comfort"), (self._lethal, "lethal")):
+            for di, dj in offsets:
+                ii, jj = pts[:, 0] + di, pts[:, 1] + dj
+                ok = (ii >= 0) & (ii < shape[0]) & (jj >= 0) & (jj < shape[1])
+                if mark == "lethal":
+                    lethal[ii[ok], jj[ok]] = True
+                else:
+                    cost[ii[ok], jj[ok]] = 1.0 + self.config.comfort_cost
+        return lethal, cost
+
+    def set_discs(self, discs: Sequence[tuple[float, float, float]]) -> None:
+        """Lethal discs (x, y, radius in m) besides the echoes: robots standing still.
+
+        A robot that is not moving (parked at its goal, waiting) is in the way like an
+        obstacle; ORCA alone would stop in front of it (a local minimum), so routes go around
+        it. The radius is where this robot's centre may not go (both robots' sizes).
+        """
+        self._discs = tuple(discs)
+
+    def clear_around(self, circles: Sequence[tuple[float, float, float]]) -> None:
+        """Forget echo cells inside circles (x, y, radius in m): where other robots are now.
+
+        An echo remembered where a robot now stands was most likely that robot, seen before
+        its echo could be explained (out of range, a beam edge): a phantom obstacle.
+        """
+        cells = self.memory.cells
+        if not cells:
+            return
+        c = self.config.cell_m
+        gone = []
+        for x, y, r in circles:
+            i0, i1 = math.floor((x - r) / c), math.floor((x + r) / c)
+            j0, j1 = math.floor((y - r) / c), math.floor((y + r) / c)
+            gone.extend(
+                (i, j) for i in range(i0, i1 + 1) for j in range(j0, j1 + 1)
+                if (i, j) in cells and ((i + 0.5) * c - x) ** 2 + ((j + 0.5) * c - y) ** 2 <= r * r
+            )  # fmt: skip
+        self.memory.clear(gone)
+
+    def _in_disc(self, x_m: float, y_m: float) -> bool:
+        return any((x_m - dx) ** 2 + (y_m - dy) ** 2 < r * r for dx, dy, r in self._discs)
+
+    def blocked(self, x_m: float, y_m: float) -> bool:
+        """Whether a point (m) is within the lethal margin of a remembered echo or a disc."""
+        return self.memory.lethal(self.memory.cell(x_m, y_m)) or (
+            bool(self._discs) and self._in_disc(x_m, y_m)
+        )
+
+    def segment_clear(self, a: tuple[float, float], b: tuple[float, float]) -> bool:
+        """No lethal cell on the straight segment from ``a`` to ``b`` (sampled at half cells)."""
+        mem = self.memory
+        for dx, dy, r in self._discs:
+            if _segment_point_distance(a, b, (dx, dy)) < r:
+                return False
+        if not mem.cells:
+            return True
+        length = math.dist(a, b)
+        n = max(1, math.ceil(length / (0.5 * self.config.cell_m)))
+        inv = 1.0 / self.config.cell_m
+        dx, dy = (b[0] - a[0]) / n, (b[1] - a[1]) / n
+        lethal = mem.lethal
+        for k in range(1, n + 1):
+            if lethal((math.floor((a[0] + k * dx) * inv), math.floor((a[1] + k * dy) * inv))):
+                return False
+        return True
+
+    # ------------------------------------------------------------------ planning
+    def plan(self, start: tuple[float, float], goal: tuple[float, float], t_s: float) -> Route:
+        """The cheapest route from ``start`` to ``goal`` through the memory (A*, 8-connected).
+
+        Cells never seen are free; a start inside a lethal margin may leave it (at a high
+        cost). A goal inside a lethal margin, or no route within the window, gives a route to
+        the reachable cell nearest the goal with ``found`` False.
+        """
+        cfg = self.config
+        c = cfg.cell_m
+        margin = cfg.window_margin_m
+        x0, x1 = min(start[0], goal[0]) - margin, max(start[0], goal[0]) + margin
+        y0, y1 = min(start[1], goal[1]) - margin, max(start[1], goal[1]) + margin
+        # A far goal: search toward it within the largest window around the start.
+        half = 0.5 * cfg.max_window_m
+        x0, x1 = max(x0, start[0] - half), min(x1, start[0] + half)
+        y0, y1 = max(y0, start[1] - half), min(y1, start[1] + half)
+        lo = (math.floor(x0 / c), math.floor(y0 / c))
+        shape = (math.floor(x1 / c) - lo[0] + 1, math.floor(y1 / c) - lo[1] + 1)
+        lethal, cost = self._grids(lo, shape, self._discs)
+
+        def to_cell(p: tuple[float, float]) -> tuple[int, int]:
+            i = min(max(math.floor(p[0] / c) - lo[0], 0), shape[0] - 1)
+            j = min(max(math.floor(p[1] / c) - lo[1], 0), shape[1] - 1)
+            return i, j
+
+        s, g = to_cell(start), to_cell(goal)
+        goal_blocked = bool(lethal[g])
+        path = _astar(lethal, cost, s, g, cfg.max_expansions)
+        found = path[-1] == g
+        reachable = found
+        if not found and self._discs:
+            static_lethal, static_cost = self._grids(lo, shape, ())
+            reachable = _astar(static_lethal, static_cost, s, g, cfg.max_expansions)[-1] == g
+        pts = tuple(((i + lo[0] + 0.5) * c, (j + lo[1] + 0.5) * c) for i, j in path)
+        if found:
+            pts = (*pts[:-1], goal)
+        self.route = Route(pts, found, goal_blocked, t_s, reachable)
+        self._goal = goal
+        return self.route
+
+    def subgoal(
+        self, position: tuple[float, float], goal: tuple[float, float], t_s: float
+    ) -> tuple[tuple[float, float], Route | None]:
+        """Where the rules should head now, and the route it came from (None: straight line).
+
+        The goal itself when the straight line to it is clear in memory; else the farthest
+        point of the route, within ``lookahead_m``, that is in a clear straight line. The route
+        is replanned when it is older than ``replan_s``, the goal moved, or it is blocked.
+        """
+        cfg = self.config
+        if self.segment_clear(position, goal):
+            self.route = None
+            return goal, None
+        route = self.route
+        stale = (
+            route is None
+            or self._goal is None
+            or math.dist(self._goal, goal) > cfg.cell_m
+            or t_s - route.t_s >= cfg.replan_s
+            or not _route_clear(self, route)
+        )
+        if stale:
+            route = self.plan(position, goal, t_s)
+        pts = route.points
+        # Progress along the route: the nearest route point to the robot.
+        near = min(range(len(pts)), key=lambda k: math.dist(pts[k], position))
+        best = pts[min(near + 1, len(pts) - 1)]
+        travelled = 0.0
+        for k in range(near + 1, len(pts)):
+            travelled += math.dist(pts[k - 1], pts[k])
+            if travelled > cfg.lookahead_m:
+                break
+            if self.segment_clear(position, pts[k]):
+                best = pts[k]
+        return best, route
+
+
+def _segment_point_distance(
+    a: tuple[float, float], b: tuple[float, float], p: tuple[float, float]
+) -> float:
+    """Distance (m) from ``p`` to the segment ``a``-``b``."""
+    ux, uy = b[0] - a[0], b[1] - a[1]
+    den = ux * ux + uy * uy
+    t = 0.0 if den <= 0.0 else min(1.0, max(0.0, ((p[0] - a[0]) * ux + (p[1] - a[1]) * uy) / den))
+    return math.hypot(a[0] + t * ux - p[0], a[1] + t * uy - p[1])
+
+
+def _route_clear(planner: RoutePlanner, route: Route) -> bool:
+    """No point of the route has become lethal since it was planned."""
+    return not any(planner.blocked(x, y) for x, y in route.points[1:])
+
+
+def _disc_offsets(radius_m: float, cell_m: float) -> tuple[tuple[int, int], ...]:
+    """Cell offsets within ``radius_m`` of a cell (cell centres, m)."""
+    r = math.ceil(radius_m / cell_m)
+    return tuple(
+        (di, dj)
+        for di in range(-r, r + 1)
+        for dj in range(-r, r + 1)
+        if math.hypot(di, dj) * cell_m <= radius_m
+    )
+
+
+def _astar(
+    lethal: np.ndarray,
+    cost: np.ndarray,
+    start: tuple[int, int],
+    goal: tuple[int, int],
+    max_expansions: int,
+) -> list[tuple[int, int]]:
+    """8-connected A* from ``start`` toward ``goal``; lethal cells are entered only from lethal
+    cells (so a robot already too close may leave). Without a route, the path to the expanded
+    cell nearest the goal."""
+    n_i, n_j = lethal.shape
+    gi, gj = goal
+    lethal_l = lethal.tolist()
+    cost_l = cost.tolist()
+    best_g: dict[tuple[int, int], float] = {start: 0.0}
+    parent: dict[tuple[int, int], tuple[int, int]] = {}
+    heap = [(math.hypot(start[0] - gi, start[1] - gj), 0.0, start)]
+    nearest, nearest_h = start, math.inf
+    closed: set[tuple[int, int]] = set()
+    for _ in range(max_expansions):
+        if not heap:
+            break
+        _f, g_cost, cur = heapq.heappop(heap)
+        if cur in closed:
+            continue
+        closed.add(cur)
+        ci, cj = cur
+        h = math.hypot(ci - gi, cj - gj)
+        if h < nearest_h:
+            nearest, nearest_h = cur, h
+        if cur == goal:
+            break
+        from_lethal = lethal_l[ci][cj]
+        for di, dj, step in _NEIGHBOURS:
+            ni, nj = ci + di, cj + dj
+            if not (0 <= ni < n_i and 0 <= nj < n_j):
+                continue
+            nxt = (ni, nj)
+            if nxt in closed:
+                continue
+            if lethal_l[ni][nj]:
+                if not from_lethal:
+                    continue
+                extra = 50.0
+            else:
+                extra = 0.0
+            ng = g_cost + step * cost_l[ni][nj] + extra
+            if ng < best_g.get(nxt, math.inf):
+                best_g[nxt] = ng
+                parent[nxt] = cur
+                heapq.heappush(heap, (ng + math.hypot(ni - gi, nj - gj), ng, nxt))
+    path = [nearest]
+    for _ in range(n_i * n_j):
+        node = path[-1]
+        if node == start:
+            break
+        path.append(parent[node])
+    path.reverse()
+    return path

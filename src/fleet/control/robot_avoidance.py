@@ -1,0 +1,193 @@
+"""Pipeline stage: robot-robot avoidance from the fleet's shared poses (ORCA on hand positions).
+
+Beyond the paper, whose robots saw each other only through sonar (a P3-AT is blind behind and
+at its rear sides). Every robot's pose is on the wire at 10 Hz; each robot within sensing
+range, graph neighbour or not, is extrapolated to now (:func:`fleet.control.neighbours.extrapolate`)
+and becomes an ORCA disc on its hand point (:mod:`fleet.control.orca`), with its radius grown by
+the age of the information. The command the earlier stages asked for is turned into a preferred
+hand velocity by eq. (4), ORCA picks the nearest safe one within the robot's limits, and eq. (5)
+turns it back into (v, ω).
+
+:func:`mask_robot_echoes` removes from a scan the discs whose echo is explained by another
+robot, so that the static-obstacle stages (the rules, the escape memory) see only the static
+world: sonar stays their only source, and robots are left to ORCA. Units: m, rad, s.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from fleet.control.models import RobotModel
+from fleet.control.neighbours import RobotSighting
+from fleet.control.orca import (
+    HalfPlane,
+    OrcaNeighbour,
+    orca_half_plane,
+    solve_velocity,
+    velocity_box,
+)
+from fleet.control.position import unicycle_to_hand_velocity
+
+__all__ = ["OrcaConfig", "RobotAvoidance", "hand_radius", "mask_robot_echoes"]
+
+# An echo within this distance (m) of another robot's enclosing circle is that robot (tuned:
+# sonar range noise and the 0.1 s between pose and scan).
+_ECHO_SLACK_M = 0.15
+
+
+@dataclass(frozen=True)
+class OrcaConfig:
+    """Tuning of the robot-robot stage (tuned on `fleet bench nav` unless said otherwise).
+
+    Attributes:
+        time_horizon_s: ORCA's horizon (s): pairs stay apart for this long.
+        time_step_s: the control period (s): overlap is resolved within it (SIP period).
+        safety_m: clearance added to every pair's combined radius (m).
+        still_m_s: a neighbour slower than this (m/s) is treated as not avoiding (full share).
+        still_rad_s: ... and turning slower than this (rad/s).
+        reverse_m_s: top reversing speed of a robot with rear discs (m/s); 0 for the others.
+        max_turn_rad_s: turn rate ORCA may use for the hand's lateral motion (rad/s).
+    """
+
+    time_horizon_s: float = 2.5
+    time_step_s: float = 0.1
+    safety_m: float = 0.05
+    still_m_s: float = 0.03
+    still_rad_s: float = 0.1
+    reverse_m_s: float = 0.1
+    max_turn_rad_s: float = 1.5
+
+
+def mask_robot_echoes(
+    ranges_m: Sequence[float],
+    x_m: float,
+    y_m: float,
+    theta_rad: float,
+    model: RobotModel,
+    others: Sequence[RobotSighting],
+) -> list[float]:
+    """``ranges_m`` with every disc whose echo another robot explains set to max range.
+
+    A reading is explained by a robot when the robot's enclosing circle (grown by the age
+    margin and the slack) meets the disc's beam (its full width: the sonar reports the nearest
+    surface anywhere in the cone) at the range read. ``others`` must already be extrapolated
+    to the scan's time. A static obstacle behind the other robot is hidden by it anyway.
+    """
+    out = list(ranges_m)
+    if not others:
+        return out
+    c, s = math.cos(theta_rad), math.sin(theta_rad)
+    top = model.sonar_max_m
+    half_beam = 0.5 * model.sonar_beam_rad
+    for k, r in enumerate(out):
+        if r >= top:
+            continue
+        dx, dy = float(model.sonar_xy_m[k, 0]), float(model.sonar_xy_m[k, 1])
+        ox, oy = x_m + c * dx - s * dy, y_m + s * dx + c * dy
+        heading = theta_rad + float(model.sonar_heading_rad[k])
+        for o in others:
+            radius = o.radius_m + o.margin_m + _ECHO_SLACK_M
+            dist = math.hypot(o.x_m - ox, o.y_m - oy)
+            if not (dist - radius <= r <= dist + radius):
+                continue
+            if dist <= radius:
+                out[k] = top
+                break
+            bearing = abs(math.remainder(math.atan2(o.y_m - oy, o.x_m - ox) - heading, math.tau))
+            if bearing - math.asin(radius / dist) <= half_beam:
+                out[k] = top
+                break
+    return out
+
+
+def hand_radius(model: RobotModel, hand_length_m: float) -> float:
+    """Radius (m) of the smallest circle about the hand point that holds the whole footprint.
+
+    The hand is ``hand_length_m`` ahead of the wheel-axis centre (eq. 3), so the farthest
+    corner is a rear one: at most the enclosing radius plus L.
+    """
+    return math.hypot(0.5 * model.length_m + hand_length_m, 0.5 * model.width_m)
+
+
+class RobotAvoidance:
+    """ORCA for one robot on its hand point (see the module docstring)."""
+
+    def __init__(
+        self,
+        model: RobotModel,
+        hand_length_m: float,
+        config: OrcaConfig,
+        max_v_m_s: float,
+        max_omega_rad_s: float,
+    ) -> None:
+        self.model = model
+        self.config = config
+        self.hand_length_m = hand_length_m
+        self.radius_m = hand_radius(model, hand_length_m)
+        rear = any(abs(float(h)) > math.radians(120.0) for h in model.sonar_heading_rad)
+        self._min_forward = -config.reverse_m_s if rear else 0.0
+        self._max_forward = max_v_m_s
+        self._max_lateral = hand_length_m * min(max_omega_rad_s, config.max_turn_rad_s)
+        self._last_u = (0.0, 0.0)
+        self.active = False
+        # Sightings carry the enclosing radius about the centre; about the hand the body
+        # needs a little less (the farthest corner): the same reduction, assumed alike.
+        self._corner_slack = model.radius_m + hand_length_m - self.radius_m
+
+    def step(
+        self,
+        x_m: float,
+        y_m: float,
+        theta_rad: float,
+        v_m_s: float,
+        omega_rad_s: float,
+        others: Sequence[RobotSighting],
+        max_speed_m_s: float,
+        full_share: frozenset[int] = frozenset(),
+    ) -> tuple[float, float]:
+        """The (v, ω) nearest the asked one that ORCA allows; unchanged with nobody near.
+
+        ``others`` are extrapolated sightings. ``full_share`` names robots this one takes the
+        whole avoidance for (it yields to them: turn-taking).
+        """
+        L = self.hand_length_m
+        cfg = self.config
+        c, s = math.cos(theta_rad), math.sin(theta_rad)
+        hand = (x_m + L * c, y_m + L * s)
+        reach = max_speed_m_s * cfg.time_horizon_s
+        lines = []
+        for o in others:
+            oc, os_ = math.cos(o.theta_rad), math.sin(o.theta_rad)
+            o_hand = (o.x_m + L * oc, o.y_m + L * os_)
+            radius = o.radius_m + L + o.margin_m + cfg.safety_m - self._corner_slack
+            gap = math.dist(hand, o_hand) - radius - self.radius_m
+            if gap > 2.0 * reach:
+                continue
+            o_u = unicycle_to_hand_velocity(o.theta_rad, o.v_m_s, o.omega_rad_s, L)
+            still = abs(o.v_m_s) < cfg.still_m_s and abs(o.omega_rad_s) < cfg.still_rad_s
+            if still and gap < 0.0:
+                # Discs overlap a robot standing still (two parked side by side, discs being
+                # larger than bodies): do not approach it, but do not flee it either; the
+                # footprint filter guards the bodies.
+                dx, dy = o_hand[0] - hand[0], o_hand[1] - hand[1]
+                norm = math.hypot(dx, dy) or 1.0
+                lines.append(HalfPlane((0.0, 0.0), (-dy / norm, dx / norm)))
+                continue
+            share = 1.0 if still or o.robot_id in full_share else 0.5
+            nb = OrcaNeighbour(o_hand, (float(o_u[0]), float(o_u[1])), radius, share)
+            lines.append(orca_half_plane(hand, self._last_u, self.radius_m, nb,
+                                         cfg.time_horizon_s, cfg.time_step_s))  # fmt: skip
+        pref = unicycle_to_hand_velocity(theta_rad, v_m_s, omega_rad_s, L)
+        self.active = bool(lines)
+        if not lines:
+            self._last_u = (float(pref[0]), float(pref[1]))
+            return v_m_s, omega_rad_s
+        box = velocity_box(theta_rad, self._min_forward, self._max_forward, self._max_lateral)
+        cap = max(max_speed_m_s, math.hypot(pref[0], pref[1]))
+        u = solve_velocity((float(pref[0]), float(pref[1])), cap, box, lines)
+        self._last_u = u
+        v = c * u[0] + s * u[1]
+        w = (-s * u[0] + c * u[1]) / L
+        return v, w

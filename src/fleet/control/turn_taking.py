@@ -1,0 +1,112 @@
+"""Pipeline stage: turn-taking, right of way by robot number with progress monitoring.
+
+Beyond the paper, whose per-robot speed offsets only break the symmetry of two robots. Robots
+that block each other (a crowd at a goal, two robots at a gap) wait on each other for ever if
+every one of them keeps trying. Here each robot monitors its own progress: the best distance to
+its goal must improve by ``progress_m`` within ``stall_s``. A robot that has made no progress
+and has a robot with a *lower* number (right of way) near it yields to those robots for
+``yield_s``: it takes the whole of the avoidance toward them and moves out of their way. The
+robot with right of way never yields to a higher number, so the outcome depends on the robot
+numbers and the geometry only, never on which robot happened to move first or on process
+timing. Units: m, s.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from fleet.control.neighbours import RobotSighting
+
+__all__ = ["TurnTaking", "TurnTakingConfig", "Yield"]
+
+
+@dataclass(frozen=True)
+class TurnTakingConfig:
+    """Tuning (all tuned on `fleet bench nav` scenarios).
+
+    Attributes:
+        progress_m: improvement of the best goal distance that counts as progress (m).
+        stall_s: no progress for this long is a stall (s).
+        conflict_m: robots within this gap between enclosing circles are in conflict (m).
+        yield_s: how long a robot yields (s).
+        yield_speed_m_s: speed at which a yielding robot moves away (m/s).
+    """
+
+    progress_m: float = 0.3
+    stall_s: float = 6.0
+    conflict_m: float = 1.5
+    yield_s: float = 5.0
+    yield_speed_m_s: float = 0.15
+
+
+@dataclass(frozen=True)
+class Yield:
+    """A robot yielding: to whom, and the direction (unit vector) it moves away in."""
+
+    to: frozenset[int]
+    away: tuple[float, float]
+
+
+class TurnTaking:
+    """Progress monitor and right of way of one robot (see the module docstring)."""
+
+    def __init__(self, robot_number: int, radius_m: float, config: TurnTakingConfig) -> None:
+        self.robot_number = robot_number
+        self.radius_m = radius_m
+        self.config = config
+        self._best_m = math.inf
+        self._best_t_s = 0.0
+        self._yield_until_s = -math.inf
+        self._yield: Yield | None = None
+        self.yields = 0
+
+    def reset(self, t_s: float) -> None:
+        """Start monitoring afresh (new goal)."""
+        self._best_m = math.inf
+        self._best_t_s = t_s
+        self._yield = None
+        self._yield_until_s = -math.inf
+
+    def stalled(self, t_s: float) -> bool:
+        """No progress for ``stall_s``."""
+        return t_s - self._best_t_s >= self.config.stall_s
+
+    def update(
+        self,
+        t_s: float,
+        x_m: float,
+        y_m: float,
+        goal_distance_m: float,
+        others: Sequence[RobotSighting],
+    ) -> Yield | None:
+        """The current yield, if any, after one step at ``t_s`` (s) at distance ``goal_distance_m``."""
+        cfg = self.config
+        if goal_distance_m < self._best_m - cfg.progress_m or not math.isfinite(self._best_m):
+            self._best_m, self._best_t_s = goal_distance_m, t_s
+        if self._yield is not None:
+            if t_s < self._yield_until_s:
+                return self._yield
+            # Yield over: a fresh chance to make progress before yielding again.
+            self._yield = None
+            self._best_m, self._best_t_s = goal_distance_m, t_s
+            return None
+        if not self.stalled(t_s):
+            return None
+        ahead = [
+            o for o in others
+            if o.robot_number < self.robot_number
+            and math.hypot(o.x_m - x_m, o.y_m - y_m) - o.radius_m - self.radius_m
+            <= cfg.conflict_m
+        ]  # fmt: skip
+        if not ahead:
+            return None
+        ax = sum(x_m - o.x_m for o in ahead)
+        ay = sum(y_m - o.y_m for o in ahead)
+        norm = math.hypot(ax, ay)
+        away = (ax / norm, ay / norm) if norm > 1e-9 else (0.0, 0.0)
+        self._yield = Yield(frozenset(o.robot_id for o in ahead), away)
+        self._yield_until_s = t_s + cfg.yield_s
+        self.yields += 1
+        return self._yield
