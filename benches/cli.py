@@ -21,6 +21,7 @@ BENCHES: tuple[tuple[str, tuple[str, ...], str], ...] = (
     ("controller", ("benches.controller",), "fuzzy controller cost per decision vs scikit-fuzzy"),
     ("sim", ("benches.sim", "fleet.sim_robot.bench"), "simulated world steps/s and sonar rays/s"),
     ("latency", ("benches.latency",), "end-to-end command latency"),
+    ("nav", ("benches.nav",), "navigation success vs ORCA on random scenarios"),
 )
 
 

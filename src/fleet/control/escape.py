@@ -50,6 +50,8 @@ class EscapeConfig:
         window_margin_m: the route is searched in the box around robot and goal grown by this (m).
         max_window_m: largest side of that box (m); a goal further away is approached first.
         lookahead_m: the subgoal is at most this far along the route (m).
+        sight_m: straight lines to subgoals keep this far beyond the enclosing radius from
+            echoes (m): the rules' goal-visible corridor then sees the subgoal.
         replan_s: a route is reused for this long unless it becomes blocked (s).
         max_expansions: bound on the search (cells).
         echo_range_m: readings beyond this are not put into the memory (m): a 30° beam
@@ -65,8 +67,9 @@ class EscapeConfig:
     window_margin_m: float = 3.0
     max_window_m: float = 26.0
     lookahead_m: float = 2.5
-    replan_s: float = 1.0
-    max_expansions: int = 40_000
+    sight_m: float = 0.05
+    replan_s: float = 3.0
+    max_expansions: int = 20_000
     echo_range_m: float = 2.5
     free_short_m: float = 0.25
 
@@ -74,56 +77,59 @@ class EscapeConfig:
 class ObstacleMemory:
     """Echo cells in the odometry frame (cell -> time last seen, s), and their lethal zone.
 
-    ``lethal_offsets`` are the cell offsets around an echo cell that a robot's centre may not
-    enter; the memory keeps, per cell, how many echo cells make it lethal, so that a lookup
-    costs one dictionary access whatever the robot's size.
+    ``zones`` are sets of cell offsets around an echo cell, e.g. where a robot's centre may not
+    go (lethal) and where its straight lines should not pass (clear sight); the memory keeps,
+    per zone and cell, how many echo cells cover it, so that a lookup costs one dictionary
+    access whatever the robot's size.
     """
 
     def __init__(
-        self, cell_m: float, memory_s: float, lethal_offsets: tuple[tuple[int, int], ...]
+        self, cell_m: float, memory_s: float, zones: tuple[tuple[tuple[int, int], ...], ...]
     ) -> None:
         self.cell_m = cell_m
         self.memory_s = memory_s
         self.cells: dict[tuple[int, int], float] = {}
-        self._offsets = lethal_offsets
-        self._lethal: dict[tuple[int, int], int] = {}
+        self._zones = zones
+        self._counts: tuple[dict[tuple[int, int], int], ...] = tuple({} for _ in zones)
 
     def cell(self, x_m: float, y_m: float) -> tuple[int, int]:
         """The grid cell of a point (m)."""
         return (math.floor(x_m / self.cell_m), math.floor(y_m / self.cell_m))
 
-    def lethal(self, key: tuple[int, int]) -> bool:
-        """Whether a robot centre in cell ``key`` would be within the lethal margin of an echo."""
-        return key in self._lethal
+    def covered(self, key: tuple[int, int], zone: int = 0) -> bool:
+        """Whether cell ``key`` lies in zone ``zone`` of some echo cell."""
+        return key in self._counts[zone]
 
     def add(self, keys: Iterable[tuple[int, int]], t_s: float) -> int:
         """Mark echo cells seen at ``t_s``; returns how many are new."""
         new = 0
-        cells, lethal = self.cells, self._lethal
+        cells = self.cells
         for key in keys:
             if key not in cells:
                 new += 1
                 i, j = key
-                for di, dj in self._offsets:
-                    k = (i + di, j + dj)
-                    lethal[k] = lethal.get(k, 0) + 1
+                for offsets, counts in zip(self._zones, self._counts, strict=True):
+                    for di, dj in offsets:
+                        k = (i + di, j + dj)
+                        counts[k] = counts.get(k, 0) + 1
             cells[key] = t_s
         return new
 
     def clear(self, keys: Iterable[tuple[int, int]]) -> None:
         """Forget cells (seen through, or too old)."""
-        cells, lethal = self.cells, self._lethal
+        cells = self.cells
         for key in keys:
             if cells.pop(key, None) is None:
                 continue
             i, j = key
-            for di, dj in self._offsets:
-                k = (i + di, j + dj)
-                n = lethal[k] - 1
-                if n:
-                    lethal[k] = n
-                else:
-                    del lethal[k]
+            for offsets, counts in zip(self._zones, self._counts, strict=True):
+                for di, dj in offsets:
+                    k = (i + di, j + dj)
+                    n = counts[k] - 1
+                    if n:
+                        counts[k] = n
+                    else:
+                        del counts[k]
 
     def expire(self, t_s: float) -> None:
         """Forget cells not seen for ``memory_s``."""
@@ -157,7 +163,10 @@ class RoutePlanner:
         c = config.cell_m
         self._lethal = _disc_offsets(half_width_m + config.clearance_m, c)
         self._comfort = _disc_offsets(radius_m + config.comfort_m, c)
-        self.memory = ObstacleMemory(c, config.memory_s, self._lethal)
+        # Subgoals are chosen so that the straight line to them keeps the body and the rules'
+        # goal-visible corridor clear of echoes: the rules then drive there with P control.
+        self._sight = _disc_offsets(radius_m + config.sight_m, c)
+        self.memory = ObstacleMemory(c, config.memory_s, (self._lethal, self._sight))
         self.route: Route | None = None
         self._goal: tuple[float, float] | None = None
         self._discs: tuple[tuple[float, float, float], ...] = ()
@@ -275,12 +284,17 @@ class RoutePlanner:
 
     def blocked(self, x_m: float, y_m: float) -> bool:
         """Whether a point (m) is within the lethal margin of a remembered echo or a disc."""
-        return self.memory.lethal(self.memory.cell(x_m, y_m)) or (
+        return self.memory.covered(self.memory.cell(x_m, y_m)) or (
             bool(self._discs) and self._in_disc(x_m, y_m)
         )
 
-    def segment_clear(self, a: tuple[float, float], b: tuple[float, float]) -> bool:
-        """No lethal cell on the straight segment from ``a`` to ``b`` (sampled at half cells)."""
+    def segment_clear(
+        self, a: tuple[float, float], b: tuple[float, float], zone: int = 0
+    ) -> bool:
+        """No cell of ``zone`` (0 lethal, 1 clear sight) or disc on the segment ``a``-``b``.
+
+        Sampled at half cells.
+        """
         mem = self.memory
         for dx, dy, r in self._discs:
             if _segment_point_distance(a, b, (dx, dy)) < r:
@@ -291,9 +305,9 @@ class RoutePlanner:
         n = max(1, math.ceil(length / (0.5 * self.config.cell_m)))
         inv = 1.0 / self.config.cell_m
         dx, dy = (b[0] - a[0]) / n, (b[1] - a[1]) / n
-        lethal = mem.lethal
+        counts = mem._counts[zone]
         for k in range(1, n + 1):
-            if lethal((math.floor((a[0] + k * dx) * inv), math.floor((a[1] + k * dy) * inv))):
+            if (math.floor((a[0] + k * dx) * inv), math.floor((a[1] + k * dy) * inv)) in counts:
                 return False
         return True
 
@@ -348,7 +362,7 @@ class RoutePlanner:
         is replanned when it is older than ``replan_s``, the goal moved, or it is blocked.
         """
         cfg = self.config
-        if self.segment_clear(position, goal):
+        if self.segment_clear(position, goal, 1):
             self.route = None
             return goal, None
         route = self.route
@@ -370,7 +384,7 @@ class RoutePlanner:
             travelled += math.dist(pts[k - 1], pts[k])
             if travelled > cfg.lookahead_m:
                 break
-            if self.segment_clear(position, pts[k]):
+            if self.segment_clear(position, pts[k], 1):
                 best = pts[k]
         return best, route
 

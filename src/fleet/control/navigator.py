@@ -59,13 +59,19 @@ NAVIGATORS = ("full", "paper")
 _DEFAULT_DT_S = 0.1
 # A goal with no route for this long is unreachable (s, tuned: a few replans).
 _UNREACHABLE_S = 8.0
+# ... and only once the robot has come this close to it (m, tuned): far away, a route may open
+# as more is seen.
+_UNREACHABLE_NEAR_M = 2.5
+# Scans taken while turning faster than this are not put into the memory (rad/s, tuned): a
+# disc's reading is up to 0.3 s old, so a turning robot would place its echoes wrongly.
+_MEMORY_MAX_TURN_RAD_S = 0.4
 # A robot slower than this (m/s, rad/s) is standing still: routes go around it (tuned).
 _STILL_M_S = 0.03
 _STILL_RAD_S = 0.1
 # Remembered echoes this close to another robot's enclosing circle were that robot (m, tuned).
 _PHANTOM_SLACK_M = 0.15
-# Clearance (m) kept from a robot standing still, beyond both enclosing radii (tuned).
-_STILL_CLEARANCE_M = 0.1
+# Clearance (m) routes keep from a robot standing still, beyond what ORCA keeps (tuned).
+_STILL_CLEARANCE_M = 0.05
 
 
 class NavStatus(StrEnum):
@@ -135,6 +141,7 @@ class Navigator:
         self._t_s: float | None = None
         self._steps = 0
         self._no_route_s = 0.0
+        self._last_omega = 0.0
         self.subgoal: tuple[float, float] | None = None
 
     @property
@@ -151,7 +158,6 @@ class Navigator:
         """Set or move the goal (m); :meth:`step` re-arms when it moves beyond the tolerance."""
         goal = (float(x_m), float(y_m))
         if self.goal is not None and math.dist(goal, self.goal) > 2 * self.tolerance_m:
-            self.unreachable = False
             self._no_route_s = 0.0
         self.goal = goal
 
@@ -194,8 +200,6 @@ class Navigator:
             self.reached = True
             return NavCommand(0.0, 0.0, NavStatus.REACHED, None, dist)
         self.reached = False
-        if self.unreachable:
-            return NavCommand(0.0, 0.0, NavStatus.UNREACHABLE, None, dist)
         ranges = ranges_m.tolist() if isinstance(ranges_m, np.ndarray) else list(ranges_m)
         if self.pipeline == "paper":
             out = self.rules.step(x_m, y_m, theta_rad, ranges, goal, dt_s, hand_input,
@@ -228,23 +232,26 @@ class Navigator:
         static = mask_robot_echoes(ranges, x_m, y_m, theta_rad, self.model, seen)
         # 3. escape: the memory and the route give the subgoal; robots standing still are in
         # the way like obstacles.
-        own = self.model.radius_m + _STILL_CLEARANCE_M
         self.escape.set_discs([
-            (o.x_m, o.y_m, o.radius_m + own) for o in seen
+            (o.x_m, o.y_m, self.avoidance.combined_radius(o) + _STILL_CLEARANCE_M) for o in seen
             if abs(o.v_m_s) < _STILL_M_S and abs(o.omega_rad_s) < _STILL_RAD_S
         ])  # fmt: skip
-        self.escape.observe(x_m, y_m, theta_rad, static, self._discs, self.model.sonar_max_m,
-                            t_s)  # fmt: skip
+        if abs(self._last_omega) <= _MEMORY_MAX_TURN_RAD_S:
+            self.escape.observe(x_m, y_m, theta_rad, static, self._discs,
+                                self.model.sonar_max_m, t_s)  # fmt: skip
         self.escape.clear_around([(o.x_m, o.y_m, o.radius_m + _PHANTOM_SLACK_M) for o in seen])
         sub, route = self.escape.subgoal((x_m, y_m), goal, t_s)
         self.subgoal = sub
-        if route is not None and not route.reachable:
+        # Unreachable: no route even without the robots in the way, from close to the goal, for
+        # a while. Not latched: the memory keeps updating and a route that appears is taken.
+        if route is not None and not route.reachable and dist <= _UNREACHABLE_NEAR_M:
             self._no_route_s += dt_s
-            if self._no_route_s >= _UNREACHABLE_S:
-                self.unreachable = True
-                return NavCommand(0.0, 0.0, NavStatus.UNREACHABLE, None, dist)
         else:
             self._no_route_s = 0.0
+        self.unreachable = self._no_route_s >= _UNREACHABLE_S
+        if self.unreachable:
+            self._last_omega = 0.0
+            return NavCommand(0.0, 0.0, NavStatus.UNREACHABLE, None, dist)
         # 4. the paper's rules toward the subgoal.
         hand = hand_input if route is None else None
         out = self.rules.step(x_m, y_m, theta_rad, static, sub, dt_s, hand, hand_length_m)
@@ -267,6 +274,7 @@ class Navigator:
         v, w = self.footprint.filter(v, w)
         # 8. limits.
         v, w = self.limits.clamp(v, w)
+        self._last_omega = w
         return NavCommand(v, w, status, out.rule, dist)
 
 

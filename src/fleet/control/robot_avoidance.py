@@ -43,6 +43,8 @@ class OrcaConfig:
 
     Attributes:
         time_horizon_s: ORCA's horizon (s): pairs stay apart for this long.
+        still_horizon_s: the horizon toward a robot standing still (s): like RVO2's shorter
+            obstacle horizon, it lets a robot pass close by a parked one.
         time_step_s: the control period (s): overlap is resolved within it (SIP period).
         safety_m: clearance added to every pair's combined radius (m).
         still_m_s: a neighbour slower than this (m/s) is treated as not avoiding (full share).
@@ -52,6 +54,7 @@ class OrcaConfig:
     """
 
     time_horizon_s: float = 2.5
+    still_horizon_s: float = 1.0
     time_step_s: float = 0.1
     safety_m: float = 0.05
     still_m_s: float = 0.03
@@ -136,6 +139,15 @@ class RobotAvoidance:
         # needs a little less (the farthest corner): the same reduction, assumed alike.
         self._corner_slack = model.radius_m + hand_length_m - self.radius_m
 
+    def neighbour_radius(self, other: RobotSighting) -> float:
+        """The ORCA radius (m) of ``other``'s hand disc: its size, age margin and the safety."""
+        L = self.hand_length_m
+        return other.radius_m + L + other.margin_m + self.config.safety_m - self._corner_slack
+
+    def combined_radius(self, other: RobotSighting) -> float:
+        """Closest (m) this robot's hand may come to ``other``'s hand."""
+        return self.radius_m + self.neighbour_radius(other)
+
     def step(
         self,
         x_m: float,
@@ -161,7 +173,7 @@ class RobotAvoidance:
         for o in others:
             oc, os_ = math.cos(o.theta_rad), math.sin(o.theta_rad)
             o_hand = (o.x_m + L * oc, o.y_m + L * os_)
-            radius = o.radius_m + L + o.margin_m + cfg.safety_m - self._corner_slack
+            radius = self.neighbour_radius(o)
             gap = math.dist(hand, o_hand) - radius - self.radius_m
             if gap > 2.0 * reach:
                 continue
@@ -177,8 +189,9 @@ class RobotAvoidance:
                 continue
             share = 1.0 if still or o.robot_id in full_share else 0.5
             nb = OrcaNeighbour(o_hand, (float(o_u[0]), float(o_u[1])), radius, share)
-            lines.append(orca_half_plane(hand, self._last_u, self.radius_m, nb,
-                                         cfg.time_horizon_s, cfg.time_step_s))  # fmt: skip
+            horizon = cfg.still_horizon_s if still else cfg.time_horizon_s
+            lines.append(orca_half_plane(hand, self._last_u, self.radius_m, nb, horizon,
+                                         cfg.time_step_s))  # fmt: skip
         pref = unicycle_to_hand_velocity(theta_rad, v_m_s, omega_rad_s, L)
         self.active = bool(lines)
         if not lines:

@@ -1,0 +1,456 @@
+"""``fleet bench nav``: navigation success of the fleet's controllers against ORCA, on the same
+seeded random scenarios.
+
+Scenarios come from :func:`fleet.runner.nav_scenarios.nav_layout` (3-10 robots of both models,
+boxes, circles, walls with one gap, U pockets, some robots starting inside a pocket that opens
+away from their goal, mild sensor and odometry noise; solvable by construction; see that
+module's docstring); scenario k of seed S depends on (S, k) only. Each scenario is run by every
+selected controller:
+
+- ``full`` and ``paper``: :func:`fleet.runner.inproc.run_inproc` with that navigator (the whole
+  pipeline, or the bare Fig. 5 fuzzy controller), world noise seeded with k;
+- ``orca``: :func:`benches.orca_peer.run_orca`, the idealised peer (RVO2 holonomic discs with
+  perfect state; needs pyrvo, else it is reported as unavailable).
+
+Definitions, per run: *success* = every robot reached its goal and there was no contact of any
+kind; *deadlock* = the time limit passed without any contact (robots waiting or dithering);
+*contact rate* = fraction of runs with at least one contact, robot-robot and robot-obstacle
+separately; *reach rate* = reached robots / robots, over all runs; *time ratio* = a reached
+robot's time to goal / its straight-line lower bound (start-goal distance / 0.4 m/s, the
+cruise speed), pooled over robots and runs; *min separation* = a run's smallest
+footprint-to-footprint gap between robots (ORCA: disc to disc), summarised by its minimum and
+median over runs.
+
+Targets, for ``full`` (or the first fleet navigator selected): success >= 98%, no robot-robot
+contact in any run, success above ORCA's, median time ratio <= 2.
+
+Runs are spread over ``--jobs`` processes (``ProcessPoolExecutor``; one job runs in this
+process). Outputs in ``--out`` (default ``runs/bench-nav-<timestamp>``): ``results.json`` (the
+arguments, machine, generator statistics, summary, targets and every run's row) and
+``success_by_robots.png`` (success rate against robot count, one line per controller).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import sys
+import time
+from collections.abc import Sequence
+from concurrent.futures import Future, ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from benches import orca_peer
+from fleet.control.position import PGains
+from fleet.runner.inproc import run_inproc
+from fleet.runner.nav_scenarios import MAX_ROBOTS, MIN_ROBOTS, NavLayout, nav_layout, scenario_rng
+
+__all__ = [
+    "CONTROLLERS",
+    "Task",
+    "build_parser",
+    "evaluate_targets",
+    "format_table",
+    "main",
+    "plot_success_by_robots",
+    "run_all",
+    "run_task",
+    "summarize",
+]
+
+CONTROLLERS = ("full", "paper", "orca")
+FLEET_NAVIGATORS = ("full", "paper")
+DEFAULT_SCENARIOS = 200
+TARGET_SUCCESS = 0.98
+TARGET_TIME_RATIO = 2.0
+_PROGRESS_STEP = 0.05
+
+
+@dataclass(frozen=True)
+class Task:
+    """One run: scenario ``index`` of ``seed`` with ``controller``, time limit x ``time_limit_scale``."""
+
+    seed: int
+    index: int
+    controller: str
+    time_limit_scale: float = 1.0
+
+
+def run_task(task: Task) -> dict[str, Any]:
+    """Run ``task`` and return its row (plain JSON types); a run that raises gives a failed row
+    with the error, so that one broken run does not lose the sweep."""
+    layout = nav_layout(scenario_rng(task.seed, task.index))
+    scenario = layout.scenario(f"nav-s{task.seed}-{task.index}")
+    limit_s = layout.time_limit_s * task.time_limit_scale
+    try:
+        if task.controller == "orca":
+            report = orca_peer.run_orca(scenario, seed=task.index, time_limit_s=limit_s)
+        else:
+            report = run_inproc(scenario, seed=task.index, out_dir=None, time_limit_s=limit_s,
+                                navigator=task.controller).report  # fmt: skip
+    # Any failure of one run (the navigator is under development) is recorded in its row and
+    # counted as a failed run rather than ending the whole sweep.
+    except Exception as exc:  # noqa: BLE001
+        return _row(task, layout, limit_s, None, f"{type(exc).__name__}: {exc}")
+    return _row(task, layout, limit_s, report, None)
+
+
+def _row(
+    task: Task, layout: NavLayout, limit_s: float, report: dict[str, Any] | None, error: str | None
+) -> dict[str, Any]:
+    """The compact row of one run (times in s, distances in m)."""
+    cruise = PGains().cruise_m_s
+    bound_s = [float(v) for v in np.linalg.norm(layout.goals_m - layout.starts_m, axis=1) / cruise]
+    row: dict[str, Any] = {
+        "scenario": task.index,
+        "controller": task.controller,
+        "robots": layout.n_robots,
+        "p3at": layout.n_p3at,
+        "trapped": len(layout.trapped_ids),
+        "pockets": len(layout.pocket_traps),
+        "gap_walls": len(layout.gap_widths_m),
+        "boxes": len(layout.boxes),
+        "circles": len(layout.circles),
+        "generator_attempts": layout.attempts,
+        "time_limit_s": round(limit_s, 1),
+        "lower_bound_s": [round(v, 3) for v in bound_s],
+        "error": error,
+    }
+    if report is None:
+        row.update(outcome="error", success=False, contacts_rr=0, contacts_ro=0, reached=0,
+                   deadlock=False, time_to_goal_s=[None] * layout.n_robots,
+                   time_ratio=[None] * layout.n_robots, min_separation_m=None,
+                   min_obstacle_clearance_m=None, duration_s=None, wall_s=None)  # fmt: skip
+        return row
+    robots = report["robots"]
+    rr = int(report["contacts"]["robot_robot"])
+    ro = int(report["contacts"]["robot_obstacle"])
+    times = [r["time_to_goal_s"] if r["reached"] else None for r in robots]
+    seps = [r["min_robot_separation_m"] for r in robots if r["min_robot_separation_m"] is not None]
+    clears = [r["min_obstacle_clearance_m"] for r in robots
+              if r["min_obstacle_clearance_m"] is not None]  # fmt: skip
+    all_reached = bool(report["all_reached"])
+    row.update(
+        outcome=report["outcome"],
+        success=all_reached and rr + ro == 0,
+        contacts_rr=rr,
+        contacts_ro=ro,
+        reached=sum(1 for r in robots if r["reached"]),
+        deadlock=not all_reached and rr + ro == 0,
+        time_to_goal_s=times,
+        time_ratio=[
+            None if t is None else round(t / b, 4) for t, b in zip(times, bound_s, strict=True)
+        ],
+        min_separation_m=min(seps) if seps else None,
+        min_obstacle_clearance_m=min(clears) if clears else None,
+        duration_s=report["duration_s"],
+        wall_s=report["wall_s"],
+    )
+    if "max_overlap_m" in report:
+        row["max_overlap_m"] = report["max_overlap_m"]
+    return row
+
+
+def _rate(flags: Sequence[bool]) -> float | None:
+    return round(sum(flags) / len(flags), 4) if flags else None
+
+
+def summarize(rows: Sequence[dict[str, Any]], controllers: Sequence[str]) -> dict[str, Any]:
+    """Per controller: the figures of the module docstring, by robot count and by feature."""
+    out: dict[str, Any] = {}
+    for c in controllers:
+        mine = [r for r in rows if r["controller"] == c]
+        if not mine:
+            continue
+        ratios = [v for r in mine for v in r["time_ratio"] if v is not None]
+        seps = [r["min_separation_m"] for r in mine if r["min_separation_m"] is not None]
+        deadlocks = sum(r["deadlock"] for r in mine)
+        by_n = {n: _rate([r["success"] for r in mine if r["robots"] == n])
+                for n in range(MIN_ROBOTS, MAX_ROBOTS + 1)}  # fmt: skip
+        out[c] = {
+            "available": True,
+            "runs": len(mine),
+            "errors": sum(r["error"] is not None for r in mine),
+            "success_rate": _rate([r["success"] for r in mine]),
+            "contact_rate_robot_robot": _rate([r["contacts_rr"] > 0 for r in mine]),
+            "contact_rate_robot_obstacle": _rate([r["contacts_ro"] > 0 for r in mine]),
+            "contacts_robot_robot": sum(r["contacts_rr"] for r in mine),
+            "contacts_robot_obstacle": sum(r["contacts_ro"] for r in mine),
+            "reach_rate": round(
+                sum(r["reached"] for r in mine) / sum(r["robots"] for r in mine), 4
+            ),
+            "deadlocks": deadlocks,
+            "deadlock_rate": round(deadlocks / len(mine), 4),
+            "time_ratio_median": round(float(np.median(ratios)), 3) if ratios else None,
+            "time_ratio_p90": round(float(np.percentile(ratios, 90)), 3) if ratios else None,
+            "min_separation_min_m": round(min(seps), 4) if seps else None,
+            "min_separation_median_m": round(float(np.median(seps)), 4) if seps else None,
+            "wall_s_total": round(sum(r["wall_s"] or 0.0 for r in mine), 1),
+            "success_by_robots": {str(n): v for n, v in by_n.items() if v is not None},
+            "runs_by_robots": {
+                str(n): sum(r["robots"] == n for r in mine)
+                for n in range(MIN_ROBOTS, MAX_ROBOTS + 1)
+            },
+            "success_trapped_start": _rate([r["success"] for r in mine if r["trapped"]]),
+            "success_gap_wall": _rate([r["success"] for r in mine if r["gap_walls"]]),
+            "success_no_pocket_no_wall": _rate(
+                [r["success"] for r in mine if not r["pockets"] and not r["gap_walls"]]
+            ),
+        }
+    return out
+
+
+def _subject(summary: dict[str, Any]) -> str | None:
+    """The controller the targets are about: ``full``, else the first fleet navigator run."""
+    return next((c for c in FLEET_NAVIGATORS if c in summary), None)
+
+
+def evaluate_targets(summary: dict[str, Any]) -> list[dict[str, Any]]:
+    """The bench's targets for :func:`_subject`: name, value, met (None: cannot be decided)."""
+    c = _subject(summary)
+    if c is None:
+        return []
+    s = summary[c]
+    orca = summary.get("orca", {}).get("success_rate")
+    ratio = s["time_ratio_median"]
+    vs_orca = "n/a" if orca is None else f"{_pct(s['success_rate'])} vs {_pct(orca)}"
+    return [
+        {"target": f"{c}: success >= {TARGET_SUCCESS:.0%}", "value": s["success_rate"],
+         "shown": _pct(s["success_rate"]), "met": s["success_rate"] >= TARGET_SUCCESS},
+        {"target": f"{c}: 0 robot-robot contacts", "value": s["contacts_robot_robot"],
+         "shown": str(s["contacts_robot_robot"]), "met": s["contacts_robot_robot"] == 0},
+        {"target": f"{c}: success above ORCA's", "value": s["success_rate"], "orca": orca,
+         "shown": vs_orca, "met": None if orca is None else s["success_rate"] > orca},
+        {"target": f"{c}: median time ratio <= {TARGET_TIME_RATIO:g}", "value": ratio,
+         "shown": _num(ratio, ".2f"), "met": None if ratio is None else ratio <= TARGET_TIME_RATIO},
+    ]  # fmt: skip
+
+
+def _pct(v: float | None) -> str:
+    return "n/a" if v is None else f"{100.0 * v:.1f}%"
+
+
+def _num(v: float | None, spec: str) -> str:
+    return "n/a" if v is None else format(v, spec)
+
+
+def format_table(
+    summary: dict[str, Any], controllers: Sequence[str], targets: Sequence[dict[str, Any]]
+) -> str:
+    """Controllers side by side, one figure per line, then the targets line."""
+    width = 12
+    head = f"{'':<34}" + "".join(f"{c:>{width}}" for c in controllers)
+    lines = [head, "-" * len(head)]
+
+    def line(label: str, fmt) -> None:
+        cells = []
+        for c in controllers:
+            s = summary.get(c, {})
+            cells.append(fmt(s) if s.get("available") else "n/a")
+        lines.append(f"{label:<34}" + "".join(f"{v:>{width}}" for v in cells))
+
+    line("success", lambda s: _pct(s["success_rate"]))
+    line("contact rate robot-robot", lambda s: _pct(s["contact_rate_robot_robot"]))
+    line("contact rate robot-obstacle", lambda s: _pct(s["contact_rate_robot_obstacle"]))
+    line("robots reached", lambda s: _pct(s["reach_rate"]))
+    line("deadlocks", lambda s: f"{s['deadlocks']} ({_pct(s['deadlock_rate'])})")
+    line("time / lower bound, median", lambda s: _num(s["time_ratio_median"], ".2f"))
+    line("time / lower bound, p90", lambda s: _num(s["time_ratio_p90"], ".2f"))
+    line("min separation m, min", lambda s: _num(s["min_separation_min_m"], ".3f"))
+    line("min separation m, median", lambda s: _num(s["min_separation_median_m"], ".3f"))
+    line("success, trapped start", lambda s: _pct(s["success_trapped_start"]))
+    line("success, gap wall", lambda s: _pct(s["success_gap_wall"]))
+    line("success, no pocket nor wall", lambda s: _pct(s["success_no_pocket_no_wall"]))
+    line("runs (errors)", lambda s: f"{s['runs']} ({s['errors']})")
+    line("wall time s, total", lambda s: f"{s['wall_s_total']:.1f}")
+    for c in controllers:
+        s = summary.get(c, {})
+        if not s.get("available", True):
+            lines.append(f"{c}: {s.get('note', 'unavailable')}")
+    if targets:
+        parts = [f"{t['target'].split(': ', 1)[1]}: "
+                 f"{ {True: 'met', False: 'MISSED', None: 'n/a'}[t['met']]} ({t['shown']})"
+                 for t in targets]  # fmt: skip
+        lines.append(f"targets ({targets[0]['target'].split(':')[0]}): " + "; ".join(parts))
+    return "\n".join(lines)
+
+
+def plot_success_by_robots(summary: dict[str, Any], controllers: Sequence[str], path: Path) -> Path:
+    """Success rate (%) against robot count, one line per controller (headless, Agg)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7.0, 4.2))
+    for c in controllers:
+        s = summary.get(c, {})
+        if not s.get("available"):
+            continue
+        pts = sorted((int(n), v) for n, v in s["success_by_robots"].items())
+        if pts:
+            ax.plot([p[0] for p in pts], [100.0 * p[1] for p in pts], "o-", label=c)
+    ax.set_xticks(range(MIN_ROBOTS, MAX_ROBOTS + 1))
+    ax.set_ylim(-3, 103)
+    ax.set_xlabel("robots")
+    ax.set_ylabel("success (%): all reached, no contact")
+    ax.set_title("fleet bench nav: success vs robot count")
+    ax.grid(True, alpha=0.3)
+    if ax.get_lines():
+        ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def run_all(
+    tasks: Sequence[Task], jobs: int, progress: bool = True
+) -> tuple[list[dict[str, Any]], float]:
+    """Every task's row (sorted by scenario, then controller order) and the elapsed wall s."""
+    t0 = time.monotonic()
+    rows: list[dict[str, Any]] = []
+    step = max(1, math.ceil(_PROGRESS_STEP * len(tasks)))
+
+    def done(row: dict[str, Any]) -> None:
+        rows.append(row)
+        if progress and (len(rows) % step == 0 or len(rows) == len(tasks)):
+            ok = sum(r["success"] for r in rows)
+            print(f"fleet bench nav: {len(rows)}/{len(tasks)} runs ({len(rows) / len(tasks):.0%}), "
+                  f"{ok} successful, {time.monotonic() - t0:.0f} s", file=sys.stderr, flush=True)  # fmt: skip
+
+    if jobs == 1:
+        for task in tasks:
+            done(run_task(task))
+    else:
+        with ProcessPoolExecutor(max_workers=jobs) as pool:
+            futures: list[Future] = [pool.submit(run_task, t) for t in tasks]
+            for fut in as_completed(futures):
+                done(fut.result())
+    order = {c: i for i, c in enumerate(CONTROLLERS)}
+    rows.sort(key=lambda r: (r["scenario"], order[r["controller"]]))
+    return rows, time.monotonic() - t0
+
+
+def _controllers(text: str) -> list[str]:
+    names = [v.strip() for v in text.split(",") if v.strip()]
+    bad = [v for v in names if v not in CONTROLLERS]
+    if bad or not names:
+        raise argparse.ArgumentTypeError(f"choose from {','.join(CONTROLLERS)}, got {text!r}")
+    return list(dict.fromkeys(names))
+
+
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def _non_negative_int(text: str) -> int:
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
+    return value
+
+
+def _positive_float(text: str) -> float:
+    value = float(text)
+    if not (value > 0.0 and math.isfinite(value)):
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Arguments of ``fleet bench nav``."""
+    p = argparse.ArgumentParser(prog="fleet bench nav", description=__doc__.split("\n\n")[0])
+    p.add_argument("--scenarios", type=_positive_int, default=DEFAULT_SCENARIOS, metavar="N",
+                   help=f"random scenarios (default {DEFAULT_SCENARIOS})")  # fmt: skip
+    p.add_argument("--seed", type=_non_negative_int, default=0, metavar="S",
+                   help="scenario seed; scenario k depends on (S, k) only (default 0)")  # fmt: skip
+    p.add_argument("--jobs", type=_positive_int, default=os.cpu_count() or 1, metavar="J",
+                   help="worker processes (default: the CPU count)")  # fmt: skip
+    p.add_argument("--navigator", type=_controllers, default=list(CONTROLLERS), metavar="C,C",
+                   help="controllers among full,paper,orca (default all three)")  # fmt: skip
+    p.add_argument("--time-limit-scale", type=_positive_float, default=1.0, metavar="F",
+                   help="multiply every scenario's time limit by F (default 1)")  # fmt: skip
+    p.add_argument("--out", type=Path, default=None, metavar="DIR",
+                   help="results folder (default runs/bench-nav-<timestamp>)")  # fmt: skip
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``fleet bench nav``; returns 0, or 1 when a run raised an error."""
+    args = build_parser().parse_args(argv)
+    controllers: list[str] = args.navigator
+    out_dir: Path = args.out or Path("runs") / f"bench-nav-{time.strftime('%Y%m%d-%H%M%S')}"
+    summary: dict[str, Any] = {}
+    orca_note = None
+    if "orca" in controllers:
+        pyrvo, orca_note = orca_peer.load_pyrvo()
+        if pyrvo is None:
+            print(f"fleet bench nav: {orca_note}", file=sys.stderr)
+            summary["orca"] = {"available": False, "note": orca_note}
+    runnable = [c for c in controllers if summary.get(c, {}).get("available", True)]
+    tasks = [Task(args.seed, k, c, args.time_limit_scale)
+             for k in range(args.scenarios) for c in runnable]  # fmt: skip
+    jobs = min(args.jobs, max(1, len(tasks)))
+    print(f"fleet bench nav: {args.scenarios} scenarios (seed {args.seed}) x "
+          f"{','.join(runnable) or 'nothing'}, {jobs} jobs", file=sys.stderr, flush=True)  # fmt: skip
+    rows, elapsed_s = run_all(tasks, jobs)
+    summary = {**summarize(rows, runnable), **summary}
+    targets = evaluate_targets(summary)
+    attempts = (
+        [r["generator_attempts"] for r in rows if r["controller"] == runnable[0]]
+        if runnable
+        else []
+    )
+    meta = {
+        "bench": "nav",
+        "python": platform.python_version(),
+        "implementation": platform.python_implementation(),
+        "platform": platform.platform(),
+        "machine": platform.machine(),
+        "cpus": os.cpu_count(),
+        "load_average_at_end": [round(v, 2) for v in os.getloadavg()],
+        "orca": orca_note,
+        "elapsed_wall_s": round(elapsed_s, 1),
+        "date": time.strftime("%Y-%m-%d %H:%M:%S"),
+    }
+    generator = {
+        "module": "fleet.runner.nav_scenarios",
+        "attempts_mean": round(float(np.mean(attempts)), 3) if attempts else None,
+        "attempts_max": max(attempts) if attempts else None,
+        "first_draw_share": _rate([a == 1 for a in attempts]),
+    }
+    arguments = {"scenarios": args.scenarios, "seed": args.seed, "jobs": jobs,
+                 "navigator": controllers, "time_limit_scale": args.time_limit_scale,
+                 "out": str(out_dir)}  # fmt: skip
+    result = {"arguments": arguments, "meta": meta, "generator": generator,
+              "summary": summary, "targets": targets}  # fmt: skip
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "results.json").write_text(json.dumps({**result, "rows": rows}, indent=2) + "\n",
+                                          encoding="utf-8")  # fmt: skip
+    figure = plot_success_by_robots(summary, controllers, out_dir / "success_by_robots.png")
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        print(f"fleet bench nav: {args.scenarios} scenarios (seed {args.seed}), {jobs} jobs; "
+              f"Python {meta['python']} {meta['machine']}\n")  # fmt: skip
+        print(format_table(summary, controllers, targets))
+        print(f"\nelapsed {elapsed_s:.1f} s; generator: {generator['attempts_mean']} draws per "
+              f"scenario on average (max {generator['attempts_max']})")  # fmt: skip
+        print(f"results: {out_dir / 'results.json'}  {figure}")
+    return 1 if any(r["error"] for r in rows) else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
