@@ -155,3 +155,16 @@ def test_master_drops_mismatched_and_malformed_payloads(sessions):
         master.stop()
         thread.join(timeout=10)
         robots.close()
+
+
+def test_master_cli_option_selects_the_navigator_of_every_robot(sessions):
+    from fleet.cli import build_parser
+
+    args = build_parser("master").parse_args(
+        ["master", "--config", "f.toml", "--navigator", "paper"]
+    )
+    assert args.navigator == "paper"
+    hub, _ = sessions
+    options = MasterOptions(fleet=FLEET, scenario=SCENARIO, mode="centralized", navigator="paper")
+    master = Master(options, hub)
+    assert {d.ctrl.navigator.pipeline for d in master.group.drivers.values()} == {"paper"}

@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 
 from fleet.control.consensus import scenario_goals
-from fleet.runner.launch import LaunchOptions, run_distributed
+from fleet.runner.launch import LaunchOptions, _start_children, run_distributed
 from fleet.runner.report import Outcome
 from fleet.schemas.config import load_scenario
 
@@ -97,9 +97,6 @@ def _assert_no_child_left(report: dict) -> None:
     assert all(p["exit_code"] is not None for p in procs.values()), procs
 
 
-MAX_ATTEMPTS = 3
-
-
 def _assert_outputs(out: Path) -> dict:
     for name in OUTPUT_FILES:
         assert (out / name).is_file(), name
@@ -144,21 +141,38 @@ def _run(ref: str, mode: str, out: Path, time_scale: float = TIME_SCALE) -> dict
 
 @pytest.mark.slow
 @pytest.mark.parametrize("mode", MODES)
-@pytest.mark.parametrize("name", ["case1", "case3"])
+@pytest.mark.parametrize("name", ["case1", "case2", "case3", "crossing4"])
 def test_builtin_scenario_reaches_distributed(name: str, mode: str, tmp_path: Path) -> None:
-    # Distributed runs are not deterministic: process timing can send a robot round a box the
-    # other way, and in case3 three robots can then tangle in the middle and wait on each other
-    # past the time limit (seen in about 1 run in 6). Such a timeout without any contact is run
-    # again, at most twice; a collision, a crash or a stray process fails at once.
-    for attempt in range(MAX_ATTEMPTS):
-        report = _run(name, mode, tmp_path / f"out{attempt}")
-        _assert_no_child_left(report)
-        assert report["collisions"] == 0, report["contact_pairs"]
-        if report["outcome"] != "timeout":
-            break
+    # One run each: a timeout, even without any contact (robots waiting on each other), fails.
+    report = _run(name, mode, tmp_path / "out")
+    _assert_no_child_left(report)
+    assert report["collisions"] == 0, report["contact_pairs"]
     _assert_reached(report)
+    assert report["navigator"] == "full"
     if mode != "decentralized":
         assert "master" in report["processes"]
+
+
+class _StartLog:
+    """Stands in for a ProcessGroup: records the command line of every child it is asked to start."""
+
+    def __init__(self) -> None:
+        self.args: dict[str, list[str]] = {}
+
+    def start(self, name: str, args: list[str]) -> None:
+        self.args[name] = args
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_navigator_is_passed_to_the_controllers(mode: str, tmp_path: Path) -> None:
+    options = LaunchOptions(scenario_ref="case1", scenario=load_scenario("case1"), mode=mode,
+                            out_dir=tmp_path, navigator="paper", progress=False)  # fmt: skip
+    log = _StartLog()
+    _start_children(options, log, "f", "tcp/127.0.0.1:1", 30_000, tmp_path / "fleet.toml")
+    controllers = ["agent1", "agent2"] if mode == "decentralized" else ["master"]
+    for name, args in log.args.items():
+        has = "--navigator" in args and args[args.index("--navigator") + 1] == "paper"
+        assert has == (name in controllers), (name, args)
 
 
 @pytest.mark.slow

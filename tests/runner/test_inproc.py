@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 
+from fleet.cli import main
 from fleet.runner.inproc import run_inproc
 from fleet.runner.report import Outcome
 from fleet.schemas.config import BUILTIN_SCENARIOS, NoiseConfig, Scenario, load_scenario
@@ -109,3 +110,11 @@ def test_report_has_every_key_and_the_files(tmp_path: Path) -> None:
         data = (tmp_path / name).read_bytes()
         assert data.startswith(PNG_MAGIC), name
         assert len(data) > 1000, name
+
+
+def test_cli_passes_the_navigator(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    code = main(["run", "fig2", "--inproc", "--navigator", "paper", "--out", str(tmp_path)])
+    assert code == 0, capsys.readouterr()
+    rep = json.loads((tmp_path / "report.json").read_text(encoding="utf-8"))
+    assert rep["navigator"] == "paper"
+    assert rep["outcome"] == "reached"

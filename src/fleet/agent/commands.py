@@ -8,6 +8,7 @@ subcommand takes ``--config``, ``--fleet`` and the Zenoh overrides ``--zenoh-con
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import logging
 import math
@@ -32,6 +33,7 @@ from fleet.agent.tools import (
     wait_connected,
 )
 from fleet.bus import BusError, open_session
+from fleet.control.navigator import NAVIGATORS
 from fleet.schemas import keys
 from fleet.schemas.config import FleetConfig, ZenohSettings, load_fleet_config
 
@@ -105,6 +107,12 @@ def _cmd_agent(args: argparse.Namespace) -> int:
             # Decentralized means this agent runs consensus and its own controller.
             spec = DEFAULT_DECENTRALIZED_CONTROLLER
         factory = load_controller_factory(spec) if spec else None
+        if spec == DEFAULT_DECENTRALIZED_CONTROLLER:
+            factory = functools.partial(factory, navigator=args.navigator)
+        elif args.navigator != "full" and spec:
+            # A custom controller brings its own navigation; it would silently ignore this.
+            return _fail(AgentError(f"--navigator applies to {DEFAULT_DECENTRALIZED_CONTROLLER} "
+                                    f"only, not to {spec}"))  # fmt: skip
         options = options_from_config(
             config, args.robot, link=args.link, fleet=fleet, mode=args.mode,
             allow_teleop=args.allow_teleop, zenoh=settings, latency_out=args.latency_out,
@@ -190,6 +198,9 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
                    help="write a JSON latency summary here at exit")  # fmt: skip
     p.add_argument("--controller", default=None, metavar="MODULE:CALLABLE",
                    help="decentralized mode: factory of the local controller")  # fmt: skip
+    p.add_argument("--navigator", choices=NAVIGATORS, default="full",
+                   help="decentralized mode: full (the whole pipeline) or paper (the bare Fig. 5 "
+                        "controller) for the built-in controller (default full)")  # fmt: skip
     p.add_argument("--link-delay-ms", type=float, default=0.0, metavar="MS",
                    help="emulate a slow uplink: delay everything this agent puts on Zenoh (pose, "
                         "sonar, status, consensus, goal, state replies) by MS ms (default 0)")  # fmt: skip

@@ -1,18 +1,24 @@
 """Decentralized mode: the agent agrees on goals with its graph neighbours and drives itself.
 
-Built by the agent from ``--controller fleet.agent.decentralized:make_controller``. It uses the
-same :class:`~fleet.control.fleet.RobotController` as the master; only the information differs:
+Built by the agent from ``--controller fleet.agent.decentralized:make_controller``. It drives
+through the same :class:`~fleet.control.driver.RobotDriver` as the master and the in-process
+runner (sonar gate, robot time, neighbour states, other robots, goal pace); only the way the
+information arrives is its own:
 
 - ``goal`` style: a synchronous, round-based distributed consensus on ξ = x - δ
   (:class:`~fleet.control.consensus.DistributedConsensus`) over ``fleet/<fleet>/consensus/<id>``.
   States are published as soon as a round completes (rounds run at network speed, in the
   subscriber callback) and again with every sample so that a lost message is made good. The
-  robot is held still until every round has run; then it navigates to its goal.
-- ``online`` style: each sample publishes the robot's hand state ξ_i = h_i - δ_i; the controller
-  runs hand-position consensus in the loop with the newest neighbour states.
+  driver has no goal, so it holds the robot still, until every round has run; then the robot
+  navigates to its goal.
+- ``online`` style: each sample publishes the robot's information state ξ_i (eq. 3, then eq. 2
+  in the loop); the driver runs hand-position consensus with the newest neighbour states.
+- every robot's pose (``robot/*/pose``: any robot may come within sensing range) goes to the
+  driver, stamped with its arrival on this machine, for robot-robot avoidance.
 
-A neighbour whose state is missing or older than ``stale_after_s`` holds the robot still, and
-the status says which neighbours are awaited. Times are monotonic ns of this machine.
+A neighbour whose state is missing or older than ``stale_after_s`` (since its arrival) holds the
+robot still, and the status says which neighbours are awaited. Times are monotonic ns of this
+machine.
 
 Neighbour information age (shared/DESIGN.md), online style: each time a command is computed,
 for each neighbour, the age of the newest :class:`ConsensusState` received from it, kept in
@@ -41,7 +47,8 @@ import numpy as np
 from fleet.agent.local import ControllerContext, ControllerReport
 from fleet.bus import DropCounter, TypedPublisher, subscribe_typed
 from fleet.control.consensus import DistributedConsensus
-from fleet.control.fleet import SIP_PERIOD_S, RobotController, fleet_spec, sonar_fresh
+from fleet.control.driver import DriveResult, GoalUpdate, RobotDriver
+from fleet.control.fleet import fleet_spec
 from fleet.schemas import keys
 from fleet.schemas.messages import ConsensusState, Goal, Pose, RobotPhase, SonarScan
 
@@ -52,30 +59,37 @@ log = logging.getLogger(__name__)
 # Bound on the initial disagreement (m) every agent assumes when sizing its rounds, so that all
 # agents run the same number of rounds without exchanging it.
 _SPREAD_BOUND_M = 100.0
-_GOAL_PERIOD_NS = 500_000_000
 _AGE_WINDOW = 10_000
 
 
 class DecentralizedController:
-    """One agent's consensus and navigation (a :class:`~fleet.agent.local.LocalController`)."""
+    """One agent's consensus and navigation (a :class:`~fleet.agent.local.LocalController`).
+
+    ``navigator`` is "full" or "paper"; ``stale_after_s`` bounds the age (s) of a neighbour's
+    online state.
+    """
 
     def __init__(
-        self, ctx: ControllerContext, style: str | None = None, stale_after_s: float = 1.0
+        self,
+        ctx: ControllerContext,
+        style: str | None = None,
+        stale_after_s: float = 1.0,
+        navigator: str = "full",
     ) -> None:
         self.ctx = ctx
         scenario = ctx.config.load_scenario()
         self.spec = fleet_spec(scenario, style=style)
         self.rid = ctx.robot_id
         self.index = self.spec.index(self.rid)
-        self.ctrl = RobotController(self.spec, self.rid)
-        self.stale_after_ns = int(stale_after_s * 1e9)
+        self.driver = RobotDriver(self.spec, self.rid, navigator, stale_after_s=stale_after_s)
         self.drops = DropCounter()
+        # Guards the driver, the rounds and the neighbour records: samples arrive on the link
+        # thread, states and poses on Zenoh's.
         self._lock = threading.Lock()
         self._rounds: DistributedConsensus | None = None
         self._neighbour: dict[int, tuple[ConsensusState, int]] = {}
         self._goal_fixed = False
         self._note = ""
-        self._last_goal_ns = 0
         self._phase = RobotPhase.CONSENSUS
         self._waiting: tuple[int, ...] = ()
         self._age_ms = 0.0
@@ -95,15 +109,15 @@ class DecentralizedController:
         peers = sorted({self.spec.ids[j] for j in linked} - {self.rid})
         self._subs = [subscribe_typed(s, keys.consensus(fleet, j), ConsensusState,
                                       self._on_state, self.drops) for j in peers]  # fmt: skip
+        # Every robot's pose, though: whichever robot comes near must be avoided.
+        self._subs.append(
+            subscribe_typed(s, keys.all_robots(fleet, "pose"), Pose, self._on_pose, self.drops)
+        )
 
     # ------------------------------------------------------------------ LocalController
     def on_sample(self, pose: Pose, sonar: SonarScan) -> tuple[float, float] | None:
         """The command answering this sample; (0, 0) while consensus or a neighbour is awaited."""
         now = time.monotonic_ns()
-        if not sonar_fresh(sonar.ages_s, self.ctrl.model.n_sonars):
-            self._note = "waiting for a full sonar sweep"
-            return 0.0, 0.0
-        self._note = ""
         if self.spec.style == "online":
             return self._online(pose, sonar, now)
         with self._lock:
@@ -117,20 +131,21 @@ class DecentralizedController:
             done = rounds.done
             if done and not self._goal_fixed:
                 self._goal_fixed = True
-                self.ctrl.set_goal(float(rounds.goal[0]), float(rounds.goal[1]))
+                self.driver.set_goal(float(rounds.goal[0]), float(rounds.goal[1]))
                 log.info("robot %d: consensus done after %d rounds: goal (%.3f, %.3f)", self.rid,
                          rounds.iteration, rounds.goal[0], rounds.goal[1])  # fmt: skip
-            missing = [self.spec.ids[j] for j in rounds.missing()]
+            missing = tuple(self.spec.ids[j] for j in rounds.missing())
+            # Until the rounds are done the driver has no goal: it holds the robot still.
+            result, update = self._drive(pose, sonar, now)
         self._publish_round()
         if not done:
-            self._waiting = tuple(missing)
+            self._waiting = missing
             self._phase = RobotPhase.WAITING_NEIGHBOURS if missing else RobotPhase.CONSENSUS
-            return 0.0, 0.0
-        self._waiting = ()
-        cmd = self.ctrl.step(pose.x_m, pose.y_m, pose.theta_rad, sonar.ranges_m)
-        self._phase = RobotPhase.REACHED if self.ctrl.reached else RobotPhase.DRIVING
-        self._maybe_publish_goal(now)
-        return cmd.v_m_s, cmd.omega_rad_s
+        elif not result.held:
+            self._waiting = ()
+            self._phase = RobotPhase.REACHED if self.driver.reached else RobotPhase.DRIVING
+        self._publish_goal(update)
+        return result.v_m_s, result.omega_rad_s
 
     def report(self) -> ControllerReport:
         """Phase, neighbour age and awaited neighbours, for the agent's status."""
@@ -159,7 +174,27 @@ class DecentralizedController:
         self._state_pub.undeclare()
         self._goal_pub.undeclare()
 
-    # ------------------------------------------------------------------ goal style
+    # ------------------------------------------------------------------ both styles
+    def _drive(
+        self, pose: Pose, sonar: SonarScan, now: int
+    ) -> tuple[DriveResult, GoalUpdate | None]:
+        """The driver's step on this sample and the goal then due; called with the lock held."""
+        result = self.driver.step(pose.seq, pose.x_m, pose.y_m, pose.theta_rad, sonar.ranges_m,
+                                  sonar.ages_s, now)  # fmt: skip
+        self._note = result.reason
+        return result, self.driver.goal_due(now)
+
+    def _on_pose(self, pose: Pose, key: str) -> None:
+        if pose.robot_id not in self.spec.ids:
+            return
+        if keys.robot_id_from_key(key) != pose.robot_id:
+            self.drops.drop(key, f"pose of robot {pose.robot_id} on {key}")
+            return
+        arrived = time.monotonic_ns()
+        with self._lock:
+            self.driver.observe_pose(pose.robot_id, pose.seq, pose.x_m, pose.y_m, pose.theta_rad,
+                                     pose.v_m_s, pose.omega_rad_s, arrived)  # fmt: skip
+
     def _on_state(self, msg: ConsensusState, key: str) -> None:
         if msg.robot_id == self.rid or msg.robot_id not in self.spec.ids:
             return
@@ -167,14 +202,25 @@ class DecentralizedController:
             self.drops.drop(key, f"consensus state of robot {msg.robot_id} on {key}")
             return
         stepped = False
+        arrived = time.monotonic_ns()
         with self._lock:
-            self._neighbour[msg.robot_id] = (msg, time.monotonic_ns())
-            if msg.style == "goal" and self._rounds is not None:
+            self._neighbour[msg.robot_id] = (msg, arrived)
+            if msg.style == "online":
+                self.driver.observe_state(msg.robot_id, (msg.x_m, msg.y_m), arrived)
+            elif self._rounds is not None:
                 self._accept(msg)
                 stepped = self._advance()
         if stepped:
             self._publish_round()
 
+    def _publish_goal(self, update: GoalUpdate | None) -> None:
+        if update is None:
+            return
+        self._goal_pub.put(Goal(robot_id=self.rid, x_m=update.x_m, y_m=update.y_m,
+                                tolerance_m=update.tolerance_m, reached=update.reached,
+                                source="agent"))  # fmt: skip
+
+    # ------------------------------------------------------------------ goal style
     def _accept(self, msg: ConsensusState) -> None:
         prev = (
             None
@@ -201,7 +247,9 @@ class DecentralizedController:
             stepped = True
         if stepped:
             now = time.monotonic_ns()
-            ages = [now - t for j, (_m, t) in self._neighbour.items() if j in self.ctrl.weights]
+            ages = [
+                now - t for j, (_m, t) in self._neighbour.items() if j in self.driver.neighbours
+            ]
             self._age_ms = max(ages, default=0) / 1e6
         return stepped
 
@@ -220,41 +268,27 @@ class DecentralizedController:
 
     # ------------------------------------------------------------------ online style
     def _online(self, pose: Pose, sonar: SonarScan, now: int) -> tuple[float, float]:
-        xi = self.ctrl.info_state(pose.x_m, pose.y_m, pose.theta_rad)
+        with self._lock:
+            result, update = self._drive(pose, sonar, now)
+            xi = self.driver.info_state()
+            used = result.neighbour_ages_s
+            for j, age_s in used.items():
+                self._ages_ns.append(now - self._neighbour[j][0].stamp_ns)
+                self._arrival_ages_ns.append(round(age_s * 1e9))
+        # Published after the step: neighbours get the state it has just advanced to.
         self._state_pub.put(ConsensusState(robot_id=self.rid, iteration=pose.seq, stamp_ns=now,
                                            x_m=float(xi[0]), y_m=float(xi[1]), style="online"))  # fmt: skip
-        with self._lock:
-            fresh = {j: (m, t) for j, (m, t) in self._neighbour.items()
-                     if m.style == "online" and now - t <= self.stale_after_ns}  # fmt: skip
-        missing = tuple(j for j in self.ctrl.weights if j not in fresh)
-        if missing:
-            self._waiting, self._phase = missing, RobotPhase.WAITING_NEIGHBOURS
-            return 0.0, 0.0
-        self._waiting = ()
-        self._age_ms = (
-            max((now - fresh[j][1]) / 1e6 for j in self.ctrl.weights) if self.ctrl.weights else 0.0
-        )
-        with self._lock:
-            for j in self.ctrl.weights:
-                self._ages_ns.append(now - fresh[j][0].stamp_ns)
-                self._arrival_ages_ns.append(now - fresh[j][1])
-        neighbours = {j: (fresh[j][0].x_m, fresh[j][0].y_m) for j in self.ctrl.weights}
-        cmd = self.ctrl.step(
-            pose.x_m, pose.y_m, pose.theta_rad, sonar.ranges_m, neighbours, pose.seq * SIP_PERIOD_S
-        )
-        self._phase = RobotPhase.REACHED if self.ctrl.reached else RobotPhase.DRIVING
-        self._maybe_publish_goal(now)
-        return cmd.v_m_s, cmd.omega_rad_s
-
-    def _maybe_publish_goal(self, now: int) -> None:
-        goal = self.ctrl.goal
-        if goal is None or now - self._last_goal_ns < _GOAL_PERIOD_NS:
-            return
-        self._last_goal_ns = now
-        self._goal_pub.put(Goal(robot_id=self.rid, x_m=goal[0], y_m=goal[1], tolerance_m=self.spec.tolerance_m,
-                                reached=self.ctrl.reached, source="agent"))  # fmt: skip
+        if result.waiting_for:
+            self._waiting, self._phase = result.waiting_for, RobotPhase.WAITING_NEIGHBOURS
+        elif not result.held:
+            self._waiting = ()
+            self._age_ms = max(used.values(), default=0.0) * 1e3
+            self._phase = RobotPhase.REACHED if self.driver.reached else RobotPhase.DRIVING
+        self._publish_goal(update)
+        return result.v_m_s, result.omega_rad_s
 
 
-def make_controller(ctx: ControllerContext) -> DecentralizedController:
-    """The factory named on the agent's command line (``--controller``)."""
-    return DecentralizedController(ctx, style=ctx.config.consensus)
+def make_controller(ctx: ControllerContext, navigator: str = "full") -> DecentralizedController:
+    """The factory named on the agent's command line (``--controller``); ``navigator`` is
+    "full" or "paper" (``fleet agent --navigator``)."""
+    return DecentralizedController(ctx, style=ctx.config.consensus, navigator=navigator)

@@ -52,6 +52,8 @@ class EscapeConfig:
         lookahead_m: the subgoal is at most this far along the route (m).
         sight_m: straight lines to subgoals keep this far beyond the enclosing radius from
             echoes (m): the rules' goal-visible corridor then sees the subgoal.
+        min_subgoal_m: a subgoal nearer than this (m) is pushed along the route as far as a
+            lethal-free straight line goes (else the P law, ~ distance, would creep).
         replan_s: a route is reused for this long unless it becomes blocked (s).
         max_expansions: bound on the search (cells).
         echo_range_m: readings beyond this are not put into the memory (m): a 30° beam
@@ -68,6 +70,7 @@ class EscapeConfig:
     max_window_m: float = 26.0
     lookahead_m: float = 2.5
     sight_m: float = 0.05
+    min_subgoal_m: float = 0.6
     replan_s: float = 3.0
     max_expansions: int = 20_000
     echo_range_m: float = 2.5
@@ -297,7 +300,9 @@ class RoutePlanner:
         """
         mem = self.memory
         for dx, dy, r in self._discs:
-            if _segment_point_distance(a, b, (dx, dy)) < r:
+            # Already inside a disc (stopped next to a parked robot): may not get any closer.
+            limit = min(r, math.hypot(a[0] - dx, a[1] - dy) - 1e-3)
+            if _segment_point_distance(a, b, (dx, dy)) < limit:
                 return False
         if not mem.cells:
             return True
@@ -306,6 +311,9 @@ class RoutePlanner:
         inv = 1.0 / self.config.cell_m
         dx, dy = (b[0] - a[0]) / n, (b[1] - a[1]) / n
         counts = mem._counts[zone]
+        if zone and (math.floor(a[0] * inv), math.floor(a[1] * inv)) in counts:
+            # Starting inside the sight zone (close to a wall): the lethal zone is the test.
+            counts = mem._counts[0]
         for k in range(1, n + 1):
             if (math.floor((a[0] + k * dx) * inv), math.floor((a[1] + k * dy) * inv)) in counts:
                 return False
@@ -384,7 +392,10 @@ class RoutePlanner:
             travelled += math.dist(pts[k - 1], pts[k])
             if travelled > cfg.lookahead_m:
                 break
-            if self.segment_clear(position, pts[k], 1):
+            if self.segment_clear(position, pts[k], 1) or (
+                math.dist(best, position) < cfg.min_subgoal_m
+                and self.segment_clear(position, pts[k], 0)
+            ):
                 best = pts[k]
         return best, route
 

@@ -65,9 +65,6 @@ _UNREACHABLE_NEAR_M = 2.5
 # Scans taken while turning faster than this are not put into the memory (rad/s, tuned): a
 # disc's reading is up to 0.3 s old, so a turning robot would place its echoes wrongly.
 _MEMORY_MAX_TURN_RAD_S = 0.4
-# A robot slower than this (m/s, rad/s) is standing still: routes go around it (tuned).
-_STILL_M_S = 0.03
-_STILL_RAD_S = 0.1
 # Remembered echoes this close to another robot's enclosing circle were that robot (m, tuned).
 _PHANTOM_SLACK_M = 0.15
 # Clearance (m) routes keep from a robot standing still, beyond what ORCA keeps (tuned).
@@ -234,7 +231,7 @@ class Navigator:
         # the way like obstacles.
         self.escape.set_discs([
             (o.x_m, o.y_m, self.avoidance.combined_radius(o) + _STILL_CLEARANCE_M) for o in seen
-            if abs(o.v_m_s) < _STILL_M_S and abs(o.omega_rad_s) < _STILL_RAD_S
+            if self.avoidance.still(o)
         ])  # fmt: skip
         if abs(self._last_omega) <= _MEMORY_MAX_TURN_RAD_S:
             self.escape.observe(x_m, y_m, theta_rad, static, self._discs,

@@ -138,15 +138,22 @@ class RobotAvoidance:
         # Sightings carry the enclosing radius about the centre; about the hand the body
         # needs a little less (the farthest corner): the same reduction, assumed alike.
         self._corner_slack = model.radius_m + hand_length_m - self.radius_m
+        self._half_width_m = 0.5 * model.width_m + config.safety_m
 
     def neighbour_radius(self, other: RobotSighting) -> float:
         """The ORCA radius (m) of ``other``'s hand disc: its size, age margin and the safety."""
-        L = self.hand_length_m
-        return other.radius_m + L + other.margin_m + self.config.safety_m - self._corner_slack
+        hl = self.hand_length_m
+        return other.radius_m + hl + other.margin_m + self.config.safety_m - self._corner_slack
+
+    def still(self, other: RobotSighting) -> bool:
+        """Whether ``other`` stands still (parked at its goal, waiting): it will not avoid."""
+        cfg = self.config
+        return abs(other.v_m_s) < cfg.still_m_s and abs(other.omega_rad_s) < cfg.still_rad_s
 
     def combined_radius(self, other: RobotSighting) -> float:
         """Closest (m) this robot's hand may come to ``other``'s hand."""
-        return self.radius_m + self.neighbour_radius(other)
+        own = self._half_width_m if self.still(other) else self.radius_m
+        return own + self.neighbour_radius(other)
 
     def step(
         self,
@@ -164,21 +171,24 @@ class RobotAvoidance:
         ``others`` are extrapolated sightings. ``full_share`` names robots this one takes the
         whole avoidance for (it yields to them: turn-taking).
         """
-        L = self.hand_length_m
+        hl = self.hand_length_m
         cfg = self.config
         c, s = math.cos(theta_rad), math.sin(theta_rad)
-        hand = (x_m + L * c, y_m + L * s)
+        hand = (x_m + hl * c, y_m + hl * s)
         reach = max_speed_m_s * cfg.time_horizon_s
         lines = []
         for o in others:
             oc, os_ = math.cos(o.theta_rad), math.sin(o.theta_rad)
-            o_hand = (o.x_m + L * oc, o.y_m + L * os_)
+            o_hand = (o.x_m + hl * oc, o.y_m + hl * os_)
             radius = self.neighbour_radius(o)
-            gap = math.dist(hand, o_hand) - radius - self.radius_m
+            still = self.still(o)
+            # Beside a robot standing still only this body's half width counts (a parked robot
+            # is passed like a box); the footprint filter checks the swing of the corners.
+            own = self._half_width_m if still else self.radius_m
+            gap = math.dist(hand, o_hand) - radius - own
             if gap > 2.0 * reach:
                 continue
-            o_u = unicycle_to_hand_velocity(o.theta_rad, o.v_m_s, o.omega_rad_s, L)
-            still = abs(o.v_m_s) < cfg.still_m_s and abs(o.omega_rad_s) < cfg.still_rad_s
+            o_u = unicycle_to_hand_velocity(o.theta_rad, o.v_m_s, o.omega_rad_s, hl)
             if still and gap < 0.0:
                 # Discs overlap a robot standing still (two parked side by side, discs being
                 # larger than bodies): do not approach it, but do not flee it either; the
@@ -190,9 +200,8 @@ class RobotAvoidance:
             share = 1.0 if still or o.robot_id in full_share else 0.5
             nb = OrcaNeighbour(o_hand, (float(o_u[0]), float(o_u[1])), radius, share)
             horizon = cfg.still_horizon_s if still else cfg.time_horizon_s
-            lines.append(orca_half_plane(hand, self._last_u, self.radius_m, nb, horizon,
-                                         cfg.time_step_s))  # fmt: skip
-        pref = unicycle_to_hand_velocity(theta_rad, v_m_s, omega_rad_s, L)
+            lines.append(orca_half_plane(hand, self._last_u, own, nb, horizon, cfg.time_step_s))
+        pref = unicycle_to_hand_velocity(theta_rad, v_m_s, omega_rad_s, hl)
         self.active = bool(lines)
         if not lines:
             self._last_u = (float(pref[0]), float(pref[1]))
@@ -202,5 +211,5 @@ class RobotAvoidance:
         u = solve_velocity((float(pref[0]), float(pref[1])), cap, box, lines)
         self._last_u = u
         v = c * u[0] + s * u[1]
-        w = (-s * u[0] + c * u[1]) / L
+        w = (-s * u[0] + c * u[1]) / hl
         return v, w

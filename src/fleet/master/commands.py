@@ -6,6 +6,7 @@ import argparse
 import logging
 from pathlib import Path
 
+from fleet.control.navigator import NAVIGATORS
 from fleet.master.process import MasterOptions, run_master
 from fleet.schemas.config import ZenohSettings, load_fleet_config, load_scenario
 
@@ -26,7 +27,7 @@ def _cmd_master(args: argparse.Namespace) -> int:
     )
     mode = args.mode or conf.mode
     options = MasterOptions(fleet=conf.fleet, scenario=scenario, mode=mode, zenoh=settings,
-                            style=args.style or conf.consensus,
+                            style=args.style or conf.consensus, navigator=args.navigator,
                             rate_hz=args.rate_hz or conf.control_rate_hz)  # fmt: skip
     return run_master(options)
 
@@ -40,6 +41,8 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--scenario", default=None, help="override the config's scenario")
     p.add_argument("--style", choices=["goal", "online"], default=None,
                    help="consensus style (default: the scenario's)")  # fmt: skip
+    p.add_argument("--navigator", choices=NAVIGATORS, default="full",
+                   help="full (the whole pipeline) or paper (the bare Fig. 5 controller)")  # fmt: skip
     p.add_argument("--rate-hz", type=float, default=None,
                    help="sequential rounds per second at most (default: the config's control_rate_hz)")  # fmt: skip
     p.add_argument("--zenoh-listen", action="append", default=None, metavar="ENDPOINT")

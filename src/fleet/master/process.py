@@ -6,8 +6,11 @@
 - ``sequential``: the paper's scheme: visit robot 1, 2, ..., N in turn, query its ``state``,
   compute, publish, move on.
 
-Goals (goal style) are the closed form of eq. (2) from the robots' first poses, published on
-``robot/<id>/goal`` at 2 Hz with the reached flag. Times are monotonic ns.
+Both modes drive every robot through one :class:`~fleet.control.driver.DriverGroup`: every pose
+the master sees (``robot/*/pose``, and the sequential state replies) goes to it, stamped with
+its arrival here, for robot-robot avoidance; goals (goal style) are the closed form of eq. (2)
+from the robots' first poses, published on ``robot/<id>/goal`` with the reached flag at the
+driver's pace. Times are monotonic ns.
 """
 
 from __future__ import annotations
@@ -21,7 +24,8 @@ from dataclasses import dataclass, field
 import zenoh
 
 from fleet.bus import DropCounter, TypedPublisher, open_session, subscribe_typed
-from fleet.control.fleet import SIP_PERIOD_S, RobotController, fleet_spec, sonar_fresh
+from fleet.control.driver import DriverGroup, GoalUpdate
+from fleet.control.fleet import fleet_spec
 from fleet.master.errors import MasterError
 from fleet.schemas import keys
 from fleet.schemas.config import Scenario, ZenohSettings
@@ -32,7 +36,6 @@ __all__ = ["Master", "MasterOptions", "run_master"]
 
 log = logging.getLogger(__name__)
 
-_GOAL_PERIOD_NS = 500_000_000
 _WAIT_SLICE_S = 0.05
 
 
@@ -45,6 +48,7 @@ class MasterOptions:
         scenario: the scenario (robots, graph, offsets, tolerance).
         mode: "centralized" or "sequential".
         style: consensus style override ("goal" or "online"), None for the scenario's.
+        navigator: "full" or "paper" (``fleet.control.navigator.NAVIGATORS``).
         zenoh: Zenoh settings.
         query_timeout_s: sequential mode: how long to wait for one robot's state (s).
         rate_hz: sequential mode: rounds per second at most (a round that takes longer than
@@ -56,6 +60,7 @@ class MasterOptions:
     mode: str
     zenoh: ZenohSettings = field(default_factory=ZenohSettings)
     style: str | None = None
+    navigator: str = "full"
     query_timeout_s: float = 0.5
     rate_hz: float = 10.0
 
@@ -71,17 +76,19 @@ class Master:
         self.options = options
         self.session = session
         self.spec = fleet_spec(options.scenario, style=options.style)
-        self.ctrls = {rid: RobotController(self.spec, rid) for rid in self.spec.ids}
+        self.group = DriverGroup(self.spec, navigator=options.navigator)
         self.drops = DropCounter()
         self._lock = threading.Lock()
-        self._control_lock = threading.Lock()
+        # Serialises every use of the drivers: Zenoh may deliver samples of different robots on
+        # different threads, and one robot's step reads the others' poses and states. Taken
+        # before ``_lock`` when both are held.
+        self._drive_lock = threading.Lock()
         self._pose: dict[int, Pose] = {}
         self._sonar: dict[int, SonarScan] = {}
         self._answered: dict[int, int] = {}
         self._last_cmd: dict[int, tuple[int, float, float]] = {}
         self._alive: set[int] = set()
         self._lost: set[int] = set()
-        self._reported_reached: set[int] = set()
         self._goals_ready = threading.Event()
         self._stop = threading.Event()
         self._cmd_pubs: dict[int, TypedPublisher] = {}
@@ -96,7 +103,8 @@ class Master:
     @property
     def reached(self) -> dict[int, bool]:
         """Robot id -> reached flag."""
-        return {rid: c.reached for rid, c in self.ctrls.items()}
+        with self._drive_lock:
+            return {rid: d.reached for rid, d in self.group.drivers.items()}
 
     def run(self) -> int:
         """Serve until :meth:`stop`; returns the exit code (0)."""
@@ -127,19 +135,18 @@ class Master:
             self._wait_for_robots()
             if not self._stop.is_set():
                 self._fix_goals()
-            last_goal_ns = 0
             period_ns = int(1e9 / o.rate_hz)
             while not self._stop.is_set():
+                with self._drive_lock:
+                    due = self.group.goals_due(time.monotonic_ns())
+                for rid, update in due.items():
+                    self._publish_goal(rid, update)
                 if o.mode == "sequential":
                     t0 = time.monotonic_ns()
                     self._sequential_round()
                     self._stop.wait(max(0.0, (t0 + period_ns - time.monotonic_ns()) / 1e9))
                 else:
                     self._stop.wait(_WAIT_SLICE_S)
-                now = time.monotonic_ns()
-                if now - last_goal_ns >= _GOAL_PERIOD_NS:
-                    self._publish_goals()
-                    last_goal_ns = now
         finally:
             # A last stop answering each robot's newest sample, so that the agents accept it.
             with self._lock:
@@ -175,27 +182,26 @@ class Master:
 
     def _fix_goals(self) -> None:
         if self.spec.style == "goal":
-            with self._lock:
-                first = [(self._pose[r].x_m, self._pose[r].y_m) for r in self.spec.ids]
-            for rid, g in zip(self.spec.ids, self.spec.goals_from(first), strict=True):
-                self.ctrls[rid].set_goal(float(g[0]), float(g[1]))
-                log.info("master: robot %d goal (%.3f, %.3f)", rid, g[0], g[1])
+            with self._drive_lock:
+                goals = self.group.fix_goals()
+            for rid, (gx, gy) in goals.items():
+                log.info("master: robot %d goal (%.3f, %.3f)", rid, gx, gy)
         self._goals_ready.set()
-        self._publish_goals()
 
-    def _publish_goals(self) -> None:
-        tol = self.spec.tolerance_m
-        for rid, ctrl in self.ctrls.items():
-            goal = ctrl.goal
-            if goal is None:
-                continue
-            self._goal_pubs[rid].put(Goal(robot_id=rid, x_m=goal[0], y_m=goal[1], tolerance_m=tol,
-                                          reached=ctrl.reached, source="master"))  # fmt: skip
+    def _publish_goal(self, rid: int, update: GoalUpdate) -> None:
+        if update.reached and update.reached_changed:
+            log.info("master: robot %d reached its goal; told to stop", rid)
+        try:
+            self._goal_pubs[rid].put(Goal(robot_id=rid, x_m=update.x_m, y_m=update.y_m,
+                                          tolerance_m=update.tolerance_m, reached=update.reached,
+                                          source="master"))  # fmt: skip
+        except zenoh.ZError as exc:
+            log.warning("master: goal of robot %d not sent: %s", rid, exc)
 
     # ------------------------------------------------------------------ callbacks
     def _on_alive(self, sample: zenoh.Sample) -> None:
         rid = keys.robot_id_from_key(str(sample.key_expr))
-        if rid is None or rid not in self.ctrls:
+        if rid is None or rid not in self.group.drivers:
             return
         with self._lock:
             if sample.kind == zenoh.SampleKind.PUT:
@@ -211,15 +217,14 @@ class Master:
 
     def _from_key(self, robot_id: int, key: str) -> bool:
         """The payload's robot id matches its key; a mismatch is dropped and counted."""
-        if keys.robot_id_from_key(key) == robot_id and robot_id in self.ctrls:
+        if keys.robot_id_from_key(key) == robot_id and robot_id in self.group.drivers:
             return True
         self.drops.drop(key, f"payload for robot {robot_id} on {key}")
         return False
 
     def _on_pose(self, pose: Pose, key: str) -> None:
         if self._from_key(pose.robot_id, key):
-            with self._lock:
-                self._pose[pose.robot_id] = pose
+            self._observe(pose)
             if self.options.mode == "centralized":
                 self._maybe_control(pose.robot_id)
 
@@ -228,6 +233,15 @@ class Master:
             with self._lock:
                 self._sonar[sonar.robot_id] = sonar
             self._maybe_control(sonar.robot_id)
+
+    def _observe(self, pose: Pose) -> None:
+        """A robot's newest pose: for the replies (``_pose``) and for every driver."""
+        arrived_ns = time.monotonic_ns()
+        with self._drive_lock:
+            self.group.observe_pose(pose.robot_id, pose.seq, pose.x_m, pose.y_m, pose.theta_rad,
+                                    pose.v_m_s, pose.omega_rad_s, arrived_ns)  # fmt: skip
+            with self._lock:
+                self._pose[pose.robot_id] = pose
 
     def _maybe_control(self, rid: int) -> None:
         """Centralized: run robot ``rid``'s controller once both halves of a sample are in."""
@@ -256,8 +270,8 @@ class Master:
             state = self._query_state(rid)
             if state is None or state.sonar is None:
                 continue
+            self._observe(state.pose)
             with self._lock:
-                self._pose[rid] = state.pose
                 last = self._last_cmd.get(rid)
             if last is not None and last[0] == state.pose.seq:
                 # No new sample since the last visit: repeat that command rather than step the
@@ -281,47 +295,21 @@ class Master:
         return None
 
     def _control(self, rid: int, pose: Pose, sonar: SonarScan) -> None:
-        """The one control path of both modes: robot ``rid``'s controller on this sample.
-
-        Serialised: Zenoh may deliver samples of different robots on different threads, and in
-        the online style one robot's step reads the others' consensus states.
-        """
-        ctrl = self.ctrls[rid]
-        if len(sonar.ranges_m) != ctrl.model.n_sonars:
+        """The one control path of both modes: robot ``rid``'s driver on this sample."""
+        model = self.spec.models[self.spec.index(rid)]
+        if len(sonar.ranges_m) != model.n_sonars:
             self.drops.drop(keys.sonar(self.options.fleet, rid),
-                            f"{len(sonar.ranges_m)} ranges for a {ctrl.model.name} with {ctrl.model.n_sonars} discs")  # fmt: skip
+                            f"{len(sonar.ranges_m)} ranges for a {model.name} with {model.n_sonars} discs")  # fmt: skip
             return
-        if not sonar_fresh(sonar.ages_s, ctrl.model.n_sonars):
-            self._send(rid, 0.0, 0.0, pose)  # hold still until the whole ring has been read
-            return
-        with self._control_lock:
-            self._control_locked(rid, ctrl, pose, sonar)
-
-    def _control_locked(
-        self, rid: int, ctrl: RobotController, pose: Pose, sonar: SonarScan
-    ) -> None:
-        neighbours = None
-        if ctrl.online:
-            with self._lock:
-                poses = dict(self._pose)
-            # Only the graph neighbours' states are needed: the cost stays flat in N.
-            neighbours = {
-                j: self.ctrls[j].info_state(p.x_m, p.y_m, p.theta_rad)
-                for j, p in poses.items()
-                if j in ctrl.weights
-            }
-            if any(j not in neighbours for j in ctrl.weights):
-                return
-        cmd = ctrl.step(
-            pose.x_m, pose.y_m, pose.theta_rad, sonar.ranges_m, neighbours, pose.seq * SIP_PERIOD_S
-        )
-        self._send(rid, cmd.v_m_s, cmd.omega_rad_s, pose)
-        if ctrl.reached and rid not in self._reported_reached:
-            self._reported_reached.add(rid)
-            log.info("master: robot %d reached its goal; told to stop", rid)
-            self._publish_goals()
-        elif not ctrl.reached:
-            self._reported_reached.discard(rid)
+        with self._drive_lock:
+            now = time.monotonic_ns()
+            self.group.share_states(now, to=(rid,))
+            result = self.group.step(rid, pose.seq, pose.x_m, pose.y_m, pose.theta_rad,
+                                     sonar.ranges_m, sonar.ages_s, now)  # fmt: skip
+            update = self.group.drivers[rid].goal_due(now)
+        self._send(rid, result.v_m_s, result.omega_rad_s, pose)
+        if update is not None:
+            self._publish_goal(rid, update)
 
     def _send(self, rid: int, v: float, w: float, pose: Pose | None) -> None:
         pub = self._cmd_pubs.get(rid)

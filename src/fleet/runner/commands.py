@@ -8,6 +8,8 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from fleet.control.navigator import NAVIGATORS
+
 if TYPE_CHECKING:
     from fleet.runner.inproc import InprocResult
 
@@ -67,12 +69,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
     mode = "inproc" if args.inproc else args.mode
     out = args.out or Path("runs") / f"{scenario.name}-{mode}-{time.strftime('%Y%m%d-%H%M%S')}"
     if args.inproc:
-        result = run_inproc(scenario, seed=args.seed, style=args.style, out_dir=out)
+        result = run_inproc(scenario, seed=args.seed, style=args.style, out_dir=out,
+                            navigator=args.navigator)  # fmt: skip
     else:
         result = run_distributed(LaunchOptions(
             scenario_ref=args.scenario, scenario=scenario, mode=args.mode, out_dir=out,
             time_scale=args.time_scale, seed=args.seed, style=args.style,
-            progress=not args.quiet,
+            navigator=args.navigator, progress=not args.quiet,
         ))  # fmt: skip
     print(summary_table(result))
     print(f"report: {out / 'report.json'}")
@@ -90,6 +93,9 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
                    help="same controllers and world in one process, lockstep, no Zenoh")  # fmt: skip
     p.add_argument("--style", choices=["goal", "online"], default=None,
                    help="consensus style (default: the scenario's)")  # fmt: skip
+    p.add_argument("--navigator", choices=NAVIGATORS, default="full",
+                   help="full (the whole pipeline) or paper (the bare Fig. 5 controller); "
+                        "passed to the master and, in decentralized mode, the agents")  # fmt: skip
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
                    help="output folder (default runs/<scenario>-<mode>-<timestamp>)")  # fmt: skip
     p.add_argument("--time-scale", type=float, default=1.0, metavar="K",

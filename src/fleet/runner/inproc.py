@@ -2,9 +2,11 @@
 
 The world steps at 50 Hz; sonar discs fire as the real arrays do (one disc per 8-disc array
 every 40 ms, :class:`~fleet.sim_robot.sonar.FiringSchedule`) into a per-disc bank; every 100 ms
-(the SIP period) each robot's :class:`~fleet.control.fleet.RobotController` gets its odometry
-pose and sonar bank and its command is applied at once. No Zenoh, no threads: deterministic for
-a given seed.
+(the SIP period) each robot's :class:`~fleet.control.driver.RobotDriver` (one
+:class:`~fleet.control.driver.DriverGroup`, as in the master) gets every robot's odometry pose,
+its own sonar bank with each disc's age, and its command is applied at once. The simulated clock
+is the process clock: poses arrive with age 0 and control step k is sample seq k. No Zenoh, no
+threads: deterministic for a given seed.
 """
 
 from __future__ import annotations
@@ -16,8 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from fleet.control.fleet import RobotController, fleet_spec
-from fleet.control.neighbours import RobotSighting
+from fleet.control.driver import DriverGroup
+from fleet.control.fleet import fleet_spec
 from fleet.runner.report import Outcome, RunRecorder, write_outputs
 from fleet.schemas.config import Scenario
 from fleet.sim_robot.sonar import FiringSchedule
@@ -58,19 +60,20 @@ def run_inproc(
     rng = np.random.default_rng(seed)
     world = World(scenario, rng, dt_s=_WORLD_DT_S)
     spec = fleet_spec(scenario, style=style)
-    ctrls = {rid: RobotController(spec, rid, navigator=navigator) for rid in spec.ids}
+    group = DriverGroup(spec, navigator=navigator)
     recorder = RunRecorder(scenario, "inproc", spec.style, seed)
     recorder.navigator = navigator
     schedules = {rid: FiringSchedule(world.model(rid).n_sonars) for rid in spec.ids}
     banks = {rid: world.sonar_ranges(rid).copy() for rid in spec.ids}
+    # World time (ns) each disc of the bank was last read; the initial bank is a full read.
+    read_ns = {rid: np.full(len(banks[rid]), world.time_ns, dtype=np.int64) for rid in spec.ids}
     for rid in spec.ids:
         world.set_motors(rid, True)
 
+    _observe_poses(world, group, 0)
     if spec.style == "goal":
-        first = [(world.odometry(r).x_m, world.odometry(r).y_m) for r in spec.ids]
-        for rid, g in zip(spec.ids, spec.goals_from(first), strict=True):
-            ctrls[rid].set_goal(float(g[0]), float(g[1]))
-            recorder.set_goal(rid, float(g[0]), float(g[1]))
+        for rid, (gx, gy) in group.fix_goals().items():
+            recorder.set_goal(rid, gx, gy)
 
     limit_s = time_limit_s if time_limit_s is not None else scenario.time_limit_s
     max_steps = math.ceil(limit_s / world.dt_s)
@@ -80,16 +83,17 @@ def run_inproc(
             fired = {rid: schedules[rid].next() for rid in spec.ids}
             for rid, ranges in world.sonar_batch(fired).items():
                 banks[rid][fired[rid]] = ranges
+                read_ns[rid][fired[rid]] = world.time_ns
         if step % _CONTROL_EVERY == 0:
             t_s = world.time_ns / 1e9
             _record(world, recorder, t_s)
-            if _control(world, ctrls, banks, recorder, t_s):
+            if _control(world, group, banks, read_ns, recorder, step // _CONTROL_EVERY):
                 outcome = Outcome.REACHED
                 break
         world.step()
 
     if spec.style == "online":
-        _final_online_goals(ctrls, recorder)
+        _final_online_goals(group, recorder)
     recorder.contacts_robot_robot = world.contact_events_robot_robot
     recorder.contacts_robot_obstacle = world.contact_events_robot_obstacle
     recorder.collisions = world.contact_events_robot_robot + world.contact_events_robot_obstacle
@@ -99,29 +103,37 @@ def run_inproc(
     return InprocResult(outcome, report, recorder, out_dir)
 
 
-def _control(world: World, ctrls: dict[int, RobotController], banks, recorder, t_s: float) -> bool:
-    poses = {rid: world.odometry(rid) for rid in ctrls}
-    # Every controller sees the others' states of the same instant (a synchronous update).
-    xis = {
-        rid: c.info_state(poses[rid].x_m, poses[rid].y_m, poses[rid].theta_rad)
-        for rid, c in ctrls.items()
-    }
-    seen = {
-        rid: RobotSighting(rid, p.x_m, p.y_m, p.theta_rad, p.v_m_s, p.omega_rad_s, 0.0,
-                           ctrls[rid].model.radius_m, ctrls[rid].index + 1)
-        for rid, p in poses.items()
-    }  # fmt: skip
-    for rid, ctrl in ctrls.items():
-        p = poses[rid]
-        others = [s for j, s in seen.items() if j != rid]
+def _observe_poses(world: World, group: DriverGroup, seq: int) -> None:
+    """Every robot's odometry pose at this instant, for every driver (age 0: one clock)."""
+    for rid in group.drivers:
+        p = world.odometry(rid)
+        group.observe_pose(rid, seq, p.x_m, p.y_m, p.theta_rad, p.v_m_s, p.omega_rad_s,
+                           world.time_ns)  # fmt: skip
+
+
+def _control(
+    world: World,
+    group: DriverGroup,
+    banks: dict[int, np.ndarray],
+    read_ns: dict[int, np.ndarray],
+    recorder: RunRecorder,
+    seq: int,
+) -> bool:
+    """Control step ``seq``: every robot's command from the same instant; True once all reached."""
+    now_ns = world.time_ns
+    _observe_poses(world, group, seq)
+    # Every driver sees its neighbours' states of the same instant (a synchronous update).
+    group.share_states(now_ns)
+    for rid, driver in group.drivers.items():
+        p = world.odometry(rid)
+        ages_s = (now_ns - read_ns[rid]) / 1e9
         t0 = time.perf_counter_ns()
-        cmd = ctrl.step(p.x_m, p.y_m, p.theta_rad, banks[rid], xis if ctrl.online else None, t_s,
-                        others)  # fmt: skip
+        res = group.step(rid, seq, p.x_m, p.y_m, p.theta_rad, banks[rid], ages_s, now_ns)
         recorder.latency_ms.append((time.perf_counter_ns() - t0) / 1e6)
         recorder.cycle_ms.append(_CONTROL_EVERY * world.dt_s * 1e3)
-        world.set_command(rid, cmd.v_m_s, cmd.omega_rad_s)
-        recorder.mark_reached(rid, t_s, ctrl.reached)
-    return all(c.reached for c in ctrls.values())
+        world.set_command(rid, res.v_m_s, res.omega_rad_s)
+        recorder.mark_reached(rid, now_ns / 1e9, driver.reached)
+    return all(d.reached for d in group.drivers.values())
 
 
 def _record(world: World, recorder: RunRecorder, t_s: float) -> None:
@@ -134,8 +146,8 @@ def _record(world: World, recorder: RunRecorder, t_s: float) -> None:
     recorder.contact_pairs.update(world.contact_pairs())
 
 
-def _final_online_goals(ctrls: dict[int, RobotController], recorder: RunRecorder) -> None:
+def _final_online_goals(group: DriverGroup, recorder: RunRecorder) -> None:
     """Online style: the goal is each robot centre's last target, its agreed formation slot."""
-    for rid, c in ctrls.items():
-        if c.goal is not None:
-            recorder.set_goal(rid, c.goal[0], c.goal[1])
+    for rid, d in group.drivers.items():
+        if d.goal is not None:
+            recorder.set_goal(rid, d.goal[0], d.goal[1])

@@ -68,6 +68,8 @@ class LaunchOptions:
         time_scale: simulated seconds per wall second.
         seed: simulator seed.
         style: consensus style override, None for the scenario's.
+        navigator: "full" or "paper", passed to the master and, in decentralized mode, the
+            agents (``--navigator``).
         progress: print a progress line on stderr.
         startup_timeout_s: wall time allowed for every robot to show up.
         duration_s: benchmark run: stop this much wall time (s) after every robot's status shows
@@ -82,6 +84,7 @@ class LaunchOptions:
     time_scale: float = 1.0
     seed: int = 0
     style: str | None = None
+    navigator: str = "full"
     progress: bool = True
     startup_timeout_s: float = 60.0
     duration_s: float | None = None
@@ -262,6 +265,7 @@ def run_distributed(options: LaunchOptions) -> InprocResult:
         encoding="utf-8",
     )
     recorder = RunRecorder(sc, o.mode, style, o.seed)
+    recorder.navigator = o.navigator
     monitor = _Monitor(sc, recorder)
     group = ProcessGroup(out / "logs")
     outcome = Outcome.FAILED
@@ -325,14 +329,13 @@ def _start_children(o: LaunchOptions, group: ProcessGroup, fleet: str, endpoint:
         if o.link_delay_ms > 0:
             args += ["--link-delay-ms", f"{o.link_delay_ms:g}"]
         if o.mode == "decentralized":
-            args += ["--controller", DECENTRALIZED_CONTROLLER]
+            args += ["--controller", DECENTRALIZED_CONTROLLER, "--navigator", o.navigator]
         group.start(f"agent{rid}", args)
     if o.mode != "decentralized":
         # The SIP period shrinks with the time scale; so does the sequential round period.
         rate = f"{10.0 * o.time_scale:g}"
-        group.start(
-            "master", ["master", "--config", str(config), "--mode", o.mode, "--rate-hz", rate]
-        )
+        group.start("master", ["master", "--config", str(config), "--mode", o.mode, "--rate-hz",
+                               rate, "--navigator", o.navigator])  # fmt: skip
 
 
 class _BenchWindow:

@@ -39,7 +39,7 @@ __all__ = [
 ]
 
 KNOWN_MODELS = ("p3dx", "p3at")
-BUILTIN_SCENARIOS = ("fig2", "fig4", "case1", "case2", "case3")
+BUILTIN_SCENARIOS = ("fig2", "fig4", "case1", "case2", "case3", "crossing4")
 
 
 class _Strict(BaseModel):

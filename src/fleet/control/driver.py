@@ -1,0 +1,431 @@
+"""One driver around :class:`~fleet.control.fleet.RobotController`, whoever calls it.
+
+The master (centralized and sequential), the decentralized agent and the in-process runner all
+drive robots from the same inputs: the robot's newest pose and sonar, the other robots' poses
+(on the wire anyway, used for robot-robot avoidance) and, in the online style, the graph
+neighbours' information states. A :class:`RobotDriver` turns them into a command, so that the
+rules below exist once:
+
+- sonar gate: a ring not wholly read within ``STALE_SONAR_S`` (``fleet.control.fleet``) holds
+  the robot still;
+- robot time: sample ``seq`` x ``SIP_PERIOD_S``, the clock of the online consensus;
+- goal style: without a goal (consensus still running) the robot holds still;
+- online style: every graph neighbour's state ξ_j, one older than ``stale_after_s`` since its
+  arrival counting as missing (the robot then holds still);
+- other robots: every robot of the fleet within ``SENSING_RANGE_M`` (centre to centre) whose
+  pose arrived less than ``MAX_SIGHTING_AGE_S`` ago, aged on this process's clock;
+- goal publication pace: every 0.5 s, and at once when the reached flag changes.
+
+A :class:`DriverGroup` drives every robot of a fleet from one process (master, in-process
+runner): one shared :class:`PoseBook`, neighbour states handed between its drivers, goals from
+the first poses (:func:`first_pose_goals`, the closed form of eq. 2).
+
+Pure: no middleware, no threads, no clock read. Times are integer ns of the caller's monotonic
+clock (simulated time in-process), arrival times included: no clock is shared between laptops,
+so a remote stamp is never compared with a local time here. Callers serialise their calls.
+Units: m, rad, s.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from fleet.control.errors import ControlError
+from fleet.control.fleet import SIP_PERIOD_S, FleetSpec, RobotController, sonar_fresh
+from fleet.control.fuzzy import AvoidanceConfig
+from fleet.control.models import RobotModel
+from fleet.control.navigator import NavStatus
+from fleet.control.neighbours import MAX_SIGHTING_AGE_S, SENSING_RANGE_M, RobotSighting
+
+__all__ = [
+    "GOAL_PERIOD_NS",
+    "STALE_STATE_S",
+    "DriveResult",
+    "DriverGroup",
+    "GoalUpdate",
+    "PoseBook",
+    "RobotDriver",
+    "first_pose_goals",
+]
+
+GOAL_PERIOD_NS = 500_000_000  # goals go out at 2 Hz (and at once when the reached flag flips)
+# A neighbour's online state older than this (s since its arrival) holds the robot still.
+STALE_STATE_S = 1.0
+
+_REASON_SONAR = "waiting for a full sonar sweep"
+_REASON_GOAL = "waiting for a goal"
+
+
+@dataclass(frozen=True)
+class DriveResult:
+    """What one :meth:`RobotDriver.step` decided.
+
+    Attributes:
+        v_m_s, omega_rad_s: the command (m/s, rad/s); (0, 0) when held.
+        status: the navigator's status, None when the robot was held before it ran.
+        reason: why the robot is held ("" when the navigator ran), e.g. "waiting for a full
+            sonar sweep", "waiting for a goal", "waiting for neighbours [2]".
+        robot_time_s: the sample's time on the robot's clock (s): seq x SIP period.
+        waiting_for: neighbour ids whose online states are missing or stale.
+        neighbour_ages_s: online style: neighbour id -> age (s, since its arrival here) of the
+            state used.
+        others: the other robots handed to the navigator.
+    """
+
+    v_m_s: float
+    omega_rad_s: float
+    status: NavStatus | None
+    reason: str
+    robot_time_s: float
+    waiting_for: tuple[int, ...] = ()
+    neighbour_ages_s: Mapping[int, float] = field(default_factory=dict)
+    others: tuple[RobotSighting, ...] = ()
+
+    @property
+    def held(self) -> bool:
+        """The robot was held still before the navigator ran."""
+        return self.status is None
+
+
+@dataclass(frozen=True)
+class GoalUpdate:
+    """A goal to publish now (m), with the reached flag and whether that flag just changed."""
+
+    x_m: float
+    y_m: float
+    tolerance_m: float
+    reached: bool
+    reached_changed: bool
+
+
+@dataclass(frozen=True)
+class _Seen:
+    """A robot's newest pose (m, rad, m/s, rad/s) and its arrival time here (ns)."""
+
+    seq: int
+    x_m: float
+    y_m: float
+    theta_rad: float
+    v_m_s: float
+    omega_rad_s: float
+    arrived_ns: int
+
+
+class PoseBook:
+    """The newest pose of every robot of a fleet, stamped with its arrival on this process's clock.
+
+    Shared by the drivers of one process (:class:`DriverGroup`), so that each pose is stored once.
+    """
+
+    def __init__(self, spec: FleetSpec) -> None:
+        self.spec = spec
+        self._seen: dict[int, _Seen] = {}
+
+    def observe(
+        self,
+        robot_id: int,
+        seq: int,
+        x_m: float,
+        y_m: float,
+        theta_rad: float,
+        v_m_s: float,
+        omega_rad_s: float,
+        arrived_ns: int,
+    ) -> None:
+        """Record robot ``robot_id``'s pose, which arrived at ``arrived_ns`` (this clock, ns).
+
+        Raises:
+            ControlError: ``robot_id`` is not in the fleet.
+        """
+        self.spec.index(robot_id)  # raises for a robot outside the fleet
+        self._seen[robot_id] = _Seen(seq, float(x_m), float(y_m), float(theta_rad),
+                                     float(v_m_s), float(omega_rad_s), int(arrived_ns))  # fmt: skip
+
+    def position(self, robot_id: int) -> tuple[float, float] | None:
+        """The newest position (m) of ``robot_id``, None before its first pose."""
+        seen = self._seen.get(robot_id)
+        return None if seen is None else (seen.x_m, seen.y_m)
+
+    def sightings(
+        self, robot_id: int, x_m: float, y_m: float, now_ns: int
+    ) -> tuple[RobotSighting, ...]:
+        """The robots ``robot_id`` at (``x_m``, ``y_m``) should avoid at ``now_ns``.
+
+        Every other robot of the fleet whose newest pose is within ``SENSING_RANGE_M`` (centre to
+        centre) and arrived at most ``MAX_SIGHTING_AGE_S`` before ``now_ns``; ``age_s`` is that
+        time since arrival (s), never negative.
+        """
+        out = []
+        for k, rid in enumerate(self.spec.ids):
+            seen = self._seen.get(rid)
+            if rid == robot_id or seen is None:
+                continue
+            age_s = max(0, now_ns - seen.arrived_ns) / 1e9
+            if age_s > MAX_SIGHTING_AGE_S:
+                continue
+            if (seen.x_m - x_m) ** 2 + (seen.y_m - y_m) ** 2 > SENSING_RANGE_M**2:
+                continue
+            out.append(RobotSighting(rid, seen.x_m, seen.y_m, seen.theta_rad, seen.v_m_s,
+                                     seen.omega_rad_s, age_s, self.spec.models[k].radius_m,
+                                     k + 1))  # fmt: skip
+        return tuple(out)
+
+
+def first_pose_goals(
+    spec: FleetSpec, positions_m: Mapping[int, Sequence[float]]
+) -> dict[int, tuple[float, float]]:
+    """Robot id -> goal (m): the closed form of eq. (2) from every robot's first position.
+
+    Raises:
+        ControlError: a robot of the fleet has no position.
+    """
+    missing = [rid for rid in spec.ids if rid not in positions_m]
+    if missing:
+        raise ControlError(f"no first pose of robots {missing}: goals need every robot's")
+    goals = spec.goals_from([tuple(positions_m[rid])[:2] for rid in spec.ids])
+    return {rid: (float(g[0]), float(g[1])) for rid, g in zip(spec.ids, goals, strict=True)}
+
+
+class RobotDriver:
+    """Drives robot ``robot_id``: the rules of the module docstring around its controller.
+
+    ``navigator`` is "full" or "paper" (``fleet.control.navigator.NAVIGATORS``); ``stale_after_s`` bounds the age of
+    a neighbour's online state (s since arrival); ``book`` is a pose book shared with other
+    drivers of the same process (a private one by default).
+    """
+
+    def __init__(
+        self,
+        spec: FleetSpec,
+        robot_id: int,
+        navigator: str = "full",
+        config: AvoidanceConfig | None = None,
+        stale_after_s: float = STALE_STATE_S,
+        book: PoseBook | None = None,
+    ) -> None:
+        self.spec = spec
+        self.robot_id = robot_id
+        self.ctrl = RobotController(spec, robot_id, config, navigator)
+        self.book = book if book is not None else PoseBook(spec)
+        self._stale_after_ns = round(stale_after_s * 1e9)
+        self._states: dict[int, tuple[np.ndarray, int]] = {}
+        self._own: tuple[float, float, float] | None = None
+        self._goal_sent: tuple[int, bool] | None = None  # (when, reached flag) of the last one
+        self.last: DriveResult | None = None
+
+    @property
+    def model(self) -> RobotModel:
+        """The robot's model."""
+        return self.ctrl.model
+
+    @property
+    def neighbours(self) -> tuple[int, ...]:
+        """Ids of the graph neighbours this robot listens to."""
+        return tuple(self.ctrl.weights)
+
+    @property
+    def online(self) -> bool:
+        """True in the online (hand-position consensus) style."""
+        return self.ctrl.online
+
+    @property
+    def goal(self) -> tuple[float, float] | None:
+        """The current goal of the robot centre (m), None before one is set."""
+        return self.ctrl.goal
+
+    @property
+    def reached(self) -> bool:
+        """The goal (goal style) or the formation slot (online style) is reached."""
+        return self.ctrl.reached
+
+    def set_goal(self, x_m: float, y_m: float) -> None:
+        """Set the goal (m), goal style."""
+        self.ctrl.set_goal(x_m, y_m)
+
+    def observe_pose(
+        self,
+        robot_id: int,
+        seq: int,
+        x_m: float,
+        y_m: float,
+        theta_rad: float,
+        v_m_s: float,
+        omega_rad_s: float,
+        arrived_ns: int,
+    ) -> None:
+        """Any robot's pose (this one's or another's), arrived at ``arrived_ns`` on this clock.
+
+        Raises:
+            ControlError: ``robot_id`` is not in the fleet.
+        """
+        self.book.observe(robot_id, seq, x_m, y_m, theta_rad, v_m_s, omega_rad_s, arrived_ns)
+        if robot_id == self.robot_id:
+            self._note_own(x_m, y_m, theta_rad)
+
+    def observe_state(self, robot_id: int, xi_xy: Sequence[float], arrived_ns: int) -> None:
+        """A neighbour's online information state ξ_j (m), arrived at ``arrived_ns`` (ns).
+
+        States of robots this one does not listen to are ignored.
+        """
+        if robot_id in self.ctrl.weights:
+            self._states[robot_id] = (np.array(xi_xy[:2], dtype=float), int(arrived_ns))
+
+    @property
+    def has_pose(self) -> bool:
+        """This robot's own pose has been seen (observed or stepped on)."""
+        return self._own is not None
+
+    def info_state(self) -> np.ndarray:
+        """This robot's information state ξ_i (m) to share with its neighbours.
+
+        Raises:
+            ControlError: no pose of this robot seen yet (:attr:`has_pose`).
+        """
+        if self._own is None:
+            raise ControlError(f"robot {self.robot_id} has no information state before its pose")
+        return self.ctrl.info_state(*self._own)
+
+    def step(
+        self,
+        seq: int,
+        x_m: float,
+        y_m: float,
+        theta_rad: float,
+        ranges_m: Sequence[float],
+        ages_s: Sequence[float],
+        now_ns: int,
+    ) -> DriveResult:
+        """The command answering this robot's sample ``seq`` (pose, sonar ranges and ages in s).
+
+        ``now_ns`` is the time of the step on the caller's clock, the one arrival times use.
+        """
+        self._note_own(x_m, y_m, theta_rad)
+        robot_time_s = seq * SIP_PERIOD_S
+        if not sonar_fresh(ages_s, self.model.n_sonars):
+            return self._hold(robot_time_s, _REASON_SONAR)
+        if not self.online and self.goal is None:
+            return self._hold(robot_time_s, _REASON_GOAL)
+        neighbour_xi: dict[int, np.ndarray] | None = None
+        ages: dict[int, float] = {}
+        if self.online:
+            fresh = {j: s for j, s in self._states.items()
+                     if now_ns - s[1] <= self._stale_after_ns}  # fmt: skip
+            missing = tuple(j for j in self.ctrl.weights if j not in fresh)
+            if missing:
+                return self._hold(robot_time_s, f"waiting for neighbours {list(missing)}", missing)
+            neighbour_xi = {j: fresh[j][0] for j in self.ctrl.weights}
+            ages = {j: max(0, now_ns - fresh[j][1]) / 1e9 for j in self.ctrl.weights}
+        others = self.book.sightings(self.robot_id, x_m, y_m, now_ns)
+        cmd = self.ctrl.step(x_m, y_m, theta_rad, ranges_m, neighbour_xi, robot_time_s, others)
+        self.last = DriveResult(cmd.v_m_s, cmd.omega_rad_s, cmd.status, "", robot_time_s,
+                                neighbour_ages_s=ages, others=others)  # fmt: skip
+        return self.last
+
+    def goal_due(self, now_ns: int) -> GoalUpdate | None:
+        """The goal to publish at ``now_ns``, or None: at most every 0.5 s, and at once when the
+        reached flag changed. A returned update counts as published."""
+        goal = self.goal
+        if goal is None:
+            return None
+        reached = self.reached
+        sent = self._goal_sent
+        if sent is not None and now_ns - sent[0] < GOAL_PERIOD_NS and sent[1] == reached:
+            return None
+        self._goal_sent = (now_ns, reached)
+        changed = sent is not None and sent[1] != reached
+        return GoalUpdate(goal[0], goal[1], self.spec.tolerance_m, reached, changed)
+
+    def _note_own(self, x_m: float, y_m: float, theta_rad: float) -> None:
+        self._own = (float(x_m), float(y_m), float(theta_rad))
+        if self.online:
+            # The online state starts at the first pose seen (eq. 3), not at the first step.
+            self.ctrl.info_state(*self._own)
+
+    def _hold(self, robot_time_s: float, reason: str, waiting: tuple[int, ...] = ()) -> DriveResult:
+        self.last = DriveResult(0.0, 0.0, None, reason, robot_time_s, waiting)
+        return self.last
+
+
+class DriverGroup:
+    """The drivers of every robot of a fleet in one process (the master, the in-process runner).
+
+    They share one :class:`PoseBook`; :meth:`share_states` hands each driver its neighbours'
+    current online states, as a decentralized agent would receive them.
+    """
+
+    def __init__(
+        self, spec: FleetSpec, navigator: str = "full", config: AvoidanceConfig | None = None
+    ) -> None:
+        self.spec = spec
+        self.book = PoseBook(spec)
+        self.drivers = {rid: RobotDriver(spec, rid, navigator, config, book=self.book)
+                        for rid in spec.ids}  # fmt: skip
+
+    def observe_pose(
+        self,
+        robot_id: int,
+        seq: int,
+        x_m: float,
+        y_m: float,
+        theta_rad: float,
+        v_m_s: float,
+        omega_rad_s: float,
+        arrived_ns: int,
+    ) -> None:
+        """Robot ``robot_id``'s pose, arrived at ``arrived_ns`` (ns), for every driver.
+
+        Raises:
+            ControlError: ``robot_id`` is not in the fleet.
+        """
+        driver = self.drivers.get(robot_id)
+        if driver is None:
+            raise ControlError(f"robot {robot_id} is not in this fleet {list(self.spec.ids)}")
+        driver.observe_pose(robot_id, seq, x_m, y_m, theta_rad, v_m_s, omega_rad_s, arrived_ns)
+
+    def share_states(self, now_ns: int, to: Iterable[int] | None = None) -> None:
+        """Online style: give every driver (or those in ``to``) its neighbours' current states.
+
+        All states are read before any driver steps when called once per control instant (a
+        synchronous update, as in-process); the master calls it just before each robot's step.
+        """
+        if self.spec.style != "online":
+            return
+        for rid in self.drivers if to is None else to:
+            driver = self.drivers[rid]
+            for j in driver.neighbours:
+                if self.drivers[j].has_pose:
+                    driver.observe_state(j, self.drivers[j].info_state(), now_ns)
+
+    def fix_goals(self) -> dict[int, tuple[float, float]]:
+        """Goal style: set every robot's goal from the poses seen so far (closed form, eq. 2).
+
+        Raises:
+            ControlError: a robot has not been seen yet.
+        """
+        seen = {rid: p for rid in self.spec.ids if (p := self.book.position(rid)) is not None}
+        goals = first_pose_goals(self.spec, seen)
+        for rid, (x, y) in goals.items():
+            self.drivers[rid].set_goal(x, y)
+        return goals
+
+    def step(
+        self,
+        robot_id: int,
+        seq: int,
+        x_m: float,
+        y_m: float,
+        theta_rad: float,
+        ranges_m: Sequence[float],
+        ages_s: Sequence[float],
+        now_ns: int,
+    ) -> DriveResult:
+        """Robot ``robot_id``'s :meth:`RobotDriver.step`."""
+        return self.drivers[robot_id].step(seq, x_m, y_m, theta_rad, ranges_m, ages_s, now_ns)
+
+    def goals_due(self, now_ns: int) -> dict[int, GoalUpdate]:
+        """Robot id -> goal to publish at ``now_ns`` (see :meth:`RobotDriver.goal_due`)."""
+        due = {rid: d.goal_due(now_ns) for rid, d in self.drivers.items()}
+        return {rid: u for rid, u in due.items() if u is not None}
