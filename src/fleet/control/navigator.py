@@ -251,7 +251,8 @@ class Navigator:
             return NavCommand(0.0, 0.0, NavStatus.UNREACHABLE, None, dist)
         # 4. the paper's rules toward the subgoal.
         hand = hand_input if route is None else None
-        out = self.rules.step(x_m, y_m, theta_rad, static, sub, dt_s, hand, hand_length_m)
+        out = self.rules.step(x_m, y_m, theta_rad, static, sub, dt_s, hand, hand_length_m,
+                              allow_u_turn=route is None)  # fmt: skip
         v, w = out.v_m_s, out.omega_rad_s
         status = _status(out.rule, out.u_turn)
         # 5. turn-taking: no progress and a robot with right of way near: move out of its way.

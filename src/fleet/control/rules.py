@@ -95,8 +95,13 @@ class PaperRules:
         dt_s: float,
         hand_input: tuple[float, float] | None = None,
         hand_length_m: float = 0.1,
+        allow_u_turn: bool = True,
     ) -> RulesOutput:
-        """One decision toward ``goal`` (m) after ``dt_s`` (s) of robot time since the last."""
+        """One decision toward ``goal`` (m) after ``dt_s`` (s) of robot time since the last.
+
+        ``allow_u_turn`` False keeps the U-shape rule from committing to a 180° rotation (the
+        full navigator, while it follows a route out of the trap, has a better way out).
+        """
         cfg = self.config
         if self._u_turn_target is not None:
             err = wrap_angle(self._u_turn_target - theta_rad)
@@ -119,7 +124,7 @@ class PaperRules:
         if self.extras:
             self._remember_side(d, dt_s)
         self._update_start(d)
-        if d.rule is Rule.U_SHAPE and d.strengths[Rule.U_SHAPE] >= 0.5:
+        if allow_u_turn and d.rule is Rule.U_SHAPE and d.strengths[Rule.U_SHAPE] >= 0.5:
             self._u_turn_target = wrap_angle(theta_rad + math.pi)
             return RulesOutput(d.v_m_s, d.omega_rad_s, d.rule, True, d)
         v, w = d.v_m_s, d.omega_rad_s
