@@ -10,7 +10,10 @@ selected controller:
 - ``full`` and ``paper``: :func:`fleet.runner.inproc.run_inproc` with that navigator (the whole
   pipeline, or the bare Fig. 5 fuzzy controller), world noise seeded with k;
 - ``orca``: :func:`benches.orca_peer.run_orca`, the idealised peer (RVO2 holonomic discs with
-  perfect state; needs pyrvo, else it is reported as unavailable).
+  perfect state and obstacle map, preferred velocity from a global roadmap as in RVO2's Roadmap
+  example; needs pyrvo, else it is reported as unavailable).
+
+The table ends with one line saying what each controller shown is (``CONTROLLER_NOTES``).
 
 Definitions, per run: *success* = every robot reached its goal and there was no contact of any
 kind; *deadlock* = the time limit passed without any contact (robots waiting or dithering);
@@ -26,8 +29,9 @@ contact in any run, success above ORCA's, median time ratio <= 2.
 
 Runs are spread over ``--jobs`` processes (``ProcessPoolExecutor``; one job runs in this
 process). Outputs in ``--out`` (default ``runs/bench-nav-<timestamp>``): ``results.json`` (the
-arguments, machine, generator statistics, summary, targets and every run's row) and
-``success_by_robots.png`` (success rate against robot count, one line per controller).
+arguments, machine, generator statistics, what each controller is, summary, targets and every
+run's row) and ``success_by_robots.png`` (success rate against robot count, one line per
+controller).
 """
 
 from __future__ import annotations
@@ -54,6 +58,7 @@ from fleet.runner.nav_scenarios import MAX_ROBOTS, MIN_ROBOTS, NavLayout, nav_la
 
 __all__ = [
     "CONTROLLERS",
+    "CONTROLLER_NOTES",
     "Task",
     "build_parser",
     "evaluate_targets",
@@ -66,6 +71,12 @@ __all__ = [
 ]
 
 CONTROLLERS = ("full", "paper", "orca")
+# What each controller is, one line under the table (and in results.json).
+CONTROLLER_NOTES = {
+    "full": "our whole pipeline",
+    "paper": "the bare Fig. 5 controller",
+    "orca": "RVO2 holonomic discs, perfect state and obstacle map, roadmap preferred velocity",
+}
 FLEET_NAVIGATORS = ("full", "paper")
 DEFAULT_SCENARIOS = 200
 TARGET_SUCCESS = 0.98
@@ -270,6 +281,7 @@ def format_table(
     line("success, no pocket nor wall", lambda s: _pct(s["success_no_pocket_no_wall"]))
     line("runs (errors)", lambda s: f"{s['runs']} ({s['errors']})")
     line("wall time s, total", lambda s: f"{s['wall_s_total']:.1f}")
+    lines.append("; ".join(f"{c}: {CONTROLLER_NOTES[c]}" for c in controllers))
     for c in controllers:
         s = summary.get(c, {})
         if not s.get("available", True):
@@ -435,6 +447,7 @@ def main(argv: list[str] | None = None) -> int:
                  "navigator": controllers, "time_limit_scale": args.time_limit_scale,
                  "out": str(out_dir)}  # fmt: skip
     result = {"arguments": arguments, "meta": meta, "generator": generator,
+              "controllers": {c: CONTROLLER_NOTES[c] for c in controllers},
               "summary": summary, "targets": targets}  # fmt: skip
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "results.json").write_text(json.dumps({**result, "rows": rows}, indent=2) + "\n",

@@ -3,6 +3,7 @@
 import argparse
 import json
 
+import numpy as np
 import pytest
 
 from benches import cli, nav, orca_peer
@@ -67,9 +68,26 @@ def test_orca_unavailable_is_skipped_with_a_message(tmp_path, capsys, monkeypatc
     captured = capsys.readouterr()
     assert "ORCA peer skipped: no pyrvo" in captured.err
     assert "ORCA peer skipped: no pyrvo" in captured.out
+    assert (
+        "orca: RVO2 holonomic discs, perfect state and obstacle map, roadmap preferred velocity"
+        in captured.out
+    )
     results = json.loads((tmp_path / "results.json").read_text(encoding="utf-8"))
     assert results["summary"]["orca"] == {"available": False, "note": "ORCA peer skipped: no pyrvo"}
+    assert results["controllers"] == {"orca": nav.CONTROLLER_NOTES["orca"]}
     assert results["rows"] == []
+
+
+def test_table_says_what_each_controller_is():
+    layout = nav_layout(scenario_rng(0, 0))
+    report = _report(all_reached=True, rr=0, ro=0, outcome="reached")
+    report["robots"] = report["robots"][:1] * layout.n_robots
+    rows = [nav._row(nav.Task(0, 0, c), layout, 100.0, report, None) for c in nav.CONTROLLERS]
+    table = nav.format_table(nav.summarize(rows, nav.CONTROLLERS), nav.CONTROLLERS, [])
+    assert table.splitlines()[-1] == (
+        "full: our whole pipeline; paper: the bare Fig. 5 controller; orca: RVO2 holonomic "
+        "discs, perfect state and obstacle map, roadmap preferred velocity"
+    )
 
 
 def test_bad_arguments_exit_with_usage(capsys):
@@ -146,3 +164,97 @@ radius_m = 0.3
     report = orca_peer.run_orca(scenario)
     assert report["contacts"]["robot_obstacle"] == 1
     assert report["robots"][0]["min_obstacle_clearance_m"] == 0.0
+
+
+# Two robots 20 m apart (beyond the 5 m neighbour range), so each drives alone: robot 1 from
+# (0, 0) to (6, 0), robot 2 (a p3at) from (6, 20) to (0, 20).
+_TWO_APART = """
+name = "{name}"
+graph = "complete"
+consensus = "goal"
+goal_tolerance_m = 0.1
+time_limit_s = 60.0
+[[robots]]
+id = 1
+model = "p3dx"
+start_m = [0.0, 0.0]
+offset_m = [3.0, -10.0]
+[[robots]]
+id = 2
+model = "p3at"
+start_m = [6.0, 20.0]
+offset_m = [-3.0, 10.0]
+"""
+
+# A 1 x 1.2 m box square across robot 1's straight path, midway.
+_BOX = """
+[[obstacles.boxes]]
+center_m = [3.0, 0.0]
+size_m = [1.0, 1.2]
+"""
+# A U pocket round robot 1's start, opening away from its goal. Inner faces: back wall x = 0.73
+# (r + 0.4 m ahead of the start), sides y = +-0.83, mouth at x = -0.73; walls are 0.1 m thick
+# centrelines, extended by half that at each end.
+_POCKET = """
+[[obstacles.walls]]
+start_m = [0.78, -0.88]
+end_m = [0.78, 0.88]
+thickness_m = 0.1
+[[obstacles.walls]]
+start_m = [0.78, 0.88]
+end_m = [-0.73, 0.88]
+thickness_m = 0.1
+[[obstacles.walls]]
+start_m = [0.78, -0.88]
+end_m = [-0.73, -0.88]
+thickness_m = 0.1
+"""
+
+
+def _clean_and_timely(report: dict, detour_s: float) -> None:
+    """Every robot reached, without contact, within ``detour_s`` of 6 m at the cruise speed."""
+    assert report["outcome"] == "reached"
+    assert report["contacts"] == {"robot_robot": 0, "robot_obstacle": 0}
+    assert report["max_overlap_m"]["robot_obstacle"] <= orca_peer.GRAZE_M
+    for robot in report["robots"]:
+        assert robot["reached"]
+        assert robot["time_to_goal_s"] <= 6.0 / 0.4 + detour_s
+
+
+def test_orca_peer_goes_around_a_box_face_on():
+    """A box square across the straight path: straight-to-goal ORCA stalls on its face; the
+    roadmap's preferred velocity leads round a corner."""
+    pytest.importorskip("pyrvo")
+    scenario = parse_scenario(_TWO_APART.format(name="box") + _BOX)
+    report = orca_peer.run_orca(scenario, seed=0)
+    _clean_and_timely(report, detour_s=5.0)
+    first = report["robots"][0]
+    assert first["path_length_m"] > 6.1  # it went round the box
+    assert report["roadmap"]["nodes"] == {"0.332": 4, "0.402": 4}
+    again = orca_peer.run_orca(scenario, seed=0)
+    assert again["robots"] == report["robots"]  # deterministic
+
+
+def test_orca_peer_leaves_a_u_pocket_opening_away_from_the_goal():
+    """Robot 1 starts inside a U pocket whose back wall stands between it and its goal, as the
+    generator's trapped starts: it must first drive away from the goal, out of the mouth."""
+    pytest.importorskip("pyrvo")
+    scenario = parse_scenario(_TWO_APART.format(name="pocket") + _POCKET)
+    report = orca_peer.run_orca(scenario, seed=3)
+    _clean_and_timely(report, detour_s=15.0)
+    assert report["robots"][0]["path_length_m"] > 6.0 + 2.0 * 0.73  # out of the mouth first
+
+
+def test_segment_clearance():
+    a = np.array([[0.0, 0.0], [5.0, 5.0]])
+    b = np.array([[0.0, 2.0], [6.0, 5.0]])  # a vertical edge at x = 0, a far one
+    p, q = np.array([-1.0, 1.0]), np.array([1.0, 1.0])
+    assert orca_peer.segment_clearance(p, q, a, b) == 0.0  # crosses the first edge
+    p, q = np.array([0.5, -1.0]), np.array([0.5, 3.0])
+    assert orca_peer.segment_clearance(p, q, a, b) == pytest.approx(0.5)  # parallel, 0.5 m
+    p, q = np.array([1.0, 3.0]), np.array([3.0, 3.0])
+    assert orca_peer.segment_clearance(p, q, a, b) == pytest.approx(np.hypot(1.0, 1.0))
+    points = np.zeros((3, 4, 2))
+    assert orca_peer.segment_clearance(points, points + 1.0, a, b).shape == (3, 4)
+    none = np.zeros((0, 2))
+    assert orca_peer.segment_clearance(p, q, none, none) == np.inf

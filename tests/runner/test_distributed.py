@@ -38,7 +38,7 @@ name = "goal-in-box"
 description = "Robot 2's formation goal (4.5, 0) is the centre of a box: it can never be reached"
 graph = "complete"
 consensus = "goal"
-time_limit_s = 30.0
+time_limit_s = 60.0
 
 [[robots]]
 id = 1
@@ -253,11 +253,14 @@ def test_goal_inside_a_box_ends_with_a_clear_report(tmp_path: Path) -> None:
     )  # fmt: skip
     assert proc.returncode == 1, proc.stdout + proc.stderr
     report = _assert_outputs(out)
-    assert report["outcome"] == "timeout"
+    # Robot 2 never claims its goal inside the box: it reports it unreachable, and the run
+    # ends there rather than at the time limit.
+    assert report["outcome"] == "unreachable"
     assert report["all_reached"] is False
     assert report["collisions"] == 0, report["contact_pairs"]
     by_id = {r["id"]: r for r in report["robots"]}
     assert by_id[2]["goal"] == pytest.approx([4.5, 0.0], abs=1e-3)
     assert by_id[2]["reached"] is False
+    assert by_id[2]["status"] == "unreachable"
     assert by_id[1]["reached"] is True
-    assert report["duration_s"] == pytest.approx(30.0, abs=0.2)
+    assert report["duration_s"] < 60.0

@@ -241,6 +241,11 @@ class RobotDriver:
         """The goal (goal style) or the formation slot (online style) is reached."""
         return self.ctrl.reached
 
+    @property
+    def unreachable(self) -> bool:
+        """The goal was found unreachable (never reported as reached)."""
+        return self.ctrl.unreachable
+
     def set_goal(self, x_m: float, y_m: float) -> None:
         """Set the goal (m), goal style."""
         self.ctrl.set_goal(x_m, y_m)

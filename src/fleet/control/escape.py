@@ -90,6 +90,8 @@ class ObstacleMemory:
         self, cell_m: float, memory_s: float, zones: tuple[tuple[tuple[int, int], ...], ...]
     ) -> None:
         self.cell_m = cell_m
+        # Every cell lookup multiplies by the same inverse, so that a point maps to one cell.
+        self._inv = 1.0 / cell_m
         self.memory_s = memory_s
         self.cells: dict[tuple[int, int], float] = {}
         self._zones = zones
@@ -97,7 +99,8 @@ class ObstacleMemory:
 
     def cell(self, x_m: float, y_m: float) -> tuple[int, int]:
         """The grid cell of a point (m)."""
-        return (math.floor(x_m / self.cell_m), math.floor(y_m / self.cell_m))
+        inv = self._inv
+        return (math.floor(x_m * inv), math.floor(y_m * inv))
 
     def covered(self, key: tuple[int, int], zone: int = 0) -> bool:
         """Whether cell ``key`` lies in zone ``zone`` of some echo cell."""

@@ -148,6 +148,11 @@ class RobotController:
         return self.navigator.reached
 
     @property
+    def unreachable(self) -> bool:
+        """The navigator found no route to the goal from close by (the goal is in an obstacle)."""
+        return self.navigator.unreachable
+
+    @property
     def goal(self) -> tuple[float, float] | None:
         """The current goal of the robot centre (m); moves every step in the online style."""
         return self.navigator.goal

@@ -62,6 +62,11 @@ _UNREACHABLE_S = 8.0
 # ... and only once the robot has come this close to it (m, tuned): far away, a route may open
 # as more is seen.
 _UNREACHABLE_NEAR_M = 2.5
+# A goal this close (m) that the robot, blocked by an echo in its direction and by no robot,
+# could not get closer to by _PROGRESS_M for _WALLED_S (s) is inside an obstacle (tuned).
+_WALLED_NEAR_M = 1.5
+_WALLED_S = 20.0
+_PROGRESS_M = 0.2
 # Scans taken while turning faster than this are not put into the memory (rad/s, tuned): a
 # disc's reading is up to 0.3 s old, so a turning robot would place its echoes wrongly.
 _MEMORY_MAX_TURN_RAD_S = 0.4
@@ -138,6 +143,8 @@ class Navigator:
         self._t_s: float | None = None
         self._steps = 0
         self._no_route_s = 0.0
+        self._best_goal_m = math.inf
+        self._best_goal_t_s = 0.0
         self._last_omega = 0.0
         self.subgoal: tuple[float, float] | None = None
 
@@ -156,6 +163,7 @@ class Navigator:
         goal = (float(x_m), float(y_m))
         if self.goal is not None and math.dist(goal, self.goal) > 2 * self.tolerance_m:
             self._no_route_s = 0.0
+            self._best_goal_m = math.inf
         self.goal = goal
 
     def _clock(self, robot_time_s: float | None) -> tuple[float, float]:
@@ -239,13 +247,23 @@ class Navigator:
         self.escape.clear_around([(o.x_m, o.y_m, o.radius_m + _PHANTOM_SLACK_M) for o in seen])
         sub, route = self.escape.subgoal((x_m, y_m), goal, t_s)
         self.subgoal = sub
-        # Unreachable: no route even without the robots in the way, from close to the goal, for
-        # a while. Not latched: the memory keeps updating and a route that appears is taken.
+        # Unreachable (not latched: a route that appears is taken), either
+        # - no route even without the robots in the way, from close to the goal, for a while; or
+        # - close to the goal, an echo between robot and goal, no robot in conflict, and no
+        #   progress for long (a goal inside an obstacle, whose far side the sonar never sees).
+        if dist < self._best_goal_m - _PROGRESS_M:
+            self._best_goal_m, self._best_goal_t_s = dist, t_s
         if route is not None and not route.reachable and dist <= _UNREACHABLE_NEAR_M:
             self._no_route_s += dt_s
         else:
             self._no_route_s = 0.0
-        self.unreachable = self._no_route_s >= _UNREACHABLE_S
+        walled = (
+            dist <= _WALLED_NEAR_M
+            and t_s - self._best_goal_t_s >= _WALLED_S
+            and not self.turns.in_conflict(x_m, y_m, seen)
+            and self._echo_toward(x_m, y_m, theta_rad, static, goal, dist)
+        )
+        self.unreachable = self._no_route_s >= _UNREACHABLE_S or walled
         if self.unreachable:
             self._last_omega = 0.0
             return NavCommand(0.0, 0.0, NavStatus.UNREACHABLE, None, dist)
@@ -274,6 +292,23 @@ class Navigator:
         v, w = self.limits.clamp(v, w)
         self._last_omega = w
         return NavCommand(v, w, status, out.rule, dist)
+
+    def _echo_toward(
+        self,
+        x_m: float,
+        y_m: float,
+        theta_rad: float,
+        ranges: Sequence[float],
+        goal: tuple[float, float],
+        dist: float,
+    ) -> bool:
+        """A disc whose beam covers the goal direction reads short of the goal."""
+        bearing = math.atan2(goal[1] - y_m, goal[0] - x_m) - theta_rad
+        half = 0.5 * self.model.sonar_beam_rad
+        return any(
+            abs(math.remainder(h - bearing, math.tau)) <= half and r < dist
+            for (_dx, _dy, h), r in zip(self._discs, ranges, strict=False)
+        )
 
 
 def _status(rule: Rule, u_turn: bool) -> NavStatus:

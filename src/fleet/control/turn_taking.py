@@ -73,6 +73,13 @@ class TurnTaking:
         """No progress for ``stall_s``."""
         return t_s - self._best_t_s >= self.config.stall_s
 
+    def in_conflict(self, x_m: float, y_m: float, others: Sequence[RobotSighting]) -> bool:
+        """Whether any robot is within ``conflict_m`` (gap between enclosing circles)."""
+        gap = self.config.conflict_m
+        return any(
+            math.hypot(o.x_m - x_m, o.y_m - y_m) - o.radius_m - self.radius_m <= gap for o in others
+        )
+
     def update(
         self,
         t_s: float,

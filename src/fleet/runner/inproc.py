@@ -90,6 +90,10 @@ def run_inproc(
             if _control(world, group, banks, read_ns, recorder, step // _CONTROL_EVERY):
                 outcome = Outcome.REACHED
                 break
+            if recorder.all_settled:
+                # Every robot not at its goal has found it unreachable: nothing more can happen.
+                outcome = Outcome.UNREACHABLE
+                break
         world.step()
 
     if spec.style == "online":
@@ -132,7 +136,7 @@ def _control(
         recorder.latency_ms.append((time.perf_counter_ns() - t0) / 1e6)
         recorder.cycle_ms.append(_CONTROL_EVERY * world.dt_s * 1e3)
         world.set_command(rid, res.v_m_s, res.omega_rad_s)
-        recorder.mark_reached(rid, now_ns / 1e9, driver.reached)
+        recorder.mark_reached(rid, now_ns / 1e9, driver.reached, driver.unreachable)
     return all(d.reached for d in group.drivers.values())
 
 

@@ -25,6 +25,7 @@ class Outcome(StrEnum):
     """How a run ended."""
 
     REACHED = "reached"
+    UNREACHABLE = "unreachable"
     TIMEOUT = "timeout"
     INTERRUPTED = "interrupted"
     FAILED = "failed"
@@ -53,6 +54,7 @@ class RobotTrack:
     rows: list[tuple[float, ...]] = field(default_factory=list)  # t, truth x y th v w, odom x y th
     reached_at_s: float | None = None
     reached: bool = False
+    unreachable: bool = False
     path_length_m: float = 0.0
     min_obstacle_clearance_m: float = math.inf
     min_robot_separation_m: float = math.inf
@@ -105,12 +107,20 @@ class RunRecorder:
         tr.min_robot_separation_m = min(tr.min_robot_separation_m, robot_separation_m)
         self.duration_s = max(self.duration_s, t_s)
 
-    def mark_reached(self, robot_id: int, t_s: float, reached: bool) -> None:
-        """The controller's reached flag of ``robot_id`` at ``t_s``."""
+    def mark_reached(
+        self, robot_id: int, t_s: float, reached: bool, unreachable: bool = False
+    ) -> None:
+        """The controller's reached and unreachable flags of ``robot_id`` at ``t_s``."""
         tr = self.tracks[robot_id]
         if reached and not tr.reached:
             tr.reached_at_s = t_s
         tr.reached = reached
+        tr.unreachable = unreachable and not reached
+
+    @property
+    def all_settled(self) -> bool:
+        """Every robot holds its goal or has found it unreachable."""
+        return all(t.reached or t.unreachable for t in self.tracks.values())
 
     @property
     def all_reached(self) -> bool:
@@ -130,6 +140,7 @@ class RunRecorder:
                 "final": [round(float(v), 4) for v in final],
                 "final_error_m": round(math.dist(final, tr.goal), 4) if tr.goal else None,
                 "reached": tr.reached,
+                "status": "reached" if tr.reached else "unreachable" if tr.unreachable else "not reached",
                 "time_to_goal_s": round(tr.reached_at_s, 3) if tr.reached else None,
                 "path_length_m": round(tr.path_length_m, 4),
                 "min_obstacle_clearance_m": _finite(tr.min_obstacle_clearance_m),
