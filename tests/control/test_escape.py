@@ -24,11 +24,13 @@ def test_memory_counts_lethal_zones_and_forgets_them() -> None:
     mem = ObstacleMemory(0.1, 5.0, (((0, 0), (1, 0)),))
     assert mem.add([(3, 3)], 0.0) == 1
     assert mem.add([(3, 3)], 1.0) == 0
-    assert mem.covered((4, 3)) and mem.covered((3, 3))
+    assert mem.covered((4, 3))
+    assert mem.covered((3, 3))
     mem.expire(5.5)
     assert mem.covered((4, 3))  # seen at 1.0 s, kept until 6.0 s
     mem.expire(6.5)
-    assert not mem.covered((4, 3)) and not mem.cells
+    assert not mem.covered((4, 3))
+    assert not mem.cells
 
 
 def test_clear_way_gives_the_goal_itself() -> None:
@@ -42,7 +44,9 @@ def test_route_goes_around_a_wall_in_the_way() -> None:
     p = _planner()
     _wall(p, 2.0, -1.5, 2.0, 1.5)
     sub, route = p.subgoal((0.0, 0.0), (4.0, 0.0), 0.0)
-    assert route is not None and route.found and route.reachable
+    assert route is not None
+    assert route.found
+    assert route.reachable
     assert abs(sub[1]) > 1.0  # heading for one end of the wall
     # Every route point keeps the body clear of the wall.
     assert all(not p.blocked(x, y) for x, y in route.points[1:])
@@ -69,7 +73,8 @@ def test_route_passes_a_gap_the_footprint_fits(model, gap_m: float) -> None:
     route = p.plan((0.0, 0.3), (4.0, -0.3), 0.0)
     assert route.found
     crossing = [y for x, y in route.points if abs(x - 2.0) < 0.06]
-    assert crossing and all(abs(y) < gap_m / 2 for y in crossing)
+    assert crossing
+    assert all(abs(y) < gap_m / 2 for y in crossing)
 
 
 def test_enclosed_goal_is_unreachable() -> None:
@@ -85,7 +90,8 @@ def test_parked_robot_is_routed_around_but_never_makes_the_goal_unreachable() ->
     p = _planner()
     p.set_discs([(2.0, 0.0, 0.9)])
     sub, route = p.subgoal((0.0, 0.0), (4.0, 0.0), 0.0)
-    assert route is not None and route.found
+    assert route is not None
+    assert route.found
     assert math.dist(sub, (2.0, 0.0)) > 0.9
     p.set_discs([(4.0, 0.0, 0.9)])  # a robot standing on the goal
     route = p.plan((0.0, 0.0), (4.0, 0.0), 1.0)

@@ -113,7 +113,7 @@ def test_reciprocal_pair_never_collides_in_a_head_on_swap() -> None:
     for _ in range(200):
         sa = RobotSighting(1, *pa, *va, 0.0, P3DX.radius_m, 1)
         sb = RobotSighting(2, *pb, *vb, 0.0, P3DX.radius_m, 2)
-        va = a.step(*pa, 0.3, 0.0 if pa[0] < 3.5 else 0.0, [sb], 0.4)
+        va = a.step(*pa, 0.3, 0.0, [sb], 0.4)
         vb = b.step(*pb, 0.3, 0.0, [sa], 0.4)
         for p, (v, w) in ((pa, va), (pb, vb)):
             p[0] += v * math.cos(p[2]) * dt

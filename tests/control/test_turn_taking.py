@@ -30,7 +30,8 @@ def test_stalled_robot_yields_to_a_lower_number_only() -> None:
     assert _stall(low, [_near(2)]) is None  # robot 1 has right of way
     high = TurnTaking(2, 0.33, TurnTakingConfig())
     y = _stall(high, [_near(1)])
-    assert y is not None and y.to == frozenset({1})
+    assert y is not None
+    assert y.to == frozenset({1})
     assert y.away[0] < 0.0  # away from robot 1, which is at +x
 
 
@@ -68,8 +69,11 @@ def test_far_robots_are_not_in_conflict() -> None:
 def test_extrapolation_follows_the_arc_and_keeps_the_age() -> None:
     s = RobotSighting(1, 0.0, 0.0, 0.0, 0.5, 0.0, 0.4, 0.33, 1)
     e = extrapolate(s)
-    assert e.x_m == 0.2 and e.y_m == 0.0
-    assert e.age_s == 0.4 and e.margin_m == s.margin_m > 0.0
+    assert e.x_m == 0.2
+    assert e.y_m == 0.0
+    assert e.age_s == 0.4
+    assert e.margin_m == s.margin_m > 0.0
     turning = RobotSighting(1, 0.0, 0.0, 0.0, 0.5, 1.0, 1.0, 0.33, 1)
     t = extrapolate(turning)
-    assert t.theta_rad == 1.0 and t.y_m > 0.0
+    assert t.theta_rad == 1.0
+    assert t.y_m > 0.0

@@ -16,6 +16,7 @@ __all__ = [
     "ray_circle_hits",
     "ray_rect_hits",
     "rect_circle_overlap",
+    "rect_pair_overlap",
     "rect_rect_distance",
     "rect_vertices",
     "rects_overlap",
@@ -75,6 +76,35 @@ def rects_overlap(
     sep |= np.abs(dx * ub[..., 0] + dy * ub[..., 1]) >= hbx + hax * cos + hay * sin
     sep |= np.abs(dy * ub[..., 0] - dx * ub[..., 1]) >= hby + hax * sin + hay * cos
     return ~sep
+
+
+def rect_pair_overlap(
+    ca: tuple[float, float],
+    ha: tuple[float, float],
+    ua: tuple[float, float],
+    cb: tuple[float, float],
+    hb: tuple[float, float],
+    ub: tuple[float, float],
+) -> bool:
+    """:func:`rects_overlap` of one pair of rectangles given as (x, y) tuples (m; unit axes).
+
+    The same arithmetic in the same order in scalar Python, so the answer is bit-identical; for
+    a handful of pairs it is much cheaper than numpy's per-call overhead.
+    """
+    uax, uay = ua
+    ubx, uby = ub
+    hax, hay = ha
+    hbx, hby = hb
+    cos = abs(uax * ubx + uay * uby)
+    sin = abs(uax * uby - uay * ubx)
+    dx = cb[0] - ca[0]
+    dy = cb[1] - ca[1]
+    return not (
+        abs(dx * uax + dy * uay) >= hax + hbx * cos + hby * sin
+        or abs(dy * uax - dx * uay) >= hay + hbx * sin + hby * cos
+        or abs(dx * ubx + dy * uby) >= hbx + hax * cos + hay * sin
+        or abs(dy * ubx - dx * uby) >= hby + hax * sin + hay * cos
+    )
 
 
 def point_rect_distance(p: np.ndarray, c: np.ndarray, h: np.ndarray, u: np.ndarray) -> np.ndarray:

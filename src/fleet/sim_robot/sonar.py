@@ -95,10 +95,11 @@ def cast_discs(
 ) -> np.ndarray:
     """Distance (m) to the nearest echoing surface seen by each disc's rays, ``inf`` when none.
 
-    Two broad phases keep the cost proportional to what the beams can see rather than to
-    discs x shapes: shapes out of reach of a robot's centre are dropped for all its discs,
-    then :func:`in_beam` drops shapes outside each disc's cone; only the rest are ray cast.
-    Gathers use ``np.take`` (much faster than fancy indexing of 2-D arrays) and every
+    Broad phases keep the cost proportional to what the beams can see rather than to discs x
+    shapes: :func:`in_beam` drops shapes outside each disc's cone, and only the rest are ray
+    cast. With many discs and shapes, shapes out of reach of a robot's centre are first
+    dropped for all its discs (it gives the same pairs: a disc lies within 1 m of its robot).
+    Gathers use ``take`` (much faster than fancy indexing of 2-D arrays) and every
     trigonometric function is evaluated per disc, never per pair.
 
     Args:
@@ -120,43 +121,77 @@ def cast_discs(
     best = np.full(origins.shape[0], np.inf)
     if origins.shape[0] == 0:
         return best
-    robots = np.arange(robot_xy.shape[0])
-    rxy = robot_xy
-    reach_max = float(reach.max()) + _DISC_RADIUS_M
     heading_u = unit(headings)
     ray_u = unit(headings[:, None] + offsets)
     cos_half, sin_half = np.cos(half_beam), np.sin(half_beam)
     rc, rh, ru, rown, rbound = rects
     cc, cr = circles
-    for kind, centres, bounds in (("rect", rc, rbound), ("circle", cc, cr)):
+    beams = (origins, heading_u, cos_half, sin_half, reach, owner, robot_xy)
+    for centres, bounds, own in ((rc, rbound, rown), (cc, cr, None)):
         if centres.shape[0] == 0:
             continue
-        dx = centres[None, :, 0] - rxy[:, 0, None]
-        dy = centres[None, :, 1] - rxy[:, 1, None]
-        near = dx * dx + dy * dy <= (reach_max + bounds[None, :]) ** 2
-        if kind == "rect":
-            near &= robots[:, None] != rown[None, :]
-        g, k = np.nonzero(np.take(near, owner, axis=0))
-        keep = in_beam(
-            np.take(origins, g, axis=0), np.take(heading_u, g, axis=0), cos_half[g],
-            sin_half[g], reach[g], np.take(centres, k, axis=0), bounds[k],
-        )  # fmt: skip
-        g, k = g[keep], k[keep]
+        if origins.shape[0] * centres.shape[0] <= _DENSE_PAIRS:
+            g, k = _dense_candidates(beams, centres, bounds, own)
+        else:
+            g, k = _sparse_candidates(beams, centres, bounds, own)
         if g.shape[0] == 0:
             continue
-        o = np.take(origins, g, axis=0)[:, None, :]
-        d = np.take(ray_u, g, axis=0)
-        if kind == "rect":
+        o = origins.take(g, axis=0)[:, None, :]
+        d = ray_u.take(g, axis=0)
+        if own is not None:
             t, cos_inc = ray_rect_hits(
-                o, d, np.take(rc, k, axis=0)[:, None], np.take(rh, k, axis=0)[:, None],
-                np.take(ru, k, axis=0)[:, None],
+                o, d, rc.take(k, axis=0)[:, None], rh.take(k, axis=0)[:, None],
+                ru.take(k, axis=0)[:, None],
             )  # fmt: skip
         else:
-            t, cos_inc = ray_circle_hits(o, d, np.take(cc, k, axis=0)[:, None], cr[k][:, None])
+            t, cos_inc = ray_circle_hits(o, d, cc.take(k, axis=0)[:, None], cr.take(k)[:, None])
         if cos_min_incidence > 0.0:
             t = np.where(cos_inc < cos_min_incidence, np.inf, t)
         np.minimum.at(best, g, t.min(axis=1))
     return best
+
+
+# Up to this many disc x shape pairs, all of them go straight to the beam test.
+_DENSE_PAIRS = 1024
+
+_Beams = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+
+
+def _dense_candidates(
+    beams: _Beams, centres: np.ndarray, bounds: np.ndarray, own: np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray]:
+    """(disc, shape) index pairs that pass :func:`in_beam`, testing every pair.
+
+    ``beams`` are :func:`cast_discs`'s (origins, unit headings, cos and sin of the half beams,
+    reach, owner, robot centres); ``own`` the robot owning each shape (None: no robot does).
+    """
+    origins, heading_u, cos_half, sin_half, reach, owner, _ = beams
+    meets = in_beam(
+        origins[:, None], heading_u[:, None], cos_half[:, None], sin_half[:, None],
+        reach[:, None], centres[None], bounds[None],
+    )  # fmt: skip
+    if own is not None:
+        meets &= owner[:, None] != own[None, :]
+    return meets.nonzero()
+
+
+def _sparse_candidates(
+    beams: _Beams, centres: np.ndarray, bounds: np.ndarray, own: np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_dense_candidates`, dropping shapes out of reach of each robot's centre first."""
+    origins, heading_u, cos_half, sin_half, reach, owner, rxy = beams
+    reach_max = float(reach.max()) + _DISC_RADIUS_M
+    dx = centres[None, :, 0] - rxy[:, 0, None]
+    dy = centres[None, :, 1] - rxy[:, 1, None]
+    near = dx * dx + dy * dy <= (reach_max + bounds[None, :]) ** 2
+    if own is not None:
+        near &= np.arange(rxy.shape[0])[:, None] != own[None, :]
+    g, k = np.nonzero(near.take(owner, axis=0))
+    keep = in_beam(
+        origins.take(g, axis=0), heading_u.take(g, axis=0), cos_half.take(g),
+        sin_half.take(g), reach.take(g), centres.take(k, axis=0), bounds.take(k),
+    )  # fmt: skip
+    return g[keep], k[keep]
 
 
 class FiringSchedule:

@@ -40,7 +40,9 @@ from fleet.sim_robot.errors import SimError
 from fleet.sim_robot.geometry import (
     point_rect_distance,
     rect_circle_overlap,
+    rect_pair_overlap,
     rect_rect_distance,
+    rect_vertices,
     rects_overlap,
     unit,
 )
@@ -55,6 +57,11 @@ CONTACT_RELEASE_M = 0.03
 STALL_WINDOW_NS = 100_000_000
 _MAX_DT_S = 0.02
 _NO_PAIRS = np.zeros(0, dtype=np.int64)
+# Up to this many pairs, exact overlap tests run one by one in scalar Python (bit-identical to
+# the numpy tests, and cheaper than numpy's per-call overhead for so few).
+_SCALAR_PAIRS = 16
+# Pairs whose bounding circles are this much (m) apart cannot overlap: no exact test needed.
+_BOUND_SLACK_M = 0.01
 
 
 @dataclass(frozen=True)
@@ -138,8 +145,12 @@ class World:
         self._acc_dt = np.array([r.max_accel_m_s2 for r in m]) * self.dt_s
         self._dec_dt = np.array([r.max_decel_m_s2 for r in m]) * self.dt_s
         self._alpha_dt = np.array([r.max_alpha_rad_s2 for r in m]) * self.dt_s
+        self._neg_alpha_dt = -self._alpha_dt
         self._half = np.array([[0.5 * r.length_m, 0.5 * r.width_m] for r in m])
+        self._half_t: list[tuple[float, float]] = [(h[0], h[1]) for h in self._half.tolist()]
         self._bound = np.array([r.radius_m for r in m])
+        # Footprints (centres, unit x axes, corners) at the current true poses, when computed.
+        self._fp: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     def _init_obstacles(self) -> None:
         obs = self.scenario.obstacles
@@ -175,6 +186,19 @@ class World:
         self._near_obs2 = (self._bound[:, None] + all_bound[None, :]) ** 2
         near_rr = (self._bound[:, None] + self._bound[None, :]) ** 2
         self._near_rr2 = np.where(np.triu(np.ones_like(near_rr, dtype=bool), 1), near_rr, -1.0)
+        # Exact tests of fixed rectangles from scalar tuples; their corners never change.
+        self._obs_t: list[tuple[tuple[float, float], ...]] = [
+            ((c[0], c[1]), (h[0], h[1]), (u[0], u[1]))
+            for c, h, u in zip(
+                self._obs_c.tolist(), self._obs_h.tolist(), self._obs_u.tolist(), strict=True
+            )
+        ]
+        self._obs_vertices = rect_vertices(self._obs_c, self._obs_h, self._obs_u)
+        # Clearance overlap tests: pairs nearer than this (squared, m^2) get an exact test.
+        slack = _BOUND_SLACK_M
+        self._touch_obs2 = (self._bound[:, None] + self._obs_bound[None, :] + slack) ** 2
+        touch_rr = (self._bound[:, None] + self._bound[None, :] + slack) ** 2
+        self._touch_rr2 = np.where(np.eye(touch_rr.shape[0], dtype=bool), -1.0, touch_rr)
 
     def _init_sonar(self, rays_per_beam: int) -> None:
         xy, th, owner, offsets, lo, hi, base = [], [], [], [], [], [], []
@@ -189,7 +213,8 @@ class World:
             lo.append(np.full(m.n_sonars, m.sonar_min_m))
             hi.append(np.full(m.n_sonars, m.sonar_max_m))
         self.rays_per_beam = rays_per_beam
-        self._disc_xy = np.concatenate(xy)
+        disc_xy = np.concatenate(xy)
+        self._disc_x, self._disc_y = disc_xy[:, 0].copy(), disc_xy[:, 1].copy()
         self._disc_th = np.concatenate(th)
         self._disc_owner = np.concatenate(owner)
         self._disc_offsets = np.concatenate(offsets)
@@ -197,6 +222,8 @@ class World:
         self._disc_min = np.concatenate(lo)
         self._disc_max = np.concatenate(hi)
         self._disc_base = np.array(base, dtype=np.int64)
+        self._ring_size = np.array([m.n_sonars for m in self.models], dtype=np.int64)
+        self._rings = [np.arange(m.n_sonars) for m in self.models]
         self._all_discs = np.arange(count)
         # Firing arrays of ARRAY_SIZE consecutive discs, robot by robot (see fire_sonars).
         arrays = [
@@ -305,6 +332,7 @@ class World:
             raise SimError(f"pose must be finite, got ({x_m}, {y_m}, {theta_rad})")
         self._x[i], self._y[i] = x_m, y_m
         self._th[i] = _wrap(np.float64(theta_rad))
+        self._fp = None
 
     def reset_odometry(self, robot_id: int) -> None:
         """Set ``robot_id``'s odometry pose to (0, 0, 0) (ARCOS SETO)."""
@@ -329,10 +357,27 @@ class World:
         c[:, 0], c[:, 1] = x, y
         return c, unit(th)
 
+    def _footprint_cache(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Centres (N, 2), unit x axes (N, 2) and corners (N, 4, 2) at the true poses (m)."""
+        if self._fp is None:
+            c, u = self._footprints(self._x, self._y, self._th)
+            self._fp = (c, u, rect_vertices(c, self._half, u))
+        return self._fp
+
     def _obstacle_pairs_overlap(
         self, i: np.ndarray, k: np.ndarray, x: np.ndarray, y: np.ndarray, th: np.ndarray
     ) -> np.ndarray:
         """Overlap of robot i (at pose arrays x, y, th) with obstacle k, for each pair."""
+        ks = k.tolist()
+        if len(ks) <= _SCALAR_PAIRS and max(ks) < self._n_rects:
+            xs, ys = x.tolist(), y.tolist()
+            cs, ss = np.cos(th).tolist(), np.sin(th).tolist()
+            half, obs = self._half_t, self._obs_t
+            hits = [
+                rect_pair_overlap((xs[a], ys[a]), half[a], (cs[a], ss[a]), *obs[b])
+                for a, b in zip(i.tolist(), ks, strict=True)
+            ]
+            return np.array(hits, dtype=bool)
         c, u = self._footprints(x[i], y[i], th[i])
         h = self._half[i]
         out = np.empty(i.shape[0], dtype=bool)
@@ -354,6 +399,17 @@ class World:
         self, i: np.ndarray, j: np.ndarray, x: np.ndarray, y: np.ndarray, th: np.ndarray
     ) -> np.ndarray:
         """Overlap of robots i and j (at pose arrays x, y, th), for each pair."""
+        if i.shape[0] <= _SCALAR_PAIRS:
+            xs, ys = x.tolist(), y.tolist()
+            cs, ss = np.cos(th).tolist(), np.sin(th).tolist()
+            half = self._half_t
+            hits = [
+                rect_pair_overlap(
+                    (xs[a], ys[a]), half[a], (cs[a], ss[a]), (xs[b], ys[b]), half[b], (cs[b], ss[b])
+                )
+                for a, b in zip(i.tolist(), j.tolist(), strict=True)
+            ]
+            return np.array(hits, dtype=bool)
         ci, ui = self._footprints(x[i], y[i], th[i])
         cj, uj = self._footprints(x[j], y[j], th[j])
         return rects_overlap(ci, self._half[i], ui, cj, self._half[j], uj)
@@ -372,18 +428,21 @@ class World:
         speeding_up = (np.abs(v_t) > np.abs(v0)) & (v_t * v0 >= 0.0)
         lim = np.where(speeding_up, self._acc_dt, self._dec_dt)
         v = v0 + np.minimum(np.maximum(v_t - v0, -lim), lim)
-        w = w0 + np.minimum(np.maximum(w_t - w0, -self._alpha_dt), self._alpha_dt)
+        w = w0 + np.minimum(np.maximum(w_t - w0, self._neg_alpha_dt), self._alpha_dt)
         mid = th + 0.5 * w * dt
-        nx = x + v * dt * np.cos(mid)
-        ny = y + v * dt * np.sin(mid)
+        step = v * dt
+        nx = x + step * np.cos(mid)
+        ny = y + step * np.sin(mid)
         nth = _wrap(th + w * dt)
         changed = (v != 0.0) | (w != 0.0)
 
         # Robot x obstacle: bounding circles first, exact tests only for the few near pairs.
-        dx = nx[:, None] - self._all_obs_x[None, :]
-        dy = ny[:, None] - self._all_obs_y[None, :]
-        ro_i, ro_k = np.nonzero(dx * dx + dy * dy < self._near_obs2)
         blocked = np.zeros(len(self.ids), dtype=bool)
+        ro_i, ro_k = _NO_PAIRS, _NO_PAIRS
+        if self._near_obs2.shape[1]:
+            dx = nx[:, None] - self._all_obs_x[None, :]
+            dy = ny[:, None] - self._all_obs_y[None, :]
+            ro_i, ro_k = np.nonzero(dx * dx + dy * dy < self._near_obs2)
         if ro_i.shape[0]:
             hit = self._obstacle_pairs_overlap(ro_i, ro_k, nx, ny, nth)
             ro_i, ro_k = ro_i[hit], ro_k[hit]
@@ -425,6 +484,7 @@ class World:
             self._last_block_ns[blocked] = self.time_ns + self.dt_ns
             nx, ny, nth = np.where(moved, nx, x), np.where(moved, ny, y), np.where(moved, nth, th)
         self._x, self._y, self._th = nx, ny, nth
+        self._fp = None
         self._v, self._w = v, w
         self._integrate_odometry(dt)
         self.time_ns += self.dt_ns
@@ -437,8 +497,9 @@ class World:
         if self._odom_w_std > 0.0:
             ow = ow * (1.0 + self._odom_w_std * self._rng.standard_normal(ow.shape[0]))
         mid = self._oth + 0.5 * ow * dt
-        self._ox = self._ox + ov * dt * np.cos(mid)
-        self._oy = self._oy + ov * dt * np.sin(mid)
+        step = ov * dt
+        self._ox = self._ox + step * np.cos(mid)
+        self._oy = self._oy + step * np.sin(mid)
         self._oth = _wrap(self._oth + ow * dt)
         self._ov, self._ow = ov, ow
 
@@ -475,7 +536,7 @@ class World:
             self._rr_contact[rr_j, rr_i] = True
             if stay.any():
                 i, j = np.nonzero(stay)
-                c, u = self._footprints(self._x, self._y, self._th)
+                c, u, _ = self._footprint_cache()
                 h = self._half
                 far = rect_rect_distance(c[i], h[i], u[i], c[j], h[j], u[j]) > CONTACT_RELEASE_M
                 self._rr_contact[i[far], j[far]] = False
@@ -485,7 +546,8 @@ class World:
     # ------------------------------------------------------------------------ clearances
     def _robot_obstacle_distance(self, i: np.ndarray, k: np.ndarray) -> np.ndarray:
         """Footprint-to-obstacle distances (m) for pairs (robot index i, obstacle index k)."""
-        c, u = self._footprints(self._x[i], self._y[i], self._th[i])
+        c, u, _ = self._footprint_cache()
+        c, u = c[i], u[i]
         h = self._half[i]
         out = np.empty(i.shape[0])
         rect = k < self._n_rects
@@ -512,19 +574,55 @@ class World:
         return self._clearances(np.arange(len(self.ids)))
 
     def _clearances(self, rows: np.ndarray) -> np.ndarray:
-        c, u = self._footprints(self._x[rows], self._y[rows], self._th[rows])
+        c, u, v = self._footprint_cache()
+        c, u, v = c[rows], u[rows], v[rows]
         h = self._half[rows]
         best = np.full(rows.shape[0], np.inf)
         if self._n_rects:
-            d = rect_rect_distance(
-                c[:, None], h[:, None], u[:, None],
-                self._obs_c[None], self._obs_h[None], self._obs_u[None],
-            )  # fmt: skip
+            # As rect_rect_distance (the fewest corner distances, 0 where overlapping), with the
+            # obstacles' corners computed once and exact overlap tests for near pairs only.
+            d = np.minimum(
+                self._corner_distances(v, self._obs_c, self._obs_h, self._obs_u),
+                self._corner_distances(self._obs_vertices, c, h, u).T,
+            )
+            dx = c[:, 0, None] - self._obs_c[None, :, 0]
+            dy = c[:, 1, None] - self._obs_c[None, :, 1]
+            i, k = np.nonzero(dx * dx + dy * dy < self._touch_obs2[rows, : self._n_rects])
+            if i.shape[0]:
+                over = self._rect_overlaps(i, k, (c, h, u), (self._obs_c, self._obs_h, self._obs_u))
+                d[i[over], k[over]] = 0.0
             best = np.minimum(best, d.min(axis=1))
         if self._circ_r.shape[0]:
             d = point_rect_distance(self._circ_c[None], c[:, None], h[:, None], u[:, None])
             best = np.minimum(best, np.maximum(d - self._circ_r[None], 0.0).min(axis=1))
         return best
+
+    @staticmethod
+    def _corner_distances(
+        corners: np.ndarray, c: np.ndarray, h: np.ndarray, u: np.ndarray
+    ) -> np.ndarray:
+        """(A, B): distance (m) from the nearest of the corners (A, 4, 2) of a to rectangle b."""
+        return point_rect_distance(
+            corners[:, None], c[None, :, None], h[None, :, None], u[None, :, None]
+        ).min(axis=-1)
+
+    @staticmethod
+    def _rect_overlaps(
+        i: np.ndarray,
+        j: np.ndarray,
+        a: tuple[np.ndarray, np.ndarray, np.ndarray],
+        b: tuple[np.ndarray, np.ndarray, np.ndarray],
+    ) -> np.ndarray:
+        """rects_overlap of rectangles a[i] and b[j] (centres, half extents, unit x axes), per pair."""
+        if i.shape[0] > _SCALAR_PAIRS:
+            return rects_overlap(*(p[i] for p in a), *(p[j] for p in b))
+        ta = [p.tolist() for p in a]
+        tb = [p.tolist() for p in b]
+        hits = [
+            rect_pair_overlap(*(tuple(p[r]) for p in ta), *(tuple(p[q]) for p in tb))
+            for r, q in zip(i.tolist(), j.tolist(), strict=True)
+        ]
+        return np.array(hits, dtype=bool)
 
     def robot_separation(self, id_a: int, id_b: int) -> float:
         """Footprint-to-footprint distance (m) between two robots (exact; 0 when overlapping)."""
@@ -535,9 +633,18 @@ class World:
 
     def robot_separations(self) -> np.ndarray:
         """(N, N) footprint-to-footprint distances (m) in scenario order; ``inf`` on the diagonal."""
-        c, u = self._footprints(self._x, self._y, self._th)
+        c, u, v = self._footprint_cache()
         h = self._half
-        d = rect_rect_distance(c[:, None], h[:, None], u[:, None], c[None], h[None], u[None])
+        # As rect_rect_distance: the distance from i's corners to j and from j's to i are the
+        # same matrix transposed; exact overlap tests only for pairs whose bounding circles meet.
+        corner = self._corner_distances(v, c, h, u)
+        d = np.minimum(corner, corner.T)
+        dx = c[:, 0, None] - c[None, :, 0]
+        dy = c[:, 1, None] - c[None, :, 1]
+        i, j = np.nonzero(dx * dx + dy * dy < self._touch_rr2)
+        if i.shape[0]:
+            over = self._rect_overlaps(i, j, (c, h, u), (c, h, u))
+            d[i[over], j[over]] = 0.0
         np.fill_diagonal(d, np.inf)
         return d
 
@@ -556,27 +663,28 @@ class World:
         Raises:
             SimError: an unknown robot id or a disc index outside the robot's ring.
         """
-        parts, sizes = [], []
+        if not requests:
+            return {}
+        rows, parts = [], []
         for rid, discs in requests.items():
             i = self.index(rid)
-            n = self.models[i].n_sonars
-            local = np.arange(n) if discs is None else np.asarray(discs, dtype=np.int64).ravel()
-            parts.append(self._disc_base[i] + local)
-            sizes.append((i, n, local.shape[0]))
-        if not parts:
-            return {}
-        flat = np.concatenate(parts)
+            rows.append(i)
+            parts.append(
+                self._rings[i] if discs is None else np.asarray(discs, dtype=np.int64).ravel()
+            )
+        counts = [p.shape[0] for p in parts]
+        local = np.concatenate(parts)
         # Validate every index at once: each must fall inside its own robot's ring.
-        counts = [c for _, _, c in sizes]
-        base = np.repeat(self._disc_base[[i for i, _, _ in sizes]], counts)
-        ring = np.repeat([n for _, n, _ in sizes], counts)
-        bad = (flat < base) | (flat >= base + ring)
+        bad = (local < 0) | (local >= np.repeat(self._ring_size.take(rows), counts))
         if bad.any():
             rid = list(requests)[int(np.searchsorted(np.cumsum(counts), np.argmax(bad), "right"))]
             raise SimError(f"robot {rid} was asked for discs outside its ring: {requests[rid]}")
-        ranges = self._cast(flat)
-        bounds = np.cumsum([0, *counts])
-        return {rid: ranges[bounds[k] : bounds[k + 1]] for k, rid in enumerate(requests)}
+        ranges = self._cast(local + np.repeat(self._disc_base.take(rows), counts))
+        out, start = {}, 0
+        for rid, count in zip(requests, counts, strict=True):
+            out[rid] = ranges[start : start + count]
+            start += count
+        return out
 
     def sonar_all(self) -> dict[int, np.ndarray]:
         """Every disc of every robot: {robot_id: ranges (m)}."""
@@ -628,36 +736,37 @@ class World:
         """Ranges (m) of the discs with global indices ``g``."""
         if g.shape[0] == 0:
             return np.zeros(0)
-        r = self._disc_owner[g]
-        th = self._th[r]
-        cos, sin = np.cos(th), np.sin(th)
-        dx, dy = self._disc_xy[g, 0], self._disc_xy[g, 1]
-        origins = np.stack((self._x[r] + cos * dx - sin * dy, self._y[r] + sin * dx + cos * dy), 1)
         # Every rectangle the sonar can see: the obstacles (fixed), then the robots' footprints.
         rect_c, rect_u = self._sonar_rects[0], self._sonar_rects[2]
         m = self._n_rects
         rect_c[m:, 0], rect_c[m:, 1] = self._x, self._y
         np.cos(self._th, out=rect_u[m:, 0])
         np.sin(self._th, out=rect_u[m:, 1])
-        rects = self._sonar_rects
-        c_rob = rect_c[m:]
-        lo, hi = self._disc_min[g], self._disc_max[g]
+        r = self._disc_owner.take(g)
+        th = self._th.take(r)
+        cos, sin = rect_u[m:, 0].take(r), rect_u[m:, 1].take(r)
+        dx, dy = self._disc_x.take(g), self._disc_y.take(g)
+        origins = np.empty((g.shape[0], 2))
+        origins[:, 0] = self._x.take(r) + cos * dx - sin * dy
+        origins[:, 1] = self._y.take(r) + sin * dx + cos * dy
+        lo, hi = self._disc_min.take(g), self._disc_max.take(g)
         t = cast_discs(
             origins,
-            th + self._disc_th[g],
-            self._disc_offsets[g],
-            self._disc_half_beam[g],
+            th + self._disc_th.take(g),
+            self._disc_offsets.take(g, axis=0),
+            self._disc_half_beam.take(g),
             hi,
             r,
-            c_rob,
-            rects,
+            rect_c[m:],
+            self._sonar_rects,
             (self._circ_c, self._circ_r),
             self._cos_incidence,
         )
         hit = np.isfinite(t)
         if self._range_std > 0.0:
             t = t + self._range_std * self._rng.standard_normal(t.shape[0])
-        ranges = np.where(hit, np.clip(t, lo, hi), hi)
+        # np.clip's semantics, without its wrapper's overhead.
+        ranges = np.where(hit, np.minimum(np.maximum(t, lo), hi), hi)
         if self._dropout > 0.0:
             ranges = np.where(self._rng.random(t.shape[0]) < self._dropout, hi, ranges)
         return ranges
