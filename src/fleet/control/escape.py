@@ -54,7 +54,9 @@ class EscapeConfig:
             echoes (m): the rules' goal-visible corridor then sees the subgoal.
         min_subgoal_m: a subgoal nearer than this (m) is pushed along the route as far as a
             lethal-free straight line goes (else the P law, ~ distance, would creep).
-        replan_s: a route is reused for this long unless it becomes blocked (s).
+        replan_s: a route that does not reach the goal is planned again after this long (s);
+            one that does is kept until it is blocked or the robot strays from it.
+        stray_m: the robot is this far from its route (m): plan again.
         max_expansions: bound on the search (cells).
         echo_range_m: readings beyond this are not put into the memory (m): a 30° beam
             places its echo ever less precisely with range.
@@ -72,6 +74,7 @@ class EscapeConfig:
     sight_m: float = 0.05
     min_subgoal_m: float = 0.6
     replan_s: float = 3.0
+    stray_m: float = 1.0
     max_expansions: int = 20_000
     echo_range_m: float = 2.5
     free_short_m: float = 0.25
@@ -265,6 +268,17 @@ class RoutePlanner:
         """
         self._discs = tuple(discs)
 
+    def cells_near(self, x_m: float, y_m: float, radius_m: float) -> list[tuple[float, float]]:
+        """Centres (m) of the remembered echo cells within ``radius_m`` of a point."""
+        c = self.config.cell_m
+        r2 = radius_m * radius_m
+        out = []
+        for i, j in self.memory.cells:
+            px, py = (i + 0.5) * c, (j + 0.5) * c
+            if (px - x_m) ** 2 + (py - y_m) ** 2 <= r2:
+                out.append((px, py))
+        return out
+
     def clear_around(self, circles: Sequence[tuple[float, float, float]]) -> None:
         """Forget echo cells inside circles (x, y, radius in m): where other robots are now.
 
@@ -294,9 +308,7 @@ class RoutePlanner:
             bool(self._discs) and self._in_disc(x_m, y_m)
         )
 
-    def segment_clear(
-        self, a: tuple[float, float], b: tuple[float, float], zone: int = 0
-    ) -> bool:
+    def segment_clear(self, a: tuple[float, float], b: tuple[float, float], zone: int = 0) -> bool:
         """No cell of ``zone`` (0 lethal, 1 clear sight) or disc on the segment ``a``-``b``.
 
         Sampled at half cells.
@@ -377,18 +389,24 @@ class RoutePlanner:
             self.route = None
             return goal, None
         route = self.route
+        # A route is kept while it stays clear: replanning on a timer makes a robot between
+        # two equally good ways round switch between them and go neither way.
+        near = 0
         stale = (
             route is None
             or self._goal is None
             or math.dist(self._goal, goal) > cfg.cell_m
-            or t_s - route.t_s >= cfg.replan_s
+            or (not route.found and t_s - route.t_s >= cfg.replan_s)
             or not _route_clear(self, route)
         )
+        if not stale:
+            pts = route.points
+            near = min(range(len(pts)), key=lambda k: math.dist(pts[k], position))
+            stale = math.dist(pts[near], position) > cfg.stray_m
         if stale:
             route = self.plan(position, goal, t_s)
+            near = 0
         pts = route.points
-        # Progress along the route: the nearest route point to the robot.
-        near = min(range(len(pts)), key=lambda k: math.dist(pts[k], position))
         best = pts[min(near + 1, len(pts) - 1)]
         travelled = 0.0
         for k in range(near + 1, len(pts)):

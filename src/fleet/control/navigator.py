@@ -67,6 +67,11 @@ _UNREACHABLE_NEAR_M = 2.5
 _WALLED_NEAR_M = 1.5
 _WALLED_S = 20.0
 _PROGRESS_M = 0.2
+# A robot without rear discs backs off this fast (m/s) when the strip this long (m) behind it
+# and this much wider than it each side (m) is clear in memory and of robots (tuned).
+_BACK_OFF_M_S = 0.08
+_BACK_OFF_STRIP_M = 0.3
+_BACK_OFF_SIDE_M = 0.05
 # Scans taken while turning faster than this are not put into the memory (rad/s, tuned): a
 # disc's reading is up to 0.3 s old, so a turning robot would place its echoes wrongly.
 _MEMORY_MAX_TURN_RAD_S = 0.4
@@ -132,6 +137,7 @@ class Navigator:
                                         self.limits.max_v_m_s, self.limits.max_omega_rad_s)  # fmt: skip
         self.turns = TurnTaking(robot_number, model.radius_m, TurnTakingConfig())
         self.footprint = FootprintFilter(model)
+        self._rear_view = any(abs(float(h)) > math.radians(120.0) for h in model.sonar_heading_rad)
         self._discs = tuple(
             (float(model.sonar_xy_m[i, 0]), float(model.sonar_xy_m[i, 1]),
              float(model.sonar_heading_rad[i]))
@@ -287,7 +293,10 @@ class Navigator:
         # 7. footprint filter against every echo.
         v, w = self.limits.clamp(v, w)
         self.footprint.observe(x_m, y_m, theta_rad, ranges)
+        asked = (v, w)
         v, w = self.footprint.filter(v, w)
+        if v == 0.0 and w == 0.0 and asked != (0.0, 0.0) and not self._rear_view:
+            v = self._blind_back_off(x_m, y_m, theta_rad, seen)
         # 8. limits.
         v, w = self.limits.clamp(v, w)
         self._last_omega = w
@@ -309,6 +318,33 @@ class Navigator:
             abs(math.remainder(h - bearing, math.tau)) <= half and r < dist
             for (_dx, _dy, h), r in zip(self._discs, ranges, strict=False)
         )
+
+    def _blind_back_off(
+        self, x_m: float, y_m: float, theta_rad: float, seen: Sequence[RobotSighting]
+    ) -> float:
+        """Reverse speed (m/s) for a robot without rear discs that the filter has stopped.
+
+        A P3-AT wedged between a wall and another robot may neither turn nor go on, and cannot
+        see behind it. The escape memory remembers what was there as it drove in, and the
+        other robots are known from their poses: if neither puts anything in the strip behind
+        the body, it backs off slowly; else it waits.
+        """
+        c, s = math.cos(theta_rad), math.sin(theta_rad)
+        rear = 0.5 * self.model.length_m
+        half = 0.5 * self.model.width_m + _BACK_OFF_SIDE_M
+        for px, py in self.escape.cells_near(x_m, y_m, rear + _BACK_OFF_STRIP_M + 0.1):
+            qx, qy = px - x_m, py - y_m
+            fwd, lat = c * qx + s * qy, -s * qx + c * qy
+            if -rear - _BACK_OFF_STRIP_M <= fwd <= 0.0 and abs(lat) <= half:
+                return 0.0
+        bx, by = (
+            x_m - c * (rear + 0.5 * _BACK_OFF_STRIP_M),
+            y_m - s * (rear + 0.5 * _BACK_OFF_STRIP_M),
+        )
+        for o in seen:
+            if math.hypot(o.x_m - bx, o.y_m - by) <= o.radius_m + o.margin_m + half:
+                return 0.0
+        return -_BACK_OFF_M_S
 
 
 def _status(rule: Rule, u_turn: bool) -> NavStatus:

@@ -3,7 +3,8 @@
 Beyond the paper, whose per-robot speed offsets only break the symmetry of two robots. Robots
 that block each other (a crowd at a goal, two robots at a gap) wait on each other for ever if
 every one of them keeps trying. Here each robot monitors its own progress: the best distance to
-its goal must improve by ``progress_m`` within ``stall_s``. A robot that has made no progress
+its goal must improve by ``progress_m``, or the robot must move ``moved_m`` away from where it
+last did (a detour), within ``stall_s``. A robot that has made no progress
 and has a robot with a *lower* number (right of way) near it yields to those robots for
 ``yield_s``: it takes the whole of the avoidance toward them and moves out of their way. The
 robot with right of way never yields to a higher number, so the outcome depends on the robot
@@ -28,13 +29,15 @@ class TurnTakingConfig:
 
     Attributes:
         progress_m: improvement of the best goal distance that counts as progress (m).
-        stall_s: no progress for this long is a stall (s).
+        moved_m: moving this far from where the robot last made progress counts too (m).
+        stall_s: neither for this long is a stall (s).
         conflict_m: robots within this gap between enclosing circles are in conflict (m).
         yield_s: how long a robot yields (s).
         yield_speed_m_s: speed at which a yielding robot moves away (m/s).
     """
 
     progress_m: float = 0.3
+    moved_m: float = 0.5
     stall_s: float = 6.0
     conflict_m: float = 1.5
     yield_s: float = 5.0
@@ -58,6 +61,7 @@ class TurnTaking:
         self.config = config
         self._best_m = math.inf
         self._best_t_s = 0.0
+        self._anchor = (math.inf, math.inf)
         self._yield_until_s = -math.inf
         self._yield: Yield | None = None
         self.yields = 0
@@ -92,6 +96,10 @@ class TurnTaking:
         cfg = self.config
         if goal_distance_m < self._best_m - cfg.progress_m or not math.isfinite(self._best_m):
             self._best_m, self._best_t_s = goal_distance_m, t_s
+            self._anchor = (x_m, y_m)
+        elif math.hypot(x_m - self._anchor[0], y_m - self._anchor[1]) >= cfg.moved_m:
+            # Going round something (a route's detour): moving on is not a stall.
+            self._anchor, self._best_t_s = (x_m, y_m), t_s
         if self._yield is not None:
             if t_s < self._yield_until_s:
                 return self._yield
