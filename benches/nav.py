@@ -16,7 +16,9 @@ selected controller:
 The table ends with one line saying what each controller shown is (``CONTROLLER_NOTES``).
 
 Definitions, per run: *success* = every robot reached its goal and there was no contact of any
-kind; *deadlock* = the time limit passed without any contact (robots waiting or dithering);
+kind; *deadlock* = the run ended without every robot reached and without any contact: at the time
+limit (robots dithering), or earlier, once no robot had moved 0.1 m in ``DEADLOCK_S`` (30 s)
+of simulated time (robots waiting on each other; nothing in a static world changes then);
 *contact rate* = fraction of runs with at least one contact, robot-robot and robot-obstacle
 separately; *reach rate* = reached robots / robots, over all runs; *time ratio* = a reached
 robot's time to goal / its straight-line lower bound (start-goal distance / 0.4 m/s, the
@@ -82,6 +84,8 @@ DEFAULT_SCENARIOS = 200
 TARGET_SUCCESS = 0.98
 TARGET_TIME_RATIO = 2.0
 _PROGRESS_STEP = 0.05
+# A fleet run ends as a deadlock once no robot has moved DEADLOCK_MOVE_M in this long (s).
+DEADLOCK_S = 30.0
 
 
 @dataclass(frozen=True)
@@ -105,7 +109,7 @@ def run_task(task: Task) -> dict[str, Any]:
             report = orca_peer.run_orca(scenario, seed=task.index, time_limit_s=limit_s)
         else:
             report = run_inproc(scenario, seed=task.index, out_dir=None, time_limit_s=limit_s,
-                                navigator=task.controller).report  # fmt: skip
+                                navigator=task.controller, deadlock_s=DEADLOCK_S).report  # fmt: skip
     # Any failure of one run (the navigator is under development) is recorded in its row and
     # counted as a failed run rather than ending the whole sweep.
     except Exception as exc:  # noqa: BLE001

@@ -97,6 +97,8 @@ class ObstacleMemory:
         self._inv = 1.0 / cell_m
         self.memory_s = memory_s
         self.cells: dict[tuple[int, int], float] = {}
+        # Bumped whenever a cell appears or goes, so that callers can cache their checks.
+        self.version = 0
         self._zones = zones
         self._counts: tuple[dict[tuple[int, int], int], ...] = tuple({} for _ in zones)
 
@@ -122,6 +124,8 @@ class ObstacleMemory:
                         k = (i + di, j + dj)
                         counts[k] = counts.get(k, 0) + 1
             cells[key] = t_s
+        if new:
+            self.version += 1
         return new
 
     def clear(self, keys: Iterable[tuple[int, int]]) -> None:
@@ -130,6 +134,7 @@ class ObstacleMemory:
         for key in keys:
             if cells.pop(key, None) is None:
                 continue
+            self.version += 1
             i, j = key
             for offsets, counts in zip(self._zones, self._counts, strict=True):
                 for di, dj in offsets:
@@ -179,6 +184,9 @@ class RoutePlanner:
         self.route: Route | None = None
         self._goal: tuple[float, float] | None = None
         self._discs: tuple[tuple[float, float, float], ...] = ()
+        self._discs_key: tuple[tuple[int, int, int], ...] = ()
+        self._straight_cache: tuple[object, ...] | None = None
+        self._route_cache: tuple[object, ...] | None = None
         step = 0.5 * c
         self._free_steps = np.arange(step, config.echo_range_m + step, step)
 
@@ -267,6 +275,8 @@ class RoutePlanner:
         it. The radius is where this robot's centre may not go (both robots' sizes).
         """
         self._discs = tuple(discs)
+        # Robots standing still jitter by odometry noise: compare their discs at 5 cm.
+        self._discs_key = tuple((round(x * 20), round(y * 20), round(r * 20)) for x, y, r in discs)
 
     def cells_near(self, x_m: float, y_m: float, radius_m: float) -> list[tuple[float, float]]:
         """Centres (m) of the remembered echo cells within ``radius_m`` of a point."""
@@ -385,39 +395,51 @@ class RoutePlanner:
         is replanned when it is older than ``replan_s``, the goal moved, or it is blocked.
         """
         cfg = self.config
-        if self.segment_clear(position, goal, 1):
+        state = (self.memory.version, self._discs_key)
+        here = self.memory.cell(*position)
+        key = (*state, here, goal)
+        if self._straight_cache is None or self._straight_cache[0] != key:
+            self._straight_cache = (key, self.segment_clear(position, goal, 1))
+        if self._straight_cache[1]:
             self.route = None
             return goal, None
         route = self.route
         # A route is kept while it stays clear: replanning on a timer makes a robot between
         # two equally good ways round switch between them and go neither way.
-        near = 0
         stale = (
             route is None
             or self._goal is None
             or math.dist(self._goal, goal) > cfg.cell_m
             or (not route.found and t_s - route.t_s >= cfg.replan_s)
-            or not _route_clear(self, route)
         )
+        if not stale and self._route_cache != (*state, id(route)):
+            stale = not _route_clear(self, route)
+            self._route_cache = (*state, id(route))
+        near = 0
         if not stale:
             pts = route.points
             near = min(range(len(pts)), key=lambda k: math.dist(pts[k], position))
             stale = math.dist(pts[near], position) > cfg.stray_m
         if stale:
             route = self.plan(position, goal, t_s)
+            self._route_cache = (*state, id(route))
             near = 0
         pts = route.points
-        best = pts[min(near + 1, len(pts) - 1)]
+        # Candidates: route points ahead, within the lookahead; the farthest in clear sight
+        # wins (checked from the far end: usually the first or second check decides).
+        ahead = []
         travelled = 0.0
         for k in range(near + 1, len(pts)):
             travelled += math.dist(pts[k - 1], pts[k])
             if travelled > cfg.lookahead_m:
                 break
-            if self.segment_clear(position, pts[k], 1) or (
-                math.dist(best, position) < cfg.min_subgoal_m
-                and self.segment_clear(position, pts[k], 0)
-            ):
-                best = pts[k]
+            ahead.append(pts[k])
+        if not ahead:
+            return pts[-1], route
+        best = next((p for p in reversed(ahead) if self.segment_clear(position, p, 1)), ahead[0])
+        if math.dist(best, position) < cfg.min_subgoal_m:
+            # Too near to drive to (the P law creeps): as far on as a lethal-free line goes.
+            best = next((p for p in reversed(ahead) if self.segment_clear(position, p, 0)), best)
         return best, route
 
 

@@ -48,7 +48,10 @@ _SIDE_MAX_RAD = math.radians(95.0)
 
 
 class Rule(IntEnum):
-    """The seven rows of the paper's Fig. 5, in table order."""
+    """The seven rows of the paper's Fig. 5, in table order (:attr:`number` is the paper's 1-7).
+
+    The value indexes :attr:`Decision.strengths` and the consequent tuples.
+    """
 
     FREE_TURN = 0  # FOx & TPo -> P control
     OBSTACLE_GOAL_VISIBLE = 1  # FOo & GVo -> P control
@@ -57,6 +60,11 @@ class Rule(IntEnum):
     U_SHAPE = 4  # FOo & GVx & U -> v = 0, 180° rotation
     START_INVERSE = 5  # FOx & TPx & So -> P control, inverse rotation to align to the goal
     NEW_WAY = 6  # FOo & GVx & no U -> v = 0.015 x robot number, NewWay steering
+
+    @property
+    def number(self) -> int:
+        """The row's number in Fig. 5 (1 to 7)."""
+        return int(self) + 1
 
 
 @dataclass(frozen=True)
@@ -353,30 +361,33 @@ def fire_rules(
     u = min(fo, left, right)
     fox, tpx, gvx, sx, ux = 1.0 - fo, 1.0 - tp, 1.0 - gv, 1.0 - s, 1.0 - u
 
-    w = (
-        min(fox, tp),
-        min(fo, gv),
-        min(fox, tpx, sx, gvx),
-        min(fox, tpx, sx, gv),
-        min(fo, gvx, u),
-        min(fox, tpx, s),
-        min(fo, gvx, ux),
-    )
     turn_sign = 1.0 if bearing >= 0.0 else -1.0
     w_inverse = -turn_sign * gains.k_omega * (math.tau - abs(bearing))
     # Rule 3 drives straight past the blocked side; with the goal abeam cos(Δθ) ~ 0 would stop
     # it there for good, so its P speed keeps at least half of k_v Δr.
     v_along = min(cruise.cruise_m_s, max(v_p, 0.5 * gains.k_v * dist))
+    w_u = turn_sign * cfg.u_turn_omega_rad_s
+    s7 = min(fo, gvx, ux)
     side, v_nw, w_nw = 0, 0.0, 0.0
-    if w[6] > 0.0:  # NewWay scans the ring: only when its rule fires
+    if s7 > 0.0:  # NewWay scans the ring: only when its rule fires
         side, beta = new_way(ranges_m, regions, bearing, cfg, side_hint)
         w_nw = max(-cfg.omega_avoid_max_rad_s, min(cfg.omega_avoid_max_rad_s, cfg.k_beta * beta))
         v_nw = cfg.newway_speed_m_s * robot_number
+    # The paper's Fig. 5, one row per rule, numbered as there: (strength, v, ω).
+    fig5 = (
+        (min(fox, tp), v_p, w_p),  # 1  FOx & TPo                -> P control, P control
+        (min(fo, gv), v_p, w_p),  # 2  FOo & GVo                -> P control, P control
+        (min(fox, tpx, sx, gvx), v_along, 0.0),  # 3  FOx & TPx & Sx & GVx -> P control, 0
+        (min(fox, tpx, sx, gv), v_p, w_p),  # 4  FOx & TPx & Sx & GVo   -> P control, P control
+        (min(fo, gvx, u), 0.0, w_u),  # 5  FOo & GVx & U-shape      -> 0, 180° rotation
+        (min(fox, tpx, s), v_p, w_inverse),  # 6  FOx & TPx & So  -> P control, inverse rotation
+        (s7, v_nw, w_nw),  # 7  FOo & GVx & no U-shape   -> 0.015 x robot number, NewWay
+    )
     return RuleFiring(
         predicates=Predicates(fo=fo, tp=tp, gv=gv, s=s, u=u, left=left, right=right),
-        strengths=w,
-        v_m_s=(v_p, v_p, v_along, v_p, 0.0, v_p, v_nw),
-        omega_rad_s=(w_p, w_p, 0.0, w_p, turn_sign * cfg.u_turn_omega_rad_s, w_inverse, w_nw),
+        strengths=tuple(row[0] for row in fig5),
+        v_m_s=tuple(row[1] for row in fig5),
+        omega_rad_s=tuple(row[2] for row in fig5),
         goal_distance_m=dist,
         goal_bearing_rad=bearing,
         new_way_side=side,

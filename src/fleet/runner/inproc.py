@@ -25,7 +25,10 @@ from fleet.schemas.config import Scenario
 from fleet.sim_robot.sonar import FiringSchedule
 from fleet.sim_robot.world import World
 
-__all__ = ["InprocResult", "run_inproc"]
+__all__ = ["DEADLOCK_MOVE_M", "InprocResult", "run_inproc"]
+
+# With ``deadlock_s``: a robot that moved less than this (m) over the window has not moved.
+DEADLOCK_MOVE_M = 0.1
 
 _WORLD_DT_S = 0.02
 _FIRE_EVERY = 2  # world steps per sonar tick (40 ms)
@@ -49,12 +52,15 @@ def run_inproc(
     out_dir: Path | None = None,
     time_limit_s: float | None = None,
     navigator: str = "full",
+    deadlock_s: float | None = None,
 ) -> InprocResult:
     """Run ``scenario`` to the end (all reached, or its time limit) and build the report.
 
     ``style`` overrides the scenario's consensus style; ``out_dir`` (if given) receives
     report.json, trajectories.csv and the figures. ``navigator`` is "full" (the whole pipeline)
-    or "paper" (the bare Fig. 5 controller).
+    or "paper" (the bare Fig. 5 controller). With ``deadlock_s`` (s of simulated time) the run
+    ends as a deadlock once no robot has moved ``DEADLOCK_MOVE_M`` in that long while some have
+    not reached their goals: nothing in a static world will change then (the benchmark's use).
     """
     wall0 = time.perf_counter()
     rng = np.random.default_rng(seed)
@@ -75,6 +81,7 @@ def run_inproc(
         for rid, (gx, gy) in group.fix_goals().items():
             recorder.set_goal(rid, gx, gy)
 
+    still = _Stillness(deadlock_s)
     limit_s = time_limit_s if time_limit_s is not None else scenario.time_limit_s
     max_steps = math.ceil(limit_s / world.dt_s)
     outcome = Outcome.TIMEOUT
@@ -94,6 +101,9 @@ def run_inproc(
                 # Every robot not at its goal has found it unreachable: nothing more can happen.
                 outcome = Outcome.UNREACHABLE
                 break
+            if still.stuck(t_s, world):
+                outcome = Outcome.DEADLOCK
+                break
         world.step()
 
     if spec.style == "online":
@@ -105,6 +115,24 @@ def run_inproc(
     if out_dir is not None:
         write_outputs(recorder, report, out_dir)
     return InprocResult(outcome, report, recorder, out_dir)
+
+
+class _Stillness:
+    """Whether no robot has moved ``DEADLOCK_MOVE_M`` for ``window_s`` (None: never)."""
+
+    def __init__(self, window_s: float | None) -> None:
+        self.window_s = window_s
+        self._anchor: np.ndarray | None = None
+        self._since_s = 0.0
+
+    def stuck(self, t_s: float, world: World) -> bool:
+        if self.window_s is None:
+            return False
+        xy = np.array([(world.truth(r).x_m, world.truth(r).y_m) for r in world.ids])
+        if self._anchor is None or np.max(np.hypot(*(xy - self._anchor).T)) >= DEADLOCK_MOVE_M:
+            self._anchor, self._since_s = xy, t_s
+            return False
+        return t_s - self._since_s >= self.window_s
 
 
 def _observe_poses(world: World, group: DriverGroup, seq: int) -> None:

@@ -26,6 +26,7 @@ class Outcome(StrEnum):
 
     REACHED = "reached"
     UNREACHABLE = "unreachable"
+    DEADLOCK = "deadlock"
     TIMEOUT = "timeout"
     INTERRUPTED = "interrupted"
     FAILED = "failed"
