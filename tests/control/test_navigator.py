@@ -1,0 +1,161 @@
+"""The navigation pipeline (control/navigator.py) and its paper-rules stage (control/rules.py)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from fleet.control.errors import ControlError
+from fleet.control.fuzzy import AvoidanceConfig, Rule, build_regions, evaluate
+from fleet.control.models import P3AT, P3DX, RobotLimits
+from fleet.control.navigator import NavStatus, Navigator
+from fleet.control.neighbours import RobotSighting
+from fleet.control.robot_avoidance import mask_robot_echoes
+from fleet.control.rules import PaperRules
+
+FREE_DX = [5.0] * 16
+FREE_AT = [5.0] * 8
+
+
+def test_unknown_pipeline_is_refused() -> None:
+    with pytest.raises(ControlError, match="navigator"):
+        Navigator(P3DX, 1, 0.1, pipeline="magic")
+
+
+def test_paper_pipeline_is_the_bare_fig5_decision() -> None:
+    nav = Navigator(P3DX, 2, 0.1, pipeline="paper")
+    nav.set_goal(3.0, 1.0)
+    cmd = nav.step(0.0, 0.0, 0.0, FREE_DX)
+    cfg = AvoidanceConfig()
+    d = evaluate(FREE_DX, 0.0, 0.0, 0.0, 3.0, 1.0, 2, True, build_regions(P3DX, cfg), P3DX, cfg)
+    assert (cmd.v_m_s, cmd.omega_rad_s) == P3DX.limits.clamp(d.v_m_s, d.omega_rad_s)
+    assert cmd.rule is d.rule
+
+
+def test_reached_is_held_until_the_goal_moves_away() -> None:
+    nav = Navigator(P3DX, 1, 0.1)
+    nav.set_goal(0.05, 0.0)
+    assert nav.step(0.0, 0.0, 0.0, FREE_DX).status is NavStatus.REACHED
+    assert nav.step(0.15, 0.0, 0.0, FREE_DX).status is NavStatus.REACHED  # within 2x tolerance
+    nav.set_goal(2.0, 0.0)
+    assert nav.step(0.0, 0.0, 0.0, FREE_DX).status is not NavStatus.REACHED
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    x=st.floats(-5, 5),
+    y=st.floats(-5, 5),
+    th=st.floats(-math.pi, math.pi),
+    gx=st.floats(-5, 5),
+    gy=st.floats(-5, 5),
+    ranges=st.lists(st.floats(0.1, 5.0), min_size=16, max_size=16),
+    hand=st.tuples(st.floats(-2, 2), st.floats(-2, 2)),
+    pipeline=st.sampled_from(["full", "paper"]),
+)
+def test_commands_stay_within_the_robots_limits(x, y, th, gx, gy, ranges, hand, pipeline) -> None:
+    """Whatever the scene, the online hand input or the other robots, (v, ω) obeys the limits
+    the robot reports, not only its model's (a P3-DX configured to 100°/s)."""
+    limits = RobotLimits(0.5, math.radians(100.0))
+    nav = Navigator(P3DX, 1, 0.1, pipeline=pipeline, limits=limits)
+    nav.set_goal(gx, gy)
+    other = RobotSighting(2, x + 0.8, y, 0.0, -0.3, 0.5, 0.2, P3DX.radius_m, 2)
+    for k in range(3):
+        cmd = nav.step(x, y, th, ranges, hand_input=hand, robot_time_s=0.1 * k, others=[other])
+        assert abs(cmd.v_m_s) <= limits.max_v_m_s + 1e-12
+        assert abs(cmd.omega_rad_s) <= limits.max_omega_rad_s + 1e-12
+
+
+def test_full_pipeline_keeps_off_another_robot_the_sonar_cannot_see() -> None:
+    """A P3-AT is blind behind and beside; another robot closing from the side is avoided
+    through its shared pose."""
+    nav = Navigator(P3AT, 2, 0.1)
+    nav.set_goal(5.0, 0.0)
+    other = RobotSighting(1, 1.2, -1.2, math.pi / 2, 0.4, 0.0, 0.0, P3DX.radius_m, 1)
+    free = nav.step(0.0, 0.0, 0.0, FREE_AT, robot_time_s=0.0)
+    cmd = nav.step(0.0, 0.0, 0.0, FREE_AT, robot_time_s=0.1, others=[other])
+    alone = Navigator(P3AT, 2, 0.1)
+    alone.set_goal(5.0, 0.0)
+    alone.step(0.0, 0.0, 0.0, FREE_AT, robot_time_s=0.0)
+    blind = alone.step(0.0, 0.0, 0.0, FREE_AT, robot_time_s=0.1)
+    assert free.v_m_s > 0.0
+    assert (cmd.v_m_s, cmd.omega_rad_s) != pytest.approx((blind.v_m_s, blind.omega_rad_s))
+
+
+def test_echoes_of_other_robots_are_masked_for_the_static_stages() -> None:
+    ranges = list(FREE_DX)
+    ranges[3] = ranges[4] = 0.8  # front discs (±10°) see something 0.8 m ahead
+    other = RobotSighting(2, 1.3, 0.0, 0.0, 0.0, 0.0, 0.0, P3DX.radius_m, 2)
+    masked = mask_robot_echoes(ranges, 0.0, 0.0, 0.0, P3DX, [other])
+    assert masked[3] == P3DX.sonar_max_m
+    assert masked[4] == P3DX.sonar_max_m
+    unexplained = mask_robot_echoes(ranges, 0.0, 0.0, 0.0, P3DX, [])
+    assert unexplained[3] == 0.8
+
+
+def test_timers_run_on_robot_time_not_on_step_counts() -> None:
+    """The NewWay side memory (3 s) lasts 3 s whatever the control rate."""
+    cfg = AvoidanceConfig()
+    regions = build_regions(P3DX, cfg)
+    blocked = list(FREE_DX)
+    blocked[3] = blocked[4] = 0.5
+    for dt in (0.05, 0.2):
+        rules = PaperRules(P3DX, 1, cfg, regions, extras=True)
+        rules.start = False
+        out = rules.step(0.0, 0.0, 0.0, blocked, (5.0, 0.0), dt)
+        assert out.rule is Rule.NEW_WAY
+        side = rules._side
+        t = 0.0
+        while t < 2.5:
+            rules.step(0.0, 0.0, 0.0, FREE_DX, (5.0, 0.0), dt)
+            t += dt
+        assert rules._side == side  # still remembered before 3 s
+        while t < 3.5:
+            rules.step(0.0, 0.0, 0.0, FREE_DX, (5.0, 0.0), dt)
+            t += dt
+        assert rules._side == 0
+
+
+def test_paper_rules_commit_to_the_u_turn() -> None:
+    cfg = AvoidanceConfig()
+    rules = PaperRules(P3DX, 1, cfg, build_regions(P3DX, cfg), extras=False)
+    pocket = [0.3] * 8 + [5.0] * 8  # front and both sides blocked
+    out = rules.step(0.0, 0.0, 0.0, pocket, (5.0, 0.0), 0.1)
+    assert out.u_turn
+    assert out.rule is Rule.U_SHAPE
+    # Afterwards the turn goes on even with a free scan, until the heading has turned round.
+    nxt = rules.step(0.0, 0.0, 0.3, FREE_DX, (5.0, 0.0), 0.1)
+    assert nxt.u_turn
+    assert nxt.v_m_s == 0.0
+    assert abs(nxt.omega_rad_s) == cfg.u_turn_omega_rad_s
+
+
+def test_goal_inside_an_enclosure_is_reported_unreachable_not_reached() -> None:
+    """A goal walled in on all sides: the robot comes close, finds no route, says so."""
+    nav = Navigator(P3DX, 1, 0.1)
+    nav.set_goal(2.0, 0.0)
+    p = nav.escape
+    for a, b in (((1.4, -0.6), (2.6, -0.6)), ((2.6, -0.6), (2.6, 0.6)),
+                 ((2.6, 0.6), (1.4, 0.6)), ((1.4, 0.6), (1.4, -0.6))):  # fmt: skip
+        n = 30
+        cells = {p.memory.cell(a[0] + (b[0] - a[0]) * k / n, a[1] + (b[1] - a[1]) * k / n)
+                 for k in range(n + 1)}  # fmt: skip
+        p.memory.add(cells, 0.0)
+    statuses = set()
+    for k in range(120):
+        cmd = nav.step(0.3, 0.0, 0.0, FREE_DX, robot_time_s=0.1 * k)
+        statuses.add(cmd.status)
+    assert NavStatus.UNREACHABLE in statuses
+    assert NavStatus.REACHED not in statuses
+    assert cmd.v_m_s == 0.0
+    assert nav.unreachable
+
+
+def test_reached_robot_ranges_as_numpy_are_accepted() -> None:
+    nav = Navigator(P3DX, 1, 0.1)
+    nav.set_goal(3.0, 0.0)
+    cmd = nav.step(0.0, 0.0, 0.0, np.full(16, 5.0))
+    assert cmd.v_m_s >= 0.0
