@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from fleet.control.errors import ControlError
 from fleet.control.fuzzy import AvoidanceConfig, Rule, build_regions, evaluate
 from fleet.control.models import P3AT, P3DX, RobotLimits
-from fleet.control.navigator import NavStatus, Navigator
+from fleet.control.navigator import Navigator, NavStatus
 from fleet.control.neighbours import RobotSighting
 from fleet.control.robot_avoidance import mask_robot_echoes
 from fleet.control.rules import PaperRules
