@@ -113,6 +113,10 @@ class DecentralizedController:
         self._subs.append(
             subscribe_typed(s, keys.all_robots(fleet, "pose"), Pose, self._on_pose, self.drops)
         )
+        # ... and whether it holds its goal: a robot at its goal makes way for one stuck by it.
+        self._subs.append(
+            subscribe_typed(s, keys.all_robots(fleet, "goal"), Goal, self._on_goal, self.drops)
+        )
 
     # ------------------------------------------------------------------ LocalController
     def on_sample(self, pose: Pose, sonar: SonarScan) -> tuple[float, float] | None:
@@ -194,6 +198,15 @@ class DecentralizedController:
         with self._lock:
             self.driver.observe_pose(pose.robot_id, pose.seq, pose.x_m, pose.y_m, pose.theta_rad,
                                      pose.v_m_s, pose.omega_rad_s, arrived)  # fmt: skip
+
+    def _on_goal(self, goal: Goal, key: str) -> None:
+        if goal.robot_id == self.rid or goal.robot_id not in self.spec.ids:
+            return
+        if keys.robot_id_from_key(key) != goal.robot_id:
+            self.drops.drop(key, f"goal of robot {goal.robot_id} on {key}")
+            return
+        with self._lock:
+            self.driver.observe_reached(goal.robot_id, goal.reached)
 
     def _on_state(self, msg: ConsensusState, key: str) -> None:
         if msg.robot_id == self.rid or msg.robot_id not in self.spec.ids:

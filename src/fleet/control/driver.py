@@ -123,6 +123,11 @@ class PoseBook:
     def __init__(self, spec: FleetSpec) -> None:
         self.spec = spec
         self._seen: dict[int, _Seen] = {}
+        self._reached: dict[int, bool] = {}
+
+    def observe_reached(self, robot_id: int, reached: bool) -> None:
+        """Record whether ``robot_id`` holds its goal (its goal message's flag)."""
+        self._reached[robot_id] = bool(reached)
 
     def observe(
         self,
@@ -170,7 +175,7 @@ class PoseBook:
                 continue
             out.append(RobotSighting(rid, seen.x_m, seen.y_m, seen.theta_rad, seen.v_m_s,
                                      seen.omega_rad_s, age_s, self.spec.models[k].radius_m,
-                                     k + 1))  # fmt: skip
+                                     k + 1, self._reached.get(rid, False)))  # fmt: skip
         return tuple(out)
 
 
@@ -269,6 +274,10 @@ class RobotDriver:
         self.book.observe(robot_id, seq, x_m, y_m, theta_rad, v_m_s, omega_rad_s, arrived_ns)
         if robot_id == self.robot_id:
             self._note_own(x_m, y_m, theta_rad)
+
+    def observe_reached(self, robot_id: int, reached: bool) -> None:
+        """Whether another robot holds its goal (its goal message), for making way."""
+        self.book.observe_reached(robot_id, reached)
 
     def observe_state(self, robot_id: int, xi_xy: Sequence[float], arrived_ns: int) -> None:
         """A neighbour's online information state ξ_j (m), arrived at ``arrived_ns`` (ns).
@@ -427,7 +436,9 @@ class DriverGroup:
         ages_s: Sequence[float],
         now_ns: int,
     ) -> DriveResult:
-        """Robot ``robot_id``'s :meth:`RobotDriver.step`."""
+        """Robot ``robot_id``'s :meth:`RobotDriver.step` (the others' reached flags are known)."""
+        for rid, d in self.drivers.items():
+            self.book.observe_reached(rid, d.reached)
         return self.drivers[robot_id].step(seq, x_m, y_m, theta_rad, ranges_m, ages_s, now_ns)
 
     def goals_due(self, now_ns: int) -> dict[int, GoalUpdate]:

@@ -252,8 +252,11 @@ class RoutePlanner:
         if discs:
             ci = (np.arange(shape[0]) + lo[0] + 0.5) * c
             cj = (np.arange(shape[1]) + lo[1] + 0.5) * c
+            comfort = self.config.comfort_m
             for dx, dy, r in discs:
-                lethal |= (ci[:, None] - dx) ** 2 + (cj[None, :] - dy) ** 2 < r * r
+                d2 = (ci[:, None] - dx) ** 2 + (cj[None, :] - dy) ** 2
+                lethal |= d2 < r * r
+                cost[d2 < (r + comfort) ** 2] = 1.0 + self.config.comfort_cost
         if not self.memory.cells:
             return lethal, cost
         pts = np.array(list(self.memory.cells), dtype=np.int64) - np.array(lo)

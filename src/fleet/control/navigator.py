@@ -17,7 +17,8 @@ the robot's limits. ``pipeline="full"`` (the default) runs, every step:
    assumption give the subgoal the rules head for (the goal itself when the way is clear);
 4. **paper rules** (:mod:`~fleet.control.rules`, Fig. 5) toward the subgoal;
 5. **turn-taking** (:mod:`~fleet.control.turn_taking`): a robot that makes no progress yields
-   to the robots with right of way near it;
+   to the robots with right of way near it, and a robot at its goal makes way for robots
+   stuck beside it;
 6. **robot-robot avoidance** (:mod:`~fleet.control.robot_avoidance`): ORCA on the hand points;
 7. **footprint filter** (:mod:`~fleet.control.safety_filter`): the command is rolled out
    against every echo, robots' included, and scaled down until it is safe;
@@ -77,8 +78,9 @@ _BACK_OFF_SIDE_M = 0.05
 _MEMORY_MAX_TURN_RAD_S = 0.4
 # Remembered echoes this close to another robot's enclosing circle were that robot (m, tuned).
 _PHANTOM_SLACK_M = 0.15
-# Clearance (m) routes keep from a robot standing still, beyond what ORCA keeps (tuned).
-_STILL_CLEARANCE_M = 0.05
+# Clearance (m) routes keep between this robot's enclosing circle and a robot standing still
+# (tuned): a route must leave room to turn, not only what ORCA's half-width rule allows.
+_STILL_CLEARANCE_M = 0.15
 
 
 class NavStatus(StrEnum):
@@ -205,6 +207,12 @@ class Navigator:
             return NavCommand(0.0, 0.0, NavStatus.REACHED, None, 0.0)
         goal = self.goal
         dist = math.hypot(goal[0] - x_m, goal[1] - y_m)
+        if self.pipeline == "full" and (self.reached or self.turns.making_way(t_s)):
+            ranges = ranges_m.tolist() if isinstance(ranges_m, np.ndarray) else list(ranges_m)
+            moving = self._make_way(x_m, y_m, theta_rad, ranges, dist, t_s, hand_length_m, others)
+            if moving is not None:
+                self.reached = False
+                return moving
         if may_reach and (
             (self.reached and dist <= 2 * self.tolerance_m) or dist <= self.tolerance_m
         ):
@@ -235,16 +243,13 @@ class Navigator:
         others: Sequence[RobotSighting],
     ) -> NavCommand:
         # 2. others, extrapolated to now; their echoes out of the static stages' scan.
-        seen = [
-            extrapolate(o) for o in others
-            if o.age_s <= MAX_SIGHTING_AGE_S
-            and math.hypot(o.x_m - x_m, o.y_m - y_m) <= SENSING_RANGE_M
-        ]  # fmt: skip
+        seen = _in_range(x_m, y_m, others)
         static = mask_robot_echoes(ranges, x_m, y_m, theta_rad, self.model, seen)
         # 3. escape: the memory and the route give the subgoal; robots standing still are in
         # the way like obstacles.
+        own = self.model.radius_m + _STILL_CLEARANCE_M
         self.escape.set_discs([
-            (o.x_m, o.y_m, self.avoidance.combined_radius(o) + _STILL_CLEARANCE_M) for o in seen
+            (o.x_m, o.y_m, max(self.avoidance.combined_radius(o), o.radius_m + own)) for o in seen
             if self.avoidance.still(o)
         ])  # fmt: skip
         if abs(self._last_omega) <= _MEMORY_MAX_TURN_RAD_S:
@@ -286,10 +291,25 @@ class Navigator:
             ux, uy = yielding.away[0] * speed, yielding.away[1] * speed
             v, w = hand_to_unicycle(theta_rad, ux, uy, hand_length_m)
             status = NavStatus.YIELDING
+        v, w = self._guard(x_m, y_m, theta_rad, ranges, v, w, seen,
+                           yielding.to if yielding is not None else frozenset())  # fmt: skip
+        return NavCommand(v, w, status, out.rule, dist)
+
+    def _guard(
+        self,
+        x_m: float,
+        y_m: float,
+        theta_rad: float,
+        ranges: list[float],
+        v: float,
+        w: float,
+        seen: Sequence[RobotSighting],
+        full_share: frozenset[int],
+    ) -> tuple[float, float]:
+        """Stages 6-8: robot-robot avoidance, the footprint filter, the limits."""
         # 6. robot-robot avoidance on the hand points.
         cruise = self.config.gains.cruise_m_s
-        v, w = self.avoidance.step(x_m, y_m, theta_rad, v, w, seen, cruise,
-                                   yielding.to if yielding is not None else frozenset())  # fmt: skip
+        v, w = self.avoidance.step(x_m, y_m, theta_rad, v, w, seen, cruise, full_share)
         # 7. footprint filter against every echo.
         v, w = self.limits.clamp(v, w)
         self.footprint.observe(x_m, y_m, theta_rad, ranges)
@@ -300,7 +320,29 @@ class Navigator:
         # 8. limits.
         v, w = self.limits.clamp(v, w)
         self._last_omega = w
-        return NavCommand(v, w, status, out.rule, dist)
+        return v, w
+
+    def _make_way(
+        self,
+        x_m: float,
+        y_m: float,
+        theta_rad: float,
+        ranges: list[float],
+        dist: float,
+        t_s: float,
+        hand_length_m: float,
+        others: Sequence[RobotSighting],
+    ) -> NavCommand | None:
+        """At the goal (or leaving it to make way): move aside for robots stuck beside it."""
+        seen = _in_range(x_m, y_m, others)
+        way = self.turns.make_way(t_s, x_m, y_m, seen)
+        if way is None:
+            return None
+        speed = self.turns.config.yield_speed_m_s
+        v, w = hand_to_unicycle(theta_rad, way.away[0] * speed, way.away[1] * speed,
+                                hand_length_m)  # fmt: skip
+        v, w = self._guard(x_m, y_m, theta_rad, ranges, v, w, seen, way.to)
+        return NavCommand(v, w, NavStatus.YIELDING, None, dist)
 
     def _echo_toward(
         self,
@@ -345,6 +387,15 @@ class Navigator:
             if math.hypot(o.x_m - bx, o.y_m - by) <= o.radius_m + o.margin_m + half:
                 return 0.0
         return -_BACK_OFF_M_S
+
+
+def _in_range(x_m: float, y_m: float, others: Sequence[RobotSighting]) -> list[RobotSighting]:
+    """The sightings fresh enough and within sensing range, extrapolated to now."""
+    return [
+        extrapolate(o) for o in others
+        if o.age_s <= MAX_SIGHTING_AGE_S
+        and math.hypot(o.x_m - x_m, o.y_m - y_m) <= SENSING_RANGE_M
+    ]  # fmt: skip
 
 
 def _status(rule: Rule, u_turn: bool) -> NavStatus:

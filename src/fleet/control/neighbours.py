@@ -11,7 +11,14 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-__all__ = ["MAX_SIGHTING_AGE_S", "SENSING_RANGE_M", "RobotSighting", "extrapolate"]
+__all__ = [
+    "MAX_SIGHTING_AGE_S",
+    "SENSING_RANGE_M",
+    "STILL_M_S",
+    "STILL_RAD_S",
+    "RobotSighting",
+    "extrapolate",
+]
 
 # Robots further than this (centre to centre, m) are left out: the sonar's range (paper IV-A).
 SENSING_RANGE_M = 5.0
@@ -19,6 +26,10 @@ SENSING_RANGE_M = 5.0
 # A sighting older than this is not used at all (s): ten missed poses mean the robot is gone or
 # its link is down; the sonar and the footprint filter still see it.
 MAX_SIGHTING_AGE_S = 1.0
+# A robot slower than this (m/s) and turning slower than this (rad/s) stands still: parked at
+# its goal, waiting or stuck; it will not avoid anyone (tuned: above odometry noise at rest).
+STILL_M_S = 0.03
+STILL_RAD_S = 0.1
 # Margin growth with age (m per s of age): half the P3-DX cruise speed (tuned).
 _MARGIN_PER_AGE_M_S = 0.2
 
@@ -34,6 +45,7 @@ class RobotSighting:
         age_s: time from the sample to the moment of use (s), on the user's clock.
         radius_m: radius of the circle enclosing its footprint (m).
         robot_number: its 1-based rank in the scenario (right of way).
+        reached: it holds its goal (as the fleet last heard: the goal messages' flag).
     """
 
     robot_id: int
@@ -45,6 +57,12 @@ class RobotSighting:
     age_s: float
     radius_m: float
     robot_number: int = 0
+    reached: bool = False
+
+    @property
+    def still(self) -> bool:
+        """It stands still (see ``STILL_M_S``, ``STILL_RAD_S``)."""
+        return abs(self.v_m_s) < STILL_M_S and abs(self.omega_rad_s) < STILL_RAD_S
 
     @property
     def margin_m(self) -> float:
@@ -69,4 +87,4 @@ def extrapolate(sighting: RobotSighting, extra_s: float = 0.0) -> RobotSighting:
         x = sighting.x_m + v * dt * math.cos(th)
         y = sighting.y_m + v * dt * math.sin(th)
     return RobotSighting(sighting.robot_id, x, y, th2, v, w, sighting.age_s, sighting.radius_m,
-                         sighting.robot_number)  # fmt: skip
+                         sighting.robot_number, sighting.reached)  # fmt: skip

@@ -47,8 +47,6 @@ class OrcaConfig:
             obstacle horizon, it lets a robot pass close by a parked one.
         time_step_s: the control period (s): overlap is resolved within it (SIP period).
         safety_m: clearance added to every pair's combined radius (m).
-        still_m_s: a neighbour slower than this (m/s) is treated as not avoiding (full share).
-        still_rad_s: ... and turning slower than this (rad/s).
         reverse_m_s: top reversing speed of a robot with rear discs (m/s); 0 for the others.
         max_turn_rad_s: turn rate ORCA may use for the hand's lateral motion (rad/s).
     """
@@ -57,8 +55,6 @@ class OrcaConfig:
     still_horizon_s: float = 1.0
     time_step_s: float = 0.1
     safety_m: float = 0.05
-    still_m_s: float = 0.03
-    still_rad_s: float = 0.1
     reverse_m_s: float = 0.1
     max_turn_rad_s: float = 1.5
 
@@ -147,8 +143,7 @@ class RobotAvoidance:
 
     def still(self, other: RobotSighting) -> bool:
         """Whether ``other`` stands still (parked at its goal, waiting): it will not avoid."""
-        cfg = self.config
-        return abs(other.v_m_s) < cfg.still_m_s and abs(other.omega_rad_s) < cfg.still_rad_s
+        return other.still
 
     def combined_radius(self, other: RobotSighting) -> float:
         """Closest (m) this robot's hand may come to ``other``'s hand."""

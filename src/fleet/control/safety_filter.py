@@ -33,8 +33,9 @@ _SEEN_THROUGH_M = 0.1  # a beam reading this much beyond a remembered point clea
 # test this close (m) to its threshold is decided again with math.hypot, so that decisions are
 # exactly those of the scalar formulation. Also the slack of the broad phase in _seen_through.
 _ROUNDING_M = 1e-9
-_NO_POINTS = np.zeros((2, 0))
+_NO_POINTS = np.zeros(0)
 _NO_AGES = np.zeros(0, dtype=np.int64)
+_NO_CELLS = np.zeros(0, dtype=complex)
 
 
 @dataclass
@@ -68,26 +69,26 @@ class FootprintFilter:
             any(abs(float(h)) > math.radians(120.0) for h in m.sonar_heading_rad)
         )
         heading = [float(h) for h in m.sonar_heading_rad]
-        # Per disc and echo point (2, D, 3): the disc position and the unit direction of the
-        # point (the beam centre in the middle); per disc (2, D): its position and beam centre.
         xy = np.array(m.sonar_xy_m, dtype=float).reshape(-1, 2)
         self._n_discs = len(heading)
-        self._rays = np.array(
-            [
-                [[math.cos(h + d) for d in (-half_beam, 0.0, half_beam)] for h in heading],
-                [[math.sin(h + d) for d in (-half_beam, 0.0, half_beam)] for h in heading],
-            ]
-        ).reshape(2, -1, 3)
-        self._ray_base = np.repeat(xy.T[:, :, None], 3, axis=2)
-        self._disc = xy.T.copy()
-        self._disc_dir = self._rays[:, :, 1].copy()
-        # Broad phase of _seen_through: (x, y) @ axes - offsets gives, per disc, the distance
-        # along its beam axis and across it (columns D..2D) of a robot-frame point.
-        perp = np.stack((-self._disc_dir[1], self._disc_dir[0]))
-        self._beam_axes = np.concatenate((self._disc_dir, perp), axis=1)
-        self._beam_offsets = np.concatenate(
-            ((self._disc * self._disc_dir).sum(axis=0), (self._disc * perp).sum(axis=0))
+        # Per disc (D,): position (m) and beam centre direction; per disc and echo point
+        # (D, 3): the disc position and the point's direction (the beam centre in the middle).
+        offsets = (-half_beam, 0.0, half_beam)
+        self._ray_x = np.array([[math.cos(h + d) for d in offsets] for h in heading]).reshape(-1, 3)
+        self._ray_y = np.array([[math.sin(h + d) for d in offsets] for h in heading]).reshape(-1, 3)
+        self._disc_x, self._disc_y = xy[:, 0].copy(), xy[:, 1].copy()
+        self._base_x = np.repeat(self._disc_x[:, None], 3, axis=1)
+        self._base_y = np.repeat(self._disc_y[:, None], 3, axis=1)
+        self._dir_x, self._dir_y = self._ray_x[:, 1].copy(), self._ray_y[:, 1].copy()
+        # Broad phase of _seen_through: axes @ (x, y) - offsets gives, per disc, the distance
+        # along its beam axis (rows 0..D-1) and across it (rows D..2D-1) of a robot-frame point.
+        self._beam_axes = np.concatenate(
+            (
+                np.stack((self._dir_x, self._dir_y), axis=1),
+                np.stack((-self._dir_y, self._dir_x), axis=1),
+            )
         )
+        self._beam_offsets = (self._beam_axes * np.concatenate((xy, xy))).sum(axis=1)[:, None]
         self._tan_half_beam = math.tan(0.5 * m.sonar_beam_rad)
         self._steps = max(1, round(self.horizon_s / self.step_s))
         self._cos_half_beam = math.cos(0.5 * m.sonar_beam_rad)
@@ -98,14 +99,14 @@ class FootprintFilter:
         self._reach_m = (
             m.max_v_m_s * self.horizon_s + math.hypot(self._hl0, self._hw0) + self.margin_m
         )
-        # Remembered points (2, M) in the odometry frame (m) and their ages (scans), one per
-        # cell in the order the cells were first seen.
-        self._memory = _NO_POINTS
-        self._memory_age = _NO_AGES
-        # Points (2, E) of the last scan in the robot frame (m) and their squared distances
-        # from the centre (m^2); their floors (m, see :meth:`_floors`) when first needed.
-        self._points = _NO_POINTS
-        self._r2 = _NO_POINTS[0]
+        # Remembered points in the odometry frame (m), their ages (scans) and their 5 cm cells
+        # (x + i y cell indices), one point per cell, in the order the cells were first seen.
+        self._mem_x = self._mem_y = _NO_POINTS
+        self._mem_age = _NO_AGES
+        self._mem_cell = _NO_CELLS
+        # Points of the last scan in the robot frame (m) and their squared distances from the
+        # centre (m^2); their floors (m, see :meth:`_floors`) once needed.
+        self._px = self._py = self._r2 = _NO_POINTS
         self._r2_min = math.inf
         self._floor: np.ndarray | None = None
 
@@ -113,24 +114,23 @@ class FootprintFilter:
         """The readings (m) as an array, one per disc at most (extra readings are ignored)."""
         return np.asarray(ranges_m, dtype=float).ravel()[: self._n_discs]
 
-    def _echo_points(self, r: np.ndarray) -> np.ndarray:
-        """Echo points (2, 3 x echoing discs) (x forward, y left, m) of readings ``r`` (m).
+    def _echo_points(self, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Echo points (x forward, y left, m) of readings ``r`` (m): three per echoing disc.
 
-        Disc by disc, three points each; a reading at the maximum range (no echo) or beyond
-        ``_reach_m`` gives none.
+        Disc by disc; a reading at the maximum range (no echo) or beyond ``_reach_m`` gives none.
         """
         discs = (~((r >= self.model.sonar_max_m - 1e-6) | (r > self._reach_m))).nonzero()[0]
         if discs.shape[0] == 0:
-            return _NO_POINTS
-        pts = self._ray_base.take(discs, axis=1) + r.take(discs)[:, None] * self._rays.take(
-            discs, axis=1
-        )
-        return pts.reshape(2, -1)
+            return _NO_POINTS, _NO_POINTS
+        rs = r.take(discs)[:, None]
+        px = self._base_x.take(discs, axis=0) + rs * self._ray_x.take(discs, axis=0)
+        py = self._base_y.take(discs, axis=0) + rs * self._ray_y.take(discs, axis=0)
+        return px.ravel(), py.ravel()
 
     def echoes(self, ranges_m: Sequence[float]) -> list[tuple[float, float]]:
         """Echo points (x forward, y left, m) of the readings below the sonar's maximum range."""
-        px, py = self._echo_points(self._ranges(ranges_m)).tolist()
-        return list(zip(px, py, strict=True))
+        px, py = self._echo_points(self._ranges(ranges_m))
+        return list(zip(px.tolist(), py.tolist(), strict=True))
 
     def observe(self, x_m: float, y_m: float, theta_rad: float, ranges_m: Sequence[float]) -> None:
         """Take one scan at the (odometry) pose: what :meth:`filter` checks until the next one.
@@ -142,103 +142,112 @@ class FootprintFilter:
         """
         c, s = math.cos(theta_rad), math.sin(theta_rad)
         r = self._ranges(ranges_m)
-        fresh = self._echo_points(r)
-        n_fresh = fresh.shape[1]
-        here, keep = _NO_POINTS, _NO_AGES
-        if self._memory.shape[1]:
-            # Remembered points in the robot frame: (c qx + s qy, c qy - s qx).
-            q = self._memory - np.array([[x_m], [y_m]])
-            here = c * q + np.array([[s], [-s]]) * q[::-1]
-            far = np.abs(here)
-            drop = (self._memory_age >= self.memory_steps) | (
-                np.maximum(far[0], far[1]) > self._reach_m
+        fx, fy = self._echo_points(r)
+        n_fresh = fx.shape[0]
+        keep = _NO_AGES
+        if self._mem_x.shape[0]:
+            # Remembered points in the robot frame: (c qx + s qy, -s qx + c qy).
+            qx, qy = self._mem_x - x_m, self._mem_y - y_m
+            hx, hy = c * qx + s * qy, c * qy - s * qx
+            drop = (self._mem_age >= self.memory_steps) | (
+                np.maximum(np.abs(hx), np.abs(hy)) > self._reach_m
             )
-            drop |= self._seen_through(here, r)
+            drop |= self._seen_through(hx, hy, r)
             keep = (~drop).nonzero()[0]
-        if keep.shape[0] == 0:
-            self._memory, self._memory_age = _NO_POINTS, _NO_AGES
-            if n_fresh == 0:
-                self._set_points(_NO_POINTS)
-                return
-            points, age = fresh, np.zeros(n_fresh, dtype=np.int64)
-            world = self._to_world(fresh, x_m, y_m, c, s)
-        else:
-            kept = here.take(keep, axis=1)
-            kept_world = self._memory.take(keep, axis=1)
-            kept_age = self._memory_age.take(keep) + 1
-            if n_fresh == 0:
-                # Remembered points have a cell each already (see below): nothing to merge.
-                self._memory, self._memory_age = kept_world, kept_age
-                self._set_points(kept)
-                return
-            points = np.concatenate((fresh, kept), axis=1)
-            world = np.concatenate((self._to_world(fresh, x_m, y_m, c, s), kept_world), axis=1)
-            age = np.concatenate((np.zeros(n_fresh, dtype=np.int64), kept_age))
-        # One remembered point per 5 cm cell: a static obstacle is seen every scan. Cells keep
-        # the order they were first seen in; a later fresh point replaces an earlier one in its
-        # cell (the newest wins), a remembered point only keeps a cell no fresh point took; so
-        # the remembered points always have a cell each.
-        cx, cy = np.floor(world / _CELL_M).tolist()
-        keys = list(zip(cx, cy, strict=True))
-        cells = dict(zip(keys[:n_fresh], range(n_fresh)))
-        taken = cells.keys() & keys[n_fresh:]
-        if len(cells) == n_fresh and not taken and len(keys) <= _MEMORY_CAP:
-            self._memory, self._memory_age = world, age
-        else:
-            rows = list(cells.values())
-            rows += [k for k in range(n_fresh, len(keys)) if keys[k] not in taken]
-            rows = np.array(rows[:_MEMORY_CAP], dtype=np.int64)
-            self._memory, self._memory_age = world.take(rows, axis=1), age.take(rows)
-        self._set_points(points)
-
-    @staticmethod
-    def _to_world(points: np.ndarray, x_m: float, y_m: float, c: float, s: float) -> np.ndarray:
-        """Robot-frame ``points`` (2, E) (m) in the frame of the pose (x, y, cos θ, sin θ) (m)."""
-        # (x + c px - s py, y + s px + c py), summed in that order.
-        return (np.array([[x_m], [y_m]]) + np.array([[c], [s]]) * points[0]) + np.array(
-            [[-s], [c]]
-        ) * points[1]
-
-    def _set_points(self, points: np.ndarray) -> None:
-        """Make ``points`` (2, E) (robot frame, m) what :meth:`filter` checks."""
-        self._points = points
-        self._floor = None
-        if points.shape[1] == 0:
-            self._r2, self._r2_min = _NO_POINTS[0], math.inf
+            if keep.shape[0]:
+                hx, hy = hx.take(keep), hy.take(keep)
+                if n_fresh == 0:
+                    # Nothing fresh to merge: the remembered points keep their cells.
+                    self._remember(keep, _NO_POINTS, _NO_POINTS, _NO_CELLS, _NO_AGES)
+                    self._set_points(hx, hy)
+                    return
+                fx, fy = np.concatenate((fx, hx)), np.concatenate((fy, hy))
+        if fx.shape[0] == 0:
+            self._remember(_NO_AGES, _NO_POINTS, _NO_POINTS, _NO_CELLS, _NO_AGES)
+            self._set_points(_NO_POINTS, _NO_POINTS)
             return
-        self._r2 = points[0] * points[0] + points[1] * points[1]
+        # The fresh points in the odometry frame: (x + c px - s py, y + s px + c py).
+        px, py = fx[:n_fresh], fy[:n_fresh]
+        wx = (x_m + c * px) - s * py
+        wy = (y_m + s * px) + c * py
+        cell = np.empty(n_fresh, dtype=complex)
+        cell.real, cell.imag = np.floor(wx / _CELL_M), np.floor(wy / _CELL_M)
+        # One remembered point per 5 cm cell: a static obstacle is seen every scan. A cell
+        # takes the place of its first fresh point and the newest one's position; remembered
+        # points keep only the cells no fresh point took.
+        same = cell[:, None] == cell[None, :]
+        first = same.argmax(axis=1)
+        newest = (n_fresh - 1) - same[:, ::-1].argmax(axis=1)
+        rows = newest[first == np.arange(n_fresh)]
+        if keep.shape[0]:
+            taken = (self._mem_cell.take(keep)[:, None] == cell[None, :]).any(axis=1)
+            keep = keep[~taken]
+        self._remember(keep, wx.take(rows), wy.take(rows), cell.take(rows), rows)
+        self._set_points(fx, fy)
+
+    def _remember(
+        self, keep: np.ndarray, wx: np.ndarray, wy: np.ndarray, cell: np.ndarray, rows: np.ndarray
+    ) -> None:
+        """New memory: fresh points (odometry frame, m; cells; any index array ``rows`` of their
+        count), then the remembered points ``keep`` one scan older, at most ``_MEMORY_CAP``."""
+        if keep.shape[0]:
+            wx = np.concatenate((wx, self._mem_x.take(keep)))
+            wy = np.concatenate((wy, self._mem_y.take(keep)))
+            cell = np.concatenate((cell, self._mem_cell.take(keep)))
+            age = np.concatenate(
+                (np.zeros(rows.shape[0], dtype=np.int64), self._mem_age.take(keep) + 1)
+            )
+        else:
+            age = np.zeros(rows.shape[0], dtype=np.int64)
+        if wx.shape[0] > _MEMORY_CAP:
+            wx, wy, cell, age = (
+                wx[:_MEMORY_CAP],
+                wy[:_MEMORY_CAP],
+                cell[:_MEMORY_CAP],
+                age[:_MEMORY_CAP],
+            )
+        self._mem_x, self._mem_y, self._mem_cell, self._mem_age = wx, wy, cell, age
+
+    def _set_points(self, px: np.ndarray, py: np.ndarray) -> None:
+        """Make (px, py) (robot frame, m) the points :meth:`filter` checks."""
+        self._px, self._py = px, py
+        self._floor = None
+        if px.shape[0] == 0:
+            self._r2, self._r2_min = _NO_POINTS, math.inf
+            return
+        self._r2 = px * px + py * py
         self._r2_min = float(self._r2.min())
 
-    def _floors(self, points: np.ndarray) -> np.ndarray:
-        """Per point (2, E) (robot frame, m): the clearance (m) a rollout may not go below.
+    def _floors(self, px: np.ndarray, py: np.ndarray) -> np.ndarray:
+        """Per point (robot frame, m): the clearance (m) a rollout may not go below.
 
         The margin, or for a point already closer its clearance at the start pose less 1 mm,
         so that standing still is always safe.
         """
-        a = np.abs(points)
-        return np.minimum(self.margin_m, np.maximum(a[0] - self._hl0, a[1] - self._hw0) - 1e-3)
+        here = np.maximum(np.abs(px) - self._hl0, np.abs(py) - self._hw0)
+        return np.minimum(self.margin_m, here - 1e-3)
 
-    def _seen_through(self, here: np.ndarray, r: np.ndarray) -> np.ndarray:
-        """Per point (2, M) (robot frame, m): a disc's beam covers it and reads (m) clearly further.
+    def _seen_through(self, hx: np.ndarray, hy: np.ndarray, r: np.ndarray) -> np.ndarray:
+        """Per point (robot frame, m): a disc's beam covers it and reads (m) clearly further.
 
         A cheap broad phase (one product for all points x discs) keeps the pairs that are
         within the beam's cone and nearer than the reading less ``_SEEN_THROUGH_M``, with some
         slack for rounding; only those are tested exactly.
         """
-        n = r.shape[0]
-        axes = here.T @ self._beam_axes - self._beam_offsets
-        along, across = axes[:, :n], axes[:, self._n_discs : self._n_discs + n]
-        maybe = (along < r - (_SEEN_THROUGH_M - _ROUNDING_M)) & (
+        n, m, d = r.shape[0], hx.shape[0], self._n_discs
+        axes = self._beam_axes @ np.stack((hx, hy)) - self._beam_offsets
+        along, across = axes[:n], axes[d : d + n]
+        maybe = (along < (r - (_SEEN_THROUGH_M - _ROUNDING_M))[:, None]) & (
             np.abs(across) <= self._tan_half_beam * along + _ROUNDING_M
         )
         pair = maybe.ravel().nonzero()[0]
-        seen = np.zeros(here.shape[1], dtype=bool)
+        seen = np.zeros(m, dtype=bool)
         if pair.shape[0] == 0:
             return seen
-        i, j = pair // n, pair % n
-        ex = here[0].take(i) - self._disc[0].take(j)
-        ey = here[1].take(i) - self._disc[1].take(j)
-        along = ex * self._disc_dir[0].take(j) + ey * self._disc_dir[1].take(j)
+        j, i = pair // m, pair % m
+        ex = hx.take(i) - self._disc_x.take(j)
+        ey = hy.take(i) - self._disc_y.take(j)
+        along = ex * self._dir_x.take(j) + ey * self._dir_y.take(j)
         rj = r.take(j)
         dist = np.sqrt(ex * ex + ey * ey)
         # In front of the disc, within the half beam of its axis and seen through: all margins
@@ -247,8 +256,8 @@ class FootprintFilter:
         ahead = along > 0.0
         hit = ahead & (lo > 0.0)
         for k in (ahead & (np.abs(lo) <= _ROUNDING_M)).nonzero()[0].tolist():
-            d = math.hypot(float(ex[k]), float(ey[k]))
-            hit[k] = bool(along[k] >= self._cos_half_beam * d and rj[k] > d + _SEEN_THROUGH_M)
+            d_m = math.hypot(float(ex[k]), float(ey[k]))
+            hit[k] = bool(along[k] >= self._cos_half_beam * d_m and rj[k] > d_m + _SEEN_THROUGH_M)
         seen[i[hit]] = True
         return seen
 
@@ -293,11 +302,12 @@ class FootprintFilter:
     def _safe_batch(
         self,
         commands: Sequence[tuple[float, float]],
-        points: np.ndarray,
+        px: np.ndarray,
+        py: np.ndarray,
         r2: np.ndarray,
         floor: np.ndarray | None,
     ) -> list[bool]:
-        """:meth:`safe` of each command against ``points`` (2, E) (m), all rollouts at once.
+        """:meth:`safe` of each command against the points (px, py) (m), all rollouts at once.
 
         ``r2`` are the points' squared distances (m^2) and ``floor`` their floors (m,
         :meth:`_floors`; computed here when None). Only points the body can reach within the
@@ -315,7 +325,7 @@ class FootprintFilter:
         near = r2.take(cols)[None, :] <= np.array(reach2)[:, None]
         todo = near.any(axis=1).nonzero()[0].tolist()
         if floor is None:
-            floor = self._floors(points)
+            floor = self._floors(px, py)
         trig: dict[float, tuple[list[float], list[float]]] = {}
         xs: list[float] = []
         ys: list[float] = []
@@ -328,8 +338,7 @@ class FootprintFilter:
             cs += c
             ss += s
         x, y, c, s = np.array((xs, ys, cs, ss))[:, :, None]
-        p = points.take(cols, axis=1)
-        qx, qy = p[0] - x, p[1] - y
+        qx, qy = px.take(cols) - x, py.take(cols) - y
         clear = np.maximum(np.abs(c * qx + s * qy) - self._hl0, np.abs(c * qy - s * qx) - self._hw0)
         hits = (clear < floor.take(cols)).reshape(len(todo), self._steps, -1).any(axis=1)
         hits &= near.take(todo, axis=0)
@@ -343,15 +352,15 @@ class FootprintFilter:
         An echo already within the margin (the robot stopped close to something) may not come
         any closer, but the robot may turn or back away from it: that is how it gets out.
         """
-        points = np.asarray(echoes, dtype=float).reshape(-1, 2).T
-        r2 = points[0] * points[0] + points[1] * points[1]
-        return self._safe_batch(((v_m_s, omega_rad_s),), points, r2, None)[0]
+        points = np.asarray(echoes, dtype=float).reshape(-1, 2)
+        px, py = points[:, 0], points[:, 1]
+        return self._safe_batch(((v_m_s, omega_rad_s),), px, py, px * px + py * py, None)[0]
 
     def safe_many(self, commands: Sequence[tuple[float, float]]) -> list[bool]:
         """:meth:`safe` of each (v, ω) (m/s, rad/s) against the points of the last :meth:`observe`."""
-        if self._floor is None and self._points.shape[1]:
-            self._floor = self._floors(self._points)
-        return self._safe_batch(commands, self._points, self._r2, self._floor)
+        if self._floor is None and self._px.shape[0]:
+            self._floor = self._floors(self._px, self._py)
+        return self._safe_batch(commands, self._px, self._py, self._r2, self._floor)
 
     def filter(self, v_m_s: float, omega_rad_s: float) -> tuple[float, float]:
         """The first of (v, ω), (v/2, ω), (0, ω), (0, ω/2), (0, 0) whose rollout is safe.

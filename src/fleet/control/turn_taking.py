@@ -34,6 +34,8 @@ class TurnTakingConfig:
         conflict_m: robots within this gap between enclosing circles are in conflict (m).
         yield_s: how long a robot yields (s).
         yield_speed_m_s: speed at which a yielding robot moves away (m/s).
+        make_way_m: a robot at its goal makes way for robots stuck within this gap (m) ...
+        make_way_after_s: ... once they have stood still there this long (s).
     """
 
     progress_m: float = 0.3
@@ -42,6 +44,8 @@ class TurnTakingConfig:
     conflict_m: float = 1.5
     yield_s: float = 5.0
     yield_speed_m_s: float = 0.15
+    make_way_m: float = 1.0
+    make_way_after_s: float = 8.0
 
 
 @dataclass(frozen=True)
@@ -65,6 +69,7 @@ class TurnTaking:
         self._yield_until_s = -math.inf
         self._yield: Yield | None = None
         self.yields = 0
+        self._waiting_since: dict[int, float] = {}
 
     def reset(self, t_s: float) -> None:
         """Start monitoring afresh (new goal)."""
@@ -76,6 +81,45 @@ class TurnTaking:
     def stalled(self, t_s: float) -> bool:
         """No progress for ``stall_s``."""
         return t_s - self._best_t_s >= self.config.stall_s
+
+    def making_way(self, t_s: float) -> bool:
+        """Whether this robot is yielding or making way at ``t_s``."""
+        return self._yield is not None and t_s < self._yield_until_s
+
+    def make_way(
+        self, t_s: float, x_m: float, y_m: float, others: Sequence[RobotSighting]
+    ) -> Yield | None:
+        """For a robot at its goal: the way it makes for robots stuck beside it, if any.
+
+        A robot parked at its goal is an obstacle to the others, and a crowd of parked robots
+        can wall a goal in. A robot not at its goal that has stood still within
+        ``make_way_m`` of this one for ``make_way_after_s`` is let through: this one moves
+        away from it for ``yield_s``, then drives back to its goal. Whatever the numbers.
+        """
+        cfg = self.config
+        if self._yield is not None and t_s < self._yield_until_s:
+            return self._yield
+        self._yield = None
+        near = {
+            o.robot_id: o for o in others
+            if not o.reached and o.still
+            and math.hypot(o.x_m - x_m, o.y_m - y_m) - o.radius_m - self.radius_m <= cfg.make_way_m
+        }  # fmt: skip
+        self._waiting_since = {k: self._waiting_since.get(k, t_s) for k in near}
+        due = [o for k, o in near.items() if t_s - self._waiting_since[k] >= cfg.make_way_after_s]
+        if not due:
+            return None
+        ax = sum(x_m - o.x_m for o in due)
+        ay = sum(y_m - o.y_m for o in due)
+        norm = math.hypot(ax, ay)
+        away = (ax / norm, ay / norm) if norm > 1e-9 else (0.0, 0.0)
+        self._yield = Yield(frozenset(o.robot_id for o in due), away)
+        self._yield_until_s = t_s + cfg.yield_s
+        # They get a whole new wait before this robot makes way again.
+        for o in due:
+            self._waiting_since[o.robot_id] = t_s + cfg.yield_s
+        self.yields += 1
+        return self._yield
 
     def in_conflict(self, x_m: float, y_m: float, others: Sequence[RobotSighting]) -> bool:
         """Whether any robot is within ``conflict_m`` (gap between enclosing circles)."""
