@@ -95,8 +95,9 @@ def test_parked_robot_is_routed_around_but_never_makes_the_goal_unreachable() ->
     assert math.dist(sub, (2.0, 0.0)) > 0.9
     p.set_discs([(4.0, 0.0, 0.9)])  # a robot standing on the goal
     route = p.plan((0.0, 0.0), (4.0, 0.0), 1.0)
-    assert not route.found
-    assert route.reachable  # robots move: only echoes make a goal unreachable
+    # Robots move (and make way): only echoes make a goal unreachable; the route goes on.
+    assert route.found
+    assert route.reachable
 
 
 def test_scan_marks_echoes_and_clears_what_beams_see_through() -> None:

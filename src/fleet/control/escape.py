@@ -157,7 +157,8 @@ class ObstacleMemory:
 class Route:
     """A planned route: grid path points (m), whether it reaches the goal (``found``), whether the
     goal itself is lethal, when it was planned (s), and whether the goal is reachable at all
-    once stopped robots are left out (they may move: only static echoes make it unreachable)."""
+    once stopped robots are left out (they may move: only static echoes make it unreachable).
+    When stopped robots alone block every way, the route goes through them (found)."""
 
     points: tuple[tuple[float, float], ...]
     found: bool
@@ -379,8 +380,13 @@ class RoutePlanner:
         found = path[-1] == g
         reachable = found
         if not found and self._discs:
+            # Robots standing still wall the goal in (a crowd of parked robots round a slot):
+            # head for it through them; they make way (turn-taking) and ORCA keeps apart.
             static_lethal, static_cost = self._grids(lo, shape, ())
-            reachable = _astar(static_lethal, static_cost, s, g, cfg.max_expansions)[-1] == g
+            static_path = _astar(static_lethal, static_cost, s, g, cfg.max_expansions)
+            reachable = found = static_path[-1] == g
+            if found:
+                path = static_path
         pts = tuple(((i + lo[0] + 0.5) * c, (j + lo[1] + 0.5) * c) for i, j in path)
         if found:
             pts = (*pts[:-1], goal)

@@ -78,9 +78,10 @@ _BACK_OFF_SIDE_M = 0.05
 _MEMORY_MAX_TURN_RAD_S = 0.4
 # Remembered echoes this close to another robot's enclosing circle were that robot (m, tuned).
 _PHANTOM_SLACK_M = 0.15
-# Clearance (m) routes keep between this robot's enclosing circle and a robot standing still
-# (tuned): a route must leave room to turn, not only what ORCA's half-width rule allows.
-_STILL_CLEARANCE_M = 0.15
+# Clearance (m) routes keep from a robot standing still beyond what ORCA keeps (tuned): tight
+# enough to pass between robots parked 1.6 m apart (a formation's slots); a robot that gets
+# wedged there is let through by them (turn-taking's make-way).
+_STILL_CLEARANCE_M = 0.05
 
 
 class NavStatus(StrEnum):
@@ -247,9 +248,8 @@ class Navigator:
         static = mask_robot_echoes(ranges, x_m, y_m, theta_rad, self.model, seen)
         # 3. escape: the memory and the route give the subgoal; robots standing still are in
         # the way like obstacles.
-        own = self.model.radius_m + _STILL_CLEARANCE_M
         self.escape.set_discs([
-            (o.x_m, o.y_m, max(self.avoidance.combined_radius(o), o.radius_m + own)) for o in seen
+            (o.x_m, o.y_m, self.avoidance.combined_radius(o) + _STILL_CLEARANCE_M) for o in seen
             if self.avoidance.still(o)
         ])  # fmt: skip
         if abs(self._last_omega) <= _MEMORY_MAX_TURN_RAD_S:

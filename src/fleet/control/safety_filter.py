@@ -80,15 +80,17 @@ class FootprintFilter:
         self._base_x = np.repeat(self._disc_x[:, None], 3, axis=1)
         self._base_y = np.repeat(self._disc_y[:, None], 3, axis=1)
         self._dir_x, self._dir_y = self._ray_x[:, 1].copy(), self._ray_y[:, 1].copy()
-        # Broad phase of _seen_through: axes @ (x, y) - offsets gives, per disc, the distance
-        # along its beam axis (rows 0..D-1) and across it (rows D..2D-1) of a robot-frame point.
-        self._beam_axes = np.concatenate(
-            (
-                np.stack((self._dir_x, self._dir_y), axis=1),
-                np.stack((-self._dir_y, self._dir_x), axis=1),
-            )
-        )
-        self._beam_offsets = (self._beam_axes * np.concatenate((xy, xy))).sum(axis=1)[:, None]
+        # Broad phase of _seen_through: x ax + y ay - offset gives, per disc (rows), the
+        # distance of a robot-frame point along its beam axis (rows 0..D-1) and across it
+        # (rows D..2D-1). Broadcast products rather than a matrix product: BLAS's overhead
+        # (and threads) on so small a product costs more than the arithmetic.
+        ax = np.concatenate((self._dir_x, -self._dir_y))
+        ay = np.concatenate((self._dir_y, self._dir_x))
+        self._beam_ax, self._beam_ay = ax[:, None], ay[:, None]
+        self._beam_offsets = (
+            ax * np.concatenate((self._disc_x, self._disc_x))
+            + ay * np.concatenate((self._disc_y, self._disc_y))
+        )[:, None]
         self._tan_half_beam = math.tan(0.5 * m.sonar_beam_rad)
         self._steps = max(1, round(self.horizon_s / self.step_s))
         self._cos_half_beam = math.cos(0.5 * m.sonar_beam_rad)
@@ -180,8 +182,11 @@ class FootprintFilter:
         newest = (n_fresh - 1) - same[:, ::-1].argmax(axis=1)
         rows = newest[first == np.arange(n_fresh)]
         if keep.shape[0]:
-            taken = (self._mem_cell.take(keep)[:, None] == cell[None, :]).any(axis=1)
-            keep = keep[~taken]
+            # Remembered points whose cell a fresh point took (a sorted search).
+            cells = np.sort(cell)
+            kept = self._mem_cell.take(keep)
+            at = np.minimum(np.searchsorted(cells, kept), n_fresh - 1)
+            keep = keep[cells.take(at) != kept]
         self._remember(keep, wx.take(rows), wy.take(rows), cell.take(rows), rows)
         self._set_points(fx, fy)
 
@@ -235,7 +240,7 @@ class FootprintFilter:
         slack for rounding; only those are tested exactly.
         """
         n, m, d = r.shape[0], hx.shape[0], self._n_discs
-        axes = self._beam_axes @ np.stack((hx, hy)) - self._beam_offsets
+        axes = self._beam_ax * hx + self._beam_ay * hy - self._beam_offsets
         along, across = axes[:n], axes[d : d + n]
         maybe = (along < (r - (_SEEN_THROUGH_M - _ROUNDING_M))[:, None]) & (
             np.abs(across) <= self._tan_half_beam * along + _ROUNDING_M

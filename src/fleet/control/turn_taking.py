@@ -69,7 +69,7 @@ class TurnTaking:
         self._yield_until_s = -math.inf
         self._yield: Yield | None = None
         self.yields = 0
-        self._waiting_since: dict[int, float] = {}
+        self._waiting_since: dict[int, tuple[float, float, float]] = {}
 
     def reset(self, t_s: float) -> None:
         """Start monitoring afresh (new goal)."""
@@ -92,9 +92,10 @@ class TurnTaking:
         """For a robot at its goal: the way it makes for robots stuck beside it, if any.
 
         A robot parked at its goal is an obstacle to the others, and a crowd of parked robots
-        can wall a goal in. A robot not at its goal that has stood still within
-        ``make_way_m`` of this one for ``make_way_after_s`` is let through: this one moves
-        away from it for ``yield_s``, then drives back to its goal. Whatever the numbers.
+        can wall a goal in. A robot not at its goal that has stayed within ``moved_m`` of one
+        spot, within ``make_way_m`` of this one, for ``make_way_after_s`` is let through: this
+        one moves away from it for ``yield_s``, then drives back to its goal. Whatever the
+        numbers.
         """
         cfg = self.config
         if self._yield is not None and t_s < self._yield_until_s:
@@ -102,11 +103,19 @@ class TurnTaking:
         self._yield = None
         near = {
             o.robot_id: o for o in others
-            if not o.reached and o.still
+            if not o.reached
             and math.hypot(o.x_m - x_m, o.y_m - y_m) - o.radius_m - self.radius_m <= cfg.make_way_m
         }  # fmt: skip
-        self._waiting_since = {k: self._waiting_since.get(k, t_s) for k in near}
-        due = [o for k, o in near.items() if t_s - self._waiting_since[k] >= cfg.make_way_after_s]
+        # Each one's wait: since when it has stayed within ``moved_m`` of one spot (stopped, or
+        # dithering in front of this robot).
+        waits = {}
+        for k, o in near.items():
+            t0, x0, y0 = self._waiting_since.get(k, (t_s, o.x_m, o.y_m))
+            if math.hypot(o.x_m - x0, o.y_m - y0) > cfg.moved_m:
+                t0, x0, y0 = t_s, o.x_m, o.y_m
+            waits[k] = (t0, x0, y0)
+        self._waiting_since = waits
+        due = [o for k, o in near.items() if t_s - waits[k][0] >= cfg.make_way_after_s]
         if not due:
             return None
         ax = sum(x_m - o.x_m for o in due)
@@ -117,7 +126,7 @@ class TurnTaking:
         self._yield_until_s = t_s + cfg.yield_s
         # They get a whole new wait before this robot makes way again.
         for o in due:
-            self._waiting_since[o.robot_id] = t_s + cfg.yield_s
+            self._waiting_since[o.robot_id] = (t_s + cfg.yield_s, o.x_m, o.y_m)
         self.yields += 1
         return self._yield
 
