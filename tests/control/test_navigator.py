@@ -145,8 +145,8 @@ def test_goal_inside_an_enclosure_is_reported_unreachable_not_reached() -> None:
                  for k in range(n + 1)}  # fmt: skip
         p.memory.add(cells, 0.0)
     statuses = set()
-    for k in range(120):
-        cmd = nav.step(0.3, 0.0, 0.0, FREE_DX, robot_time_s=0.1 * k)
+    for k in range(300):
+        cmd = nav.step(0.8, 0.0, 0.0, FREE_DX, robot_time_s=0.1 * k)
         statuses.add(cmd.status)
     assert NavStatus.UNREACHABLE in statuses
     assert NavStatus.REACHED not in statuses

@@ -59,10 +59,10 @@ NAVIGATORS = ("full", "paper")
 # Robot time per step when the caller gives none (s): the SIP period.
 _DEFAULT_DT_S = 0.1
 # A goal with no route for this long is unreachable (s, tuned: a few replans).
-_UNREACHABLE_S = 8.0
+_UNREACHABLE_S = 20.0
 # ... and only once the robot has come this close to it (m, tuned): far away, a route may open
 # as more is seen.
-_UNREACHABLE_NEAR_M = 2.5
+_UNREACHABLE_NEAR_M = 1.5
 # A goal this close (m) that the robot, blocked by an echo in its direction and by no robot,
 # could not get closer to by _PROGRESS_M for _WALLED_S (s) is inside an obstacle (tuned).
 _WALLED_NEAR_M = 1.5
