@@ -69,15 +69,28 @@ class Rule(IntEnum):
 
 @dataclass(frozen=True)
 class AvoidanceConfig:
-    """Tuning of the avoidance controller.
+    """Tuning of the avoidance controller; each value's unit and source.
 
-    Thresholds are sonar ranges (m, from the disc) at which a region counts as occupied:
-    ``front_near_m`` for front discs within 15° of forward, ``front_wide_m`` for the other front
-    discs, ``side_front_m`` for side discs within 60°, ``side_m`` for the rest. ``band_m`` is
-    the width of the graded ramp above each threshold. ``newway_speed_m_s`` times the robot
-    number is the NewWay linear speed (paper: 0.015). ``speed_offset_frac`` lowers each robot's
-    cruise speed by that fraction per robot number, so that robots avoiding each other do not
-    mirror each other forever (section IV-C).
+    Attributes:
+        front_near_m: front discs within 15° of forward: range (m) at which the front region
+            is occupied (tuned; the paper's Fig. 6 region is static but not dimensioned).
+        front_wide_m: the other front discs (m, tuned).
+        side_front_m: side discs within 60° of forward (m, tuned).
+        side_m: the other side discs (m, tuned).
+        band_m: width of the graded ramp above each threshold (m, tuned; crisp = 0).
+        gv_range_m: how far the goal-visible corridor looks (m, tuned).
+        corridor_margin_m: that corridor's margin beyond the body's half width (m, tuned).
+        newway_speed_m_s: NewWay linear speed per robot number (m/s, paper Fig. 5: 0.015).
+        k_beta: NewWay turn rate per rad of β (1/s, tuned; the paper gives β, not the gain).
+        omega_avoid_max_rad_s: NewWay turn-rate cap (rad/s, tuned).
+        u_turn_omega_rad_s: the U-shape rule's 180° rotation rate (rad/s, tuned).
+        stop_distance_m: a front echo this near stops forward motion (m, tuned; bumper guard).
+        slow_distance_m: the speed governor starts slowing here (m, tuned).
+        turn_deadband_rad: heading errors below this need no turn, for TP (rad, tuned).
+        speed_offset_frac: cruise speed lowered by this fraction per robot number (paper IV-C:
+            "slightly different linear speed outputs"; the fraction is tuned).
+        crisp: step memberships: exactly one Fig. 5 row fires (the table as printed).
+        gains: the P controller of III-B (k_v, k_ω in 1/s, cruise cap in m/s; tuned).
     """
 
     front_near_m: float = 0.8
