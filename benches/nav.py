@@ -17,8 +17,8 @@ The table ends with one line saying what each controller shown is (``CONTROLLER_
 
 Definitions, per run: *success* = every robot reached its goal and there was no contact of any
 kind; *deadlock* = the run ended without every robot reached and without any contact: at the time
-limit (robots dithering), or earlier, once no robot had moved 0.1 m in ``DEADLOCK_S`` (30 s)
-of simulated time (robots waiting on each other; nothing in a static world changes then);
+limit, or earlier, once no robot had come 0.1 m nearer its goal than ever before in
+``DEADLOCK_S`` (40 s) of simulated time (robots waiting on each other, or dithering);
 *contact rate* = fraction of runs with at least one contact, robot-robot and robot-obstacle
 separately; *reach rate* = reached robots / robots, over all runs; *time ratio* = a reached
 robot's time to goal / its straight-line lower bound (start-goal distance / 0.4 m/s, the
@@ -84,8 +84,8 @@ DEFAULT_SCENARIOS = 200
 TARGET_SUCCESS = 0.98
 TARGET_TIME_RATIO = 2.0
 _PROGRESS_STEP = 0.05
-# A fleet run ends as a deadlock once no robot has moved DEADLOCK_MOVE_M in this long (s).
-DEADLOCK_S = 30.0
+# A fleet run ends as a deadlock once no robot has gained 0.1 m on its goal in this long (s).
+DEADLOCK_S = 40.0
 
 
 @dataclass(frozen=True)

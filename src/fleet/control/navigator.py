@@ -334,10 +334,12 @@ class Navigator:
         others: Sequence[RobotSighting],
     ) -> NavCommand | None:
         """At the goal (or leaving it to make way): move aside for robots stuck beside it."""
-        seen = _in_range(x_m, y_m, others)
-        way = self.turns.make_way(t_s, x_m, y_m, seen)
+        # Raw sightings: cheap for the many robots parked at their goals; extrapolated only
+        # if there is a way to make.
+        way = self.turns.make_way(t_s, x_m, y_m, others)
         if way is None:
             return None
+        seen = _in_range(x_m, y_m, others)
         speed = self.turns.config.yield_speed_m_s
         v, w = hand_to_unicycle(theta_rad, way.away[0] * speed, way.away[1] * speed,
                                 hand_length_m)  # fmt: skip

@@ -27,7 +27,7 @@ from fleet.sim_robot.world import World
 
 __all__ = ["DEADLOCK_MOVE_M", "InprocResult", "run_inproc"]
 
-# With ``deadlock_s``: a robot that moved less than this (m) over the window has not moved.
+# With ``deadlock_s``: progress toward a goal smaller than this (m) is no progress.
 DEADLOCK_MOVE_M = 0.1
 
 _WORLD_DT_S = 0.02
@@ -59,8 +59,8 @@ def run_inproc(
     ``style`` overrides the scenario's consensus style; ``out_dir`` (if given) receives
     report.json, trajectories.csv and the figures. ``navigator`` is "full" (the whole pipeline)
     or "paper" (the bare Fig. 5 controller). With ``deadlock_s`` (s of simulated time) the run
-    ends as a deadlock once no robot has moved ``DEADLOCK_MOVE_M`` in that long while some have
-    not reached their goals: nothing in a static world will change then (the benchmark's use).
+    ends as a deadlock once no robot has come ``DEADLOCK_MOVE_M`` nearer its goal than ever
+    before in that long while some have not reached their goals (the benchmark's use).
     """
     wall0 = time.perf_counter()
     rng = np.random.default_rng(seed)
@@ -101,7 +101,7 @@ def run_inproc(
                 # Every robot not at its goal has found it unreachable: nothing more can happen.
                 outcome = Outcome.UNREACHABLE
                 break
-            if still.stuck(t_s, world):
+            if still.stuck(t_s, world, recorder):
                 outcome = Outcome.DEADLOCK
                 break
         world.step()
@@ -118,19 +118,26 @@ def run_inproc(
 
 
 class _Stillness:
-    """Whether no robot has moved ``DEADLOCK_MOVE_M`` for ``window_s`` (None: never)."""
+    """Whether no robot has come ``DEADLOCK_MOVE_M`` nearer its goal than ever before, in the
+    last ``window_s`` (None: never): robots waiting on each other, or dithering in place."""
 
     def __init__(self, window_s: float | None) -> None:
         self.window_s = window_s
-        self._anchor: np.ndarray | None = None
+        self._best: np.ndarray | None = None
         self._since_s = 0.0
 
-    def stuck(self, t_s: float, world: World) -> bool:
+    def stuck(self, t_s: float, world: World, recorder: RunRecorder) -> bool:
         if self.window_s is None:
             return False
-        xy = np.array([(world.truth(r).x_m, world.truth(r).y_m) for r in world.ids])
-        if self._anchor is None or np.max(np.hypot(*(xy - self._anchor).T)) >= DEADLOCK_MOVE_M:
-            self._anchor, self._since_s = xy, t_s
+        dist = []
+        for rid in world.ids:
+            goal = recorder.tracks[rid].goal
+            tr = world.truth(rid)
+            dist.append(0.0 if goal is None else math.hypot(goal[0] - tr.x_m, goal[1] - tr.y_m))
+        d = np.array(dist)
+        if self._best is None or np.any(d < self._best - DEADLOCK_MOVE_M):
+            self._best = d if self._best is None else np.minimum(self._best, d)
+            self._since_s = t_s
             return False
         return t_s - self._since_s >= self.window_s
 
