@@ -18,6 +18,7 @@ from fleet.control.driver import (
 )
 from fleet.control.errors import ControlError
 from fleet.control.fleet import SIP_PERIOD_S, STALE_SONAR_S, fleet_spec
+from fleet.control.models import RobotLimits
 from fleet.control.neighbours import MAX_SIGHTING_AGE_S, SENSING_RANGE_M
 from fleet.schemas.config import load_scenario
 
@@ -249,3 +250,17 @@ def test_inproc_commands_equal_those_of_one_driver_per_robot(monkeypatch, style)
         else:
             _, rid, inputs, expected = call
             assert drivers[rid].step(*inputs) == expected
+
+
+def test_the_robots_own_limits_bound_every_command() -> None:
+    """A P3-DX whose CONFIG allows 100 deg/s is never asked for more, whatever the controller."""
+    spec = fleet_spec(load_scenario("case1"))
+    driver = RobotDriver(spec, spec.ids[0])
+    limits = RobotLimits(0.3, math.radians(100.0))
+    driver.set_limits(limits)
+    driver.set_goal(-3.0, 2.0)  # behind and to the left: a hard turn first
+    driver.observe_pose(spec.ids[0], 1, 0.0, 0.0, 0.0, 0.0, 0.0, 0)
+    for k in range(1, 30):
+        res = driver.step(k, 0.0, 0.0, 0.0, [5.0] * 16, [0.0] * 16, k * 100_000_000)
+        assert abs(res.v_m_s) <= limits.max_v_m_s + 1e-12
+        assert abs(res.omega_rad_s) <= limits.max_omega_rad_s + 1e-12

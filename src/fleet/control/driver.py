@@ -36,7 +36,7 @@ import numpy as np
 from fleet.control.errors import ControlError
 from fleet.control.fleet import SIP_PERIOD_S, FleetSpec, RobotController, sonar_fresh
 from fleet.control.fuzzy import AvoidanceConfig
-from fleet.control.models import RobotModel
+from fleet.control.models import RobotLimits, RobotModel
 from fleet.control.navigator import NavStatus
 from fleet.control.neighbours import MAX_SIGHTING_AGE_S, SENSING_RANGE_M, RobotSighting
 
@@ -274,6 +274,11 @@ class RobotDriver:
         self.book.observe(robot_id, seq, x_m, y_m, theta_rad, v_m_s, omega_rad_s, arrived_ns)
         if robot_id == self.robot_id:
             self._note_own(x_m, y_m, theta_rad)
+
+    def set_limits(self, limits: RobotLimits) -> None:
+        """The robot's own speed limits (its CONFIG, as its agent publishes them): commands
+        stay within them where they are tighter than the model's."""
+        self.ctrl.set_limits(limits)
 
     def observe_reached(self, robot_id: int, reached: bool) -> None:
         """Whether another robot holds its goal (its goal message), for making way."""

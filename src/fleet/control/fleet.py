@@ -26,7 +26,7 @@ from fleet.control.consensus import closed_form_goals
 from fleet.control.errors import ControlError
 from fleet.control.fuzzy import AvoidanceConfig
 from fleet.control.graph import adjacency, in_neighbours
-from fleet.control.models import RobotModel, get_model
+from fleet.control.models import RobotLimits, RobotModel, get_model
 from fleet.control.navigator import NavCommand, Navigator
 from fleet.control.neighbours import RobotSighting
 from fleet.control.position import hand_position
@@ -156,6 +156,10 @@ class RobotController:
     def goal(self) -> tuple[float, float] | None:
         """The current goal of the robot centre (m); moves every step in the online style."""
         return self.navigator.goal
+
+    def set_limits(self, limits: RobotLimits) -> None:
+        """The robot's own speed limits (where tighter than its model's)."""
+        self.navigator.set_limits(limits)
 
     def set_goal(self, x_m: float, y_m: float) -> None:
         """Set the goal (goal style)."""

@@ -167,6 +167,12 @@ class Navigator:
         """The last Fig. 5 decision."""
         return self.rules.last_decision
 
+    def set_limits(self, limits: RobotLimits) -> None:
+        """Use ``limits`` (the robot's own, e.g. from its CONFIG packet) where tighter than the
+        model's; every later command stays within them."""
+        self.limits = self.model.limits.tighter(limits)
+        self.avoidance.set_limits(self.limits.max_v_m_s, self.limits.max_omega_rad_s)
+
     def set_goal(self, x_m: float, y_m: float) -> None:
         """Set or move the goal (m); :meth:`step` re-arms when it moves beyond the tolerance."""
         goal = (float(x_m), float(y_m))

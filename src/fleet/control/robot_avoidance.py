@@ -136,6 +136,11 @@ class RobotAvoidance:
         self._corner_slack = model.radius_m + hand_length_m - self.radius_m
         self._half_width_m = 0.5 * model.width_m + config.safety_m
 
+    def set_limits(self, max_v_m_s: float, max_omega_rad_s: float) -> None:
+        """The robot's speed limits (m/s, rad/s): they bound the hand velocities ORCA picks."""
+        self._max_forward = max_v_m_s
+        self._max_lateral = self.hand_length_m * min(max_omega_rad_s, self.config.max_turn_rad_s)
+
     def neighbour_radius(self, other: RobotSighting) -> float:
         """The ORCA radius (m) of ``other``'s hand disc: its size, age margin and the safety."""
         hl = self.hand_length_m
