@@ -11,7 +11,10 @@ from hypothesis import strategies as st
 from fleet.sim_robot.geometry import (
     point_rect_distance,
     ray_circle_hits,
+    ray_circle_hits_xy,
     ray_rect_hits,
+    ray_rect_hits_xy,
+    rect_pair_overlap,
     rect_rect_distance,
     rect_vertices,
     rects_overlap,
@@ -101,3 +104,44 @@ def test_overlap_broadcasts():
     u = unit(np.zeros(2))
     m = rects_overlap(c[:, None], h[:, None], u[:, None], c[None], h[None], u[None])
     assert m.tolist() == [[True, False], [False, True]]
+
+
+@settings(max_examples=300, deadline=None)
+@given(coord, coord, size, size, angle, coord, coord, size, size, angle)
+def test_scalar_pair_overlap_is_bit_identical(x1, y1, hx1, hy1, a1, x2, y2, hx2, hy2, a2):
+    ra, rb = rect(x1, y1, hx1, hy1, a1), rect(x2, y2, hx2, hy2, a2)
+    pair = [(float(p[0]), float(p[1])) for p in (*ra, *rb)]
+    assert rect_pair_overlap(*pair) == bool(rects_overlap(*ra, *rb))
+
+
+@settings(max_examples=300, deadline=None)
+@given(size, size, angle, size, size, angle, angle, st.floats(0.0, 1.0))
+def test_rects_whose_bounding_circles_are_apart_never_overlap(hx1, hy1, a1, hx2, hy2, a2, b, gap):
+    # The world tests overlaps exactly only for pairs whose bounding circles are within 1 cm.
+    dist = math.hypot(hx1, hy1) + math.hypot(hx2, hy2) + 0.01 + gap
+    ra = rect(0.0, 0.0, hx1, hy1, a1)
+    rb = rect(dist * math.cos(b), dist * math.sin(b), hx2, hy2, a2)
+    assert not bool(rects_overlap(*ra, *rb))
+
+
+def test_component_forms_without_incidence_give_the_same_distances():
+    rng = np.random.default_rng(3)
+    o = rng.uniform(-3.0, 3.0, (200, 2))
+    d = unit(rng.choice([0.0, math.pi / 2, 1.0, -2.5], 200))
+    c = rng.uniform(-3.0, 3.0, (200, 2))
+    o[::7] = c[::7]  # origins inside
+    h = rng.uniform(0.05, 1.5, (200, 2))
+    u = unit(rng.choice([0.0, math.pi / 2, 0.3], 200))
+    t, _ = ray_rect_hits(o, d, c, h, u)
+    t_xy, none = ray_rect_hits_xy(
+        o[:, 0], o[:, 1], d[:, 0], d[:, 1], c[:, 0], c[:, 1], u[:, 0], u[:, 1], h[:, 0], h[:, 1],
+        incidence=False,
+    )  # fmt: skip
+    assert none is None
+    assert t_xy.tobytes() == t.tobytes()
+    r = h[:, 0]
+    t, _ = ray_circle_hits(o, d, c, r)
+    t_xy, _ = ray_circle_hits_xy(
+        o[:, 0], o[:, 1], d[:, 0], d[:, 1], c[:, 0], c[:, 1], r, incidence=False
+    )
+    assert t_xy.tobytes() == t.tobytes()

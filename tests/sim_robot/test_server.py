@@ -465,3 +465,52 @@ def test_fleet_sim_subprocess_exits_cleanly_on_sigterm(tmp_path: Path):
         if proc.poll() is None:
             proc.kill()
             proc.communicate(timeout=5)
+
+
+def _config_of(c: Client) -> arcos.RobotConfig:
+    c.cmd(Command.CONFIG)
+    return arcos.decode_config(c.next_body(lambda b: b[:1] == bytes((arcos.CONFIG_REPLY,))))
+
+
+def test_config_per_model_and_setv_caps_vel():
+    from fleet.control.models import RobotLimits
+
+    low = {1: RobotLimits(0.5, math.radians(60.0))}
+    with serving(OPEN_FLOOR, reported_limits=low) as server:
+        with connected(server.ports[1]) as c:  # robot 2, a P3-AT without its rear ring
+            cfg = _config_of(c)
+            assert (cfg.robot_type, cfg.subtype, cfg.serial, cfg.name) == (
+                "Pioneer", "p3at", "SIM", "fleet-sim",
+            )  # fmt: skip
+            assert (cfg.trans_vel_top_mm_s, cfg.rot_vel_top_deg_s) == (700, 140)
+            assert (cfg.front_sonar, cfg.rear_sonar, cfg.sonar_count) == (1, 0, 8)
+        with connected(server.ports[0]) as c:  # robot 1, a P3-DX reporting lower ceilings
+            cfg = _config_of(c)
+            assert (cfg.trans_vel_top_mm_s, cfg.rot_vel_top_deg_s, cfg.sonar_count) == (500, 60, 16)
+            c.cmd(Command.SETV, 300)
+            c.cmd(Command.ENABLE, 1)
+            c.cmd(Command.VEL, 1000)  # above SETV: the robot holds 0.3 m/s
+            s, _ = c.sip_until(lambda s: s.v_m_s > 0.29)
+            for _ in range(5):
+                assert s.v_m_s <= 0.301
+                s = c.sip()
+            c.cmd(Command.SETV, 2000)  # above the ceiling: capped at 0.5 m/s
+            c.cmd(Command.VEL, 1000)
+            c.cmd(Command.RVEL, 200)  # above the 60 deg/s ceiling
+            s, _ = c.sip_until(lambda s: s.v_m_s > 0.49)
+            assert s.v_m_s <= 0.501
+            assert s.omega_rad_s == pytest.approx(math.radians(60.0), abs=0.01)
+
+
+def test_p3at_rear_ring_option():
+    with serving(OPEN_FLOOR, rear_sonar=(2,)) as server, connected(server.ports[1]) as c:
+        assert _config_of(c).sonar_count == 16
+        c.sip_until(lambda _s: len(c.ranges) == 16)
+        assert set(c.ranges) == set(range(16))
+    scenario = OPEN_FLOOR.replace('model = "p3at"', 'model = "p3at"\nrear_sonar = true')
+    with serving(scenario) as server:
+        assert server.world.model(2).n_sonars == 16
+    with serving(OPEN_FLOOR) as server:
+        assert server.world.model(2).n_sonars == 8
+    with pytest.raises(SimError, match=r"\[7\]"):
+        SimServer(parse_scenario(OPEN_FLOOR), port_base=0, rear_sonar=(7,))

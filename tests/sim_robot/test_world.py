@@ -355,3 +355,71 @@ def test_vectorized_clearances_match_single_calls():
     assert math.isinf(seps[0, 0])
     # Circle at 3 m straight left of robot 1 (half width 0.2125): 3 - 0.4 - 0.2125.
     assert clear[0] == pytest.approx(3.0 - 0.4 - 0.2125)
+
+
+FLEET = (
+    '[[robots]]\nid = 1\nmodel = "p3dx"\nstart_m = [0.0, 0.0]\nheading_deg = 10.0\n'
+    '[[robots]]\nid = 2\nmodel = "p3at"\nstart_m = [1.2, 0.3]\nheading_deg = 170.0\n'
+    '[[robots]]\nid = 3\nmodel = "p3dx"\nstart_m = [0.5, 1.1]\nheading_deg = -80.0\n'
+)
+
+
+def twin_worlds(noise: str) -> tuple[World, World]:
+    sc = scenario(FLEET, box_face_at(2.5), noise)
+    a, b = World(sc, np.random.default_rng(3)), World(sc, np.random.default_rng(3))
+    for w in (a, b):
+        for rid in w.ids:
+            w.set_motors(rid, True)
+    return a, b
+
+
+def same_numbers(a: World, b: World, tick: int) -> None:
+    """Every output of the two worlds, bit for bit (sonar fired at ``tick``)."""
+    fired = {rid: np.array([tick % 8]) for rid in a.ids}
+    ra, rb = a.sonar_batch(fired), b.sonar_batch(fired)
+    assert [ra[r].tobytes() for r in a.ids] == [rb[r].tobytes() for r in b.ids]
+    assert [repr(a.truth(r)) for r in a.ids] == [repr(b.truth(r)) for r in b.ids]
+    assert [repr(a.odometry(r)) for r in a.ids] == [repr(b.odometry(r)) for r in b.ids]
+    assert a.obstacle_clearances().tobytes() == b.obstacle_clearances().tobytes()
+    assert a.robot_separations().tobytes() == b.robot_separations().tobytes()
+    assert a.contact_pairs() == b.contact_pairs()
+    assert a.time_ns == b.time_ns
+
+
+@pytest.mark.parametrize("noise", ["", NOISY])
+@pytest.mark.parametrize("drive", [False, True])
+def test_reused_work_changes_no_number(noise: str, drive: bool) -> None:
+    # A still fleet reuses its last step, echoes and clearances, and without odometry noise
+    # the odometry shares the truth's numbers; the twin is made to compute everything (setting
+    # the same poses again counts as a move) and must agree bit for bit, parked or driving.
+    a, b = twin_worlds(noise)
+    for tick in range(200 if drive else 60):
+        if drive and tick % 5 == 0:
+            for w in (a, b):
+                w.set_command(1, 0.4, 0.3 * math.sin(tick))
+                w.set_command(2, 0.3, 0.0)
+        for rid in b.ids:
+            t = b.truth(rid)
+            b.set_pose(rid, t.x_m, t.y_m, t.theta_rad)
+        a.step()
+        b.step()
+        same_numbers(a, b, tick)
+    assert a.contact_events_robot_robot == b.contact_events_robot_robot
+    assert a.contact_events_robot_obstacle == b.contact_events_robot_obstacle
+    # Driving, robots 1 and 2 run into each other (and block): that path is compared too.
+    assert (a.contact_events_robot_robot > 0) == drive
+
+
+def test_parked_fleet_stays_put_and_time_runs() -> None:
+    a, _ = twin_worlds("")
+    before = [a.truth(r) for r in a.ids]
+    first = a.sonar_all()
+    a.step(200)
+    assert [a.truth(r) for r in a.ids] == before
+    assert a.time_s == pytest.approx(4.0)
+    again = a.sonar_all()
+    assert all(first[r].tolist() == again[r].tolist() for r in a.ids)
+    # A new command moves it again.
+    a.set_command(1, 0.3, 0.0)
+    a.step(10)
+    assert a.truth(1).x_m > before[0].x_m

@@ -16,6 +16,7 @@ does with trigonometry.
 from __future__ import annotations
 
 import math
+import struct
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -31,11 +32,15 @@ _CELL_M = 0.05
 _SEEN_THROUGH_M = 0.1  # a beam reading this much beyond a remembered point clears it
 # A distance computed with numpy may differ from math.hypot's in the last bits: a see-through
 # test this close (m) to its threshold is decided again with math.hypot, so that decisions are
-# exactly those of the scalar formulation. Also the slack of the broad phase in _seen_through.
+# exactly those of the scalar formulation.
 _ROUNDING_M = 1e-9
+# Slack (m) of the float32 broad phase of _seen_through: float32 distances of a few metres are
+# good to about 1e-6 m, so it passes every pair the exact test might find seen through.
+_BROAD_SLACK_M = 1e-4
 _NO_POINTS = np.zeros(0)
 _NO_AGES = np.zeros(0, dtype=np.int64)
 _NO_CELLS = np.zeros(0, dtype=complex)
+_ANSWERS_CAP = 64  # filter answers kept for unchanged points at most
 
 
 @dataclass
@@ -71,27 +76,29 @@ class FootprintFilter:
         heading = [float(h) for h in m.sonar_heading_rad]
         xy = np.array(m.sonar_xy_m, dtype=float).reshape(-1, 2)
         self._n_discs = len(heading)
-        # Per disc (D,): position (m) and beam centre direction; per disc and echo point
-        # (D, 3): the disc position and the point's direction (the beam centre in the middle).
+        # Per disc and echo point, flat (3 D,), disc by disc: the disc position and the point's
+        # direction (the beam centre in the middle); per disc (D,): position and beam centre (m).
         offsets = (-half_beam, 0.0, half_beam)
-        self._ray_x = np.array([[math.cos(h + d) for d in offsets] for h in heading]).reshape(-1, 3)
-        self._ray_y = np.array([[math.sin(h + d) for d in offsets] for h in heading]).reshape(-1, 3)
+        self._ray_x = np.array([math.cos(h + d) for h in heading for d in offsets])
+        self._ray_y = np.array([math.sin(h + d) for h in heading for d in offsets])
         self._disc_x, self._disc_y = xy[:, 0].copy(), xy[:, 1].copy()
-        self._base_x = np.repeat(self._disc_x[:, None], 3, axis=1)
-        self._base_y = np.repeat(self._disc_y[:, None], 3, axis=1)
-        self._dir_x, self._dir_y = self._ray_x[:, 1].copy(), self._ray_y[:, 1].copy()
+        self._base_x, self._base_y = np.repeat(self._disc_x, 3), np.repeat(self._disc_y, 3)
+        self._dir_x, self._dir_y = self._ray_x[1::3].copy(), self._ray_y[1::3].copy()
         # Broad phase of _seen_through: x ax + y ay - offset gives, per disc (rows), the
         # distance of a robot-frame point along its beam axis (rows 0..D-1) and across it
-        # (rows D..2D-1). Broadcast products rather than a matrix product: BLAS's overhead
-        # (and threads) on so small a product costs more than the arithmetic.
+        # (rows D..2D-1). Broadcast products rather than a matrix product (BLAS's overhead and
+        # threads cost more than so small a product), in float32: it only has to be right to
+        # _BROAD_SLACK_M, and a memory of a hundred points makes it the filter's largest array.
         ax = np.concatenate((self._dir_x, -self._dir_y))
         ay = np.concatenate((self._dir_y, self._dir_x))
-        self._beam_ax, self._beam_ay = ax[:, None], ay[:, None]
-        self._beam_offsets = (
-            ax * np.concatenate((self._disc_x, self._disc_x))
-            + ay * np.concatenate((self._disc_y, self._disc_y))
-        )[:, None]
-        self._tan_half_beam = math.tan(0.5 * m.sonar_beam_rad)
+        off = ax * np.concatenate((self._disc_x, self._disc_x))
+        off += ay * np.concatenate((self._disc_y, self._disc_y))
+        self._beam_ax, self._beam_ay = (
+            ax.astype(np.float32)[:, None],
+            ay.astype(np.float32)[:, None],
+        )
+        self._beam_offsets = off.astype(np.float32)[:, None]
+        self._tan_half_beam_32 = np.float32(math.tan(0.5 * m.sonar_beam_rad))
         self._steps = max(1, round(self.horizon_s / self.step_s))
         self._cos_half_beam = math.cos(0.5 * m.sonar_beam_rad)
         # Farthest a point within the margin of the body can be from its centre (the margin box
@@ -111,6 +118,12 @@ class FootprintFilter:
         self._px = self._py = self._r2 = _NO_POINTS
         self._r2_min = math.inf
         self._floor: np.ndarray | None = None
+        # A robot standing still before the same readings: once its memory has settled (a scan
+        # leaves it as it was) another such scan changes nothing, and filter gives the same
+        # commands the same answers (kept, by the commands' bits, until the points change).
+        self._scan: bytes | None = None
+        self._settled = False
+        self._answers: dict[bytes, tuple[float, float]] = {}
 
     def _ranges(self, ranges_m: Sequence[float]) -> np.ndarray:
         """The readings (m) as an array, one per disc at most (extra readings are ignored)."""
@@ -121,13 +134,15 @@ class FootprintFilter:
 
         Disc by disc; a reading at the maximum range (no echo) or beyond ``_reach_m`` gives none.
         """
-        discs = (~((r >= self.model.sonar_max_m - 1e-6) | (r > self._reach_m))).nonzero()[0]
-        if discs.shape[0] == 0:
+        echo = ~((r >= self.model.sonar_max_m - 1e-6) | (r > self._reach_m))
+        if not echo.any():
             return _NO_POINTS, _NO_POINTS
-        rs = r.take(discs)[:, None]
-        px = self._base_x.take(discs, axis=0) + rs * self._ray_x.take(discs, axis=0)
-        py = self._base_y.take(discs, axis=0) + rs * self._ray_y.take(discs, axis=0)
-        return px.ravel(), py.ravel()
+        # All discs' points, then those of the echoing discs (cheaper than gathering first).
+        n = 3 * r.shape[0]
+        rs, keep = np.repeat(r, 3), np.repeat(echo, 3)
+        px = (self._base_x[:n] + rs * self._ray_x[:n])[keep]
+        py = (self._base_y[:n] + rs * self._ray_y[:n])[keep]
+        return px, py
 
     def echoes(self, ranges_m: Sequence[float]) -> list[tuple[float, float]]:
         """Echo points (x forward, y left, m) of the readings below the sonar's maximum range."""
@@ -142,8 +157,27 @@ class FootprintFilter:
         behind a P3-AT, a box corner the rear swings toward). A remembered point that a disc now
         sees through (its beam reads clearly further) is forgotten: it has moved away.
         """
-        c, s = math.cos(theta_rad), math.sin(theta_rad)
         r = self._ranges(ranges_m)
+        scan = struct.pack("3d", x_m, y_m, theta_rad) + r.tobytes()
+        before = None
+        if scan == self._scan:
+            if self._settled:
+                return
+            before = self._memory_bytes()
+        self._observe(x_m, y_m, theta_rad, r)
+        self._answers.clear()
+        self._settled = before is not None and before == self._memory_bytes()
+        self._scan = scan
+
+    def _memory_bytes(self) -> bytes:
+        """The memory, bit for bit."""
+        return b"".join(
+            a.tobytes() for a in (self._mem_x, self._mem_y, self._mem_age, self._mem_cell)
+        )
+
+    def _observe(self, x_m: float, y_m: float, theta_rad: float, r: np.ndarray) -> None:
+        """:meth:`observe` of the readings ``r`` (m, one per disc)."""
+        c, s = math.cos(theta_rad), math.sin(theta_rad)
         fx, fy = self._echo_points(r)
         n_fresh = fx.shape[0]
         keep = _NO_AGES
@@ -235,16 +269,16 @@ class FootprintFilter:
     def _seen_through(self, hx: np.ndarray, hy: np.ndarray, r: np.ndarray) -> np.ndarray:
         """Per point (robot frame, m): a disc's beam covers it and reads (m) clearly further.
 
-        A cheap broad phase (one product for all points x discs) keeps the pairs that are
-        within the beam's cone and nearer than the reading less ``_SEEN_THROUGH_M``, with some
-        slack for rounding; only those are tested exactly.
+        A cheap broad phase (float32, all points x discs at once) keeps the pairs that are
+        within the beam's cone and nearer than the reading less ``_SEEN_THROUGH_M``, with
+        ``_BROAD_SLACK_M`` to spare; only those are tested exactly.
         """
         n, m, d = r.shape[0], hx.shape[0], self._n_discs
-        axes = self._beam_ax * hx + self._beam_ay * hy - self._beam_offsets
+        axes = self._beam_ax * hx.astype(np.float32) + self._beam_ay * hy.astype(np.float32)
+        axes -= self._beam_offsets
         along, across = axes[:n], axes[d : d + n]
-        maybe = (along < (r - (_SEEN_THROUGH_M - _ROUNDING_M))[:, None]) & (
-            np.abs(across) <= self._tan_half_beam * along + _ROUNDING_M
-        )
+        near = (r - (_SEEN_THROUGH_M - _BROAD_SLACK_M)).astype(np.float32)[:, None]
+        maybe = (along < near) & (np.abs(across) <= self._tan_half_beam_32 * along + _BROAD_SLACK_M)
         pair = maybe.ravel().nonzero()[0]
         seen = np.zeros(m, dtype=bool)
         if pair.shape[0] == 0:
@@ -373,6 +407,17 @@ class FootprintFilter:
         Checked against the points of the last :meth:`observe`. A robot with a rear ring that
         would have to stop backs off instead (:meth:`_back_off`). A stop is always allowed.
         """
+        asked = struct.pack("2d", v_m_s, omega_rad_s)
+        answer = self._answers.get(asked)
+        if answer is None:
+            answer = self._filter(v_m_s, omega_rad_s)
+            if len(self._answers) >= _ANSWERS_CAP:
+                self._answers.clear()
+            self._answers[asked] = answer
+        return answer
+
+    def _filter(self, v_m_s: float, omega_rad_s: float) -> tuple[float, float]:
+        """:meth:`filter`, worked out."""
         commands = [(v_m_s * kv, omega_rad_s * kw) for kv, kw in _SCALES]
         # Nothing within reach of the first command: it is safe (the common case, kept cheap).
         reach = abs(commands[0][0]) * self.horizon_s + self._radius

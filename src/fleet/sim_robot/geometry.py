@@ -4,7 +4,9 @@ An oriented rectangle is given by its centre ``c`` (..., 2) in m, its half exten
 in m along its own x and y, and its unit x axis ``u`` (..., 2) = (cos yaw, sin yaw). Its y axis
 is ``perp(u)`` = (-u_y, u_x). All functions broadcast over leading dimensions, so a (N, 1, 2)
 array against a (1, M, 2) array gives an (N, M) answer. Nothing here allocates Python objects
-per element: the world calls these every step for every robot.
+per element: the world calls these every step for every robot. The ``_xy`` variants take x and
+y components as separate arrays: numpy is several times faster on 1-D contiguous arrays than on
+strided or broadcast ones, which matters for the few dozen elements the world has per call.
 """
 
 from __future__ import annotations
@@ -13,12 +15,16 @@ import numpy as np
 
 __all__ = [
     "point_rect_distance",
+    "point_rect_distance_xy",
     "ray_circle_hits",
+    "ray_circle_hits_xy",
     "ray_rect_hits",
+    "ray_rect_hits_xy",
     "rect_circle_overlap",
     "rect_pair_overlap",
     "rect_rect_distance",
     "rect_vertices",
+    "rect_vertices_xy",
     "rects_overlap",
     "unit",
 ]
@@ -37,25 +43,21 @@ def unit(theta_rad: np.ndarray | float) -> np.ndarray:
     return out
 
 
-def _to_local(p: np.ndarray, c: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Coordinates of points ``p`` in the frame of rectangles (``c``, ``u``)."""
-    dx = p[..., 0] - c[..., 0]
-    dy = p[..., 1] - c[..., 1]
-    return dx * u[..., 0] + dy * u[..., 1], dy * u[..., 0] - dx * u[..., 1]
-
-
 def rect_vertices(c: np.ndarray, h: np.ndarray, u: np.ndarray) -> np.ndarray:
     """Corners (..., 4, 2) of rectangles, counter-clockwise from (+x, +y)."""
-    ax, ay = u[..., 0] * h[..., 0], u[..., 1] * h[..., 0]  # half length along the x axis
-    bx, by = -u[..., 1] * h[..., 1], u[..., 0] * h[..., 1]  # half width along the y axis
-    shape = np.broadcast_shapes(c.shape, h.shape, u.shape)
-    out = np.empty((*shape[:-1], 4, 2))
-    cx, cy = c[..., 0], c[..., 1]
-    out[..., 0, 0], out[..., 0, 1] = cx + ax + bx, cy + ay + by
-    out[..., 1, 0], out[..., 1, 1] = cx - ax + bx, cy - ay + by
-    out[..., 2, 0], out[..., 2, 1] = cx - ax - bx, cy - ay - by
-    out[..., 3, 0], out[..., 3, 1] = cx + ax - bx, cy + ay - by
-    return out
+    vx, vy = rect_vertices_xy(c[..., 0], c[..., 1], h[..., 0], h[..., 1], u[..., 0], u[..., 1])
+    return np.stack((np.stack(vx, axis=-1), np.stack(vy, axis=-1)), axis=-1)
+
+
+def rect_vertices_xy(
+    cx: np.ndarray, cy: np.ndarray, hx: np.ndarray, hy: np.ndarray, ux: np.ndarray, uy: np.ndarray
+) -> tuple[tuple[np.ndarray, ...], tuple[np.ndarray, ...]]:
+    """:func:`rect_vertices` on components: the x and the y of each of the 4 corners (m)."""
+    ax, ay = ux * hx, uy * hx  # half length along the x axis
+    bx, by = -uy * hy, ux * hy  # half width along the y axis
+    fx, rx = cx + ax, cx - ax
+    fy, ry = cy + ay, cy - ay
+    return (fx + bx, rx + bx, rx - bx, fx - bx), (fy + by, ry + by, ry - by, fy - by)
 
 
 def rects_overlap(
@@ -109,9 +111,25 @@ def rect_pair_overlap(
 
 def point_rect_distance(p: np.ndarray, c: np.ndarray, h: np.ndarray, u: np.ndarray) -> np.ndarray:
     """Distance (m) from points ``p`` to rectangles; 0 for points inside."""
-    lx, ly = _to_local(p, c, u)
-    qx = np.maximum(np.abs(lx) - h[..., 0], 0.0)
-    qy = np.maximum(np.abs(ly) - h[..., 1], 0.0)
+    return point_rect_distance_xy(
+        p[..., 0], p[..., 1], c[..., 0], c[..., 1], u[..., 0], u[..., 1], h[..., 0], h[..., 1]
+    )
+
+
+def point_rect_distance_xy(
+    px: np.ndarray,
+    py: np.ndarray,
+    cx: np.ndarray,
+    cy: np.ndarray,
+    ux: np.ndarray,
+    uy: np.ndarray,
+    hx: np.ndarray,
+    hy: np.ndarray,
+) -> np.ndarray:
+    """:func:`point_rect_distance` on x and y components (point, centre, axis, half extents)."""
+    dx, dy = px - cx, py - cy
+    qx = np.maximum(np.abs(dx * ux + dy * uy) - hx, 0.0)
+    qy = np.maximum(np.abs(dy * ux - dx * uy) - hy, 0.0)
     return np.hypot(qx, qy)
 
 
@@ -148,23 +166,50 @@ def ray_rect_hits(
     missed, 0 when the origin is inside) and |cos| of the incidence angle between the ray and
     that face's normal (1 for an origin inside).
     """
-    ox, oy = _to_local(o, c, u)
-    dx = d[..., 0] * u[..., 0] + d[..., 1] * u[..., 1]
-    dy = d[..., 1] * u[..., 0] - d[..., 0] * u[..., 1]
-    sx = np.where(np.abs(dx) < _TINY, _TINY, dx)
-    sy = np.where(np.abs(dy) < _TINY, _TINY, dy)
-    hx, hy = h[..., 0], h[..., 1]
-    tx1, tx2 = (-hx - ox) / sx, (hx - ox) / sx
-    ty1, ty2 = (-hy - oy) / sy, (hy - oy) / sy
+    t, cos_inc = ray_rect_hits_xy(
+        o[..., 0], o[..., 1], d[..., 0], d[..., 1], c[..., 0], c[..., 1], u[..., 0], u[..., 1],
+        h[..., 0], h[..., 1],
+    )  # fmt: skip
+    return t, cos_inc
+
+
+def ray_rect_hits_xy(
+    ox: np.ndarray,
+    oy: np.ndarray,
+    dx: np.ndarray,
+    dy: np.ndarray,
+    cx: np.ndarray,
+    cy: np.ndarray,
+    ux: np.ndarray,
+    uy: np.ndarray,
+    hx: np.ndarray,
+    hy: np.ndarray,
+    incidence: bool = True,
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """:func:`ray_rect_hits` on x and y components (origin, direction, centre, axis, half extents).
+
+    ``cos_inc`` is None unless ``incidence``. Components broadcast like the arrays of
+    :func:`ray_rect_hits`.
+    """
+    # Origins and directions in the rectangle's frame.
+    qx, qy = ox - cx, oy - cy
+    lox, loy = qx * ux + qy * uy, qy * ux - qx * uy
+    ldx, ldy = dx * ux + dy * uy, dy * ux - dx * uy
+    ax, ay = np.abs(ldx), np.abs(ldy)
+    sx = np.where(ax < _TINY, _TINY, ldx)
+    sy = np.where(ay < _TINY, _TINY, ldy)
+    tx1, tx2 = (-hx - lox) / sx, (hx - lox) / sx
+    ty1, ty2 = (-hy - loy) / sy, (hy - loy) / sy
     near_x, near_y = np.minimum(tx1, tx2), np.minimum(ty1, ty2)
     t_near = np.maximum(near_x, near_y)
     t_far = np.minimum(np.maximum(tx1, tx2), np.maximum(ty1, ty2))
+    # A hit with the exit ahead: entry distance, or 0 from inside (entry behind the origin).
     hit = t_near <= t_far
+    t = np.where(hit & (t_far >= 0.0), np.where(t_near >= 0.0, t_near, 0.0), np.inf)
+    if not incidence:
+        return t, None
     inside = hit & (t_near < 0.0) & (t_far >= 0.0)
-    t = np.where(hit & (t_near >= 0.0), t_near, np.inf)
-    t = np.where(inside, 0.0, t)
-    cos_inc = np.where(near_x > near_y, np.abs(dx), np.abs(dy))
-    cos_inc = np.where(inside, 1.0, cos_inc)
+    cos_inc = np.where(inside, 1.0, np.where(near_x > near_y, ax, ay))
     return t, cos_inc
 
 
@@ -175,9 +220,26 @@ def ray_circle_hits(
 
     Returns ``(t, cos_inc)`` as :func:`ray_rect_hits`; the normal at the hit is radial.
     """
-    fx = o[..., 0] - cc[..., 0]
-    fy = o[..., 1] - cc[..., 1]
-    b = fx * d[..., 0] + fy * d[..., 1]
+    t, cos_inc = ray_circle_hits_xy(
+        o[..., 0], o[..., 1], d[..., 0], d[..., 1], cc[..., 0], cc[..., 1], r
+    )
+    return t, cos_inc
+
+
+def ray_circle_hits_xy(
+    ox: np.ndarray,
+    oy: np.ndarray,
+    dx: np.ndarray,
+    dy: np.ndarray,
+    cx: np.ndarray,
+    cy: np.ndarray,
+    r: np.ndarray,
+    incidence: bool = True,
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """:func:`ray_circle_hits` on x and y components; ``cos_inc`` is None unless ``incidence``."""
+    fx = ox - cx
+    fy = oy - cy
+    b = fx * dx + fy * dy
     q = fx * fx + fy * fy - r * r
     disc = b * b - q
     root = np.sqrt(np.maximum(disc, 0.0))
@@ -185,6 +247,8 @@ def ray_circle_hits(
     inside = q < 0.0
     t = np.where((disc >= 0.0) & (t_near >= 0.0), t_near, np.inf)
     t = np.where(inside, 0.0, t)
+    if not incidence:
+        return t, None
     # At the entry point the radial normal n satisfies n . d = (b + t) / r = -root / r.
     cos_inc = np.where(inside, 1.0, root / r)
     return t, cos_inc

@@ -9,9 +9,16 @@ convention: 8101, 8102, ...). Each port takes one client at a time and behaves a
 - Motors start disabled until ENABLE 1. VEL (mm/s), RVEL and ROTATE (deg/s), VEL2 (20 mm/s
   per wheel), STOP and E_STOP set the target velocities; SETO resets the reported odometry to
   (0, 0, 0) at the robot's current pose; SONAR 0/1 turns
-  the arrays off/on (on at connect); SIM_SET_POSE moves the true pose; CONFIG gets a short
-  type-0x20 reply ("Pioneer", model, "SIM"). SETA/SETV/SETRV/SETRA, MOVE/HEAD/DHEAD and the
-  other simulator commands are accepted and ignored (counted): the world keeps its model limits.
+  the arrays off/on (on at connect); SIM_SET_POSE moves the true pose; CONFIG gets a full
+  type-0x20 reply as a real robot's (:func:`sim_config`: "Pioneer", model, serial "SIM",
+  the model's speed and acceleration ceilings, or lower ones given per robot with
+  ``reported_limits``, and which sonar rings it has). SETV and SETRV set the maximum speeds
+  (never above the ceilings) that later VEL/RVEL/ROTATE commands are clamped to, as ARCOS
+  does; SETA/SETRA, MOVE/HEAD/DHEAD and the other simulator commands are accepted and ignored
+  (counted).
+- Rear sonar ring: a P3-DX has 16 discs; a P3-AT has its 8 front discs, and 16 when its
+  scenario entry says ``rear_sonar = true`` or ``rear_sonar`` names it (``fleet sim
+  --rear-sonar ID``).
 - SIPs every 100 ms of simulated time, type 0x33 while moving else 0x32, carrying the
   odometry as a real Pioneer or MobileSim reports it: (0, 0, 0) at the robot's pose when the
   connection OPENs (and again at SETO), while the true pose carries over across reconnects.
@@ -44,12 +51,13 @@ import socket
 import sys
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from fleet.bus import BusError, TypedPublisher, open_session
+from fleet.control.models import RobotLimits, RobotModel, get_model
 from fleet.schemas import arcos
 from fleet.schemas import keys as wire_keys
 from fleet.schemas.arcos import Command
@@ -70,6 +78,7 @@ __all__ = [
     "cli",
     "main",
     "run_server",
+    "sim_config",
 ]
 
 log = logging.getLogger(__name__)
@@ -96,7 +105,7 @@ _MOTION = frozenset(
 )
 _IGNORED = frozenset(
     {
-        Command.SETA, Command.SETV, Command.SETRV, Command.SETRA, Command.MOVE, Command.HEAD,
+        Command.SETA, Command.SETRA, Command.MOVE, Command.HEAD,
         Command.DHEAD, Command.BUMPSTALL, Command.SONAR_CYCLE, Command.HOSTBAUD, Command.ESTALL,
         Command.SIM_RESET, Command.SIM_STAT, Command.SIM_EXIT,
     }
@@ -123,6 +132,9 @@ class _Client:
     # World-frame odometry pose (x m, y m, theta rad) at which this connection's odometry is 0.
     odom_origin: tuple[float, float, float] = (0.0, 0.0, 0.0)
     sonar: list[tuple[int, int]] = field(default_factory=list)
+    # Maximum speeds set by SETV (m/s) and SETRV (rad/s); None: the robot's ceiling.
+    max_v_m_s: float | None = None
+    max_omega_rad_s: float | None = None
 
 
 @dataclass(eq=False)
@@ -134,7 +146,66 @@ class _Slot:
     factors: arcos.ConversionFactors
     listener: socket.socket
     port: int
+    config: arcos.RobotConfig
     client: _Client | None = None
+
+    @property
+    def ceiling(self) -> RobotLimits:
+        """The speed ceilings this robot reports in CONFIG (m/s, rad/s)."""
+        c = self.config
+        return RobotLimits(c.max_v_m_s or 0.0, c.max_omega_rad_s or 0.0)
+
+
+def sim_config(
+    model: RobotModel, rear_sonar: bool, limits: RobotLimits | None = None
+) -> arcos.RobotConfig:
+    """The CONFIG reply of a simulated robot of ``model``, as real ARCOS firmware fills it.
+
+    Ceilings (TransVelTop, RotVelTop) and current maxima are ``limits`` if given, else the
+    model's; accelerations are the model's (TransAccelTop: the larger of acceleration and
+    deceleration). Speeds in mm/s and deg/s, accelerations in mm/s^2 and deg/s^2.
+    """
+    lim = limits or model.limits
+    v_mm_s = round(lim.max_v_m_s * 1000.0)
+    w_deg_s = round(math.degrees(lim.max_omega_rad_s))
+    accel = round(model.max_accel_m_s2 * 1000.0)
+    decel = round(model.max_decel_m_s2 * 1000.0)
+    alpha = round(math.degrees(model.max_alpha_rad_s2))
+    return arcos.RobotConfig(
+        robot_type="Pioneer", subtype=model.name, serial="SIM", four_mots=0,
+        rot_vel_top_deg_s=w_deg_s, trans_vel_top_mm_s=v_mm_s,
+        rot_accel_top_deg_s2=alpha, trans_accel_top_mm_s2=max(accel, decel), pwm_max=1000,
+        name=ROBOT_NAME, sip_cycle_ms=SIP_PERIOD_NS // 1_000_000, host_baud=0, aux1_baud=0,
+        has_gripper=0, front_sonar=1, rear_sonar=1 if rear_sonar else 0, low_battery_dv=110,
+        rev_count=16570, watchdog_ms=WATCHDOG_NS // 1_000_000, normal_mpacs=0, stall_val=200,
+        stall_count=100, joy_vel_mm_s=300, joy_rot_vel_deg_s=50, rot_vel_max_deg_s=w_deg_s,
+        trans_vel_max_mm_s=v_mm_s, rot_accel_deg_s2=alpha, rot_decel_deg_s2=alpha, rot_kp=40,
+        rot_kv=20, rot_ki=0, trans_accel_mm_s2=accel, trans_decel_mm_s2=decel, trans_kp=40,
+        trans_kv=30, trans_ki=0, front_bumps=5, rear_bumps=5, has_charger=0,
+        sonar_cycle_ms=FIRING_PERIOD_NS // 1_000_000,
+    )  # fmt: skip
+
+
+class _SimWorld(World):
+    """The :class:`World` with each robot's sonar ring as its scenario entry and options say.
+
+    The world builds its robots from ``get_model(spec.model)`` (8 discs for a P3-AT); this
+    subclass swaps in the rear-ring geometry (``get_model(name, rear_ring=True)``) for the
+    robots that carry one before the sonar arrays are laid out.
+    """
+
+    def __init__(
+        self, scenario: Scenario, rng: np.random.Generator, dt_s: float, rear: frozenset[int]
+    ) -> None:
+        self._rear_ids = rear
+        super().__init__(scenario, rng, dt_s=dt_s)
+
+    def _init_sonar(self, rays_per_beam: int) -> None:
+        self.models = tuple(
+            get_model(m.name, rear_ring=True) if rid in self._rear_ids else m
+            for rid, m in zip(self.ids, self.models, strict=True)
+        )
+        super()._init_sonar(rays_per_beam)
 
 
 class SimServer:
@@ -153,6 +224,11 @@ class SimServer:
         fleet: fleet name, the Zenoh key prefix ``fleet/<fleet>``.
         zenoh: Zenoh settings for the truth publisher, or None for no Zenoh at all.
         dt_s: world step (s), at most 0.02.
+        rear_sonar: ids of robots that carry the rear sonar ring besides those whose
+            scenario entry says so (P3-DX robots always do).
+        reported_limits: per robot id, lower speed ceilings (m/s, rad/s) its CONFIG reply
+            reports than its model's (a robot whose firmware is set lower); SETV/SETRV never
+            go above them.
 
     Attributes:
         world: the simulated :class:`World` (read it under ``lock``).
@@ -174,13 +250,20 @@ class SimServer:
         fleet: str = DEFAULT_FLEET,
         zenoh: ZenohSettings | None = None,
         dt_s: float = 0.02,
+        rear_sonar: Collection[int] = (),
+        reported_limits: Mapping[int, RobotLimits] | None = None,
     ) -> None:
         if not (math.isfinite(time_scale) and 0.0 < time_scale <= _MAX_TIME_SCALE):
             raise SimError(f"time_scale must be in (0, {_MAX_TIME_SCALE:g}], got {time_scale}")
         if not 0 <= port_base <= 65535 - len(scenario.robots):
             raise SimError(f"port_base {port_base} leaves no room for {len(scenario.robots)} ports")
         self.scenario = scenario
-        self.world = World(scenario, np.random.default_rng(seed), dt_s=dt_s)
+        unknown = (set(rear_sonar) | set(reported_limits or {})) - set(scenario.ids)
+        if unknown:
+            raise SimError(f"robots {sorted(unknown)} are not in the scenario")
+        rear = frozenset(rear_sonar) | {r.id for r in scenario.robots if r.rear_sonar}
+        self._reported_limits = dict(reported_limits or {})
+        self.world = _SimWorld(scenario, np.random.default_rng(seed), dt_s, rear)
         self.lock = threading.Lock()
         self.time_scale = float(time_scale)
         self.fleet = fleet
@@ -260,7 +343,13 @@ class SimServer:
         except OSError:
             sock.close()
             raise
-        slot = _Slot(robot_id, model, arcos.factors_for(model), sock, sock.getsockname()[1])
+        world_model = self.world.model(robot_id)
+        config = sim_config(
+            world_model,
+            rear_sonar=world_model.n_sonars > 8,
+            limits=self._reported_limits.get(robot_id),
+        )
+        slot = _Slot(robot_id, model, arcos.factors_for(model), sock, sock.getsockname()[1], config)
         self._selector.register(sock, selectors.EVENT_READ, slot)
         return slot
 
@@ -559,6 +648,18 @@ class SimServer:
         else:
             self.ignored_commands += 1
 
+    @staticmethod
+    def _cap_v(client: _Client, v_m_s: float) -> float:
+        """VEL clamped to SETV's maximum, else to the reported ceiling (m/s)."""
+        limit = client.max_v_m_s
+        return _cap(v_m_s, client.slot.ceiling.max_v_m_s if limit is None else limit)
+
+    @staticmethod
+    def _cap_w(client: _Client, omega_rad_s: float) -> float:
+        """RVEL/ROTATE clamped to SETRV's maximum, else to the reported ceiling (rad/s)."""
+        limit = client.max_omega_rad_s
+        return _cap(omega_rad_s, client.slot.ceiling.max_omega_rad_s if limit is None else limit)
+
     def _on_command(self, client: _Client, cmd: int, arg: object) -> None:
         rid = client.slot.robot_id
         world = self.world
@@ -573,9 +674,15 @@ class SimServer:
             world.set_motors(rid, num != 0)
             client.v_m_s = client.omega_rad_s = 0.0
         elif cmd == Command.VEL:
-            client.v_m_s = arcos.vel_arg_to_m_s(num)
+            client.v_m_s = self._cap_v(client, arcos.vel_arg_to_m_s(num))
         elif cmd in (Command.RVEL, Command.ROTATE):
-            client.omega_rad_s = arcos.rvel_arg_to_rad_s(num)
+            client.omega_rad_s = self._cap_w(client, arcos.rvel_arg_to_rad_s(num))
+        elif cmd == Command.SETV:
+            client.max_v_m_s = min(abs(num) / 1000.0, client.slot.ceiling.max_v_m_s)
+        elif cmd == Command.SETRV:
+            client.max_omega_rad_s = min(
+                math.radians(abs(num)), client.slot.ceiling.max_omega_rad_s
+            )
         elif cmd == Command.VEL2:
             left, right = arcos.decode_vel2(num)
             client.v_m_s, client.omega_rad_s = arcos.wheel_speeds_to_twist(
@@ -591,8 +698,7 @@ class SimServer:
             x_mm, y_mm, th_deg = arg
             world.set_pose(rid, x_mm / 1000.0, y_mm / 1000.0, math.radians(th_deg))
         elif cmd == Command.CONFIG:
-            body = b"%cPioneer\0%s\0SIM\0" % (arcos.CONFIG_REPLY, client.slot.model.encode())
-            self._queue(client, arcos.frame(body))
+            self._queue(client, arcos.encode_config(client.slot.config))
         else:
             self.ignored_commands += 1
             if cmd not in _IGNORED:
@@ -600,6 +706,10 @@ class SimServer:
             return
         if cmd in _MOTION:
             world.set_command(rid, client.v_m_s, client.omega_rad_s)
+
+
+def _cap(value: float, limit: float) -> float:
+    return min(max(value, -limit), limit)
 
 
 def _relative_pose(
@@ -620,6 +730,7 @@ def run_server(
     seed: int = 0,
     zenoh_settings: ZenohSettings | None = None,
     fleet: str = DEFAULT_FLEET,
+    rear_sonar: Collection[int] = (),
 ) -> int:
     """Run a :class:`SimServer` in the foreground until SIGINT/SIGTERM; returns an exit code.
 
@@ -632,6 +743,7 @@ def run_server(
         seed=seed,
         fleet=fleet,
         zenoh=zenoh_settings,
+        rear_sonar=rear_sonar,
     )
     stop = threading.Event()
 
@@ -688,6 +800,15 @@ def build_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentPar
         help="Zenoh endpoint to connect to (repeatable)",
     )
     p.add_argument("--no-zenoh", action="store_true", help="do not publish ground truth")
+    p.add_argument(
+        "--rear-sonar",
+        action="append",
+        type=int,
+        default=[],
+        metavar="ID",
+        help="robot ID carries the rear sonar ring (a P3-AT then has 16 discs; repeatable; "
+        "also a scenario's rear_sonar = true)",
+    )
     p.set_defaults(func=cli)
     return p
 
@@ -713,6 +834,7 @@ def cli(args: argparse.Namespace) -> int:
             seed=args.seed,
             zenoh_settings=settings,
             fleet=args.fleet,
+            rear_sonar=tuple(args.rear_sonar),
         )
     except SimError as exc:
         log.error("fleet sim: %s", exc)

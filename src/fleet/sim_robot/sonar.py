@@ -9,12 +9,14 @@ missed from some angles). Ranges are m, angles rad, times integer ns.
 
 from __future__ import annotations
 
+import functools
 import math
+from typing import NamedTuple
 
 import numpy as np
 
 from fleet.sim_robot.errors import SimError
-from fleet.sim_robot.geometry import ray_circle_hits, ray_rect_hits, unit
+from fleet.sim_robot.geometry import ray_circle_hits_xy, ray_rect_hits_xy
 
 __all__ = [
     "ARRAY_SIZE",
@@ -30,6 +32,23 @@ ARRAY_SIZE = 8
 FIRING_PERIOD_NS = 40_000_000
 # Discs sit within this distance (m) of their robot's centre (P3-AT: 0.28 m).
 _DISC_RADIUS_M = 1.0
+# Up to this many disc x shape pairs, all of them go straight to the beam test.
+_DENSE_PAIRS = 1024
+
+
+class _Beams(NamedTuple):
+    """Per disc (G,): origin (m), unit heading, cos and sin of the half beam, reach (m), owner;
+    and the robot centres (N, 2) (m) the owners index."""
+
+    ox: np.ndarray
+    oy: np.ndarray
+    ux: np.ndarray
+    uy: np.ndarray
+    cos_half: np.ndarray
+    sin_half: np.ndarray
+    reach: np.ndarray
+    owner: np.ndarray
+    robot_xy: np.ndarray
 
 
 def beam_offsets(beam_rad: float, rays_per_beam: int) -> np.ndarray:
@@ -65,9 +84,27 @@ def in_beam(
     within ``bounds`` of the cone's edge ray, or within ``bounds`` of its apex. Trig-free,
     because it runs on every candidate pair.
     """
-    wx = centres[..., 0] - origins[..., 0]
-    wy = centres[..., 1] - origins[..., 1]
-    ux, uy = heading_u[..., 0], heading_u[..., 1]
+    return _in_beam_xy(
+        origins[..., 0], origins[..., 1], heading_u[..., 0], heading_u[..., 1], cos_half,
+        sin_half, reach, centres[..., 0], centres[..., 1], bounds,
+    )  # fmt: skip
+
+
+def _in_beam_xy(
+    ox: np.ndarray,
+    oy: np.ndarray,
+    ux: np.ndarray,
+    uy: np.ndarray,
+    cos_half: np.ndarray,
+    sin_half: np.ndarray,
+    reach: np.ndarray,
+    cx: np.ndarray,
+    cy: np.ndarray,
+    bounds: np.ndarray,
+) -> np.ndarray:
+    """:func:`in_beam` on x and y components (numpy is fastest on 1-D contiguous arrays)."""
+    wx = cx - ox
+    wy = cy - oy
     along = wx * ux + wy * uy
     across = np.abs(wy * ux - wx * uy)
     dist2 = wx * wx + wy * wy
@@ -99,8 +136,9 @@ def cast_discs(
     shapes: :func:`in_beam` drops shapes outside each disc's cone, and only the rest are ray
     cast. With many discs and shapes, shapes out of reach of a robot's centre are first
     dropped for all its discs (it gives the same pairs: a disc lies within 1 m of its robot).
-    Gathers use ``take`` (much faster than fancy indexing of 2-D arrays) and every
-    trigonometric function is evaluated per disc, never per pair.
+    Pairs and rays are flat 1-D arrays gathered with ``take`` (numpy is several times faster
+    on those than on broadcast or strided ones, for the few dozen elements of a firing), and
+    every trigonometric function is evaluated per disc or ray, never per pair.
 
     Args:
         origins: (G, 2) disc positions in the world (m).
@@ -118,43 +156,46 @@ def cast_discs(
         cos_min_incidence: cosine of the specular limit; surfaces hit with a smaller |cos| of
             the incidence angle are not seen (0 sees everything).
     """
-    best = np.full(origins.shape[0], np.inf)
-    if origins.shape[0] == 0:
+    n_discs = origins.shape[0]
+    best = np.full(n_discs, np.inf)
+    if n_discs == 0:
         return best
-    heading_u = unit(headings)
-    ray_u = unit(headings[:, None] + offsets)
-    cos_half, sin_half = np.cos(half_beam), np.sin(half_beam)
+    n_rays = offsets.shape[1]
+    beams = _Beams(
+        origins[:, 0], origins[:, 1], np.cos(headings), np.sin(headings), np.cos(half_beam),
+        np.sin(half_beam), reach, owner, robot_xy,
+    )  # fmt: skip
+    angles = (headings[:, None] + offsets).ravel()
+    ray_x, ray_y = np.cos(angles), np.sin(angles)
     rc, rh, ru, rown, rbound = rects
     cc, cr = circles
-    beams = (origins, heading_u, cos_half, sin_half, reach, owner, robot_xy)
+    incidence = cos_min_incidence > 0.0
     for centres, bounds, own in ((rc, rbound, rown), (cc, cr, None)):
         if centres.shape[0] == 0:
             continue
-        if origins.shape[0] * centres.shape[0] <= _DENSE_PAIRS:
+        if n_discs * centres.shape[0] <= _DENSE_PAIRS:
             g, k = _dense_candidates(beams, centres, bounds, own)
         else:
             g, k = _sparse_candidates(beams, centres, bounds, own)
         if g.shape[0] == 0:
             continue
-        o = origins.take(g, axis=0)[:, None, :]
-        d = ray_u.take(g, axis=0)
+        # One element per (candidate pair, ray), as flat arrays.
+        pg, pk = np.repeat(g, n_rays), np.repeat(k, n_rays)
+        ray = pg * n_rays + _pair_index(g.shape[0], n_rays)[1]
+        o_d = (beams.ox.take(pg), beams.oy.take(pg), ray_x.take(ray), ray_y.take(ray))
         if own is not None:
-            t, cos_inc = ray_rect_hits(
-                o, d, rc.take(k, axis=0)[:, None], rh.take(k, axis=0)[:, None],
-                ru.take(k, axis=0)[:, None],
+            t, cos_inc = ray_rect_hits_xy(
+                *o_d, rc[:, 0].take(pk), rc[:, 1].take(pk), ru[:, 0].take(pk),
+                ru[:, 1].take(pk), rh[:, 0].take(pk), rh[:, 1].take(pk), incidence=incidence,
             )  # fmt: skip
         else:
-            t, cos_inc = ray_circle_hits(o, d, cc.take(k, axis=0)[:, None], cr.take(k)[:, None])
-        if cos_min_incidence > 0.0:
+            t, cos_inc = ray_circle_hits_xy(
+                *o_d, cc[:, 0].take(pk), cc[:, 1].take(pk), cr.take(pk), incidence=incidence
+            )
+        if cos_inc is not None:
             t = np.where(cos_inc < cos_min_incidence, np.inf, t)
-        np.minimum.at(best, g, t.min(axis=1))
+        np.minimum.at(best, g, t.reshape(-1, n_rays).min(axis=1))
     return best
-
-
-# Up to this many disc x shape pairs, all of them go straight to the beam test.
-_DENSE_PAIRS = 1024
-
-_Beams = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 
 
 def _dense_candidates(
@@ -162,34 +203,45 @@ def _dense_candidates(
 ) -> tuple[np.ndarray, np.ndarray]:
     """(disc, shape) index pairs that pass :func:`in_beam`, testing every pair.
 
-    ``beams`` are :func:`cast_discs`'s (origins, unit headings, cos and sin of the half beams,
-    reach, owner, robot centres); ``own`` the robot owning each shape (None: no robot does).
+    ``own`` is the robot owning each shape (None: no robot does); a disc never sees its own.
     """
-    origins, heading_u, cos_half, sin_half, reach, owner, _ = beams
-    meets = in_beam(
-        origins[:, None], heading_u[:, None], cos_half[:, None], sin_half[:, None],
-        reach[:, None], centres[None], bounds[None],
+    g, k = _pair_index(beams.ox.shape[0], centres.shape[0])
+    meets = _in_beam_xy(
+        beams.ox.take(g), beams.oy.take(g), beams.ux.take(g), beams.uy.take(g),
+        beams.cos_half.take(g), beams.sin_half.take(g), beams.reach.take(g),
+        centres[:, 0].take(k), centres[:, 1].take(k), bounds.take(k),
     )  # fmt: skip
     if own is not None:
-        meets &= owner[:, None] != own[None, :]
-    return meets.nonzero()
+        meets &= beams.owner.take(g) != own.take(k)
+    sel = meets.nonzero()[0]
+    return g.take(sel), k.take(sel)
+
+
+@functools.lru_cache(maxsize=256)
+def _pair_index(n_a: int, n_b: int) -> tuple[np.ndarray, np.ndarray]:
+    """Row and column (read-only) of every element of an (n_a, n_b) grid, row by row."""
+    a, b = (i.ravel() for i in np.indices((n_a, n_b)))
+    a.setflags(write=False)
+    b.setflags(write=False)
+    return a, b
 
 
 def _sparse_candidates(
     beams: _Beams, centres: np.ndarray, bounds: np.ndarray, own: np.ndarray | None
 ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`_dense_candidates`, dropping shapes out of reach of each robot's centre first."""
-    origins, heading_u, cos_half, sin_half, reach, owner, rxy = beams
-    reach_max = float(reach.max()) + _DISC_RADIUS_M
+    rxy = beams.robot_xy
+    reach_max = float(beams.reach.max()) + _DISC_RADIUS_M
     dx = centres[None, :, 0] - rxy[:, 0, None]
     dy = centres[None, :, 1] - rxy[:, 1, None]
     near = dx * dx + dy * dy <= (reach_max + bounds[None, :]) ** 2
     if own is not None:
         near &= np.arange(rxy.shape[0])[:, None] != own[None, :]
-    g, k = np.nonzero(near.take(owner, axis=0))
-    keep = in_beam(
-        origins.take(g, axis=0), heading_u.take(g, axis=0), cos_half.take(g),
-        sin_half.take(g), reach.take(g), centres.take(k, axis=0), bounds.take(k),
+    g, k = np.nonzero(near.take(beams.owner, axis=0))
+    keep = _in_beam_xy(
+        beams.ox.take(g), beams.oy.take(g), beams.ux.take(g), beams.uy.take(g),
+        beams.cos_half.take(g), beams.sin_half.take(g), beams.reach.take(g),
+        centres[:, 0].take(k), centres[:, 1].take(k), bounds.take(k),
     )  # fmt: skip
     return g[keep], k[keep]
 
@@ -205,8 +257,12 @@ class FiringSchedule:
     def __init__(self, n_discs: int) -> None:
         if n_discs < 1:
             raise SimError(f"a sonar ring needs at least one disc, got {n_discs}")
-        self._arrays = np.arange(0, n_discs, ARRAY_SIZE)
-        self._sizes = np.minimum(ARRAY_SIZE, n_discs - self._arrays)
+        arrays = np.arange(0, n_discs, ARRAY_SIZE)
+        sizes = np.minimum(ARRAY_SIZE, n_discs - arrays)
+        # The schedule repeats after lcm(sizes) ticks (8 for full arrays): precomputed, since
+        # it is asked for every tick for every robot.
+        period = math.lcm(*sizes.tolist())
+        self._cycle = [arrays + tick % sizes for tick in range(period)]
         self._tick = 0
 
     def reset(self) -> None:
@@ -215,6 +271,6 @@ class FiringSchedule:
 
     def next(self) -> np.ndarray:
         """Disc indices that fire at this tick, then advance to the next tick."""
-        discs = self._arrays + self._tick % self._sizes
+        discs = self._cycle[self._tick % len(self._cycle)].copy()
         self._tick += 1
         return discs

@@ -24,6 +24,13 @@ Conventions (all SI: m, rad, m/s, rad/s; time is an integer count of ns since th
   reports it per connection relative to the pose at OPEN/SETO, starting at (0, 0, 0) as a
   real Pioneer or MobileSim does. :meth:`World.reset_odometry` sets it to (0, 0, 0). Ground
   truth is separate.
+
+In-process runs step it well over a hundred times faster than real time, and with a handful
+of robots numpy's per-call overhead outweighs the arithmetic: so the world keeps its hot paths
+on flat 1-D arrays, tests the few near pairs' overlaps in scalar Python, and reuses what depends on the
+poses alone (sonar echoes, clearances) while no robot moves, as well as a whole step of a fleet
+that stays exactly as it is. None of it changes a number: the same seed gives the same
+trajectories, contacts and ranges, bit for bit, as computing everything every time.
 """
 
 from __future__ import annotations
@@ -39,10 +46,11 @@ from fleet.schemas.config import Scenario
 from fleet.sim_robot.errors import SimError
 from fleet.sim_robot.geometry import (
     point_rect_distance,
+    point_rect_distance_xy,
     rect_circle_overlap,
     rect_pair_overlap,
     rect_rect_distance,
-    rect_vertices,
+    rect_vertices_xy,
     rects_overlap,
     unit,
 )
@@ -73,6 +81,12 @@ class RobotState:
     theta_rad: float
     v_m_s: float
     omega_rad_s: float
+
+
+def _nearest_corner(d: np.ndarray) -> np.ndarray:
+    """The least of 4 corner-major blocks of ``d`` (4 M,): per pair, its nearest corner's."""
+    m = d.shape[0] // 4
+    return np.minimum(np.minimum(d[:m], d[m : 2 * m]), np.minimum(d[2 * m : 3 * m], d[3 * m :]))
 
 
 def _wrap(theta: np.ndarray) -> np.ndarray:
@@ -115,6 +129,10 @@ class World:
         self._cos_incidence = 0.0 if incidence >= math.pi / 2 else math.cos(incidence)
         self._odom_v_std = noise.odom_v_std_frac
         self._odom_w_std = noise.odom_omega_std_frac
+        # Without odometry noise the odometry pose is the true pose, bit for bit, until a robot
+        # is blocked (it then integrates a zero velocity, the truth reverts) or a pose is set:
+        # until then it shares the truth's arrays instead of integrating the same numbers.
+        self._odom_is_truth = self._odom_v_std == 0.0 and self._odom_w_std == 0.0
         n = len(self.ids)
         self._rr_contact = np.zeros((n, n), dtype=bool)
         self._ro_contact = np.zeros((n, len(self.obstacle_names)), dtype=bool)
@@ -149,8 +167,21 @@ class World:
         self._half = np.array([[0.5 * r.length_m, 0.5 * r.width_m] for r in m])
         self._half_t: list[tuple[float, float]] = [(h[0], h[1]) for h in self._half.tolist()]
         self._bound = np.array([r.radius_m for r in m])
-        # Footprints (centres, unit x axes, corners) at the current true poses, when computed.
-        self._fp: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        # Footprints at the current true poses, once computed: centre x, y and unit x axis x, y
+        # (N,), corner x, y (4 N,, corner by corner) (m).
+        self._fp: tuple[np.ndarray, ...] | None = None
+        # Counts changes of any true pose: what depends on the poses only (sonar echoes,
+        # clearances) is kept per epoch, so a still world (robots parked or deadlocked) does
+        # not compute it again.
+        self._pose_epoch = 0
+        self._clear_cache: tuple[int, np.ndarray, np.ndarray] | None = None
+        # truth() and odometry() of every robot, until the state changes.
+        self._truth: list[RobotState] | None = None
+        self._odometry: list[RobotState] | None = None
+        # The last step left every pose and velocity as it was, touching nothing, and no
+        # command or pose has changed since: the next step would compute the same numbers
+        # again (a parked or deadlocked fleet), so it only advances time and odometry.
+        self._fixed = False
 
     def _init_obstacles(self) -> None:
         obs = self.scenario.obstacles
@@ -186,6 +217,15 @@ class World:
         self._near_obs2 = (self._bound[:, None] + all_bound[None, :]) ** 2
         near_rr = (self._bound[:, None] + self._bound[None, :]) ** 2
         self._near_rr2 = np.where(np.triu(np.ones_like(near_rr, dtype=bool), 1), near_rr, -1.0)
+        # Both at once, robots after the obstacles (one broad phase per step), with a buffer
+        # for their centres (the robots' part is written each step).
+        self._near_all2 = np.concatenate((self._near_obs2, self._near_rr2), axis=1)
+        n = len(self.ids)
+        self._broad_x = np.concatenate((self._all_obs_x, np.zeros(n)))
+        self._broad_y = np.concatenate((self._all_obs_y, np.zeros(n)))
+        # Every robot moves (none reverted): read-only, copied before any is marked stopped.
+        self._all_moved = np.ones(n, dtype=bool)
+        self._all_moved.setflags(write=False)
         # Exact tests of fixed rectangles from scalar tuples; their corners never change.
         self._obs_t: list[tuple[tuple[float, float], ...]] = [
             ((c[0], c[1]), (h[0], h[1]), (u[0], u[1]))
@@ -193,12 +233,56 @@ class World:
                 self._obs_c.tolist(), self._obs_h.tolist(), self._obs_u.tolist(), strict=True
             )
         ]
-        self._obs_vertices = rect_vertices(self._obs_c, self._obs_h, self._obs_u)
-        # Clearance overlap tests: pairs nearer than this (squared, m^2) get an exact test.
-        slack = _BOUND_SLACK_M
-        self._touch_obs2 = (self._bound[:, None] + self._obs_bound[None, :] + slack) ** 2
-        touch_rr = (self._bound[:, None] + self._bound[None, :] + slack) ** 2
-        self._touch_rr2 = np.where(np.eye(touch_rr.shape[0], dtype=bool), -1.0, touch_rr)
+        self._init_clearances()
+
+    def _init_clearances(self) -> None:
+        """Flat index arrays of every (corner, rectangle) pair the clearances need.
+
+        A clearance is the nearest corner-to-rectangle distance both ways (as
+        rect_rect_distance), 0 for overlapping pairs. All of them are one flat array of
+        (corner, rectangle) elements (numpy is fastest on those): corner by corner (so that the
+        nearest corner is an elementwise minimum of four blocks), each block holding robot
+        corners against obstacles, obstacle corners against robots, then robot corners against
+        robots. Points index robot corners (q n + i) then obstacle corners; rectangles index
+        obstacles then robots. What belongs to the fixed obstacles is gathered here once.
+        """
+        n, k, slack = len(self.ids), self._n_rects, _BOUND_SLACK_M
+        hx, hy = self._half[:, 0].copy(), self._half[:, 1].copy()
+        ocx, ocy = self._obs_c[:, 0].copy(), self._obs_c[:, 1].copy()
+        oux, ouy = self._obs_u[:, 0].copy(), self._obs_u[:, 1].copy()
+        ohx, ohy = self._obs_h[:, 0].copy(), self._obs_h[:, 1].copy()
+        ovx, ovy = (np.concatenate(v) for v in rect_vertices_xy(ocx, ocy, ohx, ohy, oux, ouy))
+        self._obs_static = (ovx, ovy, ocx, ocy, oux, ouy)
+        points, rects = [], []
+        for q in range(4):
+            i, j = (a.ravel() for a in np.indices((n, k)))
+            points += [q * n + i, 4 * n + q * k + j]
+            rects += [j, k + i]
+            i, j = (a.ravel() for a in np.indices((n, n)))
+            points.append(q * n + i)
+            rects.append(k + j)
+        self._cl_points, self._cl_rects = np.concatenate(points), np.concatenate(rects)
+        self._cl_half = (
+            np.concatenate((ohx, hx)).take(self._cl_rects),
+            np.concatenate((ohy, hy)).take(self._cl_rects),
+        )
+        # Pairs (robot, obstacle) then ordered pairs of robots, for exact overlap tests where
+        # the bounding circles meet: robot index, rectangle index (obstacles then robots).
+        i, j = (a.ravel() for a in np.indices((n, k)))
+        a, b = np.nonzero(~np.eye(n, dtype=bool))
+        self._touch_pairs = (np.concatenate((i, a)), np.concatenate((j, k + b)))
+        bound = np.concatenate((self._obs_bound, self._bound))
+        self._touch2 = (
+            self._bound.take(self._touch_pairs[0]) + bound.take(self._touch_pairs[1]) + slack
+        ) ** 2
+        # Circles (robot, circle): centre distance to the footprint, less the radius.
+        robot, circle = (a.ravel() for a in np.indices((n, self._circ_r.shape[0])))
+        self._rcirc_robot = robot
+        self._rcirc = (
+            self._circ_c[:, 0].take(circle), self._circ_c[:, 1].take(circle), hx.take(robot),
+            hy.take(robot), self._circ_r.take(circle),
+        )  # fmt: skip
+        self._hx, self._hy = hx, hy
 
     def _init_sonar(self, rays_per_beam: int) -> None:
         xy, th, owner, offsets, lo, hi, base = [], [], [], [], [], [], []
@@ -214,17 +298,24 @@ class World:
             hi.append(np.full(m.n_sonars, m.sonar_max_m))
         self.rays_per_beam = rays_per_beam
         disc_xy = np.concatenate(xy)
-        self._disc_x, self._disc_y = disc_xy[:, 0].copy(), disc_xy[:, 1].copy()
-        self._disc_th = np.concatenate(th)
         self._disc_owner = np.concatenate(owner)
         self._disc_offsets = np.concatenate(offsets)
-        self._disc_half_beam = np.abs(self._disc_offsets).max(axis=1)
         self._disc_min = np.concatenate(lo)
         self._disc_max = np.concatenate(hi)
         self._disc_base = np.array(base, dtype=np.int64)
-        self._ring_size = np.array([m.n_sonars for m in self.models], dtype=np.int64)
-        self._rings = [np.arange(m.n_sonars) for m in self.models]
+        # The fixed per-disc values a cast needs, gathered with one take: position (m) and
+        # heading (rad) in the robot frame, half beam (rad).
+        self._disc_static = np.stack(
+            (disc_xy[:, 0], disc_xy[:, 1], np.concatenate(th),
+             np.abs(self._disc_offsets).max(axis=1))
+        )  # fmt: skip
+        self._base_list: list[int] = self._disc_base.tolist()
+        self._ring_lists = [list(range(m.n_sonars)) for m in self.models]
         self._all_discs = np.arange(count)
+        # Each disc's last noise-free echo distance (m) and the pose epoch it was cast at.
+        self._echo_t = np.zeros(count)
+        self._echo_epoch = np.full(count, -1, dtype=np.int64)
+        self._cast_epoch = -1
         # Firing arrays of ARRAY_SIZE consecutive discs, robot by robot (see fire_sonars).
         arrays = [
             (i, first, min(ARRAY_SIZE, m.n_sonars - first))
@@ -268,18 +359,22 @@ class World:
     def truth(self, robot_id: int) -> RobotState:
         """True pose and velocity of ``robot_id``."""
         i = self.index(robot_id)
-        return RobotState(
-            float(self._x[i]), float(self._y[i]), float(self._th[i]), float(self._v[i]),
-            float(self._w[i]),
-        )  # fmt: skip
+        if self._truth is None:
+            self._truth = self._states(self._x, self._y, self._th, self._v, self._w)
+        return self._truth[i]
 
     def odometry(self, robot_id: int) -> RobotState:
         """Odometry pose of ``robot_id`` with the velocities its encoders measured last step."""
         i = self.index(robot_id)
-        return RobotState(
-            float(self._ox[i]), float(self._oy[i]), float(self._oth[i]), float(self._ov[i]),
-            float(self._ow[i]),
-        )  # fmt: skip
+        if self._odometry is None:
+            self._odometry = self._states(self._ox, self._oy, self._oth, self._ov, self._ow)
+        return self._odometry[i]
+
+    @staticmethod
+    def _states(*arrays: np.ndarray) -> list[RobotState]:
+        """Every robot's RobotState from (x, y, θ, v, ω) arrays: built once per step and shared
+        (they are immutable), since controllers and recorders ask for them robot by robot."""
+        return [RobotState(*row) for row in zip(*(a.tolist() for a in arrays), strict=True)]
 
     def motors_enabled(self, robot_id: int) -> bool:
         """Whether ``robot_id``'s motors are enabled."""
@@ -296,6 +391,8 @@ class World:
 
     def contact_pairs(self) -> tuple[tuple[str, str], ...]:
         """Pairs currently touching, as ("robot<id>", "robot<id>" | "box<k>" | "wall<k>" | ...)."""
+        if not (self._n_rr_contacts or self._n_ro_contacts):
+            return ()
         pairs = []
         for i, j in zip(*np.nonzero(np.triu(self._rr_contact, 1)), strict=True):
             pairs.append((f"robot{self.ids[i]}", f"robot{self.ids[j]}"))
@@ -312,7 +409,11 @@ class World:
         i = self.index(robot_id)
         if not self._enabled[i]:
             return
-        self._v_cmd[i], self._w_cmd[i] = self.models[i].clamp(float(v_m_s), float(omega_rad_s))
+        v, w = self.models[i].clamp(float(v_m_s), float(omega_rad_s))
+        # The sign of a zero target never changes a step's numbers: == is enough here.
+        if v != self._v_cmd[i] or w != self._w_cmd[i]:
+            self._fixed = False
+        self._v_cmd[i], self._w_cmd[i] = v, w
 
     def set_motors(self, robot_id: int, enabled: bool) -> None:
         """Enable or disable the motors; either way the target velocity becomes 0."""
@@ -320,6 +421,7 @@ class World:
         self._enabled[i] = bool(enabled)
         self._v_cmd[i] = 0.0
         self._w_cmd[i] = 0.0
+        self._fixed = False
 
     def set_pose(self, robot_id: int, x_m: float, y_m: float, theta_rad: float) -> None:
         """Move the TRUE pose (m, m, rad) of ``robot_id`` (SIM_SET_POSE); odometry is untouched.
@@ -330,14 +432,27 @@ class World:
         i = self.index(robot_id)
         if not all(math.isfinite(a) for a in (x_m, y_m, theta_rad)):
             raise SimError(f"pose must be finite, got ({x_m}, {y_m}, {theta_rad})")
+        self._own_odometry()
         self._x[i], self._y[i] = x_m, y_m
         self._th[i] = _wrap(np.float64(theta_rad))
         self._fp = None
+        self._pose_epoch += 1
+        self._fixed = False
+        self._truth = self._odometry = None
 
     def reset_odometry(self, robot_id: int) -> None:
         """Set ``robot_id``'s odometry pose to (0, 0, 0) (ARCOS SETO)."""
         i = self.index(robot_id)
+        self._own_odometry()
         self._ox[i] = self._oy[i] = self._oth[i] = 0.0
+        self._odometry = None
+        self._fixed = False
+
+    def _own_odometry(self) -> None:
+        """Give the odometry arrays of their own, to be changed apart from the truth."""
+        if self._odom_is_truth:
+            self._ox, self._oy, self._oth = self._ox.copy(), self._oy.copy(), self._oth.copy()
+            self._odom_is_truth = False
 
     # ---------------------------------------------------------------------------- motion
     def step(self, n: int = 1) -> None:
@@ -357,11 +472,13 @@ class World:
         c[:, 0], c[:, 1] = x, y
         return c, unit(th)
 
-    def _footprint_cache(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Centres (N, 2), unit x axes (N, 2) and corners (N, 4, 2) at the true poses (m)."""
+    def _footprint_cache(self) -> tuple[np.ndarray, ...]:
+        """Centre x, y, unit x axis x, y (N,) and corner x, y (4 N,, corner by corner) (m)."""
         if self._fp is None:
-            c, u = self._footprints(self._x, self._y, self._th)
-            self._fp = (c, u, rect_vertices(c, self._half, u))
+            cx, cy = self._x, self._y
+            ux, uy = np.cos(self._th), np.sin(self._th)
+            vx, vy = rect_vertices_xy(cx, cy, self._hx, self._hy, ux, uy)
+            self._fp = (cx, cy, ux, uy, np.concatenate(vx), np.concatenate(vy))
         return self._fp
 
     def _obstacle_pairs_overlap(
@@ -421,7 +538,11 @@ class World:
         return np.nonzero(dx * dx + dy * dy < self._near_rr2)
 
     def _step_once(self) -> None:
+        if self._fixed:
+            self._step_fixed()
+            return
         dt = self.dt_s
+        n = len(self.ids)
         x, y, th, v0, w0 = self._x, self._y, self._th, self._v, self._w
         # Targets are 0 while motors are disabled: set_motors zeroes them, set_command waits.
         v_t, w_t = self._v_cmd, self._w_cmd
@@ -436,13 +557,19 @@ class World:
         nth = _wrap(th + w * dt)
         changed = (v != 0.0) | (w != 0.0)
 
-        # Robot x obstacle: bounding circles first, exact tests only for the few near pairs.
-        blocked = np.zeros(len(self.ids), dtype=bool)
+        # Broad phase at the new poses, bounding circles of every robot against every obstacle
+        # and every other robot; exact tests only for the few near pairs.
         ro_i, ro_k = _NO_PAIRS, _NO_PAIRS
-        if self._near_obs2.shape[1]:
-            dx = nx[:, None] - self._all_obs_x[None, :]
-            dy = ny[:, None] - self._all_obs_y[None, :]
-            ro_i, ro_k = np.nonzero(dx * dx + dy * dy < self._near_obs2)
+        near_rr = None
+        n_obs = self._near_obs2.shape[1]
+        if n_obs:
+            px, py = self._broad_x, self._broad_y
+            px[n_obs:], py[n_obs:] = nx, ny
+            dx, dy = nx[:, None] - px, ny[:, None] - py
+            near = dx * dx + dy * dy < self._near_all2
+            ro_i, ro_k = near[:, :n_obs].nonzero()
+            near_rr = near[:, n_obs:]
+        stopped = _NO_PAIRS
         if ro_i.shape[0]:
             hit = self._obstacle_pairs_overlap(ro_i, ro_k, nx, ny, nth)
             ro_i, ro_k = ro_i[hit], ro_k[hit]
@@ -450,45 +577,82 @@ class World:
                 # Pairs already overlapping before the step do not block (drive out freely).
                 old = self._obstacle_pairs_overlap(ro_i, ro_k, x, y, th)
                 stopper = ro_i[~old]
-                blocked[stopper[changed[stopper]]] = True
+                stopped = stopper[changed[stopper]]
 
         # Robot x robot: each pass reverts at least one moving robot, so n + 1 passes always
         # suffice; with every robot at its old pose only pre-existing overlaps remain.
-        moved = ~blocked
-        reverted = bool(blocked.any())
+        reverted = stopped.shape[0] > 0
+        moved = self._all_moved
+        if reverted:
+            moved = np.ones(n, dtype=bool)
+            moved[stopped] = False
         rr_i, rr_j = _NO_PAIRS, _NO_PAIRS
         fx, fy, fth = nx, ny, nth
-        for _ in range(len(self.ids) + 1):
+        for _ in range(n + 1):
             if reverted:
                 fx, fy = np.where(moved, nx, x), np.where(moved, ny, y)
                 fth = np.where(moved, nth, th)
-            i, j = self._near_robot_pairs(fx, fy)
+            if reverted or near_rr is None:
+                i, j = self._near_robot_pairs(fx, fy)
+            else:
+                i, j = near_rr.nonzero()
             if i.shape[0] == 0:
                 break
             ov = self._robot_pairs_overlap(i, j, fx, fy, fth)
-            i, j = i[ov], j[ov]
-            if i.shape[0] == 0:
+            if not ov.any():
                 break
+            i, j = i[ov], j[ov]
             rr_i, rr_j = np.concatenate((rr_i, i)), np.concatenate((rr_j, j))
             new = ~self._robot_pairs_overlap(i, j, x, y, th)
             ends = np.concatenate((i[new], j[new]))
             newly = ends[moved[ends] & changed[ends]]
             if newly.shape[0] == 0:
                 break
+            if not reverted:
+                moved = moved.copy()
             moved[newly] = False
             reverted = True
         if reverted:
-            blocked |= ~moved
+            blocked = ~moved
             v[blocked] = 0.0
             w[blocked] = 0.0
             self._last_block_ns[blocked] = self.time_ns + self.dt_ns
             nx, ny, nth = np.where(moved, nx, x), np.where(moved, ny, y), np.where(moved, nth, th)
+        still = not (reverted or changed.any()) and (
+            nx.tobytes() == x.tobytes()
+            and ny.tobytes() == y.tobytes()
+            and nth.tobytes() == th.tobytes()
+        )
+        if not still:
+            self._pose_epoch += 1
+            self._fp = None
         self._x, self._y, self._th = nx, ny, nth
-        self._fp = None
         self._v, self._w = v, w
-        self._integrate_odometry(dt)
+        if self._odom_is_truth and not reverted:
+            # The same numbers _integrate_odometry would compute: mid, step and heading alike.
+            self._ox, self._oy, self._oth = nx, ny, nth
+            self._ov, self._ow = v, w
+        else:
+            self._own_odometry()
+            self._integrate_odometry(dt)
         self.time_ns += self.dt_ns
+        self._truth = self._odometry = None
         self._update_contacts(ro_i, ro_k, rr_i, rr_j)
+        self._fixed = (
+            still
+            and v.tobytes() == v0.tobytes()
+            and w.tobytes() == w0.tobytes()
+            and ro_i.shape[0] == 0
+            and rr_i.shape[0] == 0
+            and not (self._n_ro_contacts or self._n_rr_contacts)
+        )
+
+    def _step_fixed(self) -> None:
+        """A step of a fleet that stays as it is (see ``_fixed``): time and odometry only."""
+        if not self._odom_is_truth:
+            self._integrate_odometry(self.dt_s)
+            self._odometry = None
+        self.time_ns += self.dt_ns
 
     def _integrate_odometry(self, dt: float) -> None:
         ov, ow = self._v, self._w
@@ -536,7 +700,7 @@ class World:
             self._rr_contact[rr_j, rr_i] = True
             if stay.any():
                 i, j = np.nonzero(stay)
-                c, u, _ = self._footprint_cache()
+                c, u = self._footprints(self._x, self._y, self._th)
                 h = self._half
                 far = rect_rect_distance(c[i], h[i], u[i], c[j], h[j], u[j]) > CONTACT_RELEASE_M
                 self._rr_contact[i[far], j[far]] = False
@@ -546,8 +710,7 @@ class World:
     # ------------------------------------------------------------------------ clearances
     def _robot_obstacle_distance(self, i: np.ndarray, k: np.ndarray) -> np.ndarray:
         """Footprint-to-obstacle distances (m) for pairs (robot index i, obstacle index k)."""
-        c, u, _ = self._footprint_cache()
-        c, u = c[i], u[i]
+        c, u = self._footprints(self._x[i], self._y[i], self._th[i])
         h = self._half[i]
         out = np.empty(i.shape[0])
         rect = k < self._n_rects
@@ -567,62 +730,68 @@ class World:
 
         0 when overlapping, ``inf`` in a world without obstacles.
         """
-        return float(self._clearances(np.array([self.index(robot_id)]))[0])
+        return float(self.obstacle_clearances()[self.index(robot_id)])
 
     def obstacle_clearances(self) -> np.ndarray:
         """:meth:`min_obstacle_clearance` of every robot at once, (N,) in scenario order (m)."""
-        return self._clearances(np.arange(len(self.ids)))
+        return self._clearance_cache()[0].copy()
 
-    def _clearances(self, rows: np.ndarray) -> np.ndarray:
-        c, u, v = self._footprint_cache()
-        c, u, v = c[rows], u[rows], v[rows]
-        h = self._half[rows]
-        best = np.full(rows.shape[0], np.inf)
-        if self._n_rects:
-            # As rect_rect_distance (the fewest corner distances, 0 where overlapping), with the
-            # obstacles' corners computed once and exact overlap tests for near pairs only.
-            d = np.minimum(
-                self._corner_distances(v, self._obs_c, self._obs_h, self._obs_u),
-                self._corner_distances(self._obs_vertices, c, h, u).T,
-            )
-            dx = c[:, 0, None] - self._obs_c[None, :, 0]
-            dy = c[:, 1, None] - self._obs_c[None, :, 1]
-            i, k = np.nonzero(dx * dx + dy * dy < self._touch_obs2[rows, : self._n_rects])
-            if i.shape[0]:
-                over = self._rect_overlaps(i, k, (c, h, u), (self._obs_c, self._obs_h, self._obs_u))
-                d[i[over], k[over]] = 0.0
-            best = np.minimum(best, d.min(axis=1))
+    def _clearance_cache(self) -> tuple[np.ndarray, np.ndarray]:
+        """Obstacle clearances (N,) and robot separations (N, N) (m) at the true poses."""
+        if self._clear_cache is None or self._clear_cache[0] != self._pose_epoch:
+            self._clear_cache = (self._pose_epoch, *self._clearances())
+        return self._clear_cache[1], self._clear_cache[2]
+
+    def _clearances(self) -> tuple[np.ndarray, np.ndarray]:
+        """Obstacle clearances (N,) and robot separations (N, N) (m), computed."""
+        cx, cy, ux, uy, vx, vy = self._footprint_cache()
+        n, k = len(self.ids), self._n_rects
+        ovx, ovy, ocx, ocy, oux, ouy = self._obs_static
+        pts, rects = self._cl_points, self._cl_rects
+        rcx, rcy = np.concatenate((ocx, cx)), np.concatenate((ocy, cy))
+        d = point_rect_distance_xy(
+            np.concatenate((vx, ovx)).take(pts), np.concatenate((vy, ovy)).take(pts),
+            rcx.take(rects), rcy.take(rects), np.concatenate((oux, ux)).take(rects),
+            np.concatenate((ouy, uy)).take(rects), *self._cl_half,
+        )  # fmt: skip
+        d = _nearest_corner(d)
+        # Robot corners to obstacles and obstacle corners to robots; robots both ways (the
+        # transpose); then 0 where the rectangles overlap.
+        obstacle = np.minimum(d[: n * k], d[n * k : 2 * n * k]).reshape(n, k)
+        robot = d[2 * n * k :].reshape(n, n)
+        robot = np.minimum(robot, robot.T)
+        a, b = self._touch_pairs
+        dx, dy = rcx.take(b) - cx.take(a), rcy.take(b) - cy.take(a)
+        near = (dx * dx + dy * dy < self._touch2).nonzero()[0]
+        if near.shape[0]:
+            i, j = a.take(near), b.take(near)
+            for r, q, over in zip(i.tolist(), j.tolist(), self._rect_overlaps(i, j), strict=True):
+                if over and q < k:
+                    obstacle[r, q] = 0.0
+                elif over:
+                    robot[r, q - k] = 0.0
+        robot.reshape(-1)[:: n + 1] = np.inf
+        best = obstacle.min(axis=1) if k else np.full(n, np.inf)
         if self._circ_r.shape[0]:
-            d = point_rect_distance(self._circ_c[None], c[:, None], h[:, None], u[:, None])
-            best = np.minimum(best, np.maximum(d - self._circ_r[None], 0.0).min(axis=1))
-        return best
+            rows = self._rcirc_robot
+            ccx, ccy, hx, hy, r = self._rcirc
+            c = point_rect_distance_xy(
+                ccx, ccy, cx.take(rows), cy.take(rows), ux.take(rows), uy.take(rows), hx, hy
+            )
+            best = np.minimum(best, np.maximum(c - r, 0.0).reshape(n, -1).min(axis=1))
+        return best, robot
 
-    @staticmethod
-    def _corner_distances(
-        corners: np.ndarray, c: np.ndarray, h: np.ndarray, u: np.ndarray
-    ) -> np.ndarray:
-        """(A, B): distance (m) from the nearest of the corners (A, 4, 2) of a to rectangle b."""
-        return point_rect_distance(
-            corners[:, None], c[None, :, None], h[None, :, None], u[None, :, None]
-        ).min(axis=-1)
-
-    @staticmethod
-    def _rect_overlaps(
-        i: np.ndarray,
-        j: np.ndarray,
-        a: tuple[np.ndarray, np.ndarray, np.ndarray],
-        b: tuple[np.ndarray, np.ndarray, np.ndarray],
-    ) -> np.ndarray:
-        """rects_overlap of rectangles a[i] and b[j] (centres, half extents, unit x axes), per pair."""
-        if i.shape[0] > _SCALAR_PAIRS:
-            return rects_overlap(*(p[i] for p in a), *(p[j] for p in b))
-        ta = [p.tolist() for p in a]
-        tb = [p.tolist() for p in b]
-        hits = [
-            rect_pair_overlap(*(tuple(p[r]) for p in ta), *(tuple(p[q]) for p in tb))
-            for r, q in zip(i.tolist(), j.tolist(), strict=True)
-        ]
-        return np.array(hits, dtype=bool)
+    def _rect_overlaps(self, i: np.ndarray, j: np.ndarray) -> list[bool]:
+        """rects_overlap of robot i's footprint and rectangle j (obstacles, then robots)."""
+        cx, cy, ux, uy, _, _ = self._footprint_cache()
+        xs, ys, cs, ss = cx.tolist(), cy.tolist(), ux.tolist(), uy.tolist()
+        half, k = self._half_t, self._n_rects
+        hits = []
+        for a, b in zip(i.tolist(), j.tolist(), strict=True):
+            r = b - k
+            that = self._obs_t[b] if r < 0 else ((xs[r], ys[r]), half[r], (cs[r], ss[r]))
+            hits.append(rect_pair_overlap((xs[a], ys[a]), half[a], (cs[a], ss[a]), *that))
+        return hits
 
     def robot_separation(self, id_a: int, id_b: int) -> float:
         """Footprint-to-footprint distance (m) between two robots (exact; 0 when overlapping)."""
@@ -633,20 +802,7 @@ class World:
 
     def robot_separations(self) -> np.ndarray:
         """(N, N) footprint-to-footprint distances (m) in scenario order; ``inf`` on the diagonal."""
-        c, u, v = self._footprint_cache()
-        h = self._half
-        # As rect_rect_distance: the distance from i's corners to j and from j's to i are the
-        # same matrix transposed; exact overlap tests only for pairs whose bounding circles meet.
-        corner = self._corner_distances(v, c, h, u)
-        d = np.minimum(corner, corner.T)
-        dx = c[:, 0, None] - c[None, :, 0]
-        dy = c[:, 1, None] - c[None, :, 1]
-        i, j = np.nonzero(dx * dx + dy * dy < self._touch_rr2)
-        if i.shape[0]:
-            over = self._rect_overlaps(i, j, (c, h, u), (c, h, u))
-            d[i[over], j[over]] = 0.0
-        np.fill_diagonal(d, np.inf)
-        return d
+        return self._clearance_cache()[1].copy()
 
     # ----------------------------------------------------------------------------- sonar
     def sonar_ranges(self, robot_id: int, discs: np.ndarray | None = None) -> np.ndarray:
@@ -665,25 +821,27 @@ class World:
         """
         if not requests:
             return {}
-        rows, parts = [], []
+        rings = []
         for rid, discs in requests.items():
             i = self.index(rid)
-            rows.append(i)
-            parts.append(
-                self._rings[i] if discs is None else np.asarray(discs, dtype=np.int64).ravel()
+            local = (
+                self._ring_lists[i]
+                if discs is None
+                else np.asarray(discs, dtype=np.int64).ravel().tolist()
             )
-        counts = [p.shape[0] for p in parts]
-        local = np.concatenate(parts)
-        # Validate every index at once: each must fall inside its own robot's ring.
-        bad = (local < 0) | (local >= np.repeat(self._ring_size.take(rows), counts))
-        if bad.any():
-            rid = list(requests)[int(np.searchsorted(np.cumsum(counts), np.argmax(bad), "right"))]
-            raise SimError(f"robot {rid} was asked for discs outside its ring: {requests[rid]}")
-        ranges = self._cast(local + np.repeat(self._disc_base.take(rows), counts))
+            rings.append((i, local))
+        # Every index must fall inside its own robot's ring (checked once all ids are known).
+        flat: list[int] = []
+        for (i, local), rid in zip(rings, requests, strict=True):
+            if local and (min(local) < 0 or max(local) >= len(self._ring_lists[i])):
+                raise SimError(f"robot {rid} was asked for discs outside its ring: {requests[rid]}")
+            base = self._base_list[i]
+            flat += [base + d for d in local]
+        ranges = self._cast(np.array(flat, dtype=np.int64))
         out, start = {}, 0
-        for rid, count in zip(requests, counts, strict=True):
-            out[rid] = ranges[start : start + count]
-            start += count
+        for rid, (_, local) in zip(requests, rings, strict=True):
+            out[rid] = ranges[start : start + len(local)]
+            start += len(local)
         return out
 
     def sonar_all(self) -> dict[int, np.ndarray]:
@@ -736,37 +894,49 @@ class World:
         """Ranges (m) of the discs with global indices ``g``."""
         if g.shape[0] == 0:
             return np.zeros(0)
+        lo, hi = self._disc_min.take(g), self._disc_max.take(g)
+        # Moved since the last cast: nothing kept can be of this epoch (skip the check).
+        epoch = self._pose_epoch
+        if self._cast_epoch == epoch and (self._echo_epoch.take(g) == epoch).all():
+            t = self._echo_t.take(g)
+        else:
+            t = self._echo_distances(g, hi)
+            self._echo_t[g] = t
+            self._echo_epoch[g] = epoch
+            self._cast_epoch = epoch
+        if self._range_std > 0.0:
+            t = t + self._range_std * self._rng.standard_normal(t.shape[0])
+        # Clipped to the disc's limits; no echo (inf, finite poses never give NaN) reads the
+        # maximum range, as np.where(isfinite(t), np.clip(t, lo, hi), hi) without its overhead.
+        ranges = np.minimum(np.maximum(t, lo), hi)
+        if self._dropout > 0.0:
+            ranges = np.where(self._rng.random(t.shape[0]) < self._dropout, hi, ranges)
+        return ranges
+
+    def _echo_distances(self, g: np.ndarray, reach: np.ndarray) -> np.ndarray:
+        """Noise-free distance (m) to the nearest echo of the discs ``g`` (``inf``: none)."""
         # Every rectangle the sonar can see: the obstacles (fixed), then the robots' footprints.
         rect_c, rect_u = self._sonar_rects[0], self._sonar_rects[2]
         m = self._n_rects
         rect_c[m:, 0], rect_c[m:, 1] = self._x, self._y
-        np.cos(self._th, out=rect_u[m:, 0])
-        np.sin(self._th, out=rect_u[m:, 1])
+        cos_all, sin_all = np.cos(self._th), np.sin(self._th)
+        rect_u[m:, 0], rect_u[m:, 1] = cos_all, sin_all
         r = self._disc_owner.take(g)
         th = self._th.take(r)
-        cos, sin = rect_u[m:, 0].take(r), rect_u[m:, 1].take(r)
-        dx, dy = self._disc_x.take(g), self._disc_y.take(g)
+        cos, sin = cos_all.take(r), sin_all.take(r)
+        dx, dy, dth, half_beam = self._disc_static.take(g, axis=1)
         origins = np.empty((g.shape[0], 2))
         origins[:, 0] = self._x.take(r) + cos * dx - sin * dy
         origins[:, 1] = self._y.take(r) + sin * dx + cos * dy
-        lo, hi = self._disc_min.take(g), self._disc_max.take(g)
-        t = cast_discs(
+        return cast_discs(
             origins,
-            th + self._disc_th.take(g),
+            th + dth,
             self._disc_offsets.take(g, axis=0),
-            self._disc_half_beam.take(g),
-            hi,
+            half_beam,
+            reach,
             r,
             rect_c[m:],
             self._sonar_rects,
             (self._circ_c, self._circ_r),
             self._cos_incidence,
         )
-        hit = np.isfinite(t)
-        if self._range_std > 0.0:
-            t = t + self._range_std * self._rng.standard_normal(t.shape[0])
-        # np.clip's semantics, without its wrapper's overhead.
-        ranges = np.where(hit, np.minimum(np.maximum(t, lo), hi), hi)
-        if self._dropout > 0.0:
-            ranges = np.where(self._rng.random(t.shape[0]) < self._dropout, hi, ranges)
-        return ranges
