@@ -66,6 +66,12 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     add_parsers(sub)
 
 
+def _add_observe(sub: argparse._SubParsersAction) -> None:
+    from fleet.observe.commands import add_parsers
+
+    add_parsers(sub)
+
+
 def _add_bench(sub: argparse._SubParsersAction) -> None:
     from benches.cli import add_bench_parsers
 
@@ -85,6 +91,9 @@ _REGISTRARS = {
     "estop": _add_agent_tools,
     "master": _add_master,
     "run": _add_run,
+    "record": _add_observe,
+    "view": _add_observe,
+    "replay": _add_observe,
     "bench": _add_bench,
 }
 

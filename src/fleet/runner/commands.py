@@ -76,10 +76,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
             scenario_ref=args.scenario, scenario=scenario, mode=args.mode, out_dir=out,
             time_scale=args.time_scale, seed=args.seed, style=args.style,
             navigator=args.navigator, progress=not args.quiet,
+            record=args.record, view_port=args.view,
         ))  # fmt: skip
     print(summary_table(result))
     print(f"report: {out / 'report.json'}")
     print(f"figures: {out / 'trajectory.png'}  {out / 'speeds.png'}")
+    if getattr(args, "record", False) and not args.inproc:
+        print(f"recording: {out / 'run.mcap'}")
     return exit_code(result)
 
 
@@ -102,4 +105,9 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
                    help="simulated seconds per wall second (distributed runs)")  # fmt: skip
     p.add_argument("--seed", type=int, default=0, help="simulator seed")
     p.add_argument("--quiet", action="store_true", help="no progress line")
+    p.add_argument("--record", action="store_true",
+                   help="distributed runs: record every message into <out>/run.mcap (fleet record)")  # fmt: skip
+    p.add_argument("--view", type=int, nargs="?", const=8765, default=None, metavar="PORT",
+                   help="distributed runs: serve the run live to Foxglove on ws://127.0.0.1:PORT "
+                        "(fleet view, default port 8765)")  # fmt: skip
     p.set_defaults(func=_cmd_run)

@@ -89,6 +89,8 @@ class LaunchOptions:
     startup_timeout_s: float = 60.0
     duration_s: float | None = None
     link_delay_ms: float = 0.0
+    record: bool = False
+    view_port: int | None = None
 
 
 def proc_cpu_ticks(pid: int) -> int | None:
@@ -290,6 +292,7 @@ def run_distributed(options: LaunchOptions) -> InprocResult:
                 entities.append(subscribe_typed(session, keys.all_robots(fleet, "status"),
                                                 RobotStatus, monitor.on_status, monitor.drops))  # fmt: skip
             try:
+                _start_observers(o, group, session, fleet, config)
                 _start_children(o, group, fleet, endpoint, base, config)
                 outcome = _supervise(o, group, monitor, interrupted)
             finally:
@@ -315,6 +318,28 @@ def run_distributed(options: LaunchOptions) -> InprocResult:
                            for c in group.children}  # fmt: skip
     write_outputs(recorder, report, out)
     return InprocResult(outcome, report, recorder, out)
+
+
+def _start_observers(o: LaunchOptions, group: ProcessGroup, session, fleet: str,
+                     config: Path, timeout_s: float = 30.0) -> None:  # fmt: skip
+    """``--record``: ``fleet record`` into ``<out>/run.mcap``; ``--view``: ``fleet view`` on
+    ``view_port``. Started first (so stopped last) and, for the recorder, waited for (its
+    liveliness token) so that the file holds the run from its first message."""
+    if o.view_port is not None:
+        group.start("view", ["view", "--config", str(config), "--port", str(o.view_port)])
+    if not o.record:
+        return
+    token = f"{keys.fleet_prefix(fleet)}/alive/recorder"
+    child = group.start("recorder", ["record", "--config", str(config), "--out",
+                                     str(o.out_dir / "run.mcap")])  # fmt: skip
+    pause = threading.Event()
+    for _ in range(int(timeout_s / _POLL_S)):
+        if any(r.ok is not None for r in session.liveliness().get(token, timeout=1.0)):
+            return
+        if child.exited() is not None:
+            break
+        pause.wait(_POLL_S)
+    raise RunError(f"fleet record did not start (log {child.log_path})")
 
 
 def _start_children(o: LaunchOptions, group: ProcessGroup, fleet: str, endpoint: str, base: int,

@@ -1,0 +1,395 @@
+"""``fleet replay``: a recording's sensor messages back on Zenoh, or its commands recomputed.
+
+- :func:`replay` republishes every recorded pose, sonar scan and status (optionally one robot's)
+  on ``fleet/<fleet>/<topic>`` at the recorded pace (log times) or ``rate`` x faster, holding the
+  robots' recorded liveliness tokens, so that a master (or an agent's local controller fed by a
+  test) runs against recorded inputs. Commands that come back on ``robot/*/cmd_vel`` are matched
+  to the recorded ones by (robot, ``answers_seq``) and compared.
+- :func:`check_inproc` (``--check``) runs the master's controller in process, no Zenoh: a
+  :class:`~fleet.control.driver.DriverGroup` built from the attached scenario is fed the recorded
+  poses and sonar scans in log-time order exactly as the centralized master is (every pose to
+  every driver, a step when both halves of a sample are in, goals fixed from the first poses),
+  with the recorder's receive times as the master's arrival and step times. It is a regression
+  tool for the navigator: commands are compared with the recorded ones, largest difference
+  reported. Sequential recordings are compared the same way (their master stepped on queried
+  states at its own pace, so differences are larger); decentralized ones are not supported.
+
+Units: m/s and rad/s for the differences; times integer ns.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import zenoh
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+from pydantic import ValidationError
+
+from fleet.bus import BusError, open_session
+from fleet.control.driver import DriverGroup
+from fleet.control.errors import ControlError
+from fleet.control.fleet import fleet_spec
+from fleet.observe.errors import ObserveError
+from fleet.observe.record import FLEET_METADATA, SCENARIO_ATTACHMENT
+from fleet.observe.tap import Liveliness
+from fleet.schemas import keys
+from fleet.schemas.config import Scenario, ZenohSettings
+from fleet.schemas.errors import SchemaError
+from fleet.schemas.messages import (
+    MESSAGE_TYPES,
+    Message,
+    Pose,
+    RobotStatus,
+    SonarScan,
+    VelocityCommand,
+    decode,
+    encode,
+)
+
+__all__ = [
+    "CheckResult",
+    "Recorded",
+    "Recording",
+    "ReplayOptions",
+    "ReplayReport",
+    "check_inproc",
+    "load_recording",
+    "replay",
+    "run_replay",
+]
+
+log = logging.getLogger(__name__)
+
+_NS = 1_000_000_000
+_REPLAYED = (Pose, SonarScan, RobotStatus)
+_MAX_WAIT_S = 1.0  # a pause longer than this in the recording is waited out in slices
+
+
+@dataclass(frozen=True)
+class Recorded:
+    """One recorded message: topic, log time (ns) and the validated model."""
+
+    topic: str
+    log_time_ns: int
+    msg: Message
+
+
+@dataclass(frozen=True)
+class Recording:
+    """A recording read back: metadata, the scenario if attached, messages in log-time order."""
+
+    path: Path
+    metadata: dict[str, str]
+    scenario: Scenario | None
+    messages: tuple[Recorded, ...]
+
+    @property
+    def fleet(self) -> str:
+        """The recorded fleet's name ("default" if the file does not say)."""
+        return self.metadata.get("fleet") or "default"
+
+
+def load_recording(path: Path) -> Recording:
+    """Read a ``fleet record`` MCAP file (JSON channels; scene channels skipped).
+
+    Raises:
+        ObserveError: the file cannot be read, or a message fails its model.
+    """
+    path = Path(path)
+    models: dict[str, type[Message]] = {**MESSAGE_TYPES, Liveliness.schema_name: Liveliness}
+    out: list[Recorded] = []
+    try:
+        with path.open("rb") as fh:
+            reader = make_reader(fh)
+            meta: dict[str, str] = {}
+            for m in reader.iter_metadata():
+                if m.name == FLEET_METADATA:
+                    meta = dict(m.metadata)
+            scenario = None
+            for a in reader.iter_attachments():
+                if a.name == SCENARIO_ATTACHMENT:
+                    scenario = Scenario.model_validate_json(bytes(a.data))
+            for schema, channel, message in reader.iter_messages(log_time_order=True):
+                cls = models.get(schema.name) if schema is not None else None
+                if cls is None or channel.message_encoding != "json":
+                    continue
+                out.append(Recorded(channel.topic, int(message.log_time),
+                                    cls.model_validate_json(message.data)))  # fmt: skip
+    except (OSError, McapError, ValidationError, ValueError) as exc:
+        raise ObserveError(f"{path}: cannot read recording: {type(exc).__name__}: {exc}") from None
+    return Recording(path, meta, scenario, tuple(out))
+
+
+@dataclass
+class CheckResult:
+    """Recomputed (or replayed-into) commands against the recorded ones.
+
+    Attributes:
+        recorded: recorded commands (one per robot and answered sample).
+        computed: commands computed now.
+        matched: commands in both.
+        max_dv_m_s, max_domega_rad_s: largest absolute differences.
+        worst: (robot id, answers_seq) of the largest speed difference, None if nothing matched.
+        p99_dv_m_s, p99_domega_rad_s: 99th percentiles of the differences.
+    """
+
+    recorded: int = 0
+    computed: int = 0
+    matched: int = 0
+    max_dv_m_s: float = 0.0
+    max_domega_rad_s: float = 0.0
+    p99_dv_m_s: float = 0.0
+    p99_domega_rad_s: float = 0.0
+    worst: tuple[int, int] | None = None
+    dv: list[float] = field(default_factory=list, repr=False)
+    domega: list[float] = field(default_factory=list, repr=False)
+
+    @staticmethod
+    def compare(recorded: dict[tuple[int, int], tuple[float, float]],
+                computed: dict[tuple[int, int], tuple[float, float]]) -> CheckResult:  # fmt: skip
+        """Match by (robot id, answers_seq) and measure the differences."""
+        r = CheckResult(recorded=len(recorded), computed=len(computed))
+        worst = -1.0
+        for k in sorted(recorded.keys() & computed.keys()):
+            (v0, w0), (v1, w1) = recorded[k], computed[k]
+            dv, dw = abs(v1 - v0), abs(w1 - w0)
+            r.dv.append(dv)
+            r.domega.append(dw)
+            if dv > worst:
+                worst, r.worst = dv, k
+        r.matched = len(r.dv)
+        if r.dv:
+            r.max_dv_m_s, r.max_domega_rad_s = max(r.dv), max(r.domega)
+            r.p99_dv_m_s = sorted(r.dv)[min(len(r.dv) - 1, int(0.99 * len(r.dv)))]
+            r.p99_domega_rad_s = sorted(r.domega)[min(len(r.dv) - 1, int(0.99 * len(r.dv)))]
+        return r
+
+    def within(self, tol_v_m_s: float, tol_omega_rad_s: float) -> bool:
+        """Something matched and every difference is within the tolerances."""
+        return (self.matched > 0 and self.max_dv_m_s <= tol_v_m_s
+                and self.max_domega_rad_s <= tol_omega_rad_s)  # fmt: skip
+
+    def fraction_within(self, tol_v_m_s: float, tol_omega_rad_s: float) -> float:
+        """The share (0-1) of matched commands within both tolerances (0 if none matched)."""
+        ok = sum(1 for dv, dw in zip(self.dv, self.domega, strict=True)
+                 if dv <= tol_v_m_s and dw <= tol_omega_rad_s)  # fmt: skip
+        return ok / self.matched if self.matched else 0.0
+
+    def summary(self) -> dict[str, object]:
+        """The figures as a JSON-ready dict."""
+        return {"recorded": self.recorded, "computed": self.computed, "matched": self.matched,
+                "max_dv_m_s": self.max_dv_m_s, "max_domega_rad_s": self.max_domega_rad_s,
+                "p99_dv_m_s": self.p99_dv_m_s, "p99_domega_rad_s": self.p99_domega_rad_s,
+                "worst": list(self.worst) if self.worst else None}  # fmt: skip
+
+    def describe(self) -> str:
+        """One human line."""
+        where = f" (robot {self.worst[0]}, sample {self.worst[1]})" if self.worst else ""
+        return (f"commands: {self.matched} matched of {self.recorded} recorded, "
+                f"{self.computed} computed; largest difference |dv| {self.max_dv_m_s:.4f} m/s"
+                f"{where}, |domega| {self.max_domega_rad_s:.4f} rad/s; p99 |dv| "
+                f"{self.p99_dv_m_s:.4f} m/s, |domega| {self.p99_domega_rad_s:.4f} rad/s")  # fmt: skip
+
+
+def _recorded_commands(
+    rec: Recording, robot: int | None
+) -> dict[tuple[int, int], tuple[float, float]]:
+    out: dict[tuple[int, int], tuple[float, float]] = {}
+    for m in rec.messages:
+        c = m.msg
+        if isinstance(c, VelocityCommand) and c.source != "teleop" and robot in (None, c.robot_id):
+            out.setdefault((c.robot_id, c.answers_seq), (c.v_m_s, c.omega_rad_s))
+    return out
+
+
+def check_inproc(
+    path: Path,
+    *,
+    robot: int | None = None,
+    navigator: str = "full",
+    scenario: Scenario | None = None,
+) -> CheckResult:
+    """Recompute every recorded command in process (see the module docstring) and compare.
+
+    Raises:
+        ObserveError: unreadable file, no scenario (neither attached nor given), or a recording
+            the controller refuses.
+    """
+    rec = load_recording(path)
+    sc = scenario or rec.scenario
+    if sc is None:
+        raise ObserveError(f"{path}: no scenario attached; pass --scenario")
+    style = rec.metadata.get("consensus") or None
+    try:
+        group = DriverGroup(fleet_spec(sc, style=style), navigator=navigator)
+    except ControlError as exc:
+        raise ObserveError(f"{path}: {exc}") from None
+    poses: dict[int, Pose] = {}
+    sonars: dict[int, SonarScan] = {}
+    answered: dict[int, int] = {}
+    goals_ready = False
+    computed: dict[tuple[int, int], tuple[float, float]] = {}
+    ids = set(group.drivers)
+    try:
+        for m in rec.messages:
+            msg, now = m.msg, m.log_time_ns
+            if isinstance(msg, Pose) and msg.robot_id in ids:
+                group.observe_pose(msg.robot_id, msg.seq, msg.x_m, msg.y_m, msg.theta_rad,
+                                   msg.v_m_s, msg.omega_rad_s, now)  # fmt: skip
+                poses[msg.robot_id] = msg
+                if not goals_ready and set(poses) == ids:
+                    if group.spec.style == "goal":
+                        group.fix_goals()
+                    goals_ready = True
+            elif isinstance(msg, SonarScan) and msg.robot_id in ids:
+                sonars[msg.robot_id] = msg
+            else:
+                continue
+            rid = msg.robot_id
+            pose, sonar = poses.get(rid), sonars.get(rid)
+            if (not goals_ready or pose is None or sonar is None or pose.seq != sonar.seq
+                    or answered.get(rid, -1) >= pose.seq):  # fmt: skip
+                continue
+            answered[rid] = pose.seq
+            if len(sonar.ranges_m) != group.drivers[rid].model.n_sonars:
+                continue
+            group.share_states(now, to=(rid,))
+            res = group.step(rid, pose.seq, pose.x_m, pose.y_m, pose.theta_rad, sonar.ranges_m,
+                             sonar.ages_s, now)  # fmt: skip
+            if robot in (None, rid):
+                computed[(rid, pose.seq)] = (res.v_m_s, res.omega_rad_s)
+    except ControlError as exc:
+        raise ObserveError(f"{path}: {exc}") from None
+    return CheckResult.compare(_recorded_commands(rec, robot), computed)
+
+
+@dataclass(frozen=True)
+class ReplayOptions:
+    """A replay onto Zenoh.
+
+    Attributes:
+        path: the MCAP file.
+        fleet: the fleet to publish as (None: the recorded one).
+        zenoh: Zenoh settings.
+        rate: K x the recorded pace (> 0).
+        robot: only this robot's messages (None: all).
+        settle_s: pause after declaring the tokens, before the first message (s).
+        linger_s: wait this long after the last message for the last commands (s).
+    """
+
+    path: Path
+    fleet: str | None = None
+    zenoh: ZenohSettings = field(default_factory=ZenohSettings)
+    rate: float = 1.0
+    robot: int | None = None
+    settle_s: float = 1.0
+    linger_s: float = 0.5
+
+
+@dataclass
+class ReplayReport:
+    """What a replay published, and the commands that came back compared with the recorded."""
+
+    published: int
+    wall_s: float
+    check: CheckResult
+
+    def summary(self) -> dict[str, object]:
+        """The figures as a JSON-ready dict."""
+        return {"published": self.published, "wall_s": round(self.wall_s, 3),
+                "commands": self.check.summary()}  # fmt: skip
+
+    def describe(self) -> str:
+        """Two human lines."""
+        return (f"replayed {self.published} messages in {self.wall_s:.1f} s\n"
+                f"{self.check.describe()}")  # fmt: skip
+
+
+def _events(rec: Recording, robot: int | None) -> Iterator[Recorded]:
+    for m in rec.messages:
+        msg = m.msg
+        if isinstance(msg, _REPLAYED) and robot in (None, msg.robot_id):
+            yield m
+
+
+def replay(session: zenoh.Session, options: ReplayOptions, stop: threading.Event) -> ReplayReport:
+    """Republish the recording on ``session`` (see the module docstring) until its end or ``stop``.
+
+    Raises:
+        ObserveError: unreadable file or a bad rate.
+    """
+    o = options
+    if not o.rate > 0:
+        raise ObserveError(f"rate must be > 0, got {o.rate}")
+    rec = load_recording(o.path)
+    fleet = o.fleet or rec.fleet
+    prefix = keys.fleet_prefix(fleet)
+    robots = sorted({m.msg.robot_id for m in _events(rec, o.robot)})
+    computed: dict[tuple[int, int], tuple[float, float]] = {}
+    lock = threading.Lock()
+
+    def on_cmd(sample: zenoh.Sample) -> None:
+        try:
+            c = decode(sample.payload.to_bytes(), VelocityCommand)
+        except SchemaError as exc:
+            log.debug("replay: undecodable command: %s", exc)
+            return
+        with lock:
+            computed.setdefault((c.robot_id, c.answers_seq), (c.v_m_s, c.omega_rad_s))
+
+    entities: list = [session.declare_subscriber(keys.all_robots(fleet, "cmd_vel"), on_cmd)]
+    entities += [session.liveliness().declare_token(keys.alive_robot(fleet, r)) for r in robots]
+    pubs: dict[str, zenoh.Publisher] = {}
+    published = 0
+    t0 = time.monotonic_ns()
+    try:
+        stop.wait(o.settle_s)
+        events = list(_events(rec, o.robot))
+        start_wall = time.monotonic_ns()
+        first = events[0].log_time_ns if events else 0
+        for m in events:
+            if stop.is_set():
+                break
+            due = start_wall + round((m.log_time_ns - first) / o.rate)
+            for _ in range(int((due - time.monotonic_ns()) / (_MAX_WAIT_S * _NS)) + 2):
+                wait_s = (due - time.monotonic_ns()) / _NS
+                if wait_s <= 0 or stop.wait(min(wait_s, _MAX_WAIT_S)):
+                    break
+            pub = pubs.get(m.topic)
+            if pub is None:
+                pub = session.declare_publisher(prefix + m.topic, express=True,
+                                                congestion_control=zenoh.CongestionControl.BLOCK)  # fmt: skip
+                pubs[m.topic] = pub
+            pub.put(encode(m.msg))
+            published += 1
+        stop.wait(o.linger_s)
+    finally:
+        for e in (*entities, *pubs.values()):
+            e.undeclare()
+    with lock:
+        got = {k: v for k, v in computed.items() if o.robot in (None, k[0])}
+    check = CheckResult.compare(_recorded_commands(rec, o.robot), got)
+    return ReplayReport(published, (time.monotonic_ns() - t0) / _NS, check)
+
+
+def run_replay(options: ReplayOptions) -> ReplayReport:
+    """Open a session and :func:`replay` (the CLI's entry); Ctrl-C stops it early.
+
+    Raises:
+        ObserveError: the session or the file could not be opened.
+    """
+    stop = threading.Event()
+    try:
+        with open_session(options.zenoh) as session:
+            return replay(session, options, stop)
+    except BusError as exc:
+        raise ObserveError(str(exc)) from None
+    except KeyboardInterrupt:
+        stop.set()
+        raise ObserveError("replay interrupted") from None

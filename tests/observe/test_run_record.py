@@ -1,0 +1,96 @@
+"""``fleet run case1 --record`` as real processes: the recording's channels, counts within the
+run's rates, schemas that validate every message, scene entities of every robot; then
+``fleet replay --check`` (in-process controller) reproduces its commands."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+
+import pytest
+from observekit import read_mcap, scene_entities, validate_json
+
+from fleet.observe.replay import check_inproc
+
+pytestmark = pytest.mark.slow
+
+# Replayed commands match the recorded ones within these (m/s, rad/s): measured p99 |dv| ~0.0004,
+# |domega| ~0.02. The recorder and the master receive the same samples in slightly different
+# orders and times (sighting ages, which pose of another robot was newest), which can flip one
+# discrete decision now and then (seen: one sample of ~460 off by 0.2 m/s), hence the 99 %.
+TOL_V_M_S = 0.05
+TOL_OMEGA_RAD_S = 0.1
+SHARE_WITHIN = 0.99
+
+
+@pytest.fixture(scope="module")
+def recorded_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run") / "case1"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "fleet.cli", "run", "case1", "--mode", "centralized",
+         "--time-scale", "3", "--record", "--quiet", "--out", str(out)],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True,
+    )  # fmt: skip
+    try:
+        stdout, _ = proc.communicate(timeout=240)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=10)
+    assert proc.returncode == 0, stdout.decode(errors="replace")
+    return out
+
+
+def test_recording_of_a_run(recorded_run):
+    path = recorded_run / "run.mcap"
+    summary, items, metadata, attachments = read_mcap(path)
+    assert summary is not None
+    assert summary.statistics.message_count == len(items)
+    assert metadata["fleet"]["mode"] == "centralized"
+    assert "scenario.json" in attachments
+    report = json.loads((recorded_run / "report.json").read_text())
+    wall_s = report["wall_s"]
+    counts: dict[str, int] = {}
+    entities: dict[str, set[str]] = {}
+    for schema, channel, message in items:
+        counts[channel.topic] = counts.get(channel.topic, 0) + 1
+        if channel.message_encoding == "json":
+            validate_json(schema.data, message.data, schema.name)
+        else:
+            entities.setdefault(channel.topic, set()).update(scene_entities(message.data))
+    for rid in (1, 2):
+        for leaf in ("pose", "sonar", "cmd_vel", "status", "goal"):
+            assert counts.get(f"/robot/{rid}/{leaf}", 0) > 0, leaf
+        # SIPs at 10 Hz x time scale 3; statuses at 2 Hz: counts bounded by the wall time.
+        assert 30 <= counts[f"/robot/{rid}/pose"] <= 30 * wall_s + 30
+        assert counts[f"/robot/{rid}/status"] <= 2 * wall_s + 4
+        assert abs(counts[f"/robot/{rid}/cmd_vel"] - counts[f"/robot/{rid}/pose"]) <= 10
+        assert counts[f"/alive/robot/{rid}"] >= 1
+        assert f"robot/{rid}" in entities["/scene/robots"]
+        assert f"goal/{rid}" in entities["/scene/robots"]
+    assert counts["/sim/truth"] > 0
+    assert counts["/alive/master"] >= 1
+
+
+def test_replay_check_reproduces_commands(recorded_run):
+    result = check_inproc(recorded_run / "run.mcap")
+    assert result.matched >= 0.95 * result.recorded
+    assert result.p99_dv_m_s <= TOL_V_M_S, result.describe()
+    assert result.p99_domega_rad_s <= TOL_OMEGA_RAD_S, result.describe()
+    assert result.fraction_within(TOL_V_M_S, TOL_OMEGA_RAD_S) >= SHARE_WITHIN, result.describe()
+
+
+def test_replay_check_cli(recorded_run):
+    out = subprocess.run(
+        [sys.executable, "-m", "fleet.cli", "replay", str(recorded_run / "run.mcap"), "--check",
+         "--json", "--robot", "1"],
+        capture_output=True, text=True, timeout=120, check=False,
+    )  # fmt: skip
+    assert out.returncode in (0, 1), out.stderr  # 1: some difference beyond the tolerances
+    body = json.loads(out.stdout)
+    assert body["p99_dv_m_s"] <= TOL_V_M_S
+    assert body["matched"] > 0
+    assert body["worst"][0] == 1
