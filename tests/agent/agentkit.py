@@ -38,13 +38,17 @@ def wait_for(pred: Callable[[], object], timeout_s: float = 10.0, poll_s: float 
     return bool(pred())
 
 
-def start_sim(port: int, pose: tuple[float, float, float] | None = None) -> SimServer:
+def start_sim(
+    port: int, pose: tuple[float, float, float] | None = None, **kwargs: object
+) -> SimServer:
     """A started one-robot simulator with robot 1 on 127.0.0.1:``port`` (no Zenoh).
 
     ``pose`` (x m, y m, theta rad) places the robot there before any client can connect (a
     restarted simulator whose robot has not moved); default: the scenario start (0, 0, 0).
     """
-    server = SimServer(parse_scenario(ONE_ROBOT, "agent-test"), port_base=port, zenoh=None)
+    server = SimServer(
+        parse_scenario(ONE_ROBOT, "agent-test"), port_base=port, zenoh=None, **kwargs
+    )
     if pose is not None:
         server.world.set_pose(ROBOT, *pose)
     server.start()

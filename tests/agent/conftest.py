@@ -81,7 +81,7 @@ def start_agent(tmp_path: Path, hub: Hub, sim: SimServer) -> Iterator[Callable[.
                 fleet_cmd("agent", "--config", str(cfg), "--robot", str(ROBOT), *extra),
                 stdout=out,
                 stderr=subprocess.STDOUT,
-                env={**os.environ, **(env or {})},
+                env={**os.environ, "FLEET_STATE_DIR": str(tmp_path / "state"), **(env or {})},
             )
         handle = AgentProc(proc, log, cfg)
         started.append(handle)

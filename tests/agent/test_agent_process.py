@@ -237,10 +237,11 @@ def test_drive_without_teleop_is_rejected(hub, start_agent):
     n0 = hub.n_poses()
     drive = _drive(hub, 1.0)
     try:
-        assert drive.wait(timeout=15) == 0
+        # It sends nothing: the agent's status says teleop is off, and drive says so.
+        assert drive.wait(timeout=15) == 1
+        assert b"start it with --allow-teleop" in drive.stdout.read()
     finally:
         stop_process(drive)
-    assert wait_for(lambda: _status(hub, lambda s: s.commands_rejected > 0), 3.0), agent.output()
     assert all(abs(p.v_m_s) < 1e-6 for p in hub.poses_since(n0))
     assert hub.status().commands_accepted == 0
 

@@ -49,8 +49,14 @@ class FakeRobot:
         start_open: bool = False,
         sip_period_s: float = 0.05,
         x_start_raw: int = 65500,
+        config: arcos.RobotConfig | None = None,
+        n_discs: int = N_DISCS,
     ) -> None:
         self.subclass = subclass
+        self.config = config
+        self.n_discs = n_discs
+        self.stall_bump = 0
+        self.sips_sent = 0
         self.state = "open" if start_open else "idle"
         self.sip_period_s = sip_period_s
         self.x_raw = x_start_raw
@@ -94,6 +100,8 @@ class FakeRobot:
                     self.enabled = False
                 elif cmd == Command.ENABLE:
                     self.enabled = arg == 1
+                elif cmd == Command.CONFIG and self.config is not None:
+                    out.append(arcos.encode_config(self.config))
             self.cond.notify_all()
         return out
 
@@ -101,7 +109,7 @@ class FakeRobot:
         sonars = []
         for _ in range(DISCS_PER_SIP):
             sonars.append((self.next_disc, sonar_raw(self.next_disc)))
-            self.next_disc = (self.next_disc + 1) % N_DISCS
+            self.next_disc = (self.next_disc + 1) % self.n_discs
         self.x_raw = (self.x_raw + 10) & 0xFFFF  # 16-bit like AMRISim; wraps at 65536
         sip = Sip(
             type=0x32,
@@ -111,7 +119,7 @@ class FakeRobot:
             left_vel_raw=100,
             right_vel_raw=120,
             battery_dv=130,
-            stall_bump=0,
+            stall_bump=self.stall_bump,
             control=0,
             flags=0x1F if self.enabled else 0x1E,
             compass=0,
@@ -125,6 +133,8 @@ class FakeRobot:
             if self.state != "open" or not self.sips_on.is_set() or now < self._next_sip:
                 return []
             self._next_sip = now + self.sip_period_s
+            self.sips_sent += 1
+            self.cond.notify_all()
             return [self.sip()]
 
     def serve(self, recv: Callable[[float], bytes | None], send: Callable[[bytes], None]) -> None:
@@ -568,3 +578,99 @@ def test_sonar_bank() -> None:
     assert ages[1] == pytest.approx(2.5)
     assert np.isinf(ages[0])
     assert np.isinf(ages[2])
+
+
+# ----------------------------------------------------------------- CONFIG, sonar rings, bursts
+
+
+def low_config(subclass: str = "p3dx") -> arcos.RobotConfig:
+    """A CONFIG reply whose ceilings are below the P3-DX model's (1.2 m/s, 300 deg/s)."""
+    return arcos.RobotConfig(
+        robot_type="Pioneer", subtype=subclass, serial="FAKE1", four_mots=0,
+        rot_vel_top_deg_s=100, trans_vel_top_mm_s=1000, rot_accel_top_deg_s2=150,
+        trans_accel_top_mm_s2=300, pwm_max=1000, name="TestBot", sip_cycle_ms=100,
+        host_baud=0, aux1_baud=0, has_gripper=0, front_sonar=1, rear_sonar=1,
+    )  # fmt: skip
+
+
+def test_config_read_and_limits_applied(client_factory: Callable[..., ArcosClient]) -> None:
+    robot = FakeRobot(config=low_config())
+    with tcp_robot(robot) as port:
+        client = client_factory(f"tcp:127.0.0.1:{port}", reply_timeout_s=0.5)
+        client.connect(timeout_s=5.0)
+        config = client.robot_config
+        assert config is not None
+        assert config.serial == "FAKE1"
+        assert config.sonar_count == 16
+        assert client.limits.max_v_m_s == pytest.approx(1.0)
+        assert client.limits.max_omega_rad_s == pytest.approx(math.radians(100))
+        # Each set to the model's limit (P3-DX: accel 0.5, decel 0.8 m/s^2, 300 deg/s^2)
+        # but never above the robot's ceiling.
+        for cmd, arg in ((Command.SETV, 1000), (Command.SETRV, 100), (Command.SETA, 300),
+                         (Command.SETA, -300), (Command.SETRA, 150)):  # fmt: skip
+            assert robot.wait_for(lambda c=cmd, a=arg: robot.has(c, a)), (cmd, arg)
+        config_at = robot.commands.index((Command.CONFIG, None))
+        assert config_at < robot.commands.index((Command.SETV, 1000))
+
+
+def test_no_config_reply_keeps_model_limits(client_factory: Callable[..., ArcosClient]) -> None:
+    robot = FakeRobot()
+    with tcp_robot(robot) as port:
+        client = client_factory(f"tcp:127.0.0.1:{port}", reply_timeout_s=0.3)
+        client.connect(timeout_s=5.0)
+        assert client.robot_config is None
+        assert client.limits == client.model.limits
+        assert robot.wait_for(lambda: robot.has(Command.SETV, 1200))
+
+
+def test_p3at_with_rear_ring_read_whole(client_factory: Callable[..., ArcosClient]) -> None:
+    robot = FakeRobot("p3at", n_discs=16)
+    with tcp_robot(robot) as port:
+        client = client_factory(f"tcp:127.0.0.1:{port}", reply_timeout_s=0.2)
+        client.connect(timeout_s=5.0)
+        assert client.model.n_sonars == 8  # until a rear disc reports
+        read_samples(client, 6)  # 4 discs per SIP: every disc twice over
+        assert client.model.n_sonars == 16
+        ranges = client.sonar_ranges_m()
+        assert ranges.shape == (16,)
+        assert ranges.tolist() == pytest.approx([sonar_raw(d) / 1000 for d in range(16)])
+        assert np.isfinite(client.sonar_ages_s(time.monotonic_ns())).all()
+        assert client.sonar_outside == 0
+
+
+def test_discs_outside_the_geometry_counted(
+    client_factory: Callable[..., ArcosClient], caplog: pytest.LogCaptureFixture
+) -> None:
+    robot = FakeRobot("p3dx", n_discs=20)
+    with tcp_robot(robot) as port:
+        client = client_factory(f"tcp:127.0.0.1:{port}", reply_timeout_s=0.2)
+        client.connect(timeout_s=5.0)
+        read_samples(client, 10)
+        assert client.sonar_ranges_m().shape == (16,)
+        assert client.sonar_outside >= 4
+        assert sum("outside the p3dx geometry" in r.message for r in caplog.records) == 1
+
+
+def test_burst_after_a_stall_hands_out_only_the_newest(
+    client_factory: Callable[..., ArcosClient],
+) -> None:
+    robot = FakeRobot(sip_period_s=0.02)
+    with tcp_robot(robot) as port:
+        client = client_factory(f"tcp:127.0.0.1:{port}", reply_timeout_s=0.2)
+        client.connect(timeout_s=5.0)
+        first = read_samples(client, 2)[-1]
+        # The reader stalls (as a frozen agent does) while the robot keeps sending.
+        sent = robot.sips_sent
+        bursts, superseded = client.sip_bursts, client.sips_superseded
+        assert robot.wait_for(lambda: robot.sips_sent >= sent + 15)
+        sample = client.read_sip(0.5)
+        assert sample is not None
+        assert sample.superseded >= 12
+        assert client.sip_bursts == bursts + 1
+        assert client.sips_superseded == superseded + sample.superseded
+        # The odometry still went through every SIP: x advanced 10 units per SIP.
+        per_sip_m = 10 * arcos.factors_for("p3dx").dist_conv / 1000
+        assert sample.x_m - first.x_m == pytest.approx((sample.superseded + 1) * per_sip_m)
+        nxt = client.read_sip(0.5)
+        assert nxt is not None
+        assert nxt.superseded <= 1

@@ -113,16 +113,68 @@ def test_timeout_stops_master_command():
     assert not g.commanding(T0 + S // 2)
 
 
-def test_teleop_judged_by_arrival():
+W0 = 1_700_000_000 * S  # an arbitrary wall-clock "now" (time.time_ns) of the agent
+
+
+def teleop(v=0.3, *, sent=W0, valid_s=0.5) -> VelocityCommand:
+    return VelocityCommand(robot_id=1, v_m_s=v, omega_rad_s=0.1, answers_seq=1,
+                           answers_stamp_ns=0, source="teleop", sender="drive@test:1",
+                           sent_ns=sent, valid_s=valid_s)  # fmt: skip
+
+
+def test_teleop_valid_from_its_stamp():
     g = gate(teleop=True)
-    d = g.submit(cmd(source="teleop", stamp=0), T0)
+    d = g.submit(teleop(sent=W0 - S // 10), T0, wall_ns=W0)
     assert d.accepted
     assert d.age_ns is None
-    assert g.output(T0 + S // 2 - 1) == (0.3, 0.1)
-    assert g.output(T0 + S // 2) == (0.0, 0.0)
-    # A later teleop command extends the motion by another timeout from its own arrival.
-    g.submit(cmd(v=0.2, source="teleop", stamp=0), T0 + S)
+    assert d.source == "teleop"
+    # Valid until its stamp + validity: 0.4 s left on arrival.
+    assert g.output(T0 + 4 * S // 10 - 1) == (0.3, 0.1)
+    assert g.output(T0 + 4 * S // 10) == (0.0, 0.0)
+    # A later teleop command extends the motion from its own stamp.
+    g.submit(teleop(v=0.2, sent=W0 + S), T0 + S, wall_ns=W0 + S)
     assert g.output(T0 + S + S // 4) == (0.2, 0.1)
+    assert g.teleop_counts == (2, 0)
+
+
+def test_expired_and_unstamped_teleop_dropped():
+    g = gate(teleop=True)
+    # Queued for 4 s (a frozen agent, a stalled network): expired on arrival.
+    assert g.submit(teleop(sent=W0 - 4 * S), T0, wall_ns=W0).reason is Rejection.EXPIRED
+    # Validity beyond the agent's command timeout is capped at the timeout (0.5 s).
+    assert g.submit(teleop(sent=W0 - 6 * S // 10, valid_s=5.0), T0, wall_ns=W0).reason is (
+        Rejection.EXPIRED
+    )
+    # An old-style teleop command without a stamp says nothing about its age.
+    assert g.submit(teleop(sent=0, valid_s=0.0), T0, wall_ns=W0).reason is Rejection.EXPIRED
+    assert g.submit(teleop(sent=W0 + 5 * S), T0, wall_ns=W0).reason is Rejection.FUTURE
+    assert g.output(T0) == (0.0, 0.0)
+    assert g.teleop_counts == (0, 4)
+    assert g.counters().rejected_by["expired"] == 3
+
+
+def test_robot_limits_tighten_the_clamp():
+    from fleet.control.models import RobotLimits
+
+    g = gate()
+    g.set_limits(RobotLimits(1.0, math.radians(100.0)))
+    d = g.submit(cmd(v=5.0, w=4.55), T0)
+    assert (d.v_m_s, d.omega_rad_s) == pytest.approx((1.0, math.radians(100.0)))
+    g.set_limits(RobotLimits(9.0, 99.0))  # never above the model's
+    assert g.limits == P3DX.limits
+
+
+def test_contact_stops_and_rejects_until_cleared():
+    g = gate()
+    g.submit(cmd(stamp=T0), T0)
+    assert g.output(T0 + 1) == (0.3, 0.1)
+    assert g.set_contact(True)
+    assert not g.set_contact(True)  # still the same contact
+    assert g.output(T0 + 2) == (0.0, 0.0)
+    assert g.submit(cmd(stamp=T0 + 3), T0 + 3).reason is Rejection.CONTACT
+    assert not g.set_contact(False)
+    assert g.output(T0 + 4) == (0.0, 0.0)  # the old command is gone
+    assert g.submit(cmd(stamp=T0 + 5), T0 + 5).accepted
 
 
 def test_estop_holds_until_release():

@@ -533,3 +533,62 @@ def test_rollover_tracks_small_steps(raws: list[int], start: int) -> None:
         pos += step
         total = r.update(pos & 0xFFFF)
     assert total - first == pos - start
+
+
+# --------------------------------------------------------------------------- CONFIG reply
+
+# A P3-DX's CONFIG reply as on the wire, laid out field by field as shared/reference/arcos.md
+# gives ARIA's order (strings NUL-terminated, integers little-endian), then framed by hand.
+_CONFIG_BODY = (
+    b"\x20" + b"Pioneer\0" + b"p3dx\0" + b"DX-0042\0" + b"\x01"
+    + struct.pack("<HHHHH", 360, 2200, 300, 1000, 1000)  # RotVelTop .. PwmMax
+    + b"Alice\0" + bytes((100, 0, 0))  # name, SipCycle ms, HostBaud, Aux1Baud
+    + struct.pack("<HH", 0, 1) + b"\x01"  # HasGripper, FrontSonar, RearSonar
+    + struct.pack("<HHH", 110, 256, 5000) + b"\x00"  # LowBattery, RevCount, Watchdog, MPacs
+    + struct.pack("<HHHH", 200, 100, 300, 50)  # StallVal, StallCount, JoyVel, JoyRotVel
+    + struct.pack("<HH", 100, 1000)  # RotVelMax (deg/s), TransVelMax (mm/s)
+    + struct.pack("<HHHHH", 100, 100, 40, 20, 0)  # RotAccel, RotDecel, RotKP/KV/KI
+    + struct.pack("<HHHHH", 300, 600, 40, 30, 0)  # TransAccel, TransDecel, TransKP/KV/KI
+    + bytes((5, 5, 0, 40))  # FrontBumps, RearBumps, HasCharger, SonarCycle ms
+    + b"\x07\x00"  # later fields a reader ignores
+)  # fmt: skip
+_CHK = checksum(_CONFIG_BODY)
+CONFIG_PACKET = (
+    b"\xfa\xfb" + bytes((len(_CONFIG_BODY) + 2,)) + _CONFIG_BODY + bytes((_CHK >> 8, _CHK & 0xFF))
+)
+
+
+def test_decode_config_recorded_bytes() -> None:
+    (body,) = StreamParser().feed(CONFIG_PACKET)
+    c = arcos.decode_config(body)
+    assert (c.robot_type, c.subtype, c.serial, c.name) == ("Pioneer", "p3dx", "DX-0042", "Alice")
+    assert (c.rot_vel_top_deg_s, c.trans_vel_top_mm_s) == (360, 2200)
+    assert (c.rot_accel_top_deg_s2, c.trans_accel_top_mm_s2, c.pwm_max) == (300, 1000, 1000)
+    assert (c.sip_cycle_ms, c.front_sonar, c.rear_sonar, c.watchdog_ms) == (100, 1, 1, 5000)
+    assert (c.rot_vel_max_deg_s, c.trans_vel_max_mm_s) == (100, 1000)
+    assert (c.trans_accel_mm_s2, c.trans_decel_mm_s2, c.sonar_cycle_ms) == (300, 600, 40)
+    assert (c.front_bumps, c.rear_bumps, c.has_charger) == (5, 5, 0)
+    assert c.extra == b"\x07\x00"
+    assert c.max_v_m_s == pytest.approx(2.2)
+    assert c.max_omega_rad_s == pytest.approx(math.radians(360))
+    assert c.max_accel_m_s2 == pytest.approx(1.0)
+    assert c.max_alpha_rad_s2 == pytest.approx(math.radians(300))
+    assert c.sonar_count == 16
+    assert arcos.encode_config(c) == CONFIG_PACKET
+
+
+def test_decode_config_short_firmware_and_errors() -> None:
+    # Older firmware (and AMRISim) stop early: "Pioneer", "p3dx", "SIM" and nothing more.
+    short = arcos.decode_config(b"\x20Pioneer\0p3dx\0SIM\0")
+    assert (short.subtype, short.serial, short.trans_vel_top_mm_s) == ("p3dx", "SIM", None)
+    assert short.max_v_m_s is None
+    assert short.sonar_count is None
+    cut = _CONFIG_BODY[: _CONFIG_BODY.index(b"Alice") + 3]
+    with pytest.raises(SchemaError, match="name string has no NUL"):
+        arcos.decode_config(cut)
+    with pytest.raises(SchemaError, match="truncated inside rot_vel_top_deg_s"):
+        arcos.decode_config(b"\x20Pioneer\0p3dx\0S\0\x01\x05")
+    with pytest.raises(SchemaError, match="not a CONFIG reply"):
+        arcos.decode_config(b"\x32abc")
+    with pytest.raises(SchemaError, match="subtype"):
+        arcos.decode_config(b"\x20Pioneer\0")

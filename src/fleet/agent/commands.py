@@ -22,10 +22,12 @@ import zenoh
 from fleet.agent.errors import AgentError
 from fleet.agent.local import load_controller_factory
 from fleet.agent.process import options_from_config, run_agent
+from fleet.agent.statefile import default_state_dir
 from fleet.agent.tools import (
     collect_status,
     drive,
     echo,
+    estop_confirmed,
     fleet_name,
     format_status,
     resolve_zenoh,
@@ -117,6 +119,7 @@ def _cmd_agent(args: argparse.Namespace) -> int:
             config, args.robot, link=args.link, fleet=fleet, mode=args.mode,
             allow_teleop=args.allow_teleop, zenoh=settings, latency_out=args.latency_out,
             controller_factory=factory, link_delay_ns=round(args.link_delay_ms * 1e6),
+            state_dir=None if args.no_pose_file else (args.state_dir or default_state_dir()),
         )  # fmt: skip
         return run_agent(options)
     except (AgentError, BusError) as exc:
@@ -137,15 +140,22 @@ def _cmd_echo(args: argparse.Namespace) -> int:
 
 
 def _cmd_drive(args: argparse.Namespace) -> int:
-    _config, settings, fleet = _setup(args)
+    config, settings, fleet = _setup(args)
     if not (math.isfinite(args.v) and math.isfinite(args.omega)) or not args.duration > 0:
         return _fail(ValueError("--v and --omega must be finite and --for positive"))
+    if config is not None and all(r.id != args.robot for r in config.robots):
+        print(f"fleet drive: robot {args.robot} is not in {args.config.name}", file=sys.stderr)
+        return 1
     try:
         with _tool_session(settings) as session:
-            n = drive(session, fleet, args.robot, args.v, args.omega, args.duration)
+            result = drive(session, fleet, args.robot, args.v, args.omega, args.duration)
     except BusError as exc:
         return _fail(exc)
-    print(f"sent {n} teleop commands to robot {args.robot} of fleet {fleet} (last one zero)")
+    if not result.ok:
+        print(f"fleet drive: {result.error}", file=sys.stderr)
+        return 1
+    print(f"robot {args.robot} of fleet {fleet}: its agent accepted {result.accepted} of "
+          f"{result.sent} teleop commands (last ones zero)")  # fmt: skip
     return 0
 
 
@@ -173,12 +183,20 @@ def _cmd_estop(args: argparse.Namespace) -> int:
     engaged = not args.release
     try:
         with _tool_session(settings) as session:
-            matched = send_estop(session, fleet, engaged, reason=args.reason)
+            result = estop_confirmed(session, fleet, engaged, reason=args.reason)
+            # Keep repeating it a little, for agents that were still joining.
+            send_estop(session, fleet, engaged, reason=args.reason, repeats=2)
     except BusError as exc:
         return _fail(exc)
-    print(f"e-stop {'ENGAGED' if engaged else 'released'} for fleet {fleet}")
-    if not matched:
-        print("fleet: warning: no agent was subscribed to the e-stop", file=sys.stderr)
+    what = "ENGAGED" if engaged else "released"
+    print(f"e-stop {what} for fleet {fleet}: confirmed by robots {list(result.confirmed)} "
+          f"of live robots {list(result.alive)}")  # fmt: skip
+    if not result.alive:
+        print("fleet estop: no live agent answered", file=sys.stderr)
+        return 1
+    if result.missing:
+        print(f"fleet estop: robots {list(result.missing)} did not confirm within 1 s",
+              file=sys.stderr)  # fmt: skip
         return 1
     return 0
 
@@ -204,6 +222,13 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--link-delay-ms", type=float, default=0.0, metavar="MS",
                    help="emulate a slow uplink: delay everything this agent puts on Zenoh (pose, "
                         "sonar, status, consensus, goal, state replies) by MS ms (default 0)")  # fmt: skip
+    p.add_argument("--state-dir", type=Path, default=None, metavar="DIR",
+                   help="where the robot's pose file goes (written atomically >= 1/s and at exit; "
+                        "a restarted agent resumes from it; default $FLEET_STATE_DIR, else "
+                        "$XDG_STATE_HOME/fleet, else ~/.local/state/fleet)")  # fmt: skip
+    p.add_argument("--no-pose-file", action="store_true",
+                   help="neither read nor write a pose file (start from initial_pose or the "
+                        "scenario start)")  # fmt: skip
     p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
     p.set_defaults(func=_cmd_agent)
 

@@ -6,8 +6,9 @@ Pieces:
       ``name`` for messages; :func:`parse_link` turns ``"tcp:HOST:PORT"`` or
       ``"serial:/dev/ttyUSB0[@BAUD]"`` into a :class:`LinkSpec` whose ``open`` is a
       transport factory;
-    * :class:`ArcosClient`: the SYNC0/1/2 handshake, OPEN, (serial) HOSTBAUD, ENABLE,
-      SONAR; SIPs as :class:`RobotSample` in SI units with odometry rollover; a
+    * :class:`ArcosClient`: the SYNC0/1/2 handshake, OPEN, CONFIG (the robot's own limits
+      and sonar rings; SETV/SETRV/SETA/SETRA then set to the model's limits, never above the
+      robot's), (serial) HOSTBAUD, ENABLE, SONAR; SIPs as :class:`RobotSample` in SI units with odometry rollover; a
       :class:`SonarBank` of the latest range and age of every disc; velocity commands and
       the keepalive that keeps the robot's 2 s watchdog from tripping; dead-link detection;
       an idempotent :meth:`ArcosClient.close`.
@@ -21,6 +22,7 @@ Every failure is an :class:`~fleet.agent.errors.AgentError` naming the link.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import logging
 import math
 import re
@@ -38,7 +40,7 @@ import serial
 
 from fleet.agent.errors import AgentError
 from fleet.control.errors import ControlError
-from fleet.control.models import RobotModel, get_model
+from fleet.control.models import RobotLimits, RobotModel, get_model
 from fleet.schemas import arcos
 from fleet.schemas.arcos import Command, ConversionFactors, Rollover, StreamParser
 from fleet.schemas.errors import SchemaError
@@ -153,6 +155,10 @@ class TcpTransport:
             raise AgentError(f"connection closed by {self._name}")
         return data
 
+    def read_available(self) -> bytes:
+        """The bytes already received, without waiting (``b""`` if none); AgentError on EOF."""
+        return self.read(0.0)
+
     def close(self) -> None:
         """Close the socket; idempotent."""
         sock, self._sock = self._sock, None
@@ -234,6 +240,15 @@ class SerialTransport:
                     return first + ser.read(more) if more else first
                 if time.monotonic() >= deadline:
                     return b""
+        except (serial.SerialException, OSError) as exc:
+            raise AgentError(f"read from {self._name} failed: {exc}") from exc
+
+    def read_available(self) -> bytes:
+        """The bytes already received, without waiting (``b""`` if none)."""
+        ser = self._port()
+        try:
+            waiting = ser.in_waiting
+            return ser.read(waiting) if waiting else b""
         except (serial.SerialException, OSError) as exc:
             raise AgentError(f"read from {self._name} failed: {exc}") from exc
 
@@ -325,6 +340,9 @@ class RobotSample:
         moving: SIP type 0x33.
         battery_v: battery voltage (V).
         sonar_m: disc number -> range (m) for the discs fired since the previous SIP.
+        superseded: older SIPs that arrived in the same burst as this one and were folded
+            into the odometry but not handed out (0 normally; > 0 after the reader stalled).
+        gap_s: time since the previous SIP handed out (s), 0 for a connection's first.
     """
 
     t_ns: int
@@ -343,11 +361,23 @@ class RobotSample:
     moving: bool
     battery_v: float
     sonar_m: dict[int, float]
+    superseded: int = 0
+    gap_s: float = 0.0
 
     @property
     def stalled(self) -> bool:
         """Either motor stalled."""
         return self.left_stalled or self.right_stalled
+
+    @property
+    def bumped(self) -> bool:
+        """Any front or rear bumper pressed."""
+        return bool(self.front_bumpers or self.rear_bumpers)
+
+    @property
+    def in_contact(self) -> bool:
+        """A stall or a bumper: the robot is touching something."""
+        return self.stalled or self.bumped
 
 
 class SonarBank:
@@ -407,7 +437,13 @@ class ArcosClient:
         client.close()
 
     Counters: :attr:`sips_received`, :attr:`packets_dropped` (bad length/checksum),
-    :attr:`garbage_bytes`, :attr:`bad_sips` (SIPs that did not decode), :attr:`other_packets`.
+    :attr:`garbage_bytes`, :attr:`bad_sips` (SIPs that did not decode), :attr:`other_packets`,
+    :attr:`sip_bursts` and :attr:`sips_superseded` (bursts of SIPs read at once after a stall,
+    and the older SIPs in them that were not handed out), :attr:`sonar_outside` (readings of
+    discs outside the model's geometry, dropped).
+
+    The robot's CONFIG reply (:attr:`robot_config`) sets :attr:`limits`: the model's speed
+    limits, lowered to the robot's where it reports lower ones.
     """
 
     def __init__(
@@ -456,6 +492,10 @@ class ArcosClient:
         self._factors: ConversionFactors | None = None
         self._model: RobotModel | None = None
         self._sonars: SonarBank | None = None
+        self._full_model: RobotModel | None = None
+        self._rear_present = False
+        self._config: arcos.RobotConfig | None = None
+        self._limits: RobotLimits | None = None
         self._roll_x = Rollover()
         self._roll_y = Rollover()
 
@@ -469,6 +509,11 @@ class ArcosClient:
         self.sips_received = 0
         self.bad_sips = 0
         self.other_packets = 0
+        self.sip_bursts = 0
+        self.sips_superseded = 0
+        self.sonar_outside = 0
+        self._outside_logged = False
+        self._last_out_ns = 0
 
     # ----------------------------------------------------------------- properties
 
@@ -511,10 +556,34 @@ class ArcosClient:
 
     @property
     def model(self) -> RobotModel:
-        """The connected robot's model; AgentError before the first connect."""
+        """The connected robot's model; AgentError before the first connect.
+
+        A P3-AT is :data:`~fleet.control.models.P3AT` (8 discs) until its CONFIG reply
+        declares a rear ring or a rear disc (8-15) reports, then
+        :data:`~fleet.control.models.P3AT_REAR` (16 discs).
+        """
         if self._model is None:
             raise AgentError(f"{self._name}: not connected yet, robot model unknown")
+        if self._rear_present and self._full_model is not None:
+            return self._full_model
         return self._model
+
+    @property
+    def n_sonars(self) -> int:
+        """Sonar discs the robot reports: the model's, 16 once a rear ring shows up."""
+        return self.model.n_sonars
+
+    @property
+    def robot_config(self) -> arcos.RobotConfig | None:
+        """The robot's CONFIG reply of the current connection, None if it sent none."""
+        return self._config
+
+    @property
+    def limits(self) -> RobotLimits:
+        """Effective speed limits (m/s, rad/s): the model's, lowered to the robot's CONFIG."""
+        if self._limits is not None:
+            return self._limits
+        return self.model.limits
 
     @property
     def factors(self) -> ConversionFactors:
@@ -626,10 +695,12 @@ class ArcosClient:
             if first is None:
                 raise AgentError(f"no SIP from {self._name} after OPEN")
             self._pending.appendleft(first)
+            self._request_config(deadline)
             if isinstance(transport, BaudTransport):
                 self._switch_baud_rate(transport, deadline)
             self._send(Command.ENABLE, 1)
             self._send(Command.SONAR, 1)
+            self._apply_limits()
         except BaseException:
             if opened and not self._dead:
                 with contextlib.suppress(AgentError):
@@ -640,6 +711,7 @@ class ArcosClient:
         self._roll_y.reset()
         self._motion = None
         self._last_sip_ns = time.monotonic_ns()
+        self._last_out_ns = 0
         self._connected = True
         _log.info("connected to %s: %s %s %s", self._name, self._robot_name, cls, self._subclass)
 
@@ -690,7 +762,75 @@ class ArcosClient:
         self._robot_name, self._robot_class, self._subclass = name, cls, sub
         self._factors = factors
         self._model = model
-        self._sonars = SonarBank(model.n_sonars, model.sonar_max_m)
+        # Every disc the model's geometry can have (a P3-AT's rear ring is optional).
+        self._full_model = get_model(sub.strip(), rear_ring=True)
+        self._rear_present = model.n_sonars >= self._full_model.n_sonars
+        self._config = None
+        self._limits = None
+        self._outside_logged = False
+        self._sonars = SonarBank(self._full_model.n_sonars, model.sonar_max_m)
+
+    def _request_config(self, deadline_ns: int) -> None:
+        """Send CONFIG (18) and read its 0x20 reply (SIPs meanwhile are skipped).
+
+        A robot that does not answer within ``reply_timeout_s`` keeps the model's limits,
+        with a warning; so does a reply that does not decode.
+        """
+        self._send(Command.CONFIG)
+        wait_s = self._remaining_s(deadline_ns, cap_s=self._reply_timeout_s)
+        reply = self._await(lambda b: b[0] == arcos.CONFIG_REPLY, wait_s)
+        if reply is None:
+            _log.warning("%s: no CONFIG reply within %.1f s: using the %s model's limits",
+                         self._name, wait_s, self.model_name)  # fmt: skip
+            return
+        self._take_config(reply)
+
+    def _take_config(self, body: bytes) -> None:
+        try:
+            config = arcos.decode_config(body)
+        except SchemaError as exc:
+            _log.warning("%s: CONFIG reply not understood (%s): using the model's limits",
+                         self._name, exc)  # fmt: skip
+            return
+        self._config = config
+        model = self.model
+        reported = RobotLimits(
+            config.max_v_m_s if config.max_v_m_s is not None else model.max_v_m_s,
+            config.max_omega_rad_s if config.max_omega_rad_s is not None
+            else model.max_omega_rad_s,
+        )  # fmt: skip
+        self._limits = model.limits.tighter(reported)
+        if config.rear_sonar:
+            self._rear_present = True
+        _log.info(
+            "%s: CONFIG %s %s %r: top %.3f m/s %.3f rad/s, sonar %s; limits %.3f m/s %.3f rad/s",
+            self._name, config.robot_type, config.subtype, config.name or "",
+            reported.max_v_m_s, reported.max_omega_rad_s,
+            config.sonar_count if config.sonar_count is not None else "?",
+            self._limits.max_v_m_s, self._limits.max_omega_rad_s,
+        )  # fmt: skip
+
+    def _apply_limits(self) -> None:
+        """SETV, SETRV, SETA (accel, then -decel) and SETRA: the model's limits, each capped
+        at what the robot's CONFIG reports as its ceiling (firmware units: mm/s, deg/s, mm/s^2,
+        deg/s^2)."""
+        model = self.model
+        limits = self.limits
+        config = self._config
+        accel = model.max_accel_m_s2
+        decel = model.max_decel_m_s2
+        alpha = model.max_alpha_rad_s2
+        if config is not None:
+            if config.max_accel_m_s2 is not None:
+                accel = min(accel, config.max_accel_m_s2)
+                decel = min(decel, config.max_accel_m_s2)
+            if config.max_alpha_rad_s2 is not None:
+                alpha = min(alpha, config.max_alpha_rad_s2)
+        self._send(Command.SETV, round(limits.max_v_m_s * 1000.0))
+        self._send(Command.SETRV, round(math.degrees(limits.max_omega_rad_s)))
+        self._send(Command.SETA, round(accel * 1000.0))
+        self._send(Command.SETA, -round(decel * 1000.0))
+        self._send(Command.SETRA, round(math.degrees(alpha)))
 
     def _switch_baud_rate(self, transport: BaudTransport, deadline_ns: int) -> None:
         target = self._switch_baud
@@ -732,6 +872,11 @@ class ArcosClient:
         while True:
             silent_ns = time.monotonic_ns() - self._last_sip_ns
             if silent_ns > self._dead_after_ns:
+                # Silence, or this reader was the one that stalled (its SIPs wait unread)?
+                self._drain_available()
+                if any(arcos.is_sip(b) for b in self._pending):
+                    self._last_sip_ns = time.monotonic_ns()
+                    continue
                 self._dead = True
                 raise AgentError(f"no SIP from {self._name} for {silent_ns / _NS:.1f} s")
             body = self._next_packet(min(deadline, self._last_sip_ns + self._dead_after_ns + 1))
@@ -740,6 +885,9 @@ class ArcosClient:
                     return None
                 continue
             if not arcos.is_sip(body):
+                if body[0] == arcos.CONFIG_REPLY and self._config is None:
+                    self._take_config(body)  # a late reply still sets the limits
+                    self._apply_limits()
                 self.other_packets += 1
                 continue
             try:
@@ -748,18 +896,104 @@ class ArcosClient:
                 self.bad_sips += 1
                 _log.debug("%s: bad SIP: %s", self._name, exc)
                 continue
-            return self._sample(sip)
+            return self._newest(sip)
 
-    def _sample(self, sip: arcos.Sip) -> RobotSample:
+    def _newest(self, sip: arcos.Sip) -> RobotSample:
+        """``sip``'s sample, or the newest of a burst of SIPs already received with it.
+
+        A SIP is fresh only if no later SIP is already waiting: after the reader stalled
+        (a frozen process, a busy machine) the robot's SIPs queue up in the link, and only
+        the newest of them tells where the robot is now. The older ones still go through the
+        odometry rollover and the sonar bank, in order, but are not handed out.
+        """
+        self._drain_available()
+        superseded = 0
+        for _ in range(100_000):  # bounded: the parser holds at most what was read
+            later = self._next_pending_sip()
+            if later is None:
+                break
+            self._fold(sip, time.monotonic_ns())
+            superseded += 1
+            sip = later
         now = time.monotonic_ns()
+        gap_s = (now - self._last_out_ns) / _NS if self._last_out_ns else 0.0
+        if superseded:
+            self.sip_bursts += 1
+            self.sips_superseded += superseded
+            level = logging.WARNING if self.sip_bursts <= 3 else logging.DEBUG
+            _log.log(level, "%s: %d SIPs arrived in one burst after a %.2f s gap: only the "
+                     "newest is used (burst %d)", self._name, superseded + 1, gap_s,
+                     self.sip_bursts)  # fmt: skip
+        self._last_out_ns = now
+        sample = self._sample(sip, now)
+        return dataclasses.replace(sample, superseded=superseded, gap_s=gap_s)
+
+    def _drain_available(self) -> None:
+        """Feed the parser every byte the transport already holds, without waiting."""
+        transport = self._transport
+        read_now = getattr(transport, "read_available", None)
+        if read_now is None:
+            return
+        for _ in range(1024):  # bounded: at most ~4 MB of backlog per call
+            try:
+                data = read_now()
+            except AgentError:
+                self._dead = True
+                raise
+            if not data:
+                return
+            self._pending.extend(self._parser.feed(data))
+
+    def _next_pending_sip(self) -> arcos.Sip | None:
+        """Pop packets already received up to the next decodable SIP; None if there is none."""
+        while self._pending:
+            if not any(arcos.is_sip(b) for b in self._pending):
+                return None
+            body = self._pending.popleft()
+            if not arcos.is_sip(body):
+                if body[0] == arcos.CONFIG_REPLY and self._config is None:
+                    self._take_config(body)
+                self.other_packets += 1
+                continue
+            try:
+                return arcos.decode_sip(body, self._factors)
+            except SchemaError as exc:
+                self.bad_sips += 1
+                _log.debug("%s: bad SIP: %s", self._name, exc)
+        return None
+
+    def _fold(self, sip: arcos.Sip, now_ns: int) -> None:
+        """Take an older SIP of a burst into the odometry and the sonar bank only."""
+        self.sips_received += 1
+        self._roll_x.update(sip.x_raw)
+        self._roll_y.update(sip.y_raw)
+        self._record_sonar(sip.sonar_ranges_m, now_ns)
+
+    def _record_sonar(self, sonar_m: dict[int, float], now_ns: int) -> None:
+        bank = self._sonars
+        if bank is None:
+            return
+        base = self._model.n_sonars if self._model is not None else bank.n_discs
+        for disc, range_m in sonar_m.items():
+            if bank.update(disc, range_m, now_ns):
+                if disc >= base and not self._rear_present:
+                    self._rear_present = True
+                    _log.info("%s: rear sonar disc %d reports: using the %d-disc geometry",
+                              self._name, disc, bank.n_discs)  # fmt: skip
+                continue
+            self.sonar_outside += 1
+            if not self._outside_logged:
+                self._outside_logged = True
+                _log.warning("%s: sonar disc %d is outside the %s geometry (%d discs): dropped "
+                             "(counted; logged once)", self._name, disc, self.model_name,
+                             bank.n_discs)  # fmt: skip
+
+    def _sample(self, sip: arcos.Sip, now: int) -> RobotSample:
         self._last_sip_ns = now
         self.sips_received += 1
         f = self.factors
         sonar_m = sip.sonar_ranges_m
-        bank = self._sonars
-        if bank is not None:
-            for disc, range_m in sonar_m.items():
-                bank.update(disc, range_m, now)
+        self._record_sonar(sonar_m, now)
         return RobotSample(
             t_ns=now,
             x_m=arcos.dist_raw_to_m(self._roll_x.update(sip.x_raw), f),
@@ -780,16 +1014,18 @@ class ArcosClient:
         )
 
     def sonar_ranges_m(self) -> np.ndarray:
-        """Latest range per sonar disc (m), sized to the model; sonar_max_m if never read."""
+        """Latest range per sonar disc (m), one per disc of :attr:`model`; sonar_max_m if never
+        read."""
         if self._sonars is None:
             raise AgentError(f"{self._name}: not connected yet, sonar ring unknown")
-        return self._sonars.ranges_m()
+        return self._sonars.ranges_m()[: self.n_sonars]
 
     def sonar_ages_s(self, now_ns: int) -> np.ndarray:
-        """Age of each disc's latest reading at now_ns (monotonic ns), in s; inf if never."""
+        """Age of each disc's latest reading at now_ns (monotonic ns), in s; inf if never;
+        one per disc of :attr:`model`."""
         if self._sonars is None:
             raise AgentError(f"{self._name}: not connected yet, sonar ring unknown")
-        return self._sonars.ages_s(now_ns)
+        return self._sonars.ages_s(now_ns)[: self.n_sonars]
 
     # ----------------------------------------------------------------- commands
 

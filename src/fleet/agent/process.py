@@ -48,7 +48,8 @@ from fleet.agent.latency import LatencyRecorder, write_summary
 from fleet.agent.link import ArcosClient, RobotSample, parse_link
 from fleet.agent.local import ControllerContext, ControllerFactory, LocalController
 from fleet.agent.odometry import Pose2D, WorldFrame
-from fleet.agent.safety import GateDecision, Mode, SafetyGate
+from fleet.agent.safety import GateDecision, Mode, Rejection, SafetyGate
+from fleet.agent.statefile import PoseRecord, read_pose, state_path, write_pose
 from fleet.bus import TypedPublisher, open_session, reply_after
 from fleet.control.models import P3DX, RobotModel
 from fleet.schemas import keys
@@ -101,6 +102,12 @@ class AgentOptions:
         controller_factory: builds the decentralized-mode controller, or None.
         link_delay_ns: link-delay emulation: delay (ns) of everything this agent publishes or
             replies on Zenoh (see the module docstring); 0 for none.
+        state_dir: where the pose file goes (:mod:`fleet.agent.statefile`); None for none.
+            A pose file there overrides ``initial_pose``: the robot resumes where it was.
+        pose_source: where ``initial_pose`` came from: "initial_pose" (given, or the
+            config's) or "scenario_start_assumed" (the scenario's start pose).
+        state_write_s: longest interval between pose-file writes (s); the file is also
+            written whenever the pose moved 1 cm or 0.01 rad, at most every 0.1 s.
     """
 
     robot_id: int
@@ -119,6 +126,9 @@ class AgentOptions:
     initial_pose: Pose2D = (0.0, 0.0, 0.0)
     controller_factory: ControllerFactory | None = field(default=None, compare=False)
     link_delay_ns: int = 0
+    state_dir: Path | None = None
+    pose_source: str = "initial_pose"
+    state_write_s: float = 1.0
 
 
 def options_from_config(
@@ -134,6 +144,7 @@ def options_from_config(
     controller_factory: ControllerFactory | None = None,
     initial_pose: Pose2D | None = None,
     link_delay_ns: int = 0,
+    state_dir: Path | None = None,
 ) -> AgentOptions:
     """Agent options for ``robot_id`` from ``config``; keyword arguments override the file.
 
@@ -158,8 +169,11 @@ def options_from_config(
     safety = config.safety
     if allow_teleop and not safety.allow_teleop:
         safety = safety.model_copy(update={"allow_teleop": True})
+    pose_source = "initial_pose"
     if initial_pose is None:
         initial_pose = _initial_pose(config, robot_id)
+        if not any(r.id == robot_id and r.initial_pose is not None for r in config.robots):
+            pose_source = "scenario_start_assumed"
     return AgentOptions(
         robot_id=robot_id,
         link=link,
@@ -172,6 +186,8 @@ def options_from_config(
         controller_factory=controller_factory,
         initial_pose=initial_pose,
         link_delay_ns=link_delay_ns,
+        state_dir=state_dir,
+        pose_source=pose_source,
     )
 
 
@@ -212,6 +228,9 @@ class Agent:
         # the link is up, and connecting sets the real model, which drops any earlier command.
         self.gate = SafetyGate(options.robot_id, P3DX, options.mode, options.safety)
         self.latency = LatencyRecorder(options.latency_window)
+        self.contacts = 0
+        self.loop_stalls = 0
+        self._last_loop_ns = time.monotonic_ns()
         self._stop = threading.Event()
         self._tx_lock = threading.Lock()
         self._last_sent: tuple[float, float] | None = None
@@ -219,7 +238,14 @@ class Agent:
         self._latest: tuple[Pose, SonarScan] | None = None
         self._latest_sample: RobotSample | None = None
         self._seq = 0
-        self.frame = WorldFrame(options.initial_pose)
+        self.pose_source, anchor = self._anchor()
+        self.frame = WorldFrame(anchor)
+        self._state_path = (
+            state_path(options.state_dir, options.fleet, options.robot_id)
+            if options.state_dir is not None
+            else None
+        )
+        self._written: tuple[Pose2D, int] | None = None
         self._ever_connected = False
         self._link_note = ""
         self._logged_rejections: set[str] = set()
@@ -227,6 +253,32 @@ class Agent:
         self._pose_pub: TypedPublisher | None = None
         self._sonar_pub: TypedPublisher | None = None
         self._status_pub: TypedPublisher | None = None
+
+    def _anchor(self) -> tuple[str, Pose2D]:
+        """(pose source, world pose at the first connection): the pose file's if any."""
+        o = self.options
+        rid = o.robot_id
+        if o.state_dir is not None:
+            path = state_path(o.state_dir, o.fleet, rid)
+            try:
+                record = read_pose(path, o.fleet, rid)
+            except AgentError as exc:
+                log.error("robot %d: pose file not used: %s", rid, exc)
+                record = None
+            if record is not None:
+                log.warning("robot %d: RESUMING from pose file %s: (%.3f, %.3f) m, %.3f rad "
+                            "(written by seq %d)", rid, path, record.x_m, record.y_m,
+                            record.theta_rad, record.seq)  # fmt: skip
+                return "state_file", (record.x_m, record.y_m, record.theta_rad)
+        x, y, th = o.initial_pose
+        if o.pose_source == "scenario_start_assumed":
+            log.warning("robot %d: NO POSE FILE and no initial_pose: ASSUMING the robot stands "
+                        "at its scenario start (%.3f, %.3f) m, %.3f rad; if it does not, every "
+                        "pose it publishes is wrong (give initial_pose in fleet.toml)",
+                        rid, x, y, th)  # fmt: skip
+        else:
+            log.info("robot %d: anchored at initial_pose (%.3f, %.3f) m, %.3f rad", rid, x, y, th)
+        return o.pose_source, o.initial_pose
 
     # ------------------------------------------------------------------ properties
 
@@ -265,6 +317,7 @@ class Agent:
         )
         entities: list[Any] = [self._pose_pub, self._sonar_pub, self._status_pub]
         tick = threading.Thread(target=self._tick_loop, name=f"agent-{rid}-tick", daemon=True)
+        saver = threading.Thread(target=self._state_loop, name=f"agent-{rid}-state", daemon=True)
         try:
             entities.append(s.declare_subscriber(keys.cmd_vel(o.fleet, rid), self._on_cmd_vel))
             entities.append(s.declare_subscriber(keys.estop(o.fleet), self._on_estop))
@@ -277,15 +330,20 @@ class Agent:
             log.info("robot %d: agent up (fleet %s, mode %s, link %s)", rid, o.fleet, o.mode,
                      o.link)  # fmt: skip
             tick.start()
+            if self._state_path is not None:
+                saver.start()
             self._link_loop()
         finally:
             self._stop.set()
             if tick.is_alive():
                 tick.join(timeout=2.0)
+            if saver.is_alive():
+                saver.join(timeout=2.0)
             # Undeclare first so that no command from the wire can follow the final stop.
             for entity in reversed(entities):
                 entity.undeclare()
             self._shutdown_link()
+            self._save_pose(force=True)
             if self._controller is not None:
                 self._controller.close()
             if o.latency_out is not None:
@@ -339,6 +397,12 @@ class Agent:
     def _on_connected(self) -> None:
         client = self._client
         self.gate.set_model(client.model)
+        self.gate.set_limits(client.limits)
+        lim = self.gate.limits
+        log.info("robot %d: limits %.3f m/s, %.3f rad/s (%s)", self.options.robot_id,
+                 lim.max_v_m_s, lim.max_omega_rad_s,
+                 "model and robot CONFIG" if client.robot_config is not None
+                 else "model; the robot sent no CONFIG")  # fmt: skip
         # The odometry restarted at this connection: the next sample re-anchors it.
         self.frame.new_connection()
         self._ever_connected = True
@@ -358,6 +422,11 @@ class Agent:
 
     def _on_sample(self, sample: RobotSample) -> None:
         o = self.options
+        self._contact(sample)
+        if sample.superseded and sample.gap_s * _NS > self.gate.timeout_ns:
+            self._stall_stop(
+                f"{sample.superseded + 1} SIPs in one burst after {sample.gap_s:.2f} s"
+            )
         self._seq += 1
         stamp = sample.t_ns
         x_m, y_m, theta_rad = self.frame.to_world((sample.x_m, sample.y_m, sample.theta_rad))
@@ -366,7 +435,7 @@ class Agent:
                     omega_rad_s=sample.omega_rad_s)  # fmt: skip
         ranges = self._client.sonar_ranges_m()
         sonar = SonarScan(robot_id=o.robot_id, seq=self._seq, stamp_ns=stamp,
-                          model=self._client.model.name,
+                          model=self._client.model.name,  # 16 discs once a rear ring reports
                           ranges_m=tuple(float(r) for r in ranges[:32]),
                           ages_s=_finite_ages(self._client.sonar_ages_s(stamp)[:32]))  # fmt: skip
         with self._sample_lock:
@@ -380,6 +449,66 @@ class Agent:
                 log.warning("robot %d: sample %d not published: %s", o.robot_id, self._seq, exc)
         if self._controller is not None:
             self._run_controller(pose, sonar)
+
+    def _contact(self, sample: RobotSample) -> None:
+        """A stall or bumper stops the robot at once and counts as a contact."""
+        with self._tx_lock:
+            rising = self.gate.set_contact(sample.in_contact)
+            if rising and self._client.connected:
+                try:
+                    self._client.stop(hard=True)
+                    self._last_sent = (0.0, 0.0)
+                except AgentError as exc:
+                    log.debug("robot %d: contact stop not sent: %s", self.options.robot_id, exc)
+        if rising:
+            self.contacts += 1
+            log.warning("robot %d: CONTACT %d: %s%s%s; stopped", self.options.robot_id,
+                        self.contacts, "stall " if sample.stalled else "",
+                        f"front bumpers 0x{sample.front_bumpers:02x} " if sample.front_bumpers
+                        else "",
+                        f"rear bumpers 0x{sample.rear_bumpers:02x}" if sample.rear_bumpers
+                        else "")  # fmt: skip
+
+    def _stall_stop(self, why: str) -> None:
+        """The agent itself stalled: forget the command in force and stop before anything else."""
+        self.loop_stalls += 1
+        self.gate.clear_command()
+        with self._tx_lock:
+            self._send_locked((0.0, 0.0))
+        log.warning("robot %d: agent stalled (%s): stop first", self.options.robot_id, why)
+
+    # ------------------------------------------------------------------ pose file
+
+    def _state_loop(self) -> None:
+        while not self._stop.wait(0.1):
+            self._save_pose(force=False)
+
+    def _save_pose(self, force: bool) -> None:
+        """Write the pose file if the pose moved (1 cm, 0.01 rad), ``state_write_s`` passed,
+        or ``force``."""
+        path = self._state_path
+        pose = self.frame.last_world
+        if path is None or pose is None:
+            return
+        now = time.monotonic_ns()
+        last = self._written
+        if not force and last is not None:
+            (lx, ly, lth), at_ns = last
+            moved = (
+                math.hypot(pose[0] - lx, pose[1] - ly) >= 0.01
+                or abs(math.remainder(pose[2] - lth, math.tau)) >= 0.01
+            )
+            if not moved and now - at_ns < self.options.state_write_s * _NS:
+                return
+        record = PoseRecord(fleet=self.options.fleet, robot_id=self.options.robot_id,
+                            x_m=pose[0], y_m=pose[1], theta_rad=pose[2],
+                            wall_ns=time.time_ns(), seq=self._seq)  # fmt: skip
+        try:
+            write_pose(path, record)
+        except AgentError as exc:
+            log.warning("robot %d: %s", self.options.robot_id, exc)
+            return
+        self._written = (pose, now)
 
     def _run_controller(self, pose: Pose, sonar: SonarScan) -> None:
         controller = self._controller
@@ -438,11 +567,15 @@ class Agent:
             if decision.age_ns is not None:
                 self.latency.record(now, decision.age_ns)
         else:
-            reason = f"{source}:{decision.reason}"
+            reason = f"{source}:{decision.source}:{decision.reason}"
             if reason not in self._logged_rejections:
                 self._logged_rejections.add(reason)
-                log.warning("robot %d: rejected command from %s: %s (first of its kind)",
-                            self.options.robot_id, source, decision.reason)  # fmt: skip
+                hint = ""
+                if decision.source == "teleop" and decision.reason is Rejection.SOURCE:
+                    hint = "; teleop is off: start the agent with --allow-teleop"
+                log.warning("robot %d: rejected %s command from %s: %s (first of its kind)%s",
+                            self.options.robot_id, decision.source or "a", source,
+                            decision.reason, hint)  # fmt: skip
         return decision
 
     def _on_cmd_vel(self, sample: zenoh.Sample) -> None:
@@ -470,6 +603,8 @@ class Agent:
             what = "ENGAGED" if msg.engaged else "released"
             log.warning("robot %d: e-stop %s (%s)", self.options.robot_id, what,
                         msg.reason or "no reason given")  # fmt: skip
+        # The status is the confirmation `fleet estop` waits for: send it now, not in 0.5 s.
+        self._publish_status(time.monotonic_ns())
 
     def _on_state_query(self, query: zenoh.Query) -> None:
         with self._sample_lock:
@@ -478,9 +613,17 @@ class Agent:
             query.reply_err(b"no sample from the robot yet")
             return
         pose, sonar = latest
+        with self._sample_lock:
+            sample = self._latest_sample
+        lim = self.gate.limits
+        state = State(pose=pose, sonar=sonar, max_v_m_s=lim.max_v_m_s,
+                      max_omega_rad_s=lim.max_omega_rad_s,
+                      stalled=sample.stalled if sample is not None else False,
+                      front_bumpers=sample.front_bumpers if sample is not None else 0,
+                      rear_bumpers=sample.rear_bumpers if sample is not None else 0)  # fmt: skip
         # With link-delay emulation the reply goes out link_delay_ns later, from the delay line.
         reply_after(query, keys.state(self.options.fleet, self.options.robot_id),
-                    encode(State(pose=pose, sonar=sonar)), self.options.link_delay_ns)  # fmt: skip
+                    encode(state), self.options.link_delay_ns)  # fmt: skip
 
     # ------------------------------------------------------------------ tick loop
 
@@ -502,8 +645,13 @@ class Agent:
 
     def _tick(self, now_ns: int) -> None:
         client = self._client
+        stalled_ns = now_ns - self._last_loop_ns
+        self._last_loop_ns = now_ns
         if not client.connected:
             return
+        if stalled_ns > self.gate.timeout_ns:
+            # The agent itself was frozen (SIGSTOP, swap, a debugger): stop before anything else.
+            self._stall_stop(f"its loop did not run for {stalled_ns / _NS:.2f} s")
         with self._tx_lock:
             out = self.gate.output(now_ns)
             if out != self._last_sent:
@@ -538,6 +686,11 @@ class Agent:
         if o.mode == "decentralized" and self._controller is None and link_up:
             note = "decentralized mode without a local controller: holding still"
         pose = latest[0] if latest is not None else None
+        teleop_ok, teleop_bad = self.gate.teleop_counts
+        if not note and self.pose_source == "scenario_start_assumed":
+            note = "pose anchor ASSUMED at the scenario start (no pose file, no initial_pose)"
+        elif not note and self.pose_source == "state_file":
+            note = "pose resumed from the pose file"
         return RobotStatus(
             robot_id=o.robot_id,
             stamp_ns=now_ns,
@@ -564,6 +717,20 @@ class Agent:
             neighbour_age_ms=report.neighbour_age_ms if report is not None else 0.0,
             waiting_for=report.waiting_for if report is not None else (),
             note=note[:200],
+            max_v_m_s=self.gate.limits.max_v_m_s if link_up else 0.0,
+            max_omega_rad_s=self.gate.limits.max_omega_rad_s if link_up else 0.0,
+            sonar_discs=len(latest[1].ranges_m) if latest is not None else 0,
+            stalled=bool(sample.stalled) if sample is not None and link_up else False,
+            front_bumpers=sample.front_bumpers if sample is not None and link_up else 0,
+            rear_bumpers=sample.rear_bumpers if sample is not None and link_up else 0,
+            contacts=self.contacts,
+            sip_bursts=self._client.sip_bursts,
+            sips_superseded=self._client.sips_superseded,
+            loop_stalls=self.loop_stalls,
+            pose_source=self.pose_source,
+            allow_teleop=o.safety.allow_teleop,
+            teleop_accepted=teleop_ok,
+            teleop_rejected=teleop_bad,
         )
 
     def _publish_status(self, now_ns: int) -> None:

@@ -3,15 +3,20 @@
 A pure, thread-safe class with no Zenoh and no robot link, so every rule is unit tested alone:
 
 - payloads that fail to decode are dropped and counted (``dropped_invalid``), never obeyed;
-- commands are clamped to the robot model's speed limits;
+- commands are clamped to the robot's speed limits (the model's, lowered to what the robot's
+  CONFIG reports: :meth:`SafetyGate.set_limits`);
 - a command answering a sample older than ``command_timeout_s`` on the agent's monotonic clock is
   stale and rejected; so is one that claims to answer a sample from the future;
 - sources: centralized/sequential accept ``master`` (and ``teleop`` with ``allow_teleop``);
   decentralized accepts ``agent`` from the in-process controller only (and ``teleop`` with
   ``allow_teleop``); ``agent`` from the wire is always rejected, so no other process can pose as
   the robot's own controller;
-- teleop commands carry ``answers_stamp_ns = 0``: each is valid for ``command_timeout_s`` after it
-  arrives;
+- teleop commands answer no sample (``answers_stamp_ns = 0``); they carry the sender's wall-clock
+  stamp ``sent_ns`` and a validity ``valid_s``: one older than ``min(valid_s,
+  command_timeout_s)`` on arrival (agent's wall clock; laptops keep NTP time) is expired and
+  dropped, one without a stamp too; an accepted one holds until that validity ends;
+- while the robot reports a contact (stall or bumper, :meth:`SafetyGate.set_contact`) the
+  output is zero and commands are rejected;
 - with no fresh accepted command the output is zero (stop);
 - an engaged e-stop rejects everything and outputs zero until it is released.
 
@@ -22,11 +27,12 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 from dataclasses import dataclass
 from enum import StrEnum
 from typing import Literal
 
-from fleet.control.models import RobotModel
+from fleet.control.models import RobotLimits, RobotModel
 from fleet.schemas.config import SafetyConfig
 from fleet.schemas.errors import SchemaError
 from fleet.schemas.messages import VelocityCommand, decode
@@ -53,6 +59,12 @@ class Rejection(StrEnum):
     SOURCE = "source"
     WRONG_ROBOT = "wrong_robot"
     ESTOPPED = "estopped"
+    EXPIRED = "expired"
+    CONTACT = "contact"
+
+
+# A teleop stamp this far ahead of the agent's wall clock (ns) is from the future.
+_CLOCK_TOLERANCE_NS = 1_000_000_000
 
 
 @dataclass(frozen=True)
@@ -64,6 +76,7 @@ class GateDecision:
         reason: why it was rejected (None when accepted).
         v_m_s, omega_rad_s: the clamped command (m/s, rad/s); 0 when rejected.
         age_ns: ``now - answers_stamp_ns`` (ns) for sample-answering sources, None for teleop.
+        source: the command's source ("master", "agent", "teleop").
     """
 
     accepted: bool
@@ -71,6 +84,7 @@ class GateDecision:
     v_m_s: float = 0.0
     omega_rad_s: float = 0.0
     age_ns: int | None = None
+    source: str | None = None
 
 
 @dataclass(frozen=True)
@@ -115,6 +129,10 @@ class SafetyGate:
         self.timeout_ns = int(safety.command_timeout_s * 1e9)
         self.sources = allowed_sources(mode, safety.allow_teleop)
         self._model = model
+        self._limits = model.limits
+        self._contact = False
+        self._teleop_accepted = 0
+        self._teleop_rejected = 0
         self._lock = threading.Lock()
         self._active: _Active | None = None
         self._last_accept_ns: int | None = None
@@ -136,7 +154,42 @@ class SafetyGate:
         """
         with self._lock:
             self._model = model
+            self._limits = model.limits
             self._active = None
+
+    @property
+    def limits(self) -> RobotLimits:
+        """The speed limits (m/s, rad/s) commands are clamped to."""
+        return self._limits
+
+    def set_limits(self, limits: RobotLimits) -> None:
+        """Clamp to ``limits`` tightened by the model's from now on (the robot's CONFIG)."""
+        with self._lock:
+            self._limits = self._model.limits.tighter(limits)
+            self._active = None
+
+    @property
+    def in_contact(self) -> bool:
+        """True while the robot reports a stall or a bumper."""
+        return self._contact
+
+    def set_contact(self, contact: bool) -> bool:
+        """The robot reports a contact (stall or bumper) or no longer; True on a new contact.
+
+        A new contact drops the active command: the robot stops and moves again only on a
+        command accepted after the contact has cleared.
+        """
+        with self._lock:
+            rising = contact and not self._contact
+            self._contact = contact
+            if contact:
+                self._active = None
+        return rising
+
+    @property
+    def teleop_counts(self) -> tuple[int, int]:
+        """(accepted, rejected) teleop commands so far."""
+        return self._teleop_accepted, self._teleop_rejected
 
     @property
     def estopped(self) -> bool:
@@ -152,35 +205,72 @@ class SafetyGate:
         if first:
             log.warning("dropped invalid payload on %s: %s", source, reason)
 
-    def submit_payload(self, data: bytes, now_ns: int, source: str) -> GateDecision | None:
+    def submit_payload(
+        self, data: bytes, now_ns: int, source: str, wall_ns: int | None = None
+    ) -> GateDecision | None:
         """Decode a ``cmd_vel`` payload and :meth:`submit` it; None when it did not decode."""
         try:
             cmd = decode(data, VelocityCommand)
         except SchemaError as exc:
             self.drop_invalid(source, str(exc))
             return None
-        return self.submit(cmd, now_ns)
+        return self.submit(cmd, now_ns, wall_ns=wall_ns)
 
-    def submit(self, cmd: VelocityCommand, now_ns: int, *, local: bool = False) -> GateDecision:
-        """Judge ``cmd`` arriving at ``now_ns``; ``local`` marks the in-process controller."""
+    def submit(
+        self,
+        cmd: VelocityCommand,
+        now_ns: int,
+        *,
+        local: bool = False,
+        wall_ns: int | None = None,
+    ) -> GateDecision:
+        """Judge ``cmd`` arriving at ``now_ns``; ``local`` marks the in-process controller.
+
+        ``wall_ns`` is the agent's wall clock (``time.time_ns()``, the default) against which
+        teleop stamps are checked.
+        """
+        wall = time.time_ns() if wall_ns is None else wall_ns
         reason, age_ns = self._judge(cmd, now_ns, local)
+        teleop_left_ns = 0
+        if reason is None and cmd.source == "teleop":
+            reason, teleop_left_ns = self._judge_teleop(cmd, wall)
         with self._lock:
             if reason is None and self._estopped:
                 # Checked under the lock so that an e-stop racing this command always wins.
                 reason = Rejection.ESTOPPED
+            if reason is None and self._contact:
+                reason = Rejection.CONTACT
+            if cmd.source == "teleop":
+                if reason is None:
+                    self._teleop_accepted += 1
+                else:
+                    self._teleop_rejected += 1
             if reason is not None:
                 self._rejected_by[reason.value] += 1
-                return GateDecision(False, reason, age_ns=age_ns)
-            v, w = self._model.clamp(cmd.v_m_s, cmd.omega_rad_s)
+                return GateDecision(False, reason, age_ns=age_ns, source=cmd.source)
+            v, w = self._limits.clamp(cmd.v_m_s, cmd.omega_rad_s)
             if cmd.source == "teleop":
-                deadline = now_ns + self.timeout_ns
+                deadline = now_ns + teleop_left_ns
             else:
                 # Valid only while the sample it answers is fresh: at most timeout of blind driving.
                 deadline = cmd.answers_stamp_ns + self.timeout_ns
             self._active = _Active(v, w, now_ns, deadline)
             self._last_accept_ns = now_ns
             self._accepted += 1
-        return GateDecision(True, None, v, w, age_ns)
+        return GateDecision(True, None, v, w, age_ns, source=cmd.source)
+
+    def _judge_teleop(self, cmd: VelocityCommand, wall_ns: int) -> tuple[Rejection | None, int]:
+        """(reason, ns of validity left) for a teleop command at the agent's wall time."""
+        if cmd.sent_ns <= 0 or cmd.valid_s <= 0.0:
+            return Rejection.EXPIRED, 0  # no stamp, no validity: nothing says it is fresh
+        age_ns = wall_ns - cmd.sent_ns
+        if age_ns < -_CLOCK_TOLERANCE_NS:
+            return Rejection.FUTURE, 0
+        valid_ns = min(int(cmd.valid_s * 1e9), self.timeout_ns)
+        left_ns = valid_ns - max(age_ns, 0)
+        if left_ns <= 0:
+            return Rejection.EXPIRED, 0
+        return None, left_ns
 
     def _judge(
         self, cmd: VelocityCommand, now_ns: int, local: bool
@@ -202,7 +292,7 @@ class SafetyGate:
         """The velocity to send now (m/s, rad/s): the active command while fresh, else zero."""
         with self._lock:
             active = self._active
-            if self._estopped or active is None:
+            if self._estopped or self._contact or active is None:
                 return 0.0, 0.0
             if now_ns >= active.deadline_ns:
                 self._active = None

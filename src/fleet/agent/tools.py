@@ -7,9 +7,12 @@ stream, so tests can run them in-process. Times in s at the interface, ns inside
 from __future__ import annotations
 
 import json
+import os
 import queue
+import socket
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Literal, TextIO
 
@@ -30,6 +33,8 @@ from fleet.schemas.messages import (
 
 __all__ = [
     "DEFAULT_FLEET",
+    "DriveResult",
+    "EstopResult",
     "RobotRow",
     "collect_status",
     "drive",
@@ -160,6 +165,93 @@ def _wait_matching(pub: zenoh.Publisher, timeout_s: float) -> bool:
     return False
 
 
+class _StatusWatch:
+    """The newest RobotStatus of each robot of a fleet and when it arrived (monotonic ns)."""
+
+    def __init__(self, session: zenoh.Session, fleet: str, robot_id: int | None = None) -> None:
+        self._lock = threading.Lock()
+        self._cond = threading.Condition(self._lock)
+        self.latest: dict[int, tuple[RobotStatus, int]] = {}
+        key = (
+            keys.status(fleet, robot_id)
+            if robot_id is not None
+            else keys.all_robots(fleet, "status")
+        )
+        self._sub = session.declare_subscriber(key, self._on_status)
+
+    def _on_status(self, sample: zenoh.Sample) -> None:
+        try:
+            msg = decode(sample.payload.to_bytes(), RobotStatus)
+        except SchemaError:
+            return
+        with self._cond:
+            self.latest[msg.robot_id] = (msg, time.monotonic_ns())
+            self._cond.notify_all()
+
+    def wait(
+        self,
+        robot_id: int,
+        after_ns: int,
+        timeout_s: float,
+        accept: Callable[[RobotStatus], bool] | None = None,
+    ) -> RobotStatus | None:
+        """The newest status of ``robot_id`` that arrived after ``after_ns`` (monotonic ns) and
+        that ``accept`` takes, waiting at most ``timeout_s`` (s); None if none did."""
+        deadline = time.monotonic_ns() + int(timeout_s * _NS)
+        with self._cond:
+            while True:
+                got = self.latest.get(robot_id)
+                if got is not None and got[1] > after_ns and (accept is None or accept(got[0])):
+                    return got[0]
+                left_s = (deadline - time.monotonic_ns()) / _NS
+                if left_s <= 0:
+                    return None
+                self._cond.wait(left_s)
+
+    def close(self) -> None:
+        self._sub.undeclare()
+
+
+def _alive(session: zenoh.Session, fleet: str, timeout_s: float) -> set[int]:
+    """Robot ids with a liveliness token, asked until one answers or ``timeout_s`` (s)."""
+    out: set[int] = set()
+    deadline = time.monotonic_ns() + int(timeout_s * _NS)
+    ev = threading.Event()
+    for _ in range(max(1, int(timeout_s / 0.05))):
+        left_s = (deadline - time.monotonic_ns()) / _NS
+        if left_s <= 0:
+            break
+        for reply in session.liveliness().get(keys.alive_robots(fleet), timeout=min(0.5, left_s)):
+            if reply.ok is not None:
+                rid = keys.robot_id_from_key(str(reply.ok.key_expr))
+                if rid is not None:
+                    out.add(rid)
+        if out:
+            break
+        ev.wait(0.05)
+    return out
+
+
+@dataclass(frozen=True)
+class DriveResult:
+    """What ``fleet drive`` achieved.
+
+    Attributes:
+        sent: teleop commands published.
+        accepted: how many the agent accepted (from its status counters), -1 if unknown.
+        error: why it failed (None on success): no live agent, teleop off, none accepted.
+    """
+
+    sent: int
+    accepted: int
+    error: str | None
+
+    @property
+    def ok(self) -> bool:
+        """True when the agent accepted the commands."""
+        return self.error is None
+
+
 def drive(
     session: zenoh.Session,
     fleet: str,
@@ -169,25 +261,73 @@ def drive(
     duration_s: float,
     *,
     rate_hz: float = 10.0,
+    valid_s: float = 0.5,
     stop: threading.Event | None = None,
-) -> int:
-    """Send teleop commands (v m/s, omega rad/s) at ``rate_hz`` for ``duration_s`` (s), then a
-    zero command; returns the number of commands sent.
+    wait_s: float = 2.0,
+) -> DriveResult:
+    """Teleoperate ``robot_id``: (v m/s, omega rad/s) at ``rate_hz`` for ``duration_s`` (s), then
+    a zero command, and tell whether its agent accepted them.
 
-    Teleop commands answer no sample (``answers_stamp_ns = 0``): the agent accepts them only with
-    ``allow_teleop`` and keeps each for its command timeout after arrival.
+    First the robot must have a live agent (liveliness token, waited for ``wait_s`` s) whose
+    status says it allows teleop; then the commands go out, each stamped with this process
+    as sender, the wall-clock time of sending and a validity of ``valid_s`` (s); last, a status
+    received after the final command must show teleop commands accepted.
     """
     stop = stop or threading.Event()
+    watch = _StatusWatch(session, fleet, robot_id)
+    try:
+        if robot_id not in _alive(session, fleet, wait_s):
+            return DriveResult(0, -1, f"robot {robot_id}: no live agent")
+        before = watch.wait(robot_id, 0, max(wait_s, 1.5))
+        if before is not None and not before.allow_teleop:
+            return DriveResult(
+                0, -1, f"robot {robot_id}: its agent rejects teleop; start it with --allow-teleop"
+            )
+        sent = _send_teleop(session, fleet, robot_id, v_m_s, omega_rad_s, duration_s,
+                            rate_hz, valid_s, stop)  # fmt: skip
+        done_ns = time.monotonic_ns()
+        after = watch.wait(robot_id, done_ns, max(wait_s, 1.5))
+    finally:
+        watch.close()
+    if after is None:
+        return DriveResult(sent, -1, f"robot {robot_id}: no status from its agent after driving")
+    accepted = after.teleop_accepted - (before.teleop_accepted if before is not None else 0)
+    if accepted <= 0:
+        rejected = after.teleop_rejected - (before.teleop_rejected if before is not None else 0)
+        why = " (it is e-stopped)" if after.estopped else ""
+        if not after.allow_teleop:
+            return DriveResult(sent, 0, f"robot {robot_id}: its agent rejects teleop; start it "
+                               "with --allow-teleop")  # fmt: skip
+        return DriveResult(sent, 0, f"robot {robot_id}: its agent accepted none of {sent} teleop "
+                           f"commands ({rejected} rejected){why}")  # fmt: skip
+    return DriveResult(sent, accepted, None)
+
+
+def _send_teleop(
+    session: zenoh.Session,
+    fleet: str,
+    robot_id: int,
+    v_m_s: float,
+    omega_rad_s: float,
+    duration_s: float,
+    rate_hz: float,
+    valid_s: float,
+    stop: threading.Event,
+) -> int:
+    """Publish the teleop commands and the final zeros; the number sent."""
     pub = session.declare_publisher(
         keys.cmd_vel(fleet, robot_id),
         express=True,
         congestion_control=zenoh.CongestionControl.BLOCK,
         priority=zenoh.Priority.REAL_TIME,
     )
+    sender = f"drive@{socket.gethostname()}:{os.getpid()}"[:100]
 
     def command(v: float, w: float, seq: int) -> bytes:
         return encode(VelocityCommand(robot_id=robot_id, v_m_s=v, omega_rad_s=w,
-                                      answers_seq=seq, answers_stamp_ns=0, source="teleop"))  # fmt: skip
+                                      answers_seq=seq, answers_stamp_ns=0, source="teleop",
+                                      sender=sender, sent_ns=time.time_ns(),
+                                      valid_s=valid_s))  # fmt: skip
 
     sent = 0
     try:
@@ -241,6 +381,51 @@ def send_estop(
     finally:
         pub.undeclare()
     return matched
+
+
+@dataclass(frozen=True)
+class EstopResult:
+    """Which live robots confirmed an e-stop change (their status shows it) in time."""
+
+    engaged: bool
+    alive: tuple[int, ...]
+    confirmed: tuple[int, ...]
+
+    @property
+    def missing(self) -> tuple[int, ...]:
+        """Live robots that did not confirm."""
+        return tuple(r for r in self.alive if r not in self.confirmed)
+
+
+def estop_confirmed(
+    session: zenoh.Session,
+    fleet: str,
+    engaged: bool,
+    *,
+    reason: str = "",
+    confirm_s: float = 1.0,
+    alive_wait_s: float = 1.0,
+) -> EstopResult:
+    """Engage (or release) the e-stop and collect, within ``confirm_s`` (s) of sending, the
+    live robots whose status shows ``estopped == engaged``."""
+    watch = _StatusWatch(session, fleet)
+    try:
+        alive = _alive(session, fleet, alive_wait_s)
+        sent_ns = time.monotonic_ns()
+        send_estop(session, fleet, engaged, reason=reason, repeats=3, period_s=0.05)
+        deadline = sent_ns + int(confirm_s * _NS)
+        confirmed = {
+            rid
+            for rid in sorted(alive)
+            if watch.wait(
+                rid, sent_ns, max(0.0, (deadline - time.monotonic_ns()) / _NS),
+                lambda st: st.estopped == engaged,
+            )
+            is not None
+        }  # fmt: skip
+    finally:
+        watch.close()
+    return EstopResult(engaged, tuple(sorted(alive)), tuple(sorted(confirmed)))
 
 
 @dataclass(frozen=True)

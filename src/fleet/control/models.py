@@ -2,11 +2,13 @@
 
 Limits are the paper's (section II-A): P3-DX 1.2 m/s and 300 deg/s, P3-AT 0.7 m/s and 140 deg/s.
 Footprints and sonar disc poses are ARIA's params files (shared/reference/arcos.md). The P3-AT carries
-the 8 front discs only, as in the paper. All lengths in m, angles in rad, robot frame x forward, y left.
+the 8 front discs only, as in the paper; :data:`P3AT_REAR` is the same robot with the optional rear
+ring (discs 8-15), which ``get_model("p3at", rear_ring=True)`` returns. All lengths in m, angles in rad, robot frame x forward, y left.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -14,7 +16,7 @@ import numpy as np
 
 from fleet.control.errors import ControlError
 
-__all__ = ["MODELS", "P3AT", "P3DX", "RobotLimits", "RobotModel", "get_model"]
+__all__ = ["MODELS", "P3AT", "P3AT_REAR", "P3DX", "RobotLimits", "RobotModel", "get_model"]
 
 
 @dataclass(frozen=True)
@@ -113,9 +115,15 @@ _P3AT_SONAR = [
     (147, 136, 90), (193, 119, 50), (227, 79, 30), (245, 27, 10),
     (245, -27, -10), (227, -79, -30), (193, -119, -50), (147, -136, -90),
 ]  # fmt: skip
+# The P3-AT's optional rear ring (ARIA params/p3at.p, discs 8-15).
+_P3AT_REAR_SONAR = [
+    (-144, -136, -90), (-189, -119, -130), (-223, -79, -150), (-241, -27, -170),
+    (-241, 27, 170), (-223, 79, 150), (-189, 119, 130), (-144, 136, 90),
+]  # fmt: skip
 
 _dx_xy, _dx_th = _ring(_P3DX_SONAR)
 _at_xy, _at_th = _ring(_P3AT_SONAR)
+_at16_xy, _at16_th = _ring(_P3AT_SONAR + _P3AT_REAR_SONAR)
 
 P3DX = RobotModel(
     name="p3dx",
@@ -143,17 +151,26 @@ P3AT = RobotModel(
     sonar_heading_rad=_at_th,
 )
 
+P3AT_REAR = dataclasses.replace(P3AT, sonar_xy_m=_at16_xy, sonar_heading_rad=_at16_th)
+"""A P3-AT with its optional rear sonar ring: 16 discs, 0-7 front and 8-15 rear."""
+
 MODELS: dict[str, RobotModel] = {"p3dx": P3DX, "p3at": P3AT}
+_WITH_REAR: dict[str, RobotModel] = {"p3dx": P3DX, "p3at": P3AT_REAR}
 
 
-def get_model(name: str) -> RobotModel:
+def get_model(name: str, *, rear_ring: bool = False) -> RobotModel:
     """The model for an ARCOS subclass name; "-sh" variants share their base model.
+
+    Args:
+        name: "p3dx", "p3at" (any case, optional "-sh").
+        rear_ring: the robot carries the rear sonar ring: the P3-AT then has 16 discs
+            (:data:`P3AT_REAR`); the P3-DX always has its 16.
 
     Raises:
         ControlError: the name is not a known model.
     """
     base = name.lower().removesuffix("-sh")
     try:
-        return MODELS[base]
+        return (_WITH_REAR if rear_ring else MODELS)[base]
     except KeyError:
         raise ControlError(f"unknown robot model {name!r}; known: {sorted(MODELS)}") from None

@@ -349,8 +349,11 @@ def _start_children(o: LaunchOptions, group: ProcessGroup, fleet: str, endpoint:
                         str(o.time_scale), "--seed", str(o.seed), "--fleet", fleet,
                         "--zenoh-connect", endpoint])  # fmt: skip
     for rid in sc.ids:
+        # Pose files go with the run: a run's fleet name is fresh, so they are never resumed,
+        # and the user's state directory stays for the real robots.
         args = ["agent", "--config", str(config), "--robot", str(rid), "--mode", o.mode,
-                "--latency-out", str(o.out_dir / f"latency-robot{rid}.json")]  # fmt: skip
+                "--latency-out", str(o.out_dir / f"latency-robot{rid}.json"),
+                "--state-dir", str(o.out_dir / "state")]  # fmt: skip
         if o.link_delay_ms > 0:
             args += ["--link-delay-ms", f"{o.link_delay_ms:g}"]
         if o.mode == "decentralized":

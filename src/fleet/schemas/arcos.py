@@ -17,6 +17,8 @@ Contents:
       :func:`encode_vel2`, :func:`encode_sim_set_pose`, and the server-side
       :func:`decode_command`, :func:`decode_vel2`;
     * the SYNC2 reply: :func:`encode_sync2_reply`, :func:`decode_sync2_reply`;
+    * the CONFIG (18) reply, packet type 0x20: :class:`RobotConfig`, :func:`decode_config`,
+      :func:`encode_config`;
     * per-model :class:`ConversionFactors` and :func:`factors_for`;
     * the standard SIP: :class:`Sip`, :func:`encode_sip`, :func:`decode_sip`;
     * raw <-> SI helpers (both directions, the simulator needs the inverse ones);
@@ -53,17 +55,20 @@ __all__ = [
     "SYNC2",
     "Command",
     "ConversionFactors",
+    "RobotConfig",
     "Rollover",
     "Sip",
     "StreamParser",
     "checksum",
     "decode_command",
+    "decode_config",
     "decode_sip",
     "decode_sync2_reply",
     "decode_vel2",
     "dist_m_to_raw",
     "dist_raw_to_m",
     "encode_command",
+    "encode_config",
     "encode_rvel",
     "encode_sim_set_pose",
     "encode_sip",
@@ -508,6 +513,172 @@ def decode_sync2_reply(body: bytes) -> tuple[str, str, str]:
         raise SchemaError(f"SYNC2 reply holds {len(parts)} strings, expected 3")
     name, cls, sub = (p.decode("latin-1") for p in parts[:3])
     return name, cls, sub
+
+
+# --------------------------------------------------------------------------- CONFIG reply
+
+# (field, kind) in the order ARIA's ArConfigPacketReader reads them (shared/reference/arcos.md,
+# "CONFIG reply"); kinds: "s" NUL-terminated string, "B" uint8, "H" uint16 LE.
+_CONFIG_FIELDS: tuple[tuple[str, str], ...] = (
+    ("robot_type", "s"), ("subtype", "s"), ("serial", "s"), ("four_mots", "B"),
+    ("rot_vel_top_deg_s", "H"), ("trans_vel_top_mm_s", "H"),
+    ("rot_accel_top_deg_s2", "H"), ("trans_accel_top_mm_s2", "H"), ("pwm_max", "H"),
+    ("name", "s"), ("sip_cycle_ms", "B"), ("host_baud", "B"), ("aux1_baud", "B"),
+    ("has_gripper", "H"), ("front_sonar", "H"), ("rear_sonar", "B"),
+    ("low_battery_dv", "H"), ("rev_count", "H"), ("watchdog_ms", "H"), ("normal_mpacs", "B"),
+    ("stall_val", "H"), ("stall_count", "H"), ("joy_vel_mm_s", "H"), ("joy_rot_vel_deg_s", "H"),
+    ("rot_vel_max_deg_s", "H"), ("trans_vel_max_mm_s", "H"),
+    ("rot_accel_deg_s2", "H"), ("rot_decel_deg_s2", "H"),
+    ("rot_kp", "H"), ("rot_kv", "H"), ("rot_ki", "H"),
+    ("trans_accel_mm_s2", "H"), ("trans_decel_mm_s2", "H"),
+    ("trans_kp", "H"), ("trans_kv", "H"), ("trans_ki", "H"),
+    ("front_bumps", "B"), ("rear_bumps", "B"), ("has_charger", "B"), ("sonar_cycle_ms", "B"),
+)  # fmt: skip
+_CONFIG_REQUIRED = 2  # robot_type and subtype: without them it is not a CONFIG reply
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    """The robot's reply to CONFIG (18), packet type 0x20, in firmware units.
+
+    Field order is ARIA's. Older firmware ends the packet early: every field after
+    ``subtype`` is None when the packet ended before it. ``*_top_*`` fields are the firmware
+    ceilings; the fields without "top" are the current settings (SETV, SETRV, SETA, SETRA
+    change them, up to the ceilings). Speeds in mm/s and deg/s, accelerations in mm/s^2 and
+    deg/s^2, times in ms, voltages in 0.1 V. ``extra`` keeps any later bytes verbatim.
+    """
+
+    robot_type: str
+    subtype: str
+    serial: str | None = None
+    four_mots: int | None = None
+    rot_vel_top_deg_s: int | None = None
+    trans_vel_top_mm_s: int | None = None
+    rot_accel_top_deg_s2: int | None = None
+    trans_accel_top_mm_s2: int | None = None
+    pwm_max: int | None = None
+    name: str | None = None
+    sip_cycle_ms: int | None = None
+    host_baud: int | None = None
+    aux1_baud: int | None = None
+    has_gripper: int | None = None
+    front_sonar: int | None = None
+    rear_sonar: int | None = None
+    low_battery_dv: int | None = None
+    rev_count: int | None = None
+    watchdog_ms: int | None = None
+    normal_mpacs: int | None = None
+    stall_val: int | None = None
+    stall_count: int | None = None
+    joy_vel_mm_s: int | None = None
+    joy_rot_vel_deg_s: int | None = None
+    rot_vel_max_deg_s: int | None = None
+    trans_vel_max_mm_s: int | None = None
+    rot_accel_deg_s2: int | None = None
+    rot_decel_deg_s2: int | None = None
+    rot_kp: int | None = None
+    rot_kv: int | None = None
+    rot_ki: int | None = None
+    trans_accel_mm_s2: int | None = None
+    trans_decel_mm_s2: int | None = None
+    trans_kp: int | None = None
+    trans_kv: int | None = None
+    trans_ki: int | None = None
+    front_bumps: int | None = None
+    rear_bumps: int | None = None
+    has_charger: int | None = None
+    sonar_cycle_ms: int | None = None
+    extra: bytes = b""
+
+    # -- SI views; None when the robot did not report the field (or reported 0)
+    @staticmethod
+    def _pos(value: int | None, scale: float) -> float | None:
+        return None if not value else value * scale
+
+    @property
+    def max_v_m_s(self) -> float | None:
+        """The firmware's top translational speed (m/s), TransVelTop."""
+        return self._pos(self.trans_vel_top_mm_s, 1e-3)
+
+    @property
+    def max_omega_rad_s(self) -> float | None:
+        """The firmware's top rotational speed (rad/s), RotVelTop."""
+        return self._pos(self.rot_vel_top_deg_s, math.pi / 180.0)
+
+    @property
+    def max_accel_m_s2(self) -> float | None:
+        """The firmware's top translational acceleration (m/s^2), TransAccelTop."""
+        return self._pos(self.trans_accel_top_mm_s2, 1e-3)
+
+    @property
+    def max_alpha_rad_s2(self) -> float | None:
+        """The firmware's top rotational acceleration (rad/s^2), RotAccelTop."""
+        return self._pos(self.rot_accel_top_deg_s2, math.pi / 180.0)
+
+    @property
+    def sonar_count(self) -> int | None:
+        """Sonar discs the robot says it has: 8 per ring present (front, rear); None unknown."""
+        if self.front_sonar is None:
+            return None
+        return 8 * (self.front_sonar != 0) + 8 * bool(self.rear_sonar)
+
+
+def decode_config(body: bytes) -> RobotConfig:
+    """Parse a CONFIG reply body (type byte 0x20 first, no header/length/checksum).
+
+    A packet may end after any field (older firmware); fields it does not reach are None.
+
+    Raises:
+        SchemaError: not type 0x20, no type and subtype strings, or a field cut in half.
+    """
+    body = bytes(body)
+    if not body or body[0] != CONFIG_REPLY:
+        raise SchemaError("not a CONFIG reply (type byte is not 0x20)")
+    values: dict[str, object] = {}
+    pos = 1
+    for k, (name, kind) in enumerate(_CONFIG_FIELDS):
+        if pos >= len(body):
+            if k < _CONFIG_REQUIRED:
+                raise SchemaError(f"CONFIG reply ends before its {name} string")
+            break
+        if kind == "s":
+            end = body.find(b"\0", pos)
+            if end < 0:
+                raise SchemaError(f"CONFIG reply: {name} string has no NUL")
+            values[name] = body[pos:end].decode("latin-1")
+            pos = end + 1
+        elif kind == "B":
+            values[name] = body[pos]
+            pos += 1
+        else:
+            if pos + 2 > len(body):
+                raise SchemaError(f"CONFIG reply truncated inside {name}")
+            values[name] = _U16.unpack_from(body, pos)[0]
+            pos += 2
+    return RobotConfig(**values, extra=body[pos:])  # type: ignore[arg-type]
+
+
+def encode_config(config: RobotConfig) -> bytes:
+    """A full framed CONFIG reply (type 0x20) with ``config``'s fields up to the first None.
+
+    Raises:
+        SchemaError: a field out of range, a string with a NUL or not latin-1, or a packet
+            longer than :data:`MAX_BODY_LEN`.
+    """
+    parts = [bytes((CONFIG_REPLY,))]
+    for name, kind in _CONFIG_FIELDS:
+        value = getattr(config, name)
+        if value is None:
+            break
+        if kind == "s":
+            parts.append(_cstring(name, value))
+        elif kind == "B":
+            parts.append(bytes((_u(name, value, 8),)))
+        else:
+            parts.append(_U16.pack(_u(name, value, 16)))
+    else:
+        parts.append(bytes(config.extra))
+    return frame(b"".join(parts))
 
 
 # --------------------------------------------------------------------------- conversion

@@ -59,13 +59,15 @@ Vec = tuple[float, ...]
 
 
 class RobotSpec(_Strict):
-    """One robot: id, model, start pose and formation offset δ_i (eq. 2)."""
+    """One robot: id, model, start pose, formation offset δ_i (eq. 2), rear sonar ring."""
 
     id: int = Field(ge=1, le=10_000)
     model: str
     start_m: Vec
     heading_deg: float = 0.0
     offset_m: Vec = (0.0, 0.0)
+    # The robot carries the rear sonar ring (discs 8-15): a P3-DX always has it, a P3-AT may.
+    rear_sonar: bool = False
 
     @field_validator("model")
     @classmethod

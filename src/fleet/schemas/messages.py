@@ -91,7 +91,13 @@ class CommandSource(StrEnum):
 
 
 class VelocityCommand(Message):
-    """A velocity command and the sample (``answers_seq``, ``answers_stamp_ns``) it answers."""
+    """A velocity command and the sample (``answers_seq``, ``answers_stamp_ns``) it answers.
+
+    Teleop commands answer no sample; they carry their sender (``sender``, e.g.
+    ``"drive@host:pid"``), the sender's wall-clock time of sending (``sent_ns``,
+    ``time.time_ns()``, ns since the epoch) and how long they stay valid after it
+    (``valid_s``, s): the agent drops one that arrives expired.
+    """
 
     schema_name: ClassVar[str] = "fleet.VelocityCommand"
     robot_id: int = RobotId
@@ -100,6 +106,9 @@ class VelocityCommand(Message):
     answers_seq: int = Field(ge=0, le=_I64)
     answers_stamp_ns: int = Field(ge=0, le=_I64)
     source: Literal["master", "agent", "teleop"]
+    sender: str = Field(default="", max_length=100)
+    sent_ns: int = Field(default=0, ge=0, le=_I64)
+    valid_s: float = Field(default=0.0, ge=0.0, le=10.0)
 
 
 class Goal(Message):
@@ -135,6 +144,15 @@ class RobotStatus(Message):
     shared/DESIGN.md), cycle_p50_ms, commands_accepted, commands_rejected, dropped_invalid (payloads
     that failed to decode), dropped_packets (bad ARCOS packets), neighbour_age_ms (decentralized:
     age of the oldest neighbour state used), waiting_for (neighbour ids being waited for), note.
+
+    Robot fidelity: max_v_m_s and max_omega_rad_s are the limits commands are clamped to (the
+    model's, lowered to the robot's CONFIG; 0 before the link is up); sonar_discs the discs
+    published; stalled / front_bumpers / rear_bumpers the newest SIP's contact bits and
+    contacts the contact events so far; sip_bursts / sips_superseded the SIP bursts after a
+    gap and the older SIPs in them not used; loop_stalls the agent's own stalls beyond the
+    command timeout; pose_source where the world pose was anchored ("state_file",
+    "initial_pose", "scenario_start_assumed"); allow_teleop whether teleop is accepted, and
+    teleop_accepted / teleop_rejected the teleop commands judged.
     """
 
     schema_name: ClassVar[str] = "fleet.RobotStatus"
@@ -163,6 +181,20 @@ class RobotStatus(Message):
     neighbour_age_ms: float = 0.0
     waiting_for: tuple[int, ...] = ()
     note: str = ""
+    max_v_m_s: float = Field(default=0.0, ge=0.0)
+    max_omega_rad_s: float = Field(default=0.0, ge=0.0)
+    sonar_discs: int = Field(default=0, ge=0)
+    stalled: bool = False
+    front_bumpers: int = Field(default=0, ge=0, le=0x7F)
+    rear_bumpers: int = Field(default=0, ge=0, le=0x7F)
+    contacts: int = Field(default=0, ge=0)
+    sip_bursts: int = Field(default=0, ge=0)
+    sips_superseded: int = Field(default=0, ge=0)
+    loop_stalls: int = Field(default=0, ge=0)
+    pose_source: str = ""
+    allow_teleop: bool = False
+    teleop_accepted: int = Field(default=0, ge=0)
+    teleop_rejected: int = Field(default=0, ge=0)
 
 
 class ConsensusState(Message):
@@ -187,11 +219,17 @@ class ConsensusState(Message):
 
 
 class State(Message):
-    """Reply of a robot's ``state`` queryable: its newest pose and sonar."""
+    """Reply of a robot's ``state`` queryable: its newest pose and sonar, the limits its
+    commands are clamped to (m/s, rad/s; None when unknown) and its contact bits."""
 
     schema_name: ClassVar[str] = "fleet.State"
     pose: Pose
     sonar: SonarScan | None = None
+    max_v_m_s: float | None = Field(default=None, ge=0.0)
+    max_omega_rad_s: float | None = Field(default=None, ge=0.0)
+    stalled: bool = False
+    front_bumpers: int = Field(default=0, ge=0, le=0x7F)
+    rear_bumpers: int = Field(default=0, ge=0, le=0x7F)
 
 
 class EStop(Message):
