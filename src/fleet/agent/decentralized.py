@@ -49,8 +49,16 @@ from fleet.bus import DropCounter, TypedPublisher, subscribe_typed
 from fleet.control.consensus import DistributedConsensus
 from fleet.control.driver import DriveResult, GoalUpdate, RobotDriver
 from fleet.control.fleet import fleet_spec
+from fleet.control.models import RobotLimits
 from fleet.schemas import keys
-from fleet.schemas.messages import ConsensusState, Goal, Pose, RobotPhase, SonarScan
+from fleet.schemas.messages import (
+    ConsensusState,
+    Goal,
+    Pose,
+    RobotPhase,
+    RobotStatus,
+    SonarScan,
+)
 
 __all__ = ["DecentralizedController", "make_controller"]
 
@@ -112,6 +120,12 @@ class DecentralizedController:
         # Every robot's pose, though: whichever robot comes near must be avoided.
         self._subs.append(
             subscribe_typed(s, keys.all_robots(fleet, "pose"), Pose, self._on_pose, self.drops)
+        )
+        # Its own agent's status: the limits its robot accepts (CONFIG) bound every command.
+        self._subs.append(
+            subscribe_typed(
+                s, keys.status(fleet, self.rid), RobotStatus, self._on_status, self.drops
+            )
         )
         # ... and whether it holds its goal: a robot at its goal makes way for one stuck by it.
         self._subs.append(
@@ -198,6 +212,12 @@ class DecentralizedController:
         with self._lock:
             self.driver.observe_pose(pose.robot_id, pose.seq, pose.x_m, pose.y_m, pose.theta_rad,
                                      pose.v_m_s, pose.omega_rad_s, arrived)  # fmt: skip
+
+    def _on_status(self, status: RobotStatus, _key: str) -> None:
+        if status.robot_id != self.rid or status.max_v_m_s <= 0.0 or status.max_omega_rad_s <= 0.0:
+            return
+        with self._lock:
+            self.driver.set_limits(RobotLimits(status.max_v_m_s, status.max_omega_rad_s))
 
     def _on_goal(self, goal: Goal, key: str) -> None:
         if goal.robot_id == self.rid or goal.robot_id not in self.spec.ids:

@@ -26,11 +26,20 @@ import zenoh
 from fleet.bus import DropCounter, TypedPublisher, open_session, subscribe_typed
 from fleet.control.driver import DriverGroup, GoalUpdate
 from fleet.control.fleet import fleet_spec
+from fleet.control.models import RobotLimits
 from fleet.master.errors import MasterError
 from fleet.schemas import keys
 from fleet.schemas.config import Scenario, ZenohSettings
 from fleet.schemas.errors import SchemaError
-from fleet.schemas.messages import Goal, Pose, SonarScan, State, VelocityCommand, decode
+from fleet.schemas.messages import (
+    Goal,
+    Pose,
+    RobotStatus,
+    SonarScan,
+    State,
+    VelocityCommand,
+    decode,
+)
 
 __all__ = ["Master", "MasterOptions", "run_master"]
 
@@ -128,6 +137,12 @@ class Master:
                     s, keys.all_robots(o.fleet, "sonar"), SonarScan, self._on_sonar, self.drops
                 )
             )
+        # The agents publish the limits their robots accept (CONFIG): commands stay within them.
+        entities.append(
+            subscribe_typed(
+                s, keys.all_robots(o.fleet, "status"), RobotStatus, self._on_status, self.drops
+            )
+        )
         log.info(
             "master: %s mode, %s style, robots %s", o.mode, self.spec.style, list(self.spec.ids)
         )
@@ -227,6 +242,14 @@ class Master:
             self._observe(pose)
             if self.options.mode == "centralized":
                 self._maybe_control(pose.robot_id)
+
+    def _on_status(self, status: RobotStatus, key: str) -> None:
+        if not self._from_key(status.robot_id, key):
+            return
+        if status.max_v_m_s > 0.0 and status.max_omega_rad_s > 0.0:
+            limits = RobotLimits(status.max_v_m_s, status.max_omega_rad_s)
+            with self._drive_lock:
+                self.group.drivers[status.robot_id].set_limits(limits)
 
     def _on_sonar(self, sonar: SonarScan, key: str) -> None:
         if self._from_key(sonar.robot_id, key):
