@@ -162,11 +162,9 @@ class TurnTaking:
             return None
         if not self.stalled(t_s):
             return None
-        # Robots at their goals are not waiting for this one to move (they make way for it
-        # instead, see :meth:`make_way`); yielding to them would only restart their wait.
         ahead = [
             o for o in others
-            if o.robot_number < self.robot_number and not o.reached
+            if o.robot_number < self.robot_number
             and math.hypot(o.x_m - x_m, o.y_m - y_m) - o.radius_m - self.radius_m
             <= cfg.conflict_m
         ]  # fmt: skip
