@@ -16,9 +16,9 @@ selected controller:
 The table ends with one line saying what each controller shown is (``CONTROLLER_NOTES``).
 
 Definitions, per run: *success* = every robot reached its goal and there was no contact of any
-kind; *deadlock* = the run ended without every robot reached and without any contact: at the time
-limit, or earlier, once no robot had come 0.1 m nearer its goal than ever before in
-``DEADLOCK_S`` (40 s) of simulated time (robots waiting on each other, or dithering);
+kind; *deadlock* = the time limit passed without every robot reached and without any contact (robots
+waiting on each other or dithering; runs are not cut short: an early stop after 40 s without
+progress turned 15 of 27 such runs of ``full``, which reach later, into deadlocks);
 *contact rate* = fraction of runs with at least one contact, robot-robot and robot-obstacle
 separately; *reach rate* = reached robots / robots, over all runs; *time ratio* = a reached
 robot's time to goal / its straight-line lower bound (start-goal distance / 0.4 m/s, the
@@ -84,8 +84,6 @@ DEFAULT_SCENARIOS = 200
 TARGET_SUCCESS = 0.98
 TARGET_TIME_RATIO = 2.0
 _PROGRESS_STEP = 0.05
-# A fleet run ends as a deadlock once no robot has gained 0.1 m on its goal in this long (s).
-DEADLOCK_S = 40.0
 
 
 @dataclass(frozen=True)
@@ -109,7 +107,7 @@ def run_task(task: Task) -> dict[str, Any]:
             report = orca_peer.run_orca(scenario, seed=task.index, time_limit_s=limit_s)
         else:
             report = run_inproc(scenario, seed=task.index, out_dir=None, time_limit_s=limit_s,
-                                navigator=task.controller, deadlock_s=DEADLOCK_S).report  # fmt: skip
+                                navigator=task.controller).report  # fmt: skip
     # Any failure of one run (the navigator is under development) is recorded in its row and
     # counted as a failed run rather than ending the whole sweep.
     except Exception as exc:  # noqa: BLE001
