@@ -159,7 +159,8 @@ def _row(
         deadlock=not all_reached and rr + ro == 0,
         time_to_goal_s=times,
         time_ratio=[
-            None if t is None else round(t / b, 4) for t, b in zip(times, bound_s, strict=True)
+            None if t is None or b <= 0.0 else round(t / b, 4)
+            for t, b in zip(times, bound_s, strict=True)
         ],
         min_separation_m=min(seps) if seps else None,
         min_obstacle_clearance_m=min(clears) if clears else None,

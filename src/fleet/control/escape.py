@@ -33,6 +33,8 @@ import numpy as np
 __all__ = ["EscapeConfig", "ObstacleMemory", "Route", "RoutePlanner"]
 
 _SQRT2 = math.sqrt(2.0)
+# Extra cost (cells) of each step between lethal cells: leaving them is allowed, dearly (tuned).
+_LEAVE_LETHAL_COST = 50.0
 _NEIGHBOURS = ((1, 0, 1.0), (-1, 0, 1.0), (0, 1, 1.0), (0, -1, 1.0),
                (1, 1, _SQRT2), (1, -1, _SQRT2), (-1, 1, _SQRT2), (-1, -1, _SQRT2))  # fmt: skip
 
@@ -375,17 +377,20 @@ class RoutePlanner:
             return i, j
 
         s, g = to_cell(start), to_cell(goal)
+        # A goal beyond the window is clamped onto its edge: a route there is not found yet.
+        inside = g == (math.floor(goal[0] / c) - lo[0], math.floor(goal[1] / c) - lo[1])
         goal_blocked = bool(lethal[g])
         path = _astar(lethal, cost, s, g, cfg.max_expansions)
-        found = path[-1] == g
-        reachable = found
-        if not found and self._discs:
+        found = path[-1] == g and inside
+        reachable = path[-1] == g
+        if not reachable and self._discs:
             # Robots standing still wall the goal in (a crowd of parked robots round a slot):
             # head for it through them; they make way (turn-taking) and ORCA keeps apart.
             static_lethal, static_cost = self._grids(lo, shape, ())
             static_path = _astar(static_lethal, static_cost, s, g, cfg.max_expansions)
-            reachable = found = static_path[-1] == g
-            if found:
+            reachable = static_path[-1] == g
+            found = reachable and inside
+            if reachable:
                 path = static_path
         pts = tuple(((i + lo[0] + 0.5) * c, (j + lo[1] + 0.5) * c) for i, j in path)
         if found:
@@ -521,7 +526,7 @@ def _astar(
             if lethal_l[ni][nj]:
                 if not from_lethal:
                     continue
-                extra = 50.0
+                extra = _LEAVE_LETHAL_COST
             else:
                 extra = 0.0
             ng = g_cost + step * cost_l[ni][nj] + extra

@@ -132,7 +132,12 @@ class RobotController:
         self.offset_m = spec.offsets_m[self.index]
         self.weights = spec.neighbours(robot_id)
         self.navigator = Navigator(
-            self.model, self.index + 1, spec.tolerance_m, config, pipeline=navigator
+            self.model,
+            self.index + 1,
+            spec.tolerance_m,
+            config,
+            pipeline=navigator,
+            hand_length_m=spec.hand_length_m,
         )
         self._xi: np.ndarray | None = None
         self._last_s: float | None = None

@@ -8,7 +8,7 @@ the decentralized agent and the in-process runner all call (through
 their start flag and U-turn (:class:`~fleet.control.rules.PaperRules` without extras), clamped to
 the robot's limits. ``pipeline="full"`` (the default) runs, every step:
 
-1. **goal check**: reached within the tolerance (held until the goal moves away by twice it),
+1. **goal check**: reached within the tolerance (held while the robot stays within twice it),
    or unreachable (the escape stage found that no route exists);
 2. **others** (:mod:`~fleet.control.neighbours`): the other robots' shared poses, extrapolated
    to now; their echoes are masked out of the scan for the static stages
@@ -174,11 +174,15 @@ class Navigator:
         self.avoidance.set_limits(self.limits.max_v_m_s, self.limits.max_omega_rad_s)
 
     def set_goal(self, x_m: float, y_m: float) -> None:
-        """Set or move the goal (m); :meth:`step` re-arms when it moves beyond the tolerance."""
+        """Set or move the goal (m); a move of more than twice the tolerance re-arms the reached
+        and unreachable judgements."""
         goal = (float(x_m), float(y_m))
         if self.goal is not None and math.dist(goal, self.goal) > 2 * self.tolerance_m:
+            # A new goal: every judgement about the old one starts afresh.
+            self.reached = self.unreachable = False
             self._no_route_s = 0.0
             self._best_goal_m = math.inf
+            self.turns.reset(self._t_s or 0.0)
         self.goal = goal
 
     def _clock(self, robot_time_s: float | None) -> tuple[float, float]:
@@ -224,6 +228,9 @@ class Navigator:
             (self.reached and dist <= 2 * self.tolerance_m) or dist <= self.tolerance_m
         ):
             self.reached = True
+            self.unreachable = False
+            # Time held at the goal is no lack of progress (walled-goal test) on leaving it.
+            self._best_goal_m = math.inf
             return NavCommand(0.0, 0.0, NavStatus.REACHED, None, dist)
         self.reached = False
         ranges = ranges_m.tolist() if isinstance(ranges_m, np.ndarray) else list(ranges_m)

@@ -56,7 +56,7 @@ class RobotSighting:
     omega_rad_s: float
     age_s: float
     radius_m: float
-    robot_number: int = 0
+    robot_number: int
     reached: bool = False
 
     @property
@@ -70,13 +70,13 @@ class RobotSighting:
         return _MARGIN_PER_AGE_M_S * max(0.0, self.age_s)
 
 
-def extrapolate(sighting: RobotSighting, extra_s: float = 0.0) -> RobotSighting:
-    """``sighting`` with its pose predicted to the moment of use (age plus ``extra_s`` later).
+def extrapolate(sighting: RobotSighting) -> RobotSighting:
+    """``sighting`` with its pose predicted to the moment of use (its age later).
 
     The arc of a constant twist (exact unicycle integration), at most ``MAX_SIGHTING_AGE_S``
     ahead. ``age_s`` is kept: it still says how old the information is, and so the margin.
     """
-    dt = max(0.0, min(sighting.age_s + extra_s, MAX_SIGHTING_AGE_S))
+    dt = max(0.0, min(sighting.age_s, MAX_SIGHTING_AGE_S))
     v, w, th = sighting.v_m_s, sighting.omega_rad_s, sighting.theta_rad
     if abs(w) > 1e-6:
         th2 = th + w * dt

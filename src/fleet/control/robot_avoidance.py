@@ -19,6 +19,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+from fleet.control.errors import ControlError
 from fleet.control.models import RobotModel
 from fleet.control.neighbours import RobotSighting
 from fleet.control.orca import (
@@ -121,6 +122,8 @@ class RobotAvoidance:
         max_v_m_s: float,
         max_omega_rad_s: float,
     ) -> None:
+        if not hand_length_m > 0.0:
+            raise ControlError(f"the hand length must be positive, got {hand_length_m} m")
         self.model = model
         self.config = config
         self.hand_length_m = hand_length_m
@@ -130,7 +133,6 @@ class RobotAvoidance:
         self._max_forward = max_v_m_s
         self._max_lateral = hand_length_m * min(max_omega_rad_s, config.max_turn_rad_s)
         self._last_u = (0.0, 0.0)
-        self.active = False
         # Sightings carry the enclosing radius about the centre; about the hand the body
         # needs a little less (the farthest corner): the same reduction, assumed alike.
         self._corner_slack = model.radius_m + hand_length_m - self.radius_m
@@ -186,6 +188,7 @@ class RobotAvoidance:
             # is passed like a box); the footprint filter checks the swing of the corners.
             own = self._half_width_m if still else self.radius_m
             gap = math.dist(hand, o_hand) - radius - own
+            # Beyond twice what both can close within the horizon: no constraint to add.
             if gap > 2.0 * reach:
                 continue
             o_u = unicycle_to_hand_velocity(o.theta_rad, o.v_m_s, o.omega_rad_s, hl)
@@ -202,7 +205,6 @@ class RobotAvoidance:
             horizon = cfg.still_horizon_s if still else cfg.time_horizon_s
             lines.append(orca_half_plane(hand, self._last_u, own, nb, horizon, cfg.time_step_s))
         pref = unicycle_to_hand_velocity(theta_rad, v_m_s, omega_rad_s, hl)
-        self.active = bool(lines)
         if not lines:
             self._last_u = (float(pref[0]), float(pref[1]))
             return v_m_s, omega_rad_s

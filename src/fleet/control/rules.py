@@ -1,4 +1,4 @@
-"""Pipeline stage 1: the paper's rules (Fig. 5) with the state they need, as one robot's stage.
+"""Pipeline stage 4: the paper's rules (Fig. 5) with the state they need, as one robot's stage.
 
 :func:`fleet.control.fuzzy.evaluate` is one memoryless decision. Driving a robot with it also
 needs the paper's state: the start flag S (the first alignment toward the goal), and the
@@ -38,6 +38,8 @@ _ALIGNED_RAD = math.radians(15.0)
 _BEHIND_RAD = math.radians(100.0)
 # A U-turn ends within this heading error (rad, tuned).
 _U_TURN_DONE_RAD = math.radians(10.0)
+# A U-turn the filter keeps from turning (wedged in) is given up after this long (s, tuned).
+_U_TURN_MAX_S = 8.0
 # After a U-turn, drive on straight for this long while the front is clear (s, tuned).
 _LEAVE_TRAP_S = 2.0
 # A NewWay side is forgotten after the front has been clear this long (s, tuned).
@@ -79,6 +81,7 @@ class PaperRules:
         self.start = True
         self._governed = [i for i, h in enumerate(regions.headings) if abs(h) <= _GOVERNED_RAD]
         self._u_turn_target: float | None = None
+        self._u_turn_s = 0.0
         self._leave_trap_s = 0.0
         self._side = 0
         self._clear_s = 0.0
@@ -105,7 +108,8 @@ class PaperRules:
         cfg = self.config
         if self._u_turn_target is not None:
             err = wrap_angle(self._u_turn_target - theta_rad)
-            if abs(err) > _U_TURN_DONE_RAD:
+            self._u_turn_s += dt_s
+            if abs(err) > _U_TURN_DONE_RAD and self._u_turn_s < _U_TURN_MAX_S:
                 w = math.copysign(cfg.u_turn_omega_rad_s, err)
                 return RulesOutput(0.0, w, Rule.U_SHAPE, True, None)
             self._u_turn_target = None
@@ -126,6 +130,7 @@ class PaperRules:
         self._update_start(d)
         if allow_u_turn and d.rule is Rule.U_SHAPE and d.strengths[Rule.U_SHAPE] >= 0.5:
             self._u_turn_target = wrap_angle(theta_rad + math.pi)
+            self._u_turn_s = 0.0
             return RulesOutput(d.v_m_s, d.omega_rad_s, d.rule, True, d)
         v, w = d.v_m_s, d.omega_rad_s
         if self.extras:

@@ -68,7 +68,6 @@ class TurnTaking:
         self._anchor = (math.inf, math.inf)
         self._yield_until_s = -math.inf
         self._yield: Yield | None = None
-        self.yields = 0
         self._waiting_since: dict[int, tuple[float, float, float]] = {}
 
     def reset(self, t_s: float) -> None:
@@ -127,7 +126,6 @@ class TurnTaking:
         # They get a whole new wait before this robot makes way again.
         for o in due:
             self._waiting_since[o.robot_id] = (t_s + cfg.yield_s, o.x_m, o.y_m)
-        self.yields += 1
         return self._yield
 
     def in_conflict(self, x_m: float, y_m: float, others: Sequence[RobotSighting]) -> bool:
@@ -176,5 +174,4 @@ class TurnTaking:
         away = (ax / norm, ay / norm) if norm > 1e-9 else (0.0, 0.0)
         self._yield = Yield(frozenset(o.robot_id for o in ahead), away)
         self._yield_until_s = t_s + cfg.yield_s
-        self.yields += 1
         return self._yield
