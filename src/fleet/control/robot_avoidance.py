@@ -136,7 +136,10 @@ class RobotAvoidance:
         # Sightings carry the enclosing radius about the centre; about the hand the body
         # needs a little less (the farthest corner): the same reduction, assumed alike.
         self._corner_slack = model.radius_m + hand_length_m - self.radius_m
-        self._half_width_m = 0.5 * model.width_m + config.safety_m
+        # Beside a robot standing still, a robot whose sonar covers its sides and rear lets the
+        # footprint filter guard its swinging corners, so only its half width counts; a robot
+        # blind behind (the paper's P3-AT) keeps its whole hand disc.
+        self._beside_still_m = 0.5 * model.width_m + config.safety_m if rear else self.radius_m
 
     def set_limits(self, max_v_m_s: float, max_omega_rad_s: float) -> None:
         """The robot's speed limits (m/s, rad/s): they bound the hand velocities ORCA picks."""
@@ -154,7 +157,7 @@ class RobotAvoidance:
 
     def combined_radius(self, other: RobotSighting) -> float:
         """Closest (m) this robot's hand may come to ``other``'s hand."""
-        own = self._half_width_m if self.still(other) else self.radius_m
+        own = self._beside_still_m if self.still(other) else self.radius_m
         return own + self.neighbour_radius(other)
 
     def step(
@@ -184,9 +187,8 @@ class RobotAvoidance:
             o_hand = (o.x_m + hl * oc, o.y_m + hl * os_)
             radius = self.neighbour_radius(o)
             still = self.still(o)
-            # Beside a robot standing still only this body's half width counts (a parked robot
-            # is passed like a box); the footprint filter checks the swing of the corners.
-            own = self._half_width_m if still else self.radius_m
+            # Beside a robot standing still (passed like a box) see ``_beside_still_m``.
+            own = self._beside_still_m if still else self.radius_m
             gap = math.dist(hand, o_hand) - radius - own
             # Beyond twice what both can close within the horizon: no constraint to add.
             if gap > 2.0 * reach:
