@@ -399,7 +399,46 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
                    help="results folder (default runs/bench-nav-<timestamp>)")  # fmt: skip
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.add_argument("--merge", type=Path, nargs="+", default=None, metavar="RESULTS.json",
+                   help="run nothing: summarise the rows of earlier runs together (runs are "
+                        "deterministic per scenario, so rows of separate runs of the same "
+                        "scenarios are the rows one run would give)")  # fmt: skip
     return p
+
+
+def merge(paths: Sequence[Path], out_dir: Path, as_json: bool) -> int:
+    """``--merge``: one table, results.json and figure from earlier results files.
+
+    A row is kept once per (seed, scenario, controller); 2 if a file cannot be read.
+    """
+    rows: dict[tuple[object, ...], dict[str, Any]] = {}
+    for path in paths:
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, ValueError) as exc:
+            print(f"fleet bench nav: {path}: cannot read results: {exc}", file=sys.stderr)
+            return 2
+        seed = data.get("arguments", {}).get("seed")
+        for r in data.get("rows", []):
+            rows[(seed, r["scenario"], r["controller"])] = r
+    merged = list(rows.values())
+    controllers = [c for c in CONTROLLERS if any(r["controller"] == c for r in merged)]
+    summary = summarize(merged, controllers)
+    targets = evaluate_targets(summary)
+    result = {"merged_from": [str(p) for p in paths],
+              "controllers": {c: CONTROLLER_NOTES[c] for c in controllers},
+              "summary": summary, "targets": targets}  # fmt: skip
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "results.json").write_text(json.dumps({**result, "rows": merged}, indent=2) + "\n",
+                                          encoding="utf-8")  # fmt: skip
+    figure = plot_success_by_robots(summary, controllers, out_dir / "success_by_robots.png")
+    if as_json:
+        print(json.dumps(result, indent=2))
+    else:
+        print(f"fleet bench nav: merged {len(merged)} runs from {len(paths)} files\n")
+        print(format_table(summary, controllers, targets))
+        print(f"results: {out_dir / 'results.json'}  {figure}")
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -407,6 +446,8 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     controllers: list[str] = args.navigator
     out_dir: Path = args.out or Path("runs") / f"bench-nav-{time.strftime('%Y%m%d-%H%M%S')}"
+    if args.merge:
+        return merge(args.merge, out_dir, args.json)
     summary: dict[str, Any] = {}
     orca_note = None
     if "orca" in controllers:

@@ -258,3 +258,21 @@ def test_segment_clearance():
     assert orca_peer.segment_clearance(points, points + 1.0, a, b).shape == (3, 4)
     none = np.zeros((0, 2))
     assert orca_peer.segment_clearance(p, q, none, none) == np.inf
+
+
+def test_merge_summarises_separate_runs_as_one(tmp_path, capsys):
+    """Two runs of the same scenarios, merged: each (seed, scenario, controller) counted once,
+    with the figures of either run (runs are deterministic per scenario)."""
+    common = ["--scenarios", "2", "--jobs", "1", "--time-limit-scale", "0.1", "--json"]
+    assert nav.main([*common, "--navigator", "paper", "--out", str(tmp_path / "a")]) == 0
+    assert nav.main([*common, "--navigator", "paper", "--out", str(tmp_path / "b")]) == 0
+    capsys.readouterr()
+    out = tmp_path / "m"
+    paths = [str(tmp_path / d / "results.json") for d in ("a", "b")]
+    assert nav.main(["--merge", *paths, "--out", str(out), "--json"]) == 0
+    merged = json.loads((out / "results.json").read_text(encoding="utf-8"))
+    a = json.loads((tmp_path / "a" / "results.json").read_text(encoding="utf-8"))
+    assert merged["summary"]["paper"]["runs"] == 2  # one row per (seed, scenario, controller)
+    assert merged["summary"]["paper"]["success_rate"] == a["summary"]["paper"]["success_rate"]
+    assert (out / "success_by_robots.png").read_bytes()[:8] == PNG_MAGIC
+    assert nav.main(["--merge", str(tmp_path / "missing.json"), "--out", str(out)]) == 2
