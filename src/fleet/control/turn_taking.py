@@ -117,11 +117,7 @@ class TurnTaking:
         due = [o for k, o in near.items() if t_s - waits[k][0] >= cfg.make_way_after_s]
         if not due:
             return None
-        ax = sum(x_m - o.x_m for o in due)
-        ay = sum(y_m - o.y_m for o in due)
-        norm = math.hypot(ax, ay)
-        away = (ax / norm, ay / norm) if norm > 1e-9 else (0.0, 0.0)
-        self._yield = Yield(frozenset(o.robot_id for o in due), away)
+        self._yield = _yield_from(x_m, y_m, due)
         self._yield_until_s = t_s + cfg.yield_s
         # They get a whole new wait before this robot makes way again.
         for o in due:
@@ -168,10 +164,15 @@ class TurnTaking:
         ]  # fmt: skip
         if not ahead:
             return None
-        ax = sum(x_m - o.x_m for o in ahead)
-        ay = sum(y_m - o.y_m for o in ahead)
-        norm = math.hypot(ax, ay)
-        away = (ax / norm, ay / norm) if norm > 1e-9 else (0.0, 0.0)
-        self._yield = Yield(frozenset(o.robot_id for o in ahead), away)
+        self._yield = _yield_from(x_m, y_m, ahead)
         self._yield_until_s = t_s + cfg.yield_s
         return self._yield
+
+
+def _yield_from(x_m: float, y_m: float, robots: Sequence[RobotSighting]) -> Yield:
+    """Yielding to ``robots``: away from their centroid as seen from (x, y) (m)."""
+    ax = sum(x_m - o.x_m for o in robots)
+    ay = sum(y_m - o.y_m for o in robots)
+    norm = math.hypot(ax, ay)
+    away = (ax / norm, ay / norm) if norm > 1e-9 else (0.0, 0.0)
+    return Yield(frozenset(o.robot_id for o in robots), away)
