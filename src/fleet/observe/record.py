@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import json
 import logging
-import signal
 import threading
 import time
 from dataclasses import dataclass, field
@@ -26,7 +25,15 @@ from mcap.writer import CompressionType, Writer
 
 from fleet.bus import BusError, open_session
 from fleet.observe.errors import ObserveError
-from fleet.observe.tap import FleetTap, Frame, Inbox, PumpStats, pump, subscribe_fleet
+from fleet.observe.tap import (
+    FleetTap,
+    Frame,
+    Inbox,
+    PumpStats,
+    pump,
+    stop_on_signals,
+    subscribe_fleet,
+)
 from fleet.schemas import keys
 from fleet.schemas.config import Scenario, ZenohSettings
 
@@ -209,20 +216,11 @@ def run_record(options: RecordOptions) -> PumpStats:
     Raises:
         ObserveError: the session or the file could not be opened.
     """
-    stop = threading.Event()
-
-    def on_signal(_signum: int, _frame: object) -> None:
-        stop.set()
-
-    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        with open_session(options.zenoh) as session:
+        with stop_on_signals() as stop, open_session(options.zenoh) as session:
             if options.zenoh.connect and not _wait_peer(session, options.connect_wait_s):
                 log.warning("fleet record: no Zenoh peer reached at %s yet",
                             list(options.zenoh.connect))  # fmt: skip
             return record(session, options, stop)
     except BusError as exc:
         raise ObserveError(str(exc)) from None
-    finally:
-        for s, handler in previous.items():
-            signal.signal(s, handler)

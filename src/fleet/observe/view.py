@@ -9,7 +9,6 @@ arrives on it; the scene's obstacles are repeated every second for viewers that 
 from __future__ import annotations
 
 import logging
-import signal
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -19,7 +18,15 @@ import zenoh
 
 from fleet.bus import BusError, open_session
 from fleet.observe.errors import ObserveError
-from fleet.observe.tap import FleetTap, Frame, Inbox, PumpStats, pump, subscribe_fleet
+from fleet.observe.tap import (
+    FleetTap,
+    Frame,
+    Inbox,
+    PumpStats,
+    pump,
+    stop_on_signals,
+    subscribe_fleet,
+)
 from fleet.schemas.config import Scenario, ZenohSettings
 
 __all__ = ["FoxgloveSink", "ViewOptions", "run_view", "view"]
@@ -130,17 +137,8 @@ def run_view(options: ViewOptions) -> PumpStats:
     Raises:
         ObserveError: the session or the server could not be opened.
     """
-    stop = threading.Event()
-
-    def on_signal(_signum: int, _frame: object) -> None:
-        stop.set()
-
-    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        with open_session(options.zenoh) as session:
+        with stop_on_signals() as stop, open_session(options.zenoh) as session:
             return view(session, options, stop)
     except BusError as exc:
         raise ObserveError(str(exc)) from None
-    finally:
-        for s, handler in previous.items():
-            signal.signal(s, handler)
