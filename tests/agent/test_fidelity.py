@@ -139,6 +139,18 @@ def test_killed_agent_resumes_its_pose(hub, start_agent, master, sim, tmp_path):
     assert wait_for(lambda: hub.status().pose_source == "state_file", 5.0)
 
 
+def test_pose_from_sim_anchors_to_the_true_pose(hub, start_agent, sim):
+    with sim.lock:  # the robot stands elsewhere than its scenario start, as after a crash
+        sim.world.set_pose(ROBOT, -1.5, 2.0, math.radians(90.0))
+    agent = start_agent("--pose-from-sim")
+    _up(hub, agent)
+    pose = hub.pose()
+    assert math.dist((pose.x_m, pose.y_m), (-1.5, 2.0)) < 0.02, agent.output()
+    assert pose.theta_rad == pytest.approx(math.radians(90.0), abs=0.02)
+    assert "ANCHORED to the simulator's true pose" in agent.output()
+    assert wait_for(lambda: hub.status().pose_source == "simulator", 5.0)
+
+
 def test_no_pose_file_warns_loudly(hub, start_agent):
     agent = start_agent()
     _up(hub, agent)

@@ -67,6 +67,17 @@ def test_reconnect_continues_from_the_last_published_pose():
     assert frame.connections == 2
 
 
+def test_known_pose_overrides_the_anchor_for_one_connection():
+    frame = WorldFrame((0.0, 0.0, 0.0))
+    frame.new_connection((3.0, -1.0, math.pi))  # a simulator's true pose at connect
+    assert frame.to_world((0.0, 0.0, 0.0)) == _approx((3.0, -1.0, math.pi))
+    assert frame.to_world((0.5, 0.0, 0.0)) == _approx((2.5, -1.0, math.pi))
+    frame.new_connection()  # no true pose this time: continue from the last published pose
+    assert frame.to_world((0.0, 0.0, 0.0)) == _approx((2.5, -1.0, math.pi))
+    with pytest.raises(ValueError, match="finite"):
+        frame.new_connection((math.nan, 0.0, 0.0))
+
+
 def test_reconnect_before_any_sample_keeps_the_initial_pose():
     frame = WorldFrame((4.0, 2.0, -1.0))
     frame.new_connection()

@@ -109,6 +109,8 @@ def _assert_reached(report: dict) -> None:
     assert report["outcome"] == "reached", report["notes"]
     assert report["all_reached"] is True
     assert report["collisions"] == 0, report["contact_pairs"]
+    # Every agent's status reached the runner, with no stall or bump of its own.
+    assert [r["contacts_reported"] for r in report["robots"]] == [0] * len(report["robots"])
     for robot in report["robots"]:
         assert robot["reached"] is True, robot
         assert robot["goal"] is not None, robot

@@ -592,3 +592,33 @@ def test_decode_config_short_firmware_and_errors() -> None:
         arcos.decode_config(b"\x32abc")
     with pytest.raises(SchemaError, match="subtype"):
         arcos.decode_config(b"\x20Pioneer\0")
+
+
+def test_decode_sim_stat_reference_layout() -> None:
+    # Two strings, flags u32, intervals 100/100/98 ms, x 1500 mm, y -2500 mm, z 0, th 270 deg,
+    # then geo fields (newer MobileSim) that a reader ignores.
+    body = (
+        bytes((arcos.SIMSTAT_REPLY,)) + b"\0map.map\0"
+        + struct.pack("<IHHHiiii", 0x1, 100, 100, 98, 1500, -2500, 0, 270)
+        + struct.pack("<ddd", 45.0, 7.0, 300.0)
+    )  # fmt: skip
+    stat = arcos.decode_sim_stat(body)
+    assert (stat.true_x_mm, stat.true_y_mm, stat.true_th_deg) == (1500, -2500, 270)
+    assert stat.strings == ("", "map.map")
+    assert stat.last_interval_ms == 98
+    assert stat.pose_m_rad == pytest.approx((1.5, -2.5, -math.pi / 2))
+
+
+def test_sim_stat_round_trip_and_errors() -> None:
+    stat = arcos.SimStat(true_x_mm=-40_000, true_y_mm=12, true_th_deg=-179, flags=3)
+    framed = arcos.encode_sim_stat(stat)
+    packets = list(arcos.StreamParser().feed(framed))
+    assert arcos.decode_sim_stat(packets[0]) == stat
+    with pytest.raises(arcos.SchemaError, match="not a SIMSTAT"):
+        arcos.decode_sim_stat(b"\x20abc")
+    with pytest.raises(arcos.SchemaError, match="expected at least"):
+        arcos.decode_sim_stat(packets[0][:-4])
+    with pytest.raises(arcos.SchemaError, match="no NUL"):
+        arcos.decode_sim_stat(bytes((arcos.SIMSTAT_REPLY,)) + b"abc")
+    with pytest.raises(arcos.SchemaError, match="true_x_mm"):
+        arcos.encode_sim_stat(arcos.SimStat(true_x_mm=2**31, true_y_mm=0, true_th_deg=0))

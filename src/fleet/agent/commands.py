@@ -120,6 +120,7 @@ def _cmd_agent(args: argparse.Namespace) -> int:
             allow_teleop=args.allow_teleop, zenoh=settings, latency_out=args.latency_out,
             controller_factory=factory, link_delay_ns=round(args.link_delay_ms * 1e6),
             state_dir=None if args.no_pose_file else (args.state_dir or default_state_dir()),
+            pose_from_sim=args.pose_from_sim,
         )  # fmt: skip
         return run_agent(options)
     except (AgentError, BusError) as exc:
@@ -226,6 +227,9 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
                    help="where the robot's pose file goes (written atomically >= 1/s and at exit; "
                         "a restarted agent resumes from it; default $FLEET_STATE_DIR, else "
                         "$XDG_STATE_HOME/fleet, else ~/.local/state/fleet)")  # fmt: skip
+    p.add_argument("--pose-from-sim", action="store_true",
+                   help="anchor the world pose to the simulator's true pose (SIM_STAT; MobileSim, "
+                        "AMRISim, fleet sim) at every connection, over the pose file")  # fmt: skip
     p.add_argument("--no-pose-file", action="store_true",
                    help="neither read nor write a pose file (start from initial_pose or the "
                         "scenario start)")  # fmt: skip

@@ -785,6 +785,29 @@ class ArcosClient:
             return
         self._take_config(reply)
 
+    def request_sim_pose(self, timeout_s: float = 1.0) -> tuple[float, float, float] | None:
+        """Ask a simulator for the robot's true pose: SIM_STAT (237) with argument 1, answered
+        by one SIMSTAT (0x62) packet by MobileSim, AMRISim and ``fleet sim``.
+
+        Call it on the link thread before reading SIPs (SIPs meanwhile are skipped).
+
+        Returns:
+            The true pose (x m, y m, theta rad) in the simulator's world frame, or None when
+            no SIMSTAT arrived within ``timeout_s`` (s) or it did not decode (a real robot
+            ignores SIM_STAT), with a warning.
+        """
+        self._send(Command.SIM_STAT, 1)
+        reply = self._await(lambda b: b[0] == arcos.SIMSTAT_REPLY, timeout_s)
+        if reply is None:
+            _log.warning("%s: no SIMSTAT reply to SIM_STAT within %.1f s (not a simulator?)",
+                         self._name, timeout_s)  # fmt: skip
+            return None
+        try:
+            return arcos.decode_sim_stat(reply).pose_m_rad
+        except SchemaError as exc:
+            _log.warning("%s: SIMSTAT reply not understood: %s", self._name, exc)
+            return None
+
     def _take_config(self, body: bytes) -> None:
         try:
             config = arcos.decode_config(body)

@@ -76,6 +76,7 @@ class WorldFrame:
         self.initial_pose: Pose2D = (float(x), float(y), wrap_angle(float(th)))
         self._origin: Pose2D | None = None
         self._last_world: Pose2D | None = None
+        self._known: Pose2D | None = None
         self.connections = 0
 
     @property
@@ -88,16 +89,31 @@ class WorldFrame:
         """The last world pose computed (published), None before the first sample."""
         return self._last_world
 
-    def new_connection(self) -> None:
-        """The link (re)connected: the next sample re-anchors the odometry."""
+    def new_connection(self, known_pose: Pose2D | None = None) -> None:
+        """The link (re)connected: the next sample re-anchors the odometry.
+
+        Args:
+            known_pose: the robot's world pose (m, m, rad) at the next sample when it is known
+                from outside (a simulator's true pose); None anchors at the last published
+                pose, or at ``initial_pose`` on the first connection.
+        """
+        if known_pose is not None and not all(math.isfinite(v) for v in known_pose):
+            raise ValueError(f"known pose must be finite, got {known_pose}")
         self._origin = None
+        self._known = known_pose
         self.connections += 1
 
     def to_world(self, odom: Pose2D) -> Pose2D:
         """The world pose of odometry pose ``odom`` on the current connection."""
         if self._origin is None:
-            anchor = self._last_world if self._last_world is not None else self.initial_pose
+            if self._known is not None:
+                anchor = self._known
+            elif self._last_world is not None:
+                anchor = self._last_world
+            else:
+                anchor = self.initial_pose
             self._origin = connection_origin(anchor, odom)
+            self._known = None
         world = compose(self._origin, odom)
         self._last_world = world
         return world

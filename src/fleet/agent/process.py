@@ -108,6 +108,9 @@ class AgentOptions:
             config's) or "scenario_start_assumed" (the scenario's start pose).
         state_write_s: longest interval between pose-file writes (s); the file is also
             written whenever the pose moved 1 cm or 0.01 rad, at most every 0.1 s.
+        pose_from_sim: at every connection, ask the link (a simulator: MobileSim, AMRISim,
+            ``fleet sim``) for the robot's true pose with SIM_STAT and anchor there; a link
+            that does not answer falls back to the pose file / ``initial_pose``, loudly.
     """
 
     robot_id: int
@@ -129,6 +132,7 @@ class AgentOptions:
     state_dir: Path | None = None
     pose_source: str = "initial_pose"
     state_write_s: float = 1.0
+    pose_from_sim: bool = False
 
 
 def options_from_config(
@@ -145,6 +149,7 @@ def options_from_config(
     initial_pose: Pose2D | None = None,
     link_delay_ns: int = 0,
     state_dir: Path | None = None,
+    pose_from_sim: bool = False,
 ) -> AgentOptions:
     """Agent options for ``robot_id`` from ``config``; keyword arguments override the file.
 
@@ -188,6 +193,7 @@ def options_from_config(
         link_delay_ns=link_delay_ns,
         state_dir=state_dir,
         pose_source=pose_source,
+        pose_from_sim=pose_from_sim,
     )
 
 
@@ -404,7 +410,7 @@ class Agent:
                  "model and robot CONFIG" if client.robot_config is not None
                  else "model; the robot sent no CONFIG")  # fmt: skip
         # The odometry restarted at this connection: the next sample re-anchors it.
-        self.frame.new_connection()
+        self.frame.new_connection(self._sim_pose())
         self._ever_connected = True
         self._link_note = ""
         with self._tx_lock:
@@ -413,6 +419,21 @@ class Agent:
             self._last_sent = (0.0, 0.0)
         log.info("robot %d: link up to %s (%s)", self.options.robot_id, client.name,
                  client.model_name)  # fmt: skip
+
+    def _sim_pose(self) -> Pose2D | None:
+        """The simulator's true pose when ``pose_from_sim`` is set and the link answers."""
+        if not self.options.pose_from_sim:
+            return None
+        rid = self.options.robot_id
+        true_pose = self._client.request_sim_pose()
+        if true_pose is None:
+            log.warning("robot %d: --pose-from-sim: the link did not answer SIM_STAT: "
+                        "anchoring from %s instead", rid, self.pose_source)  # fmt: skip
+            return None
+        self.pose_source = "simulator"
+        log.warning("robot %d: ANCHORED to the simulator's true pose (%.3f, %.3f) m, %.3f rad",
+                    rid, *true_pose)  # fmt: skip
+        return true_pose
 
     def _read_loop(self) -> None:
         while not self._stop.is_set():
@@ -691,6 +712,8 @@ class Agent:
             note = "pose anchor ASSUMED at the scenario start (no pose file, no initial_pose)"
         elif not note and self.pose_source == "state_file":
             note = "pose resumed from the pose file"
+        elif not note and self.pose_source == "simulator":
+            note = "pose anchored to the simulator's true pose (SIM_STAT)"
         return RobotStatus(
             robot_id=o.robot_id,
             stamp_ns=now_ns,

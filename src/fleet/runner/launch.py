@@ -216,6 +216,8 @@ class _Monitor:
                 self._truth(msg)
             elif isinstance(msg, RobotStatus):
                 self.accepted[msg.robot_id] = msg.commands_accepted
+                if msg.robot_id in self.recorder.tracks:
+                    self.recorder.robot_reported_contacts[msg.robot_id] = msg.contacts
             elif isinstance(msg, Goal) and msg.robot_id in self.recorder.tracks:
                 self.goals[msg.robot_id] = msg
                 self.recorder.set_goal(msg.robot_id, msg.x_m, msg.y_m)
@@ -288,9 +290,9 @@ def run_distributed(options: LaunchOptions) -> InprocResult:
                     session, keys.all_robots(fleet, "goal"), Goal, monitor.on_goal, monitor.drops
                 ),
             ]
-            if o.duration_s is not None:
-                entities.append(subscribe_typed(session, keys.all_robots(fleet, "status"),
-                                                RobotStatus, monitor.on_status, monitor.drops))  # fmt: skip
+            # Status always: the robots' own contact counters go into the report.
+            entities.append(subscribe_typed(session, keys.all_robots(fleet, "status"),
+                                            RobotStatus, monitor.on_status, monitor.drops))  # fmt: skip
             try:
                 _start_observers(o, group, session, fleet, config)
                 _start_children(o, group, fleet, endpoint, base, config)

@@ -78,6 +78,8 @@ class RunRecorder:
         self.contacts_robot_obstacle = 0
         self.navigator = "full"
         self.contact_pairs: set[tuple[str, str]] = set()
+        # Contact events each robot reported from its own stall/bump bits (RobotStatus.contacts).
+        self.robot_reported_contacts: dict[int, int] = {}
         self.duration_s = 0.0
         self.latency_ms: list[float] = []
         self.cycle_ms: list[float] = []
@@ -146,9 +148,11 @@ class RunRecorder:
                 "path_length_m": round(tr.path_length_m, 4),
                 "min_obstacle_clearance_m": _finite(tr.min_obstacle_clearance_m),
                 "min_robot_separation_m": _finite(tr.min_robot_separation_m),
+                "contacts_reported": self.robot_reported_contacts.get(tr.robot_id),
             })  # fmt: skip
         lat = percentiles(self.latency_ms)
         cyc = percentiles(self.cycle_ms)
+        reported = int(sum(self.robot_reported_contacts.values()))
         return {
             "scenario": self.scenario.name,
             "mode": self.mode,
@@ -157,10 +161,14 @@ class RunRecorder:
             "outcome": str(outcome),
             "all_reached": self.all_reached,
             "navigator": self.navigator,
-            "collisions": int(self.collisions),
+            # On a simulator both truth and the robots' bits see one bump: the larger count is
+            # the contacts; on real robots only the bits exist.
+            "collisions": int(max(self.collisions, reported)),
             "contacts": {
                 "robot_robot": int(self.contacts_robot_robot),
                 "robot_obstacle": int(self.contacts_robot_obstacle),
+                "simulator_truth": int(self.collisions),
+                "reported_by_robots": reported,
             },
             "contact_pairs": sorted(list(p) for p in self.contact_pairs),
             "duration_s": round(self.duration_s, 3),

@@ -47,6 +47,7 @@ __all__ = [
     "HOSTBAUD_CODES",
     "MAX_BODY_LEN",
     "MAX_LENGTH_BYTE",
+    "SIMSTAT_REPLY",
     "SIP_MOVING",
     "SIP_STOPPED",
     "SIP_TYPES",
@@ -57,11 +58,13 @@ __all__ = [
     "ConversionFactors",
     "RobotConfig",
     "Rollover",
+    "SimStat",
     "Sip",
     "StreamParser",
     "checksum",
     "decode_command",
     "decode_config",
+    "decode_sim_stat",
     "decode_sip",
     "decode_sync2_reply",
     "decode_vel2",
@@ -71,6 +74,7 @@ __all__ = [
     "encode_config",
     "encode_rvel",
     "encode_sim_set_pose",
+    "encode_sim_stat",
     "encode_sip",
     "encode_sync2_reply",
     "encode_vel",
@@ -128,6 +132,9 @@ SIP_TYPES = frozenset({SIP_STOPPED, SIP_MOVING})
 
 CONFIG_REPLY = 0x20
 """Packet type of the reply to CONFIG (18)."""
+
+SIMSTAT_REPLY = 0x62
+"""Packet type of a simulator's reply to SIM_STAT (237): MobileSim, AMRISim, ``fleet sim``."""
 
 HOSTBAUD_CODES: dict[int, int] = {9600: 0, 19200: 1, 38400: 2, 57600: 3, 115200: 4}
 """Serial baud rate (bit/s) -> HOSTBAUD (50) argument."""
@@ -679,6 +686,94 @@ def encode_config(config: RobotConfig) -> bytes:
     else:
         parts.append(bytes(config.extra))
     return frame(b"".join(parts))
+
+
+# --------------------------------------------------------------------------- SIMSTAT reply
+
+_SIMSTAT_NUMS = struct.Struct("<IHHHiiii")  # flags, 3 intervals (ms), true x, y, z (mm), th (deg)
+
+
+@dataclass(frozen=True)
+class SimStat:
+    """A simulator's SIMSTAT reply (type 0x62): its timing and the robot's true pose.
+
+    Attributes:
+        true_x_mm, true_y_mm, true_z_mm: the robot's true position in the simulator's world
+            frame (mm); true_th_deg its true heading (deg, counter-clockwise).
+        sim_interval_ms, real_interval_ms, last_interval_ms: the simulator's cycle timing (ms).
+    """
+
+    true_x_mm: int
+    true_y_mm: int
+    true_th_deg: int
+    true_z_mm: int = 0
+    flags: int = 0
+    sim_interval_ms: int = 100
+    real_interval_ms: int = 100
+    last_interval_ms: int = 100
+    strings: tuple[str, str] = ("", "")
+
+    @property
+    def pose_m_rad(self) -> tuple[float, float, float]:
+        """The true pose as (x m, y m, theta rad)."""
+        return (
+            self.true_x_mm / 1000.0,
+            self.true_y_mm / 1000.0,
+            wrap_angle_rad(math.radians(self.true_th_deg)),
+        )
+
+
+def encode_sim_stat(stat: SimStat) -> bytes:
+    """A framed SIMSTAT reply: two NUL-terminated strings, flags u32, three u16 intervals (ms),
+    true x, y, z (mm) and heading (deg) as int32 LE (docs: ARCOS reference, "SIM_STAT").
+
+    Raises:
+        SchemaError: a value out of its field's range or a string with a NUL.
+    """
+    for name in ("true_x_mm", "true_y_mm", "true_z_mm", "true_th_deg"):
+        _check_int(name, getattr(stat, name), -(2**31), 2**31 - 1)
+    nums = _SIMSTAT_NUMS.pack(
+        _u("flags", stat.flags, 32),
+        _u("sim_interval_ms", stat.sim_interval_ms, 16),
+        _u("real_interval_ms", stat.real_interval_ms, 16),
+        _u("last_interval_ms", stat.last_interval_ms, 16),
+        stat.true_x_mm, stat.true_y_mm, stat.true_z_mm, stat.true_th_deg,
+    )  # fmt: skip
+    first, second = stat.strings
+    return frame(
+        bytes((SIMSTAT_REPLY,)) + _cstring("strings[0]", first) + _cstring("strings[1]", second)
+        + nums
+    )  # fmt: skip
+
+
+def decode_sim_stat(body: bytes) -> SimStat:
+    """Parse a SIMSTAT reply body (type byte 0x62 first); later fields (geo position) ignored.
+
+    Raises:
+        SchemaError: not type 0x62, a string without its NUL, or the pose fields cut short.
+    """
+    body = bytes(body)
+    if not body or body[0] != SIMSTAT_REPLY:
+        raise SchemaError("not a SIMSTAT reply (type byte is not 0x62)")
+    pos = 1
+    strings: list[str] = []
+    for k in range(2):
+        end = body.find(b"\0", pos)
+        if end < 0:
+            raise SchemaError(f"SIMSTAT reply: string {k} has no NUL")
+        strings.append(body[pos:end].decode("latin-1"))
+        pos = end + 1
+    if pos + _SIMSTAT_NUMS.size > len(body):
+        raise SchemaError(
+            f"SIMSTAT reply holds {len(body) - pos} bytes after its strings, "
+            f"expected at least {_SIMSTAT_NUMS.size}"
+        )
+    flags, sim_ms, real_ms, last_ms, x, y, z, th = _SIMSTAT_NUMS.unpack_from(body, pos)
+    return SimStat(
+        true_x_mm=x, true_y_mm=y, true_th_deg=th, true_z_mm=z, flags=flags,
+        sim_interval_ms=sim_ms, real_interval_ms=real_ms, last_interval_ms=last_ms,
+        strings=(strings[0], strings[1]),
+    )  # fmt: skip
 
 
 # --------------------------------------------------------------------------- conversion

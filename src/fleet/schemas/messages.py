@@ -151,7 +151,7 @@ class RobotStatus(Message):
     contacts the contact events so far; sip_bursts / sips_superseded the SIP bursts after a
     gap and the older SIPs in them not used; loop_stalls the agent's own stalls beyond the
     command timeout; pose_source where the world pose was anchored ("state_file",
-    "initial_pose", "scenario_start_assumed"); allow_teleop whether teleop is accepted, and
+    "initial_pose", "scenario_start_assumed", "simulator"); allow_teleop whether teleop is accepted, and
     teleop_accepted / teleop_rejected the teleop commands judged.
     """
 

@@ -107,7 +107,7 @@ _IGNORED = frozenset(
     {
         Command.SETA, Command.SETRA, Command.MOVE, Command.HEAD,
         Command.DHEAD, Command.BUMPSTALL, Command.SONAR_CYCLE, Command.HOSTBAUD, Command.ESTALL,
-        Command.SIM_RESET, Command.SIM_STAT, Command.SIM_EXIT,
+        Command.SIM_RESET, Command.SIM_EXIT,
     }
 )  # fmt: skip
 
@@ -699,6 +699,8 @@ class SimServer:
             world.set_pose(rid, x_mm / 1000.0, y_mm / 1000.0, math.radians(th_deg))
         elif cmd == Command.CONFIG:
             self._queue(client, arcos.encode_config(client.slot.config))
+        elif cmd == Command.SIM_STAT:
+            self._queue(client, self._sim_stat(rid))
         else:
             self.ignored_commands += 1
             if cmd not in _IGNORED:
@@ -706,6 +708,20 @@ class SimServer:
             return
         if cmd in _MOTION:
             world.set_command(rid, client.v_m_s, client.omega_rad_s)
+
+    def _sim_stat(self, robot_id: int) -> bytes:
+        """The SIMSTAT reply (type 0x62) with ``robot_id``'s true pose, as MobileSim sends it."""
+        truth = self.world.truth(robot_id)
+        step_ms = round(self.world.dt_s * 1000.0)
+        stat = arcos.SimStat(
+            true_x_mm=round(truth.x_m * 1000.0),
+            true_y_mm=round(truth.y_m * 1000.0),
+            true_th_deg=round(math.degrees(truth.theta_rad)),
+            sim_interval_ms=step_ms,
+            real_interval_ms=max(1, round(step_ms / self.time_scale)),
+            last_interval_ms=max(1, round(step_ms / self.time_scale)),
+        )
+        return arcos.encode_sim_stat(stat)
 
 
 def _cap(value: float, limit: float) -> float:
