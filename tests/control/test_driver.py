@@ -264,3 +264,24 @@ def test_the_robots_own_limits_bound_every_command() -> None:
         res = driver.step(k, 0.0, 0.0, 0.0, [5.0] * 16, [0.0] * 16, k * 100_000_000)
         assert abs(res.v_m_s) <= limits.max_v_m_s + 1e-12
         assert abs(res.omega_rad_s) <= limits.max_omega_rad_s + 1e-12
+
+
+def test_undeclared_rear_ring_is_cut_to_the_model_and_a_declared_one_is_used() -> None:
+    scenario = load_scenario("case3")
+    spec = fleet_spec(scenario)
+    assert spec.models[spec.index(2)].n_sonars == 8  # the P3-AT, no rear ring declared
+    plain, wide = RobotDriver(spec, 2), RobotDriver(spec, 2)
+    for d in (plain, wide):
+        d.set_goal(6.0, 2.0)
+    front = [5.0, 5.0, 5.0, 0.6, 0.6, 5.0, 5.0, 5.0]
+    for seq in range(1, 4):
+        a = plain.step(seq, 0.0, 0.0, 0.0, front, [0.05] * 8, T0_NS + seq * S // 10)
+        b = wide.step(seq, 0.0, 0.0, 0.0, front + [0.3] * 8, [0.05] * 16, T0_NS + seq * S // 10)
+        assert (a.v_m_s, a.omega_rad_s) == (b.v_m_s, b.omega_rad_s)
+    assert (plain.scans_truncated, wide.scans_truncated) == (0, 3)
+    rear = scenario.model_copy(
+        update={"robots": tuple(
+            r.model_copy(update={"rear_sonar": r.id == 2}) for r in scenario.robots
+        )}
+    )  # fmt: skip
+    assert fleet_spec(rear).models[1].n_sonars == 16

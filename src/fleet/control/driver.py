@@ -220,6 +220,8 @@ class RobotDriver:
         self._own: tuple[float, float, float] | None = None
         self._goal_sent: tuple[int, bool] | None = None  # (when, reached flag) of the last one
         self.last: DriveResult | None = None
+        # Scans with more discs than the model (a ring the scenario does not declare).
+        self.scans_truncated = 0
 
     @property
     def model(self) -> RobotModel:
@@ -323,7 +325,13 @@ class RobotDriver:
         """
         self._note_own(x_m, y_m, theta_rad)
         robot_time_s = seq * SIP_PERIOD_S
-        if not sonar_fresh(ages_s, self.model.n_sonars):
+        n_discs = self.model.n_sonars
+        if len(ranges_m) > n_discs:
+            # A ring the scenario does not declare (a P3-AT's rear ring): the model's discs
+            # come first (0-7 front), so the controller sees exactly the geometry it knows.
+            self.scans_truncated += 1
+            ranges_m, ages_s = ranges_m[:n_discs], ages_s[:n_discs]
+        if not sonar_fresh(ages_s, n_discs):
             return self._hold(robot_time_s, _REASON_SONAR)
         if not self.online and self.goal is None:
             return self._hold(robot_time_s, _REASON_GOAL)

@@ -106,7 +106,7 @@ def fleet_spec(scenario: object, style: str | None = None, graph: str | None = N
     matrix = scenario.adjacency if kind == "explicit" else None  # type: ignore[attr-defined]
     return FleetSpec(
         ids=tuple(r.id for r in robots),
-        models=tuple(get_model(r.model) for r in robots),
+        models=tuple(get_model(r.model, rear_ring=r.rear_sonar) for r in robots),
         offsets_m=np.array([r.offset_m for r in robots], dtype=float),
         adjacency=adjacency(kind, len(robots), matrix),
         style=style or scenario.consensus,  # type: ignore[attr-defined]

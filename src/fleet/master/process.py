@@ -87,6 +87,7 @@ class Master:
         self.spec = fleet_spec(options.scenario, style=options.style)
         self.group = DriverGroup(self.spec, navigator=options.navigator)
         self.drops = DropCounter()
+        self._extra_discs_logged: set[int] = set()
         self._lock = threading.Lock()
         # Serialises every use of the drivers: Zenoh may deliver samples of different robots on
         # different threads, and one robot's step reads the others' poses and states. Taken
@@ -320,10 +321,16 @@ class Master:
     def _control(self, rid: int, pose: Pose, sonar: SonarScan) -> None:
         """The one control path of both modes: robot ``rid``'s driver on this sample."""
         model = self.spec.models[self.spec.index(rid)]
-        if len(sonar.ranges_m) != model.n_sonars:
+        n_ranges = len(sonar.ranges_m)
+        if n_ranges < model.n_sonars:
             self.drops.drop(keys.sonar(self.options.fleet, rid),
-                            f"{len(sonar.ranges_m)} ranges for a {model.name} with {model.n_sonars} discs")  # fmt: skip
+                            f"{n_ranges} ranges for a {model.name} with {model.n_sonars} discs")  # fmt: skip
             return
+        if n_ranges > model.n_sonars and rid not in self._extra_discs_logged:
+            self._extra_discs_logged.add(rid)
+            log.warning("robot %d reports %d sonar discs, its scenario model %s has %d: using "
+                        "discs 0-%d (set rear_sonar = true in the scenario to use the rest)",
+                        rid, n_ranges, model.name, model.n_sonars, model.n_sonars - 1)  # fmt: skip
         with self._drive_lock:
             now = time.monotonic_ns()
             self.group.share_states(now, to=(rid,))
