@@ -22,6 +22,9 @@ BENCHES: tuple[tuple[str, tuple[str, ...], str], ...] = (
     ("sim", ("benches.sim", "fleet.sim_robot.bench"), "simulated world steps/s and sonar rays/s"),
     ("latency", ("benches.latency",), "end-to-end command latency"),
     ("nav", ("benches.nav",), "navigation success vs ORCA on random scenarios"),
+    ("faults", ("benches.faults",), "fault injection: master/agent/simulator/router failures"),
+    ("soak", ("benches.soak",), "long run: memory growth, stale commands, process exits"),
+    ("record", ("benches.record",), "fleet record CPU, messages/s and file size at N robots"),
 )
 
 

@@ -5,7 +5,7 @@ Every combination mode x N x link delay is one real distributed run (:func:`run_
 ``fleet sim``, one ``fleet agent`` per robot and, except in decentralized mode, ``fleet master``,
 as separate processes on loopback Zenoh, at time scale 1, on :func:`bench_scenario` (N robots in
 a row, cycle graph, no obstacles, driving for well over the run). The figures are those of
-shared/DESIGN.md, measured by the agents on their own monotonic clock:
+docs/design.md ("Timing and latency"), measured by the agents on their own monotonic clock:
 
 - sense-to-command latency = command receipt - SIP arrival (``stamp_ns``) of the sample it
   answers; with ``--link-delay-ms D`` every agent's outgoing Zenoh traffic (pose, sonar, status,
@@ -25,6 +25,16 @@ Outputs in ``--out`` (default ``benches/results/latency/``): ``results.json`` (t
 ``summary.json`` (machine, settings, targets, rows), ``latency_vs_robots.png`` and
 ``cycle_vs_robots.png`` (p50 solid, p99 dotted, log scales). The runs' own folders (logs,
 reports) go to a temporary folder that is removed afterwards, unless ``--keep-runs DIR``.
+
+Cost of security (``--secure``): every cell mode x N x delay is run plain and secured (mutual TLS
+and the generated access control on every link, ``LaunchOptions.secure``) back to back,
+``--repeat K`` times, the order alternating (plain first in even repetitions, secured first in
+odd ones) so that a load drifting over the sweep does not favour either. Each cell's row holds,
+for plain and secured, the median over its K runs of the runs' p50 and p99 sense-to-command
+latency, the paired differences secured - plain of p50 (and p99) per repetition with their
+median, the 1-minute load averages seen, and the runs' own rows (``runs``). ``results.json`` is
+then the list of cell rows, ``summary.json`` adds the target (TLS + ACL add <= 1 ms at p50, N =
+3, no delay) and ``security_cost.png`` shows every run's p50 and p99.
 """
 
 from __future__ import annotations
@@ -49,7 +59,18 @@ from fleet.runner.random_scenarios import bench_scenario_toml
 from fleet.runner.report import Outcome, percentiles
 from fleet.schemas.config import load_scenario
 
-__all__ = ["BenchRun", "evaluate_targets", "format_table", "main", "run_one", "run_sweep"]
+__all__ = [
+    "BenchRun",
+    "compare_security",
+    "evaluate_security",
+    "evaluate_targets",
+    "format_security_table",
+    "format_table",
+    "main",
+    "run_one",
+    "run_secure_sweep",
+    "run_sweep",
+]
 
 MODES = ("sequential", "centralized", "decentralized")
 DEFAULT_OUT = Path("benches/results/latency")
@@ -62,21 +83,28 @@ DECENTRALIZED_SPREAD = 2.0
 SEQ_CENTRAL_RATIO = 8.0
 RATIO_N = 12
 RATIO_DELAY_MS = 50.0
+# Cost of security target: TLS + ACL add at most this much to the p50 latency (ms) at N robots.
+SECURE_ADDED_P50_MS = 1.0
+SECURE_N = 3
 
 
 @dataclass(frozen=True)
 class BenchRun:
-    """Settings of one run: mode, robot count, link delay (ms), duration (s of wall time)."""
+    """Settings of one run: mode, robot count, link delay (ms), duration (s of wall time), and
+    whether its links are secured (mutual TLS + access control)."""
 
     mode: str
     robots: int
     link_delay_ms: float
     duration_s: float
+    secure: bool = False
 
     @property
     def name(self) -> str:
         """Folder name of the run."""
-        return f"{self.mode}-n{self.robots}-d{self.link_delay_ms:g}"
+        return f"{self.mode}-n{self.robots}-d{self.link_delay_ms:g}" + (
+            "-secure" if self.secure else ""
+        )
 
 
 def _csv(kind: type, text: str) -> list:
@@ -141,7 +169,8 @@ def run_one(run: BenchRun, run_dir: Path, style: str = "online") -> dict[str, An
     scenario = load_scenario(str(scenario_path))
     result = run_distributed(LaunchOptions(
         scenario_ref=str(scenario_path), scenario=scenario, mode=run.mode, out_dir=run_dir,
-        style=style, progress=False, duration_s=run.duration_s, link_delay_ms=run.link_delay_ms,
+        consensus=style, progress=False, duration_s=run.duration_s, link_delay_ms=run.link_delay_ms,
+        secure=run.secure,
     ))  # fmt: skip
     rep = result.report
     files = _agent_files(run_dir, scenario.ids)
@@ -174,7 +203,7 @@ def run_one(run: BenchRun, run_dir: Path, style: str = "online") -> dict[str, An
         "link_delay_ms": run.link_delay_ms,
         "ok": ok,
         "outcome": rep.get("outcome"),
-        "consensus_style": style,
+        "consensus": style,
         "measured_wall_s": rep.get("measured_wall_s"),
         "run_wall_s": rep.get("wall_s"),
         "commands": len(lat),
@@ -226,6 +255,149 @@ def run_sweep(
             print("fleet bench latency: interrupted; rows so far are kept", file=sys.stderr)
             break
     return rows
+
+
+def run_secure_sweep(
+    modes: Sequence[str],
+    robots: Sequence[int],
+    delays_ms: Sequence[float],
+    duration_s: float,
+    runs_dir: Path,
+    repeat: int = 1,
+    style: str = "online",
+    log: bool = True,
+) -> list[dict[str, Any]]:
+    """Every delay x N x mode cell, ``repeat`` times, plain and secured back to back.
+
+    Repetition k runs plain then secured when k is even, secured then plain when it is odd. Each
+    row is :func:`run_one`'s with ``secure`` and ``repeat`` (k) added; the folders are
+    ``<run name>-r<k>``. Stops after an interrupted run, returning the rows so far.
+    """
+    cells = [(m, n, d) for d in delays_ms for n in robots for m in modes]
+    plan = []
+    for m, n, d in cells:
+        for k in range(repeat):
+            order = (False, True) if k % 2 == 0 else (True, False)
+            plan += [(BenchRun(m, n, d, duration_s, secure=sec), k) for sec in order]
+    rows: list[dict[str, Any]] = []
+    t0 = time.monotonic()
+    for i, (run, k) in enumerate(plan, 1):
+        row = run_one(run, runs_dir / f"{run.name}-r{k}", style=style)
+        row["secure"] = run.secure
+        row["repeat"] = k
+        rows.append(row)
+        if log:
+            lat = row["latency_ms"]
+            figs = (f"latency p50 {lat['p50']:.3f} p99 {lat['p99']:.3f} ms" if row["ok"]
+                    else f"FAILED: {row['notes']}")  # fmt: skip
+            kind = "secure" if run.secure else "plain "
+            print(f"[{i}/{len(plan)}] {run.mode} N={run.robots} delay={run.link_delay_ms:g} ms "
+                  f"rep {k} {kind}: {figs} (load {row['load_average_1min']}, total "
+                  f"{time.monotonic() - t0:.0f} s)", file=sys.stderr, flush=True)  # fmt: skip
+        if row["outcome"] == str(Outcome.INTERRUPTED):
+            print("fleet bench latency: interrupted; rows so far are kept", file=sys.stderr)
+            break
+    return rows
+
+
+def _median(values: Sequence[float]) -> float | None:
+    return round(float(np.median(values)), 4) if len(values) else None
+
+
+def _side(runs: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """Plain or secured side of a cell: medians over its ok runs of their p50 and p99 (ms)."""
+    ok = [r for r in runs if r["ok"]]
+    p50 = [r["latency_ms"]["p50"] for r in ok]
+    p99 = [r["latency_ms"]["p99"] for r in ok]
+    return {
+        "runs": len(runs),
+        "ok_runs": len(ok),
+        "latency_p50_ms": _median(p50),
+        "latency_p99_ms": _median(p99),
+        "latency_p50_ms_runs": p50,
+        "latency_p99_ms_runs": p99,
+        "cycle_p50_ms": _median([r["cycle_ms"]["p50"] for r in ok]),
+        "commands": sum(r["commands"] for r in ok),
+    }
+
+
+def compare_security(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """One row per cell (mode, N, delay, in first-seen order) from :func:`run_secure_sweep`'s
+    rows: both sides (:func:`_side`), the paired differences secured - plain per repetition
+    (``added_p50_ms_pairs``, ``added_p99_ms_pairs``, ms) and their medians, the load averages
+    (1 min) seen before and after the cell's runs, and the runs' rows. ``ok``: every run ok."""
+    cells: dict[tuple[str, int, float], list[dict[str, Any]]] = {}
+    for r in rows:
+        cells.setdefault((r["mode"], r["robots"], r["link_delay_ms"]), []).append(r)
+    out = []
+    for (mode, n, delay), runs in cells.items():
+        by_rep: dict[int, dict[bool, dict[str, Any]]] = {}
+        for r in runs:
+            by_rep.setdefault(r["repeat"], {})[r["secure"]] = r
+        d50, d99 = [], []
+        for k in sorted(by_rep):
+            pair = by_rep[k]
+            if pair.get(False, {}).get("ok") and pair.get(True, {}).get("ok"):
+                plain, sec = pair[False]["latency_ms"], pair[True]["latency_ms"]
+                d50.append(round(sec["p50"] - plain["p50"], 4))
+                d99.append(round(sec["p99"] - plain["p99"], 4))
+        loads = [v for r in runs for v in r["load_average_1min"]]
+        out.append({
+            "mode": mode, "robots": n, "link_delay_ms": delay,
+            "ok": bool(d50) and all(r["ok"] for r in runs), "pairs": len(d50),
+            "plain": _side([r for r in runs if not r["secure"]]),
+            "secure": _side([r for r in runs if r["secure"]]),
+            "added_p50_ms": _median(d50), "added_p99_ms": _median(d99),
+            "added_p50_ms_pairs": d50, "added_p99_ms_pairs": d99,
+            "load_average_1min": {"min": min(loads), "max": max(loads)} if loads else None,
+            "notes": [f"{'secure' if r['secure'] else 'plain'} rep {r['repeat']}: {note}"
+                      for r in runs if not r["ok"] for note in r["notes"]],
+            "runs": list(runs),
+        })  # fmt: skip
+    return out
+
+
+def evaluate_security(cells: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The cost-of-security target for every ok cell at N = :data:`SECURE_N` without delay: the
+    median paired p50 difference <= :data:`SECURE_ADDED_P50_MS`. ``within_noise``: the paired
+    differences have both signs (or are all 0), so the cost is below what the runs resolve
+    (None with one pair)."""
+    out = []
+    for c in cells:
+        if not (c["ok"] and c["robots"] == SECURE_N and c["link_delay_ms"] == 0.0):
+            continue
+        pairs = c["added_p50_ms_pairs"]
+        noise = None if len(pairs) < 2 else min(pairs) <= 0.0 <= max(pairs)
+        out.append({"target": f"TLS + ACL add <= {SECURE_ADDED_P50_MS:g} ms at p50, "
+                              f"{c['mode']} N={SECURE_N}, no delay",
+                    "value_ms": c["added_p50_ms"], "pairs_ms": pairs, "within_noise": noise,
+                    "met": c["added_p50_ms"] <= SECURE_ADDED_P50_MS})  # fmt: skip
+    return out
+
+
+def format_security_table(cells: Sequence[dict[str, Any]]) -> str:
+    """One line per cell: plain and secured p50 / p99 (medians over runs), the added p50 and p99
+    (median paired difference) with the paired p50 differences' range, the load seen."""
+    head = (f"{'mode':<13} {'N':>3} {'delay':>5} | {'plain p50':>9} {'p99':>7} | "
+            f"{'secure p50':>10} {'p99':>7} | {'added p50':>9} {'range':>15} {'p99':>7} | "
+            f"{'pairs':>5} {'load':>9}")  # fmt: skip
+    lines = [head, "-" * len(head)]
+    for c in cells:
+        prefix = f"{c['mode']:<13} {c['robots']:>3} {c['link_delay_ms']:>5g} | "
+        if not c["ok"]:
+            lines.append(prefix + "failed: " + "; ".join(c["notes"])[:80])
+            continue
+        pl, se, pairs = c["plain"], c["secure"], c["added_p50_ms_pairs"]
+        span = f"{min(pairs):+.3f}..{max(pairs):+.3f}"
+        load = c["load_average_1min"]
+        loads = f"{load['min']:.1f}-{load['max']:.1f}"
+        lines.append(prefix + f"{pl['latency_p50_ms']:>9.3f} {pl['latency_p99_ms']:>7.2f} | "
+                     f"{se['latency_p50_ms']:>10.3f} {se['latency_p99_ms']:>7.2f} | "
+                     f"{c['added_p50_ms']:>+9.3f} {span:>15} {c['added_p99_ms']:>+7.2f} | "
+                     f"{c['pairs']:>5} {loads:>9}")  # fmt: skip
+    lines.append("(ms, medians over the repetitions; added = secured - plain, paired per "
+                 "repetition; range = of the paired p50 differences; load = 1-min load average)")  # fmt: skip
+    return "\n".join(lines)
 
 
 def _find(rows: Sequence[dict[str, Any]], mode: str, n: int, delay: float) -> dict | None:
@@ -347,6 +519,47 @@ def plot(rows: Sequence[dict[str, Any]], out_dir: Path) -> list[Path]:
     return paths
 
 
+def plot_security(cells: Sequence[dict[str, Any]], out_dir: Path) -> list[Path]:
+    """``security_cost.png``: every run's p50 (filled) and p99 (hollow) latency, plain and
+    secured side by side per ok cell, the medians as short bars (log scale); none without an ok
+    cell."""
+    cells = [c for c in cells if c["ok"]]
+    if not cells:
+        return []
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(max(5.0, 1.6 * len(cells) + 2.0), 4.5))
+    sides = (("plain", "tab:blue", -0.15), ("secure", "tab:orange", 0.15))
+    for x, c in enumerate(cells):
+        for side, colour, dx in sides:
+            s = c[side]
+            label = side if x == 0 else None
+            for field, filled in (("latency_p50_ms", True), ("latency_p99_ms", False)):
+                runs = [max(v, 1e-3) for v in s[f"{field}_runs"]]
+                ax.plot([x + dx] * len(runs), runs, "o", color=colour, alpha=0.8,
+                        markerfacecolor=colour if filled else "none",
+                        label=(f"{label} p50" if filled else f"{label} p99") if label else None)  # fmt: skip
+                if s[field] is not None:
+                    ax.plot([x + dx - 0.08, x + dx + 0.08], [max(s[field], 1e-3)] * 2, "-",
+                            color=colour, linewidth=2)  # fmt: skip
+    ax.set_xticks(range(len(cells)),
+                  [f"{c['mode']}\nN={c['robots']}, {c['link_delay_ms']:g} ms" for c in cells])  # fmt: skip
+    ax.set_xlim(-0.5, len(cells) - 0.5)
+    ax.set_yscale("log")
+    ax.set_ylabel("sense-to-command latency (ms)")
+    ax.set_title("plain vs mutual TLS + ACL\n(dots: runs, bars: medians)", fontsize=10)
+    ax.grid(True, which="both", axis="y", alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    path = out_dir / "security_cost.png"
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return [path]
+
+
 def _meta(args: argparse.Namespace, wall_s: float) -> dict[str, Any]:
     return {
         "bench": "latency",
@@ -355,11 +568,47 @@ def _meta(args: argparse.Namespace, wall_s: float) -> dict[str, Any]:
         "cpus": os.cpu_count(),
         "load_average_at_end": list(os.getloadavg()),
         "duration_s": args.duration_s,
-        "consensus_style": args.style,
+        "consensus": args.consensus,
         "time_scale": 1.0,
         "total_wall_s": round(wall_s, 1),
         "date": time.strftime("%Y-%m-%d %H:%M:%S"),
     }
+
+
+def _main_secure(args: argparse.Namespace) -> int:
+    """``fleet bench latency --secure``: the paired sweep, its table, files and target."""
+    n_cells = len(args.robots) * len(args.modes) * len(args.link_delay_ms)
+    print(f"fleet bench latency --secure: {n_cells} cells x {args.repeat} x (plain, secured) = "
+          f"{2 * n_cells * args.repeat} runs of {args.duration_s:g} s (+ start-up each)",
+          file=sys.stderr)  # fmt: skip
+    t0 = time.monotonic()
+    runs_dir = args.keep_runs or Path(tempfile.mkdtemp(prefix="fleet-bench-latency-"))
+    try:
+        rows = run_secure_sweep(args.modes, args.robots, args.link_delay_ms, args.duration_s,
+                                runs_dir, repeat=args.repeat, style=args.consensus)  # fmt: skip
+    finally:
+        if args.keep_runs is None:
+            shutil.rmtree(runs_dir, ignore_errors=True)
+    cells = compare_security(rows)
+    targets = evaluate_security(cells)
+    meta = {**_meta(args, time.monotonic() - t0), "secure": True, "repeat": args.repeat}
+    summary = {"meta": meta, "targets": targets, "rows": cells}
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "results.json").write_text(json.dumps(cells, indent=2) + "\n", encoding="utf-8")
+    (args.out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    figures = [] if args.no_plots else plot_security(cells, args.out)
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        print(format_security_table(cells))
+        for t in targets:
+            noise = {None: "one pair: noise unknown", True: "within noise (pairs of both signs)",
+                     False: "above noise (every pair the same sign)"}[t["within_noise"]]  # fmt: skip
+            print(f"target {'MET' if t['met'] else 'MISSED'}: {t['target']} (measured "
+                  f"{t['value_ms']:+.3f} ms; paired p50 differences {t['pairs_ms']} ms; {noise})")  # fmt: skip
+        print(f"results: {args.out / 'results.json'}  "
+              + "  ".join(str(f) for f in figures))  # fmt: skip
+    return 0 if rows and all(r["ok"] for r in rows) else 1
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -373,7 +622,7 @@ def main(argv: list[str] | None = None) -> int:
                    help="injected uplink delays per agent, ms (default 0,50)")  # fmt: skip
     p.add_argument("--duration-s", type=float, default=20.0, metavar="S",
                    help="measurement window per run, s of wall time (default 20)")  # fmt: skip
-    p.add_argument("--style", choices=["online", "goal"], default="online",
+    p.add_argument("--consensus", choices=["online", "goal"], default="online",
                    help="consensus style (default online: neighbour states used every sample)")  # fmt: skip
     p.add_argument("--out", type=Path, default=DEFAULT_OUT, metavar="DIR",
                    help=f"results folder (default {DEFAULT_OUT})")  # fmt: skip
@@ -381,9 +630,21 @@ def main(argv: list[str] | None = None) -> int:
                    help="keep each run's folder (logs, report) under DIR")  # fmt: skip
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
     p.add_argument("--json", action="store_true", help="print the results as JSON")
+    p.add_argument("--secure", action="store_true",
+                   help="cost of security: run every cell plain and with mutual TLS + access "
+                        "control back to back, and compare")  # fmt: skip
+    p.add_argument("--repeat", type=int, default=1, metavar="K",
+                   help="with --secure: K plain/secured pairs per cell, the order alternating "
+                        "(default 1)")  # fmt: skip
     args = p.parse_args(argv)
     if not (args.duration_s > 0 and np.isfinite(args.duration_s)):
         p.error("--duration-s must be positive")
+    if not 1 <= args.repeat <= 100:
+        p.error("--repeat must be 1 to 100")
+    if args.repeat != 1 and not args.secure:
+        p.error("--repeat goes with --secure (plain and secured runs alternate)")
+    if args.secure:
+        return _main_secure(args)
     n_runs = len(args.robots) * len(args.modes) * len(args.link_delay_ms)
     print(f"fleet bench latency: {n_runs} runs of {args.duration_s:g} s (+ start-up each)",
           file=sys.stderr)  # fmt: skip
@@ -391,7 +652,7 @@ def main(argv: list[str] | None = None) -> int:
     runs_dir = args.keep_runs or Path(tempfile.mkdtemp(prefix="fleet-bench-latency-"))
     try:
         rows = run_sweep(args.modes, args.robots, args.link_delay_ms, args.duration_s, runs_dir,
-                         style=args.style)  # fmt: skip
+                         style=args.consensus)  # fmt: skip
     finally:
         if args.keep_runs is None:
             shutil.rmtree(runs_dir, ignore_errors=True)

@@ -54,6 +54,7 @@ from typing import Any
 import numpy as np
 
 from benches import orca_peer
+from fleet.bus.options import comma_list
 from fleet.control.position import PGains
 from fleet.runner.inproc import run_inproc
 from fleet.runner.nav_scenarios import MAX_ROBOTS, MIN_ROBOTS, NavLayout, nav_layout, scenario_rng
@@ -399,7 +400,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
                    help="results folder (default runs/bench-nav-<timestamp>)")  # fmt: skip
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
-    p.add_argument("--merge", type=Path, nargs="+", default=None, metavar="RESULTS.json",
+    p.add_argument("--merge", type=comma_list(Path), default=None, metavar="RESULTS.json,...",
                    help="run nothing: summarise the rows of earlier runs together (runs are "
                         "deterministic per scenario, so rows of separate runs of the same "
                         "scenarios are the rows one run would give)")  # fmt: skip

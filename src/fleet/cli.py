@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import sys
 from collections.abc import Sequence
@@ -37,19 +38,26 @@ def _cmd_consensus(args: argparse.Namespace) -> int:
 def _add_consensus(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("consensus", help="print each robot's start and consensus goal")
     p.add_argument("scenario", help="built-in scenario name or a TOML path")
-    p.add_argument("--graph", choices=["cycle", "complete", "line"], default=None)
+    p.add_argument("--graph", choices=["cycle", "complete", "line"], default=None,
+                   help="communication graph (default: the scenario's)")  # fmt: skip
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=_cmd_consensus)
 
 
 def _add_sim(sub: argparse._SubParsersAction) -> None:
-    from fleet.sim_robot.server import build_parser as add_sim_parser
+    from fleet.sim_robot.commands import add_parsers
 
-    add_sim_parser(sub)
+    add_parsers(sub)
 
 
-def _add_agent_tools(sub: argparse._SubParsersAction) -> None:
+def _add_agent(sub: argparse._SubParsersAction) -> None:
     from fleet.agent.commands import add_parsers
+
+    add_parsers(sub)
+
+
+def _add_tools(sub: argparse._SubParsersAction) -> None:
+    from fleet.tools.commands import add_parsers
 
     add_parsers(sub)
 
@@ -72,6 +80,12 @@ def _add_observe(sub: argparse._SubParsersAction) -> None:
     add_parsers(sub)
 
 
+def _add_security(sub: argparse._SubParsersAction) -> None:
+    from fleet.security.commands import add_parsers
+
+    add_parsers(sub)
+
+
 def _add_bench(sub: argparse._SubParsersAction) -> None:
     from benches.cli import add_bench_parsers
 
@@ -84,24 +98,32 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
 _REGISTRARS = {
     "consensus": _add_consensus,
     "sim": _add_sim,
-    "agent": _add_agent_tools,
-    "echo": _add_agent_tools,
-    "drive": _add_agent_tools,
-    "status": _add_agent_tools,
-    "estop": _add_agent_tools,
+    "agent": _add_agent,
+    "echo": _add_tools,
+    "drive": _add_tools,
+    "status": _add_tools,
+    "estop": _add_tools,
     "master": _add_master,
     "run": _add_run,
     "record": _add_observe,
     "view": _add_observe,
     "replay": _add_observe,
     "bench": _add_bench,
+    "router": _add_security,
+    "keys": _add_security,
+    "acl": _add_security,
 }
 
 
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     """The argument parser: every subcommand, or only ``command``'s when it is a known one."""
-    parser = argparse.ArgumentParser(prog="fleet", description=__doc__)
-    sub = parser.add_subparsers(dest="command", required=True)
+    parser = argparse.ArgumentParser(prog="fleet", description=__doc__, allow_abbrev=False)
+    # No abbreviated flags: a renamed flag's old name is an error, not a prefix of the new one.
+    sub = parser.add_subparsers(
+        dest="command",
+        required=True,
+        parser_class=functools.partial(argparse.ArgumentParser, allow_abbrev=False),
+    )
     chosen = (
         [_REGISTRARS[command]]
         if command in _REGISTRARS
@@ -113,19 +135,30 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``fleet`` console script."""
-    from fleet.bus import BusError
-    from fleet.control.errors import ControlError
-    from fleet.runner.errors import RunError
-    from fleet.schemas.errors import SchemaError
+    """Entry point of the ``fleet`` console script.
+
+    Any :class:`~fleet.errors.FleetError` (every package's own error class derives from it), and a
+    pydantic ``ValidationError`` or ``OSError`` that escapes a subcommand, ends the process with
+    one line ``fleet <subcommand>: <message>`` on stderr and exit code 2, never a traceback.
+    """
+    from pydantic import ValidationError
+
+    from fleet.errors import FleetError
 
     args_list = list(sys.argv[1:] if argv is None else argv)
     command = args_list[0] if args_list and not args_list[0].startswith("-") else None
     args = build_parser(command).parse_args(args_list)
     try:
         return int(args.func(args) or 0)
-    except (SchemaError, ControlError, RunError, BusError) as exc:
-        print(f"fleet: error: {exc}", file=sys.stderr)
+    except (FleetError, ValidationError, OSError) as exc:
+        if isinstance(exc, ValidationError):
+            message = f"{exc.title}: " + "; ".join(
+                f"{'.'.join(str(p) for p in e['loc']) or '<input>'}: {e['msg']}"
+                for e in exc.errors()
+            )
+        else:
+            message = str(exc) or type(exc).__name__
+        print(f"fleet {args.command}: {' '.join(message.split())}", file=sys.stderr)
         return 2
 
 

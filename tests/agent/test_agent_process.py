@@ -205,9 +205,9 @@ def _drive(hub: Hub, seconds: float) -> subprocess.Popen:
             "drive",
             "--robot",
             str(ROBOT),
-            "--v",
+            "--v-m-s",
             "0.4",
-            "--for",
+            "--duration-s",
             str(seconds),
             "--fleet",
             hub.fleet,
@@ -270,7 +270,14 @@ def test_status_tool_lists_the_robot(hub, start_agent):
     _up(hub, agent)
     out = subprocess.run(
         fleet_cmd(
-            "status", "--json", "--wait", "3", "--fleet", hub.fleet, "--zenoh-connect", hub.endpoint
+            "status",
+            "--json",
+            "--wait-s",
+            "3",
+            "--fleet",
+            hub.fleet,
+            "--zenoh-connect",
+            hub.endpoint,
         ),
         check=True,
         timeout=20,

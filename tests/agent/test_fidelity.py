@@ -161,7 +161,7 @@ def test_no_pose_file_warns_loudly(hub, start_agent):
 def _drive(hub: Hub, robot: int = ROBOT, config=None) -> subprocess.CompletedProcess:
     extra = ["--config", str(config)] if config is not None else []
     return subprocess.run(
-        fleet_cmd("drive", "--robot", str(robot), "--v", "0.3", "--for", "0.5", "--fleet",
+        fleet_cmd("drive", "--robot", str(robot), "--v-m-s", "0.3", "--duration-s", "0.5", "--fleet",
                   hub.fleet, "--zenoh-connect", hub.endpoint, *extra),
         capture_output=True, text=True, timeout=30,
     )  # fmt: skip

@@ -1,4 +1,4 @@
-"""Tests for fleet.agent.link: transports, link specs, and ArcosClient against fake robots."""
+"""Tests for fleet.agent.link: ArcosClient against fake robots over TCP, a pty and a loopback."""
 
 from __future__ import annotations
 
@@ -17,13 +17,8 @@ import numpy as np
 import pytest
 
 from fleet.agent.errors import AgentError
-from fleet.agent.link import (
-    ArcosClient,
-    LinkSpec,
-    RobotSample,
-    SonarBank,
-    parse_link,
-)
+from fleet.agent.link import ArcosClient, RobotSample, SonarBank
+from fleet.agent.transport import parse_link
 from fleet.schemas import arcos
 from fleet.schemas.arcos import Command, Sip, StreamParser
 
@@ -232,22 +227,6 @@ def client_factory() -> Iterator[Callable[..., ArcosClient]]:
     yield make
     for c in clients:
         c.close()
-
-
-# ----------------------------------------------------------------- link specs
-
-
-def test_parse_link() -> None:
-    assert parse_link("tcp:127.0.0.1:8101") == LinkSpec("tcp", "127.0.0.1", 8101)
-    assert parse_link("tcp:localhost:8102").name == "localhost:8102"
-    assert parse_link("tcp:[::1]:8101") == LinkSpec("tcp", "::1", 8101)
-    assert parse_link("serial:/dev/ttyUSB0") == LinkSpec("serial", "/dev/ttyUSB0", 0, 9600)
-    assert parse_link("serial:/dev/ttyUSB0@38400") == LinkSpec("serial", "/dev/ttyUSB0", 0, 38400)
-    assert parse_link("serial:COM3").name == "COM3"
-    assert str(parse_link("serial:/dev/ttyS0@19200")) == "serial:/dev/ttyS0@19200"
-    for bad in ("tcp:host", "tcp:host:0", "tcp:host:70000", "udp:x:1", "serial:", "", "tcp::80"):
-        with pytest.raises(AgentError, match="bad link"):
-            parse_link(bad)
 
 
 # ----------------------------------------------------------------- wrong ports

@@ -1,4 +1,4 @@
-"""Odometry to world frame: SE(2) composition and the first-connection / reconnect rule."""
+"""Odometry to world frame: the first-connection / reconnect rule."""
 
 from __future__ import annotations
 
@@ -6,34 +6,14 @@ import math
 
 import pytest
 
-from fleet.agent.odometry import WorldFrame, compose, connection_origin, inverse, wrap_angle
+from fleet.agent.odometry import WorldFrame, connection_origin
 from fleet.agent.process import options_from_config
 from fleet.schemas.config import FleetConfig, load_scenario
+from fleet.schemas.geometry import compose
 
 
 def _approx(pose, abs_: float = 1e-9):
     return pytest.approx(pose, abs=abs_)
-
-
-def test_compose_moves_and_turns_in_the_origin_frame():
-    origin = (1.0, 2.0, math.pi / 2)
-    # 1 m forward in the origin's frame is +y in the world; its heading adds up.
-    assert compose(origin, (1.0, 0.0, 0.0)) == _approx((1.0, 3.0, math.pi / 2))
-    assert compose(origin, (0.0, 1.0, math.pi / 2)) == _approx((0.0, 2.0, math.pi))
-    assert compose((0.0, 0.0, 0.0), (0.3, -0.4, 0.5)) == _approx((0.3, -0.4, 0.5))
-
-
-def test_compose_wraps_heading_and_inverse_undoes_it():
-    a = (3.0, -1.0, 3.0)
-    b = (0.5, 0.2, 1.0)
-    ab = compose(a, b)
-    assert -math.pi < ab[2] <= math.pi
-    assert ab[2] == pytest.approx(4.0 - 2.0 * math.pi)
-    assert compose(a, inverse(a)) == _approx((0.0, 0.0, 0.0))
-    assert compose(inverse(a), a) == _approx((0.0, 0.0, 0.0))
-    assert compose(inverse(a), ab) == _approx(b)
-    assert wrap_angle(-math.pi) == math.pi
-    assert wrap_angle(3.0 * math.pi) == pytest.approx(math.pi)
 
 
 def test_connection_origin_maps_the_first_sample_to_the_anchor():

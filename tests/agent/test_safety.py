@@ -221,3 +221,18 @@ def test_set_model_drops_command_clamped_to_the_old_model():
     g.set_model(P3AT)
     assert g.output(T0 + 1) == (0.0, 0.0)
     assert g.submit(cmd(v=1.0), T0 + 2).v_m_s == pytest.approx(P3AT.max_v_m_s)
+
+
+def test_failover_switch_drops_the_command_in_force_and_swaps_sources():
+    g = gate(teleop=True)
+    assert g.submit(cmd(), T0).accepted
+    assert g.output(T0 + 1) == (0.3, 0.1)
+    g.set_local(True)  # the master vanished: the agent's own controller drives
+    assert g.output(T0 + 2) == (0.0, 0.0)  # the master's command does not outlive it
+    assert g.submit(cmd(), T0 + 3).reason is Rejection.SOURCE
+    assert g.submit(cmd(source="agent"), T0 + 3, local=True).accepted
+    assert g.submit(cmd(source="teleop"), T0 + 3).reason is not Rejection.SOURCE
+    g.set_local(False)  # a master is back
+    assert g.output(T0 + 4) == (0.0, 0.0)
+    assert g.submit(cmd(source="agent"), T0 + 5, local=True).reason is Rejection.SOURCE
+    assert g.submit(cmd(stamp=T0 + 5), T0 + 5).accepted

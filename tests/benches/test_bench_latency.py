@@ -124,3 +124,110 @@ def test_registered_under_fleet_bench():
     cli.add_bench_parsers(parser.add_subparsers(dest="bench"))
     args = parser.parse_args(["latency", "--robots", "2"])
     assert args.bench_args == ["--robots", "2"]
+
+
+def _secure_row(mode: str, n: int, secure: bool, repeat: int, p50: float, ok: bool = True) -> dict:
+    lat = {"p50": p50, "p99": 4 * p50, "max": 5 * p50}
+    return {"mode": mode, "robots": n, "link_delay_ms": 0.0, "ok": ok, "secure": secure,
+            "repeat": repeat, "outcome": "timeout", "latency_ms": lat if ok else None,
+            "cycle_ms": {"p50": 100.0, "p99": 101.0, "max": 102.0} if ok else None,
+            "commands": 50 if ok else 0, "load_average_1min": [1.0 + repeat, 1.5],
+            "notes": [] if ok else ["process exited early"]}  # fmt: skip
+
+
+def test_secure_sweep_alternates_plain_and_secured(monkeypatch, tmp_path):
+    seen = []
+
+    def fake_run_one(run, run_dir, style="online"):
+        seen.append((run.secure, run_dir.name))
+        return _secure_row(run.mode, run.robots, run.secure, 0, 2.0)
+
+    monkeypatch.setattr(latency, "run_one", fake_run_one)
+    rows = latency.run_secure_sweep(["centralized"], [3], [0.0], 1.0, tmp_path, repeat=3,
+                                    log=False)  # fmt: skip
+    assert [s for s, _ in seen] == [False, True, True, False, False, True]
+    assert [name for _, name in seen][:2] == ["centralized-n3-d0-r0", "centralized-n3-d0-secure-r0"]
+    assert [(r["secure"], r["repeat"]) for r in rows] == [
+        (False, 0), (True, 0), (True, 1), (False, 1), (False, 2), (True, 2)]  # fmt: skip
+
+
+def test_security_cells_targets_and_table_from_rows():
+    rows = [
+        _secure_row("centralized", 3, False, 0, 2.0), _secure_row("centralized", 3, True, 0, 2.5),
+        _secure_row("centralized", 3, True, 1, 2.0), _secure_row("centralized", 3, False, 1, 2.2),
+        _secure_row("centralized", 3, False, 2, 2.1), _secure_row("centralized", 3, True, 2, 2.4),
+        _secure_row("decentralized", 3, False, 0, 0.5), _secure_row("decentralized", 3, True, 0, 2.0),
+        _secure_row("centralized", 6, False, 0, 3.0), _secure_row("centralized", 6, True, 0, 3.0,
+                                                                   ok=False),
+    ]  # fmt: skip
+    cells = latency.compare_security(rows)
+    assert [(c["mode"], c["robots"]) for c in cells] == [
+        ("centralized", 3), ("decentralized", 3), ("centralized", 6)]  # fmt: skip
+    cen, dec, failed = cells
+    assert cen["ok"]
+    assert cen["pairs"] == 3
+    assert cen["added_p50_ms_pairs"] == pytest.approx([0.5, -0.2, 0.3])
+    assert cen["added_p50_ms"] == pytest.approx(0.3)
+    assert cen["added_p99_ms"] == pytest.approx(1.2)
+    assert cen["plain"]["latency_p50_ms"] == pytest.approx(2.1)
+    assert cen["secure"]["latency_p50_ms"] == pytest.approx(2.4)
+    assert cen["secure"]["latency_p99_ms"] == pytest.approx(9.6)
+    assert cen["load_average_1min"] == {"min": 1.0, "max": 3.0}
+    assert len(cen["runs"]) == 6
+    assert dec["added_p50_ms"] == pytest.approx(1.5)
+    assert not failed["ok"]
+    assert failed["pairs"] == 0
+    assert failed["notes"] == ["secure rep 0: process exited early"]
+    targets = latency.evaluate_security(cells)
+    assert [(t["target"].split(", ")[1], t["met"], t["within_noise"]) for t in targets] == [
+        ("centralized N=3", True, True), ("decentralized N=3", False, None)]  # fmt: skip
+    table = latency.format_security_table(cells)
+    lines = table.splitlines()
+    assert len(lines) == len(cells) + 3
+    assert "plain p50" in lines[0]
+    assert "secure p50" in lines[0]
+    assert "+0.300" in lines[2]
+    assert "failed" in lines[4]
+
+
+def test_repeat_goes_with_secure():
+    with pytest.raises(SystemExit) as exc:
+        latency.main(["--repeat", "2", "--robots", "2"])
+    assert exc.value.code == 2
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(180)
+def test_secure_bench_runs_plain_and_secured(tmp_path, capsys):
+    """One 2-robot centralized cell, plain and secured, 1 s each: the plumbing, not the speed."""
+    out, runs = tmp_path / "out", tmp_path / "runs"
+    code = latency.main([
+        "--secure", "--robots", "2", "--modes", "centralized", "--link-delay-ms", "0",
+        "--duration-s", "1", "--out", str(out), "--keep-runs", str(runs),
+    ])  # fmt: skip
+    printed = capsys.readouterr().out
+    assert code == 0
+    cells = json.loads((out / "results.json").read_text(encoding="utf-8"))
+    assert len(cells) == 1
+    cell = cells[0]
+    assert cell["ok"], cell["notes"]
+    assert (cell["mode"], cell["robots"], cell["link_delay_ms"], cell["pairs"]) == (
+        "centralized", 2, 0.0, 1)  # fmt: skip
+    for side in ("plain", "secure"):
+        assert cell[side]["ok_runs"] == 1
+        assert cell[side]["commands"] > 0
+        assert 0.0 < cell[side]["latency_p50_ms"] <= cell[side]["latency_p99_ms"]
+    assert cell["added_p50_ms"] == pytest.approx(
+        cell["secure"]["latency_p50_ms"] - cell["plain"]["latency_p50_ms"], abs=1e-3
+    )
+    assert [(r["secure"], r["repeat"]) for r in cell["runs"]] == [(False, 0), (True, 0)]
+    assert "[security]" in (runs / "centralized-n2-d0-secure-r0" / "fleet.toml").read_text()
+    assert "[security]" not in (runs / "centralized-n2-d0-r0" / "fleet.toml").read_text()
+    summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
+    assert summary["meta"]["secure"] is True
+    assert summary["meta"]["repeat"] == 1
+    assert summary["rows"] == cells
+    assert summary["targets"] == []  # the target is at N = 3
+    assert "secure p50" in printed
+    assert "plain p50" in printed
+    assert (out / "security_cost.png").stat().st_size > 0

@@ -269,7 +269,7 @@ def test_merge_summarises_separate_runs_as_one(tmp_path, capsys):
     capsys.readouterr()
     out = tmp_path / "m"
     paths = [str(tmp_path / d / "results.json") for d in ("a", "b")]
-    assert nav.main(["--merge", *paths, "--out", str(out), "--json"]) == 0
+    assert nav.main(["--merge", ",".join(map(str, paths)), "--out", str(out), "--json"]) == 0
     merged = json.loads((out / "results.json").read_text(encoding="utf-8"))
     a = json.loads((tmp_path / "a" / "results.json").read_text(encoding="utf-8"))
     assert merged["summary"]["paper"]["runs"] == 2  # one row per (seed, scenario, controller)

@@ -83,7 +83,7 @@ def test_delayed_publisher_keeps_order_and_delays(peers):
     assert [s for s, _t in arrivals] == list(range(1, 21))
     for seq, t in arrivals:
         assert t - sent_ns[seq] >= delay_ns
-    assert delayed.published == 20
+    assert _wait(lambda: delayed.published == 20)  # counted by the delay thread after its put
     delayed.undeclare()
     probe.undeclare()
     sub.undeclare()

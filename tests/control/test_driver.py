@@ -17,10 +17,11 @@ from fleet.control.driver import (
     first_pose_goals,
 )
 from fleet.control.errors import ControlError
-from fleet.control.fleet import SIP_PERIOD_S, STALE_SONAR_S, fleet_spec
+from fleet.control.fleet import STALE_SONAR_S, fleet_spec
 from fleet.control.models import RobotLimits
 from fleet.control.neighbours import MAX_SIGHTING_AGE_S, SENSING_RANGE_M
 from fleet.schemas.config import load_scenario
+from fleet.schemas.constants import SIP_PERIOD_S
 
 S = 1_000_000_000  # ns per s
 T0_NS = 50 * S  # an arbitrary local clock reading: nothing may assume the clock starts at 0

@@ -15,14 +15,7 @@ from fleet.control.position import (
     hand_to_unicycle,
     p_control,
     unicycle_to_hand_velocity,
-    wrap_angle,
 )
-
-
-def test_wrap_angle():
-    assert wrap_angle(3 * math.pi) == pytest.approx(math.pi)
-    assert wrap_angle(-math.pi) == pytest.approx(math.pi)
-    assert wrap_angle(math.radians(350)) == pytest.approx(math.radians(-10))
 
 
 def test_p_control_law():

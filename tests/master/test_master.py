@@ -168,3 +168,32 @@ def test_master_cli_option_selects_the_navigator_of_every_robot(sessions):
     options = MasterOptions(fleet=FLEET, scenario=SCENARIO, mode="centralized", navigator="paper")
     master = Master(options, hub)
     assert {d.ctrl.navigator.pipeline for d in master.group.drivers.values()} == {"paper"}
+
+
+@pytest.mark.parametrize("new_goals", [False, True])
+def test_a_starting_master_adopts_the_goals_the_agents_hold(sessions, new_goals):
+    hub, robot_session = sessions
+    held = {1: (4.0, 1.0), 2: (4.75, 2.299), 3: (5.5, 1.0)}  # agreed before a master restart
+
+    def answer(query):
+        for rid, (x, y) in held.items():
+            goal = Goal(robot_id=rid, x_m=x, y_m=y, tolerance_m=0.1, source="agent")
+            query.reply(keys.goal(FLEET, rid), encode(goal))
+
+    queryable = robot_session.declare_queryable(keys.all_robots(FLEET, "goal"), answer)
+    robots = Robots(robot_session)
+    master = Master(MasterOptions(fleet=FLEET, scenario=SCENARIO, mode="centralized",
+                                  new_goals=new_goals), hub)  # fmt: skip
+    thread = threading.Thread(target=master.run, daemon=True)
+    thread.start()
+    try:
+        assert _wait(lambda: len(robots.goals) == 3)
+        expected = scenario_goals(SCENARIO)
+        for k, rid in enumerate(DISCS):
+            got = (robots.goals[rid].x_m, robots.goals[rid].y_m)
+            assert np.allclose(got, expected[k] if new_goals else held[rid], atol=1e-9)
+    finally:
+        master.stop()
+        thread.join(timeout=10)
+        robots.close()
+        queryable.undeclare()

@@ -1,6 +1,7 @@
 """``fleet run case1 --record`` as real processes: the recording's channels, counts within the
 run's rates, schemas that validate every message, scene entities of every robot; then
-``fleet replay --check`` (in-process controller) reproduces its commands."""
+``fleet replay --check`` (in-process controller) reproduces its commands, ``fleet replay`` on
+Zenoh into a real ``fleet master`` process gets them back, and ``--render`` draws every robot."""
 
 from __future__ import annotations
 
@@ -11,9 +12,11 @@ import subprocess
 import sys
 
 import pytest
-from observekit import read_mcap, scene_entities, validate_json
+from observekit import read_mcap, scene_entities, validate_json, wait_for
 
-from fleet.observe.replay import check_inproc
+from fleet.bus import free_port
+from fleet.observe.render import render_recording
+from fleet.observe.replay import check_inproc, load_recording
 
 pytestmark = pytest.mark.slow
 
@@ -94,3 +97,72 @@ def test_replay_check_cli(recorded_run):
     assert body["p99_dv_m_s"] <= TOL_V_M_S
     assert body["matched"] > 0
     assert body["worst"][0] == 1
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    """SIGTERM the process group of ``proc``, then SIGKILL it if it is still there after 10 s."""
+    if proc.poll() is not None:
+        return
+    os.killpg(proc.pid, signal.SIGTERM)
+    try:
+        proc.wait(timeout=10)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=10)
+
+
+def test_replay_on_zenoh_into_a_real_master(recorded_run, tmp_path):
+    """``fleet replay`` publishes the recorded poses, sonar and statuses (and the robots'
+    liveliness) as another fleet; a real ``fleet master`` process answers on ``cmd_vel``; the
+    replayer matches its commands to the recorded ones by (robot, answers_seq). The master steps
+    on its own receive times, so the tolerances are those of ``--check``; it misses the samples
+    that come before it has fixed the goals, hence 90 % matched."""
+    path = recorded_run / "run.mcap"
+    rec = load_recording(path)
+    robots = sorted({m.msg.robot_id for m in rec.messages if m.topic.endswith("/pose")})
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    config = tmp_path / "fleet.toml"
+    config.write_text(
+        f'fleet = "replayt"\nscenario = "{rec.metadata["scenario"]}"\nmode = "centralized"\n'
+        f'consensus = "{rec.metadata["consensus"]}"\n\n[zenoh]\nmode = "peer"\n'
+        f'listen = ["{endpoint}"]\nmulticast_scouting = false\n\n'
+        + "".join(f'[[robots]]\nid = {r}\nlink = "tcp:127.0.0.1:{8100 + r}"\n\n' for r in robots),
+        encoding="utf-8",
+    )  # fmt: skip
+    log_path = tmp_path / "master.log"
+    with log_path.open("wb") as log_fh:
+        master = subprocess.Popen(
+            [sys.executable, "-m", "fleet.cli", "master", "--config", str(config)],
+            stdout=log_fh, stderr=subprocess.STDOUT, start_new_session=True,
+        )  # fmt: skip
+    replay = None
+    try:
+        # The master logs its mode once its subscribers are declared.
+        assert wait_for(lambda: "centralized mode" in log_path.read_text(errors="replace"),
+                        timeout_s=60.0), log_path.read_text(errors="replace")  # fmt: skip
+        replay = subprocess.Popen(
+            [sys.executable, "-m", "fleet.cli", "replay", str(path), "--fleet", "replayt",
+             "--zenoh-connect", endpoint, "--json"],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True,
+        )  # fmt: skip
+        stdout, stderr = replay.communicate(timeout=180)
+    finally:
+        for proc in (replay, master):
+            if proc is not None:
+                _stop(proc)
+    assert replay.returncode == 0, stderr.decode(errors="replace")
+    body = json.loads(stdout)
+    cmds = body["commands"]
+    assert body["published"] > 0
+    assert cmds["matched"] >= 0.9 * cmds["recorded"], (cmds, log_path.read_text(errors="replace"))
+    assert cmds["p99_dv_m_s"] <= TOL_V_M_S, cmds
+    assert cmds["p99_domega_rad_s"] <= TOL_OMEGA_RAD_S, cmds
+
+
+def test_render_of_the_run(recorded_run, tmp_path):
+    out = tmp_path / "scene.png"
+    res = render_recording(recorded_run / "run.mcap", out)
+    assert out.stat().st_size > 10_000
+    assert res.robots == (1, 2)
+    assert (res.footprints, res.headings, res.hands, res.goals, res.trajectories) == (2,) * 5
+    assert res.echoes > 0

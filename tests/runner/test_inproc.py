@@ -16,7 +16,7 @@ from fleet.runner.report import Outcome
 from fleet.schemas.config import BUILTIN_SCENARIOS, NoiseConfig, Scenario, load_scenario
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
-TOP_KEYS = ("scenario", "mode", "consensus_style", "all_reached", "collisions", "duration_s",
+TOP_KEYS = ("scenario", "mode", "consensus", "all_reached", "collisions", "duration_s",
             "wall_s")  # fmt: skip
 ROBOT_KEYS = ("id", "model", "start", "goal", "final", "reached", "time_to_goal_s",
               "path_length_m", "min_obstacle_clearance_m", "min_robot_separation_m")  # fmt: skip
@@ -34,7 +34,7 @@ def test_builtin_scenario_reaches_without_collision(name: str, style: str) -> No
     assert rep["outcome"] == "reached"
     assert rep["all_reached"] is True
     assert rep["collisions"] == 0, rep["contact_pairs"]
-    assert rep["consensus_style"] == style
+    assert rep["consensus"] == style
     assert rep["duration_s"] < scenario.time_limit_s
     # Online style steers the hand point, L ahead of the centre, onto the formation slot.
     slack_m = scenario.goal_tolerance_m + (scenario.hand_length_m if style == "online" else 0.0)

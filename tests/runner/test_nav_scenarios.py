@@ -16,7 +16,7 @@ from fleet.runner.nav_scenarios import (
     nav_scenarios,
     scenario_rng,
 )
-from fleet.schemas.config import Scenario, parse_scenario
+from fleet.schemas.config import Scenario, dump_scenario, parse_scenario
 from fleet.sim_robot.geometry import point_rect_distance, unit
 
 N = 50
@@ -86,12 +86,12 @@ def test_robot_counts_and_models_vary(layouts):
 def test_every_scenario_is_valid_and_solvable(layouts):
     for k, lay in enumerate(layouts):
         scenario = lay.scenario(f"nav{k}")
-        assert parse_scenario(lay.toml(f"nav{k}")) == scenario
+        assert parse_scenario(dump_scenario(scenario)) == scenario
         assert scenario.graph == "cycle"
         assert scenario.consensus == "goal"
         starts = np.array([r.start_m for r in scenario.robots])
         goals = scenario_goals(scenario)
-        np.testing.assert_allclose(goals, lay.goals_m, atol=2e-3)  # TOML keeps 1 mm
+        np.testing.assert_allclose(goals, lay.goals_m, atol=2e-3)  # positions kept to 1 mm
         for pts in (starts, goals):
             d = np.linalg.norm(pts[:, None] - pts[None], axis=2)
             assert d[np.triu_indices(len(pts), 1)].min() >= 1.2

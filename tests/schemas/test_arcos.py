@@ -35,6 +35,7 @@ from fleet.schemas.arcos import (
     signed_pos15,
 )
 from fleet.schemas.errors import SchemaError
+from fleet.schemas.geometry import wrap_angle
 
 P3DX = factors_for("p3dx")
 
@@ -305,7 +306,7 @@ def test_inverse_helpers() -> None:
     for th in (0.0, 1.0, -3.0, math.pi, 7.0):
         back = arcos.theta_raw_to_rad(arcos.theta_rad_to_raw(th, f), f)
         assert -math.pi < back <= math.pi
-        assert arcos.wrap_angle_rad(back - th) == pytest.approx(0.0, abs=0.001)
+        assert wrap_angle(back - th) == pytest.approx(0.0, abs=0.001)
     assert arcos.vel_raw_to_m_s(arcos.vel_m_s_to_raw(-0.7, f), f) == pytest.approx(-0.7)
     assert arcos.rot_vel_raw_to_rad_s(arcos.rot_vel_rad_s_to_raw(1.2)) == pytest.approx(
         1.2, abs=0.001
@@ -314,8 +315,6 @@ def test_inverse_helpers() -> None:
     assert arcos.range_m_to_raw(-1.0, f) == 0
     left, right = arcos.twist_to_wheel_speeds(0.4, 0.8, f)
     assert arcos.wheel_speeds_to_twist(left, right, f) == pytest.approx((0.4, 0.8))
-    assert arcos.wrap_angle_rad(-math.pi) == pytest.approx(math.pi)
-    assert arcos.wrap_angle_rad(3 * math.pi) == pytest.approx(math.pi)
 
 
 # ----------------------------------------------------------------- rollover
@@ -537,7 +536,7 @@ def test_rollover_tracks_small_steps(raws: list[int], start: int) -> None:
 
 # --------------------------------------------------------------------------- CONFIG reply
 
-# A P3-DX's CONFIG reply as on the wire, laid out field by field as shared/reference/arcos.md
+# A P3-DX's CONFIG reply as on the wire, laid out field by field as docs/arcos.md ("CONFIG reply")
 # gives ARIA's order (strings NUL-terminated, integers little-endian), then framed by hand.
 _CONFIG_BODY = (
     b"\x20" + b"Pioneer\0" + b"p3dx\0" + b"DX-0042\0" + b"\x01"

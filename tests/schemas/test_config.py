@@ -3,7 +3,9 @@
 import pytest
 
 from fleet.schemas.config import (
+    BUILTIN_SCENARIOS,
     builtin_scenario_names,
+    dump_scenario,
     load_fleet_config,
     load_scenario,
     parse_scenario,
@@ -101,3 +103,23 @@ link = "serial:/dev/ttyUSB0"
     bad = _write(tmp_path, 'fleet = "lab"\nscenario = "case1"\n[[robots]]\nid = 1\nlink = "usb"\n')
     with pytest.raises(SchemaError, match=r"robots\.0\.link: link must be"):
         load_fleet_config(bad)
+
+
+@pytest.mark.parametrize("name", BUILTIN_SCENARIOS)
+def test_dump_scenario_round_trips(name):
+    scenario = load_scenario(name)
+    text = dump_scenario(scenario)
+    assert parse_scenario(text, f"{name} (dumped)") == scenario
+    assert "rear_sonar" not in text  # fields at their defaults are left out
+
+
+def test_dump_scenario_writes_floats_exactly_and_every_table():
+    scenario = parse_scenario(
+        'name = "x"\ngraph = "explicit"\nadjacency = [[0.0, 1.0], [1.0, 0.0]]\n'
+        "[noise]\nsonar_range_std_m = 0.0123456789\n"
+        '[[robots]]\nid = 1\nmodel = "p3at"\nstart_m = [0.1, -2.000000001]\nrear_sonar = true\n'
+        '[[robots]]\nid = 2\nmodel = "p3dx"\nstart_m = [1e-9, 3.0]\n'
+        "[[obstacles.circles]]\ncenter_m = [1.0, 1.0]\nradius_m = 0.3\n"
+        "[[obstacles.walls]]\nstart_m = [0.0, 5.0]\nend_m = [5.0, 5.0]\n"
+    )
+    assert parse_scenario(dump_scenario(scenario)) == scenario

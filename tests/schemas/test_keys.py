@@ -1,4 +1,4 @@
-"""Key expressions follow shared/DESIGN.md."""
+"""Key expressions follow docs/design.md, "Key space"."""
 
 from fleet.schemas import keys
 

@@ -1,11 +1,11 @@
 """The robot-side agent: ARCOS robot link and its process.
 
-- :mod:`~fleet.agent.link`: ARCOS over serial or TCP (:class:`ArcosClient`, :func:`parse_link`);
+- :mod:`~fleet.agent.transport`: TCP and serial byte pipes, link specs (:func:`parse_link`);
+- :mod:`~fleet.agent.link`: the ARCOS client over a transport (:class:`ArcosClient`);
 - :mod:`~fleet.agent.safety`: :class:`SafetyGate` (clamp, staleness, sources, timeout, e-stop);
 - :mod:`~fleet.agent.latency`: :class:`LatencyRecorder` (sense-to-command latency, cycle time);
 - :mod:`~fleet.agent.process`: :class:`Agent` and :func:`run_agent`, the ``fleet agent`` process;
-- :mod:`~fleet.agent.local`: the decentralized-mode hook (:class:`LocalController`);
-- :mod:`~fleet.agent.tools`: ``fleet echo``, ``drive``, ``status`` and ``estop``.
+- :mod:`~fleet.agent.local`: the decentralized-mode hook (:class:`LocalController`).
 
 Layering: imports ``fleet.schemas``, ``fleet.control`` and ``fleet.bus``; never ``fleet.master``
 or ``fleet.sim_robot``.
@@ -13,7 +13,7 @@ or ``fleet.sim_robot``.
 
 from fleet.agent.errors import AgentError
 from fleet.agent.latency import LatencyRecorder, Percentiles
-from fleet.agent.link import ArcosClient, RobotSample, parse_link
+from fleet.agent.link import ArcosClient, RobotSample
 from fleet.agent.local import (
     ControllerContext,
     ControllerFactory,
@@ -23,6 +23,7 @@ from fleet.agent.local import (
 )
 from fleet.agent.process import Agent, AgentOptions, options_from_config, run_agent
 from fleet.agent.safety import GateDecision, Rejection, SafetyGate, allowed_sources
+from fleet.agent.transport import parse_link
 
 __all__ = [
     "Agent",

@@ -20,7 +20,7 @@ A neighbour whose state is missing or older than ``stale_after_s`` (since its ar
 robot still, and the status says which neighbours are awaited. Times are monotonic ns of this
 machine.
 
-Neighbour information age (shared/DESIGN.md), online style: each time a command is computed,
+Neighbour information age (docs/design.md, "Timing and latency"), online style: each time a command is computed,
 for each neighbour, the age of the newest :class:`ConsensusState` received from it, kept in
 bounded windows and written to the agent's latency summary (:meth:`latency_extra`):
 
@@ -97,6 +97,13 @@ class DecentralizedController:
         self._rounds: DistributedConsensus | None = None
         self._neighbour: dict[int, tuple[ConsensusState, int]] = {}
         self._goal_fixed = False
+        # A goal the fleet already agreed on (failover, restart) is kept: no new rounds.
+        self._adopted = ctx.goal is not None and self.spec.style == "goal"
+        if self._adopted:
+            self._goal_fixed = True
+            self.driver.set_goal(float(ctx.goal[0]), float(ctx.goal[1]))
+            log.info("robot %d: driving to the fleet's agreed goal (%.3f, %.3f)", self.rid,
+                     *ctx.goal)  # fmt: skip
         self._note = ""
         self._phase = RobotPhase.CONSENSUS
         self._waiting: tuple[int, ...] = ()
@@ -138,6 +145,8 @@ class DecentralizedController:
         now = time.monotonic_ns()
         if self.spec.style == "online":
             return self._online(pose, sonar, now)
+        if self._adopted:
+            return self._adopted_goal(pose, sonar, now)
         with self._lock:
             if self._rounds is None:
                 self._rounds = DistributedConsensus.create(
@@ -165,11 +174,23 @@ class DecentralizedController:
         self._publish_goal(update)
         return result.v_m_s, result.omega_rad_s
 
+    def _adopted_goal(self, pose: Pose, sonar: SonarScan, now: int) -> tuple[float, float]:
+        """Goal style with the fleet's agreed goal: navigation only."""
+        with self._lock:
+            result, update = self._drive(pose, sonar, now)
+        if not result.held:
+            self._waiting = ()
+            self._phase = RobotPhase.REACHED if self.driver.reached else RobotPhase.DRIVING
+        self._publish_goal(update)
+        return result.v_m_s, result.omega_rad_s
+
     def report(self) -> ControllerReport:
         """Phase, neighbour age and awaited neighbours, for the agent's status."""
         note = f"{self.spec.style} consensus" + (f"; {self._note}" if self._note else "")
         rounds = self._rounds
-        if rounds is not None and self.spec.style == "goal":
+        if self._adopted:
+            note += ", goal held by the fleet"
+        elif rounds is not None and self.spec.style == "goal":
             note += f", round {rounds.iteration}/{rounds.rounds}"
         return ControllerReport(phase=self._phase, neighbour_age_ms=self._age_ms,
                                 waiting_for=self._waiting, note=note)  # fmt: skip
@@ -180,7 +201,7 @@ class DecentralizedController:
             ages = list(self._ages_ns)
             arrival = list(self._arrival_ages_ns)
         return {
-            "consensus_style": self.spec.style,
+            "consensus": self.spec.style,
             "neighbour_age_samples_ms": [round(v / 1e6, 4) for v in ages],
             "neighbour_arrival_age_samples_ms": [round(v / 1e6, 4) for v in arrival],
         }

@@ -1,4 +1,4 @@
-"""Sense-to-command latency and cycle time, as shared/DESIGN.md defines them.
+"""Sense-to-command latency and cycle time, as docs/design.md ("Timing and latency") defines them.
 
 On each accepted command that answers a sample, latency = ``now_ns - answers_stamp_ns`` on the
 agent's own monotonic clock (no clock sync between laptops needed); cycle time = interval between

@@ -1,17 +1,12 @@
 """The robot link: an ARCOS client for a Pioneer over a serial port, or MobileSim/AMRISim over TCP.
 
-Pieces:
-    * transports: :class:`TcpTransport`, :class:`SerialTransport` (pyserial), both with
-      ``write(bytes)``, ``read(timeout_s) -> bytes`` (``b""`` on timeout), ``close()`` and a
-      ``name`` for messages; :func:`parse_link` turns ``"tcp:HOST:PORT"`` or
-      ``"serial:/dev/ttyUSB0[@BAUD]"`` into a :class:`LinkSpec` whose ``open`` is a
-      transport factory;
-    * :class:`ArcosClient`: the SYNC0/1/2 handshake, OPEN, CONFIG (the robot's own limits
-      and sonar rings; SETV/SETRV/SETA/SETRA then set to the model's limits, never above the
-      robot's), (serial) HOSTBAUD, ENABLE, SONAR; SIPs as :class:`RobotSample` in SI units with odometry rollover; a
-      :class:`SonarBank` of the latest range and age of every disc; velocity commands and
-      the keepalive that keeps the robot's 2 s watchdog from tripping; dead-link detection;
-      an idempotent :meth:`ArcosClient.close`.
+:class:`ArcosClient` speaks ARCOS over a transport of :mod:`fleet.agent.transport` (TCP or
+serial, opened by a :class:`~fleet.agent.transport.LinkSpec`): the SYNC0/1/2 handshake, OPEN,
+CONFIG (the robot's own limits and sonar rings; SETV/SETRV/SETA/SETRA then set to the model's
+limits, never above the robot's), (serial) HOSTBAUD, ENABLE, SONAR; SIPs as
+:class:`RobotSample` in SI units with odometry rollover; a :class:`SonarBank` of the latest
+range and age of every disc; velocity commands and the keepalive that keeps the robot's 2 s
+watchdog from tripping; dead-link detection; an idempotent :meth:`ArcosClient.close`.
 
 The client does blocking I/O with timeouts and starts no threads. One thread reads
 (:meth:`ArcosClient.read_sip`); any thread may send commands: writes are serialised by a
@@ -25,299 +20,27 @@ import contextlib
 import dataclasses
 import logging
 import math
-import re
-import select
-import socket
 import threading
 import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Literal, Protocol, runtime_checkable
 
 import numpy as np
-import serial
 
 from fleet.agent.errors import AgentError
+from fleet.agent.transport import BaudTransport, Transport
 from fleet.control.errors import ControlError
 from fleet.control.models import RobotLimits, RobotModel, get_model
 from fleet.schemas import arcos
 from fleet.schemas.arcos import Command, ConversionFactors, Rollover, StreamParser
 from fleet.schemas.errors import SchemaError
 
-__all__ = [
-    "ArcosClient",
-    "BaudTransport",
-    "LinkSpec",
-    "RobotSample",
-    "SerialTransport",
-    "SonarBank",
-    "TcpTransport",
-    "Transport",
-    "parse_link",
-]
+__all__ = ["ArcosClient", "RobotSample", "SonarBank"]
 
 _log = logging.getLogger(__name__)
 
 _NS = 1_000_000_000
-
-# --------------------------------------------------------------------------- transports
-
-
-@runtime_checkable
-class Transport(Protocol):
-    """A byte pipe to a robot."""
-
-    @property
-    def name(self) -> str:
-        """The device path or host:port, for messages."""
-        ...
-
-    def write(self, data: bytes) -> None:
-        """Send all bytes; raise AgentError on failure."""
-        ...
-
-    def read(self, timeout_s: float) -> bytes:
-        """Up to a few hundred bytes, waiting at most timeout_s (s); ``b""`` on timeout.
-
-        Raises AgentError on end of stream or a device error.
-        """
-        ...
-
-    def close(self) -> None:
-        """Release the device; idempotent, never raises."""
-        ...
-
-
-@runtime_checkable
-class BaudTransport(Transport, Protocol):
-    """A transport whose bit rate can change (a serial port)."""
-
-    @property
-    def baud(self) -> int:
-        """Current bit rate (bit/s)."""
-        ...
-
-    def set_baud(self, baud: int) -> None:
-        """Change the bit rate (bit/s) after pending output has gone out."""
-        ...
-
-
-class TcpTransport:
-    """A TCP connection (MobileSim/AMRISim: first robot on port 8101, the next 8102, ...)."""
-
-    def __init__(
-        self, host: str, port: int, connect_timeout_s: float = 3.0, write_timeout_s: float = 2.0
-    ) -> None:
-        """Connect to host:port.
-
-        Raises:
-            AgentError: the connection could not be made (the text names host:port).
-        """
-        self._name = f"{host}:{port}"
-        try:
-            self._sock: socket.socket | None = socket.create_connection(
-                (host, port), timeout=connect_timeout_s
-            )
-            self._sock.settimeout(write_timeout_s)
-            self._sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        except OSError as exc:
-            raise AgentError(f"cannot connect to {self._name}: {exc}") from exc
-
-    @property
-    def name(self) -> str:
-        """``host:port``."""
-        return self._name
-
-    def _socket(self) -> socket.socket:
-        if self._sock is None:
-            raise AgentError(f"link {self._name} is closed")
-        return self._sock
-
-    def write(self, data: bytes) -> None:
-        """Send all bytes; AgentError on failure."""
-        try:
-            self._socket().sendall(data)
-        except OSError as exc:
-            raise AgentError(f"write to {self._name} failed: {exc}") from exc
-
-    def read(self, timeout_s: float) -> bytes:
-        """Bytes available within timeout_s (s), ``b""`` on timeout; AgentError on EOF."""
-        sock = self._socket()
-        try:
-            ready, _, _ = select.select([sock], [], [], max(0.0, timeout_s))
-            if not ready:
-                return b""
-            data = sock.recv(4096)
-        except (OSError, ValueError) as exc:
-            raise AgentError(f"read from {self._name} failed: {exc}") from exc
-        if not data:
-            raise AgentError(f"connection closed by {self._name}")
-        return data
-
-    def read_available(self) -> bytes:
-        """The bytes already received, without waiting (``b""`` if none); AgentError on EOF."""
-        return self.read(0.0)
-
-    def close(self) -> None:
-        """Close the socket; idempotent."""
-        sock, self._sock = self._sock, None
-        if sock is not None:
-            with contextlib.suppress(OSError):
-                sock.shutdown(socket.SHUT_RDWR)
-            sock.close()
-
-
-class SerialTransport:
-    """A serial port through pyserial, 8N1, starting at ``baud`` (a Pioneer starts at 9600)."""
-
-    _POLL_S = 0.02
-
-    def __init__(self, port: str, baud: int = 9600, write_timeout_s: float = 2.0) -> None:
-        """Open the port.
-
-        Raises:
-            AgentError: the port could not be opened (the text names it).
-        """
-        self._name = port
-        try:
-            self._ser: serial.Serial | None = serial.Serial(
-                port=port,
-                baudrate=baud,
-                bytesize=serial.EIGHTBITS,
-                parity=serial.PARITY_NONE,
-                stopbits=serial.STOPBITS_ONE,
-                timeout=self._POLL_S,
-                write_timeout=write_timeout_s,
-                exclusive=True,
-            )
-        except (serial.SerialException, OSError, ValueError) as exc:
-            raise AgentError(f"cannot open serial port {port}: {exc}") from exc
-
-    @property
-    def name(self) -> str:
-        """The device path."""
-        return self._name
-
-    @property
-    def baud(self) -> int:
-        """Current bit rate (bit/s)."""
-        return int(self._port().baudrate)
-
-    def _port(self) -> serial.Serial:
-        if self._ser is None:
-            raise AgentError(f"serial port {self._name} is closed")
-        return self._ser
-
-    def set_baud(self, baud: int) -> None:
-        """Wait for pending output, then switch to ``baud`` (bit/s)."""
-        ser = self._port()
-        try:
-            ser.flush()
-            ser.baudrate = baud
-        except (serial.SerialException, OSError, ValueError) as exc:
-            raise AgentError(f"cannot set {self._name} to {baud} baud: {exc}") from exc
-
-    def write(self, data: bytes) -> None:
-        """Send all bytes; AgentError on failure or write timeout."""
-        try:
-            self._port().write(data)
-        except (serial.SerialException, OSError) as exc:
-            raise AgentError(f"write to {self._name} failed: {exc}") from exc
-
-    def read(self, timeout_s: float) -> bytes:
-        """Bytes available within timeout_s (s, 20 ms granularity), ``b""`` on timeout."""
-        ser = self._port()
-        deadline = time.monotonic() + max(0.0, timeout_s)
-        try:
-            while True:
-                waiting = ser.in_waiting
-                if waiting:
-                    return ser.read(waiting)
-                first = ser.read(1)  # waits up to _POLL_S
-                if first:
-                    more = ser.in_waiting
-                    return first + ser.read(more) if more else first
-                if time.monotonic() >= deadline:
-                    return b""
-        except (serial.SerialException, OSError) as exc:
-            raise AgentError(f"read from {self._name} failed: {exc}") from exc
-
-    def read_available(self) -> bytes:
-        """The bytes already received, without waiting (``b""`` if none)."""
-        ser = self._port()
-        try:
-            waiting = ser.in_waiting
-            return ser.read(waiting) if waiting else b""
-        except (serial.SerialException, OSError) as exc:
-            raise AgentError(f"read from {self._name} failed: {exc}") from exc
-
-    def close(self) -> None:
-        """Close the port; idempotent."""
-        ser, self._ser = self._ser, None
-        if ser is not None:
-            try:
-                ser.close()
-            except (serial.SerialException, OSError) as exc:
-                _log.debug("closing %s: %s", self._name, exc)
-
-
-@dataclass(frozen=True)
-class LinkSpec:
-    """A parsed link spec; :meth:`open` is a transport factory for :class:`ArcosClient`.
-
-    Attributes:
-        kind: "tcp" or "serial".
-        address: host name/address (tcp) or device path (serial).
-        port: TCP port (tcp only; 0 for serial).
-        baud: initial bit rate for serial (bit/s; 9600 unless given as ``@BAUD``).
-    """
-
-    kind: Literal["tcp", "serial"]
-    address: str
-    port: int = 0
-    baud: int = 9600
-
-    @property
-    def name(self) -> str:
-        """``host:port`` or the device path."""
-        return f"{self.address}:{self.port}" if self.kind == "tcp" else self.address
-
-    def __str__(self) -> str:
-        return f"{self.kind}:{self.name}" + (f"@{self.baud}" if self.kind == "serial" else "")
-
-    def open(self) -> Transport:
-        """Open a new transport; AgentError when the device or host does not answer."""
-        if self.kind == "tcp":
-            return TcpTransport(self.address, self.port)
-        return SerialTransport(self.address, self.baud)
-
-
-_TCP_RE = re.compile(r"^tcp:(?:\[(?P<v6>[^\]]+)\]|(?P<host>[^:\[\]]+)):(?P<port>\d+)$")
-_SERIAL_RE = re.compile(r"^serial:(?P<path>[^@]+?)(?:@(?P<baud>\d+))?$")
-
-
-def parse_link(spec: str) -> LinkSpec:
-    """Parse ``"tcp:HOST:PORT"`` (``"tcp:[::1]:8101"`` for IPv6) or ``"serial:PATH[@BAUD]"``.
-
-    Raises:
-        AgentError: the spec does not match either form, or the port/baud is out of range.
-    """
-    text = spec.strip()
-    m = _TCP_RE.match(text)
-    if m:
-        port = int(m["port"])
-        if not 1 <= port <= 65535:
-            raise AgentError(f"bad link {spec!r}: TCP port {port} is outside 1..65535")
-        return LinkSpec("tcp", m["v6"] or m["host"], port)
-    m = _SERIAL_RE.match(text)
-    if m:
-        baud = int(m["baud"]) if m["baud"] else 9600
-        if baud <= 0:
-            raise AgentError(f"bad link {spec!r}: baud must be positive")
-        return LinkSpec("serial", m["path"], 0, baud)
-    raise AgentError(f"bad link {spec!r}: expected 'tcp:HOST:PORT' or 'serial:/dev/ttyX[@BAUD]'")
-
 
 # --------------------------------------------------------------------------- samples
 

@@ -48,6 +48,9 @@ class ControllerContext:
         config: the whole fleet config (scenario, robots, control rate).
         link_delay_ns: the agent's link-delay emulation (ns): the controller's publishers must use
             it too (``TypedPublisher(..., delay_ns=ctx.link_delay_ns)``); 0 for none.
+        goal: the robot's agreed goal (m) when the fleet already holds one (a master's goal
+            before a failover, or the fleet's answer to a restarted agent); None to agree on
+            one first.
     """
 
     session: zenoh.Session
@@ -55,6 +58,7 @@ class ControllerContext:
     robot_id: int
     config: FleetConfig
     link_delay_ns: int = 0
+    goal: tuple[float, float] | None = None
 
 
 @dataclass(frozen=True)

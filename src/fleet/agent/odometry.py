@@ -6,7 +6,7 @@ The agent publishes poses in the world frame (the scenario's), so it composes
 
     pose_world = origin (+) odom
 
-where ``(+)`` is SE(2) composition and ``origin`` is the world pose at which this connection's
+where ``(+)`` is SE(2) composition (:mod:`fleet.schemas.geometry`) and ``origin`` is the world pose at which this connection's
 odometry reads zero:
 
 - first connection: ``origin`` = the robot's initial world pose (the fleet config's
@@ -26,29 +26,9 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["Pose2D", "WorldFrame", "compose", "connection_origin", "inverse", "wrap_angle"]
+from fleet.schemas.geometry import Pose2D, compose, inverse, wrap_angle
 
-Pose2D = tuple[float, float, float]
-
-
-def wrap_angle(theta_rad: float) -> float:
-    """``theta_rad`` wrapped to (-pi, pi]."""
-    wrapped = math.remainder(theta_rad, 2.0 * math.pi)
-    return math.pi if wrapped == -math.pi else wrapped
-
-
-def compose(a: Pose2D, b: Pose2D) -> Pose2D:
-    """``a (+) b``: the pose ``b``, given in the frame ``a``, expressed in ``a``'s parent frame."""
-    ax, ay, ath = a
-    c, s = math.cos(ath), math.sin(ath)
-    return (ax + c * b[0] - s * b[1], ay + s * b[0] + c * b[1], wrap_angle(ath + b[2]))
-
-
-def inverse(a: Pose2D) -> Pose2D:
-    """``a^-1``, so that ``compose(a, inverse(a))`` is (0, 0, 0)."""
-    ax, ay, ath = a
-    c, s = math.cos(ath), math.sin(ath)
-    return (-c * ax - s * ay, s * ax - c * ay, wrap_angle(-ath))
+__all__ = ["WorldFrame", "connection_origin"]
 
 
 def connection_origin(anchor: Pose2D, first_odom: Pose2D) -> Pose2D:

@@ -38,25 +38,36 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import zenoh
 from pydantic import ValidationError
 
 from fleet.agent.errors import AgentError
 from fleet.agent.latency import LatencyRecorder, write_summary
-from fleet.agent.link import ArcosClient, RobotSample, parse_link
+from fleet.agent.link import ArcosClient, RobotSample
 from fleet.agent.local import ControllerContext, ControllerFactory, LocalController
 from fleet.agent.odometry import Pose2D, WorldFrame
 from fleet.agent.safety import GateDecision, Mode, Rejection, SafetyGate
 from fleet.agent.statefile import PoseRecord, read_pose, state_path, write_pose
-from fleet.bus import TypedPublisher, open_session, reply_after
+from fleet.agent.transport import parse_link
+from fleet.bus import (
+    BusError,
+    DropCounter,
+    TypedPublisher,
+    open_session,
+    query_typed,
+    reply_after,
+    subscribe_typed,
+)
 from fleet.control.models import P3DX, RobotModel
 from fleet.schemas import keys
 from fleet.schemas.config import FleetConfig, SafetyConfig, ZenohSettings
 from fleet.schemas.errors import SchemaError
+from fleet.schemas.geometry import wrap_angle
 from fleet.schemas.messages import (
     EStop,
+    Goal,
     Pose,
     RobotPhase,
     RobotStatus,
@@ -72,6 +83,9 @@ __all__ = ["Agent", "AgentOptions", "options_from_config", "run_agent"]
 log = logging.getLogger(__name__)
 
 _NS = 1_000_000_000
+# After regaining the router, how long (ns) the master's token may take to come back before the
+# agent counts the master as lost (tokens are re-announced within milliseconds of a reconnect).
+_REJOIN_GRACE_NS = 500_000_000
 # SonarScan forbids inf: a disc never read is reported with this age (s), as the schema says.
 NEVER_READ_AGE_S = 1e9
 _READ_SLICE_S = 0.2
@@ -99,7 +113,10 @@ class AgentOptions:
             origin, and after a reconnect with the last published pose as origin
             (:mod:`fleet.agent.odometry`). (0, 0, 0): the odometry frame is the world frame.
         latency_window: newest latency/cycle values kept for percentiles.
-        controller_factory: builds the decentralized-mode controller, or None.
+        controller_factory: builds the agent's own controller, or None: in decentralized mode at
+            start; in centralized/sequential mode when the master's liveliness token vanishes
+            and ``config.failover.enabled`` (master failover), closed again when a master is
+            back.
         link_delay_ns: link-delay emulation: delay (ns) of everything this agent publishes or
             replies on Zenoh (see the module docstring); 0 for none.
         state_dir: where the pose file goes (:mod:`fleet.agent.statefile`); None for none.
@@ -256,6 +273,19 @@ class Agent:
         self._link_note = ""
         self._logged_rejections: set[str] = set()
         self._controller: LocalController | None = None
+        # Serialises the controller's use (link thread) with a failover handover (tick thread).
+        self._ctrl_lock = threading.Lock()
+        self._goals_lock = threading.Lock()
+        self._goals: dict[int, Goal] = {}  # every robot's newest goal: fleet state it answers for
+        self._goal_drops = DropCounter()
+        self._estop_reason = ""
+        self._master_alive = False
+        self._master_seen = False
+        self._failed_over = False
+        # Since when the router has been reachable (long ago: from the start); None while cut
+        # off.
+        self._reachable_since_ns: int | None = -_REJOIN_GRACE_NS
+        self.handovers = 0
         self._pose_pub: TypedPublisher | None = None
         self._sonar_pub: TypedPublisher | None = None
         self._status_pub: TypedPublisher | None = None
@@ -326,13 +356,30 @@ class Agent:
         saver = threading.Thread(target=self._state_loop, name=f"agent-{rid}-state", daemon=True)
         try:
             entities.append(s.declare_subscriber(keys.cmd_vel(o.fleet, rid), self._on_cmd_vel))
+            entities.append(s.declare_subscriber(keys.teleop(o.fleet, rid), self._on_teleop))
             entities.append(s.declare_subscriber(keys.estop(o.fleet), self._on_estop))
+            entities.append(s.declare_subscriber(keys.estop_release(o.fleet), self._on_estop))
+            self._fetch_estop_latch()
+            entities.append(s.declare_queryable(keys.estop_latch(o.fleet), self._on_latch_query))
             entities.append(s.declare_queryable(keys.state(o.fleet, rid), self._on_state_query))
+            self._fetch_goals()
+            entities.append(
+                subscribe_typed(s, keys.all_robots(o.fleet, "goal"), Goal, self._on_goal,
+                                self._goal_drops)
+            )  # fmt: skip
+            entities.append(
+                s.declare_queryable(keys.all_robots(o.fleet, "goal"), self._on_goal_query)
+            )
             entities.append(s.liveliness().declare_token(keys.alive_robot(o.fleet, rid)))
             if o.mode == "decentralized" and o.controller_factory is not None:
-                ctx = ControllerContext(session=s, fleet=o.fleet, robot_id=rid, config=o.config,
-                                        link_delay_ns=delay)  # fmt: skip
-                self._controller = o.controller_factory(ctx)
+                self._controller = o.controller_factory(self._context())
+            else:
+                # Watched whether or not failover is on: the status tells the master is alive.
+                entities.append(
+                    s.liveliness().declare_subscriber(
+                        keys.alive_master(o.fleet), self._on_master_alive, history=True
+                    )
+                )
             log.info("robot %d: agent up (fleet %s, mode %s, link %s)", rid, o.fleet, o.mode,
                      o.link)  # fmt: skip
             tick.start()
@@ -350,15 +397,16 @@ class Agent:
                 entity.undeclare()
             self._shutdown_link()
             self._save_pose(force=True)
-            if self._controller is not None:
-                self._controller.close()
+            with self._ctrl_lock:
+                if self._controller is not None:
+                    self._controller.close()
             if o.latency_out is not None:
                 write_summary(o.latency_out, self.summary())
                 log.info("robot %d: latency summary written to %s", rid, o.latency_out)
         return 0
 
     def summary(self) -> dict[str, Any]:
-        """The JSON latency summary (shared/DESIGN.md figures plus counters)."""
+        """The JSON latency summary (docs/design.md, "Timing and latency", plus counters)."""
         c = self.gate.counters()
         # A local controller may add its own figures (the decentralized one: neighbour ages).
         extra = getattr(self._controller, "latency_extra", None)
@@ -468,8 +516,7 @@ class Agent:
                 self._sonar_pub.put(sonar)
             except zenoh.ZError as exc:
                 log.warning("robot %d: sample %d not published: %s", o.robot_id, self._seq, exc)
-        if self._controller is not None:
-            self._run_controller(pose, sonar)
+        self._run_controller(pose, sonar)
 
     def _contact(self, sample: RobotSample) -> None:
         """A stall or bumper stops the robot at once and counts as a contact."""
@@ -517,7 +564,7 @@ class Agent:
             (lx, ly, lth), at_ns = last
             moved = (
                 math.hypot(pose[0] - lx, pose[1] - ly) >= 0.01
-                or abs(math.remainder(pose[2] - lth, math.tau)) >= 0.01
+                or abs(wrap_angle(pose[2] - lth)) >= 0.01
             )
             if not moved and now - at_ns < self.options.state_write_s * _NS:
                 return
@@ -532,10 +579,11 @@ class Agent:
         self._written = (pose, now)
 
     def _run_controller(self, pose: Pose, sonar: SonarScan) -> None:
-        controller = self._controller
-        if controller is None:
-            return
-        result = controller.on_sample(pose, sonar)
+        with self._ctrl_lock:
+            controller = self._controller
+            if controller is None:
+                return
+            result = controller.on_sample(pose, sonar)
         if result is None:
             return
         try:
@@ -600,9 +648,29 @@ class Agent:
         return decision
 
     def _on_cmd_vel(self, sample: zenoh.Sample) -> None:
+        self._on_command(sample, teleop=False)
+
+    def _on_teleop(self, sample: zenoh.Sample) -> None:
+        self._on_command(sample, teleop=True)
+
+    def _on_command(self, sample: zenoh.Sample, *, teleop: bool) -> None:
+        """A command from ``cmd_vel`` (master or agent) or ``teleop`` (teleop only): the router's
+        access control tells senders apart by key, so a source on the other key is dropped."""
         key = str(sample.key_expr)
         data = sample.payload.to_bytes()
-        self._apply(lambda now: self.gate.submit_payload(data, now, key), key)
+
+        def judge(now: int) -> GateDecision | None:
+            try:
+                cmd = decode(data, VelocityCommand)
+            except SchemaError as exc:
+                self.gate.drop_invalid(key, str(exc))
+                return None
+            if (cmd.source == "teleop") != teleop:
+                self.gate.drop_invalid(key, f"a {cmd.source} command does not belong on {key}")
+                return None
+            return self.gate.submit(cmd, now)
+
+        self._apply(judge, key)
 
     def _on_estop(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
@@ -611,8 +679,14 @@ class Agent:
         except SchemaError as exc:
             self.gate.drop_invalid(key, str(exc))
             return
+        if msg.engaged == (key == keys.estop_release(self.options.fleet)):
+            # Engaging goes on keys.estop, releasing on keys.estop_release (operators only).
+            self.gate.drop_invalid(key, f"e-stop engaged={msg.engaged} does not belong on {key}")
+            return
         with self._tx_lock:
             changed = self.gate.set_estop(msg.engaged)
+            if msg.engaged:
+                self._estop_reason = msg.reason
             if msg.engaged and self._client.connected:
                 try:
                     # Stop at once from the callback: VEL 0, RVEL 0 and ARCOS STOP.
@@ -625,6 +699,145 @@ class Agent:
             log.warning("robot %d: e-stop %s (%s)", self.options.robot_id, what,
                         msg.reason or "no reason given")  # fmt: skip
         # The status is the confirmation `fleet estop` waits for: send it now, not in 0.5 s.
+        self._publish_status(time.monotonic_ns())
+
+    def _fetch_estop_latch(self) -> None:
+        """An agent that starts while the fleet's e-stop is engaged stays stopped: it asks the
+        fleet (the other agents, the master) before it takes any command."""
+        rid = self.options.robot_id
+        try:
+            latches = query_typed(self._session, keys.estop_latch(self.options.fleet), EStop,
+                                  1.0, self.gate.drop_invalid)  # fmt: skip
+        except BusError as exc:
+            log.warning("robot %d: e-stop latch not asked: %s", rid, exc)
+            return
+        engaged = next((latch for latch, _key in latches if latch.engaged), None)
+        if engaged is not None:
+            self.gate.set_estop(True)
+            self._estop_reason = engaged.reason
+            log.warning("robot %d: the fleet's e-stop is ENGAGED (%s): staying stopped until it "
+                        "is released", rid, engaged.reason or "no reason given")  # fmt: skip
+
+    def _on_latch_query(self, query: zenoh.Query) -> None:
+        latch = EStop(engaged=self.gate.estopped, stamp_ns=time.monotonic_ns(),
+                      reason=self._estop_reason if self.gate.estopped else "")  # fmt: skip
+        query.reply(keys.estop_latch(self.options.fleet), encode(latch))
+
+    # ------------------------------------------------------------------ goals and failover
+
+    @property
+    def _failover_enabled(self) -> bool:
+        o = self.options
+        return (o.mode != "decentralized" and o.config.failover.enabled
+                and o.controller_factory is not None)  # fmt: skip
+
+    def _context(self) -> ControllerContext:
+        o = self.options
+        with self._goals_lock:
+            held = self._goals.get(o.robot_id)
+        return ControllerContext(session=self._session, fleet=o.fleet, robot_id=o.robot_id,
+                                 config=o.config, link_delay_ns=o.link_delay_ns,
+                                 goal=None if held is None else (held.x_m, held.y_m))  # fmt: skip
+
+    def _fetch_goals(self) -> None:
+        """Ask the fleet for the goals it holds (the master's, kept by every agent): a
+        restarted agent gets its robot's agreed goal back."""
+        o = self.options
+        try:
+            goals = query_typed(self._session, keys.all_robots(o.fleet, "goal"), Goal, 1.0,
+                                self._goal_drops.drop)  # fmt: skip
+        except BusError as exc:
+            log.warning("robot %d: goals not fetched: %s", o.robot_id, exc)
+            return
+        for goal, key in goals:
+            self._on_goal(goal, key)
+        with self._goals_lock:
+            own = self._goals.get(o.robot_id)
+        if own is not None:
+            log.warning("robot %d: the fleet holds its goal (%.3f, %.3f): kept", o.robot_id,
+                        own.x_m, own.y_m)  # fmt: skip
+
+    def _on_goal(self, goal: Goal, key: str) -> None:
+        if keys.robot_id_from_key(key) != goal.robot_id:
+            self._goal_drops.drop(key, f"goal of robot {goal.robot_id} on {key}")
+            return
+        with self._goals_lock:
+            self._goals[goal.robot_id] = goal
+
+    def _on_goal_query(self, query: zenoh.Query) -> None:
+        """Answer for every goal this agent holds that the query's key expression matches."""
+        with self._goals_lock:
+            held = list(self._goals.values())
+        selector = query.key_expr
+        fleet = self.options.fleet
+        for goal in held:
+            key = keys.goal(fleet, goal.robot_id)
+            if selector.intersects(zenoh.KeyExpr(key)):
+                query.reply(key, encode(goal))
+
+    def _on_master_alive(self, sample: zenoh.Sample) -> None:
+        alive = sample.kind == zenoh.SampleKind.PUT
+        self._master_alive = alive
+        if alive:
+            self._master_seen = True
+        log.warning("robot %d: master %s", self.options.robot_id,
+                    "token seen" if alive else "token GONE")  # fmt: skip
+
+    def _arbitrate(self) -> None:
+        """Master failover, on the tick thread: who commands the robot follows the master's
+        liveliness token (seen once, then gone: the agent's own controller; back: the master)."""
+        if not self._failover_enabled:
+            return
+        now = time.monotonic_ns()
+        lost = self._master_seen and not self._master_alive
+        # An agent cut off from the router lost everyone's token, the master's included: it
+        # must not drive blind to the other robots' poses, so it stops (command timeout). Back
+        # on the router, it gives the master's token a moment to arrive before failing over.
+        if lost and self._isolated():
+            self._reachable_since_ns = None
+            lost = False
+        elif lost and self._reachable_since_ns is None:
+            self._reachable_since_ns = now
+        since = self._reachable_since_ns
+        if lost and since is not None and now - since < _REJOIN_GRACE_NS:
+            lost = False
+        if lost and not self._failed_over:
+            self._take_over()
+        elif not lost and self._failed_over:
+            self._hand_back()
+
+    def _isolated(self) -> bool:
+        """No router reachable, where the settings connect to one (client or peer)."""
+        if not self.options.zenoh.connect:
+            return False
+        try:
+            return not any(True for _ in self._session.info.routers_zid())
+        except zenoh.ZError:
+            return True
+
+    def _take_over(self) -> None:
+        rid = self.options.robot_id
+        ctx = self._context()
+        with self._ctrl_lock:
+            self.gate.set_local(True)
+            self._controller = self.options.controller_factory(ctx)
+            self._failed_over = True
+            self.handovers += 1
+        log.warning("robot %d: HANDOVER master -> local controller (master lost; goal %s)",
+                    rid, "held by the fleet" if ctx.goal is not None else "to agree on")  # fmt: skip
+        self._publish_status(time.monotonic_ns())
+
+    def _hand_back(self) -> None:
+        with self._ctrl_lock:
+            controller, self._controller = self._controller, None
+            self.gate.set_local(False)
+            self._failed_over = False
+            self.handovers += 1
+            if controller is not None:
+                controller.close()
+        why = "master back" if self._master_alive else "router unreachable: holding still"
+        log.warning("robot %d: HANDOVER local controller -> master (%s)", self.options.robot_id,
+                    why)  # fmt: skip
         self._publish_status(time.monotonic_ns())
 
     def _on_state_query(self, query: zenoh.Query) -> None:
@@ -668,6 +881,7 @@ class Agent:
         client = self._client
         stalled_ns = now_ns - self._last_loop_ns
         self._last_loop_ns = now_ns
+        self._arbitrate()
         if not client.connected:
             return
         if stalled_ns > self.gate.timeout_ns:
@@ -691,7 +905,8 @@ class Agent:
         with self._sample_lock:
             latest = self._latest
             sample = self._latest_sample
-        report = self._controller.report() if self._controller is not None else None
+        controller = self._controller
+        report = controller.report() if controller is not None else None
         link_up = self.link_up
         if not link_up:
             phase = RobotPhase.LINK_DOWN if self._ever_connected else RobotPhase.CONNECTING
@@ -754,7 +969,16 @@ class Agent:
             allow_teleop=o.safety.allow_teleop,
             teleop_accepted=teleop_ok,
             teleop_rejected=teleop_bad,
+            controller=self._commander(controller is not None),
+            master_alive=self._master_alive,
+            handovers=self.handovers,
         )
+
+    def _commander(self, local: bool) -> Literal["master", "local", "none"]:
+        """Who commands the robot, for the status."""
+        if local:
+            return "local"
+        return "master" if self.options.mode != "decentralized" and self._master_alive else "none"
 
     def _publish_status(self, now_ns: int) -> None:
         if self._status_pub is None:

@@ -127,6 +127,7 @@ class SafetyGate:
         self.robot_id = robot_id
         self.mode: Mode = mode
         self.timeout_ns = int(safety.command_timeout_s * 1e9)
+        self._allow_teleop = safety.allow_teleop
         self.sources = allowed_sources(mode, safety.allow_teleop)
         self._model = model
         self._limits = model.limits
@@ -317,6 +318,19 @@ class SafetyGate:
             if engaged:
                 self._active = None
         return changed
+
+    def set_local(self, local: bool) -> None:
+        """Accept the in-process controller (``local``, master failover) or the mode's own
+        sources from now on.
+
+        Drops the active command, so the controller handing over never commands the robot in
+        the same cycle as the one taking over: the robot holds still until the new one's first
+        accepted command.
+        """
+        with self._lock:
+            mode: Mode = "decentralized" if local else self.mode
+            self.sources = allowed_sources(mode, self._allow_teleop)
+            self._active = None
 
     def clear_command(self) -> None:
         """Forget the active command (the link dropped: never resume motion from before)."""

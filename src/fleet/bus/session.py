@@ -20,20 +20,24 @@ from typing import TypeVar
 
 import zenoh
 
+from fleet.errors import FleetError
 from fleet.schemas.config import ZenohSettings
 from fleet.schemas.errors import SchemaError
 from fleet.schemas.messages import Message, decode, encode
 
 __all__ = [
+    "CONNECT_WAIT_S",
     "BusError",
     "DelayLine",
     "DropCounter",
     "TypedPublisher",
+    "connected",
     "free_port",
     "open_session",
     "reply_after",
     "shared_delay_line",
     "subscribe_typed",
+    "unreachable_message",
     "zenoh_config",
 ]
 
@@ -41,41 +45,162 @@ log = logging.getLogger(__name__)
 M = TypeVar("M", bound=Message)
 
 
-class BusError(Exception):
+class BusError(FleetError):
     """A Zenoh session could not be opened or configured."""
 
 
-def zenoh_config(settings: ZenohSettings) -> zenoh.Config:
-    """A ``zenoh.Config`` for ``settings`` (mode, listen/connect endpoints, multicast scouting)."""
+# How long a process waits for its router (or peers) before it says so (s).
+CONNECT_WAIT_S = 3.0
+# Attempts of a long-running client at reaching its router, CONNECT_WAIT_S each (about 35 days).
+_MAX_ATTEMPTS = 1_000_000
+# A long-running client repeats its complaint every this many failed attempts.
+_NAG_EVERY = 10
+
+
+def _tls_json(settings: ZenohSettings) -> str | None:
+    """The ``transport/link/tls`` section for ``settings.tls`` (mutual TLS), or None."""
+    tls = settings.tls
+    if tls is None:
+        return None
+    plain = [e for e in (*settings.listen, *settings.connect) if not e.startswith("tls/")]
+    if plain:
+        raise BusError(f"TLS is on ([security]): every endpoint must be tls/..., not {plain}")
+    return json.dumps({
+        "root_ca_certificate": tls.ca,
+        "enable_mtls": True,
+        "verify_name_on_connect": tls.verify_name,
+        "listen_certificate": tls.cert,
+        "listen_private_key": tls.key,
+        "connect_certificate": tls.cert,
+        "connect_private_key": tls.key,
+    })  # fmt: skip
+
+
+def zenoh_config(
+    settings: ZenohSettings, *, connect_timeout_s: float | None = None
+) -> zenoh.Config:
+    """A ``zenoh.Config`` for ``settings`` (mode, listen/connect endpoints, multicast scouting,
+    lease, mutual TLS).
+
+    ``connect_timeout_s`` (s): how long ``zenoh.open`` tries the connect endpoints before it
+    fails; None: it returns at once and keeps retrying in the background (a client then blocks in
+    ``zenoh.open`` until its router answers; :func:`open_session` never passes None for one).
+
+    Raises:
+        BusError: Zenoh refused a setting, or TLS is on with a non-TLS endpoint.
+    """
     conf = zenoh.Config()
+    tls = _tls_json(settings)
     try:
         conf.insert_json5("mode", json.dumps(settings.mode))
         conf.insert_json5("scouting/multicast/enabled", json.dumps(settings.multicast_scouting))
         if settings.listen:
             conf.insert_json5("listen/endpoints", json.dumps(list(settings.listen)))
+        if settings.lease_ms is not None:
+            # Four keep-alives per lease, Zenoh's ratio, so one lost keep-alive does not end it.
+            conf.insert_json5("transport/link/tx/lease", json.dumps(settings.lease_ms))
+            conf.insert_json5("transport/link/tx/keep_alive", "4")
+        if tls is not None:
+            conf.insert_json5("transport/link/tls", tls)
         if settings.connect:
             conf.insert_json5("connect/endpoints", json.dumps(list(settings.connect)))
-            # Keep retrying a router or peer that is not up yet instead of failing at open.
-            conf.insert_json5("connect/timeout_ms", "-1")
-            conf.insert_json5("connect/exit_on_failure", "false")
+            # Reconnect within about a second of a router restart (Zenoh's default backs off
+            # to 4 s between attempts): robots stand still until their processes are back.
+            conf.insert_json5("connect/retry", json.dumps(
+                {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}
+            ))  # fmt: skip
+            if connect_timeout_s is None:
+                # Keep retrying a router or peer that is not up yet instead of failing at open.
+                conf.insert_json5("connect/timeout_ms", "-1")
+                conf.insert_json5("connect/exit_on_failure", "false")
+            else:
+                conf.insert_json5("connect/timeout_ms", json.dumps(round(connect_timeout_s * 1e3)))
+                conf.insert_json5("connect/exit_on_failure", "true")
     except zenoh.ZError as exc:
         raise BusError(f"bad zenoh settings {settings!r}: {exc}") from None
     return conf
 
 
-def open_session(settings: ZenohSettings) -> zenoh.Session:
-    """Open a Zenoh session (use it in a ``with`` block).
+def unreachable_message(settings: ZenohSettings, wait_s: float) -> str:
+    """What a process that reached nobody says: the endpoints, and to start ``fleet router``."""
+    what = "router" if settings.mode == "client" else "router or peer"
+    tls = (" and that it accepts this process's certificate (same fleet CA)"
+           if settings.tls is not None else "")  # fmt: skip
+    return (f"no Zenoh {what} reachable at {', '.join(settings.connect)} after {wait_s:g} s: "
+            f"start `fleet router` there (or check the address{tls})")  # fmt: skip
 
-    Raises:
-        BusError: Zenoh refused the configuration or could not listen.
-    """
+
+def connected(session: zenoh.Session) -> bool:
+    """True when ``session`` has at least one router or peer (``session.info``)."""
+    info = session.info
+    return any(True for _ in info.routers_zid()) or any(True for _ in info.peers_zid())
+
+
+def _wait_connected(session: zenoh.Session, timeout_s: float) -> bool:
+    ev = threading.Event()
+    for _ in range(int(timeout_s / 0.02) + 1):
+        if connected(session):
+            return True
+        ev.wait(0.02)
+    return connected(session)
+
+
+def _open(conf: zenoh.Config, settings: ZenohSettings) -> zenoh.Session:
     try:
-        return zenoh.open(zenoh_config(settings))
+        return zenoh.open(conf)
     except zenoh.ZError as exc:
         raise BusError(
             f"cannot open zenoh session ({settings.mode}, listen={list(settings.listen)}, "
             f"connect={list(settings.connect)}): {exc}"
         ) from None
+
+
+def open_session(
+    settings: ZenohSettings, *, wait_s: float = CONNECT_WAIT_S, retry: bool = True
+) -> zenoh.Session:
+    """Open a Zenoh session (use it in a ``with`` block) that has reached someone.
+
+    A client tries its router for ``wait_s`` (s). If nobody answers, it says so loudly (the
+    endpoints and "start `fleet router`", :func:`unreachable_message`): with ``retry`` (the
+    long-running processes: agent, master, sim, record, view) it logs that as an error and keeps
+    trying, ``wait_s`` per attempt, repeating the complaint every 10 attempts; without (the
+    one-shot tools) it raises. A peer with connect endpoints opens at once and keeps retrying in
+    the background; it complains (or, without ``retry``, raises) when it has no router or peer
+    after ``wait_s``. A router, or a peer that only listens, is not checked. Once open, a client
+    whose router goes away reconnects by itself.
+
+    Raises:
+        BusError: Zenoh refused the configuration or could not listen; or, without ``retry``,
+            nobody was reachable.
+    """
+    if settings.mode == "client" and settings.connect:
+        conf = zenoh_config(settings, connect_timeout_s=wait_s)
+        message = unreachable_message(settings, wait_s)
+        for attempt in range(_MAX_ATTEMPTS):
+            try:
+                session = zenoh.open(conf)
+            except zenoh.ZError as exc:
+                if "connect" not in str(exc).lower():
+                    raise BusError(f"cannot open zenoh session (client, connect="
+                                   f"{list(settings.connect)}): {exc}") from None  # fmt: skip
+                if not retry:
+                    raise BusError(message) from None
+                if attempt % _NAG_EVERY == 0:
+                    log.error("%s; retrying until it is up", message)
+                conf = zenoh_config(settings, connect_timeout_s=wait_s)
+                continue
+            if attempt > 0:
+                log.warning("reached the Zenoh router at %s", ", ".join(settings.connect))
+            return session
+        raise BusError(message)
+    session = _open(zenoh_config(settings), settings)
+    if settings.connect and settings.mode == "peer" and not _wait_connected(session, wait_s):
+        message = unreachable_message(settings, wait_s)
+        if not retry:
+            session.close()
+            raise BusError(message)
+        log.error("%s; retrying in the background", message)
+    return session
 
 
 def free_port() -> int:
@@ -319,3 +444,32 @@ def subscribe_typed(
         callback(msg, source)
 
     return session.declare_subscriber(key, handler)
+
+
+def query_typed(
+    session: zenoh.Session,
+    selector: str,
+    cls: type[M],
+    timeout_s: float,
+    drops: Callable[[str, str], None],
+) -> list[tuple[M, str]]:
+    """``session.get(selector)``: every reply decoded as ``cls``, with its key, within
+    ``timeout_s`` (s); error replies are skipped and undecodable ones go to ``drops(key, reason)``.
+
+    Raises:
+        BusError: Zenoh refused the query (e.g. the session is closing).
+    """
+    try:
+        replies = list(session.get(selector, timeout=timeout_s))
+    except zenoh.ZError as exc:
+        raise BusError(f"query {selector} failed: {exc}") from None
+    out: list[tuple[M, str]] = []
+    for reply in replies:
+        if reply.ok is None:
+            continue
+        key = str(reply.ok.key_expr)
+        try:
+            out.append((decode(reply.ok.payload.to_bytes(), cls), key))
+        except SchemaError as exc:
+            drops(key, str(exc))
+    return out

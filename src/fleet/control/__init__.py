@@ -16,7 +16,7 @@ from fleet.control.fuzzy import AvoidanceConfig, Decision, Rule, build_regions, 
 from fleet.control.graph import adjacency, is_strongly_connected, laplacian
 from fleet.control.models import MODELS, P3AT, P3DX, RobotModel, get_model
 from fleet.control.navigator import NavCommand, Navigator, NavStatus
-from fleet.control.position import PGains, hand_position, hand_to_unicycle, p_control, wrap_angle
+from fleet.control.position import PGains, hand_position, hand_to_unicycle, p_control
 
 __all__ = [
     "MODELS",
@@ -46,5 +46,4 @@ __all__ = [
     "new_way",
     "p_control",
     "scenario_goals",
-    "wrap_angle",
 ]

@@ -34,11 +34,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from fleet.control.errors import ControlError
-from fleet.control.fleet import SIP_PERIOD_S, FleetSpec, RobotController, sonar_fresh
+from fleet.control.fleet import FleetSpec, RobotController, sonar_fresh
 from fleet.control.fuzzy import AvoidanceConfig
 from fleet.control.models import RobotLimits, RobotModel
 from fleet.control.navigator import NavStatus
 from fleet.control.neighbours import MAX_SIGHTING_AGE_S, SENSING_RANGE_M, RobotSighting
+from fleet.schemas.constants import SIP_PERIOD_S
 
 __all__ = [
     "GOAL_PERIOD_NS",

@@ -4,7 +4,7 @@ The master (centralized and sequential), a decentralized agent and the in-proces
 build a :class:`RobotController` per robot and call :meth:`RobotController.step` with the
 newest pose and sonar; they differ only in how poses, neighbour states and commands travel.
 
-Consensus styles (shared/DESIGN.md):
+Consensus styles (docs/design.md, "Consensus styles"):
 - ``goal`` (III-B): goals are computed first (closed form or distributed rounds, eq. 2) and set
   with :meth:`RobotController.set_goal`; the navigator drives there with fuzzy avoidance.
 - ``online`` (III-C): hand-position consensus in the loop. Each robot's information state ξ_i
@@ -32,7 +32,6 @@ from fleet.control.neighbours import RobotSighting
 from fleet.control.position import hand_position
 
 __all__ = [
-    "SIP_PERIOD_S",
     "STALE_SONAR_S",
     "FleetSpec",
     "RobotController",
@@ -40,7 +39,6 @@ __all__ = [
     "sonar_fresh",
 ]
 
-SIP_PERIOD_S = 0.1  # ARCOS sends a SIP every 100 ms of robot time: seq x this is robot time
 # A disc not read for this long (three 8-disc sweeps) is not trusted: the robot is held still.
 STALE_SONAR_S = 1.0
 

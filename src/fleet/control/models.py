@@ -1,7 +1,7 @@
 """Robot models: speed and acceleration limits, footprints and sonar geometry.
 
 Limits are the paper's (section II-A): P3-DX 1.2 m/s and 300 deg/s, P3-AT 0.7 m/s and 140 deg/s.
-Footprints and sonar disc poses are ARIA's params files (shared/reference/arcos.md). The P3-AT carries
+Footprints and sonar disc poses are ARIA's params files (docs/arcos.md, "Sonar geometry"). The P3-AT carries
 the 8 front discs only, as in the paper; :data:`P3AT_REAR` is the same robot with the optional rear
 ring (discs 8-15), which ``get_model("p3at", rear_ring=True)`` returns. All lengths in m, angles in rad, robot frame x forward, y left.
 """

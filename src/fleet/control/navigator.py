@@ -51,6 +51,7 @@ from fleet.control.robot_avoidance import OrcaConfig, RobotAvoidance, mask_robot
 from fleet.control.rules import FREE_RULES, PaperRules
 from fleet.control.safety_filter import FootprintFilter
 from fleet.control.turn_taking import TurnTaking, TurnTakingConfig
+from fleet.schemas.geometry import wrap_angle
 
 __all__ = ["NAVIGATORS", "NavCommand", "NavStatus", "Navigator"]
 
@@ -372,7 +373,7 @@ class Navigator:
         bearing = math.atan2(goal[1] - y_m, goal[0] - x_m) - theta_rad
         half = 0.5 * self.model.sonar_beam_rad
         return any(
-            abs(math.remainder(h - bearing, math.tau)) <= half and r < dist
+            abs(wrap_angle(h - bearing)) <= half and r < dist
             for (_dx, _dy, h), r in zip(self._discs, ranges, strict=False)
         )
 

@@ -1,6 +1,6 @@
 """Position P controller (paper section III-B) and the hand-position transform (eq. 3-6).
 
-Units: m, rad, s. Angles are wrapped to (-pi, pi].
+Units: m, rad, s. Angles are wrapped to (-pi, pi] (:func:`fleet.schemas.geometry.wrap_angle`).
 """
 
 from __future__ import annotations
@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fleet.control.models import RobotModel
+from fleet.schemas.geometry import wrap_angle
 
 __all__ = [
     "PGains",
@@ -18,14 +19,7 @@ __all__ = [
     "hand_to_unicycle",
     "p_control",
     "unicycle_to_hand_velocity",
-    "wrap_angle",
 ]
-
-
-def wrap_angle(angle_rad: float) -> float:
-    """``angle_rad`` wrapped to (-pi, pi]."""
-    wrapped = math.remainder(angle_rad, math.tau)
-    return math.pi if wrapped == -math.pi else wrapped
 
 
 @dataclass(frozen=True)

@@ -30,6 +30,7 @@ from fleet.control.orca import (
     velocity_box,
 )
 from fleet.control.position import unicycle_to_hand_velocity
+from fleet.schemas.geometry import wrap_angle
 
 __all__ = ["OrcaConfig", "RobotAvoidance", "hand_radius", "mask_robot_echoes"]
 
@@ -95,7 +96,7 @@ def mask_robot_echoes(
             if dist <= radius:
                 out[k] = top
                 break
-            bearing = abs(math.remainder(math.atan2(o.y_m - oy, o.x_m - ox) - heading, math.tau))
+            bearing = abs(wrap_angle(math.atan2(o.y_m - oy, o.x_m - ox) - heading))
             if bearing - math.asin(radius / dist) <= half_beam:
                 out[k] = top
                 break

@@ -23,7 +23,8 @@ from dataclasses import dataclass
 
 from fleet.control.fuzzy import AvoidanceConfig, Decision, Regions, Rule, evaluate
 from fleet.control.models import RobotModel
-from fleet.control.position import hand_to_unicycle, wrap_angle
+from fleet.control.position import hand_to_unicycle
+from fleet.schemas.geometry import wrap_angle
 
 __all__ = ["FREE_RULES", "PaperRules", "RulesOutput"]
 

@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 
 import zenoh
 
-from fleet.bus import DropCounter, TypedPublisher, open_session, subscribe_typed
+from fleet.bus import DropCounter, TypedPublisher, open_session, query_typed, subscribe_typed
 from fleet.control.driver import DriverGroup, GoalUpdate
 from fleet.control.fleet import fleet_spec
 from fleet.control.models import RobotLimits
@@ -32,6 +32,7 @@ from fleet.schemas import keys
 from fleet.schemas.config import Scenario, ZenohSettings
 from fleet.schemas.errors import SchemaError
 from fleet.schemas.messages import (
+    EStop,
     Goal,
     Pose,
     RobotStatus,
@@ -39,6 +40,7 @@ from fleet.schemas.messages import (
     State,
     VelocityCommand,
     decode,
+    encode,
 )
 
 __all__ = ["Master", "MasterOptions", "run_master"]
@@ -62,6 +64,11 @@ class MasterOptions:
         query_timeout_s: sequential mode: how long to wait for one robot's state (s).
         rate_hz: sequential mode: rounds per second at most (a round that takes longer than
             1 / rate_hz starts the next at once, so the cycle grows with N and link delay).
+        lease_ms: the Zenoh lease the master announces (ms): a frozen master's liveliness
+            token vanishes that long after its last keep-alive, and the agents fail over
+            (``FleetConfig.failover``); None for Zenoh's default.
+        new_goals: goal style: compute goals from the robots' poses even when the agents hold
+            agreed goals (by default a starting master adopts those).
     """
 
     fleet: str
@@ -72,6 +79,8 @@ class MasterOptions:
     navigator: str = "full"
     query_timeout_s: float = 0.5
     rate_hz: float = 10.0
+    lease_ms: int | None = None
+    new_goals: bool = False
 
 
 class Master:
@@ -105,6 +114,7 @@ class Master:
         self._goal_pubs: dict[int, TypedPublisher] = {}
         self.commands_sent = 0
         self.cycle_ns: list[int] = []
+        self._estop: EStop | None = None  # the fleet's e-stop as last heard: the latch it holds
 
     def stop(self) -> None:
         """Ask :meth:`run` to return."""
@@ -119,7 +129,12 @@ class Master:
     def run(self) -> int:
         """Serve until :meth:`stop`; returns the exit code (0)."""
         o, s = self.options, self.session
-        entities: list = [s.liveliness().declare_token(keys.alive_master(o.fleet))]
+        entities: list = [
+            s.declare_subscriber(keys.estop(o.fleet), self._on_estop),
+            s.declare_subscriber(keys.estop_release(o.fleet), self._on_estop),
+        ]
+        self._fetch_estop_latch()
+        entities.append(s.declare_queryable(keys.estop_latch(o.fleet), self._on_latch_query))
         entities.append(
             s.liveliness().declare_subscriber(
                 keys.alive_robots(o.fleet), self._on_alive, history=True
@@ -151,6 +166,10 @@ class Master:
             self._wait_for_robots()
             if not self._stop.is_set():
                 self._fix_goals()
+            # The token says "this master commands": declared once it can, so that agents
+            # driving themselves after a failover hand back to a master that is ready.
+            entities.append(s.liveliness().declare_token(keys.alive_master(o.fleet)))
+            log.info("master: commanding (token %s declared)", keys.alive_master(o.fleet))
             period_ns = int(1e9 / o.rate_hz)
             while not self._stop.is_set():
                 with self._drive_lock:
@@ -183,6 +202,38 @@ class Master:
                  "sequential round median %.1f ms", self.commands_sent, self.drops.count,
                  sorted(self._lost), median_ms)  # fmt: skip
 
+    # ------------------------------------------------------------------ e-stop latch
+    def _on_estop(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        try:
+            msg = decode(sample.payload.to_bytes(), EStop)
+        except SchemaError as exc:
+            self.drops.drop(key, str(exc))
+            return
+        if msg.engaged == (key == keys.estop_release(self.options.fleet)):
+            self.drops.drop(key, f"e-stop engaged={msg.engaged} does not belong on {key}")
+            return
+        with self._lock:
+            self._estop = msg
+        log.warning("master: fleet e-stop %s", "ENGAGED" if msg.engaged else "released")
+
+    def _fetch_estop_latch(self) -> None:
+        latches = query_typed(self.session, keys.estop_latch(self.options.fleet), EStop,
+                              self.options.query_timeout_s, self.drops.drop)  # fmt: skip
+        engaged = next((latch for latch, _key in latches if latch.engaged), None)
+        if engaged is not None:
+            with self._lock:
+                self._estop = engaged
+            log.warning("master: the fleet's e-stop is ENGAGED (%s)", engaged.reason)
+
+    def _on_latch_query(self, query: zenoh.Query) -> None:
+        with self._lock:
+            held = self._estop
+        engaged = held is not None and held.engaged
+        latch = EStop(engaged=engaged, stamp_ns=time.monotonic_ns(),
+                      reason=held.reason if engaged and held is not None else "")  # fmt: skip
+        query.reply(keys.estop_latch(self.options.fleet), encode(latch))
+
     # ------------------------------------------------------------------ start-up
     def _wait_for_robots(self) -> None:
         deadline_log = time.monotonic() + 5.0
@@ -197,12 +248,45 @@ class Master:
             self._stop.wait(_WAIT_SLICE_S)
 
     def _fix_goals(self) -> None:
+        """Goal style: adopt the goals the agents hold (the fleet's agreed goals, after a master
+        restart) unless ``new_goals``; else the closed form from the first poses."""
         if self.spec.style == "goal":
+            held = None if self.options.new_goals else self._held_goals()
             with self._drive_lock:
-                goals = self.group.fix_goals()
+                if held is not None:
+                    for rid, (gx, gy) in held.items():
+                        self.group.drivers[rid].set_goal(gx, gy)
+                    goals = held
+                else:
+                    goals = self.group.fix_goals()
+            how = "adopted from the agents" if held is not None else "computed"
             for rid, (gx, gy) in goals.items():
-                log.info("master: robot %d goal (%.3f, %.3f)", rid, gx, gy)
+                log.info("master: robot %d goal (%.3f, %.3f), %s", rid, gx, gy, how)
         self._goals_ready.set()
+
+    def _held_goals(self) -> dict[int, tuple[float, float]] | None:
+        """Every robot's goal as the agents hold it, or None unless all robots have one."""
+        found: dict[int, list[tuple[float, float]]] = {}
+        selector = keys.all_robots(self.options.fleet, "goal")
+        for goal, _key in query_typed(self.session, selector, Goal, self.options.query_timeout_s,
+                                      self.drops.drop):  # fmt: skip
+            if goal.robot_id in self.spec.ids:
+                found.setdefault(goal.robot_id, []).append((goal.x_m, goal.y_m))
+        missing = [rid for rid in self.spec.ids if rid not in found]
+        if missing:
+            if found:
+                log.warning("master: agents hold goals for %s but not %s: computing new goals",
+                            sorted(found), missing)  # fmt: skip
+            return None
+        goals = {}
+        for rid, answers in found.items():
+            # Every agent answers for every goal it saw; they agree unless one missed an update.
+            xs, ys = zip(*answers, strict=True)
+            goals[rid] = (sorted(xs)[len(xs) // 2], sorted(ys)[len(ys) // 2])
+            if max(xs) - min(xs) > 0.01 or max(ys) - min(ys) > 0.01:
+                log.warning("master: agents disagree on robot %d's goal %s: using the median",
+                            rid, answers)  # fmt: skip
+        return goals
 
     def _publish_goal(self, rid: int, update: GoalUpdate) -> None:
         if update.reached and update.reached_changed:
@@ -358,7 +442,13 @@ class Master:
 
 def run_master(options: MasterOptions) -> int:
     """Open a session, run the master until SIGINT/SIGTERM, and return the exit code."""
-    with open_session(options.zenoh) as session:
+    if options.mode not in ("centralized", "sequential"):
+        # Before the session: a wrong mode must not wait for a router first.
+        raise MasterError(f"master mode must be centralized or sequential, not {options.mode!r}")
+    settings = options.zenoh
+    if options.lease_ms is not None:
+        settings = settings.model_copy(update={"lease_ms": options.lease_ms})
+    with open_session(settings) as session:
         master = Master(options, session)
 
         def on_signal(_signum: int, _frame: object) -> None:

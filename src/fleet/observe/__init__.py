@@ -7,7 +7,8 @@
   server.
 - ``fleet replay`` (:mod:`fleet.observe.replay`): a recording's pose, sonar and status back on
   Zenoh at the recorded pace (or K x), or ``--check``: every recorded command recomputed by an
-  in-process controller.
+  in-process controller, or ``--render``: the recorded scene drawn top-down into a PNG
+  (:mod:`fleet.observe.render`, matplotlib, headless).
 
 Topics are the Zenoh keys without their ``fleet/<fleet>`` prefix (:mod:`fleet.observe.tap`). Times
 are integer ns: log time = receive time (Unix epoch), publish time = the message's ``stamp_ns``.

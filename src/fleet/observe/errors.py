@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+from fleet.errors import FleetError
+
 __all__ = ["ObserveError"]
 
 
-class ObserveError(Exception):
+class ObserveError(FleetError):
     """A recording could not be written, read, served or replayed."""

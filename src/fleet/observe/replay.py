@@ -1,7 +1,7 @@
 """``fleet replay``: a recording's sensor messages back on Zenoh, or its commands recomputed.
 
 - :func:`replay` republishes every recorded pose, sonar scan and status (optionally one robot's)
-  on ``fleet/<fleet>/<topic>`` at the recorded pace (log times) or ``rate`` x faster, holding the
+  on ``fleet/<fleet>/<topic>`` at the recorded pace (log times) or ``time_scale`` x faster, holding the
   robots' recorded liveliness tokens, so that a master (or an agent's local controller fed by a
   test) runs against recorded inputs. Commands that come back on ``robot/*/cmd_vel`` are matched
   to the recorded ones by (robot, ``answers_seq``) and compared.
@@ -277,7 +277,7 @@ class ReplayOptions:
         path: the MCAP file.
         fleet: the fleet to publish as (None: the recorded one).
         zenoh: Zenoh settings.
-        rate: K x the recorded pace (> 0).
+        time_scale: recorded seconds per wall second, K x the recorded pace (> 0).
         robot: only this robot's messages (None: all).
         settle_s: pause after declaring the tokens, before the first message (s).
         linger_s: wait this long after the last message for the last commands (s).
@@ -286,7 +286,7 @@ class ReplayOptions:
     path: Path
     fleet: str | None = None
     zenoh: ZenohSettings = field(default_factory=ZenohSettings)
-    rate: float = 1.0
+    time_scale: float = 1.0
     robot: int | None = None
     settle_s: float = 1.0
     linger_s: float = 0.5
@@ -322,11 +322,11 @@ def replay(session: zenoh.Session, options: ReplayOptions, stop: threading.Event
     """Republish the recording on ``session`` (see the module docstring) until its end or ``stop``.
 
     Raises:
-        ObserveError: unreadable file or a bad rate.
+        ObserveError: unreadable file or a bad time scale.
     """
     o = options
-    if not o.rate > 0:
-        raise ObserveError(f"rate must be > 0, got {o.rate}")
+    if not o.time_scale > 0:
+        raise ObserveError(f"time scale must be > 0, got {o.time_scale}")
     rec = load_recording(o.path)
     fleet = o.fleet or rec.fleet
     prefix = keys.fleet_prefix(fleet)
@@ -356,7 +356,7 @@ def replay(session: zenoh.Session, options: ReplayOptions, stop: threading.Event
         for m in events:
             if stop.is_set():
                 break
-            due = start_wall + round((m.log_time_ns - first) / o.rate)
+            due = start_wall + round((m.log_time_ns - first) / o.time_scale)
             for _ in range(int((due - time.monotonic_ns()) / (_MAX_WAIT_S * _NS)) + 2):
                 wait_s = (due - time.monotonic_ns()) / _NS
                 if wait_s <= 0 or stop.wait(min(wait_s, _MAX_WAIT_S)):

@@ -20,7 +20,7 @@ def summary_table(result: InprocResult) -> str:
     """The end-of-run table: one line per robot, then the fleet figures."""
     rep = result.report
     lines = [
-        f"scenario {rep['scenario']}  mode {rep['mode']}  style {rep['consensus_style']}  "
+        f"scenario {rep['scenario']}  mode {rep['mode']}  consensus {rep['consensus']}  "
         f"outcome {rep['outcome']}  collisions {rep['collisions']}  "
         f"sim {rep['duration_s']:.1f} s  wall {rep['wall_s']:.1f} s",
         f"{'robot':>5} {'model':<5} {'reached':<7} {'t_goal s':>8} {'error m':>7} {'path m':>7} "
@@ -65,18 +65,22 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from fleet.schemas.config import load_scenario
 
     logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(levelname)s %(message)s")
+    if args.inproc and args.secure:
+        from fleet.runner.errors import RunError
+
+        raise RunError("--secure secures a distributed run's Zenoh links; --inproc has none")
     scenario = load_scenario(args.scenario)
     mode = "inproc" if args.inproc else args.mode
     out = args.out or Path("runs") / f"{scenario.name}-{mode}-{time.strftime('%Y%m%d-%H%M%S')}"
     if args.inproc:
-        result = run_inproc(scenario, seed=args.seed, style=args.style, out_dir=out,
+        result = run_inproc(scenario, seed=args.seed, style=args.consensus, out_dir=out,
                             navigator=args.navigator)  # fmt: skip
     else:
         result = run_distributed(LaunchOptions(
             scenario_ref=args.scenario, scenario=scenario, mode=args.mode, out_dir=out,
-            time_scale=args.time_scale, seed=args.seed, style=args.style,
+            time_scale=args.time_scale, seed=args.seed, consensus=args.consensus,
             navigator=args.navigator, progress=not args.quiet,
-            record=args.record, view_port=args.view,
+            record=args.record, view_port=args.view, secure=args.secure,
         ))  # fmt: skip
     print(summary_table(result))
     print(f"report: {out / 'report.json'}")
@@ -91,10 +95,10 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("run", help="run a scenario end to end and write a report and figures")
     p.add_argument("scenario", help="built-in scenario name or a TOML path")
     p.add_argument("--mode", choices=["centralized", "sequential", "decentralized"],
-                   default="centralized")  # fmt: skip
+                   default="centralized", help="control mode (default centralized)")  # fmt: skip
     p.add_argument("--inproc", action="store_true",
                    help="same controllers and world in one process, lockstep, no Zenoh")  # fmt: skip
-    p.add_argument("--style", choices=["goal", "online"], default=None,
+    p.add_argument("--consensus", choices=["goal", "online"], default=None,
                    help="consensus style (default: the scenario's)")  # fmt: skip
     p.add_argument("--navigator", choices=NAVIGATORS, default="full",
                    help="full (the whole pipeline) or paper (the bare Fig. 5 controller); "
@@ -103,11 +107,14 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
                    help="output folder (default runs/<scenario>-<mode>-<timestamp>)")  # fmt: skip
     p.add_argument("--time-scale", type=float, default=1.0, metavar="K",
                    help="simulated seconds per wall second (distributed runs)")  # fmt: skip
-    p.add_argument("--seed", type=int, default=0, help="simulator seed")
+    p.add_argument("--seed", type=int, default=0, metavar="S", help="simulator seed (default 0)")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.add_argument("--record", action="store_true",
                    help="distributed runs: record every message into <out>/run.mcap (fleet record)")  # fmt: skip
     p.add_argument("--view", type=int, nargs="?", const=8765, default=None, metavar="PORT",
                    help="distributed runs: serve the run live to Foxglove on ws://127.0.0.1:PORT "
                         "(fleet view, default port 8765)")  # fmt: skip
+    p.add_argument("--secure", action="store_true",
+                   help="distributed runs: mutual TLS and access control on every link, with a "
+                        "fresh fleet CA and certificates in <out>/certs")  # fmt: skip
     p.set_defaults(func=_cmd_run)

@@ -1,7 +1,9 @@
 """The one error class of the runner package."""
 
+from fleet.errors import FleetError
+
 __all__ = ["RunError"]
 
 
-class RunError(Exception):
+class RunError(FleetError):
     """A run could not be started or its processes failed."""

@@ -65,7 +65,7 @@ def plot_trajectory(recorder: RunRecorder, path: Path, outline_every_s: float = 
     ax.set_ylabel("Y (m)")
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best", fontsize=8)
-    ax.set_title(f"{recorder.scenario.name} ({recorder.mode}, {recorder.style}): "
+    ax.set_title(f"{recorder.scenario.name} ({recorder.mode}, {recorder.consensus}): "
                  f"O start, X goal, outline every {outline_every_s:g} s")  # fmt: skip
     fig.tight_layout()
     fig.savefig(path, dpi=120)

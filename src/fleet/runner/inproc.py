@@ -22,6 +22,7 @@ from fleet.control.driver import DriverGroup
 from fleet.control.fleet import fleet_spec
 from fleet.runner.report import Outcome, RunRecorder, write_outputs
 from fleet.schemas.config import Scenario
+from fleet.schemas.constants import SIP_PERIOD_S
 from fleet.sim_robot.sonar import FiringSchedule
 from fleet.sim_robot.world import World
 
@@ -32,7 +33,7 @@ DEADLOCK_MOVE_M = 0.1
 
 _WORLD_DT_S = 0.02
 _FIRE_EVERY = 2  # world steps per sonar tick (40 ms)
-_CONTROL_EVERY = 5  # world steps per control step (100 ms, the SIP period)
+_CONTROL_EVERY = round(SIP_PERIOD_S / _WORLD_DT_S)  # world steps per control step (a SIP)
 
 
 @dataclass(frozen=True)

@@ -1,8 +1,8 @@
 """``fleet run SCENARIO --mode M``: the whole distributed system as separate OS processes.
 
-The runner opens a Zenoh session in router mode on a fresh loopback port (multicast scouting
-off); ``fleet sim``, one ``fleet agent`` per robot and, except in decentralized mode, ``fleet
-master`` connect to it. The runner records the simulator's ground truth and the goals, shows a
+The runner opens the fleet's router (:func:`fleet.bus.open_router`, what ``fleet router`` runs)
+on a fresh loopback port (multicast scouting off); ``fleet sim``, one ``fleet agent`` per robot
+and, except in decentralized mode, ``fleet master`` are its clients. The runner records the simulator's ground truth and the goals, shows a
 progress line, stops when every robot holds its goal or the scenario's time limit (simulated)
 passes, then stops every child (SIGTERM, then SIGKILL) and writes the report.
 
@@ -13,37 +13,64 @@ then also holds, per child, the CPU percent over the window (``/proc/<pid>/stat`
 and, per robot, how many commands preceded the window (``warmup_commands``), which
 :func:`steady_samples` drops from the agents' raw latency windows. ``link_delay_ms`` is passed
 to every agent as ``--link-delay-ms`` (link-delay emulation, see :mod:`fleet.agent.process`).
+
+Secured runs (``LaunchOptions.secure``, ``fleet run --secure``, ``fleet bench latency --secure``)
+make a fresh fleet CA and every process's certificate in ``<out>/certs``
+(:func:`fleet.security.keys.issue_fleet`: router, master, sim, ``robot-<id>`` per robot,
+operator), write a ``[security]`` section into the run's ``fleet.toml``, and open the runner's
+router on a ``tls/`` endpoint with mutual TLS and the access control generated from that config
+(:func:`fleet.security.acl.access_control`), as ``fleet router --config`` does. Every child reads
+its certificate from the config (``FLEET_CERT_NAME`` set to its own name: ``sim``, ``master``,
+``robot-<id>``; ``operator`` for ``--record`` / ``--view``). The runner's own monitoring
+subscriptions are local to the router session, as in a plain run, so they cross no TLS link.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import math
 import os
 import queue
+import shutil
 import signal
 import socket
 import sys
 import threading
 import time
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import zenoh
 
-from fleet.bus import DropCounter, free_port, open_session, subscribe_typed
+from fleet.bus import (
+    DropCounter,
+    free_port,
+    open_router,
+    open_session,
+    router_settings,
+    subscribe_typed,
+)
 from fleet.runner.errors import RunError
 from fleet.runner.inproc import InprocResult
-from fleet.runner.processes import ProcessGroup
+from fleet.runner.processes import Child, ProcessGroup
 from fleet.runner.report import Outcome, RunRecorder, write_outputs
 from fleet.schemas import keys
-from fleet.schemas.config import BUILTIN_SCENARIOS, Scenario, ZenohSettings
+from fleet.schemas.config import BUILTIN_SCENARIOS, Scenario, ZenohSettings, load_fleet_config
+from fleet.schemas.constants import DECENTRALIZED_CONTROLLER, SIP_PERIOD_S
 from fleet.schemas.messages import Goal, RobotStatus, SimTruth
+from fleet.schemas.security import CERT_NAME_ENV, TlsFiles
+from fleet.security.acl import access_control
+from fleet.security.keys import CA_CERT, issue_fleet
 from fleet.sim_robot.world import World
 
 __all__ = [
     "LaunchOptions",
+    "RunHook",
+    "RunSnapshot",
     "free_port_block",
     "proc_cpu_ticks",
     "run_distributed",
@@ -52,7 +79,6 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-DECENTRALIZED_CONTROLLER = "fleet.agent.decentralized:make_controller"
 _POLL_S = 0.05
 
 
@@ -67,7 +93,7 @@ class LaunchOptions:
         out_dir: where report, CSV, figures and process logs go.
         time_scale: simulated seconds per wall second.
         seed: simulator seed.
-        style: consensus style override, None for the scenario's.
+        consensus: consensus style override ("goal" or "online"), None for the scenario's.
         navigator: "full" or "paper", passed to the master and, in decentralized mode, the
             agents (``--navigator``).
         progress: print a progress line on stderr.
@@ -75,6 +101,18 @@ class LaunchOptions:
         duration_s: benchmark run: stop this much wall time (s) after every robot's status shows
             accepted commands, whatever the goals (None: stop on goals or the time limit).
         link_delay_ms: link-delay emulation passed to every agent (``--link-delay-ms``, ms).
+        pose_from_sim: the agents anchor to the simulator's true pose at every connection
+            (``--pose-from-sim``), so that a restarted simulator's robots are found; off, a
+            restarted agent resumes from its pose file.
+        router_process: run the fleet's router as a child process (``fleet router``, named
+            "router") that the runner joins as a client, instead of in the runner itself, so
+            that it can be killed and restarted (``fleet bench faults``).
+        hook: called on the runner's thread every poll (50 ms) with the process group and a
+            :class:`RunSnapshot`; it may stop, kill and restart children (fault injection) and
+            returns the names of the children allowed to be down at that moment.
+        secure: mutual TLS and access control on every link (see the module docstring);
+            certificates in ``<out>/certs`` (replaced if the folder exists). Not with
+            ``router_process``.
     """
 
     scenario_ref: str
@@ -83,7 +121,7 @@ class LaunchOptions:
     out_dir: Path
     time_scale: float = 1.0
     seed: int = 0
-    style: str | None = None
+    consensus: str | None = None
     navigator: str = "full"
     progress: bool = True
     startup_timeout_s: float = 60.0
@@ -91,6 +129,38 @@ class LaunchOptions:
     link_delay_ms: float = 0.0
     record: bool = False
     view_port: int | None = None
+    pose_from_sim: bool = True
+    router_process: bool = False
+    hook: RunHook | None = field(default=None, compare=False)
+    secure: bool = False
+
+
+@dataclass(frozen=True)
+class RunSnapshot:
+    """What a :data:`RunHook` sees of a distributed run.
+
+    Attributes:
+        wall_ns: the runner's monotonic clock (ns).
+        sim_time_s: the simulator's time (s) in its newest truth message.
+        speeds_m_s: robot id -> true speed |v| (m/s), newest truth.
+        turn_rates_rad_s: robot id -> true turn rate |omega| (rad/s), newest truth.
+        positions_m: robot id -> true position (x, y) (m), newest truth.
+        goals: robot id -> newest goal message.
+        statuses: robot id -> newest agent status.
+        collisions: contact events so far (simulator truth).
+    """
+
+    wall_ns: int
+    sim_time_s: float
+    speeds_m_s: dict[int, float]
+    turn_rates_rad_s: dict[int, float]
+    positions_m: dict[int, tuple[float, float]]
+    goals: dict[int, Goal]
+    statuses: dict[int, RobotStatus]
+    collisions: int
+
+
+RunHook = Callable[[ProcessGroup, RunSnapshot], frozenset[str]]
 
 
 def proc_cpu_ticks(pid: int) -> int | None:
@@ -158,16 +228,67 @@ def _absolute_ref(ref: str) -> str:
 
 
 def _fleet_toml(
-    fleet: str, scenario_ref: str, mode: str, style: str, endpoint: str, base: int, ids
+    fleet: str,
+    scenario_ref: str,
+    mode: str,
+    style: str,
+    endpoint: str,
+    base: int,
+    ids,
+    secure: bool = False,
 ) -> str:
+    """The run's fleet.toml; ``secure`` adds ``[security]`` (certificates in ``certs/`` beside
+    it, the section's defaults)."""
     robots = "\n".join(f'[[robots]]\nid = {rid}\nlink = "tcp:127.0.0.1:{base + k}"\n'
                        for k, rid in enumerate(ids))  # fmt: skip
+    # Mutual TLS and access control, the section's defaults: certs/ca.crt, certs/<name>.crt.
+    security = "[security]\n\n" if secure else ""
     return (
         "# Written by fleet run: every process of this run reads it.\n"
         f'fleet = "{fleet}"\nscenario = {json.dumps(scenario_ref)}\nmode = "{mode}"\nconsensus = "{style}"\n\n'
-        f'[zenoh]\nmode = "peer"\nconnect = ["{endpoint}"]\nmulticast_scouting = false\n\n'
-        f"{robots}"
+        f'[zenoh]\nmode = "client"\nconnect = ["{endpoint}"]\nmulticast_scouting = false\n\n'
+        f"{security}{robots}"
     )
+
+
+@dataclass(frozen=True)
+class _Security:
+    """A secured run's router side: its TLS files and the access control it applies."""
+
+    tls: TlsFiles
+    access_control: dict
+
+
+def _secure_setup(o: LaunchOptions, config: Path) -> _Security:
+    """Make ``<out>/certs`` (a new CA and every process's certificate, replacing an old folder)
+    for the fleet of the run's ``config`` and generate its access control.
+
+    Raises:
+        RunError: with ``router_process`` (not supported), or the files cannot be made.
+    """
+    if o.router_process:
+        raise RunError("a secured run opens its router in the runner: secure and "
+                       "router_process do not go together")  # fmt: skip
+    fc = load_fleet_config(config)
+    certs = o.out_dir / "certs"
+    try:
+        if certs.is_dir():
+            shutil.rmtree(certs)
+        issued = issue_fleet(certs, [r.id for r in fc.robots], fleet=fc.fleet)
+    except OSError as exc:
+        raise RunError(f"cannot make the run's certificates in {certs}: {exc}") from None
+    router = issued["router"]
+    tls = TlsFiles(ca=str((certs / CA_CERT).resolve()), cert=str(router.cert.resolve()),
+                   key=str(router.key.resolve()))  # fmt: skip
+    return _Security(tls, access_control(fc, o.scenario))
+
+
+def _start(o: LaunchOptions, group: ProcessGroup, name: str, args: list[str], cert: str) -> Child:
+    """Start child ``name``; in a secured run with ``FLEET_CERT_NAME`` = ``cert``, its
+    certificate's name (so that an inherited value cannot give it another's)."""
+    if o.secure:
+        return group.start(name, args, {CERT_NAME_ENV: cert})
+    return group.start(name, args)
 
 
 class _Monitor:
@@ -185,6 +306,7 @@ class _Monitor:
         self.goals: dict[int, Goal] = {}
         self.dist: dict[int, float] = {}
         self.accepted: dict[int, int] = {}  # robot id -> commands accepted, from its status
+        self.statuses: dict[int, RobotStatus] = {}
         # Benchmark runs (duration_s): filled in by _BenchWindow.
         self.warmup: dict[int, int] = {}
         self.window_s = 0.0
@@ -216,12 +338,28 @@ class _Monitor:
                 self._truth(msg)
             elif isinstance(msg, RobotStatus):
                 self.accepted[msg.robot_id] = msg.commands_accepted
+                self.statuses[msg.robot_id] = msg
                 if msg.robot_id in self.recorder.tracks:
                     self.recorder.robot_reported_contacts[msg.robot_id] = msg.contacts
+                    self.recorder.robot_handovers[msg.robot_id] = msg.handovers
             elif isinstance(msg, Goal) and msg.robot_id in self.recorder.tracks:
                 self.goals[msg.robot_id] = msg
                 self.recorder.set_goal(msg.robot_id, msg.x_m, msg.y_m)
                 self.recorder.mark_reached(msg.robot_id, self.sim_time_s, msg.reached)
+
+    def snapshot(self) -> RunSnapshot:
+        """The newest truth, goals and statuses, for a :data:`RunHook`."""
+        speeds: dict[int, float] = {}
+        turns: dict[int, float] = {}
+        positions: dict[int, tuple[float, float]] = {}
+        for rid, track in self.recorder.tracks.items():
+            if track.rows:
+                row = track.rows[-1]  # (t, x, y, theta, v, omega, odom x, y, theta)
+                speeds[rid] = abs(float(row[4]))
+                turns[rid] = abs(float(row[5]))
+                positions[rid] = (float(row[1]), float(row[2]))
+        return RunSnapshot(time.monotonic_ns(), self.sim_time_s, speeds, turns, positions,
+                           dict(self.goals), dict(self.statuses), self.recorder.collisions)  # fmt: skip
 
     def _truth(self, msg: SimTruth) -> None:
         self.truth_seen += 1
@@ -255,19 +393,19 @@ def run_distributed(options: LaunchOptions) -> InprocResult:
     o = options
     wall0 = time.perf_counter()
     sc = o.scenario
-    style = o.style or sc.consensus
+    style = o.consensus or sc.consensus
     out = o.out_dir
     out.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng()
     fleet = f"run{rng.integers(1_000_000):06d}"
     zport = free_port()
-    endpoint = f"tcp/127.0.0.1:{zport}"
+    endpoint = f"{'tls' if o.secure else 'tcp'}/127.0.0.1:{zport}"
     base = free_port_block(len(sc.robots), rng)
     config = out / "fleet.toml"
-    config.write_text(
-        _fleet_toml(fleet, _absolute_ref(o.scenario_ref), o.mode, style, endpoint, base, sc.ids),
-        encoding="utf-8",
-    )
+    ref = _absolute_ref(o.scenario_ref)
+    toml = _fleet_toml(fleet, ref, o.mode, style, endpoint, base, sc.ids, secure=o.secure)
+    config.write_text(toml, encoding="utf-8")
+    security = _secure_setup(o, config) if o.secure else None
     recorder = RunRecorder(sc, o.mode, style, o.seed)
     recorder.navigator = o.navigator
     monitor = _Monitor(sc, recorder)
@@ -279,12 +417,24 @@ def run_distributed(options: LaunchOptions) -> InprocResult:
         interrupted.set()
 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    hub = ZenohSettings(mode="router", listen=(endpoint,), multicast_scouting=False)
+    # With a router process (which may be killed), truth comes straight from the simulator
+    # over a link of its own, so that the runner sees the robots while the router is down.
+    truth_ep = f"tcp/127.0.0.1:{free_port()}" if o.router_process else endpoint
     try:
-        with open_session(hub) as session:
+        with contextlib.ExitStack() as stack:
+            session = stack.enter_context(_open_hub(o, group, endpoint, security))
+            truth_session = session
+            if o.router_process:
+                truth_session = stack.enter_context(
+                    open_session(ZenohSettings(mode="peer", listen=(truth_ep,)))
+                )
             entities = [
                 subscribe_typed(
-                    session, keys.sim_truth(fleet), SimTruth, monitor.on_truth, monitor.drops
+                    truth_session,
+                    keys.sim_truth(fleet),
+                    SimTruth,
+                    monitor.on_truth,
+                    monitor.drops,
                 ),
                 subscribe_typed(
                     session, keys.all_robots(fleet, "goal"), Goal, monitor.on_goal, monitor.drops
@@ -295,7 +445,7 @@ def run_distributed(options: LaunchOptions) -> InprocResult:
                                             RobotStatus, monitor.on_status, monitor.drops))  # fmt: skip
             try:
                 _start_observers(o, group, session, fleet, config)
-                _start_children(o, group, fleet, endpoint, base, config)
+                _start_children(o, group, fleet, endpoint, base, config, truth_ep)
                 outcome = _supervise(o, group, monitor, interrupted)
             finally:
                 group.stop()
@@ -311,6 +461,8 @@ def run_distributed(options: LaunchOptions) -> InprocResult:
     recorder.dropped_invalid += monitor.drops.count
     report = recorder.report(outcome, time.perf_counter() - wall0)
     report["time_scale"] = o.time_scale
+    if o.secure:
+        report["secure"] = True
     if o.duration_s is not None:
         report["link_delay_ms"] = o.link_delay_ms
         report["measured_wall_s"] = round(monitor.window_s, 3)
@@ -322,18 +474,33 @@ def run_distributed(options: LaunchOptions) -> InprocResult:
     return InprocResult(outcome, report, recorder, out)
 
 
+def _open_hub(
+    o: LaunchOptions, group: ProcessGroup, endpoint: str, security: _Security | None = None
+) -> zenoh.Session:
+    """The runner's session: the run's router itself (fleet.bus.router, as ``fleet router``;
+    with ``security``, TLS only, mTLS and the access control), or with ``router_process`` a
+    client of a ``fleet router`` child; every child is its client."""
+    if security is not None:
+        return open_router(router_settings((endpoint,), security.tls), security.access_control)
+    if not o.router_process:
+        return open_router(router_settings(listen=(endpoint,)))
+    group.start("router", ["router", "--listen", endpoint])
+    return open_session(ZenohSettings(mode="client", connect=(endpoint,)), retry=True)
+
+
 def _start_observers(o: LaunchOptions, group: ProcessGroup, session, fleet: str,
                      config: Path, timeout_s: float = 30.0) -> None:  # fmt: skip
     """``--record``: ``fleet record`` into ``<out>/run.mcap``; ``--view``: ``fleet view`` on
     ``view_port``. Started first (so stopped last) and, for the recorder, waited for (its
     liveliness token) so that the file holds the run from its first message."""
     if o.view_port is not None:
-        group.start("view", ["view", "--config", str(config), "--port", str(o.view_port)])
+        _start(o, group, "view", ["view", "--config", str(config), "--port", str(o.view_port)],
+               "operator")  # fmt: skip
     if not o.record:
         return
     token = f"{keys.fleet_prefix(fleet)}/alive/recorder"
-    child = group.start("recorder", ["record", "--config", str(config), "--out",
-                                     str(o.out_dir / "run.mcap")])  # fmt: skip
+    child = _start(o, group, "recorder", ["record", "--config", str(config), "--out",
+                                          str(o.out_dir / "run.mcap")], "operator")  # fmt: skip
     pause = threading.Event()
     for _ in range(int(timeout_s / _POLL_S)):
         if any(r.ok is not None for r in session.liveliness().get(token, timeout=1.0)):
@@ -345,27 +512,31 @@ def _start_observers(o: LaunchOptions, group: ProcessGroup, session, fleet: str,
 
 
 def _start_children(o: LaunchOptions, group: ProcessGroup, fleet: str, endpoint: str, base: int,
-                    config: Path) -> None:  # fmt: skip
+                    config: Path, truth_ep: str | None = None) -> None:  # fmt: skip
     sc = o.scenario
-    group.start("sim", ["sim", _absolute_ref(o.scenario_ref), "--port-base", str(base), "--time-scale",
-                        str(o.time_scale), "--seed", str(o.seed), "--fleet", fleet,
-                        "--zenoh-connect", endpoint])  # fmt: skip
+    # A secured simulator takes its TLS files from the config (--fleet and the endpoint win).
+    secured = ["--config", str(config)] if o.secure else []
+    _start(o, group, "sim", ["sim", _absolute_ref(o.scenario_ref), "--port-base", str(base),
+                             "--time-scale", str(o.time_scale), "--seed", str(o.seed), "--fleet",
+                             fleet, "--zenoh-connect", truth_ep or endpoint, *secured], "sim")  # fmt: skip
     for rid in sc.ids:
         # Pose files go with the run: a run's fleet name is fresh, so they are never resumed,
         # and the user's state directory stays for the real robots.
         args = ["agent", "--config", str(config), "--robot", str(rid), "--mode", o.mode,
                 "--latency-out", str(o.out_dir / f"latency-robot{rid}.json"),
                 "--state-dir", str(o.out_dir / "state")]  # fmt: skip
+        if o.pose_from_sim:
+            args.append("--pose-from-sim")
         if o.link_delay_ms > 0:
             args += ["--link-delay-ms", f"{o.link_delay_ms:g}"]
         if o.mode == "decentralized":
             args += ["--controller", DECENTRALIZED_CONTROLLER, "--navigator", o.navigator]
-        group.start(f"agent{rid}", args)
+        _start(o, group, f"agent{rid}", args, f"robot-{rid}")
     if o.mode != "decentralized":
         # The SIP period shrinks with the time scale; so does the sequential round period.
-        rate = f"{10.0 * o.time_scale:g}"
-        group.start("master", ["master", "--config", str(config), "--mode", o.mode, "--rate-hz",
-                               rate, "--navigator", o.navigator])  # fmt: skip
+        rate = f"{o.time_scale / SIP_PERIOD_S:g}"
+        _start(o, group, "master", ["master", "--config", str(config), "--mode", o.mode,
+                                    "--rate-hz", rate, "--navigator", o.navigator], "master")  # fmt: skip
 
 
 class _BenchWindow:
@@ -426,13 +597,16 @@ def _supervise(
     t0 = time.monotonic()
     next_progress = t0
     rec = monitor.recorder
+    may_be_down: frozenset[str] = frozenset()
     for _ in range(int(wall_limit / _POLL_S) + 1):
         if interrupted.wait(_POLL_S):
             _progress_end(o)
             rec.notes.append("interrupted")
             return Outcome.INTERRUPTED
         monitor.drain()
-        dead = group.dead()
+        if o.hook is not None:
+            may_be_down = o.hook(group, monitor.snapshot())
+        dead = [c for c in group.dead() if c.name not in may_be_down]
         if dead:
             _progress_end(o)
             names = ", ".join(f"{c.name} (exit {c.exited()}, log {c.log_path})" for c in dead)

@@ -55,7 +55,8 @@ from fleet.control.consensus import closed_form_goals
 from fleet.control.graph import cycle_graph
 from fleet.control.models import get_model
 from fleet.control.position import PGains
-from fleet.schemas.config import Scenario, parse_scenario
+from fleet.runner.random_scenarios import point_mm
+from fleet.schemas.config import Box, Circle, NoiseConfig, Obstacles, RobotSpec, Scenario, Wall
 from fleet.sim_robot.geometry import point_rect_distance, rect_rect_distance, unit
 
 __all__ = [
@@ -156,38 +157,28 @@ class NavLayout:
             f"{len(self.pocket_traps)} U pockets, {len(traps)} traps" + (trap_text if traps else "")
         )
 
-    def toml(self, name: str) -> str:
-        """The scenario as TOML text."""
-        lines = [
-            f'name = "{name}"',
-            f'description = "{self.description()}"',
-            'graph = "cycle"',
-            'consensus = "goal"',
-            f"goal_tolerance_m = {GOAL_TOLERANCE_M}",
-            f"time_limit_s = {self.time_limit_s:.1f}",
-            "",
-            "[noise]",
-            *(f"{key} = {value:.4f}" for key, value in self.noise.items()),
-            "",
-        ]
-        for k, model in enumerate(self.models):
-            (sx, sy), (dx, dy) = self.starts_m[k], self.offsets_m[k]
-            lines += ["[[robots]]", f"id = {k + 1}", f'model = "{model}"', f"start_m = [{sx:.3f}, {sy:.3f}]",
-                      f"heading_deg = {self.headings_deg[k]:.1f}", f"offset_m = [{dx:.3f}, {dy:.3f}]", ""]  # fmt: skip
-        for cx, cy, sx, sy, yaw in self.boxes:
-            lines += ["[[obstacles.boxes]]", f"center_m = [{cx:.3f}, {cy:.3f}]",
-                      f"size_m = [{sx:.3f}, {sy:.3f}]", f"yaw_deg = {yaw:.1f}", ""]  # fmt: skip
-        for cx, cy, r in self.circles:
-            lines += ["[[obstacles.circles]]", f"center_m = [{cx:.3f}, {cy:.3f}]",
-                      f"radius_m = {r:.3f}", ""]  # fmt: skip
-        for x0, y0, x1, y1 in self.walls:
-            lines += ["[[obstacles.walls]]", f"start_m = [{x0:.3f}, {y0:.3f}]",
-                      f"end_m = [{x1:.3f}, {y1:.3f}]", f"thickness_m = {WALL_THICKNESS_M}", ""]  # fmt: skip
-        return "\n".join(lines)
-
     def scenario(self, name: str = "nav") -> Scenario:
-        """The layout as a validated :class:`~fleet.schemas.config.Scenario`."""
-        return parse_scenario(self.toml(name), f"{name} (generated)")
+        """The layout as a validated :class:`~fleet.schemas.config.Scenario`: positions rounded
+        to 1 mm, angles to 0.1 deg, noise to 4 decimals."""
+        robots = tuple(
+            RobotSpec(id=k + 1, model=model, start_m=point_mm(self.starts_m[k]),
+                      heading_deg=round(self.headings_deg[k], 1), offset_m=point_mm(self.offsets_m[k]))
+            for k, model in enumerate(self.models)
+        )  # fmt: skip
+        obstacles = Obstacles(
+            boxes=tuple(Box(center_m=point_mm((cx, cy)), size_m=point_mm((sx, sy)), yaw_deg=round(yaw, 1))
+                        for cx, cy, sx, sy, yaw in self.boxes),
+            circles=tuple(Circle(center_m=point_mm((cx, cy)), radius_m=round(r, 3))
+                          for cx, cy, r in self.circles),
+            walls=tuple(Wall(start_m=point_mm((x0, y0)), end_m=point_mm((x1, y1)),
+                             thickness_m=WALL_THICKNESS_M) for x0, y0, x1, y1 in self.walls),
+        )  # fmt: skip
+        return Scenario(
+            name=name, description=self.description(), graph="cycle", consensus="goal",
+            goal_tolerance_m=GOAL_TOLERANCE_M, time_limit_s=round(self.time_limit_s, 1),
+            noise=NoiseConfig(**{key: round(value, 4) for key, value in self.noise.items()}),
+            robots=robots, obstacles=obstacles,
+        )  # fmt: skip
 
 
 class _Shapes:

@@ -52,6 +52,9 @@ class Child:
     name: str
     proc: subprocess.Popen
     log_path: Path
+    args: tuple[str, ...] = ()
+    env: tuple[tuple[str, str], ...] = ()
+    starts: int = 1
 
     @property
     def pid(self) -> int:
@@ -72,9 +75,29 @@ class ProcessGroup:
 
     def start(self, name: str, args: list[str], env: dict[str, str] | None = None) -> Child:
         """Start ``python -m fleet.cli *args`` with stdout and stderr to ``<log_dir>/<name>.log``."""
+        child = Child(name, self._spawn(name, args, env, "wb"), self.log_dir / f"{name}.log",
+                      tuple(args), tuple((env or {}).items()))  # fmt: skip
+        self.children.append(child)
+        log.debug("started %s (pid %d): %s", name, child.pid, " ".join(args))
+        return child
+
+    def restart(self, child: Child, timeout_s: float = 5.0) -> Child:
+        """Start ``child``'s command again in its place (after it died or was killed), its log
+        appended to; the old process is reaped first (SIGKILLed if still running)."""
+        if child.exited() is None:
+            child.proc.kill()
+        child.proc.wait(timeout=timeout_s)
+        child.proc = self._spawn(child.name, list(child.args), dict(child.env), "ab")
+        child.starts += 1
+        log.debug("restarted %s (pid %d)", child.name, child.pid)
+        return child
+
+    def _spawn(
+        self, name: str, args: list[str], env: dict[str, str] | None, mode: str
+    ) -> subprocess.Popen:
         self.log_dir.mkdir(parents=True, exist_ok=True)
         log_path = self.log_dir / f"{name}.log"
-        fh = log_path.open("wb")
+        fh = log_path.open(mode)
         full_env = dict(os.environ)
         full_env.update(env or {})
         full_env.setdefault("PYTHONUNBUFFERED", "1")
@@ -89,10 +112,7 @@ class ProcessGroup:
             )
         finally:
             fh.close()
-        child = Child(name, proc, log_path)
-        self.children.append(child)
-        log.debug("started %s (pid %d): %s", name, proc.pid, " ".join(args))
-        return child
+        return proc
 
     def dead(self) -> list[Child]:
         """Children that have exited."""

@@ -8,14 +8,15 @@ eq. 2) are kept apart from the boxes, so every scenario is solvable in principle
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
 from fleet.control.consensus import closed_form_goals
 from fleet.control.graph import cycle_graph
-from fleet.schemas.config import Scenario, parse_scenario
+from fleet.schemas.config import Box, Obstacles, RobotSpec, Scenario, dump_scenario
 
-__all__ = ["bench_scenario", "bench_scenario_toml", "random_scenario"]
+__all__ = ["bench_scenario", "bench_scenario_toml", "point_mm", "random_scenario"]
 
 _ROBOT_CLEAR_M = 1.2  # centre-to-centre between starts, and between goals
 _BOX_CLEAR_M = 0.9  # from a start or goal to a box's bounding circle
@@ -62,7 +63,7 @@ def random_scenario(
                 boxes.append((tuple(centre), radius, tuple(size), float(rng.uniform(0, 90))))
         if len(boxes) < n_boxes:
             continue
-        return parse_scenario(_toml(name, starts, offsets, boxes, rng), f"{name} (generated)")
+        return _scenario(name, starts, offsets, boxes, rng)
     raise ValueError(f"no valid random scenario in {max_attempts} attempts")
 
 
@@ -71,34 +72,41 @@ def _apart(points: np.ndarray, dist_m: float) -> bool:
     return bool(np.all(d[np.triu_indices(len(points), 1)] > dist_m))
 
 
-def _toml(name: str, starts, offsets, boxes, rng: np.random.Generator) -> str:
-    lines = [
-        f'name = "{name}"',
-        'graph = "cycle"',
-        'consensus = "goal"',
-        "time_limit_s = 240.0",
-        "",
-    ]
+def _scenario(name: str, starts, offsets, boxes, rng: np.random.Generator) -> Scenario:
+    """The drawn layout as a scenario: positions rounded to 1 mm, angles to 0.1 deg."""
+    robots = []
     for k, (s, d) in enumerate(zip(starts, offsets, strict=True)):
         model = "p3at" if rng.random() < 0.3 else "p3dx"
         heading = float(rng.uniform(-180, 180))
-        lines += ["[[robots]]", f"id = {k + 1}", f'model = "{model}"', f"start_m = [{s[0]:.3f}, {s[1]:.3f}]",
-                  f"heading_deg = {heading:.1f}", f"offset_m = [{d[0]:.3f}, {d[1]:.3f}]", ""]  # fmt: skip
-    for centre, _r, size, yaw in boxes:
-        lines += ["[[obstacles.boxes]]", f"center_m = [{centre[0]:.3f}, {centre[1]:.3f}]",
-                  f"size_m = [{size[0]:.3f}, {size[1]:.3f}]", f"yaw_deg = {yaw:.1f}", ""]  # fmt: skip
-    return "\n".join(lines)
+        robots.append(RobotSpec(id=k + 1, model=model, start_m=point_mm(s),
+                                heading_deg=round(heading, 1), offset_m=point_mm(d)))  # fmt: skip
+    box_specs = tuple(Box(center_m=point_mm(centre), size_m=point_mm(size), yaw_deg=round(yaw, 1))
+                      for centre, _r, size, yaw in boxes)  # fmt: skip
+    return Scenario(name=name, graph="cycle", consensus="goal", time_limit_s=240.0,
+                    robots=tuple(robots), obstacles=Obstacles(boxes=box_specs))  # fmt: skip
 
 
-def bench_scenario_toml(
+def point_mm(xy: Sequence[float]) -> tuple[float, float]:
+    """A point ``(x, y)`` (m) rounded to 1 mm, as generated scenarios store positions."""
+    return (round(float(xy[0]), 3), round(float(xy[1]), 3))
+
+
+def bench_scenario(
     n: int,
     *,
     spacing_m: float = 2.0,
     travel_m: float = 15.0,
     style: str = "online",
     time_limit_s: float = 3600.0,
-) -> str:
-    """The TOML text of :func:`bench_scenario` (for child processes, which read scenario files).
+) -> Scenario:
+    """An ``n``-robot scenario for benchmarks (``fleet bench latency``): no obstacles, no crossing.
+
+    Robots stand in a row along x, ``spacing_m`` (2 m) apart, on a cycle graph; formation offsets
+    make consecutive robots disagree by 2 · ``travel_m`` (15 m) along y, so even-numbered robots
+    drive about ``travel_m`` up and the others down (odd N: the consensus mean shifts by
+    ``travel_m`` / N, so at least 2/3 of it), in parallel lanes, at most at the 0.4 m/s cruise
+    speed: they keep driving for over 20 s. ``style``: the consensus style, online by default
+    (neighbour states used every sample); the time limit (s, simulated) is long.
 
     Raises:
         ValueError: ``n`` < 2, or a non-positive spacing, travel or time limit.
@@ -107,38 +115,27 @@ def bench_scenario_toml(
         raise ValueError(f"a bench scenario needs at least 2 robots, got {n}")
     if not (spacing_m > 0 and travel_m > 0 and time_limit_s > 0):
         raise ValueError("spacing_m, travel_m and time_limit_s must be positive")
-    lines = [
-        f'name = "bench{n}"',
-        f'description = "{n} robots in a row, alternate ones driving {travel_m:g} m up and down"',
-        'graph = "cycle"',
-        f'consensus = "{style}"',
-        f"time_limit_s = {time_limit_s:.1f}",
-        "",
-    ]
+    robots = []
     for k in range(n):
         x = k * spacing_m
         sign = 1.0 if k % 2 else -1.0
-        model = "p3at" if k % 3 == 2 else "p3dx"
         # ξ_k = start - δ_k alternates between (0, -sign·travel) and its opposite along the
         # cycle, so consensus (ξ -> about 0) sends robot k to (x, sign·travel): parallel lanes.
-        lines += ["[[robots]]", f"id = {k + 1}", f'model = "{model}"', f"start_m = [{x:.3f}, 0.000]",
-                  f"heading_deg = {90.0 * sign:.1f}", f"offset_m = [{x:.3f}, {sign * travel_m:.3f}]",
-                  ""]  # fmt: skip
-    return "\n".join(lines)
+        robots.append(RobotSpec(id=k + 1, model="p3at" if k % 3 == 2 else "p3dx",
+                                start_m=point_mm((x, 0.0)), heading_deg=90.0 * sign,
+                                offset_m=point_mm((x, sign * travel_m))))  # fmt: skip
+    return Scenario(
+        name=f"bench{n}",
+        description=f"{n} robots in a row, alternate ones driving {travel_m:g} m up and down",
+        graph="cycle", consensus=style, time_limit_s=round(time_limit_s, 1), robots=tuple(robots),
+    )  # fmt: skip
 
 
-def bench_scenario(n: int, **kwargs: float | str) -> Scenario:
-    """An ``n``-robot scenario for benchmarks (``fleet bench latency``): no obstacles, no crossing.
-
-    Robots stand in a row along x, ``spacing_m`` (2 m) apart, on a cycle graph; formation offsets
-    make consecutive robots disagree by 2 · ``travel_m`` (15 m) along y, so even-numbered robots
-    drive about ``travel_m`` up and the others down (odd N: the consensus mean shifts by
-    ``travel_m`` / N, so at least 2/3 of it), in parallel lanes, at most at the 0.4 m/s cruise
-    speed: they keep driving for over 20 s. Online consensus style by default (neighbour
-    states used every sample); the time limit (s, simulated) is long. Keyword arguments go to
-    :func:`bench_scenario_toml`.
+def bench_scenario_toml(n: int, **kwargs: float | str) -> str:
+    """The TOML text of :func:`bench_scenario` (for child processes, which read scenario files);
+    keyword arguments as there.
 
     Raises:
-        ValueError: bad arguments (see :func:`bench_scenario_toml`).
+        ValueError: bad arguments (see :func:`bench_scenario`).
     """
-    return parse_scenario(bench_scenario_toml(n, **kwargs), f"bench{n} (generated)")  # type: ignore[arg-type]
+    return dump_scenario(bench_scenario(n, **kwargs))  # type: ignore[arg-type]

@@ -64,10 +64,10 @@ class RobotTrack:
 class RunRecorder:
     """Accumulates truth samples and outcome flags, then builds the report."""
 
-    def __init__(self, scenario: Scenario, mode: str, style: str, seed: int) -> None:
+    def __init__(self, scenario: Scenario, mode: str, consensus: str, seed: int) -> None:
         self.scenario = scenario
         self.mode = mode
-        self.style = style
+        self.consensus = consensus
         self.seed = seed
         self.tracks = {
             r.id: RobotTrack(r.id, r.model, (float(r.start_m[0]), float(r.start_m[1])))
@@ -80,6 +80,8 @@ class RunRecorder:
         self.contact_pairs: set[tuple[str, str]] = set()
         # Contact events each robot reported from its own stall/bump bits (RobotStatus.contacts).
         self.robot_reported_contacts: dict[int, int] = {}
+        # Master <-> local-controller handovers each agent reported (failover).
+        self.robot_handovers: dict[int, int] = {}
         self.duration_s = 0.0
         self.latency_ms: list[float] = []
         self.cycle_ms: list[float] = []
@@ -156,7 +158,7 @@ class RunRecorder:
         return {
             "scenario": self.scenario.name,
             "mode": self.mode,
-            "consensus_style": self.style,
+            "consensus": self.consensus,
             "seed": self.seed,
             "outcome": str(outcome),
             "all_reached": self.all_reached,
@@ -171,6 +173,7 @@ class RunRecorder:
                 "reported_by_robots": reported,
             },
             "contact_pairs": sorted(list(p) for p in self.contact_pairs),
+            "handovers": {str(rid): n for rid, n in sorted(self.robot_handovers.items())},
             "duration_s": round(self.duration_s, 3),
             "wall_s": round(wall_s, 3),
             "robots": robots,

@@ -3,7 +3,7 @@
 A packet on the wire is ``FA FB | N | body | chk_hi chk_lo`` where the *body* is the
 command or packet-type byte followed by its arguments and ``N = len(body) + 2``. Every
 integer inside a body is little-endian; only the checksum is big-endian
-(shared/reference/arcos.md, section "Framing").
+(docs/arcos.md, section "Framing").
 
 This module is the only place in the project where firmware units (mm, mm/s, deg, deg/s,
 0.1 deg/s, decivolts, encoder ticks) appear. Everything handed out in SI carries its unit
@@ -37,6 +37,7 @@ from dataclasses import dataclass
 from enum import IntEnum
 
 from fleet.schemas.errors import SchemaError
+from fleet.schemas.geometry import wrap_angle
 
 __all__ = [
     "ARG_INT",
@@ -95,7 +96,6 @@ __all__ = [
     "vel_m_s_to_raw",
     "vel_raw_to_m_s",
     "wheel_speeds_to_twist",
-    "wrap_angle_rad",
 ]
 
 # --------------------------------------------------------------------------- constants
@@ -141,7 +141,7 @@ HOSTBAUD_CODES: dict[int, int] = {9600: 0, 19200: 1, 38400: 2, 57600: 3, 115200:
 
 
 class Command(IntEnum):
-    """ARCOS client command numbers (shared/reference/arcos.md, section "Commands")."""
+    """ARCOS client command numbers (docs/arcos.md, section "Commands")."""
 
     PULSE = 0
     OPEN = 1
@@ -524,7 +524,7 @@ def decode_sync2_reply(body: bytes) -> tuple[str, str, str]:
 
 # --------------------------------------------------------------------------- CONFIG reply
 
-# (field, kind) in the order ARIA's ArConfigPacketReader reads them (shared/reference/arcos.md,
+# (field, kind) in the order ARIA's ArConfigPacketReader reads them (docs/arcos.md,
 # "CONFIG reply"); kinds: "s" NUL-terminated string, "B" uint8, "H" uint16 LE.
 _CONFIG_FIELDS: tuple[tuple[str, str], ...] = (
     ("robot_type", "s"), ("subtype", "s"), ("serial", "s"), ("four_mots", "B"),
@@ -719,13 +719,13 @@ class SimStat:
         return (
             self.true_x_mm / 1000.0,
             self.true_y_mm / 1000.0,
-            wrap_angle_rad(math.radians(self.true_th_deg)),
+            wrap_angle(math.radians(self.true_th_deg)),
         )
 
 
 def encode_sim_stat(stat: SimStat) -> bytes:
     """A framed SIMSTAT reply: two NUL-terminated strings, flags u32, three u16 intervals (ms),
-    true x, y, z (mm) and heading (deg) as int32 LE (docs: ARCOS reference, "SIM_STAT").
+    true x, y, z (mm) and heading (deg) as int32 LE (docs/arcos.md, "SIMSTAT reply").
 
     Raises:
         SchemaError: a value out of its field's range or a string with a NUL.
@@ -824,12 +824,6 @@ def factors_for(subclass: str) -> ConversionFactors:
         ) from None
 
 
-def wrap_angle_rad(angle_rad: float) -> float:
-    """An angle wrapped to (-pi, pi] (rad)."""
-    w = math.remainder(angle_rad, math.tau)
-    return math.pi if w <= -math.pi else w
-
-
 def signed_pos15(raw: int) -> int:
     """A 15-bit position field read as a signed value in -0x4000..0x3FFF (units unchanged)."""
     raw &= 0x7FFF
@@ -848,12 +842,12 @@ def dist_m_to_raw(x_m: float, factors: ConversionFactors) -> int:
 
 def theta_raw_to_rad(th_raw: int, factors: ConversionFactors) -> float:
     """THPOS (int16) as a heading in rad, wrapped to (-pi, pi]."""
-    return wrap_angle_rad(th_raw * factors.angle_conv)
+    return wrap_angle(th_raw * factors.angle_conv)
 
 
 def theta_rad_to_raw(theta_rad: float, factors: ConversionFactors) -> int:
     """A heading in rad as THPOS: wrapped to (-pi, pi], then / AngleConv, rounded (int16)."""
-    return _clamp_int16(wrap_angle_rad(_finite("theta_rad", theta_rad)) / factors.angle_conv)
+    return _clamp_int16(wrap_angle(_finite("theta_rad", theta_rad)) / factors.angle_conv)
 
 
 def vel_raw_to_m_s(raw: int, factors: ConversionFactors) -> float:

@@ -1,4 +1,5 @@
-"""Scenario and fleet config files (TOML), validated by pydantic.
+"""Scenario and fleet config files (TOML), validated by pydantic; scenario files written back
+from the models (:func:`dump_scenario`, with tomli-w: tomllib only reads).
 
 A bad file raises :class:`SchemaError` whose text names the file, the field and the reason, e.g.
 ``case9.toml: robots.1.offset_m: offset must have 2 values, got 3``.
@@ -15,14 +16,18 @@ from importlib import resources
 from pathlib import Path
 from typing import Annotated, Literal
 
+import tomli_w
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from fleet.schemas.errors import SchemaError
+from fleet.schemas.security import SecurityConfig, TlsFiles, tls_endpoint
 
 __all__ = [
     "BUILTIN_SCENARIOS",
+    "DEFAULT_ROUTER_ENDPOINT",
     "Box",
     "Circle",
+    "FailoverConfig",
     "FleetConfig",
     "FleetRobot",
     "NoiseConfig",
@@ -33,6 +38,7 @@ __all__ = [
     "Wall",
     "ZenohSettings",
     "builtin_scenario_names",
+    "dump_scenario",
     "load_fleet_config",
     "load_scenario",
     "parse_scenario",
@@ -229,13 +235,52 @@ def _strongly_connected(adj: tuple[tuple[float, ...], ...]) -> bool:
     return len(reach(True)) == n and len(reach(False)) == n
 
 
-class ZenohSettings(_Strict):
-    """How a process joins Zenoh: peer on loopback by default, or a router's endpoints."""
+DEFAULT_ROUTER_ENDPOINT = "tcp/127.0.0.1:7447"
 
-    mode: Literal["peer", "client", "router"] = "peer"
+
+class ZenohSettings(_Strict):
+    """How a process joins Zenoh. Default: a client of the router at ``tcp/127.0.0.1:7447``
+    (``fleet router``), multicast scouting off.
+
+    Given no ``mode``, a process that only listens (``listen`` set, no ``connect``) is a peer
+    (as in tests that pair two sessions), every other one a client; given no ``connect``, a
+    client connects to :data:`DEFAULT_ROUTER_ENDPOINT` and a peer or router to nothing. ``tls``
+    (filled from the config's ``[security]`` by :meth:`FleetConfig.zenoh_for`) makes every
+    link mutual TLS with these files.
+    """
+
+    mode: Literal["peer", "client", "router"] = "client"
     listen: tuple[str, ...] = ()
-    connect: tuple[str, ...] = ()
+    connect: tuple[str, ...] = (DEFAULT_ROUTER_ENDPOINT,)
     multicast_scouting: bool = False
+    tls: TlsFiles | None = None
+    # The lease (ms) this process announces: a peer that hears nothing from it for this long
+    # closes its session and its liveliness tokens vanish. None: Zenoh's default (10 s).
+    lease_ms: int | None = Field(default=None, ge=100, le=60_000)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _defaults(cls, data: object) -> object:
+        if not isinstance(data, dict):
+            return data
+        data = dict(data)
+        if "mode" not in data:
+            data["mode"] = "peer" if data.get("listen") and not data.get("connect") else "client"
+        if "connect" not in data and data["mode"] != "client":
+            data["connect"] = ()
+        return data
+
+
+class FailoverConfig(_Strict):
+    """Master failover: when the master's liveliness token vanishes, each agent drives its robot
+    with its own (decentralized) controller toward the agreed goals, until a master is back.
+
+    ``master_lease_ms`` is the lease the master announces (ms): a frozen or cut-off master's
+    token vanishes that long after its last keep-alive. Off: robots stop and wait (command
+    timeout) for a master."""
+
+    enabled: bool = True
+    master_lease_ms: int = Field(default=1000, ge=100, le=60_000)
 
 
 class SafetyConfig(_Strict):
@@ -284,7 +329,11 @@ class FleetConfig(_Strict):
     consensus: Literal["goal", "online"] | None = None
     zenoh: ZenohSettings = ZenohSettings()
     safety: SafetyConfig = SafetyConfig()
+    failover: FailoverConfig = FailoverConfig()
+    # Mutual TLS and the router's access control (fleet.schemas.security); None: off.
+    security: SecurityConfig | None = None
     robots: tuple[FleetRobot, ...] = Field(min_length=1)
+    # Sequential mode: the most rounds per second (Hz) the master runs; other modes answer every SIP.
     control_rate_hz: float = Field(default=10.0, gt=0.0, le=100.0)
     source_dir: Annotated[str, Field(exclude=True)] = "."
 
@@ -295,6 +344,31 @@ class FleetConfig(_Strict):
         if dupes:
             raise ValueError(f"duplicate robot ids {dupes}")
         return self
+
+    def zenoh_for(self, cert_name: str) -> ZenohSettings:
+        """The Zenoh settings of the process whose certificate name is ``cert_name``
+        (``router``, ``master``, ``robot-<id>``, ``sim``, ``operator``).
+
+        Without ``[security]``: :attr:`zenoh` as is. With it: TLS files from the section, every
+        endpoint ``tls/`` (``tcp/`` ones converted), and a client unless it is the router.
+
+        Raises:
+            SchemaError: a certificate file is missing, ``[zenoh] mode = "peer"`` with
+                ``[security]`` (a peer would bypass the router's access control), or an
+                endpoint that is neither tcp/ nor tls/.
+        """
+        if self.security is None:
+            return self.zenoh
+        z = self.zenoh
+        if z.mode == "peer":
+            raise SchemaError("[security] needs every fleet process to be a client of the "
+                              'router: remove [zenoh] mode = "peer"')  # fmt: skip
+        return z.model_copy(update={
+            "tls": self.security.files(cert_name, Path(self.source_dir)),
+            "connect": tuple(tls_endpoint(e) for e in z.connect),
+            "listen": tuple(tls_endpoint(e) for e in z.listen),
+            "multicast_scouting": False,
+        })  # fmt: skip
 
     def link_for(self, robot_id: int) -> str:
         """The link spec of ``robot_id``; KeyError if absent."""
@@ -355,6 +429,14 @@ def parse_scenario(text: str, label: str = "<scenario>") -> Scenario:
         return Scenario.model_validate(data)
     except ValidationError as exc:
         raise SchemaError(_describe(label, exc)) from None
+
+
+def dump_scenario(scenario: Scenario) -> str:
+    """``scenario`` as TOML text that :func:`parse_scenario` reads back into an equal scenario.
+
+    Fields left at their defaults are left out; floats are written exactly (shortest repr).
+    """
+    return tomli_w.dumps(scenario.model_dump(mode="json", exclude_defaults=True))
 
 
 def builtin_scenario_names() -> tuple[str, ...]:

@@ -1,4 +1,4 @@
-"""Zenoh key expressions: the only place that builds key strings (shared/DESIGN.md, "The wire").
+"""Zenoh key expressions: the only place that builds key strings (docs/design.md, "Key space").
 
 One fleet is one prefix ``fleet/<fleet>``. Robot ids are positive integers.
 """
@@ -14,6 +14,8 @@ __all__ = [
     "consensus",
     "consensus_all",
     "estop",
+    "estop_latch",
+    "estop_release",
     "fleet_prefix",
     "goal",
     "pose",
@@ -23,6 +25,7 @@ __all__ = [
     "sonar",
     "state",
     "status",
+    "teleop",
 ]
 
 
@@ -82,8 +85,27 @@ def consensus_all(fleet: str) -> str:
 
 
 def estop(fleet: str) -> str:
-    """Fleet-wide emergency stop."""
+    """Fleet-wide emergency stop: *engaging* it (``EStop(engaged=True)``; every fleet certificate
+    may). An agent ignores a release sent here: see :func:`estop_release`."""
     return f"{fleet_prefix(fleet)}/estop"
+
+
+def estop_release(fleet: str) -> str:
+    """Releasing the fleet's e-stop (``EStop(engaged=False)``): a key of its own, so that the
+    router's access control can allow it to operators only."""
+    return f"{fleet_prefix(fleet)}/estop/release"
+
+
+def estop_latch(fleet: str) -> str:
+    """Queryable: whether the fleet's e-stop is engaged, answered by every agent and the master
+    (the latch a process that starts late asks for)."""
+    return f"{fleet_prefix(fleet)}/estop/latch"
+
+
+def teleop(fleet: str, robot_id: int) -> str:
+    """Teleop velocity commands (``source = "teleop"``, ``fleet drive``) to the robot's agent: a
+    key of its own beside ``cmd_vel``, so that access control can tell operators from the master."""
+    return f"{robot_prefix(fleet, robot_id)}/teleop"
 
 
 def alive_robot(fleet: str, robot_id: int) -> str:

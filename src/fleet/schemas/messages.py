@@ -141,7 +141,7 @@ class RobotStatus(Message):
 
     Fields: model, mode, phase, link_up, motors_enabled, estopped, last_command_age_s (s since the
     last accepted command, -1 when none yet), latency_p50_ms and latency_p99_ms (sense-to-command,
-    shared/DESIGN.md), cycle_p50_ms, commands_accepted, commands_rejected, dropped_invalid (payloads
+    docs/design.md, "Timing and latency"), cycle_p50_ms, commands_accepted, commands_rejected, dropped_invalid (payloads
     that failed to decode), dropped_packets (bad ARCOS packets), neighbour_age_ms (decentralized:
     age of the oldest neighbour state used), waiting_for (neighbour ids being waited for), note.
 
@@ -152,7 +152,10 @@ class RobotStatus(Message):
     gap and the older SIPs in them not used; loop_stalls the agent's own stalls beyond the
     command timeout; pose_source where the world pose was anchored ("state_file",
     "initial_pose", "scenario_start_assumed", "simulator"); allow_teleop whether teleop is accepted, and
-    teleop_accepted / teleop_rejected the teleop commands judged.
+    teleop_accepted / teleop_rejected the teleop commands judged; controller who commands the
+    robot ("master", "local": its own controller, in decentralized mode or after a master
+    failover, "none"), master_alive whether the master's token is seen, handovers the
+    master-to-local and local-to-master handovers so far.
     """
 
     schema_name: ClassVar[str] = "fleet.RobotStatus"
@@ -193,6 +196,9 @@ class RobotStatus(Message):
     loop_stalls: int = Field(default=0, ge=0)
     pose_source: str = ""
     allow_teleop: bool = False
+    controller: Literal["master", "local", "none"] = "none"
+    master_alive: bool = False
+    handovers: int = Field(default=0, ge=0)
     teleop_accepted: int = Field(default=0, ge=0)
     teleop_rejected: int = Field(default=0, ge=0)
 

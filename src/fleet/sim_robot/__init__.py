@@ -2,7 +2,7 @@
 
 ``world`` (pure numpy, no I/O) holds unicycle robots, obstacles, sonar, contacts and odometry;
 ``server`` serves each simulated robot as a Pioneer running ARCOS on TCP (MobileSim convention:
-ports 8101, 8102, ...) and publishes ground truth on Zenoh. Layering: imports ``fleet.schemas``,
+ports 8101, 8102, ...) and publishes ground truth on Zenoh; ``commands`` is ``fleet sim``. Layering: imports ``fleet.schemas``,
 ``fleet.control.models`` and ``fleet.bus`` only, never ``fleet.agent`` or ``fleet.master``.
 """
 

@@ -25,7 +25,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from fleet.schemas.config import Scenario, parse_scenario
+from fleet.bus.options import comma_list
+from fleet.schemas.config import Box, Obstacles, RobotSpec, Scenario
 from fleet.sim_robot.errors import SimError
 from fleet.sim_robot.geometry import rect_vertices, unit
 from fleet.sim_robot.sonar import FIRING_PERIOD_NS
@@ -63,17 +64,18 @@ def bench_scenario(n_robots: int) -> Scenario:
     if n_robots < 1:
         raise SimError(f"need at least one robot, got {n_robots}")
     cols = math.ceil(math.sqrt(n_robots))
-    lines = ['name = "bench"']
-    for k in range(n_robots):
-        x, y = 3.0 * (k % cols), 3.0 * (k // cols)
-        lines += ["[[robots]]", f"id = {k + 1}", 'model = "p3dx"', f"start_m = [{x}, {y}]"]
-        lines.append(f"heading_deg = {(37 * k) % 360}")
+    robots = tuple(
+        RobotSpec(id=k + 1, model="p3dx", start_m=(3.0 * (k % cols), 3.0 * (k // cols)),
+                  heading_deg=(37 * k) % 360)
+        for k in range(n_robots)
+    )  # fmt: skip
     rows = math.ceil(n_robots / cols)
-    for j in range(max(rows, 2)):
-        for i in range(0, max(cols, 2), 2):
-            lines += ["[[obstacles.boxes]]", f"center_m = [{3.0 * i + 1.5}, {3.0 * j + 1.5}]"]
-            lines += ["size_m = [0.6, 0.4]", f"yaw_deg = {15 * (i + j)}"]
-    return parse_scenario("\n".join(lines), "<bench>")
+    boxes = tuple(
+        Box(center_m=(3.0 * i + 1.5, 3.0 * j + 1.5), size_m=(0.6, 0.4), yaw_deg=15 * (i + j))
+        for j in range(max(rows, 2))
+        for i in range(0, max(cols, 2), 2)
+    )
+    return Scenario(name="bench", robots=robots, obstacles=Obstacles(boxes=boxes))
 
 
 def _drive(world: World) -> None:
@@ -267,8 +269,8 @@ def build_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentPar
     """Add ``sim`` to the ``fleet bench`` subparsers."""
     p = subparsers.add_parser("sim", help="simulated world steps/s and sonar rays/s")
     p.add_argument("--json", action="store_true", help="print machine-readable rows")
-    p.add_argument("--robots", type=int, nargs="+", default=list(ROBOT_COUNTS),
-                   help="robot counts to time (default 3 10 50)")  # fmt: skip
+    p.add_argument("--robots", type=comma_list(int), default=ROBOT_COUNTS, metavar="N,...",
+                   help="robot counts to time (default 3,10,50)")  # fmt: skip
     p.add_argument("--budget-s", type=float, default=_BUDGET_S,
                    help="wall time per configuration (s, default 2)")  # fmt: skip
     p.set_defaults(func=cli)

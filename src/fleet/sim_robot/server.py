@@ -2,7 +2,7 @@
 
 Robot k (k-th in the scenario, 1-based) listens on ``host:(port_base + k - 1)`` (MobileSim's
 convention: 8101, 8102, ...). Each port takes one client at a time and behaves as ARCOS
-(shared/reference/arcos.md):
+(docs/arcos.md; its differences: "fleet sim as an ARCOS robot"):
 
 - SYNC0/SYNC1/SYNC2 are echoed (SYNC2 with name "fleet-sim", class "Pioneer", subclass the
   model); OPEN starts SIPs; CLOSE stops them and waits for a new handshake.
@@ -37,21 +37,19 @@ One thread runs the world and every socket: it steps the world at ``dt_s`` paced
 time / ``time_scale`` and services non-blocking sockets with a selector between steps, so the
 world is never touched concurrently. Other threads (tests) read the world under
 :attr:`SimServer.lock`. Ground truth (:class:`~fleet.schemas.messages.SimTruth`) goes out on
-Zenoh key ``fleet/<fleet>/sim/truth`` at 10 Hz of simulated time.
+Zenoh key ``fleet/<fleet>/sim/truth`` at 10 Hz of simulated time. The command line (``fleet
+sim``) is :mod:`fleet.sim_robot.commands`.
 """
 
 from __future__ import annotations
 
-import argparse
 import logging
 import math
 import selectors
-import signal
 import socket
-import sys
 import threading
 import time
-from collections.abc import Collection, Mapping, Sequence
+from collections.abc import Collection, Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -61,31 +59,20 @@ from fleet.control.models import RobotLimits, RobotModel, get_model
 from fleet.schemas import arcos
 from fleet.schemas import keys as wire_keys
 from fleet.schemas.arcos import Command
-from fleet.schemas.config import Scenario, ZenohSettings, load_scenario
+from fleet.schemas.config import Scenario, ZenohSettings
+from fleet.schemas.constants import DEFAULT_FLEET, SIP_PERIOD_NS
 from fleet.schemas.errors import SchemaError
+from fleet.schemas.geometry import relative
 from fleet.schemas.messages import RobotTruth, SimTruth
 from fleet.sim_robot.errors import SimError
 from fleet.sim_robot.sonar import FIRING_PERIOD_NS
 from fleet.sim_robot.world import World
 
-__all__ = [
-    "DEFAULT_FLEET",
-    "DEFAULT_PORT_BASE",
-    "SIP_PERIOD_NS",
-    "WATCHDOG_NS",
-    "SimServer",
-    "build_parser",
-    "cli",
-    "main",
-    "run_server",
-    "sim_config",
-]
+__all__ = ["DEFAULT_PORT_BASE", "WATCHDOG_NS", "SimServer", "sim_config"]
 
 log = logging.getLogger(__name__)
 
 DEFAULT_PORT_BASE = 8101
-DEFAULT_FLEET = "default"
-SIP_PERIOD_NS = 100_000_000
 TRUTH_PERIOD_NS = 100_000_000
 WATCHDOG_NS = 2_000_000_000
 ROBOT_NAME = "fleet-sim"
@@ -473,7 +460,7 @@ class SimServer:
         client = slot.client
         rid = slot.robot_id
         odo = self.world.odometry(rid)
-        x_m, y_m, th_rad = _relative_pose(client.odom_origin, (odo.x_m, odo.y_m, odo.theta_rad))
+        x_m, y_m, th_rad = relative(client.odom_origin, (odo.x_m, odo.y_m, odo.theta_rad))
         f = slot.factors
         left, right = arcos.twist_to_wheel_speeds(odo.v_m_s, odo.omega_rad_s, f)
         moving = abs(odo.v_m_s) > _MOVING_EPS or abs(odo.omega_rad_s) > _MOVING_EPS
@@ -726,144 +713,3 @@ class SimServer:
 
 def _cap(value: float, limit: float) -> float:
     return min(max(value, -limit), limit)
-
-
-def _relative_pose(
-    origin: tuple[float, float, float], pose: tuple[float, float, float]
-) -> tuple[float, float, float]:
-    """``origin^-1 (+) pose``: ``pose`` (x m, y m, theta rad) seen from the frame ``origin``."""
-    ox, oy, oth = origin
-    c, s = math.cos(oth), math.sin(oth)
-    dx, dy = pose[0] - ox, pose[1] - oy
-    return (c * dx + s * dy, -s * dx + c * dy, arcos.wrap_angle_rad(pose[2] - oth))
-
-
-# ------------------------------------------------------------------------- CLI
-def run_server(
-    scenario: Scenario,
-    port_base: int = DEFAULT_PORT_BASE,
-    time_scale: float = 1.0,
-    seed: int = 0,
-    zenoh_settings: ZenohSettings | None = None,
-    fleet: str = DEFAULT_FLEET,
-    rear_sonar: Collection[int] = (),
-) -> int:
-    """Run a :class:`SimServer` in the foreground until SIGINT/SIGTERM; returns an exit code.
-
-    Must be called from the main thread (it installs the signal handlers).
-    """
-    server = SimServer(
-        scenario,
-        port_base=port_base,
-        time_scale=time_scale,
-        seed=seed,
-        fleet=fleet,
-        zenoh=zenoh_settings,
-        rear_sonar=rear_sonar,
-    )
-    stop = threading.Event()
-
-    def on_signal(signum: int, _frame: object) -> None:
-        log.info("signal %d: shutting down", signum)
-        stop.set()
-
-    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        server.start()
-        # Bounded waits so signals are handled promptly and a dead server thread is noticed.
-        while not stop.wait(0.2):
-            if server.stopped.is_set():
-                break
-    finally:
-        server.stop()
-        for s, handler in previous.items():
-            signal.signal(s, handler)
-    return 1 if server.crashed else 0
-
-
-def build_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    """Add the ``sim`` subcommand to a ``fleet`` CLI's subparsers."""
-    p = subparsers.add_parser(
-        "sim", help="simulate a scenario's robots as ARCOS robots on TCP ports"
-    )
-    p.add_argument("scenario", help="built-in scenario name or a TOML path")
-    p.add_argument(
-        "--port-base",
-        type=int,
-        default=DEFAULT_PORT_BASE,
-        help="TCP port of the first robot (default 8101; 0: any free ports)",
-    )
-    p.add_argument(
-        "--time-scale",
-        type=float,
-        default=1.0,
-        help="simulated seconds per wall second (default 1)",
-    )
-    p.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
-    p.add_argument("--fleet", default=DEFAULT_FLEET, help="fleet name (Zenoh key prefix)")
-    p.add_argument(
-        "--zenoh-listen",
-        action="append",
-        default=[],
-        metavar="ENDPOINT",
-        help="Zenoh endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable)",
-    )
-    p.add_argument(
-        "--zenoh-connect",
-        action="append",
-        default=[],
-        metavar="ENDPOINT",
-        help="Zenoh endpoint to connect to (repeatable)",
-    )
-    p.add_argument("--no-zenoh", action="store_true", help="do not publish ground truth")
-    p.add_argument(
-        "--rear-sonar",
-        action="append",
-        type=int,
-        default=[],
-        metavar="ID",
-        help="robot ID carries the rear sonar ring (a P3-AT then has 16 discs; repeatable; "
-        "also a scenario's rear_sonar = true)",
-    )
-    p.set_defaults(func=cli)
-    return p
-
-
-def cli(args: argparse.Namespace) -> int:
-    """Run ``fleet sim`` with parsed arguments."""
-    if not logging.getLogger().handlers:
-        logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
-    scenario = load_scenario(args.scenario)
-    settings = None
-    if not args.no_zenoh:
-        settings = ZenohSettings(
-            mode="peer",
-            listen=tuple(args.zenoh_listen),
-            connect=tuple(args.zenoh_connect),
-            multicast_scouting=False,
-        )
-    try:
-        return run_server(
-            scenario,
-            port_base=args.port_base,
-            time_scale=args.time_scale,
-            seed=args.seed,
-            zenoh_settings=settings,
-            fleet=args.fleet,
-            rear_sonar=tuple(args.rear_sonar),
-        )
-    except SimError as exc:
-        log.error("fleet sim: %s", exc)
-        return 2
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """``fleet sim`` as a stand-alone entry point (``python -m fleet.sim_robot.server``)."""
-    parser = argparse.ArgumentParser(prog="fleet")
-    build_parser(parser.add_subparsers(dest="command", required=True))
-    args = parser.parse_args(["sim", *(argv if argv is not None else [])])
-    return int(args.func(args))
-
-
-if __name__ == "__main__":
-    sys.exit(main())

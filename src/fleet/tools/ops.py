@@ -14,12 +14,11 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Literal, TextIO
+from typing import Any, TextIO
 
 import zenoh
 
 from fleet.schemas import keys
-from fleet.schemas.config import FleetConfig, ZenohSettings
 from fleet.schemas.errors import SchemaError
 from fleet.schemas.messages import (
     EStop,
@@ -32,7 +31,6 @@ from fleet.schemas.messages import (
 )
 
 __all__ = [
-    "DEFAULT_FLEET",
     "DriveResult",
     "EstopResult",
     "RobotRow",
@@ -40,51 +38,15 @@ __all__ = [
     "drive",
     "echo",
     "echo_line",
-    "fleet_name",
+    "estop_confirmed",
     "format_status",
-    "resolve_zenoh",
     "send_estop",
-    "wait_connected",
 ]
 
-DEFAULT_FLEET = "default"
 _NS = 1_000_000_000
 # How long a tool waits for its publisher to find a subscriber before sending anyway (s).
 _MATCH_WAIT_S = 2.0
 _ECHO_QUEUE = 10_000
-
-
-def resolve_zenoh(
-    base: ZenohSettings | None,
-    *,
-    connect: tuple[str, ...] = (),
-    listen: tuple[str, ...] = (),
-    mode: Literal["peer", "client", "router"] | None = None,
-    multicast: bool | None = None,
-) -> ZenohSettings:
-    """``base`` (the fleet config's, or the default: peer, scouting off) with CLI overrides.
-
-    Non-empty ``connect``/``listen`` replace the file's lists; ``mode`` and ``multicast`` replace
-    its values when given.
-    """
-    settings = base or ZenohSettings()
-    update: dict[str, Any] = {}
-    if connect:
-        update["connect"] = tuple(connect)
-    if listen:
-        update["listen"] = tuple(listen)
-    if mode is not None:
-        update["mode"] = mode
-    if multicast is not None:
-        update["multicast_scouting"] = multicast
-    return settings.model_copy(update=update) if update else settings
-
-
-def fleet_name(explicit: str | None, config: FleetConfig | None) -> str:
-    """``--fleet`` if given, else the config's fleet, else ``"default"``."""
-    if explicit:
-        return explicit
-    return config.fleet if config is not None else DEFAULT_FLEET
 
 
 def echo_line(key: str, payload: bytes) -> str:
@@ -140,21 +102,6 @@ def echo(
     return printed
 
 
-def wait_connected(session: zenoh.Session, timeout_s: float) -> bool:
-    """Wait up to ``timeout_s`` (s) until the session has a peer or router.
-
-    ``open_session`` returns before its connect endpoints are reached (it keeps retrying), so a
-    one-shot tool waits here first: otherwise its first query or messages go nowhere.
-    """
-    ev = threading.Event()
-    for _ in range(int(timeout_s / 0.02) + 1):
-        info = session.info
-        if any(True for _ in info.peers_zid()) or any(True for _ in info.routers_zid()):
-            return True
-        ev.wait(0.02)
-    return False
-
-
 def _wait_matching(pub: zenoh.Publisher, timeout_s: float) -> bool:
     """Wait up to ``timeout_s`` (s) for a subscriber, so the first messages are not lost."""
     ev = threading.Event()
@@ -208,7 +155,14 @@ class _StatusWatch:
                     return None
                 self._cond.wait(left_s)
 
+    def newest(self, robot_id: int) -> RobotStatus | None:
+        """The newest status of ``robot_id`` so far, None if none arrived."""
+        with self._lock:
+            got = self.latest.get(robot_id)
+        return got[0] if got is not None else None
+
     def close(self) -> None:
+        """Stop listening."""
         self._sub.undeclare()
 
 
@@ -316,7 +270,7 @@ def _send_teleop(
 ) -> int:
     """Publish the teleop commands and the final zeros; the number sent."""
     pub = session.declare_publisher(
-        keys.cmd_vel(fleet, robot_id),
+        keys.teleop(fleet, robot_id),
         express=True,
         congestion_control=zenoh.CongestionControl.BLOCK,
         priority=zenoh.Priority.REAL_TIME,
@@ -366,8 +320,9 @@ def send_estop(
     Returns:
         Whether any subscriber (an agent) was matched before publishing.
     """
+    # Engage and release have keys of their own: access control lets operators alone release.
     pub = session.declare_publisher(
-        keys.estop(fleet),
+        keys.estop(fleet) if engaged else keys.estop_release(fleet),
         express=True,
         congestion_control=zenoh.CongestionControl.BLOCK,
         priority=zenoh.Priority.REAL_TIME,
@@ -437,48 +392,21 @@ class RobotRow:
 
 
 def collect_status(session: zenoh.Session, fleet: str, wait_s: float = 1.0) -> list[RobotRow]:
-    """Live robots (liveliness tokens) and their newest status, collected over ``wait_s`` (s)."""
-    latest: dict[int, RobotStatus] = {}
-    lock = threading.Lock()
+    """Live robots (liveliness tokens) and their newest status, collected over ``wait_s`` (s).
 
-    def on_status(sample: zenoh.Sample) -> None:
-        try:
-            msg = decode(sample.payload.to_bytes(), RobotStatus)
-        except SchemaError:
-            return
-        with lock:
-            old = latest.get(msg.robot_id)
-            if old is None or msg.stamp_ns >= old.stamp_ns:
-                latest[msg.robot_id] = msg
-
-    sub = session.declare_subscriber(keys.all_robots(fleet, "status"), on_status)
+    It returns early once every live robot has sent a status (they come at 2 Hz).
+    """
+    watch = _StatusWatch(session, fleet)
     try:
-        alive: set[int] = set()
         deadline = time.monotonic_ns() + int(wait_s * _NS)
-        ev = threading.Event()
-        # Ask again until the window closes: on a loaded machine the first query can go out
+        # Asked again until the window closes: on a loaded machine the first query can go out
         # before the routes to every agent are in place and come back empty.
-        for _ in range(max(1, int(wait_s / 0.05))):
-            remaining_s = (deadline - time.monotonic_ns()) / _NS
-            if remaining_s <= 0:
-                break
-            if not alive:
-                for reply in session.liveliness().get(
-                    keys.alive_robots(fleet), timeout=min(0.5, remaining_s)
-                ):
-                    if reply.ok is not None:
-                        rid = keys.robot_id_from_key(str(reply.ok.key_expr))
-                        if rid is not None:
-                            alive.add(rid)
-            with lock:
-                # Status comes at 2 Hz: wait until every live robot has sent one.
-                if alive and alive <= set(latest):
-                    break
-            ev.wait(0.05)
+        alive = _alive(session, fleet, wait_s)
+        for rid in sorted(alive):
+            watch.wait(rid, 0, max(0.0, (deadline - time.monotonic_ns()) / _NS))
     finally:
-        sub.undeclare()
-    with lock:
-        return [RobotRow(rid, latest.get(rid)) for rid in sorted(alive)]
+        watch.close()
+    return [RobotRow(rid, watch.newest(rid)) for rid in sorted(alive)]
 
 
 def format_status(row: RobotRow) -> str:

@@ -1,0 +1,321 @@
+"""``fleet bench faults``: does the fleet finish the job when one of its processes fails?
+
+Each run is a real distributed ``fleet run`` (simulator, one agent per robot, a master) into
+which one fault is injected, once, while robots are moving (at least two robots faster than
+``MOVING_M_S`` and ``inject_after_s`` of simulated time gone):
+
+- ``master-kill``: SIGKILL of the master, never restarted: the agents fail over and finish;
+- ``master-stop``: SIGSTOP of the master for ``pause_s``, then SIGCONT: its Zenoh lease runs
+  out, the agents fail over, and it takes over again when it is back;
+- ``master-restart``: SIGKILL of the master, restarted ``pause_s`` later: the agents fail over,
+  the new master adopts the goals the agents hold and takes over again;
+- ``agent-kill``: SIGKILL of robot ``agent_robot``'s agent, restarted at once: it resumes its
+  pose (pose file) and gets its goal back from the fleet;
+- ``sim-restart``: SIGKILL of the simulator, restarted at once: every robot restarts at its
+  scenario start (a power cycle); the agents reconnect, anchor to the true pose (SIM_STAT), and
+  drive to the same agreed goals;
+- ``router-kill``: SIGKILL of the run's router (``fleet router``, a child process for this
+  fault), restarted ``pause_s`` later: every robot stops (command timeout; an agent cut off from
+  the router does not fail over, it would drive blind to the others), the processes reconnect by
+  themselves and the robots continue.
+
+Per run: the time from the fault until every robot was stopped or driven by a new controller,
+the time from the fault until every interrupted robot moved again, the time from the end of the
+fault (kill, SIGCONT or restart) until every interrupted robot
+moved again, contacts, whether every robot reached the goals agreed before the fault, and the
+largest final distance to those goals. Targets: 0 contacts and every goal reached in every run;
+resumption <= 1.5 s after the fault ends.
+
+The robots that had reached their goal before the fault, or that never stopped, count as
+resumed at once. Times are the runner's wall clock (monotonic), at the run's time scale.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import signal
+import sys
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from fleet.runner.launch import LaunchOptions, RunSnapshot, run_distributed
+from fleet.runner.processes import Child, ProcessGroup
+from fleet.schemas.config import load_scenario
+
+__all__ = ["FAULTS", "FaultInjector", "FaultResult", "main", "run_fault"]
+
+FAULTS = ("master-kill", "master-stop", "master-restart", "agent-kill", "sim-restart",
+          "router-kill")  # fmt: skip
+MOVING_M_S = 0.05  # a robot faster than this (m/s), or turning faster than MOVING_RAD_S, moves
+MOVING_RAD_S = 0.15
+STOPPED_M_S = 0.02  # ... one slower than this and turning slower than STOPPED_RAD_S stands
+STOPPED_RAD_S = 0.05
+# A stop that starts this long (s) after the end of the fault is navigation, not the fault.
+FAULT_WINDOW_S = 1.5
+RESUME_TARGET_S = 1.5
+_NS = 1_000_000_000
+
+
+@dataclass
+class FaultResult:
+    """What one fault run measured (times in s of wall clock)."""
+
+    fault: str
+    injected: bool = False
+    injected_at_sim_s: float | None = None
+    to_stopped_or_handed_s: float | None = None
+    resumed_after_end_s: float | None = None
+    resumed_after_start_s: float | None = None
+    contacts: int = 0
+    all_reached: bool = False
+    max_goal_error_m: float | None = None
+    handovers: int = 0
+    outcome: str = ""
+    goals_before: dict[int, tuple[float, float]] = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def met(self) -> bool:
+        """Every target met: injected, 0 contacts, all reached, resumed within 1.5 s."""
+        return (self.injected and self.contacts == 0 and self.all_reached
+                and self.resumed_after_end_s is not None
+                and self.resumed_after_end_s <= RESUME_TARGET_S)  # fmt: skip
+
+
+class FaultInjector:
+    """A :data:`~fleet.runner.launch.RunHook` that injects one fault and times the recovery.
+
+    Args:
+        fault: one of :data:`FAULTS`.
+        pause_s: how long a stopped or killed process stays down (s, wall), for master-stop,
+            master-restart and router-kill.
+        inject_after_s: earliest simulated time of the fault (s).
+        agent_robot: whose agent ``agent-kill`` kills.
+    """
+
+    def __init__(
+        self, fault: str, pause_s: float = 3.0, inject_after_s: float = 4.0, agent_robot: int = 2
+    ) -> None:
+        if fault not in FAULTS:
+            raise ValueError(f"unknown fault {fault!r}; expected one of {', '.join(FAULTS)}")
+        self.fault = fault
+        self.pause_ns = round(pause_s * _NS)
+        self.inject_after_s = inject_after_s
+        self.agent_robot = agent_robot
+        self.result = FaultResult(fault)
+        self._t0_ns: int | None = None
+        self._end_ns: int | None = None
+        self._victim: Child | None = None
+        self._reached_before: set[int] = set()
+        self._handovers0: dict[int, int] = {}
+        self._stopped_at: dict[int, int] = {}
+        self._handed_at: dict[int, int] = {}
+        self._resumed_at: dict[int, int] = {}
+        self._last: RunSnapshot | None = None
+
+    def _victim_name(self) -> str:
+        return {"agent-kill": f"agent{self.agent_robot}", "sim-restart": "sim",
+                "router-kill": "router"}.get(self.fault, "master")  # fmt: skip
+
+    def __call__(self, group: ProcessGroup, snap: RunSnapshot) -> frozenset[str]:
+        self._last = snap
+        if self._t0_ns is None:
+            self._maybe_inject(group, snap)
+        elif self._end_ns is None:
+            self._maybe_end(group, snap)
+        if self._t0_ns is not None:
+            self._observe(snap)
+        down = self._victim_name()
+        if self._t0_ns is not None and (self._end_ns is None or self.fault == "master-kill"):
+            return frozenset({down})
+        return frozenset()
+
+    def _maybe_inject(self, group: ProcessGroup, snap: RunSnapshot) -> None:
+        moving = [r for r, v in snap.speeds_m_s.items() if v > MOVING_M_S]  # driving, not turning
+        if snap.sim_time_s < self.inject_after_s or len(moving) < min(2, len(snap.speeds_m_s)):
+            return
+        victim = next((c for c in group.children if c.name == self._victim_name()), None)
+        if victim is None:
+            self.result.notes.append(f"no {self._victim_name()} process in this run")
+            self._t0_ns = self._end_ns = snap.wall_ns
+            return
+        self._victim = victim
+        self.result.goals_before = {r: (g.x_m, g.y_m) for r, g in snap.goals.items()}
+        self._reached_before = {r for r, g in snap.goals.items() if g.reached}
+        self._handovers0 = {r: s.handovers for r, s in snap.statuses.items()}
+        sig = signal.SIGSTOP if self.fault == "master-stop" else signal.SIGKILL
+        os.kill(victim.pid, sig)
+        self._t0_ns = snap.wall_ns
+        self.result.injected = True
+        self.result.injected_at_sim_s = round(snap.sim_time_s, 2)
+        if self.fault in ("master-kill",):
+            self._end_ns = snap.wall_ns
+        elif self.fault in ("agent-kill", "sim-restart"):
+            group.restart(victim)
+            self._end_ns = snap.wall_ns
+
+    def _maybe_end(self, group: ProcessGroup, snap: RunSnapshot) -> None:
+        if snap.wall_ns - self._t0_ns < self.pause_ns or self._victim is None:
+            return
+        if self.fault == "master-stop":
+            os.kill(self._victim.pid, signal.SIGCONT)
+        else:
+            group.restart(self._victim)
+        self._end_ns = snap.wall_ns
+
+    def _observe(self, snap: RunSnapshot) -> None:
+        now = snap.wall_ns
+        window_end = None if self._end_ns is None else self._end_ns + FAULT_WINDOW_S * _NS
+        for rid, v in snap.speeds_m_s.items():
+            w = snap.turn_rates_rad_s.get(rid, 0.0)
+            status = snap.statuses.get(rid)
+            if status is not None and status.handovers > self._handovers0.get(rid, 0):
+                self._handed_at.setdefault(rid, now)
+            if v < STOPPED_M_S and w < STOPPED_RAD_S:
+                if rid not in self._stopped_at and (window_end is None or now <= window_end):
+                    self._stopped_at[rid] = now
+            elif ((v > MOVING_M_S or w > MOVING_RAD_S) and rid in self._stopped_at
+                  and rid not in self._resumed_at):  # fmt: skip
+                self._resumed_at[rid] = now
+
+    def finish(self, report: dict) -> FaultResult:
+        """Fill the result from the run's report once the run has ended."""
+        r = self.result
+        r.outcome = report["outcome"]
+        r.contacts = int(report["collisions"])
+        r.all_reached = bool(report["all_reached"])
+        if self._last is not None:
+            # What the robots that did not make it said last: the first clue to why.
+            for robot in report["robots"]:
+                status = self._last.statuses.get(robot["id"])
+                if not robot["reached"] and status is not None:
+                    r.notes.append(f"robot {robot['id']} not reached: {status.phase}, "
+                                   f"controller {status.controller}, {status.note!r}")  # fmt: skip
+        r.handovers = sum(int(s or 0) for s in report.get("handovers", {}).values())
+        if r.goals_before:
+            errors = [math.dist(robot["final"], r.goals_before[robot["id"]])
+                      for robot in report["robots"] if robot["id"] in r.goals_before]  # fmt: skip
+            r.max_goal_error_m = round(max(errors), 3) if errors else None
+            moved_goals = [rid for rid, g in r.goals_before.items()
+                           for robot in report["robots"]
+                           if robot["id"] == rid and robot["goal"] is not None
+                           and math.dist(robot["goal"], g) > 0.01]  # fmt: skip
+            if moved_goals:
+                r.notes.append(f"goals of robots {moved_goals} changed after the fault")
+        if not r.injected or self._t0_ns is None or self._end_ns is None:
+            return r
+        robots = set(r.goals_before) - self._reached_before
+        affected = [rid for rid in robots if rid in self._stopped_at or rid in self._handed_at]
+        first = [min(t for t in (self._stopped_at.get(rid), self._handed_at.get(rid))
+                     if t is not None) for rid in affected]  # fmt: skip
+        r.to_stopped_or_handed_s = round((max(first) - self._t0_ns) / _NS, 3) if first else 0.0
+        interrupted = [rid for rid in robots if rid in self._stopped_at]
+        if any(rid not in self._resumed_at for rid in interrupted):
+            never = sorted(rid for rid in interrupted if rid not in self._resumed_at)
+            r.notes.append(f"robots {never} never moved again after the fault")
+            reached_anyway = all(
+                robot["reached"] for robot in report["robots"] if robot["id"] in never
+            )
+            if not reached_anyway:
+                return r
+        resumed = [self._resumed_at[rid] for rid in interrupted if rid in self._resumed_at]
+        r.resumed_after_end_s = (
+            round(max(0, max(resumed) - self._end_ns) / _NS, 3) if resumed else 0.0
+        )
+        r.resumed_after_start_s = round((max(resumed) - self._t0_ns) / _NS, 3) if resumed else 0.0
+        return r
+
+
+def run_fault(
+    fault: str,
+    out_dir: Path,
+    scenario: str = "case3",
+    mode: str = "centralized",
+    time_scale: float = 2.0,
+    pause_s: float = 3.0,
+    seed: int = 0,
+) -> tuple[FaultResult, dict]:
+    """One distributed run with ``fault`` injected; (the fault's result, the run's report)."""
+    injector = FaultInjector(fault, pause_s=pause_s)
+    options = LaunchOptions(scenario_ref=scenario, scenario=load_scenario(scenario), mode=mode,
+                            out_dir=out_dir, time_scale=time_scale, seed=seed, progress=False,
+                            # A killed agent must find its pose in its pose file, as on a
+                            # real robot; a restarted simulator's robots are found by SIM_STAT.
+                            pose_from_sim=fault != "agent-kill",
+                            router_process=fault == "router-kill", hook=injector)  # fmt: skip
+    result = run_distributed(options)
+    return injector.finish(result.report), result.report
+
+
+def _fmt(value: object) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, float):
+        return f"{value:.2f}"
+    return str(value)
+
+
+def format_table(results: list[FaultResult]) -> str:
+    """The fault runs side by side, with the targets in the header."""
+    head = ("fault", "injected at (sim s)", "stopped/handed (s)", "moving again (s)",
+            "resumed after end (s)",
+            "contacts", "all reached", "max goal error (m)", "handovers", "met")  # fmt: skip
+    rows = [head] + [
+        (r.fault, _fmt(r.injected_at_sim_s), _fmt(r.to_stopped_or_handed_s),
+         _fmt(r.resumed_after_start_s), _fmt(r.resumed_after_end_s), _fmt(r.contacts), _fmt(r.all_reached),
+         _fmt(r.max_goal_error_m), _fmt(r.handovers), _fmt(r.met))
+        for r in results
+    ]  # fmt: skip
+    widths = [max(len(row[k]) for row in rows) for k in range(len(head))]
+    lines = ["| " + " | ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)) + " |"
+             for row in rows]  # fmt: skip
+    lines.insert(1, "|" + "|".join("-" * (w + 2) for w in widths) + "|")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the fault runs; print the table (or JSON); exit 1 when a target is missed."""
+    p = argparse.ArgumentParser(prog="fleet bench faults", description=__doc__.split("\n")[0])
+    p.add_argument("--scenario", default="case3", help="scenario (default case3)")
+    p.add_argument("--faults", default=",".join(FAULTS),
+                   help=f"comma-separated faults among {', '.join(FAULTS)} (default: all)")  # fmt: skip
+    p.add_argument("--mode", default="centralized", choices=["centralized", "sequential"],
+                   help="the master's mode (default centralized)")  # fmt: skip
+    p.add_argument("--time-scale", type=float, default=2.0,
+                   help="simulated seconds per wall second (default 2)")  # fmt: skip
+    p.add_argument("--pause-s", type=float, default=3.0,
+                   help="how long a stopped or killed process stays down (s, default 3)")  # fmt: skip
+    p.add_argument("--out", type=Path, default=None, help="output folder (default: a temp dir)")
+    p.add_argument("--json", action="store_true", help="print results as JSON")
+    args = p.parse_args(argv)
+    faults = [f.strip() for f in args.faults.split(",") if f.strip()]
+    unknown = [f for f in faults if f not in FAULTS]
+    if unknown:
+        p.error(f"unknown faults {unknown}; expected among {', '.join(FAULTS)}")
+    out = args.out or Path(tempfile.mkdtemp(prefix="fleet-faults-"))
+    results = []
+    for fault in faults:
+        result, _report = run_fault(fault, out / fault, args.scenario, args.mode,
+                                    args.time_scale, args.pause_s)  # fmt: skip
+        results.append(result)
+        if not args.json:
+            print(f"{fault}: {'met' if result.met else 'MISSED'} {'; '.join(result.notes)}",
+                  file=sys.stderr)  # fmt: skip
+    data = [dict(r.__dict__, met=r.met) for r in results]
+    (out / "results.json").write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
+    if args.json:
+        print(json.dumps(data, indent=2))
+    else:
+        print(format_table(results))
+        print(f"\nresults: {out / 'results.json'}")
+    return 0 if all(r.met for r in results) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,186 @@
+"""``fleet bench soak``: a long distributed run whose processes must not grow, die or lose commands.
+
+One real fleet (simulator, one agent per robot, and a master unless decentralized) on the
+latency bench's scenario (``bench_scenario``: N robots in a line, online consensus) runs for
+``--duration-s`` of wall time at time scale 1. Every ``--sample-s`` the resident memory (VmRSS) of
+every process is read from /proc. The report, per process kind (sim, master, agents):
+
+- resident memory at the end of the warm-up (the first ``--warmup-fraction`` of the run, at
+  least one sample) and at the end, and its growth in percent (target <= 5 %);
+- commands the agents refused as stale (older than ``command_timeout_s`` when they arrived:
+  "lost beyond the timeout", target 0) and the commands accepted;
+- processes that exited during the run (target 0; the runner ends a run whose child dies).
+
+Printed as a table (median and p99 of the per-process growth within each kind, and the worst),
+with ``results.json`` beside it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from fleet.runner.launch import LaunchOptions, RunSnapshot, run_distributed
+from fleet.runner.processes import ProcessGroup
+from fleet.runner.random_scenarios import bench_scenario_toml
+from fleet.schemas.config import load_scenario
+
+__all__ = ["RssSampler", "main", "rss_kib"]
+
+GROWTH_TARGET_PERCENT = 5.0
+_NS = 1_000_000_000
+
+
+def rss_kib(pid: int) -> int | None:
+    """Resident memory (KiB) of ``pid`` from /proc/<pid>/status, None when it is gone."""
+    try:
+        text = Path(f"/proc/{pid}/status").read_text(encoding="ascii")
+    except OSError:
+        return None
+    for line in text.splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1])
+    return None
+
+
+class RssSampler:
+    """A :data:`~fleet.runner.launch.RunHook` sampling every child's VmRSS every ``every_s``."""
+
+    def __init__(self, every_s: float) -> None:
+        self.every_ns = round(every_s * _NS)
+        self.samples: dict[str, list[tuple[int, int]]] = {}  # name -> (wall ns, KiB)
+        self._next_ns = 0
+
+    def __call__(self, group: ProcessGroup, snap: RunSnapshot) -> frozenset[str]:
+        if snap.wall_ns >= self._next_ns:
+            self._next_ns = snap.wall_ns + self.every_ns
+            for child in group.children:
+                kib = rss_kib(child.pid)
+                if kib is not None:
+                    self.samples.setdefault(child.name, []).append((snap.wall_ns, kib))
+        return frozenset()
+
+    def growth(self, warmup_fraction: float) -> dict[str, dict[str, float]]:
+        """name -> RSS after warm-up, at the end (KiB) and growth (%)."""
+        out = {}
+        for name, rows in self.samples.items():
+            if len(rows) < 2:
+                continue
+            t0, t1 = rows[0][0], rows[-1][0]
+            cut = t0 + warmup_fraction * (t1 - t0)
+            base = next(kib for t, kib in rows[1:] if t >= cut) if rows[1:] else rows[0][1]
+            end = rows[-1][1]
+            out[name] = {"rss_after_warmup_kib": base, "rss_end_kib": end,
+                         "growth_percent": round(100.0 * (end - base) / base, 2)}  # fmt: skip
+        return out
+
+
+def _kind(name: str) -> str:
+    return "agent" if name.startswith("agent") else name
+
+
+def summarize(growth: dict[str, dict[str, float]]) -> list[dict[str, object]]:
+    """Per process kind: count, median, p99 and worst growth (%)."""
+    kinds: dict[str, list[float]] = {}
+    for name, g in growth.items():
+        kinds.setdefault(_kind(name), []).append(g["growth_percent"])
+    rows = []
+    for kind, values in sorted(kinds.items()):
+        arr = np.array(values)
+        rows.append({"kind": kind, "processes": len(values),
+                     "growth_p50_percent": round(float(np.median(arr)), 2),
+                     "growth_p99_percent": round(float(np.percentile(arr, 99)), 2),
+                     "growth_max_percent": round(float(arr.max()), 2)})  # fmt: skip
+    return rows
+
+
+def format_table(rows: list[dict[str, object]]) -> str:
+    """The per-kind memory growth as a Markdown table."""
+    head = ("process", "count", "RSS growth p50 (%)", "p99 (%)", "max (%)")
+    body = [(str(r["kind"]), str(r["processes"]), f"{r['growth_p50_percent']:.2f}",
+             f"{r['growth_p99_percent']:.2f}", f"{r['growth_max_percent']:.2f}") for r in rows]  # fmt: skip
+    table = [head, *body]
+    widths = [max(len(row[k]) for row in table) for k in range(len(head))]
+    lines = ["| " + " | ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)) + " |"
+             for row in table]  # fmt: skip
+    lines.insert(1, "|" + "|".join("-" * (w + 2) for w in widths) + "|")
+    return "\n".join(lines)
+
+
+def run_soak(robots: int, duration_s: float, mode: str, out: Path, sample_s: float,
+             warmup_fraction: float) -> dict[str, object]:  # fmt: skip
+    """One soak run of ``duration_s`` (s of wall time); its results (see the module docstring)."""
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "scenario.toml"
+    path.write_text(bench_scenario_toml(robots, style="online"), encoding="utf-8")
+    sampler = RssSampler(sample_s)
+    result = run_distributed(LaunchOptions(
+        scenario_ref=str(path), scenario=load_scenario(str(path)), mode=mode, out_dir=out,
+        consensus="online", progress=False, duration_s=duration_s, hook=sampler,
+    ))  # fmt: skip
+    rep = result.report
+    stale = accepted = 0
+    for rid in range(1, robots + 1):
+        try:
+            data = json.loads((out / f"latency-robot{rid}.json").read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            continue
+        stale += int(data.get("rejected_by", {}).get("stale", 0))
+        accepted += int(data.get("commands_accepted", 0))
+    exited = [name for name, p in rep["processes"].items()
+              if p["exit_code"] not in (0, None, -15)]  # fmt: skip
+    growth = sampler.growth(warmup_fraction)
+    kinds = summarize(growth)
+    worst = max((g["growth_percent"] for g in growth.values()), default=None)
+    return {
+        "robots": robots, "mode": mode, "duration_s": duration_s, "outcome": rep["outcome"],
+        "notes": rep["notes"], "per_process": growth, "per_kind": kinds,
+        "commands_accepted": accepted, "commands_stale": stale, "processes_exited": exited,
+        "met": (worst is not None and worst <= GROWTH_TARGET_PERCENT and stale == 0
+                and not exited and rep["outcome"] == "timeout"),
+    }  # fmt: skip
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the soak; print the table (or JSON); exit 1 when a target is missed."""
+    p = argparse.ArgumentParser(prog="fleet bench soak", description=__doc__.split("\n")[0])
+    p.add_argument("--robots", type=int, default=24, metavar="N", help="robots (default 24)")
+    p.add_argument("--duration-s", type=float, default=120.0, metavar="S",
+                   help="how long the run lasts, s of wall time (default 120)")  # fmt: skip
+    p.add_argument("--mode", default="centralized",
+                   choices=["centralized", "sequential", "decentralized"],
+                   help="fleet mode (default centralized)")  # fmt: skip
+    p.add_argument("--sample-s", type=float, default=10.0, metavar="S",
+                   help="RSS sampling period (s, default 10)")  # fmt: skip
+    p.add_argument("--warmup-fraction", type=float, default=0.2,
+                   help="share of the run before the RSS baseline (default 0.2)")  # fmt: skip
+    p.add_argument("--out", type=Path, default=None, help="output folder (default: a temp dir)")
+    p.add_argument("--json", action="store_true", help="print results as JSON")
+    args = p.parse_args(argv)
+    if args.robots < 2 or args.duration_s <= 0 or args.sample_s <= 0:
+        p.error("--robots must be >= 2, --duration-s and --sample-s > 0")
+    if not 0.0 <= args.warmup_fraction < 1.0:
+        p.error("--warmup-fraction must be in [0, 1)")
+    out = args.out or Path(tempfile.mkdtemp(prefix="fleet-soak-"))
+    res = run_soak(
+        args.robots, args.duration_s, args.mode, out, args.sample_s, args.warmup_fraction
+    )
+    (out / "results.json").write_text(json.dumps(res, indent=2) + "\n", encoding="utf-8")
+    if args.json:
+        print(json.dumps(res, indent=2))
+    else:
+        print(format_table(res["per_kind"]))
+        print(f"\ncommands accepted {res['commands_accepted']}, refused as stale "
+              f"{res['commands_stale']}; processes exited {res['processes_exited'] or 'none'}; "
+              f"target met: {'yes' if res['met'] else 'NO'}")  # fmt: skip
+        print(f"results: {out / 'results.json'}")
+    return 0 if res["met"] else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,178 @@
+"""The command-line options every subcommand that touches Zenoh takes, defined once.
+
+:func:`add_common_options` adds ``--config``, ``--fleet``, ``--zenoh-mode``,
+``--zenoh-connect``, ``--zenoh-listen``, ``--multicast`` and ``--log-level`` to a subcommand;
+:func:`common_setup` turns them into the process's fleet config, Zenoh settings and fleet name
+(:func:`resolve_zenoh` applies the overrides to the config's settings, :func:`fleet_name` picks
+the name), and :func:`configure_logging` applies ``--log-level``. :func:`comma_list` is the one
+form every list-valued flag takes: comma-separated values (``--zenoh-connect A,B``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal, TypeVar
+
+from fleet.schemas.config import (
+    DEFAULT_ROUTER_ENDPOINT,
+    FleetConfig,
+    ZenohSettings,
+    load_fleet_config,
+)
+from fleet.schemas.constants import DEFAULT_FLEET
+from fleet.schemas.security import tls_endpoint
+
+__all__ = [
+    "LOG_LEVELS",
+    "CommonSetup",
+    "add_common_options",
+    "comma_list",
+    "common_setup",
+    "configure_logging",
+    "fleet_name",
+    "resolve_zenoh",
+]
+
+LOG_LEVELS = ("debug", "info", "warning", "error")
+_LOG_FORMAT = "%(asctime)s %(name)s %(levelname)s %(message)s"
+
+T = TypeVar("T")
+
+
+def comma_list(item: Callable[[str], T] = str) -> Callable[[str], tuple[T, ...]]:
+    """An argparse ``type`` for a list flag: ``"a,b,c"`` -> ``(item("a"), item("b"), item("c"))``.
+
+    Blanks around values are dropped; an empty value (``"a,,b"``, ``""``) or one ``item``
+    rejects (ValueError, TypeError) makes argparse report the flag and exit 2.
+    """
+
+    def parse(text: str) -> tuple[T, ...]:
+        parts = [part.strip() for part in text.split(",")]
+        if not all(parts):
+            raise argparse.ArgumentTypeError(f"empty value in {text!r} (give A,B,...)")
+        try:
+            return tuple(item(part) for part in parts)
+        except (ValueError, TypeError) as exc:
+            raise argparse.ArgumentTypeError(f"{text!r}: {exc}") from None
+
+    return parse
+
+
+def add_common_options(p: argparse.ArgumentParser, *, config_required: bool = False) -> None:
+    """Add the options shared by every subcommand that touches Zenoh to ``p``.
+
+    ``config_required``: the subcommand cannot run without a fleet config (agent, master).
+    """
+    p.add_argument("--config", type=Path, required=config_required, default=None,
+                   metavar="FLEET.toml",
+                   help="fleet config file: fleet name, Zenoh settings (with [security], TLS with "
+                        "this process's certificate), scenario, robots; the flags below "
+                        "override it")  # fmt: skip
+    p.add_argument("--fleet", default=None, metavar="NAME",
+                   help=f"fleet name, the Zenoh key prefix fleet/NAME (default: the config's, "
+                        f"else '{DEFAULT_FLEET}')")  # fmt: skip
+    p.add_argument("--zenoh-mode", choices=["peer", "client", "router"], default=None,
+                   help="Zenoh mode (default: the config's, else client; a process given only "
+                        "--zenoh-listen is a peer)")  # fmt: skip
+    p.add_argument("--zenoh-connect", type=comma_list(), default=(), metavar="ENDPOINT,...",
+                   help="Zenoh endpoints to connect to, e.g. tcp/10.0.0.1:7447 (replace the "
+                        f"config's list; default {DEFAULT_ROUTER_ENDPOINT}, `fleet router`)")  # fmt: skip
+    p.add_argument("--zenoh-listen", type=comma_list(), default=(), metavar="ENDPOINT,...",
+                   help="Zenoh endpoints to listen on (replace the config's list)")  # fmt: skip
+    p.add_argument("--multicast", choices=["on", "off"], default=None,
+                   help="multicast scouting (default: the config's, else off)")  # fmt: skip
+    p.add_argument("--log-level", choices=LOG_LEVELS, default="info",
+                   help="the lowest level of log line written to stderr (default info)")  # fmt: skip
+
+
+@dataclass(frozen=True)
+class CommonSetup:
+    """What the common options give a process.
+
+    Attributes:
+        config: the fleet config (``--config``), None without one.
+        zenoh: the Zenoh settings: the config's for this process's certificate name (or the
+            default, a client of ``tcp/127.0.0.1:7447``) with the ``--zenoh-*`` and
+            ``--multicast`` overrides.
+        fleet: the fleet name (:func:`fleet_name`).
+    """
+
+    config: FleetConfig | None
+    zenoh: ZenohSettings
+    fleet: str
+
+
+def common_setup(args: argparse.Namespace, cert_name: str) -> CommonSetup:
+    """The config, Zenoh settings and fleet name from :func:`add_common_options`' options.
+
+    ``cert_name`` names this process's certificate under the config's ``[security]``
+    (``robot-<id>``, ``master``, ``sim``, ``operator``).
+
+    Raises:
+        SchemaError: the config file is missing, unreadable, not TOML or invalid, or a
+            certificate file is missing.
+    """
+    config = load_fleet_config(args.config) if args.config is not None else None
+    settings = resolve_zenoh(
+        config.zenoh_for(cert_name) if config is not None else None,
+        connect=tuple(args.zenoh_connect),
+        listen=tuple(args.zenoh_listen),
+        mode=args.zenoh_mode,
+        multicast=None if args.multicast is None else args.multicast == "on",
+    )
+    return CommonSetup(config, settings, fleet_name(args.fleet, config))
+
+
+def configure_logging(level: str) -> None:
+    """Log to stderr at ``level`` (one of :data:`LOG_LEVELS`), unless logging is set up already."""
+    if not logging.getLogger().handlers:
+        logging.basicConfig(level=level.upper(), format=_LOG_FORMAT)
+
+
+def resolve_zenoh(
+    base: ZenohSettings | None,
+    *,
+    connect: tuple[str, ...] = (),
+    listen: tuple[str, ...] = (),
+    mode: Literal["peer", "client", "router"] | None = None,
+    multicast: bool | None = None,
+) -> ZenohSettings:
+    """``base`` (the fleet config's, or the default: a client of ``tcp/127.0.0.1:7447``, scouting
+    off) with CLI overrides.
+
+    Non-empty ``connect``/``listen`` replace the file's lists; ``mode`` and ``multicast`` replace
+    its values when given. As in :class:`ZenohSettings`, a default client given only ``listen``
+    becomes a peer, and a ``mode`` other than client drops the default router endpoint. With TLS
+    (``base.tls``), ``tcp/`` endpoints given here are used as ``tls/``.
+    """
+    settings = base or ZenohSettings()
+    default_connect = settings.connect == (DEFAULT_ROUTER_ENDPOINT,)
+    update: dict[str, Any] = {}
+    if connect:
+        update["connect"] = tuple(connect)
+    if listen:
+        update["listen"] = tuple(listen)
+        if not connect and mode is None and settings.mode == "client" and default_connect:
+            update["mode"], update["connect"] = "peer", ()
+    if mode is not None:
+        update["mode"] = mode
+        if not connect and mode != "client" and default_connect:
+            update["connect"] = ()
+    if multicast is not None:
+        update["multicast_scouting"] = multicast
+    if settings.tls is not None:
+        for name in ("connect", "listen"):
+            if name in update:
+                update[name] = tuple(tls_endpoint(e) for e in update[name])
+    return settings.model_copy(update=update) if update else settings
+
+
+def fleet_name(explicit: str | None, config: FleetConfig | None) -> str:
+    """``--fleet`` if given, else the config's fleet, else :data:`DEFAULT_FLEET` ("default")."""
+    if explicit:
+        return explicit
+    return config.fleet if config is not None else DEFAULT_FLEET

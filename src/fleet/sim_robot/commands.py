@@ -1,0 +1,107 @@
+"""Argument parsing for ``fleet sim``; the simulator itself is :mod:`fleet.sim_robot.server`.
+
+:func:`add_parsers` adds the subcommand to the ``fleet`` CLI (``fleet/cli.py``); it takes the
+common options (:func:`fleet.bus.options.add_common_options`) and joins Zenoh with the ``sim``
+certificate under ``[security]``. :func:`run_server` runs the server in the foreground until
+SIGINT/SIGTERM.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import threading
+from collections.abc import Collection
+
+from fleet.bus.options import add_common_options, comma_list, common_setup, configure_logging
+from fleet.schemas.config import Scenario, ZenohSettings, load_scenario
+from fleet.schemas.constants import DEFAULT_FLEET
+from fleet.sim_robot.server import DEFAULT_PORT_BASE, SimServer
+
+__all__ = ["add_parsers", "run_server"]
+
+log = logging.getLogger(__name__)
+
+
+def run_server(
+    scenario: Scenario,
+    port_base: int = DEFAULT_PORT_BASE,
+    time_scale: float = 1.0,
+    seed: int = 0,
+    zenoh_settings: ZenohSettings | None = None,
+    fleet: str = DEFAULT_FLEET,
+    rear_sonar: Collection[int] = (),
+    host: str = "127.0.0.1",
+) -> int:
+    """Run a :class:`SimServer` in the foreground until SIGINT/SIGTERM; returns an exit code.
+
+    ``host``: the address the robots' ports listen on. Must be called from the main thread (it
+    installs the signal handlers).
+    """
+    server = SimServer(
+        scenario,
+        host=host,
+        port_base=port_base,
+        time_scale=time_scale,
+        seed=seed,
+        fleet=fleet,
+        zenoh=zenoh_settings,
+        rear_sonar=rear_sonar,
+    )
+    stop = threading.Event()
+
+    def on_signal(signum: int, _frame: object) -> None:
+        log.info("signal %d: shutting down", signum)
+        stop.set()
+
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        server.start()
+        # Bounded waits so signals are handled promptly and a dead server thread is noticed.
+        while not stop.wait(0.2):
+            if server.stopped.is_set():
+                break
+    finally:
+        server.stop()
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+    return 1 if server.crashed else 0
+
+
+def add_parsers(sub: argparse._SubParsersAction) -> None:
+    """Add ``sim`` to the CLI's subparsers."""
+    p = sub.add_parser("sim", help="simulate a scenario's robots as ARCOS robots on TCP ports")
+    p.add_argument("scenario", help="built-in scenario name or a TOML path")
+    add_common_options(p)
+    p.add_argument("--port-base", type=int, default=DEFAULT_PORT_BASE, metavar="PORT",
+                   help="TCP port of the first robot (default 8101; 0: any free ports)")  # fmt: skip
+    p.add_argument("--time-scale", type=float, default=1.0, metavar="K",
+                   help="simulated seconds per wall second (default 1)")  # fmt: skip
+    p.add_argument("--seed", type=int, default=0, metavar="S", help="noise seed (default 0)")
+    p.add_argument("--host", default="127.0.0.1",
+                   help="address the robots' ARCOS ports listen on (default 127.0.0.1; 0.0.0.0 "
+                        "for agents on other machines)")  # fmt: skip
+    p.add_argument("--no-zenoh", action="store_true",
+                   help="do not join Zenoh at all (no ground truth published)")  # fmt: skip
+    p.add_argument("--rear-sonar", type=comma_list(int), default=(), metavar="ID,...",
+                   help="robots that carry the rear sonar ring (a P3-AT then has 16 discs; also "
+                        "a scenario's rear_sonar = true)")  # fmt: skip
+    p.set_defaults(func=_cmd_sim)
+
+
+def _cmd_sim(args: argparse.Namespace) -> int:
+    configure_logging(args.log_level)
+    scenario = load_scenario(args.scenario)
+    # With [security]: TLS with the 'sim' certificate.
+    common = common_setup(args, cert_name="sim")
+    return run_server(
+        scenario,
+        port_base=args.port_base,
+        time_scale=args.time_scale,
+        seed=args.seed,
+        zenoh_settings=None if args.no_zenoh else common.zenoh,
+        fleet=common.fleet,
+        rear_sonar=args.rear_sonar,
+        host=args.host,
+    )

@@ -1,0 +1,158 @@
+"""Argument parsing for ``fleet echo|drive|status|estop``; the work is in :mod:`fleet.tools.ops`.
+
+:func:`add_parsers` adds the subcommands to the ``fleet`` CLI (``fleet/cli.py``). Every
+subcommand takes the common options (:func:`fleet.bus.options.add_common_options`) and joins
+Zenoh with the ``operator`` certificate under ``[security]``. A tool that reaches nobody within
+3 s, or is given a bad option, exits 2 with one line on stderr (``fleet.cli.main``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+import zenoh
+
+from fleet.bus import CONNECT_WAIT_S, open_session
+from fleet.bus.options import CommonSetup, add_common_options, common_setup, configure_logging
+from fleet.schemas import keys
+from fleet.schemas.config import ZenohSettings
+from fleet.tools.errors import ToolError
+from fleet.tools.ops import (
+    collect_status,
+    drive,
+    echo,
+    estop_confirmed,
+    format_status,
+    send_estop,
+)
+
+__all__ = ["add_parsers"]
+
+_CERT_NAME = "operator"
+
+
+def _setup(args: argparse.Namespace) -> CommonSetup:
+    configure_logging(args.log_level)
+    return common_setup(args, _CERT_NAME)
+
+
+@contextmanager
+def _tool_session(settings: ZenohSettings) -> Iterator[zenoh.Session]:
+    """An open session that has reached its router (or peers) within 3 s.
+
+    Raises:
+        BusError: nobody reachable; the text names the endpoints and says "start `fleet
+            router`" (each tool then exits 2).
+    """
+    with open_session(settings, wait_s=CONNECT_WAIT_S, retry=False) as session:
+        yield session
+
+
+def _cmd_echo(args: argparse.Namespace) -> int:
+    s = _setup(args)
+    keyexpr = args.keyexpr or keys.all_robots(s.fleet, "**")
+    try:
+        with _tool_session(s.zenoh) as session:
+            echo(session, keyexpr, sys.stdout, count=args.count, duration_s=args.duration_s)
+    except KeyboardInterrupt:
+        return 0
+    return 0
+
+
+def _cmd_drive(args: argparse.Namespace) -> int:
+    if not (math.isfinite(args.v_m_s) and math.isfinite(args.omega_rad_s)):
+        raise ToolError("--v-m-s and --omega-rad-s must be finite")
+    if not (math.isfinite(args.duration_s) and args.duration_s > 0):
+        raise ToolError(f"--duration-s must be finite and > 0, got {args.duration_s}")
+    s = _setup(args)
+    if s.config is not None and all(r.id != args.robot for r in s.config.robots):
+        print(f"fleet drive: robot {args.robot} is not in {args.config.name}", file=sys.stderr)
+        return 1
+    with _tool_session(s.zenoh) as session:
+        result = drive(session, s.fleet, args.robot, args.v_m_s, args.omega_rad_s,
+                       args.duration_s)  # fmt: skip
+    if not result.ok:
+        print(f"fleet drive: {result.error}", file=sys.stderr)
+        return 1
+    print(f"robot {args.robot} of fleet {s.fleet}: its agent accepted {result.accepted} of "
+          f"{result.sent} teleop commands (last ones zero)")  # fmt: skip
+    return 0
+
+
+def _cmd_status(args: argparse.Namespace) -> int:
+    if not (math.isfinite(args.wait_s) and args.wait_s > 0):
+        raise ToolError(f"--wait-s must be finite and > 0, got {args.wait_s}")
+    s = _setup(args)
+    with _tool_session(s.zenoh) as session:
+        rows = collect_status(session, s.fleet, wait_s=args.wait_s)
+    if not rows:
+        print(f"no live robots in fleet {s.fleet}", file=sys.stderr)
+        return 1
+    for row in rows:
+        if args.json:
+            body = row.status.model_dump(mode="json") if row.status else {"robot_id": row.robot_id}
+            print(json.dumps(body))
+        else:
+            print(format_status(row))
+    return 0
+
+
+def _cmd_estop(args: argparse.Namespace) -> int:
+    s = _setup(args)
+    engaged = not args.release
+    with _tool_session(s.zenoh) as session:
+        result = estop_confirmed(session, s.fleet, engaged, reason=args.reason)
+        # Keep repeating it a little, for agents that were still joining.
+        send_estop(session, s.fleet, engaged, reason=args.reason, repeats=2)
+    what = "ENGAGED" if engaged else "released"
+    print(f"e-stop {what} for fleet {s.fleet}: confirmed by robots {list(result.confirmed)} "
+          f"of live robots {list(result.alive)}")  # fmt: skip
+    if not result.alive:
+        print("fleet estop: no live agent answered", file=sys.stderr)
+        return 1
+    if result.missing:
+        print(f"fleet estop: robots {list(result.missing)} did not confirm within 1 s",
+              file=sys.stderr)  # fmt: skip
+        return 1
+    return 0
+
+
+def add_parsers(sub: argparse._SubParsersAction) -> None:
+    """Add ``echo``, ``drive``, ``status`` and ``estop`` to the CLI's subparsers."""
+    p = sub.add_parser("echo", help="print messages under a key expression as JSON lines")
+    p.add_argument("keyexpr", nargs="?", default=None,
+                   help="Zenoh key expression (default: every robot topic of the fleet)")  # fmt: skip
+    add_common_options(p)
+    p.add_argument("--count", type=int, default=None, metavar="N", help="stop after N messages")
+    p.add_argument("--duration-s", type=float, default=None, metavar="S",
+                   help="stop after S seconds (default: at Ctrl-C)")  # fmt: skip
+    p.set_defaults(func=_cmd_echo)
+
+    p = sub.add_parser("drive", help="teleoperate one robot for a while (needs --allow-teleop)")
+    add_common_options(p)
+    p.add_argument("--robot", type=int, required=True, metavar="ID", help="robot id")
+    p.add_argument("--v-m-s", type=float, required=True, metavar="M_S",
+                   help="linear speed (m/s, + forward)")  # fmt: skip
+    p.add_argument("--omega-rad-s", type=float, default=0.0, metavar="RAD_S",
+                   help="angular speed (rad/s, + counter-clockwise; default 0)")  # fmt: skip
+    p.add_argument("--duration-s", type=float, required=True, metavar="S",
+                   help="how long to drive (s); then the robot gets zero commands")  # fmt: skip
+    p.set_defaults(func=_cmd_drive)
+
+    p = sub.add_parser("status", help="one line per live robot")
+    add_common_options(p)
+    p.add_argument("--wait-s", type=float, default=1.0, metavar="S",
+                   help="how long to collect statuses (s, default 1)")  # fmt: skip
+    p.add_argument("--json", action="store_true", help="one JSON RobotStatus per line")
+    p.set_defaults(func=_cmd_status)
+
+    p = sub.add_parser("estop", help="engage (or --release) the fleet's emergency stop")
+    add_common_options(p)
+    p.add_argument("--release", action="store_true", help="release instead of engage")
+    p.add_argument("--reason", default="", help="free text carried in the message")
+    p.set_defaults(func=_cmd_estop)

@@ -1,0 +1,44 @@
+"""Agent options from the fleet config, and local controller specs."""
+
+from pathlib import Path
+
+import pytest
+
+from fleet.agent.errors import AgentError
+from fleet.agent.local import load_controller_factory
+from fleet.agent.process import options_from_config
+from fleet.schemas.config import load_fleet_config
+from fleet.schemas.constants import DECENTRALIZED_CONTROLLER
+
+EXAMPLE = Path(__file__).resolve().parents[2] / "deploy" / "fleet.example.toml"
+
+
+def test_example_fleet_config_loads():
+    cfg = load_fleet_config(EXAMPLE)
+    assert [r.id for r in cfg.robots] == [1, 2, 3]
+    assert cfg.link_for(1) == "serial:/dev/ttyUSB0"
+    assert cfg.link_for(3).startswith("tcp:")
+    assert cfg.zenoh.connect
+    assert not cfg.zenoh.multicast_scouting
+    opts = options_from_config(cfg, 3, allow_teleop=True)
+    assert opts.safety.allow_teleop
+    assert opts.mode == cfg.mode
+
+
+def test_options_errors_name_the_problem():
+    cfg = load_fleet_config(EXAMPLE)
+    with pytest.raises(AgentError, match="robot 9 is not in fleet"):
+        options_from_config(cfg, 9)
+    with pytest.raises(AgentError, match="bad link"):
+        options_from_config(cfg, 1, link="usb:/dev/x")
+    assert options_from_config(cfg, 9, link="tcp:127.0.0.1:8101", fleet="other").fleet == "other"
+
+
+def test_load_controller_factory():
+    assert callable(load_controller_factory(DECENTRALIZED_CONTROLLER))
+    with pytest.raises(AgentError, match="MODULE:CALLABLE"):
+        load_controller_factory("nocolon")
+    with pytest.raises(AgentError, match="cannot import"):
+        load_controller_factory("no_such_module_xyz:make")
+    with pytest.raises(AgentError, match="no callable"):
+        load_controller_factory("fleet.agent.local:NOPE")

@@ -1,0 +1,124 @@
+"""Master failover, goals held by the agents and the e-stop latch, over real TCP/Zenoh.
+
+The hub plays the master's liveliness token (declared, undeclared, declared again) and its goal
+messages; the agent's own controller takes over when the token vanishes and hands back when it
+is back. The e-stop latch test runs a real ``fleet master`` as the other holder of the latch.
+"""
+
+from __future__ import annotations
+
+import subprocess
+
+import pytest
+from agentkit import ROBOT, Hub, fleet_cmd, stop_process, wait_for
+
+from fleet.schemas import keys
+from fleet.schemas.messages import Goal, decode, encode
+
+pytestmark = pytest.mark.slow
+
+GOAL = Goal(robot_id=ROBOT, x_m=1.2, y_m=0.0, tolerance_m=0.1, source="master")
+
+
+def _status(hub: Hub, pred) -> bool:
+    s = hub.status()
+    return s is not None and bool(pred(s))
+
+
+def test_failover_to_the_local_controller_and_back(hub, start_agent, master):
+    agent = start_agent()
+    assert wait_for(lambda: hub.n_poses() >= 3, 15.0), agent.output()
+    token = hub.session.liveliness().declare_token(keys.alive_master(hub.fleet))
+    goal_pub = hub.session.declare_publisher(keys.goal(hub.fleet, ROBOT))
+    try:
+        goal_pub.put(encode(GOAL))
+        assert wait_for(lambda: _status(hub, lambda s: s.controller == "master"), 5.0)
+        # The agent holds the goal the master sent, and answers for it.
+        assert wait_for(lambda: _held_goal(hub) == (GOAL.x_m, GOAL.y_m), 5.0), agent.output()
+
+        token.undeclare()  # the master is gone
+        token = None
+        assert wait_for(lambda: _status(hub, lambda s: s.controller == "local"), 3.0)
+        assert hub.status().handovers == 1
+        assert "HANDOVER master -> local controller" in agent.output()
+        # Its own controller drives it to the held goal (1.2 m ahead), not anywhere else.
+        assert wait_for(lambda: hub.pose().x_m > 0.5, 20.0), agent.output()
+        # A master's commands are refused while the local controller drives.
+        master.enabled.set()
+        n = hub.status().commands_rejected
+        assert wait_for(lambda: hub.status().commands_rejected > n, 5.0)
+
+        token = hub.session.liveliness().declare_token(keys.alive_master(hub.fleet))
+        assert wait_for(lambda: _status(hub, lambda s: s.controller == "master"), 3.0)
+        assert hub.status().handovers == 2
+        assert "HANDOVER local controller -> master" in agent.output()
+        accepted = hub.status().commands_accepted
+        assert wait_for(lambda: hub.status().commands_accepted > accepted + 5, 5.0)
+    finally:
+        if token is not None:
+            token.undeclare()
+        goal_pub.undeclare()
+
+
+def _held_goal(hub: Hub) -> tuple[float, float] | None:
+    for reply in hub.session.get(keys.goal(hub.fleet, ROBOT), timeout=1.0):
+        if reply.ok is not None:
+            goal = decode(reply.ok.payload.to_bytes(), Goal)
+            return goal.x_m, goal.y_m
+    return None
+
+
+def test_no_failover_holds_still(hub, start_agent):
+    agent = start_agent("--no-failover")
+    assert wait_for(lambda: hub.n_poses() >= 3, 15.0), agent.output()
+    token = hub.session.liveliness().declare_token(keys.alive_master(hub.fleet))
+    assert wait_for(lambda: _status(hub, lambda s: s.master_alive), 5.0)
+    token.undeclare()
+    assert wait_for(lambda: _status(hub, lambda s: not s.master_alive), 3.0)
+    n = hub.n_poses()
+    assert wait_for(lambda: hub.n_poses() > n + 10, 5.0)
+    assert hub.status().controller == "none"
+    assert hub.status().handovers == 0
+    assert all(abs(p.v_m_s) < 0.01 for p in hub.poses_since(n))
+
+
+def test_a_restarted_agent_stays_stopped_while_the_estop_is_latched(hub, start_agent, tmp_path):
+    agent = start_agent()
+    assert wait_for(lambda: hub.n_poses() >= 3, 15.0), agent.output()
+    # A real master holds the latch too (it waits for robots 2 and 3 of fig2 and never drives).
+    log = (tmp_path / "master.log").open("wb")
+    master = subprocess.Popen(fleet_cmd("master", "--config", str(agent.config)), stdout=log,
+                              stderr=subprocess.STDOUT)  # fmt: skip
+    try:
+        assert wait_for(lambda: _latched(hub) is False, 15.0)
+        estop = fleet_cmd("estop", "--fleet", hub.fleet, "--zenoh-connect", hub.endpoint)
+        subprocess.run(estop, check=True, timeout=20, capture_output=True)
+        assert wait_for(lambda: _latched(hub) is True, 5.0)
+        agent.proc.kill()
+        agent.proc.wait(timeout=5)
+        with hub.lock:
+            hub.statuses.clear()
+        again = start_agent()
+        assert wait_for(lambda: hub.status() is not None, 15.0), again.output()
+        with hub.lock:
+            first = hub.statuses[0]
+        assert first.estopped, again.output()
+        assert "e-stop is ENGAGED" in again.output()
+        subprocess.run([*estop, "--release"], check=True, timeout=20, capture_output=True)
+        assert wait_for(lambda: _status(hub, lambda s: not s.estopped), 5.0)
+        assert wait_for(lambda: _latched(hub) is False, 5.0)
+    finally:
+        stop_process(master)
+        log.close()
+
+
+def _latched(hub: Hub) -> bool | None:
+    """True/False when every holder answers alike, None when none answers."""
+    from fleet.schemas.messages import EStop
+
+    answers = [decode(r.ok.payload.to_bytes(), EStop).engaged
+               for r in hub.session.get(keys.estop_latch(hub.fleet), timeout=1.0)
+               if r.ok is not None]  # fmt: skip
+    if not answers:
+        return None
+    return all(answers) if all(answers) or not any(answers) else None

@@ -1,0 +1,56 @@
+"""Imports point one way (docs/design.md, "Packages and imports").
+
+``schemas`` <- ``control`` <- {``sim_robot``, ``agent``, ``master``}; ``control`` has no
+middleware (no zenoh, no pyserial); ``sim_robot``, ``agent`` and ``master`` never import one
+another; the operator tools are no part of the agent. Every import counts, at module level or
+inside a function.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+SRC = Path(__file__).resolve().parents[1] / "src" / "fleet"
+
+# package -> the top-level modules (fleet.X or third-party) it must never import.
+FORBIDDEN: dict[str, tuple[str, ...]] = {
+    "schemas": ("fleet.control", "fleet.bus", "fleet.sim_robot", "fleet.agent", "fleet.tools",
+                "fleet.master", "fleet.runner", "fleet.observe", "fleet.security", "zenoh",
+                "serial"),
+    "control": ("fleet.bus", "fleet.sim_robot", "fleet.agent", "fleet.tools", "fleet.master",
+                "fleet.runner", "fleet.observe", "fleet.security", "zenoh", "serial"),
+    "bus": ("fleet.control", "fleet.sim_robot", "fleet.agent", "fleet.tools", "fleet.master",
+            "fleet.runner", "fleet.observe", "serial"),
+    "sim_robot": ("fleet.agent", "fleet.tools", "fleet.master", "fleet.runner", "fleet.observe"),
+    "agent": ("fleet.master", "fleet.sim_robot", "fleet.tools", "fleet.runner", "fleet.observe"),
+    "master": ("fleet.agent", "fleet.sim_robot", "fleet.tools", "fleet.runner", "fleet.observe"),
+    "tools": ("fleet.agent", "fleet.master", "fleet.sim_robot", "fleet.runner", "fleet.observe"),
+    "observe": ("fleet.agent", "fleet.tools", "fleet.master", "fleet.runner"),
+}  # fmt: skip
+
+
+def _imports(path: Path) -> list[tuple[int, str]]:
+    """(line, module) of every absolute import in ``path``."""
+    found = []
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"), str(path))):
+        if isinstance(node, ast.Import):
+            found += [(node.lineno, alias.name) for alias in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            found.append((node.lineno, node.module))
+    return found
+
+
+@pytest.mark.parametrize("package", sorted(FORBIDDEN))
+def test_package_imports_point_one_way(package: str) -> None:
+    files = sorted((SRC / package).rglob("*.py"))
+    assert files, f"no package fleet.{package}"
+    problems = [
+        f"{path.relative_to(SRC.parent)}:{line}: fleet.{package} imports {module}"
+        for path in files
+        for line, module in _imports(path)
+        if any(module == bad or module.startswith(bad + ".") for bad in FORBIDDEN[package])
+    ]
+    assert not problems, "\n".join(problems)

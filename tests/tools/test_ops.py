@@ -1,0 +1,39 @@
+"""Pure parts of the operator tools: echo lines and status lines."""
+
+import json
+
+from fleet.schemas.messages import Pose, RobotPhase, RobotStatus, encode
+from fleet.tools.ops import RobotRow, echo_line, format_status
+
+
+def test_echo_line_decodes_or_reports_error():
+    pose = Pose(
+        robot_id=2, seq=5, stamp_ns=9, x_m=1.0, y_m=2.0, theta_rad=0.5, v_m_s=0.1, omega_rad_s=0.0
+    )
+    line = json.loads(echo_line("fleet/f/robot/2/pose", encode(pose)))
+    assert line["key"] == "fleet/f/robot/2/pose"
+    assert line["schema"] == "fleet.Pose"
+    assert line["seq"] == 5
+    bad = json.loads(echo_line("k", b"\x00\x01"))
+    assert bad["key"] == "k"
+    assert "error" in bad
+
+
+def test_format_status():
+    s = RobotStatus(
+        robot_id=1,
+        stamp_ns=1,
+        model="p3dx",
+        mode="centralized",
+        phase=RobotPhase.DRIVING,
+        link_up=True,
+        motors_enabled=True,
+        estopped=False,
+        latency_p50_ms=1.25,
+        dropped_invalid=3,
+    )
+    line = format_status(RobotRow(1, s))
+    assert "p3dx" in line
+    assert "p50 1.25 ms" in line
+    assert "3 invalid" in line
+    assert "no status" in format_status(RobotRow(4, None))
