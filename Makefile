@@ -9,8 +9,8 @@ $(BIN)/python:
 	$(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
 
-$(STAMP): $(BIN)/python pyproject.toml
-	$(BIN)/python -m pip install -q -e '.[dev]'
+$(STAMP): $(BIN)/python pyproject.toml Makefile
+	$(BIN)/python -m pip install -q -e '.[dev,bench]'
 	touch $(STAMP)
 
 setup: $(STAMP)
@@ -30,7 +30,6 @@ demo: setup
 	$(BIN)/fleet run case3 --mode centralized
 
 bench: setup
-	$(BIN)/python -m pip install -q -e '.[dev,bench]'
 	$(BIN)/fleet bench controller
 	$(BIN)/fleet bench sim
 

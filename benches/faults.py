@@ -17,7 +17,13 @@ which one fault is injected, once, while robots are moving (at least two robots 
 - ``router-kill``: SIGKILL of the run's router (``fleet router``, a child process for this
   fault), restarted ``pause_s`` later: every robot stops (command timeout; an agent cut off from
   the router does not fail over, it would drive blind to the others), the processes reconnect by
-  themselves and the robots continue.
+  themselves and the robots continue;
+- ``link-down``: where network namespaces can be made (root, ``ip``, veth pairs), robot
+  ``agent_robot``'s agent runs in a namespace of its own (:mod:`fleet.runner.netns`: a LAN link
+  to the router, a "serial cable" to the simulator) and its LAN link is set down for
+  ``pause_s``, then up: that robot stops (command timeout) and holds still, since an agent cut
+  off from the router does not fail over; the others drive on under the master; back on the
+  LAN, it rejoins and continues. Elsewhere the fault is skipped, with the reason.
 
 Per run: the time from the fault until every robot was stopped or driven by a new controller,
 the time from the fault until every interrupted robot moved again, the time from the end of the
@@ -27,12 +33,15 @@ largest final distance to those goals. Targets: 0 contacts and every goal reache
 resumption <= 1.5 s after the fault ends.
 
 The robots that had reached their goal before the fault, or that never stopped, count as
-resumed at once. Times are the runner's wall clock (monotonic), at the run's time scale.
+resumed at once. For ``link-down`` only the cut-off robot counts: the others are meant to drive
+on, and any of them that stops during the fault is noted. Times are the runner's wall clock
+(monotonic), at the run's time scale.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -42,14 +51,16 @@ import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from fleet.runner.errors import RunError
 from fleet.runner.launch import LaunchOptions, RunSnapshot, run_distributed
+from fleet.runner.netns import RobotNetns, robot_netns, unavailable_reason
 from fleet.runner.processes import Child, ProcessGroup
 from fleet.schemas.config import load_scenario
 
 __all__ = ["FAULTS", "FaultInjector", "FaultResult", "main", "run_fault"]
 
 FAULTS = ("master-kill", "master-stop", "master-restart", "agent-kill", "sim-restart",
-          "router-kill")  # fmt: skip
+          "router-kill", "link-down")  # fmt: skip
 MOVING_M_S = 0.05  # a robot faster than this (m/s), or turning faster than MOVING_RAD_S, moves
 MOVING_RAD_S = 0.15
 STOPPED_M_S = 0.02  # ... one slower than this and turning slower than STOPPED_RAD_S stands
@@ -58,11 +69,13 @@ STOPPED_RAD_S = 0.05
 FAULT_WINDOW_S = 1.5
 RESUME_TARGET_S = 1.5
 _NS = 1_000_000_000
+VICTIM_ROBOT = 2  # whose agent agent-kill kills, whose link link-down cuts
 
 
 @dataclass
 class FaultResult:
-    """What one fault run measured (times in s of wall clock)."""
+    """What one fault run measured (times in s of wall clock); ``skipped``: why the fault
+    could not be run here (``link-down`` without network namespaces), empty when it was."""
 
     fault: str
     injected: bool = False
@@ -75,6 +88,7 @@ class FaultResult:
     max_goal_error_m: float | None = None
     handovers: int = 0
     outcome: str = ""
+    skipped: str = ""
     goals_before: dict[int, tuple[float, float]] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
 
@@ -92,13 +106,19 @@ class FaultInjector:
     Args:
         fault: one of :data:`FAULTS`.
         pause_s: how long a stopped or killed process stays down (s, wall), for master-stop,
-            master-restart and router-kill.
+            master-restart and router-kill, and how long link-down's link is down.
         inject_after_s: earliest simulated time of the fault (s).
-        agent_robot: whose agent ``agent-kill`` kills.
+        agent_robot: whose agent ``agent-kill`` kills; whose link ``link-down`` cuts.
+        link: for ``link-down``, the namespace of robot ``agent_robot``'s agent.
     """
 
     def __init__(
-        self, fault: str, pause_s: float = 3.0, inject_after_s: float = 4.0, agent_robot: int = 2
+        self,
+        fault: str,
+        pause_s: float = 3.0,
+        inject_after_s: float = 4.0,
+        agent_robot: int = VICTIM_ROBOT,
+        link: RobotNetns | None = None,
     ) -> None:
         if fault not in FAULTS:
             raise ValueError(f"unknown fault {fault!r}; expected one of {', '.join(FAULTS)}")
@@ -106,6 +126,7 @@ class FaultInjector:
         self.pause_ns = round(pause_s * _NS)
         self.inject_after_s = inject_after_s
         self.agent_robot = agent_robot
+        self.link = link
         self.result = FaultResult(fault)
         self._t0_ns: int | None = None
         self._end_ns: int | None = None
@@ -115,6 +136,7 @@ class FaultInjector:
         self._stopped_at: dict[int, int] = {}
         self._handed_at: dict[int, int] = {}
         self._resumed_at: dict[int, int] = {}
+        self._open_stop: dict[int, int] = {}  # robot id -> since when it stands (ns)
         self._last: RunSnapshot | None = None
 
     def _victim_name(self) -> str:
@@ -130,13 +152,30 @@ class FaultInjector:
         if self._t0_ns is not None:
             self._observe(snap)
         down = self._victim_name()
+        if self.fault == "link-down":
+            return frozenset()  # every process stays up: only a link is cut
         if self._t0_ns is not None and (self._end_ns is None or self.fault == "master-kill"):
             return frozenset({down})
         return frozenset()
 
+    def _set_link(self, up: bool) -> bool:
+        """link-down: set the robot's LAN link up or down; False (noted) when that failed."""
+        if self.link is None:
+            self.result.notes.append("no network namespace for this run")
+            return False
+        try:
+            self.link.set_lan(up)
+        except RunError as exc:
+            self.result.notes.append(f"link not set {'up' if up else 'down'}: {exc}")
+            return False
+        return True
+
     def _maybe_inject(self, group: ProcessGroup, snap: RunSnapshot) -> None:
         moving = [r for r, v in snap.speeds_m_s.items() if v > MOVING_M_S]  # driving, not turning
         if snap.sim_time_s < self.inject_after_s or len(moving) < min(2, len(snap.speeds_m_s)):
+            return
+        if self.fault == "link-down":
+            self._cut_link(snap)
             return
         victim = next((c for c in group.children if c.name == self._victim_name()), None)
         if victim is None:
@@ -158,8 +197,25 @@ class FaultInjector:
             group.restart(victim)
             self._end_ns = snap.wall_ns
 
+    def _cut_link(self, snap: RunSnapshot) -> None:
+        if not self._set_link(False):
+            self._t0_ns = self._end_ns = snap.wall_ns
+            return
+        self._t0_ns = snap.wall_ns
+        self.result.injected = True
+        self.result.injected_at_sim_s = round(snap.sim_time_s, 2)
+        self.result.goals_before = {r: (g.x_m, g.y_m) for r, g in snap.goals.items()}
+        self._reached_before = {r for r, g in snap.goals.items() if g.reached}
+        self._handovers0 = {r: s.handovers for r, s in snap.statuses.items()}
+
     def _maybe_end(self, group: ProcessGroup, snap: RunSnapshot) -> None:
-        if snap.wall_ns - self._t0_ns < self.pause_ns or self._victim is None:
+        if snap.wall_ns - self._t0_ns < self.pause_ns:
+            return
+        if self.fault == "link-down":
+            self._set_link(True)
+            self._end_ns = snap.wall_ns
+            return
+        if self._victim is None:
             return
         if self.fault == "master-stop":
             os.kill(self._victim.pid, signal.SIGCONT)
@@ -175,11 +231,15 @@ class FaultInjector:
             status = snap.statuses.get(rid)
             if status is not None and status.handovers > self._handovers0.get(rid, 0):
                 self._handed_at.setdefault(rid, now)
+            # Every interruption counts (a failover's and a hand-back's): the resumption is the
+            # end of the last one that began within the fault's window.
             if v < STOPPED_M_S and w < STOPPED_RAD_S:
-                if rid not in self._stopped_at and (window_end is None or now <= window_end):
-                    self._stopped_at[rid] = now
-            elif ((v > MOVING_M_S or w > MOVING_RAD_S) and rid in self._stopped_at
-                  and rid not in self._resumed_at):  # fmt: skip
+                if rid not in self._open_stop and (window_end is None or now <= window_end):
+                    self._open_stop[rid] = now
+                    self._stopped_at.setdefault(rid, now)
+                    self._resumed_at.pop(rid, None)
+            elif (v > MOVING_M_S or w > MOVING_RAD_S) and rid in self._open_stop:
+                del self._open_stop[rid]
                 self._resumed_at[rid] = now
 
     def finish(self, report: dict) -> FaultResult:
@@ -209,6 +269,9 @@ class FaultInjector:
         if not r.injected or self._t0_ns is None or self._end_ns is None:
             return r
         robots = set(r.goals_before) - self._reached_before
+        if self.fault == "link-down":
+            self._note_link_down(robots)
+            robots &= {self.agent_robot}
         affected = [rid for rid in robots if rid in self._stopped_at or rid in self._handed_at]
         first = [min(t for t in (self._stopped_at.get(rid), self._handed_at.get(rid))
                      if t is not None) for rid in affected]  # fmt: skip
@@ -229,6 +292,26 @@ class FaultInjector:
         r.resumed_after_start_s = round((max(resumed) - self._t0_ns) / _NS, 3) if resumed else 0.0
         return r
 
+    def _note_link_down(self, robots: set[int]) -> None:
+        """link-down's notes: the cut-off robot's own times, a failover of it (it must not
+        fail over), and the other robots that stopped during the fault."""
+        r, rid, t0 = self.result, self.agent_robot, self._t0_ns
+        stopped, resumed = self._stopped_at.get(rid), self._resumed_at.get(rid)
+        if stopped is not None:
+            back = ""
+            if resumed is not None:
+                back_s = max(0, resumed - self._end_ns) / _NS
+                back = f", moving again {back_s:.2f} s after the link was back"
+            r.notes.append(f"robot {rid} stopped {(stopped - t0) / _NS:.2f} s after the cut{back}")
+        elif rid in robots:
+            r.notes.append(f"robot {rid} did not stop while cut off")
+        if rid in self._handed_at:
+            r.notes.append(f"FINDING: robot {rid} failed over while cut off from the router "
+                           f"({(self._handed_at[rid] - t0) / _NS:.2f} s after the cut)")  # fmt: skip
+        others = sorted(o for o in robots - {rid} if o in self._stopped_at)
+        if others:
+            r.notes.append(f"robots {others} also stood still during the fault")
+
 
 def run_fault(
     fault: str,
@@ -239,16 +322,33 @@ def run_fault(
     pause_s: float = 3.0,
     seed: int = 0,
 ) -> tuple[FaultResult, dict]:
-    """One distributed run with ``fault`` injected; (the fault's result, the run's report)."""
-    injector = FaultInjector(fault, pause_s=pause_s)
-    options = LaunchOptions(scenario_ref=scenario, scenario=load_scenario(scenario), mode=mode,
-                            out_dir=out_dir, time_scale=time_scale, seed=seed, progress=False,
-                            # A killed agent must find its pose in its pose file, as on a
-                            # real robot; a restarted simulator's robots are found by SIM_STAT.
-                            pose_from_sim=fault != "agent-kill",
-                            router_process=fault == "router-kill", hook=injector)  # fmt: skip
-    result = run_distributed(options)
-    return injector.finish(result.report), result.report
+    """One distributed run with ``fault`` injected; (the fault's result, the run's report).
+
+    ``link-down`` where namespaces cannot be made: no run, a result with ``skipped`` set (the
+    reason, also in its notes) and an empty report. Its namespace is removed after the run,
+    whatever happened.
+    """
+    with contextlib.ExitStack() as stack:
+        link = None
+        if fault == "link-down":
+            reason = unavailable_reason()
+            try:
+                link = stack.enter_context(robot_netns(VICTIM_ROBOT)) if reason is None else None
+            except RunError as exc:
+                reason = f"cannot make the robot's network namespace: {exc}"
+            if link is None:
+                return FaultResult(fault, skipped=reason, notes=[f"skipped: {reason}"]), {}
+        injector = FaultInjector(fault, pause_s=pause_s, link=link)
+        options = LaunchOptions(scenario_ref=scenario, scenario=load_scenario(scenario),
+                                mode=mode, out_dir=out_dir, time_scale=time_scale, seed=seed,
+                                progress=False,
+                                # A killed agent must find its pose in its pose file, as on a
+                                # real robot; a restarted simulator's robots are found by SIM_STAT.
+                                pose_from_sim=fault != "agent-kill",
+                                router_process=fault == "router-kill", hook=injector,
+                                netns=link)  # fmt: skip
+        result = run_distributed(options)
+        return injector.finish(result.report), result.report
 
 
 def _fmt(value: object) -> str:
@@ -269,7 +369,7 @@ def format_table(results: list[FaultResult]) -> str:
     rows = [head] + [
         (r.fault, _fmt(r.injected_at_sim_s), _fmt(r.to_stopped_or_handed_s),
          _fmt(r.resumed_after_start_s), _fmt(r.resumed_after_end_s), _fmt(r.contacts), _fmt(r.all_reached),
-         _fmt(r.max_goal_error_m), _fmt(r.handovers), _fmt(r.met))
+         _fmt(r.max_goal_error_m), _fmt(r.handovers), "skipped" if r.skipped else _fmt(r.met))
         for r in results
     ]  # fmt: skip
     widths = [max(len(row[k]) for row in rows) for k in range(len(head))]
@@ -280,7 +380,8 @@ def format_table(results: list[FaultResult]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run the fault runs; print the table (or JSON); exit 1 when a target is missed."""
+    """Run the fault runs; print the table (or JSON); exit 1 when a target is missed (a
+    skipped fault misses none)."""
     p = argparse.ArgumentParser(prog="fleet bench faults", description=__doc__.split("\n")[0])
     p.add_argument("--scenario", default="case3", help="scenario (default case3)")
     p.add_argument("--faults", default=",".join(FAULTS),
@@ -305,7 +406,8 @@ def main(argv: list[str] | None = None) -> int:
                                     args.time_scale, args.pause_s)  # fmt: skip
         results.append(result)
         if not args.json:
-            print(f"{fault}: {'met' if result.met else 'MISSED'} {'; '.join(result.notes)}",
+            verdict = "skipped" if result.skipped else "met" if result.met else "MISSED"
+            print(f"{fault}: {verdict} {'; '.join(result.notes)}",
                   file=sys.stderr)  # fmt: skip
     data = [dict(r.__dict__, met=r.met) for r in results]
     (out / "results.json").write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
@@ -314,7 +416,7 @@ def main(argv: list[str] | None = None) -> int:
     else:
         print(format_table(results))
         print(f"\nresults: {out / 'results.json'}")
-    return 0 if all(r.met for r in results) else 1
+    return 0 if all(r.met or r.skipped for r in results) else 1
 
 
 if __name__ == "__main__":

@@ -34,12 +34,9 @@ def test_histogram_covers_several_rules(result):
     assert sum(1 for count in result["rule_fired"].values() if count > 0) >= 6
 
 
-def test_peer_numbers_or_a_clear_skip(result):
-    if not result["peer_available"]:
-        assert "scikit-fuzzy" in result["peer_note"]
-        assert result["peer_median_us"] is None
-        assert result["speedup"] is None
-        return
+def test_peer_numbers_and_agreement(result):
+    # `make test` installs the bench extra: the peer must be there (its absence is the next test).
+    assert result["peer_available"], result["peer_note"]
     assert result["peer_n"] == 300
     for key in ("peer_median_us", "peer_p99_us", "peer_infer_median_us", "speedup"):
         assert math.isfinite(result[key])

@@ -2,26 +2,32 @@
 
 Every run is real processes (simulator, three agents, a master) at time scale 2; the fault
 comes while robots are moving. The targets are the issue's: 0 contacts, every robot at the
-goals agreed before the fault, moving again within 1.5 s of the end of the fault.
+goals agreed before the fault, moving again within 1.5 s of the end of the fault. ``link-down``
+needs network namespaces (root, ``ip``, veth pairs): skipped with the reason elsewhere.
 """
 
 from __future__ import annotations
 
 import json
+import os
 
 import pytest
 
 from benches import faults
+from fleet.runner.netns import ip
 
 pytestmark = pytest.mark.slow
 
 
 @pytest.mark.parametrize(
     "fault",
-    ["master-kill", "master-stop", "master-restart", "agent-kill", "sim-restart", "router-kill"],
-)
+    ["master-kill", "master-stop", "master-restart", "agent-kill", "sim-restart", "router-kill",
+     "link-down"],
+)  # fmt: skip
 def test_fault_is_survived(fault, tmp_path):
     result, report = faults.run_fault(fault, tmp_path / fault, pause_s=2.0)
+    if result.skipped:
+        pytest.skip(result.skipped)
     assert result.injected, result.notes
     assert result.contacts == 0, report["contact_pairs"]
     assert result.resumed_after_end_s is not None, result.notes
@@ -32,6 +38,18 @@ def test_fault_is_survived(fault, tmp_path):
         per_robot = {int(k): v for k, v in report["handovers"].items()}
         expected = 1 if fault == "master-kill" else 2
         assert per_robot == {1: expected, 2: expected, 3: expected}, per_robot
+    if fault == "link-down":
+        # The cut-off robot stopped and held still (no failover: it cannot see the others);
+        # the master kept the rest.
+        assert {int(k): v for k, v in report["handovers"].items()} == {1: 0, 2: 0, 3: 0}
+        assert not any(n.startswith("FINDING") for n in result.notes), result.notes
+        assert any(n.startswith("robot 2 stopped") for n in result.notes), result.notes
+        assert "HANDOVER" not in (logs / "agent2.log").read_text()
+        # Command timeout (0.5 s) plus braking, wall clock at time scale 2.
+        assert result.to_stopped_or_handed_s is not None
+        assert result.to_stopped_or_handed_s <= 2.0
+        # The robot's namespace (and with it its veth pairs) is gone.
+        assert f"fleet{os.getpid()}" not in ip("netns", "list").stdout
     if not result.all_reached and report["outcome"] == "timeout":
         # Failover worked (asserted above), but a robot's navigator wedged itself beside a
         # box and held still until the time limit: the navigator's known residual failure
@@ -39,7 +57,11 @@ def test_fault_is_survived(fault, tmp_path):
         pytest.xfail(f"navigation deadlock after the fault, not a failover fault: {result.notes}")
     assert result.all_reached, (result.notes, report["robots"])
     assert result.max_goal_error_m is not None
-    assert result.max_goal_error_m <= 0.15
+    # A killed agent resumes from its pose file, which cannot know how far the robot coasted
+    # after the kill (~0.09 m braking from 0.38 m/s) nor what moved since the last write (up to
+    # 0.1 s: 0.076 m at time scale 2): its robot's belief may be off by that much at its goal.
+    bound_m = 0.3 if fault == "agent-kill" else 0.15
+    assert result.max_goal_error_m <= bound_m
     assert result.met
     if fault == "master-restart":
         assert "adopted from the agents" in (logs / "master.log").read_text()
@@ -69,3 +91,18 @@ def test_table_json_and_exit_code(tmp_path, capsys, monkeypatch):
     assert table.splitlines()[0].startswith("| fault ")
     with pytest.raises(ValueError, match="unknown fault"):
         faults.FaultInjector("power-cut")
+
+
+def test_link_down_is_skipped_with_the_reason_where_namespaces_cannot_be_made(
+    tmp_path, monkeypatch, capsys
+):
+    monkeypatch.setattr(faults, "unavailable_reason", lambda: "network namespaces need root")
+    result, report = faults.run_fault("link-down", tmp_path / "ld")
+    assert (result.injected, result.skipped, report) == (False, "network namespaces need root", {})
+    assert result.notes == ["skipped: network namespaces need root"]
+    assert not (tmp_path / "ld").exists()  # nothing was run
+    # A skipped fault misses no target: the exit code says so, the table says skipped.
+    assert faults.main(["--faults", "link-down", "--out", str(tmp_path)]) == 0
+    row = capsys.readouterr().out.splitlines()[2]
+    assert row.startswith("| link-down "), row
+    assert row.endswith("| skipped |"), row

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import subprocess
 import sys
 import threading
@@ -27,6 +26,7 @@ from pathlib import Path
 
 import pytest
 
+from fleet.runner.netns import ip, unavailable_reason
 from fleet.security.keys import init_ca, issue
 
 pytestmark = pytest.mark.slow
@@ -54,63 +54,40 @@ offset_m = [0.0, 1.5]
 """
 
 
-def _ip(*args: str, check: bool = True) -> subprocess.CompletedProcess:
-    return subprocess.run(["ip", *args], capture_output=True, text=True, timeout=20, check=check)
-
-
 def _ns(host: str) -> str:
     return f"{TAG}{host}"
 
 
-def _skip_reason() -> str | None:
-    if os.geteuid() != 0:
-        return "network namespaces need root"
-    if shutil.which("ip") is None:
-        return "no `ip` (iproute2) on this machine"
-    probe = f"{TAG}probe"
-    made = _ip("netns", "add", probe, check=False)
-    if made.returncode != 0:
-        return f"cannot create a network namespace: {made.stderr.strip()}"
-    try:
-        veth = _ip("-n", probe, "link", "add", "x0", "type", "veth", "peer", "name", "x1",
-                   check=False)  # fmt: skip
-        if veth.returncode != 0:
-            return f"cannot create a veth pair: {veth.stderr.strip()}"
-    finally:
-        _ip("netns", "del", probe, check=False)
-    return None
-
-
 def _teardown() -> None:
     for host in ("r", *HOSTS):
-        _ip("netns", "del", _ns(host), check=False)
+        ip("netns", "del", _ns(host), check=False)
 
 
 def _build() -> None:
     """Namespaces, the LAN bridge in the router's, LAN veths and the serial veths."""
     for host in ("r", *HOSTS):
-        _ip("netns", "add", _ns(host))
-        _ip("-n", _ns(host), "link", "set", "lo", "up")
+        ip("netns", "add", _ns(host))
+        ip("-n", _ns(host), "link", "set", "lo", "up")
     r = _ns("r")
-    _ip("-n", r, "link", "add", "br0", "type", "bridge")
-    _ip("-n", r, "addr", "add", f"{LAN_IP['r']}/24", "dev", "br0")
-    _ip("-n", r, "link", "set", "br0", "up")
+    ip("-n", r, "link", "add", "br0", "type", "bridge")
+    ip("-n", r, "addr", "add", f"{LAN_IP['r']}/24", "dev", "br0")
+    ip("-n", r, "link", "set", "br0", "up")
     for host in HOSTS:
         # Both ends are made inside the router's namespace, then one end moves to the host.
-        _ip("-n", r, "link", "add", f"b{host}", "type", "veth", "peer", "name", f"l{host}")
-        _ip("-n", r, "link", "set", f"l{host}", "netns", _ns(host))
-        _ip("-n", r, "link", "set", f"b{host}", "master", "br0")
-        _ip("-n", r, "link", "set", f"b{host}", "up")
-        _ip("-n", _ns(host), "addr", "add", f"{LAN_IP[host]}/24", "dev", f"l{host}")
-        _ip("-n", _ns(host), "link", "set", f"l{host}", "up")
+        ip("-n", r, "link", "add", f"b{host}", "type", "veth", "peer", "name", f"l{host}")
+        ip("-n", r, "link", "set", f"l{host}", "netns", _ns(host))
+        ip("-n", r, "link", "set", f"b{host}", "master", "br0")
+        ip("-n", r, "link", "set", f"b{host}", "up")
+        ip("-n", _ns(host), "addr", "add", f"{LAN_IP[host]}/24", "dev", f"l{host}")
+        ip("-n", _ns(host), "link", "set", f"l{host}", "up")
     s = _ns("s")
     for k in (1, 2):
-        _ip("-n", s, "link", "add", f"c{k}", "type", "veth", "peer", "name", f"d{k}")
-        _ip("-n", s, "link", "set", f"d{k}", "netns", _ns(f"a{k}"))
-        _ip("-n", s, "addr", "add", f"198.18.{k}.1/30", "dev", f"c{k}")
-        _ip("-n", s, "link", "set", f"c{k}", "up")
-        _ip("-n", _ns(f"a{k}"), "addr", "add", f"198.18.{k}.2/30", "dev", f"d{k}")
-        _ip("-n", _ns(f"a{k}"), "link", "set", f"d{k}", "up")
+        ip("-n", s, "link", "add", f"c{k}", "type", "veth", "peer", "name", f"d{k}")
+        ip("-n", s, "link", "set", f"d{k}", "netns", _ns(f"a{k}"))
+        ip("-n", s, "addr", "add", f"198.18.{k}.1/30", "dev", f"c{k}")
+        ip("-n", s, "link", "set", f"c{k}", "up")
+        ip("-n", _ns(f"a{k}"), "addr", "add", f"198.18.{k}.2/30", "dev", f"d{k}")
+        ip("-n", _ns(f"a{k}"), "link", "set", f"d{k}", "up")
 
 
 @dataclass
@@ -155,7 +132,7 @@ def _wait(pred, timeout_s: float, poll_s: float = 0.05) -> bool:
 
 @pytest.fixture
 def netns() -> Iterator[None]:
-    reason = _skip_reason()
+    reason = unavailable_reason(f"{TAG}probe")
     if reason is not None:
         pytest.skip(reason)
     try:
@@ -219,7 +196,7 @@ def test_partitioned_robot_stops_within_the_timeout_and_rejoins(netns, tmp_path)
         assert _wait(lambda: truth.speed(1) > 0.05 and truth.speed(2) > 0.05, 60.0), _logs(procs)
         _wait(lambda: False, 1.0)  # let robot 2 get up to speed (1 s)
 
-        _ip("-n", _ns("a2"), "link", "set", "la2", "down")
+        ip("-n", _ns("a2"), "link", "set", "la2", "down")
         cut = truth.latest(2)
         stopped = _wait(lambda: truth.speed(2) < 0.01, 5.0)
         after = truth.latest(2)
@@ -232,7 +209,7 @@ def test_partitioned_robot_stops_within_the_timeout_and_rejoins(netns, tmp_path)
         _wait(lambda: False, 2.0)  # partitioned for 2 s more: it must not move
         assert abs(truth.latest(2)["x_m"] - held["x_m"]) < 0.01
 
-        _ip("-n", _ns("a2"), "link", "set", "la2", "up")
+        ip("-n", _ns("a2"), "link", "set", "la2", "up")
         assert _wait(lambda: truth.speed(2) > 0.05, 30.0), _logs(procs)
         for name, proc, _log in procs:
             assert proc.poll() is None, (name, _logs(procs))

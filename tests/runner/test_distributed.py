@@ -171,7 +171,10 @@ def test_navigator_is_passed_to_the_controllers(mode: str, tmp_path: Path) -> No
                             out_dir=tmp_path, navigator="paper", progress=False)  # fmt: skip
     log = _StartLog()
     _start_children(options, log, "f", "tcp/127.0.0.1:1", 30_000, tmp_path / "fleet.toml")
-    controllers = ["agent1", "agent2"] if mode == "decentralized" else ["master"]
+    # The agents' own controllers drive in decentralized mode and after a master failover.
+    controllers = (
+        ["agent1", "agent2"] if mode == "decentralized" else ["agent1", "agent2", "master"]
+    )
     for name, args in log.args.items():
         has = "--navigator" in args and args[args.index("--navigator") + 1] == "paper"
         assert has == (name in controllers), (name, args)

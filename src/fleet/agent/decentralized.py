@@ -68,6 +68,8 @@ log = logging.getLogger(__name__)
 # agents run the same number of rounds without exchanging it.
 _SPREAD_BOUND_M = 100.0
 _AGE_WINDOW = 10_000
+# With an adopted goal, how long (ns) to wait for every other robot's first pose before driving.
+_SIGHTING_WAIT_NS = 1_000_000_000
 
 
 class DecentralizedController:
@@ -99,6 +101,7 @@ class DecentralizedController:
         self._goal_fixed = False
         # A goal the fleet already agreed on (failover, restart) is kept: no new rounds.
         self._adopted = ctx.goal is not None and self.spec.style == "goal"
+        self._built_ns = time.monotonic_ns()
         if self._adopted:
             self._goal_fixed = True
             self.driver.set_goal(float(ctx.goal[0]), float(ctx.goal[1]))
@@ -175,8 +178,15 @@ class DecentralizedController:
         return result.v_m_s, result.omega_rad_s
 
     def _adopted_goal(self, pose: Pose, sonar: SonarScan, now: int) -> tuple[float, float]:
-        """Goal style with the fleet's agreed goal: navigation only."""
+        """Goal style with the fleet's agreed goal: navigation only, once every other robot's
+        pose has been seen (a controller built at a failover starts blind to them; poses come
+        at 10 Hz) or ``_SIGHTING_WAIT_NS`` passed (a robot whose agent is down sends none)."""
         with self._lock:
+            unseen = tuple(j for j in self.spec.ids
+                           if j != self.rid and self.driver.book.position(j) is None)  # fmt: skip
+            if unseen and now - self._built_ns < _SIGHTING_WAIT_NS:
+                self._waiting, self._phase = unseen, RobotPhase.WAITING_NEIGHBOURS
+                return 0.0, 0.0
             result, update = self._drive(pose, sonar, now)
         if not result.held:
             self._waiting = ()

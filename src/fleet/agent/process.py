@@ -84,8 +84,9 @@ log = logging.getLogger(__name__)
 
 _NS = 1_000_000_000
 # After regaining the router, how long (ns) the master's token may take to come back before the
-# agent counts the master as lost (tokens are re-announced within milliseconds of a reconnect).
-_REJOIN_GRACE_NS = 500_000_000
+# agent counts the master as lost: the master reconnects within the clients' longest retry
+# period (1 s, fleet.bus.session) after the agent did, and re-announces its token at once.
+_REJOIN_GRACE_NS = 1_500_000_000
 # SonarScan forbids inf: a disc never read is reported with this age (s), as the schema says.
 NEVER_READ_AGE_S = 1e9
 _READ_SLICE_S = 0.2
@@ -285,6 +286,7 @@ class Agent:
         # Since when the router has been reachable (long ago: from the start); None while cut
         # off.
         self._reachable_since_ns: int | None = -_REJOIN_GRACE_NS
+        self._retry_take_over_ns = 0
         self.handovers = 0
         self._pose_pub: TypedPublisher | None = None
         self._sonar_pub: TypedPublisher | None = None
@@ -362,11 +364,11 @@ class Agent:
             self._fetch_estop_latch()
             entities.append(s.declare_queryable(keys.estop_latch(o.fleet), self._on_latch_query))
             entities.append(s.declare_queryable(keys.state(o.fleet, rid), self._on_state_query))
-            self._fetch_goals()
             entities.append(
                 subscribe_typed(s, keys.all_robots(o.fleet, "goal"), Goal, self._on_goal,
                                 self._goal_drops)
             )  # fmt: skip
+            self._fetch_goals()  # after subscribing: no goal published meanwhile is missed
             entities.append(
                 s.declare_queryable(keys.all_robots(o.fleet, "goal"), self._on_goal_query)
             )
@@ -728,8 +730,10 @@ class Agent:
     @property
     def _failover_enabled(self) -> bool:
         o = self.options
+        # Only with a router to lose: without connect endpoints (multicast peers) an agent
+        # cannot tell a dead master from its own isolation, and must not drive blind.
         return (o.mode != "decentralized" and o.config.failover.enabled
-                and o.controller_factory is not None)  # fmt: skip
+                and o.controller_factory is not None and bool(o.zenoh.connect))  # fmt: skip
 
     def _context(self) -> ControllerContext:
         o = self.options
@@ -792,35 +796,46 @@ class Agent:
         lost = self._master_seen and not self._master_alive
         # An agent cut off from the router lost everyone's token, the master's included: it
         # must not drive blind to the other robots' poses, so it stops (command timeout). Back
-        # on the router, it gives the master's token a moment to arrive before failing over.
-        if lost and self._isolated():
+        # on the router, it gives the master's token a moment to arrive before failing over,
+        # and asks the fleet whether the e-stop was engaged meanwhile.
+        if self._isolated():
             self._reachable_since_ns = None
             lost = False
-        elif lost and self._reachable_since_ns is None:
+        elif self._reachable_since_ns is None:
             self._reachable_since_ns = now
+            threading.Thread(target=self._fetch_estop_latch, daemon=True,
+                             name=f"agent-{self.options.robot_id}-latch").start()  # fmt: skip
         since = self._reachable_since_ns
         if lost and since is not None and now - since < _REJOIN_GRACE_NS:
             lost = False
-        if lost and not self._failed_over:
-            self._take_over()
+        if lost and not self._failed_over and now >= self._retry_take_over_ns:
+            self._take_over(now)
         elif not lost and self._failed_over:
             self._hand_back()
 
     def _isolated(self) -> bool:
-        """No router reachable, where the settings connect to one (client or peer)."""
-        if not self.options.zenoh.connect:
-            return False
+        """No router reachable (the settings connect to one: see ``_failover_enabled``)."""
         try:
             return not any(True for _ in self._session.info.routers_zid())
         except zenoh.ZError:
             return True
 
-    def _take_over(self) -> None:
+    def _take_over(self, now_ns: int) -> None:
         rid = self.options.robot_id
         ctx = self._context()
-        with self._ctrl_lock:
+        try:
+            # Built before the switch: the robot stands (command timeout) meanwhile, and a
+            # controller that cannot be built leaves the master's rules in place.
+            controller = self.options.controller_factory(ctx)
+        except Exception:  # any failure: stay stopped, retry in 1 s
+            self._retry_take_over_ns = now_ns + _NS
+            log.exception("robot %d: master lost, but the local controller failed to start: "
+                          "holding still", rid)  # fmt: skip
+            return
+        with self._ctrl_lock, self._tx_lock:
             self.gate.set_local(True)
-            self._controller = self.options.controller_factory(ctx)
+            self._send_locked((0.0, 0.0))
+            self._controller = controller
             self._failed_over = True
             self.handovers += 1
         log.warning("robot %d: HANDOVER master -> local controller (master lost; goal %s)",
@@ -829,10 +844,12 @@ class Agent:
 
     def _hand_back(self) -> None:
         with self._ctrl_lock:
-            controller, self._controller = self._controller, None
-            self.gate.set_local(False)
-            self._failed_over = False
-            self.handovers += 1
+            with self._tx_lock:
+                controller, self._controller = self._controller, None
+                self.gate.set_local(False)
+                self._send_locked((0.0, 0.0))
+                self._failed_over = False
+                self.handovers += 1
             if controller is not None:
                 controller.close()
         why = "master back" if self._master_alive else "router unreachable: holding still"
@@ -868,7 +885,13 @@ class Agent:
         next_status_ns = next_ns
         while not self._stop.is_set():
             now = time.monotonic_ns()
-            self._tick(now)
+            try:
+                self._tick(now)
+            except Exception:  # this loop is the command timeout: it must live on
+                log.exception("robot %d: tick failed: stopping the robot", self.options.robot_id)
+                self.gate.clear_command()
+                with self._tx_lock:
+                    self._send_locked((0.0, 0.0))
             if now >= next_status_ns:
                 self._publish_status(now)
                 next_status_ns = now + status_every_ns
@@ -882,6 +905,8 @@ class Agent:
         stalled_ns = now_ns - self._last_loop_ns
         self._last_loop_ns = now_ns
         self._arbitrate()
+        # A handover's own time is not a stall of the loop.
+        self._last_loop_ns = max(self._last_loop_ns, time.monotonic_ns())
         if not client.connected:
             return
         if stalled_ns > self.gate.timeout_ns:

@@ -236,6 +236,11 @@ class SafetyGate:
         if reason is None and cmd.source == "teleop":
             reason, teleop_left_ns = self._judge_teleop(cmd, wall)
         with self._lock:
+            if reason is None and (cmd.source not in self.sources
+                                   or local != (cmd.source == "agent")):  # fmt: skip
+                # Again under the lock: a failover switch (set_local) racing this command wins,
+                # so the controller handing over never leaves a command in force.
+                reason = Rejection.SOURCE
             if reason is None and self._estopped:
                 # Checked under the lock so that an e-stop racing this command always wins.
                 reason = Rejection.ESTOPPED

@@ -456,11 +456,16 @@ def query_typed(
     """``session.get(selector)``: every reply decoded as ``cls``, with its key, within
     ``timeout_s`` (s); error replies are skipped and undecodable ones go to ``drops(key, reason)``.
 
+    Every replier's answer is kept (no consolidation: Zenoh's default keeps one reply per key,
+    which would hide all but one holder of a latch or a goal).
+
     Raises:
         BusError: Zenoh refused the query (e.g. the session is closing).
     """
     try:
-        replies = list(session.get(selector, timeout=timeout_s))
+        replies = list(
+            session.get(selector, timeout=timeout_s, consolidation=zenoh.ConsolidationMode.NONE)
+        )
     except zenoh.ZError as exc:
         raise BusError(f"query {selector} failed: {exc}") from None
     out: list[tuple[M, str]] = []

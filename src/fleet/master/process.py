@@ -19,6 +19,7 @@ import logging
 import signal
 import threading
 import time
+from collections import Counter
 from dataclasses import dataclass, field
 
 import zenoh
@@ -129,6 +130,7 @@ class Master:
     def run(self) -> int:
         """Serve until :meth:`stop`; returns the exit code (0)."""
         o, s = self.options, self.session
+        self._refuse_a_second_master()
         entities: list = [
             s.declare_subscriber(keys.estop(o.fleet), self._on_estop),
             s.declare_subscriber(keys.estop_release(o.fleet), self._on_estop),
@@ -168,6 +170,7 @@ class Master:
                 self._fix_goals()
             # The token says "this master commands": declared once it can, so that agents
             # driving themselves after a failover hand back to a master that is ready.
+            self._refuse_a_second_master()
             entities.append(s.liveliness().declare_token(keys.alive_master(o.fleet)))
             log.info("master: commanding (token %s declared)", keys.alive_master(o.fleet))
             period_ns = int(1e9 / o.rate_hz)
@@ -201,6 +204,18 @@ class Master:
         log.info("master: %d commands sent, %d invalid payloads dropped, robots lost %s, "
                  "sequential round median %.1f ms", self.commands_sent, self.drops.count,
                  sorted(self._lost), median_ms)  # fmt: skip
+
+    def _refuse_a_second_master(self) -> None:
+        """Two masters would both command every robot: a master whose token is seen wins.
+
+        Raises:
+            MasterError: another master's liveliness token is alive in this fleet.
+        """
+        token = keys.alive_master(self.options.fleet)
+        replies = self.session.liveliness().get(token, timeout=self.options.query_timeout_s)
+        if any(r.ok is not None for r in replies):
+            raise MasterError(f"another master already commands fleet {self.options.fleet!r} "
+                              f"(its token {token} is alive): stop it first")  # fmt: skip
 
     # ------------------------------------------------------------------ e-stop latch
     def _on_estop(self, sample: zenoh.Sample) -> None:
@@ -281,11 +296,13 @@ class Master:
         goals = {}
         for rid, answers in found.items():
             # Every agent answers for every goal it saw; they agree unless one missed an update.
-            xs, ys = zip(*answers, strict=True)
-            goals[rid] = (sorted(xs)[len(xs) // 2], sorted(ys)[len(ys) // 2])
-            if max(xs) - min(xs) > 0.01 or max(ys) - min(ys) > 0.01:
-                log.warning("master: agents disagree on robot %d's goal %s: using the median",
-                            rid, answers)  # fmt: skip
+            # The goal most agents hold (to 1 cm): a goal some agent holds, never a blend.
+            votes = Counter((round(x, 2), round(y, 2)) for x, y in answers)
+            (best, count), *_ = votes.most_common(1)
+            goals[rid] = next(a for a in answers if (round(a[0], 2), round(a[1], 2)) == best)
+            if len(votes) > 1:
+                log.warning("master: agents disagree on robot %d's goal %s: using the one %d of "
+                            "%d hold", rid, answers, count, len(answers))  # fmt: skip
         return goals
 
     def _publish_goal(self, rid: int, update: GoalUpdate) -> None:
@@ -429,6 +446,11 @@ class Master:
         pub = self._cmd_pubs.get(rid)
         if pub is None or pose is None:
             return
+        with self._lock:
+            held = self._estop is not None and self._estop.engaged
+        if held:
+            # The fleet is e-stopped: a robot that missed the e-stop must not be driven either.
+            v = w = 0.0
         with self._lock:
             self._last_cmd[rid] = (pose.seq, v, w)
         try:

@@ -56,6 +56,7 @@ from fleet.bus import (
 )
 from fleet.runner.errors import RunError
 from fleet.runner.inproc import InprocResult
+from fleet.runner.netns import NetnsGroup, RobotNetns
 from fleet.runner.processes import Child, ProcessGroup
 from fleet.runner.report import Outcome, RunRecorder, write_outputs
 from fleet.schemas import keys
@@ -113,6 +114,12 @@ class LaunchOptions:
         secure: mutual TLS and access control on every link (see the module docstring);
             certificates in ``<out>/certs`` (replaced if the folder exists). Not with
             ``router_process``.
+        netns: robot ``netns.robot_id``'s agent runs in that network namespace (made by the
+            caller, :func:`fleet.runner.netns.robot_netns`): it joins the router over its LAN
+            link (the router listens on ``netns.lan_host`` too) and its robot over its serial
+            link (the simulator listens on ``netns.serial_host``, every robot's link goes
+            there), so that its LAN link can be cut (``fleet bench faults``). Not with
+            ``secure``.
     """
 
     scenario_ref: str
@@ -133,6 +140,7 @@ class LaunchOptions:
     router_process: bool = False
     hook: RunHook | None = field(default=None, compare=False)
     secure: bool = False
+    netns: RobotNetns | None = None
 
 
 @dataclass(frozen=True)
@@ -236,10 +244,11 @@ def _fleet_toml(
     base: int,
     ids,
     secure: bool = False,
+    link_host: str = "127.0.0.1",
 ) -> str:
     """The run's fleet.toml; ``secure`` adds ``[security]`` (certificates in ``certs/`` beside
-    it, the section's defaults)."""
-    robots = "\n".join(f'[[robots]]\nid = {rid}\nlink = "tcp:127.0.0.1:{base + k}"\n'
+    it, the section's defaults); the robots' links go to the simulator on ``link_host``."""
+    robots = "\n".join(f'[[robots]]\nid = {rid}\nlink = "tcp:{link_host}:{base + k}"\n'
                        for k, rid in enumerate(ids))  # fmt: skip
     # Mutual TLS and access control, the section's defaults: certs/ca.crt, certs/<name>.crt.
     security = "[security]\n\n" if secure else ""
@@ -391,6 +400,9 @@ def run_distributed(options: LaunchOptions) -> InprocResult:
         RunError: the processes could not be started.
     """
     o = options
+    if o.netns is not None and o.secure:
+        raise RunError("a robot in a network namespace is for plain runs: netns and secure "
+                       "do not go together")  # fmt: skip
     wall0 = time.perf_counter()
     sc = o.scenario
     style = o.consensus or sc.consensus
@@ -403,13 +415,16 @@ def run_distributed(options: LaunchOptions) -> InprocResult:
     base = free_port_block(len(sc.robots), rng)
     config = out / "fleet.toml"
     ref = _absolute_ref(o.scenario_ref)
-    toml = _fleet_toml(fleet, ref, o.mode, style, endpoint, base, sc.ids, secure=o.secure)
+    sim_host = "127.0.0.1" if o.netns is None else o.netns.serial_host
+    toml = _fleet_toml(fleet, ref, o.mode, style, endpoint, base, sc.ids, secure=o.secure,
+                       link_host=sim_host)  # fmt: skip
     config.write_text(toml, encoding="utf-8")
     security = _secure_setup(o, config) if o.secure else None
     recorder = RunRecorder(sc, o.mode, style, o.seed)
     recorder.navigator = o.navigator
     monitor = _Monitor(sc, recorder)
-    group = ProcessGroup(out / "logs")
+    group = (ProcessGroup(out / "logs") if o.netns is None
+             else NetnsGroup(out / "logs", {f"agent{o.netns.robot_id}": o.netns.namespace}))  # fmt: skip
     outcome = Outcome.FAILED
     interrupted = threading.Event()
 
@@ -482,10 +497,18 @@ def _open_hub(
     client of a ``fleet router`` child; every child is its client."""
     if security is not None:
         return open_router(router_settings((endpoint,), security.tls), security.access_control)
+    listen = (endpoint, *_lan_endpoints(o, endpoint))
     if not o.router_process:
-        return open_router(router_settings(listen=(endpoint,)))
-    group.start("router", ["router", "--listen", endpoint])
+        return open_router(router_settings(listen=listen))
+    group.start("router", ["router", *(a for e in listen for a in ("--listen", e))])
     return open_session(ZenohSettings(mode="client", connect=(endpoint,)), retry=True)
+
+
+def _lan_endpoints(o: LaunchOptions, endpoint: str) -> tuple[str, ...]:
+    """The router's endpoint on a namespaced robot's LAN link (same port), if there is one."""
+    if o.netns is None:
+        return ()
+    return (f"tcp/{o.netns.lan_host}:{endpoint.rsplit(':', 1)[1]}",)
 
 
 def _start_observers(o: LaunchOptions, group: ProcessGroup, session, fleet: str,
@@ -516,9 +539,12 @@ def _start_children(o: LaunchOptions, group: ProcessGroup, fleet: str, endpoint:
     sc = o.scenario
     # A secured simulator takes its TLS files from the config (--fleet and the endpoint win).
     secured = ["--config", str(config)] if o.secure else []
+    # A namespaced robot reaches the simulator over its serial link only.
+    host = [] if o.netns is None else ["--host", o.netns.serial_host]
     _start(o, group, "sim", ["sim", _absolute_ref(o.scenario_ref), "--port-base", str(base),
                              "--time-scale", str(o.time_scale), "--seed", str(o.seed), "--fleet",
-                             fleet, "--zenoh-connect", truth_ep or endpoint, *secured], "sim")  # fmt: skip
+                             fleet, "--zenoh-connect", truth_ep or endpoint, *secured, *host],
+           "sim")  # fmt: skip
     for rid in sc.ids:
         # Pose files go with the run: a run's fleet name is fresh, so they are never resumed,
         # and the user's state directory stays for the real robots.
@@ -530,7 +556,11 @@ def _start_children(o: LaunchOptions, group: ProcessGroup, fleet: str, endpoint:
         if o.link_delay_ms > 0:
             args += ["--link-delay-ms", f"{o.link_delay_ms:g}"]
         if o.mode == "decentralized":
-            args += ["--controller", DECENTRALIZED_CONTROLLER, "--navigator", o.navigator]
+            args += ["--controller", DECENTRALIZED_CONTROLLER]
+        # Every agent's own controller (decentralized mode, or a failover) uses the run's.
+        args += ["--navigator", o.navigator]
+        if o.netns is not None and rid == o.netns.robot_id:
+            args += ["--zenoh-connect", ",".join(_lan_endpoints(o, endpoint))]
         _start(o, group, f"agent{rid}", args, f"robot-{rid}")
     if o.mode != "decentralized":
         # The SIP period shrinks with the time scale; so does the sequential round period.

@@ -92,6 +92,10 @@ class ProcessGroup:
         log.debug("restarted %s (pid %d)", child.name, child.pid)
         return child
 
+    def _argv(self, name: str, args: list[str]) -> list[str]:
+        """The command line of child ``name``: ``python -m fleet.cli *args``."""
+        return [sys.executable, "-m", "fleet.cli", *args]
+
     def _spawn(
         self, name: str, args: list[str], env: dict[str, str] | None, mode: str
     ) -> subprocess.Popen:
@@ -103,7 +107,7 @@ class ProcessGroup:
         full_env.setdefault("PYTHONUNBUFFERED", "1")
         try:
             proc = subprocess.Popen(
-                [sys.executable, "-m", "fleet.cli", *args],
+                self._argv(name, args),
                 stdout=fh,
                 stderr=subprocess.STDOUT,
                 stdin=subprocess.DEVNULL,
