@@ -58,6 +58,7 @@ from fleet.bus import (
     open_session,
     query_typed,
     reply_after,
+    subscribe_estop,
     subscribe_typed,
 )
 from fleet.control.models import P3DX, RobotModel
@@ -359,8 +360,7 @@ class Agent:
         try:
             entities.append(s.declare_subscriber(keys.cmd_vel(o.fleet, rid), self._on_cmd_vel))
             entities.append(s.declare_subscriber(keys.teleop(o.fleet, rid), self._on_teleop))
-            entities.append(s.declare_subscriber(keys.estop(o.fleet), self._on_estop))
-            entities.append(s.declare_subscriber(keys.estop_release(o.fleet), self._on_estop))
+            entities += subscribe_estop(s, o.fleet, self._on_estop, self.gate.drop_invalid)
             self._fetch_estop_latch()
             entities.append(s.declare_queryable(keys.estop_latch(o.fleet), self._on_latch_query))
             entities.append(s.declare_queryable(keys.state(o.fleet, rid), self._on_state_query))
@@ -674,17 +674,7 @@ class Agent:
 
         self._apply(judge, key)
 
-    def _on_estop(self, sample: zenoh.Sample) -> None:
-        key = str(sample.key_expr)
-        try:
-            msg = decode(sample.payload.to_bytes(), EStop)
-        except SchemaError as exc:
-            self.gate.drop_invalid(key, str(exc))
-            return
-        if msg.engaged == (key == keys.estop_release(self.options.fleet)):
-            # Engaging goes on keys.estop, releasing on keys.estop_release (operators only).
-            self.gate.drop_invalid(key, f"e-stop engaged={msg.engaged} does not belong on {key}")
-            return
+    def _on_estop(self, msg: EStop) -> None:
         with self._tx_lock:
             changed = self.gate.set_estop(msg.engaged)
             if msg.engaged:

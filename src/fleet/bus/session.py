@@ -21,9 +21,10 @@ from typing import TypeVar
 import zenoh
 
 from fleet.errors import FleetError
+from fleet.schemas import keys
 from fleet.schemas.config import ZenohSettings
 from fleet.schemas.errors import SchemaError
-from fleet.schemas.messages import Message, decode, encode
+from fleet.schemas.messages import EStop, Message, decode, encode
 
 __all__ = [
     "CONNECT_WAIT_S",
@@ -478,3 +479,30 @@ def query_typed(
         except SchemaError as exc:
             drops(key, str(exc))
     return out
+
+
+def subscribe_estop(
+    session: zenoh.Session,
+    fleet: str,
+    callback: Callable[[EStop], None],
+    drops: Callable[[str, str], None],
+) -> list[zenoh.Subscriber]:
+    """Subscribe to the fleet's e-stop: engaging on ``keys.estop``, releasing on
+    ``keys.estop_release`` (operators only, by the router's ACL). ``callback(msg)`` gets only an
+    engage from the first key and a release from the second; anything else (a release on the
+    engage key, which any fleet certificate may publish) goes to ``drops(key, reason)``."""
+    release_key = keys.estop_release(fleet)
+
+    def handler(sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        try:
+            msg = decode(sample.payload.to_bytes(), EStop)
+        except SchemaError as exc:
+            drops(key, str(exc))
+            return
+        if msg.engaged == (key == release_key):
+            drops(key, f"e-stop engaged={msg.engaged} does not belong on {key}")
+            return
+        callback(msg)
+
+    return [session.declare_subscriber(k, handler) for k in (keys.estop(fleet), release_key)]

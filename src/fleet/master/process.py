@@ -24,7 +24,14 @@ from dataclasses import dataclass, field
 
 import zenoh
 
-from fleet.bus import DropCounter, TypedPublisher, open_session, query_typed, subscribe_typed
+from fleet.bus import (
+    DropCounter,
+    TypedPublisher,
+    open_session,
+    query_typed,
+    subscribe_estop,
+    subscribe_typed,
+)
 from fleet.control.driver import DriverGroup, GoalUpdate
 from fleet.control.fleet import fleet_spec
 from fleet.control.models import RobotLimits
@@ -132,8 +139,7 @@ class Master:
         o, s = self.options, self.session
         self._refuse_a_second_master()
         entities: list = [
-            s.declare_subscriber(keys.estop(o.fleet), self._on_estop),
-            s.declare_subscriber(keys.estop_release(o.fleet), self._on_estop),
+            *subscribe_estop(s, o.fleet, self._on_estop, self.drops.drop),
         ]
         self._fetch_estop_latch()
         entities.append(s.declare_queryable(keys.estop_latch(o.fleet), self._on_latch_query))
@@ -218,16 +224,7 @@ class Master:
                               f"(its token {token} is alive): stop it first")  # fmt: skip
 
     # ------------------------------------------------------------------ e-stop latch
-    def _on_estop(self, sample: zenoh.Sample) -> None:
-        key = str(sample.key_expr)
-        try:
-            msg = decode(sample.payload.to_bytes(), EStop)
-        except SchemaError as exc:
-            self.drops.drop(key, str(exc))
-            return
-        if msg.engaged == (key == keys.estop_release(self.options.fleet)):
-            self.drops.drop(key, f"e-stop engaged={msg.engaged} does not belong on {key}")
-            return
+    def _on_estop(self, msg: EStop) -> None:
         with self._lock:
             self._estop = msg
         log.warning("master: fleet e-stop %s", "ENGAGED" if msg.engaged else "released")
