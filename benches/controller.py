@@ -80,7 +80,8 @@ _KIND_P = (0.40, 0.20, 0.18, 0.08, 0.08, 0.06)
 
 @dataclass(frozen=True)
 class BenchInput:
-    """One controller input: sonar ranges (m), pose (m, rad), goal (m), robot number, S, side hint."""
+    """One controller input: sonar ranges (m), pose (m, rad), goal (m), robot number, S,
+    side hint."""
 
     ranges_m: list[float]
     x_m: float
@@ -174,12 +175,31 @@ def peer_inputs(
     the peer sees our memberships and consequents; :func:`run` still checks the memberships
     and strengths against ``evaluate``'s decision (``predicate_mismatches``).
     """
-    f = fuzzy.fire_rules(inp.ranges_m, inp.x_m, inp.y_m, inp.theta_rad, inp.goal_x_m,
-                         inp.goal_y_m, inp.robot_number, inp.start, regions, model, cfg,
-                         inp.side_hint)  # fmt: skip
+    f = fuzzy.fire_rules(
+        inp.ranges_m,
+        inp.x_m,
+        inp.y_m,
+        inp.theta_rad,
+        inp.goal_x_m,
+        inp.goal_y_m,
+        inp.robot_number,
+        inp.start,
+        regions,
+        model,
+        cfg,
+        inp.side_hint,
+    )
     p = f.predicates
-    return PeerInputs(fo=p.fo, tp=p.tp, gv=p.gv, s=p.s, u=p.u, strengths=f.strengths,
-                      v_m_s=f.v_m_s, omega_rad_s=f.omega_rad_s)  # fmt: skip
+    return PeerInputs(
+        fo=p.fo,
+        tp=p.tp,
+        gv=p.gv,
+        s=p.s,
+        u=p.u,
+        strengths=f.strengths,
+        v_m_s=f.v_m_s,
+        omega_rad_s=f.omega_rad_s,
+    )
 
 
 def _sugeno(pi: PeerInputs) -> tuple[float, float]:
@@ -301,8 +321,20 @@ def _time_ours(
 ) -> tuple[list[int], list[Decision]]:
     """Per-call ns of ``evaluate`` over ``inputs`` (after a warm-up) and the decisions."""
     for inp in inputs[:WARMUP]:
-        evaluate(inp.ranges_m, inp.x_m, inp.y_m, inp.theta_rad, inp.goal_x_m, inp.goal_y_m,
-                 inp.robot_number, inp.start, regions, model, cfg, inp.side_hint)  # fmt: skip
+        evaluate(
+            inp.ranges_m,
+            inp.x_m,
+            inp.y_m,
+            inp.theta_rad,
+            inp.goal_x_m,
+            inp.goal_y_m,
+            inp.robot_number,
+            inp.start,
+            regions,
+            model,
+            cfg,
+            inp.side_hint,
+        )
     clock = time.perf_counter_ns
     times: list[int] = []
     decisions: list[Decision] = []
@@ -535,10 +567,18 @@ def build_parser() -> argparse.ArgumentParser:
         prog="fleet bench controller",
         description="Time the fuzzy avoidance controller per decision against scikit-fuzzy.",
     )
-    p.add_argument("--n", type=_positive_int, default=DEFAULT_N,
-                   help=f"decisions to time (default {DEFAULT_N})")  # fmt: skip
-    p.add_argument("--peer-n", type=_positive_int, default=DEFAULT_PEER_N,
-                   help=f"decisions for the scikit-fuzzy peer, 10-20 ms each (default {DEFAULT_PEER_N})")  # fmt: skip
+    p.add_argument(
+        "--n",
+        type=_positive_int,
+        default=DEFAULT_N,
+        help=f"decisions to time (default {DEFAULT_N})",
+    )
+    p.add_argument(
+        "--peer-n",
+        type=_positive_int,
+        default=DEFAULT_PEER_N,
+        help=f"decisions for the scikit-fuzzy peer, 10-20 ms each (default {DEFAULT_PEER_N})",
+    )
     p.add_argument("--seed", type=int, default=0, help="numpy Generator seed (default 0)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     return p

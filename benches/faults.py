@@ -59,8 +59,15 @@ from fleet.schemas.config import load_scenario
 
 __all__ = ["FAULTS", "FaultInjector", "FaultResult", "main", "run_fault"]
 
-FAULTS = ("master-kill", "master-stop", "master-restart", "agent-kill", "sim-restart",
-          "router-kill", "link-down")  # fmt: skip
+FAULTS = (
+    "master-kill",
+    "master-stop",
+    "master-restart",
+    "agent-kill",
+    "sim-restart",
+    "router-kill",
+    "link-down",
+)
 MOVING_M_S = 0.05  # a robot faster than this (m/s), or turning faster than MOVING_RAD_S, moves
 MOVING_RAD_S = 0.15
 STOPPED_M_S = 0.02  # ... one slower than this and turning slower than STOPPED_RAD_S stands
@@ -95,9 +102,13 @@ class FaultResult:
     @property
     def met(self) -> bool:
         """Every target met: injected, 0 contacts, all reached, resumed within 1.5 s."""
-        return (self.injected and self.contacts == 0 and self.all_reached
-                and self.resumed_after_end_s is not None
-                and self.resumed_after_end_s <= RESUME_TARGET_S)  # fmt: skip
+        return (
+            self.injected
+            and self.contacts == 0
+            and self.all_reached
+            and self.resumed_after_end_s is not None
+            and self.resumed_after_end_s <= RESUME_TARGET_S
+        )
 
 
 class FaultInjector:
@@ -140,8 +151,11 @@ class FaultInjector:
         self._last: RunSnapshot | None = None
 
     def _victim_name(self) -> str:
-        return {"agent-kill": f"agent{self.agent_robot}", "sim-restart": "sim",
-                "router-kill": "router"}.get(self.fault, "master")  # fmt: skip
+        return {
+            "agent-kill": f"agent{self.agent_robot}",
+            "sim-restart": "sim",
+            "router-kill": "router",
+        }.get(self.fault, "master")
 
     def __call__(self, group: ProcessGroup, snap: RunSnapshot) -> frozenset[str]:
         self._last = snap
@@ -253,17 +267,26 @@ class FaultInjector:
             for robot in report["robots"]:
                 status = self._last.statuses.get(robot["id"])
                 if not robot["reached"] and status is not None:
-                    r.notes.append(f"robot {robot['id']} not reached: {status.phase}, "
-                                   f"controller {status.controller}, {status.note!r}")  # fmt: skip
+                    r.notes.append(
+                        f"robot {robot['id']} not reached: {status.phase}, "
+                        f"controller {status.controller}, {status.note!r}"
+                    )
         r.handovers = sum(int(s or 0) for s in report.get("handovers", {}).values())
         if r.goals_before:
-            errors = [math.dist(robot["final"], r.goals_before[robot["id"]])
-                      for robot in report["robots"] if robot["id"] in r.goals_before]  # fmt: skip
+            errors = [
+                math.dist(robot["final"], r.goals_before[robot["id"]])
+                for robot in report["robots"]
+                if robot["id"] in r.goals_before
+            ]
             r.max_goal_error_m = round(max(errors), 3) if errors else None
-            moved_goals = [rid for rid, g in r.goals_before.items()
-                           for robot in report["robots"]
-                           if robot["id"] == rid and robot["goal"] is not None
-                           and math.dist(robot["goal"], g) > 0.01]  # fmt: skip
+            moved_goals = [
+                rid
+                for rid, g in r.goals_before.items()
+                for robot in report["robots"]
+                if robot["id"] == rid
+                and robot["goal"] is not None
+                and math.dist(robot["goal"], g) > 0.01
+            ]
             if moved_goals:
                 r.notes.append(f"goals of robots {moved_goals} changed after the fault")
         if not r.injected or self._t0_ns is None or self._end_ns is None:
@@ -273,8 +296,10 @@ class FaultInjector:
             self._note_link_down(robots)
             robots &= {self.agent_robot}
         affected = [rid for rid in robots if rid in self._stopped_at or rid in self._handed_at]
-        first = [min(t for t in (self._stopped_at.get(rid), self._handed_at.get(rid))
-                     if t is not None) for rid in affected]  # fmt: skip
+        first = [
+            min(t for t in (self._stopped_at.get(rid), self._handed_at.get(rid)) if t is not None)
+            for rid in affected
+        ]
         r.to_stopped_or_handed_s = round((max(first) - self._t0_ns) / _NS, 3) if first else 0.0
         interrupted = [rid for rid in robots if rid in self._stopped_at]
         if any(rid not in self._resumed_at for rid in interrupted):
@@ -306,8 +331,10 @@ class FaultInjector:
         elif rid in robots:
             r.notes.append(f"robot {rid} did not stop while cut off")
         if rid in self._handed_at:
-            r.notes.append(f"FINDING: robot {rid} failed over while cut off from the router "
-                           f"({(self._handed_at[rid] - t0) / _NS:.2f} s after the cut)")  # fmt: skip
+            r.notes.append(
+                f"FINDING: robot {rid} failed over while cut off from the router "
+                f"({(self._handed_at[rid] - t0) / _NS:.2f} s after the cut)"
+            )
         others = sorted(o for o in robots - {rid} if o in self._stopped_at)
         if others:
             r.notes.append(f"robots {others} also stood still during the fault")
@@ -339,14 +366,21 @@ def run_fault(
             if link is None:
                 return FaultResult(fault, skipped=reason, notes=[f"skipped: {reason}"]), {}
         injector = FaultInjector(fault, pause_s=pause_s, link=link)
-        options = LaunchOptions(scenario_ref=scenario, scenario=load_scenario(scenario),
-                                mode=mode, out_dir=out_dir, time_scale=time_scale, seed=seed,
-                                progress=False,
-                                # A killed agent must find its pose in its pose file, as on a
-                                # real robot; a restarted simulator's robots are found by SIM_STAT.
-                                pose_from_sim=fault != "agent-kill",
-                                router_process=fault == "router-kill", hook=injector,
-                                netns=link)  # fmt: skip
+        options = LaunchOptions(
+            scenario_ref=scenario,
+            scenario=load_scenario(scenario),
+            mode=mode,
+            out_dir=out_dir,
+            time_scale=time_scale,
+            seed=seed,
+            progress=False,
+            # A killed agent must find its pose in its pose file, as on a
+            # real robot; a restarted simulator's robots are found by SIM_STAT.
+            pose_from_sim=fault != "agent-kill",
+            router_process=fault == "router-kill",
+            hook=injector,
+            netns=link,
+        )
         result = run_distributed(options)
         return injector.finish(result.report), result.report
 
@@ -363,18 +397,38 @@ def _fmt(value: object) -> str:
 
 def format_table(results: list[FaultResult]) -> str:
     """The fault runs side by side, with the targets in the header."""
-    head = ("fault", "injected at (sim s)", "stopped/handed (s)", "moving again (s)",
-            "resumed after end (s)",
-            "contacts", "all reached", "max goal error (m)", "handovers", "met")  # fmt: skip
+    head = (
+        "fault",
+        "injected at (sim s)",
+        "stopped/handed (s)",
+        "moving again (s)",
+        "resumed after end (s)",
+        "contacts",
+        "all reached",
+        "max goal error (m)",
+        "handovers",
+        "met",
+    )
     rows = [head] + [
-        (r.fault, _fmt(r.injected_at_sim_s), _fmt(r.to_stopped_or_handed_s),
-         _fmt(r.resumed_after_start_s), _fmt(r.resumed_after_end_s), _fmt(r.contacts), _fmt(r.all_reached),
-         _fmt(r.max_goal_error_m), _fmt(r.handovers), "skipped" if r.skipped else _fmt(r.met))
+        (
+            r.fault,
+            _fmt(r.injected_at_sim_s),
+            _fmt(r.to_stopped_or_handed_s),
+            _fmt(r.resumed_after_start_s),
+            _fmt(r.resumed_after_end_s),
+            _fmt(r.contacts),
+            _fmt(r.all_reached),
+            _fmt(r.max_goal_error_m),
+            _fmt(r.handovers),
+            "skipped" if r.skipped else _fmt(r.met),
+        )
         for r in results
-    ]  # fmt: skip
+    ]
     widths = [max(len(row[k]) for row in rows) for k in range(len(head))]
-    lines = ["| " + " | ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)) + " |"
-             for row in rows]  # fmt: skip
+    lines = [
+        "| " + " | ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)) + " |"
+        for row in rows
+    ]
     lines.insert(1, "|" + "|".join("-" * (w + 2) for w in widths) + "|")
     return "\n".join(lines)
 
@@ -384,14 +438,29 @@ def main(argv: list[str] | None = None) -> int:
     skipped fault misses none)."""
     p = argparse.ArgumentParser(prog="fleet bench faults", description=__doc__.split("\n")[0])
     p.add_argument("--scenario", default="case3", help="scenario (default case3)")
-    p.add_argument("--faults", default=",".join(FAULTS),
-                   help=f"comma-separated faults among {', '.join(FAULTS)} (default: all)")  # fmt: skip
-    p.add_argument("--mode", default="centralized", choices=["centralized", "sequential"],
-                   help="the master's mode (default centralized)")  # fmt: skip
-    p.add_argument("--time-scale", type=float, default=2.0,
-                   help="simulated seconds per wall second (default 2)")  # fmt: skip
-    p.add_argument("--pause-s", type=float, default=3.0,
-                   help="how long a stopped or killed process stays down (s, default 3)")  # fmt: skip
+    p.add_argument(
+        "--faults",
+        default=",".join(FAULTS),
+        help=f"comma-separated faults among {', '.join(FAULTS)} (default: all)",
+    )
+    p.add_argument(
+        "--mode",
+        default="centralized",
+        choices=["centralized", "sequential"],
+        help="the master's mode (default centralized)",
+    )
+    p.add_argument(
+        "--time-scale",
+        type=float,
+        default=2.0,
+        help="simulated seconds per wall second (default 2)",
+    )
+    p.add_argument(
+        "--pause-s",
+        type=float,
+        default=3.0,
+        help="how long a stopped or killed process stays down (s, default 3)",
+    )
     p.add_argument("--out", type=Path, default=None, help="output folder (default: a temp dir)")
     p.add_argument("--json", action="store_true", help="print results as JSON")
     args = p.parse_args(argv)
@@ -402,13 +471,13 @@ def main(argv: list[str] | None = None) -> int:
     out = args.out or Path(tempfile.mkdtemp(prefix="fleet-faults-"))
     results = []
     for fault in faults:
-        result, _report = run_fault(fault, out / fault, args.scenario, args.mode,
-                                    args.time_scale, args.pause_s)  # fmt: skip
+        result, _report = run_fault(
+            fault, out / fault, args.scenario, args.mode, args.time_scale, args.pause_s
+        )
         results.append(result)
         if not args.json:
             verdict = "skipped" if result.skipped else "met" if result.met else "MISSED"
-            print(f"{fault}: {verdict} {'; '.join(result.notes)}",
-                  file=sys.stderr)  # fmt: skip
+            print(f"{fault}: {verdict} {'; '.join(result.notes)}", file=sys.stderr)
     data = [dict(r.__dict__, met=r.met) for r in results]
     (out / "results.json").write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
     if args.json:

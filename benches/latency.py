@@ -167,11 +167,19 @@ def run_one(run: BenchRun, run_dir: Path, style: str = "online") -> dict[str, An
     scenario_path = run_dir / "scenario.toml"
     scenario_path.write_text(bench_scenario_toml(run.robots, style=style), encoding="utf-8")
     scenario = load_scenario(str(scenario_path))
-    result = run_distributed(LaunchOptions(
-        scenario_ref=str(scenario_path), scenario=scenario, mode=run.mode, out_dir=run_dir,
-        consensus=style, progress=False, duration_s=run.duration_s, link_delay_ms=run.link_delay_ms,
-        secure=run.secure,
-    ))  # fmt: skip
+    result = run_distributed(
+        LaunchOptions(
+            scenario_ref=str(scenario_path),
+            scenario=scenario,
+            mode=run.mode,
+            out_dir=run_dir,
+            consensus=style,
+            progress=False,
+            duration_s=run.duration_s,
+            link_delay_ms=run.link_delay_ms,
+            secure=run.secure,
+        )
+    )
     rep = result.report
     files = _agent_files(run_dir, scenario.ids)
     cpu = rep.get("cpu_percent", {})
@@ -189,8 +197,15 @@ def run_one(run: BenchRun, run_dir: Path, style: str = "online") -> dict[str, An
         cyc += cyc_r
         age += _raw(data, "neighbour_age_samples_ms")
         arrival += _raw(data, "neighbour_arrival_age_samples_ms")
-        per_robot.append({"id": rid, "commands": len(lat_r), "latency_ms": percentiles(lat_r),
-                          "cycle_ms": percentiles(cyc_r), "cpu_percent": cpu.get(f"agent{rid}")})  # fmt: skip
+        per_robot.append(
+            {
+                "id": rid,
+                "commands": len(lat_r),
+                "latency_ms": percentiles(lat_r),
+                "cycle_ms": percentiles(cyc_r),
+                "cpu_percent": cpu.get(f"agent{rid}"),
+            }
+        )
     agent_cpu = [v for k, v in cpu.items() if k.startswith("agent") and v is not None]
     ok = result.outcome is not Outcome.FAILED and bool(lat) and len(files) == run.robots
     decentral = run.mode == "decentralized"
@@ -246,11 +261,18 @@ def run_sweep(
         rows.append(row)
         if log:
             lat, cyc = row["latency_ms"], row["cycle_ms"]
-            figs = (f"latency p50 {lat['p50']:.2f} p99 {lat['p99']:.2f} ms, cycle p50 "
-                    f"{cyc['p50']:.1f} ms" if row["ok"] else f"FAILED: {row['notes']}")  # fmt: skip
-            print(f"[{k}/{len(plan)}] {run.mode} N={run.robots} delay={run.link_delay_ms:g} ms: "
-                  f"{figs} (run {row['run_wall_s']:.1f} s, total {time.monotonic() - t0:.0f} s)",
-                  file=sys.stderr, flush=True)  # fmt: skip
+            figs = (
+                f"latency p50 {lat['p50']:.2f} p99 {lat['p99']:.2f} ms, cycle p50 "
+                f"{cyc['p50']:.1f} ms"
+                if row["ok"]
+                else f"FAILED: {row['notes']}"
+            )
+            print(
+                f"[{k}/{len(plan)}] {run.mode} N={run.robots} delay={run.link_delay_ms:g} ms: "
+                f"{figs} (run {row['run_wall_s']:.1f} s, total {time.monotonic() - t0:.0f} s)",
+                file=sys.stderr,
+                flush=True,
+            )
         if row["outcome"] == str(Outcome.INTERRUPTED):
             print("fleet bench latency: interrupted; rows so far are kept", file=sys.stderr)
             break
@@ -288,12 +310,19 @@ def run_secure_sweep(
         rows.append(row)
         if log:
             lat = row["latency_ms"]
-            figs = (f"latency p50 {lat['p50']:.3f} p99 {lat['p99']:.3f} ms" if row["ok"]
-                    else f"FAILED: {row['notes']}")  # fmt: skip
+            figs = (
+                f"latency p50 {lat['p50']:.3f} p99 {lat['p99']:.3f} ms"
+                if row["ok"]
+                else f"FAILED: {row['notes']}"
+            )
             kind = "secure" if run.secure else "plain "
-            print(f"[{i}/{len(plan)}] {run.mode} N={run.robots} delay={run.link_delay_ms:g} ms "
-                  f"rep {k} {kind}: {figs} (load {row['load_average_1min']}, total "
-                  f"{time.monotonic() - t0:.0f} s)", file=sys.stderr, flush=True)  # fmt: skip
+            print(
+                f"[{i}/{len(plan)}] {run.mode} N={run.robots} delay={run.link_delay_ms:g} ms "
+                f"rep {k} {kind}: {figs} (load {row['load_average_1min']}, total "
+                f"{time.monotonic() - t0:.0f} s)",
+                file=sys.stderr,
+                flush=True,
+            )
         if row["outcome"] == str(Outcome.INTERRUPTED):
             print("fleet bench latency: interrupted; rows so far are kept", file=sys.stderr)
             break
@@ -342,18 +371,29 @@ def compare_security(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
                 d50.append(round(sec["p50"] - plain["p50"], 4))
                 d99.append(round(sec["p99"] - plain["p99"], 4))
         loads = [v for r in runs for v in r["load_average_1min"]]
-        out.append({
-            "mode": mode, "robots": n, "link_delay_ms": delay,
-            "ok": bool(d50) and all(r["ok"] for r in runs), "pairs": len(d50),
-            "plain": _side([r for r in runs if not r["secure"]]),
-            "secure": _side([r for r in runs if r["secure"]]),
-            "added_p50_ms": _median(d50), "added_p99_ms": _median(d99),
-            "added_p50_ms_pairs": d50, "added_p99_ms_pairs": d99,
-            "load_average_1min": {"min": min(loads), "max": max(loads)} if loads else None,
-            "notes": [f"{'secure' if r['secure'] else 'plain'} rep {r['repeat']}: {note}"
-                      for r in runs if not r["ok"] for note in r["notes"]],
-            "runs": list(runs),
-        })  # fmt: skip
+        out.append(
+            {
+                "mode": mode,
+                "robots": n,
+                "link_delay_ms": delay,
+                "ok": bool(d50) and all(r["ok"] for r in runs),
+                "pairs": len(d50),
+                "plain": _side([r for r in runs if not r["secure"]]),
+                "secure": _side([r for r in runs if r["secure"]]),
+                "added_p50_ms": _median(d50),
+                "added_p99_ms": _median(d99),
+                "added_p50_ms_pairs": d50,
+                "added_p99_ms_pairs": d99,
+                "load_average_1min": {"min": min(loads), "max": max(loads)} if loads else None,
+                "notes": [
+                    f"{'secure' if r['secure'] else 'plain'} rep {r['repeat']}: {note}"
+                    for r in runs
+                    if not r["ok"]
+                    for note in r["notes"]
+                ],
+                "runs": list(runs),
+            }
+        )
     return out
 
 
@@ -368,19 +408,27 @@ def evaluate_security(cells: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
             continue
         pairs = c["added_p50_ms_pairs"]
         noise = None if len(pairs) < 2 else min(pairs) <= 0.0 <= max(pairs)
-        out.append({"target": f"TLS + ACL add <= {SECURE_ADDED_P50_MS:g} ms at p50, "
-                              f"{c['mode']} N={SECURE_N}, no delay",
-                    "value_ms": c["added_p50_ms"], "pairs_ms": pairs, "within_noise": noise,
-                    "met": c["added_p50_ms"] <= SECURE_ADDED_P50_MS})  # fmt: skip
+        out.append(
+            {
+                "target": f"TLS + ACL add <= {SECURE_ADDED_P50_MS:g} ms at p50, "
+                f"{c['mode']} N={SECURE_N}, no delay",
+                "value_ms": c["added_p50_ms"],
+                "pairs_ms": pairs,
+                "within_noise": noise,
+                "met": c["added_p50_ms"] <= SECURE_ADDED_P50_MS,
+            }
+        )
     return out
 
 
 def format_security_table(cells: Sequence[dict[str, Any]]) -> str:
     """One line per cell: plain and secured p50 / p99 (medians over runs), the added p50 and p99
     (median paired difference) with the paired p50 differences' range, the load seen."""
-    head = (f"{'mode':<13} {'N':>3} {'delay':>5} | {'plain p50':>9} {'p99':>7} | "
-            f"{'secure p50':>10} {'p99':>7} | {'added p50':>9} {'range':>15} {'p99':>7} | "
-            f"{'pairs':>5} {'load':>9}")  # fmt: skip
+    head = (
+        f"{'mode':<13} {'N':>3} {'delay':>5} | {'plain p50':>9} {'p99':>7} | "
+        f"{'secure p50':>10} {'p99':>7} | {'added p50':>9} {'range':>15} {'p99':>7} | "
+        f"{'pairs':>5} {'load':>9}"
+    )
     lines = [head, "-" * len(head)]
     for c in cells:
         prefix = f"{c['mode']:<13} {c['robots']:>3} {c['link_delay_ms']:>5g} | "
@@ -391,12 +439,16 @@ def format_security_table(cells: Sequence[dict[str, Any]]) -> str:
         span = f"{min(pairs):+.3f}..{max(pairs):+.3f}"
         load = c["load_average_1min"]
         loads = f"{load['min']:.1f}-{load['max']:.1f}"
-        lines.append(prefix + f"{pl['latency_p50_ms']:>9.3f} {pl['latency_p99_ms']:>7.2f} | "
-                     f"{se['latency_p50_ms']:>10.3f} {se['latency_p99_ms']:>7.2f} | "
-                     f"{c['added_p50_ms']:>+9.3f} {span:>15} {c['added_p99_ms']:>+7.2f} | "
-                     f"{c['pairs']:>5} {loads:>9}")  # fmt: skip
-    lines.append("(ms, medians over the repetitions; added = secured - plain, paired per "
-                 "repetition; range = of the paired p50 differences; load = 1-min load average)")  # fmt: skip
+        lines.append(
+            prefix + f"{pl['latency_p50_ms']:>9.3f} {pl['latency_p99_ms']:>7.2f} | "
+            f"{se['latency_p50_ms']:>10.3f} {se['latency_p99_ms']:>7.2f} | "
+            f"{c['added_p50_ms']:>+9.3f} {span:>15} {c['added_p99_ms']:>+7.2f} | "
+            f"{c['pairs']:>5} {loads:>9}"
+        )
+    lines.append(
+        "(ms, medians over the repetitions; added = secured - plain, paired per "
+        "repetition; range = of the paired p50 differences; load = 1-min load average)"
+    )
     return "\n".join(lines)
 
 
@@ -414,46 +466,72 @@ def evaluate_targets(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
         r = _find(rows, "centralized", n, 0.0)
         if r is not None:
             v = r["latency_ms"]["p99"]
-            out.append({"target": f"centralized p99 latency at N={n}, no delay <= {limit:g} ms",
-                        "value_ms": v, "met": v <= limit})  # fmt: skip
-    dec = sorted((r for r in rows if r["mode"] == "decentralized" and r["ok"]
-                  and r["link_delay_ms"] == 0.0), key=lambda r: r["robots"])  # fmt: skip
+            out.append(
+                {
+                    "target": f"centralized p99 latency at N={n}, no delay <= {limit:g} ms",
+                    "value_ms": v,
+                    "met": v <= limit,
+                }
+            )
+    dec = sorted(
+        (r for r in rows if r["mode"] == "decentralized" and r["ok"] and r["link_delay_ms"] == 0.0),
+        key=lambda r: r["robots"],
+    )
     if len(dec) >= 2:
         lo, hi = dec[0], dec[-1]
         spread = hi["latency_ms"]["p50"] / max(lo["latency_ms"]["p50"], 1e-6)
-        out.append({"target": f"decentralized latency independent of N: p50 at N={hi['robots']} / "
-                              f"p50 at N={lo['robots']} <= {DECENTRALIZED_SPREAD:g}",
-                    "value": round(spread, 3),
-                    "p50_ms_by_n": {r["robots"]: r["latency_ms"]["p50"] for r in dec},
-                    "p99_ms_by_n": {r["robots"]: r["latency_ms"]["p99"] for r in dec},
-                    "met": spread <= DECENTRALIZED_SPREAD})  # fmt: skip
+        out.append(
+            {
+                "target": f"decentralized latency independent of N: p50 at N={hi['robots']} / "
+                f"p50 at N={lo['robots']} <= {DECENTRALIZED_SPREAD:g}",
+                "value": round(spread, 3),
+                "p50_ms_by_n": {r["robots"]: r["latency_ms"]["p50"] for r in dec},
+                "p99_ms_by_n": {r["robots"]: r["latency_ms"]["p99"] for r in dec},
+                "met": spread <= DECENTRALIZED_SPREAD,
+            }
+        )
     seq = _find(rows, "sequential", RATIO_N, RATIO_DELAY_MS)
     cen = _find(rows, "centralized", RATIO_N, RATIO_DELAY_MS)
     if seq is not None and cen is not None:
         ratio = seq["cycle_ms"]["p50"] / max(cen["cycle_ms"]["p50"], 1e-6)
-        out.append({"target": f"sequential / centralized cycle p50 at N={RATIO_N}, "
-                              f"{RATIO_DELAY_MS:g} ms delay >= {SEQ_CENTRAL_RATIO:g}",
-                    "value": round(ratio, 3), "met": ratio >= SEQ_CENTRAL_RATIO})  # fmt: skip
+        out.append(
+            {
+                "target": f"sequential / centralized cycle p50 at N={RATIO_N}, "
+                f"{RATIO_DELAY_MS:g} ms delay >= {SEQ_CENTRAL_RATIO:g}",
+                "value": round(ratio, 3),
+                "met": ratio >= SEQ_CENTRAL_RATIO,
+            }
+        )
     for delay in sorted({r["link_delay_ms"] for r in rows}):
-        pts = sorted((r["robots"], r["cycle_ms"]["p50"]) for r in rows
-                     if r["mode"] == "sequential" and r["ok"] and r["link_delay_ms"] == delay)  # fmt: skip
+        pts = sorted(
+            (r["robots"], r["cycle_ms"]["p50"])
+            for r in rows
+            if r["mode"] == "sequential" and r["ok"] and r["link_delay_ms"] == delay
+        )
         if len(pts) >= 2:
             n = np.array([p[0] for p in pts], dtype=float)
             c = np.array([p[1] for p in pts], dtype=float)
             slope, icpt = np.polyfit(n, c, 1)
             resid = c - (slope * n + icpt)
             r2 = 1.0 - float(resid @ resid) / max(float(((c - c.mean()) ** 2).sum()), 1e-12)
-            out.append({"fit": f"sequential cycle p50 vs N at {delay:g} ms delay",
-                        "ms_per_robot": round(float(slope), 3), "intercept_ms": round(float(icpt), 3),
-                        "r2": round(r2, 4)})  # fmt: skip
+            out.append(
+                {
+                    "fit": f"sequential cycle p50 vs N at {delay:g} ms delay",
+                    "ms_per_robot": round(float(slope), 3),
+                    "intercept_ms": round(float(icpt), 3),
+                    "r2": round(r2, 4),
+                }
+            )
     return out
 
 
 def format_table(rows: Sequence[dict[str, Any]]) -> str:
     """One line per row: latency and cycle p50/p99/max, neighbour age, CPU per agent."""
-    head = (f"{'mode':<13} {'N':>3} {'delay':>5} | {'lat p50':>8} {'p99':>8} {'max':>8} | "
-            f"{'cyc p50':>8} {'p99':>8} {'max':>8} | {'nbr age p50':>11} {'p99':>7} | "
-            f"{'cpu/agent':>9} {'master':>6}")  # fmt: skip
+    head = (
+        f"{'mode':<13} {'N':>3} {'delay':>5} | {'lat p50':>8} {'p99':>8} {'max':>8} | "
+        f"{'cyc p50':>8} {'p99':>8} {'max':>8} | {'nbr age p50':>11} {'p99':>7} | "
+        f"{'cpu/agent':>9} {'master':>6}"
+    )
     lines = [head, "-" * len(head)]
     for r in rows:
         prefix = f"{r['mode']:<13} {r['robots']:>3} {r['link_delay_ms']:>5g} | "
@@ -464,12 +542,16 @@ def format_table(rows: Sequence[dict[str, Any]]) -> str:
         ages = f"{age['p50']:>11.1f} {age['p99']:>7.1f}" if age else f"{'-':>11} {'-':>7}"
         cpu = r["cpu_percent_per_agent"]["mean"]
         master = r["cpu_percent"].get("master")
-        lines.append(prefix + f"{lat['p50']:>8.2f} {lat['p99']:>8.2f} {lat['max']:>8.2f} | "
-                     f"{cyc['p50']:>8.1f} {cyc['p99']:>8.1f} {cyc['max']:>8.1f} | {ages} | "
-                     f"{(f'{cpu:.1f}' if cpu is not None else '-'):>9} "
-                     f"{(f'{master:.1f}' if master is not None else '-'):>6}")  # fmt: skip
-    lines.append("(ms; delay = injected uplink delay per agent, ms; cpu = % of one core over "
-                 "the window; nbr age = decentralized neighbour information age)")  # fmt: skip
+        lines.append(
+            prefix + f"{lat['p50']:>8.2f} {lat['p99']:>8.2f} {lat['max']:>8.2f} | "
+            f"{cyc['p50']:>8.1f} {cyc['p99']:>8.1f} {cyc['max']:>8.1f} | {ages} | "
+            f"{(f'{cpu:.1f}' if cpu is not None else '-'):>9} "
+            f"{(f'{master:.1f}' if master is not None else '-'):>6}"
+        )
+    lines.append(
+        "(ms; delay = injected uplink delay per agent, ms; cpu = % of one core over "
+        "the window; nbr age = decentralized neighbour information age)"
+    )
     return "\n".join(lines)
 
 
@@ -484,24 +566,39 @@ def plot(rows: Sequence[dict[str, Any]], out_dir: Path) -> list[Path]:
     markers = ["o", "s", "^", "D", "v"]
     delays = sorted({r["link_delay_ms"] for r in rows})
     paths = []
-    for field, title, fname in (("latency_ms", "sense-to-command latency", "latency_vs_robots.png"),
-                                ("cycle_ms", "cycle time", "cycle_vs_robots.png")):  # fmt: skip
+    for field, title, fname in (
+        ("latency_ms", "sense-to-command latency", "latency_vs_robots.png"),
+        ("cycle_ms", "cycle time", "cycle_vs_robots.png"),
+    ):
         fig, ax = plt.subplots(figsize=(9.5, 4.8))
         for mode in MODES:
             for k, d in enumerate(delays):
-                pts = sorted((r["robots"], r[field]) for r in rows if r["ok"] and
-                             r["mode"] == mode and r["link_delay_ms"] == d)  # fmt: skip
+                pts = sorted(
+                    (r["robots"], r[field])
+                    for r in rows
+                    if r["ok"] and r["mode"] == mode and r["link_delay_ms"] == d
+                )
                 if not pts:
                     continue
                 n = [p[0] for p in pts]
                 style = {"color": colours[mode], "marker": markers[k % len(markers)]}
-                ax.plot(n, [max(p[1]["p50"], 1e-3) for p in pts], "-", **style,
-                        label=f"{mode}, {d:g} ms delay (p50)")  # fmt: skip
+                ax.plot(
+                    n,
+                    [max(p[1]["p50"], 1e-3) for p in pts],
+                    "-",
+                    **style,
+                    label=f"{mode}, {d:g} ms delay (p50)",
+                )
                 ax.plot(n, [max(p[1]["p99"], 1e-3) for p in pts], ":", **style, alpha=0.6)
         ns = sorted({r["robots"] for r in rows})
         if field == "cycle_ms" and ns:
-            ax.plot(ns, [PAPER_MS_PER_ROBOT * n for n in ns], "--", color="grey",
-                    label="paper: 200 ms per robot (sequential)")  # fmt: skip
+            ax.plot(
+                ns,
+                [PAPER_MS_PER_ROBOT * n for n in ns],
+                "--",
+                color="grey",
+                label="paper: 200 ms per robot (sequential)",
+            )
         ax.set_xscale("log")
         ax.set_yscale("log")
         ax.set_xticks(ns, [str(n) for n in ns])
@@ -539,14 +636,27 @@ def plot_security(cells: Sequence[dict[str, Any]], out_dir: Path) -> list[Path]:
             label = side if x == 0 else None
             for field, filled in (("latency_p50_ms", True), ("latency_p99_ms", False)):
                 runs = [max(v, 1e-3) for v in s[f"{field}_runs"]]
-                ax.plot([x + dx] * len(runs), runs, "o", color=colour, alpha=0.8,
-                        markerfacecolor=colour if filled else "none",
-                        label=(f"{label} p50" if filled else f"{label} p99") if label else None)  # fmt: skip
+                ax.plot(
+                    [x + dx] * len(runs),
+                    runs,
+                    "o",
+                    color=colour,
+                    alpha=0.8,
+                    markerfacecolor=colour if filled else "none",
+                    label=(f"{label} p50" if filled else f"{label} p99") if label else None,
+                )
                 if s[field] is not None:
-                    ax.plot([x + dx - 0.08, x + dx + 0.08], [max(s[field], 1e-3)] * 2, "-",
-                            color=colour, linewidth=2)  # fmt: skip
-    ax.set_xticks(range(len(cells)),
-                  [f"{c['mode']}\nN={c['robots']}, {c['link_delay_ms']:g} ms" for c in cells])  # fmt: skip
+                    ax.plot(
+                        [x + dx - 0.08, x + dx + 0.08],
+                        [max(s[field], 1e-3)] * 2,
+                        "-",
+                        color=colour,
+                        linewidth=2,
+                    )
+    ax.set_xticks(
+        range(len(cells)),
+        [f"{c['mode']}\nN={c['robots']}, {c['link_delay_ms']:g} ms" for c in cells],
+    )
     ax.set_xlim(-0.5, len(cells) - 0.5)
     ax.set_yscale("log")
     ax.set_ylabel("sense-to-command latency (ms)")
@@ -578,14 +688,23 @@ def _meta(args: argparse.Namespace, wall_s: float) -> dict[str, Any]:
 def _main_secure(args: argparse.Namespace) -> int:
     """``fleet bench latency --secure``: the paired sweep, its table, files and target."""
     n_cells = len(args.robots) * len(args.modes) * len(args.link_delay_ms)
-    print(f"fleet bench latency --secure: {n_cells} cells x {args.repeat} x (plain, secured) = "
-          f"{2 * n_cells * args.repeat} runs of {args.duration_s:g} s (+ start-up each)",
-          file=sys.stderr)  # fmt: skip
+    print(
+        f"fleet bench latency --secure: {n_cells} cells x {args.repeat} x (plain, secured) = "
+        f"{2 * n_cells * args.repeat} runs of {args.duration_s:g} s (+ start-up each)",
+        file=sys.stderr,
+    )
     t0 = time.monotonic()
     runs_dir = args.keep_runs or Path(tempfile.mkdtemp(prefix="fleet-bench-latency-"))
     try:
-        rows = run_secure_sweep(args.modes, args.robots, args.link_delay_ms, args.duration_s,
-                                runs_dir, repeat=args.repeat, style=args.consensus)  # fmt: skip
+        rows = run_secure_sweep(
+            args.modes,
+            args.robots,
+            args.link_delay_ms,
+            args.duration_s,
+            runs_dir,
+            repeat=args.repeat,
+            style=args.consensus,
+        )
     finally:
         if args.keep_runs is None:
             shutil.rmtree(runs_dir, ignore_errors=True)
@@ -602,40 +721,85 @@ def _main_secure(args: argparse.Namespace) -> int:
     else:
         print(format_security_table(cells))
         for t in targets:
-            noise = {None: "one pair: noise unknown", True: "within noise (pairs of both signs)",
-                     False: "above noise (every pair the same sign)"}[t["within_noise"]]  # fmt: skip
-            print(f"target {'MET' if t['met'] else 'MISSED'}: {t['target']} (measured "
-                  f"{t['value_ms']:+.3f} ms; paired p50 differences {t['pairs_ms']} ms; {noise})")  # fmt: skip
-        print(f"results: {args.out / 'results.json'}  "
-              + "  ".join(str(f) for f in figures))  # fmt: skip
+            noise = {
+                None: "one pair: noise unknown",
+                True: "within noise (pairs of both signs)",
+                False: "above noise (every pair the same sign)",
+            }[t["within_noise"]]
+            print(
+                f"target {'MET' if t['met'] else 'MISSED'}: {t['target']} (measured "
+                f"{t['value_ms']:+.3f} ms; paired p50 differences {t['pairs_ms']} ms; {noise})"
+            )
+        print(f"results: {args.out / 'results.json'}  " + "  ".join(str(f) for f in figures))
     return 0 if rows and all(r["ok"] for r in rows) else 1
 
 
 def main(argv: list[str] | None = None) -> int:
     """``fleet bench latency``; returns the exit code (0, or 1 when a run failed)."""
     p = argparse.ArgumentParser(prog="fleet bench latency", description=__doc__.split("\n")[0])
-    p.add_argument("--robots", type=_robots, default=[3, 6, 12, 24], metavar="N,N,...",
-                   help="robot counts (default 3,6,12,24)")  # fmt: skip
-    p.add_argument("--modes", type=_modes, default=list(MODES), metavar="M,M,...",
-                   help="modes (default sequential,centralized,decentralized)")  # fmt: skip
-    p.add_argument("--link-delay-ms", type=_delays, default=[0.0, 50.0], metavar="D,D,...",
-                   help="injected uplink delays per agent, ms (default 0,50)")  # fmt: skip
-    p.add_argument("--duration-s", type=float, default=20.0, metavar="S",
-                   help="measurement window per run, s of wall time (default 20)")  # fmt: skip
-    p.add_argument("--consensus", choices=["online", "goal"], default="online",
-                   help="consensus style (default online: neighbour states used every sample)")  # fmt: skip
-    p.add_argument("--out", type=Path, default=DEFAULT_OUT, metavar="DIR",
-                   help=f"results folder (default {DEFAULT_OUT})")  # fmt: skip
-    p.add_argument("--keep-runs", type=Path, default=None, metavar="DIR",
-                   help="keep each run's folder (logs, report) under DIR")  # fmt: skip
+    p.add_argument(
+        "--robots",
+        type=_robots,
+        default=[3, 6, 12, 24],
+        metavar="N,N,...",
+        help="robot counts (default 3,6,12,24)",
+    )
+    p.add_argument(
+        "--modes",
+        type=_modes,
+        default=list(MODES),
+        metavar="M,M,...",
+        help="modes (default sequential,centralized,decentralized)",
+    )
+    p.add_argument(
+        "--link-delay-ms",
+        type=_delays,
+        default=[0.0, 50.0],
+        metavar="D,D,...",
+        help="injected uplink delays per agent, ms (default 0,50)",
+    )
+    p.add_argument(
+        "--duration-s",
+        type=float,
+        default=20.0,
+        metavar="S",
+        help="measurement window per run, s of wall time (default 20)",
+    )
+    p.add_argument(
+        "--consensus",
+        choices=["online", "goal"],
+        default="online",
+        help="consensus style (default online: neighbour states used every sample)",
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=DEFAULT_OUT,
+        metavar="DIR",
+        help=f"results folder (default {DEFAULT_OUT})",
+    )
+    p.add_argument(
+        "--keep-runs",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="keep each run's folder (logs, report) under DIR",
+    )
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
     p.add_argument("--json", action="store_true", help="print the results as JSON")
-    p.add_argument("--secure", action="store_true",
-                   help="cost of security: run every cell plain and with mutual TLS + access "
-                        "control back to back, and compare")  # fmt: skip
-    p.add_argument("--repeat", type=int, default=1, metavar="K",
-                   help="with --secure: K plain/secured pairs per cell, the order alternating "
-                        "(default 1)")  # fmt: skip
+    p.add_argument(
+        "--secure",
+        action="store_true",
+        help="cost of security: run every cell plain and with mutual TLS + access "
+        "control back to back, and compare",
+    )
+    p.add_argument(
+        "--repeat",
+        type=int,
+        default=1,
+        metavar="K",
+        help="with --secure: K plain/secured pairs per cell, the order alternating (default 1)",
+    )
     args = p.parse_args(argv)
     if not (args.duration_s > 0 and np.isfinite(args.duration_s)):
         p.error("--duration-s must be positive")
@@ -646,13 +810,21 @@ def main(argv: list[str] | None = None) -> int:
     if args.secure:
         return _main_secure(args)
     n_runs = len(args.robots) * len(args.modes) * len(args.link_delay_ms)
-    print(f"fleet bench latency: {n_runs} runs of {args.duration_s:g} s (+ start-up each)",
-          file=sys.stderr)  # fmt: skip
+    print(
+        f"fleet bench latency: {n_runs} runs of {args.duration_s:g} s (+ start-up each)",
+        file=sys.stderr,
+    )
     t0 = time.monotonic()
     runs_dir = args.keep_runs or Path(tempfile.mkdtemp(prefix="fleet-bench-latency-"))
     try:
-        rows = run_sweep(args.modes, args.robots, args.link_delay_ms, args.duration_s, runs_dir,
-                         style=args.consensus)  # fmt: skip
+        rows = run_sweep(
+            args.modes,
+            args.robots,
+            args.link_delay_ms,
+            args.duration_s,
+            runs_dir,
+            style=args.consensus,
+        )
     finally:
         if args.keep_runs is None:
             shutil.rmtree(runs_dir, ignore_errors=True)
@@ -671,10 +843,11 @@ def main(argv: list[str] | None = None) -> int:
                 shown = t.get("value_ms", t.get("value"))
                 print(f"target {'MET' if t['met'] else 'MISSED'}: {t['target']} (measured {shown})")
             else:
-                print(f"{t['fit']}: {t['ms_per_robot']} ms per robot + {t['intercept_ms']} ms "
-                      f"(R² {t['r2']})")  # fmt: skip
-        print(f"results: {args.out / 'results.json'}  "
-              + "  ".join(str(f) for f in figures))  # fmt: skip
+                print(
+                    f"{t['fit']}: {t['ms_per_robot']} ms per robot + {t['intercept_ms']} ms "
+                    f"(R² {t['r2']})"
+                )
+        print(f"results: {args.out / 'results.json'}  " + "  ".join(str(f) for f in figures))
     return 0 if all(r["ok"] for r in rows) else 1
 
 

@@ -89,7 +89,8 @@ _PROGRESS_STEP = 0.05
 
 @dataclass(frozen=True)
 class Task:
-    """One run: scenario ``index`` of ``seed`` with ``controller``, time limit x ``time_limit_scale``."""
+    """One run: scenario ``index`` of ``seed`` with ``controller``,
+    time limit x ``time_limit_scale``."""
 
     seed: int
     index: int
@@ -107,8 +108,13 @@ def run_task(task: Task) -> dict[str, Any]:
         if task.controller == "orca":
             report = orca_peer.run_orca(scenario, seed=task.index, time_limit_s=limit_s)
         else:
-            report = run_inproc(scenario, seed=task.index, out_dir=None, time_limit_s=limit_s,
-                                navigator=task.controller).report  # fmt: skip
+            report = run_inproc(
+                scenario,
+                seed=task.index,
+                out_dir=None,
+                time_limit_s=limit_s,
+                navigator=task.controller,
+            ).report
     # Any failure of one run (the navigator is under development) is recorded in its row and
     # counted as a failed run rather than ending the whole sweep.
     except Exception as exc:  # noqa: BLE001
@@ -138,18 +144,29 @@ def _row(
         "error": error,
     }
     if report is None:
-        row.update(outcome="error", success=False, contacts_rr=0, contacts_ro=0, reached=0,
-                   deadlock=False, time_to_goal_s=[None] * layout.n_robots,
-                   time_ratio=[None] * layout.n_robots, min_separation_m=None,
-                   min_obstacle_clearance_m=None, duration_s=None, wall_s=None)  # fmt: skip
+        row.update(
+            outcome="error",
+            success=False,
+            contacts_rr=0,
+            contacts_ro=0,
+            reached=0,
+            deadlock=False,
+            time_to_goal_s=[None] * layout.n_robots,
+            time_ratio=[None] * layout.n_robots,
+            min_separation_m=None,
+            min_obstacle_clearance_m=None,
+            duration_s=None,
+            wall_s=None,
+        )
         return row
     robots = report["robots"]
     rr = int(report["contacts"]["robot_robot"])
     ro = int(report["contacts"]["robot_obstacle"])
     times = [r["time_to_goal_s"] if r["reached"] else None for r in robots]
     seps = [r["min_robot_separation_m"] for r in robots if r["min_robot_separation_m"] is not None]
-    clears = [r["min_obstacle_clearance_m"] for r in robots
-              if r["min_obstacle_clearance_m"] is not None]  # fmt: skip
+    clears = [
+        r["min_obstacle_clearance_m"] for r in robots if r["min_obstacle_clearance_m"] is not None
+    ]
     all_reached = bool(report["all_reached"])
     row.update(
         outcome=report["outcome"],
@@ -187,8 +204,10 @@ def summarize(rows: Sequence[dict[str, Any]], controllers: Sequence[str]) -> dic
         ratios = [v for r in mine for v in r["time_ratio"] if v is not None]
         seps = [r["min_separation_m"] for r in mine if r["min_separation_m"] is not None]
         deadlocks = sum(r["deadlock"] for r in mine)
-        by_n = {n: _rate([r["success"] for r in mine if r["robots"] == n])
-                for n in range(MIN_ROBOTS, MAX_ROBOTS + 1)}  # fmt: skip
+        by_n = {
+            n: _rate([r["success"] for r in mine if r["robots"] == n])
+            for n in range(MIN_ROBOTS, MAX_ROBOTS + 1)
+        }
         out[c] = {
             "available": True,
             "runs": len(mine),
@@ -237,15 +256,32 @@ def evaluate_targets(summary: dict[str, Any]) -> list[dict[str, Any]]:
     ratio = s["time_ratio_median"]
     vs_orca = "n/a" if orca is None else f"{_pct(s['success_rate'])} vs {_pct(orca)}"
     return [
-        {"target": f"{c}: success >= {TARGET_SUCCESS:.0%}", "value": s["success_rate"],
-         "shown": _pct(s["success_rate"]), "met": s["success_rate"] >= TARGET_SUCCESS},
-        {"target": f"{c}: 0 robot-robot contacts", "value": s["contacts_robot_robot"],
-         "shown": str(s["contacts_robot_robot"]), "met": s["contacts_robot_robot"] == 0},
-        {"target": f"{c}: success above ORCA's", "value": s["success_rate"], "orca": orca,
-         "shown": vs_orca, "met": None if orca is None else s["success_rate"] > orca},
-        {"target": f"{c}: median time ratio <= {TARGET_TIME_RATIO:g}", "value": ratio,
-         "shown": _num(ratio, ".2f"), "met": None if ratio is None else ratio <= TARGET_TIME_RATIO},
-    ]  # fmt: skip
+        {
+            "target": f"{c}: success >= {TARGET_SUCCESS:.0%}",
+            "value": s["success_rate"],
+            "shown": _pct(s["success_rate"]),
+            "met": s["success_rate"] >= TARGET_SUCCESS,
+        },
+        {
+            "target": f"{c}: 0 robot-robot contacts",
+            "value": s["contacts_robot_robot"],
+            "shown": str(s["contacts_robot_robot"]),
+            "met": s["contacts_robot_robot"] == 0,
+        },
+        {
+            "target": f"{c}: success above ORCA's",
+            "value": s["success_rate"],
+            "orca": orca,
+            "shown": vs_orca,
+            "met": None if orca is None else s["success_rate"] > orca,
+        },
+        {
+            "target": f"{c}: median time ratio <= {TARGET_TIME_RATIO:g}",
+            "value": ratio,
+            "shown": _num(ratio, ".2f"),
+            "met": None if ratio is None else ratio <= TARGET_TIME_RATIO,
+        },
+    ]
 
 
 def _pct(v: float | None) -> str:
@@ -291,9 +327,11 @@ def format_table(
         if not s.get("available", True):
             lines.append(f"{c}: {s.get('note', 'unavailable')}")
     if targets:
-        parts = [f"{t['target'].split(': ', 1)[1]}: "
-                 f"{ {True: 'met', False: 'MISSED', None: 'n/a'}[t['met']]} ({t['shown']})"
-                 for t in targets]  # fmt: skip
+        parts = [
+            f"{t['target'].split(': ', 1)[1]}: "
+            f"{ {True: 'met', False: 'MISSED', None: 'n/a'}[t['met']] } ({t['shown']})"
+            for t in targets
+        ]
         lines.append(f"targets ({targets[0]['target'].split(':')[0]}): " + "; ".join(parts))
     return "\n".join(lines)
 
@@ -339,8 +377,12 @@ def run_all(
         rows.append(row)
         if progress and (len(rows) % step == 0 or len(rows) == len(tasks)):
             ok = sum(r["success"] for r in rows)
-            print(f"fleet bench nav: {len(rows)}/{len(tasks)} runs ({len(rows) / len(tasks):.0%}), "
-                  f"{ok} successful, {time.monotonic() - t0:.0f} s", file=sys.stderr, flush=True)  # fmt: skip
+            print(
+                f"fleet bench nav: {len(rows)}/{len(tasks)} runs ({len(rows) / len(tasks):.0%}), "
+                f"{ok} successful, {time.monotonic() - t0:.0f} s",
+                file=sys.stderr,
+                flush=True,
+            )
 
     if jobs == 1:
         for task in tasks:
@@ -387,23 +429,58 @@ def _positive_float(text: str) -> float:
 def build_parser() -> argparse.ArgumentParser:
     """Arguments of ``fleet bench nav``."""
     p = argparse.ArgumentParser(prog="fleet bench nav", description=__doc__.split("\n\n")[0])
-    p.add_argument("--scenarios", type=_positive_int, default=DEFAULT_SCENARIOS, metavar="N",
-                   help=f"random scenarios (default {DEFAULT_SCENARIOS})")  # fmt: skip
-    p.add_argument("--seed", type=_non_negative_int, default=0, metavar="S",
-                   help="scenario seed; scenario k depends on (S, k) only (default 0)")  # fmt: skip
-    p.add_argument("--jobs", type=_positive_int, default=os.cpu_count() or 1, metavar="J",
-                   help="worker processes (default: the CPU count)")  # fmt: skip
-    p.add_argument("--navigator", type=_controllers, default=list(CONTROLLERS), metavar="C,C",
-                   help="controllers among full,paper,orca (default all three)")  # fmt: skip
-    p.add_argument("--time-limit-scale", type=_positive_float, default=1.0, metavar="F",
-                   help="multiply every scenario's time limit by F (default 1)")  # fmt: skip
-    p.add_argument("--out", type=Path, default=None, metavar="DIR",
-                   help="results folder (default runs/bench-nav-<timestamp>)")  # fmt: skip
+    p.add_argument(
+        "--scenarios",
+        type=_positive_int,
+        default=DEFAULT_SCENARIOS,
+        metavar="N",
+        help=f"random scenarios (default {DEFAULT_SCENARIOS})",
+    )
+    p.add_argument(
+        "--seed",
+        type=_non_negative_int,
+        default=0,
+        metavar="S",
+        help="scenario seed; scenario k depends on (S, k) only (default 0)",
+    )
+    p.add_argument(
+        "--jobs",
+        type=_positive_int,
+        default=os.cpu_count() or 1,
+        metavar="J",
+        help="worker processes (default: the CPU count)",
+    )
+    p.add_argument(
+        "--navigator",
+        type=_controllers,
+        default=list(CONTROLLERS),
+        metavar="C,C",
+        help="controllers among full,paper,orca (default all three)",
+    )
+    p.add_argument(
+        "--time-limit-scale",
+        type=_positive_float,
+        default=1.0,
+        metavar="F",
+        help="multiply every scenario's time limit by F (default 1)",
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="results folder (default runs/bench-nav-<timestamp>)",
+    )
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
-    p.add_argument("--merge", type=comma_list(Path), default=None, metavar="RESULTS.json,...",
-                   help="run nothing: summarise the rows of earlier runs together (runs are "
-                        "deterministic per scenario, so rows of separate runs of the same "
-                        "scenarios are the rows one run would give)")  # fmt: skip
+    p.add_argument(
+        "--merge",
+        type=comma_list(Path),
+        default=None,
+        metavar="RESULTS.json,...",
+        help="run nothing: summarise the rows of earlier runs together (runs are "
+        "deterministic per scenario, so rows of separate runs of the same "
+        "scenarios are the rows one run would give)",
+    )
     return p
 
 
@@ -426,12 +503,16 @@ def merge(paths: Sequence[Path], out_dir: Path, as_json: bool) -> int:
     controllers = [c for c in CONTROLLERS if any(r["controller"] == c for r in merged)]
     summary = summarize(merged, controllers)
     targets = evaluate_targets(summary)
-    result = {"merged_from": [str(p) for p in paths],
-              "controllers": {c: CONTROLLER_NOTES[c] for c in controllers},
-              "summary": summary, "targets": targets}  # fmt: skip
+    result = {
+        "merged_from": [str(p) for p in paths],
+        "controllers": {c: CONTROLLER_NOTES[c] for c in controllers},
+        "summary": summary,
+        "targets": targets,
+    }
     out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "results.json").write_text(json.dumps({**result, "rows": merged}, indent=2) + "\n",
-                                          encoding="utf-8")  # fmt: skip
+    (out_dir / "results.json").write_text(
+        json.dumps({**result, "rows": merged}, indent=2) + "\n", encoding="utf-8"
+    )
     figure = plot_success_by_robots(summary, controllers, out_dir / "success_by_robots.png")
     if as_json:
         print(json.dumps(result, indent=2))
@@ -457,11 +538,18 @@ def main(argv: list[str] | None = None) -> int:
             print(f"fleet bench nav: {orca_note}", file=sys.stderr)
             summary["orca"] = {"available": False, "note": orca_note}
     runnable = [c for c in controllers if summary.get(c, {}).get("available", True)]
-    tasks = [Task(args.seed, k, c, args.time_limit_scale)
-             for k in range(args.scenarios) for c in runnable]  # fmt: skip
+    tasks = [
+        Task(args.seed, k, c, args.time_limit_scale)
+        for k in range(args.scenarios)
+        for c in runnable
+    ]
     jobs = min(args.jobs, max(1, len(tasks)))
-    print(f"fleet bench nav: {args.scenarios} scenarios (seed {args.seed}) x "
-          f"{','.join(runnable) or 'nothing'}, {jobs} jobs", file=sys.stderr, flush=True)  # fmt: skip
+    print(
+        f"fleet bench nav: {args.scenarios} scenarios (seed {args.seed}) x "
+        f"{','.join(runnable) or 'nothing'}, {jobs} jobs",
+        file=sys.stderr,
+        flush=True,
+    )
     rows, elapsed_s = run_all(tasks, jobs)
     summary = {**summarize(rows, runnable), **summary}
     targets = evaluate_targets(summary)
@@ -488,24 +576,39 @@ def main(argv: list[str] | None = None) -> int:
         "attempts_max": max(attempts) if attempts else None,
         "first_draw_share": _rate([a == 1 for a in attempts]),
     }
-    arguments = {"scenarios": args.scenarios, "seed": args.seed, "jobs": jobs,
-                 "navigator": controllers, "time_limit_scale": args.time_limit_scale,
-                 "out": str(out_dir)}  # fmt: skip
-    result = {"arguments": arguments, "meta": meta, "generator": generator,
-              "controllers": {c: CONTROLLER_NOTES[c] for c in controllers},
-              "summary": summary, "targets": targets}  # fmt: skip
+    arguments = {
+        "scenarios": args.scenarios,
+        "seed": args.seed,
+        "jobs": jobs,
+        "navigator": controllers,
+        "time_limit_scale": args.time_limit_scale,
+        "out": str(out_dir),
+    }
+    result = {
+        "arguments": arguments,
+        "meta": meta,
+        "generator": generator,
+        "controllers": {c: CONTROLLER_NOTES[c] for c in controllers},
+        "summary": summary,
+        "targets": targets,
+    }
     out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "results.json").write_text(json.dumps({**result, "rows": rows}, indent=2) + "\n",
-                                          encoding="utf-8")  # fmt: skip
+    (out_dir / "results.json").write_text(
+        json.dumps({**result, "rows": rows}, indent=2) + "\n", encoding="utf-8"
+    )
     figure = plot_success_by_robots(summary, controllers, out_dir / "success_by_robots.png")
     if args.json:
         print(json.dumps(result, indent=2))
     else:
-        print(f"fleet bench nav: {args.scenarios} scenarios (seed {args.seed}), {jobs} jobs; "
-              f"Python {meta['python']} {meta['machine']}\n")  # fmt: skip
+        print(
+            f"fleet bench nav: {args.scenarios} scenarios (seed {args.seed}), {jobs} jobs; "
+            f"Python {meta['python']} {meta['machine']}\n"
+        )
         print(format_table(summary, controllers, targets))
-        print(f"\nelapsed {elapsed_s:.1f} s; generator: {generator['attempts_mean']} draws per "
-              f"scenario on average (max {generator['attempts_max']})")  # fmt: skip
+        print(
+            f"\nelapsed {elapsed_s:.1f} s; generator: {generator['attempts_mean']} draws per "
+            f"scenario on average (max {generator['attempts_max']})"
+        )
         print(f"results: {out_dir / 'results.json'}  {figure}")
     return 1 if any(r["error"] for r in rows) else 0
 

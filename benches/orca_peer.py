@@ -204,11 +204,15 @@ def segment_clearance(
     e_sq = np.maximum(ex * ex + ey * ey, 1e-18)
 
     dist_sq = np.minimum(
-        np.minimum(_to_segment_sq(ax, ay, px, py, dx, dy, d_sq),
-                   _to_segment_sq(bx, by, px, py, dx, dy, d_sq)),
-        np.minimum(_to_segment_sq(px, py, ax, ay, ex, ey, e_sq),
-                   _to_segment_sq(qx, qy, ax, ay, ex, ey, e_sq)),
-    )  # fmt: skip
+        np.minimum(
+            _to_segment_sq(ax, ay, px, py, dx, dy, d_sq),
+            _to_segment_sq(bx, by, px, py, dx, dy, d_sq),
+        ),
+        np.minimum(
+            _to_segment_sq(px, py, ax, ay, ex, ey, e_sq),
+            _to_segment_sq(qx, qy, ax, ay, ex, ey, e_sq),
+        ),
+    )
     side_a = dx * (ay - py) - dy * (ax - px)
     side_b = dx * (by - py) - dy * (bx - px)
     side_p = ex * (py - ay) - ey * (px - ax)
@@ -312,8 +316,9 @@ def build_roadmap(
         for row, i in enumerate(mine):
             points[i] = np.vstack([nodes, goals[i][None]])
             to_goal[i] = np.append(via[row], 0.0)
-    return Roadmap(points=tuple(points), to_goal=tuple(to_goal), edge_a=edge_a, edge_b=edge_b,
-                   nodes=counts)  # fmt: skip
+    return Roadmap(
+        points=tuple(points), to_goal=tuple(to_goal), edge_a=edge_a, edge_b=edge_b, nodes=counts
+    )
 
 
 def _waypoints(
@@ -350,8 +355,9 @@ def _waypoints(
         ok = np.nonzero(clear[row, : min(order.size, _FIRST_TRIES)] >= need[row])[0]
         if not ok.size and order.size > _FIRST_TRIES:
             rest = order[_FIRST_TRIES:]
-            more = segment_clearance(pos[row], roadmap.points[i][rest], roadmap.edge_a,
-                                     roadmap.edge_b)  # fmt: skip
+            more = segment_clearance(
+                pos[row], roadmap.points[i][rest], roadmap.edge_a, roadmap.edge_b
+            )
             ok = np.nonzero(more >= need[row])[0] + _FIRST_TRIES
         if ok.size:
             j = order[ok[0]]
@@ -396,8 +402,15 @@ def run_orca(
     sim = pyrvo.RVOSimulator()
     sim.set_time_step(DT_S)
     for (x, y), r in zip(starts, radii, strict=True):
-        sim.add_agent([float(x), float(y)], NEIGHBOR_DIST_M, MAX_NEIGHBORS, TIME_HORIZON_S,
-                      TIME_HORIZON_OBST_S, float(r), cruise)  # fmt: skip
+        sim.add_agent(
+            [float(x), float(y)],
+            NEIGHBOR_DIST_M,
+            MAX_NEIGHBORS,
+            TIME_HORIZON_S,
+            TIME_HORIZON_OBST_S,
+            float(r),
+            cruise,
+        )
     polygons = _polygons(rect_c, rect_h, rect_u, circ_c, circ_r)
     for poly in polygons:
         sim.add_obstacle(poly)
@@ -428,10 +441,16 @@ def run_orca(
         # Gaps (m, negative when overlapping): disc to disc, disc to obstacle shape.
         rr_gap = np.linalg.norm(pos[:, None] - pos[None], axis=2) - radii[:, None] - radii[None]
         np.fill_diagonal(rr_gap, math.inf)
-        ro_gap = np.concatenate(
-            [point_rect_distance(pos[:, None], rect_c[None], rect_h[None], rect_u[None]),
-             np.linalg.norm(pos[:, None] - circ_c[None], axis=2) - circ_r[None]], axis=1,
-        ) - radii[:, None]  # fmt: skip
+        ro_gap = (
+            np.concatenate(
+                [
+                    point_rect_distance(pos[:, None], rect_c[None], rect_h[None], rect_u[None]),
+                    np.linalg.norm(pos[:, None] - circ_c[None], axis=2) - circ_r[None],
+                ],
+                axis=1,
+            )
+            - radii[:, None]
+        )
         if n > 1:
             min_sep = np.minimum(min_sep, np.maximum(rr_gap.min(axis=1), 0.0))
         if n_obs:

@@ -168,11 +168,17 @@ def _rewrite_size(items: list[tuple[Any, Any, Any]], path: Path) -> int:
     """Bytes of an MCAP file holding just ``items``, written by the recorder's writer."""
     with McapSink(path, {"bench": "record"}) as sink:
         for schema, channel, message in items:
-            spec = ChannelSpec(channel.topic, channel.message_encoding, schema.name,
-                               schema.encoding, bytes(schema.data),
-                               tuple(sorted(channel.metadata.items())))  # fmt: skip
-            sink.write(Frame(spec, bytes(message.data), int(message.log_time),
-                             int(message.publish_time)))  # fmt: skip
+            spec = ChannelSpec(
+                channel.topic,
+                channel.message_encoding,
+                schema.name,
+                schema.encoding,
+                bytes(schema.data),
+                tuple(sorted(channel.metadata.items())),
+            )
+            sink.write(
+                Frame(spec, bytes(message.data), int(message.log_time), int(message.publish_time))
+            )
     return path.stat().st_size
 
 
@@ -221,17 +227,19 @@ def steady_figures(
     window_s = (hi - lo) / _NS
     window_bytes = _rewrite_size(window, scratch)
     hz_ticks = inside[-1][1] - inside[0][1]
-    out.update({
-        "ok": True,
-        "steady_s": round(window_s, 3),
-        "cpu_percent_steady": round(100.0 * hz_ticks / hz / window_s, 2),
-        "cpu_percent_per_s": percentiles(cpu_pct),
-        "messages_per_s": percentiles(rates),
-        "messages_per_s_mean": round(len(window) / window_s, 1),
-        "steady_bytes": window_bytes,
-        "bytes_per_robot_minute": round(window_bytes / (n * window_s / 60)),
-        "bytes_per_message": round(window_bytes / max(len(window), 1), 1),
-    })  # fmt: skip
+    out.update(
+        {
+            "ok": True,
+            "steady_s": round(window_s, 3),
+            "cpu_percent_steady": round(100.0 * hz_ticks / hz / window_s, 2),
+            "cpu_percent_per_s": percentiles(cpu_pct),
+            "messages_per_s": percentiles(rates),
+            "messages_per_s_mean": round(len(window) / window_s, 1),
+            "steady_bytes": window_bytes,
+            "bytes_per_robot_minute": round(window_bytes / (n * window_s / 60)),
+            "bytes_per_message": round(window_bytes / max(len(window), 1), 1),
+        }
+    )
     return out
 
 
@@ -246,10 +254,17 @@ def run_one(n: int, duration_s: float, run_dir: Path, mode: str = "centralized")
     sampler = CpuSampler()
     sampler.start()
     try:
-        result = run_distributed(LaunchOptions(
-            scenario_ref=str(scenario_path), scenario=scenario, mode=mode, out_dir=run_dir,
-            progress=False, duration_s=duration_s, record=True,
-        ))  # fmt: skip
+        result = run_distributed(
+            LaunchOptions(
+                scenario_ref=str(scenario_path),
+                scenario=scenario,
+                mode=mode,
+                out_dir=run_dir,
+                progress=False,
+                duration_s=duration_s,
+                record=True,
+            )
+        )
     finally:
         sampler.stop()
     rep = result.report
@@ -284,9 +299,11 @@ def _fmt(v: Any, spec: str) -> str:
 
 def format_table(rows: list[dict[str, Any]]) -> str:
     """One line per run; medians and p99 over the 1 s samples."""
-    head = (f"{'N':>3} | {'rec CPU %':>9} {'p50/s':>6} {'p99/s':>6} | {'msg/s p50':>9} {'p99':>6} | "
-            f"{'kB/robot-min':>12} {'(file)':>7} {'B/msg':>6} | {'file MB':>7} {'dropped':>7} | "
-            f"{'master %':>8} {'agent %':>7} {'load':>9}")  # fmt: skip
+    head = (
+        f"{'N':>3} | {'rec CPU %':>9} {'p50/s':>6} {'p99/s':>6} | {'msg/s p50':>9} {'p99':>6} | "
+        f"{'kB/robot-min':>12} {'(file)':>7} {'B/msg':>6} | {'file MB':>7} {'dropped':>7} | "
+        f"{'master %':>8} {'agent %':>7} {'load':>9}"
+    )
     lines = [head, "-" * len(head)]
     for r in rows:
         if not r.get("ok"):
@@ -304,11 +321,13 @@ def format_table(rows: list[dict[str, Any]]) -> str:
             f"{_fmt(r['cpu_percent_window']['master'], '8.1f')} "
             f"{_fmt(r['cpu_percent_agents_mean'], '7.1f')} "
             f"{r['load_average_1min'][0]:>4.1f}-{r['load_average_1min'][1]:<4.1f}"
-        )  # fmt: skip
-    lines.append("rec CPU % = fleet record over the runner's window (% of one core); p50/s, p99/s "
-                 "= its 1 s samples; msg/s = messages written per 1 s sample; kB/robot-min = "
-                 "steady interval rewritten alone (zstd), (file) = whole file / its span; "
-                 "agent % = mean per agent; load = 1-min load average before-after")  # fmt: skip
+        )
+    lines.append(
+        "rec CPU % = fleet record over the runner's window (% of one core); p50/s, p99/s "
+        "= its 1 s samples; msg/s = messages written per 1 s sample; kB/robot-min = "
+        "steady interval rewritten alone (zstd), (file) = whole file / its span; "
+        "agent % = mean per agent; load = 1-min load average before-after"
+    )
     return "\n".join(lines)
 
 
@@ -325,18 +344,43 @@ def _robots(text: str) -> list[int]:
 def main(argv: list[str] | None = None) -> int:
     """``fleet bench record``; returns the exit code (0, or 1 when a run failed)."""
     p = argparse.ArgumentParser(prog="fleet bench record", description=__doc__.split("\n")[0])
-    p.add_argument("--robots", type=_robots, default=[3, 24], metavar="N,N,...",
-                   help="robot counts, the first is the baseline (default 3,24)")  # fmt: skip
-    p.add_argument("--duration-s", type=float, default=30.0, metavar="S",
-                   help="measurement window per run, s of wall time (default 30)")  # fmt: skip
-    p.add_argument("--repeat", type=int, default=1, metavar="K",
-                   help="runs per robot count (default 1)")  # fmt: skip
-    p.add_argument("--mode", choices=["centralized", "sequential", "decentralized"],
-                   default="centralized", help="control mode (default centralized)")  # fmt: skip
-    p.add_argument("--out", type=Path, default=DEFAULT_OUT, metavar="DIR",
-                   help=f"results folder (default {DEFAULT_OUT})")  # fmt: skip
-    p.add_argument("--keep-runs", type=Path, default=None, metavar="DIR",
-                   help="keep each run's folder (logs, report, run.mcap) under DIR")  # fmt: skip
+    p.add_argument(
+        "--robots",
+        type=_robots,
+        default=[3, 24],
+        metavar="N,N,...",
+        help="robot counts, the first is the baseline (default 3,24)",
+    )
+    p.add_argument(
+        "--duration-s",
+        type=float,
+        default=30.0,
+        metavar="S",
+        help="measurement window per run, s of wall time (default 30)",
+    )
+    p.add_argument(
+        "--repeat", type=int, default=1, metavar="K", help="runs per robot count (default 1)"
+    )
+    p.add_argument(
+        "--mode",
+        choices=["centralized", "sequential", "decentralized"],
+        default="centralized",
+        help="control mode (default centralized)",
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=DEFAULT_OUT,
+        metavar="DIR",
+        help=f"results folder (default {DEFAULT_OUT})",
+    )
+    p.add_argument(
+        "--keep-runs",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="keep each run's folder (logs, report, run.mcap) under DIR",
+    )
     p.add_argument("--json", action="store_true", help="print the results as JSON")
     args = p.parse_args(argv)
     if not (args.duration_s > 0 and args.duration_s < 3600):
@@ -344,8 +388,10 @@ def main(argv: list[str] | None = None) -> int:
     if not 1 <= args.repeat <= 20:
         p.error("--repeat must be 1-20")
     plan = [n for n in args.robots for _ in range(args.repeat)]
-    print(f"fleet bench record: {len(plan)} runs of {args.duration_s:g} s (+ start-up each)",
-          file=sys.stderr)  # fmt: skip
+    print(
+        f"fleet bench record: {len(plan)} runs of {args.duration_s:g} s (+ start-up each)",
+        file=sys.stderr,
+    )
     t0 = time.monotonic()
     runs_dir = args.keep_runs or Path(tempfile.mkdtemp(prefix="fleet-bench-record-"))
     rows = []
@@ -353,33 +399,44 @@ def main(argv: list[str] | None = None) -> int:
         for k, n in enumerate(plan, 1):
             row = run_one(n, args.duration_s, runs_dir / f"n{n}-{k}", mode=args.mode)
             rows.append(row)
-            print(f"[{k}/{len(plan)}] N={n}: recorder "
-                  f"{_fmt(row['cpu_percent_window']['recorder'], '.1f')} % of a core, "
-                  f"{'ok' if row['ok'] else 'FAILED'} (total {time.monotonic() - t0:.0f} s)",
-                  file=sys.stderr, flush=True)  # fmt: skip
+            print(
+                f"[{k}/{len(plan)}] N={n}: recorder "
+                f"{_fmt(row['cpu_percent_window']['recorder'], '.1f')} % of a core, "
+                f"{'ok' if row['ok'] else 'FAILED'} (total {time.monotonic() - t0:.0f} s)",
+                file=sys.stderr,
+                flush=True,
+            )
             if row["outcome"] == str(Outcome.INTERRUPTED):
                 break
     finally:
         if args.keep_runs is None:
             shutil.rmtree(runs_dir, ignore_errors=True)
     summary = {
-        "meta": {"bench": "record", "python": platform.python_version(),
-                 "machine": platform.machine(), "cpus": os.cpu_count(),
-                 "load_average_at_end": [round(x, 2) for x in os.getloadavg()],
-                 "duration_s": args.duration_s, "mode": args.mode, "time_scale": 1.0,
-                 "total_wall_s": round(time.monotonic() - t0, 1),
-                 "date": time.strftime("%Y-%m-%d %H:%M:%S")},
+        "meta": {
+            "bench": "record",
+            "python": platform.python_version(),
+            "machine": platform.machine(),
+            "cpus": os.cpu_count(),
+            "load_average_at_end": [round(x, 2) for x in os.getloadavg()],
+            "duration_s": args.duration_s,
+            "mode": args.mode,
+            "time_scale": 1.0,
+            "total_wall_s": round(time.monotonic() - t0, 1),
+            "date": time.strftime("%Y-%m-%d %H:%M:%S"),
+        },
         "rows": rows,
-    }  # fmt: skip
+    }
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "results.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
     if args.json:
         print(json.dumps(summary, indent=2))
     else:
         m = summary["meta"]
-        print(f"fleet bench record: {args.mode}, bench scenario, time scale 1 (10 Hz SIPs), "
-              f"{args.duration_s:g} s window; Python {m['python']} {m['machine']}, "
-              f"{m['cpus']} CPUs")  # fmt: skip
+        print(
+            f"fleet bench record: {args.mode}, bench scenario, time scale 1 (10 Hz SIPs), "
+            f"{args.duration_s:g} s window; Python {m['python']} {m['machine']}, "
+            f"{m['cpus']} CPUs"
+        )
         print(format_table(rows))
         print(f"results: {args.out / 'results.json'}")
     return 0 if rows and all(r["ok"] for r in rows) else 1

@@ -75,8 +75,11 @@ class RssSampler:
             cut = t0 + warmup_fraction * (t1 - t0)
             base = next(kib for t, kib in rows[1:] if t >= cut) if rows[1:] else rows[0][1]
             end = rows[-1][1]
-            out[name] = {"rss_after_warmup_kib": base, "rss_end_kib": end,
-                         "growth_percent": round(100.0 * (end - base) / base, 2)}  # fmt: skip
+            out[name] = {
+                "rss_after_warmup_kib": base,
+                "rss_end_kib": end,
+                "growth_percent": round(100.0 * (end - base) / base, 2),
+            }
         return out
 
 
@@ -92,37 +95,61 @@ def summarize(growth: dict[str, dict[str, float]]) -> list[dict[str, object]]:
     rows = []
     for kind, values in sorted(kinds.items()):
         arr = np.array(values)
-        rows.append({"kind": kind, "processes": len(values),
-                     "growth_p50_percent": round(float(np.median(arr)), 2),
-                     "growth_p99_percent": round(float(np.percentile(arr, 99)), 2),
-                     "growth_max_percent": round(float(arr.max()), 2)})  # fmt: skip
+        rows.append(
+            {
+                "kind": kind,
+                "processes": len(values),
+                "growth_p50_percent": round(float(np.median(arr)), 2),
+                "growth_p99_percent": round(float(np.percentile(arr, 99)), 2),
+                "growth_max_percent": round(float(arr.max()), 2),
+            }
+        )
     return rows
 
 
 def format_table(rows: list[dict[str, object]]) -> str:
     """The per-kind memory growth as a Markdown table."""
     head = ("process", "count", "RSS growth p50 (%)", "p99 (%)", "max (%)")
-    body = [(str(r["kind"]), str(r["processes"]), f"{r['growth_p50_percent']:.2f}",
-             f"{r['growth_p99_percent']:.2f}", f"{r['growth_max_percent']:.2f}") for r in rows]  # fmt: skip
+    body = [
+        (
+            str(r["kind"]),
+            str(r["processes"]),
+            f"{r['growth_p50_percent']:.2f}",
+            f"{r['growth_p99_percent']:.2f}",
+            f"{r['growth_max_percent']:.2f}",
+        )
+        for r in rows
+    ]
     table = [head, *body]
     widths = [max(len(row[k]) for row in table) for k in range(len(head))]
-    lines = ["| " + " | ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)) + " |"
-             for row in table]  # fmt: skip
+    lines = [
+        "| " + " | ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)) + " |"
+        for row in table
+    ]
     lines.insert(1, "|" + "|".join("-" * (w + 2) for w in widths) + "|")
     return "\n".join(lines)
 
 
-def run_soak(robots: int, duration_s: float, mode: str, out: Path, sample_s: float,
-             warmup_fraction: float) -> dict[str, object]:  # fmt: skip
+def run_soak(
+    robots: int, duration_s: float, mode: str, out: Path, sample_s: float, warmup_fraction: float
+) -> dict[str, object]:
     """One soak run of ``duration_s`` (s of wall time); its results (see the module docstring)."""
     out.mkdir(parents=True, exist_ok=True)
     path = out / "scenario.toml"
     path.write_text(bench_scenario_toml(robots, style="online"), encoding="utf-8")
     sampler = RssSampler(sample_s)
-    result = run_distributed(LaunchOptions(
-        scenario_ref=str(path), scenario=load_scenario(str(path)), mode=mode, out_dir=out,
-        consensus="online", progress=False, duration_s=duration_s, hook=sampler,
-    ))  # fmt: skip
+    result = run_distributed(
+        LaunchOptions(
+            scenario_ref=str(path),
+            scenario=load_scenario(str(path)),
+            mode=mode,
+            out_dir=out,
+            consensus="online",
+            progress=False,
+            duration_s=duration_s,
+            hook=sampler,
+        )
+    )
     rep = result.report
     stale = accepted = 0
     for rid in range(1, robots + 1):
@@ -132,33 +159,61 @@ def run_soak(robots: int, duration_s: float, mode: str, out: Path, sample_s: flo
             continue
         stale += int(data.get("rejected_by", {}).get("stale", 0))
         accepted += int(data.get("commands_accepted", 0))
-    exited = [name for name, p in rep["processes"].items()
-              if p["exit_code"] not in (0, None, -15)]  # fmt: skip
+    exited = [name for name, p in rep["processes"].items() if p["exit_code"] not in (0, None, -15)]
     growth = sampler.growth(warmup_fraction)
     kinds = summarize(growth)
     worst = max((g["growth_percent"] for g in growth.values()), default=None)
     return {
-        "robots": robots, "mode": mode, "duration_s": duration_s, "outcome": rep["outcome"],
-        "notes": rep["notes"], "per_process": growth, "per_kind": kinds,
-        "commands_accepted": accepted, "commands_stale": stale, "processes_exited": exited,
-        "met": (worst is not None and worst <= GROWTH_TARGET_PERCENT and stale == 0
-                and not exited and rep["outcome"] == "timeout"),
-    }  # fmt: skip
+        "robots": robots,
+        "mode": mode,
+        "duration_s": duration_s,
+        "outcome": rep["outcome"],
+        "notes": rep["notes"],
+        "per_process": growth,
+        "per_kind": kinds,
+        "commands_accepted": accepted,
+        "commands_stale": stale,
+        "processes_exited": exited,
+        "met": (
+            worst is not None
+            and worst <= GROWTH_TARGET_PERCENT
+            and stale == 0
+            and not exited
+            and rep["outcome"] == "timeout"
+        ),
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
     """Run the soak; print the table (or JSON); exit 1 when a target is missed."""
     p = argparse.ArgumentParser(prog="fleet bench soak", description=__doc__.split("\n")[0])
     p.add_argument("--robots", type=int, default=24, metavar="N", help="robots (default 24)")
-    p.add_argument("--duration-s", type=float, default=120.0, metavar="S",
-                   help="how long the run lasts, s of wall time (default 120)")  # fmt: skip
-    p.add_argument("--mode", default="centralized",
-                   choices=["centralized", "sequential", "decentralized"],
-                   help="fleet mode (default centralized)")  # fmt: skip
-    p.add_argument("--sample-s", type=float, default=10.0, metavar="S",
-                   help="RSS sampling period (s, default 10)")  # fmt: skip
-    p.add_argument("--warmup-fraction", type=float, default=0.2,
-                   help="share of the run before the RSS baseline (default 0.2)")  # fmt: skip
+    p.add_argument(
+        "--duration-s",
+        type=float,
+        default=120.0,
+        metavar="S",
+        help="how long the run lasts, s of wall time (default 120)",
+    )
+    p.add_argument(
+        "--mode",
+        default="centralized",
+        choices=["centralized", "sequential", "decentralized"],
+        help="fleet mode (default centralized)",
+    )
+    p.add_argument(
+        "--sample-s",
+        type=float,
+        default=10.0,
+        metavar="S",
+        help="RSS sampling period (s, default 10)",
+    )
+    p.add_argument(
+        "--warmup-fraction",
+        type=float,
+        default=0.2,
+        help="share of the run before the RSS baseline (default 0.2)",
+    )
     p.add_argument("--out", type=Path, default=None, help="output folder (default: a temp dir)")
     p.add_argument("--json", action="store_true", help="print results as JSON")
     args = p.parse_args(argv)
@@ -175,9 +230,11 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(res, indent=2))
     else:
         print(format_table(res["per_kind"]))
-        print(f"\ncommands accepted {res['commands_accepted']}, refused as stale "
-              f"{res['commands_stale']}; processes exited {res['processes_exited'] or 'none'}; "
-              f"target met: {'yes' if res['met'] else 'NO'}")  # fmt: skip
+        print(
+            f"\ncommands accepted {res['commands_accepted']}, refused as stale "
+            f"{res['commands_stale']}; processes exited {res['processes_exited'] or 'none'}; "
+            f"target met: {'yes' if res['met'] else 'NO'}"
+        )
         print(f"results: {out / 'results.json'}")
     return 0 if res["met"] else 1
 

@@ -105,8 +105,9 @@ def _cases() -> list:
     cases = []
     for what, commands in (("config", CONFIG_COMMANDS), ("scenario", SCENARIO_COMMANDS)):
         for command in commands:
-            cases.extend(pytest.param(what, command, kind, id=f"{command}-{what}-{kind}")
-                         for kind in KINDS)  # fmt: skip
+            cases.extend(
+                pytest.param(what, command, kind, id=f"{command}-{what}-{kind}") for kind in KINDS
+            )
     return cases
 
 
@@ -191,10 +192,27 @@ def test_every_package_error_is_a_fleet_error():
 
 
 # Subcommands that touch Zenoh: each takes the one set of common options.
-ZENOH_COMMANDS = ("sim", "agent", "master", "echo", "drive", "status", "estop", "record", "view",
-                  "replay")  # fmt: skip
-COMMON_OPTIONS = ("--config", "--fleet", "--zenoh-mode", "--zenoh-connect", "--zenoh-listen",
-                  "--multicast", "--log-level")  # fmt: skip
+ZENOH_COMMANDS = (
+    "sim",
+    "agent",
+    "master",
+    "echo",
+    "drive",
+    "status",
+    "estop",
+    "record",
+    "view",
+    "replay",
+)
+COMMON_OPTIONS = (
+    "--config",
+    "--fleet",
+    "--zenoh-mode",
+    "--zenoh-connect",
+    "--zenoh-listen",
+    "--multicast",
+    "--log-level",
+)
 # Subcommands whose options are not checked here, each with the reason.
 UNCHECKED_HELP = {
     "router": "fleet.security's command line is being rewritten by the --secure work",
@@ -234,8 +252,11 @@ def test_every_option_has_help_text():
 
 def test_renamed_flags_are_gone_and_not_abbreviations():
     """Durations end in -s, speeds carry their units; an old name is an error, not a prefix."""
-    for argv in (["drive", "--robot", "1", "--v", "0.1", "--for", "1"],
-                 ["echo", "--duration", "1"], ["status", "--wait", "1"]):  # fmt: skip
+    for argv in (
+        ["drive", "--robot", "1", "--v", "0.1", "--for", "1"],
+        ["echo", "--duration", "1"],
+        ["status", "--wait", "1"],
+    ):
         with pytest.raises(SystemExit):
             build_parser(argv[0]).parse_args(argv)
     args = build_parser("drive").parse_args(

@@ -61,14 +61,18 @@ def test_cited_sections_exist():
             doc = DOCS[f"{match.group(1)}.md"]
             if section and section.group(1) not in _headings(doc):
                 line = text.count("\n", 0, match.start()) + 1
-                problems.append(f"{path.relative_to(ROOT)}:{line}: no section "
-                                f"{section.group(1)!r} in docs/{doc.name}")  # fmt: skip
+                problems.append(
+                    f"{path.relative_to(ROOT)}:{line}: no section "
+                    f"{section.group(1)!r} in docs/{doc.name}"
+                )
         for match in _LINK.finditer(text):
             doc = DOCS[f"{match.group(1)}.md"]
             if match.group(2) not in {_slug(h) for h in _headings(doc)}:
                 line = text.count("\n", 0, match.start()) + 1
-                problems.append(f"{path.relative_to(ROOT)}:{line}: no anchor "
-                                f"#{match.group(2)} in docs/{doc.name}")  # fmt: skip
+                problems.append(
+                    f"{path.relative_to(ROOT)}:{line}: no anchor "
+                    f"#{match.group(2)} in docs/{doc.name}"
+                )
     assert cited >= 10, f"only {cited} citations found: the pattern no longer matches them"
     assert not problems, "\n".join(problems)
 

@@ -17,19 +17,47 @@ SRC = Path(__file__).resolve().parents[1] / "src" / "fleet"
 
 # package -> the top-level modules (fleet.X or third-party) it must never import.
 FORBIDDEN: dict[str, tuple[str, ...]] = {
-    "schemas": ("fleet.control", "fleet.bus", "fleet.sim_robot", "fleet.agent", "fleet.tools",
-                "fleet.master", "fleet.runner", "fleet.observe", "fleet.security", "zenoh",
-                "serial"),
-    "control": ("fleet.bus", "fleet.sim_robot", "fleet.agent", "fleet.tools", "fleet.master",
-                "fleet.runner", "fleet.observe", "fleet.security", "zenoh", "serial"),
-    "bus": ("fleet.control", "fleet.sim_robot", "fleet.agent", "fleet.tools", "fleet.master",
-            "fleet.runner", "fleet.observe", "serial"),
+    "schemas": (
+        "fleet.control",
+        "fleet.bus",
+        "fleet.sim_robot",
+        "fleet.agent",
+        "fleet.tools",
+        "fleet.master",
+        "fleet.runner",
+        "fleet.observe",
+        "fleet.security",
+        "zenoh",
+        "serial",
+    ),
+    "control": (
+        "fleet.bus",
+        "fleet.sim_robot",
+        "fleet.agent",
+        "fleet.tools",
+        "fleet.master",
+        "fleet.runner",
+        "fleet.observe",
+        "fleet.security",
+        "zenoh",
+        "serial",
+    ),
+    "bus": (
+        "fleet.control",
+        "fleet.sim_robot",
+        "fleet.agent",
+        "fleet.tools",
+        "fleet.master",
+        "fleet.runner",
+        "fleet.observe",
+        "serial",
+    ),
     "sim_robot": ("fleet.agent", "fleet.tools", "fleet.master", "fleet.runner", "fleet.observe"),
     "agent": ("fleet.master", "fleet.sim_robot", "fleet.tools", "fleet.runner", "fleet.observe"),
     "master": ("fleet.agent", "fleet.sim_robot", "fleet.tools", "fleet.runner", "fleet.observe"),
     "tools": ("fleet.agent", "fleet.master", "fleet.sim_robot", "fleet.runner", "fleet.observe"),
     "observe": ("fleet.agent", "fleet.tools", "fleet.master", "fleet.runner"),
-}  # fmt: skip
+}
 
 
 def _imports(path: Path) -> list[tuple[int, str]]:

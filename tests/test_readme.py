@@ -170,6 +170,8 @@ def test_every_flag_the_readme_names_is_in_the_subcommands_help():
             if choices and i + 1 < len(words) and "|" in words[i + 1]:
                 wrong = sorted(set(words[i + 1].split("|")) - set(choices.group(1).split(",")))
                 if wrong:
-                    problems.append(f"README.md:{usage.line}: fleet {' '.join(command)} {flag} "
-                                    f"takes {{{choices.group(1)}}}, not {wrong}")  # fmt: skip
+                    problems.append(
+                        f"README.md:{usage.line}: fleet {' '.join(command)} {flag} "
+                        f"takes {{{choices.group(1)}}}, not {wrong}"
+                    )
     assert not problems, "\n".join(problems)

@@ -18,15 +18,20 @@ def _cmd_consensus(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     goals = scenario_goals(scenario, graph=args.graph)
     rows = [
-        {"id": r.id, "start": [round(r.start_m[0], 6), round(r.start_m[1], 6)],
-         "goal": [round(float(g[0]), 6), round(float(g[1]), 6)]}
+        {
+            "id": r.id,
+            "start": [round(r.start_m[0], 6), round(r.start_m[1], 6)],
+            "goal": [round(float(g[0]), 6), round(float(g[1]), 6)],
+        }
         for r, g in zip(scenario.robots, goals, strict=True)
-    ]  # fmt: skip
+    ]
     if args.json:
         print(json.dumps({"robots": rows}))
         return 0
-    print(f"scenario {scenario.name}: graph {args.graph or scenario.graph}, "
-          f"consensus style {scenario.consensus}")  # fmt: skip
+    print(
+        f"scenario {scenario.name}: graph {args.graph or scenario.graph}, "
+        f"consensus style {scenario.consensus}"
+    )
     print(f"{'id':>3}  {'model':<5}  {'start x':>8} {'start y':>8}  {'goal x':>8} {'goal y':>8}")
     for r, row in zip(scenario.robots, rows, strict=True):
         sx, sy = row["start"]
@@ -38,8 +43,12 @@ def _cmd_consensus(args: argparse.Namespace) -> int:
 def _add_consensus(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("consensus", help="print each robot's start and consensus goal")
     p.add_argument("scenario", help="built-in scenario name or a TOML path")
-    p.add_argument("--graph", choices=["cycle", "complete", "line"], default=None,
-                   help="communication graph (default: the scenario's)")  # fmt: skip
+    p.add_argument(
+        "--graph",
+        choices=["cycle", "complete", "line"],
+        default=None,
+        help="communication graph (default: the scenario's)",
+    )
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=_cmd_consensus)
 

@@ -87,8 +87,9 @@ def test_a_restarted_agent_stays_stopped_while_the_estop_is_latched(hub, start_a
     assert wait_for(lambda: hub.n_poses() >= 3, 15.0), agent.output()
     # A real master holds the latch too (it waits for robots 2 and 3 of fig2 and never drives).
     log = (tmp_path / "master.log").open("wb")
-    master = subprocess.Popen(fleet_cmd("master", "--config", str(agent.config)), stdout=log,
-                              stderr=subprocess.STDOUT)  # fmt: skip
+    master = subprocess.Popen(
+        fleet_cmd("master", "--config", str(agent.config)), stdout=log, stderr=subprocess.STDOUT
+    )
     try:
         assert wait_for(lambda: _latched(hub) is False, 15.0)
         estop = fleet_cmd("estop", "--fleet", hub.fleet, "--zenoh-connect", hub.endpoint)
@@ -116,9 +117,11 @@ def _latched(hub: Hub) -> bool | None:
     """True/False when every holder answers alike, None when none answers."""
     from fleet.schemas.messages import EStop
 
-    answers = [decode(r.ok.payload.to_bytes(), EStop).engaged
-               for r in hub.session.get(keys.estop_latch(hub.fleet), timeout=1.0)
-               if r.ok is not None]  # fmt: skip
+    answers = [
+        decode(r.ok.payload.to_bytes(), EStop).engaged
+        for r in hub.session.get(keys.estop_latch(hub.fleet), timeout=1.0)
+        if r.ok is not None
+    ]
     if not answers:
         return None
     return all(answers) if all(answers) or not any(answers) else None

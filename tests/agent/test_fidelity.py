@@ -37,8 +37,9 @@ LOW = RobotLimits(1.0, math.radians(100.0))  # a P3-DX whose firmware allows 1.0
 
 @pytest.fixture
 def sim() -> Iterator[SimServer]:
-    server = SimServer(parse_scenario(BOX_AHEAD), port_base=free_port(), zenoh=None,
-                       reported_limits={ROBOT: LOW})  # fmt: skip
+    server = SimServer(
+        parse_scenario(BOX_AHEAD), port_base=free_port(), zenoh=None, reported_limits={ROBOT: LOW}
+    )
     server.start()
     try:
         yield server
@@ -161,10 +162,24 @@ def test_no_pose_file_warns_loudly(hub, start_agent):
 def _drive(hub: Hub, robot: int = ROBOT, config=None) -> subprocess.CompletedProcess:
     extra = ["--config", str(config)] if config is not None else []
     return subprocess.run(
-        fleet_cmd("drive", "--robot", str(robot), "--v-m-s", "0.3", "--duration-s", "0.5", "--fleet",
-                  hub.fleet, "--zenoh-connect", hub.endpoint, *extra),
-        capture_output=True, text=True, timeout=30,
-    )  # fmt: skip
+        fleet_cmd(
+            "drive",
+            "--robot",
+            str(robot),
+            "--v-m-s",
+            "0.3",
+            "--duration-s",
+            "0.5",
+            "--fleet",
+            hub.fleet,
+            "--zenoh-connect",
+            hub.endpoint,
+            *extra,
+        ),
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
 
 
 def test_drive_tells_the_truth(hub, start_agent):
@@ -195,6 +210,7 @@ def test_estop_reports_confirmations(hub, start_agent):
     out = subprocess.run(fleet_cmd("estop", *base), capture_output=True, text=True, timeout=30)
     assert out.returncode == 0, (out, agent.output())
     assert "confirmed by robots [1] of live robots [1]" in out.stdout
-    out = subprocess.run(fleet_cmd("estop", "--release", *base), capture_output=True, text=True,
-                         timeout=30)  # fmt: skip
+    out = subprocess.run(
+        fleet_cmd("estop", "--release", *base), capture_output=True, text=True, timeout=30
+    )
     assert out.returncode == 0, out

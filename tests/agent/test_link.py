@@ -565,11 +565,23 @@ def test_sonar_bank() -> None:
 def low_config(subclass: str = "p3dx") -> arcos.RobotConfig:
     """A CONFIG reply whose ceilings are below the P3-DX model's (1.2 m/s, 300 deg/s)."""
     return arcos.RobotConfig(
-        robot_type="Pioneer", subtype=subclass, serial="FAKE1", four_mots=0,
-        rot_vel_top_deg_s=100, trans_vel_top_mm_s=1000, rot_accel_top_deg_s2=150,
-        trans_accel_top_mm_s2=300, pwm_max=1000, name="TestBot", sip_cycle_ms=100,
-        host_baud=0, aux1_baud=0, has_gripper=0, front_sonar=1, rear_sonar=1,
-    )  # fmt: skip
+        robot_type="Pioneer",
+        subtype=subclass,
+        serial="FAKE1",
+        four_mots=0,
+        rot_vel_top_deg_s=100,
+        trans_vel_top_mm_s=1000,
+        rot_accel_top_deg_s2=150,
+        trans_accel_top_mm_s2=300,
+        pwm_max=1000,
+        name="TestBot",
+        sip_cycle_ms=100,
+        host_baud=0,
+        aux1_baud=0,
+        has_gripper=0,
+        front_sonar=1,
+        rear_sonar=1,
+    )
 
 
 def test_config_read_and_limits_applied(client_factory: Callable[..., ArcosClient]) -> None:
@@ -585,8 +597,13 @@ def test_config_read_and_limits_applied(client_factory: Callable[..., ArcosClien
         assert client.limits.max_omega_rad_s == pytest.approx(math.radians(100))
         # Each set to the model's limit (P3-DX: accel 0.5, decel 0.8 m/s^2, 300 deg/s^2)
         # but never above the robot's ceiling.
-        for cmd, arg in ((Command.SETV, 1000), (Command.SETRV, 100), (Command.SETA, 300),
-                         (Command.SETA, -300), (Command.SETRA, 150)):  # fmt: skip
+        for cmd, arg in (
+            (Command.SETV, 1000),
+            (Command.SETRV, 100),
+            (Command.SETA, 300),
+            (Command.SETA, -300),
+            (Command.SETRA, 150),
+        ):
             assert robot.wait_for(lambda c=cmd, a=arg: robot.has(c, a)), (cmd, arg)
         config_at = robot.commands.index((Command.CONFIG, None))
         assert config_at < robot.commands.index((Command.SETV, 1000))

@@ -16,13 +16,20 @@ T0 = 100 * S  # an arbitrary "now" on the agent's monotonic clock
 
 
 def cmd(v=0.3, w=0.1, *, stamp=T0, source="master", robot_id=1) -> VelocityCommand:
-    return VelocityCommand(robot_id=robot_id, v_m_s=v, omega_rad_s=w, answers_seq=1,
-                           answers_stamp_ns=stamp, source=source)  # fmt: skip
+    return VelocityCommand(
+        robot_id=robot_id,
+        v_m_s=v,
+        omega_rad_s=w,
+        answers_seq=1,
+        answers_stamp_ns=stamp,
+        source=source,
+    )
 
 
 def gate(mode="centralized", *, teleop=False, model=P3DX, timeout_s=0.5) -> SafetyGate:
-    return SafetyGate(1, model, mode, SafetyConfig(command_timeout_s=timeout_s,
-                                                   allow_teleop=teleop))  # fmt: skip
+    return SafetyGate(
+        1, model, mode, SafetyConfig(command_timeout_s=timeout_s, allow_teleop=teleop)
+    )
 
 
 def test_accepts_fresh_master_command_and_outputs_it():
@@ -43,8 +50,10 @@ def test_clamps_to_model_limits():
     assert g.output(T0) == (d.v_m_s, d.omega_rad_s)
 
 
-@given(v=st.floats(allow_nan=False, allow_infinity=False, width=32),
-       w=st.floats(allow_nan=False, allow_infinity=False, width=32))  # fmt: skip
+@given(
+    v=st.floats(allow_nan=False, allow_infinity=False, width=32),
+    w=st.floats(allow_nan=False, allow_infinity=False, width=32),
+)
 def test_output_never_exceeds_limits(v, w):
     g = gate()
     g.submit(cmd(v=v, w=w), T0)
@@ -117,9 +126,17 @@ W0 = 1_700_000_000 * S  # an arbitrary wall-clock "now" (time.time_ns) of the ag
 
 
 def teleop(v=0.3, *, sent=W0, valid_s=0.5) -> VelocityCommand:
-    return VelocityCommand(robot_id=1, v_m_s=v, omega_rad_s=0.1, answers_seq=1,
-                           answers_stamp_ns=0, source="teleop", sender="drive@test:1",
-                           sent_ns=sent, valid_s=valid_s)  # fmt: skip
+    return VelocityCommand(
+        robot_id=1,
+        v_m_s=v,
+        omega_rad_s=0.1,
+        answers_seq=1,
+        answers_stamp_ns=0,
+        source="teleop",
+        sender="drive@test:1",
+        sent_ns=sent,
+        valid_s=valid_s,
+    )
 
 
 def test_teleop_valid_from_its_stamp():

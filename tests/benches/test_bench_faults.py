@@ -21,9 +21,16 @@ pytestmark = pytest.mark.slow
 
 @pytest.mark.parametrize(
     "fault",
-    ["master-kill", "master-stop", "master-restart", "agent-kill", "sim-restart", "router-kill",
-     "link-down"],
-)  # fmt: skip
+    [
+        "master-kill",
+        "master-stop",
+        "master-restart",
+        "agent-kill",
+        "sim-restart",
+        "router-kill",
+        "link-down",
+    ],
+)
 def test_fault_is_survived(fault, tmp_path):
     result, report = faults.run_fault(fault, tmp_path / fault, pause_s=2.0)
     if result.skipped:

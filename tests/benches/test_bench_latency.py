@@ -1,4 +1,5 @@
-"""``fleet bench latency``: the plumbing on tiny real runs and the bookkeeping; speed is never asserted."""
+"""``fleet bench latency``: the plumbing on tiny real runs and the bookkeeping;
+speed is never asserted."""
 
 import argparse
 import json
@@ -25,10 +26,22 @@ def _positive_percentiles(p: dict) -> None:
 def test_two_robot_runs_give_positive_numbers(tmp_path):
     """Two 2-robot runs of 2 s (centralized, decentralized) with a small injected delay."""
     out = tmp_path / "out"
-    code = latency.main([
-        "--robots", "2", "--modes", "centralized,decentralized", "--link-delay-ms", "20",
-        "--duration-s", "2", "--out", str(out), "--keep-runs", str(tmp_path / "runs"),
-    ])  # fmt: skip
+    code = latency.main(
+        [
+            "--robots",
+            "2",
+            "--modes",
+            "centralized,decentralized",
+            "--link-delay-ms",
+            "20",
+            "--duration-s",
+            "2",
+            "--out",
+            str(out),
+            "--keep-runs",
+            str(tmp_path / "runs"),
+        ]
+    )
     assert code == 0
     rows = json.loads((out / "results.json").read_text(encoding="utf-8"))
     assert [(r["mode"], r["robots"], r["link_delay_ms"]) for r in rows] == [
@@ -61,10 +74,18 @@ def test_two_robot_runs_give_positive_numbers(tmp_path):
 def _row(mode: str, n: int, delay: float, lat: float, cyc: float) -> dict:
     p = {"p50": lat, "p99": 2 * lat, "max": 3 * lat}
     c = {"p50": cyc, "p99": cyc + 1, "max": cyc + 2}
-    return {"mode": mode, "robots": n, "link_delay_ms": delay, "ok": True, "latency_ms": p,
-            "cycle_ms": c, "neighbour_age_ms": p if mode == "decentralized" else None,
-            "cpu_percent_per_agent": {"mean": 1.0, "max": 1.5}, "cpu_percent": {"master": 5.0},
-            "notes": []}  # fmt: skip
+    return {
+        "mode": mode,
+        "robots": n,
+        "link_delay_ms": delay,
+        "ok": True,
+        "latency_ms": p,
+        "cycle_ms": c,
+        "neighbour_age_ms": p if mode == "decentralized" else None,
+        "cpu_percent_per_agent": {"mean": 1.0, "max": 1.5},
+        "cpu_percent": {"master": 5.0},
+        "notes": [],
+    }
 
 
 def test_targets_and_table_from_rows():
@@ -78,10 +99,17 @@ def test_targets_and_table_from_rows():
         _row("centralized", 12, 50.0, 51.0, 100.0),
     ]
     targets = latency.evaluate_targets(rows)
-    met = {t["target"].split(" ")[0] + str(t.get("value_ms", t.get("value"))): t["met"]
-           for t in targets if "met" in t}  # fmt: skip
-    assert met == {"centralized4.0": True, "centralized24.0": False, "decentralized1.2": True,
-                   "sequential6.0": False}  # fmt: skip
+    met = {
+        t["target"].split(" ")[0] + str(t.get("value_ms", t.get("value"))): t["met"]
+        for t in targets
+        if "met" in t
+    }
+    assert met == {
+        "centralized4.0": True,
+        "centralized24.0": False,
+        "decentralized1.2": True,
+        "sequential6.0": False,
+    }
     fit = next(t for t in targets if "fit" in t)
     assert fit["ms_per_robot"] == pytest.approx(50.0)
     table = latency.format_table(rows)
@@ -90,8 +118,12 @@ def test_targets_and_table_from_rows():
 
 
 def test_steady_samples_drops_the_warmup_still_in_the_window():
-    data = {"samples": 5, "warmup_commands": 2, "latency_samples_ms": [9, 8, 1, 2, 3],
-            "cycle_samples_ms": [90, 100, 101, 99]}  # fmt: skip
+    data = {
+        "samples": 5,
+        "warmup_commands": 2,
+        "latency_samples_ms": [9, 8, 1, 2, 3],
+        "cycle_samples_ms": [90, 100, 101, 99],
+    }
     assert steady_samples(data, "latency") == [1.0, 2.0, 3.0]
     assert steady_samples(data, "cycle") == [101.0, 99.0]
     # Older values already pushed out of a bounded window count towards the warm-up.
@@ -128,11 +160,20 @@ def test_registered_under_fleet_bench():
 
 def _secure_row(mode: str, n: int, secure: bool, repeat: int, p50: float, ok: bool = True) -> dict:
     lat = {"p50": p50, "p99": 4 * p50, "max": 5 * p50}
-    return {"mode": mode, "robots": n, "link_delay_ms": 0.0, "ok": ok, "secure": secure,
-            "repeat": repeat, "outcome": "timeout", "latency_ms": lat if ok else None,
-            "cycle_ms": {"p50": 100.0, "p99": 101.0, "max": 102.0} if ok else None,
-            "commands": 50 if ok else 0, "load_average_1min": [1.0 + repeat, 1.5],
-            "notes": [] if ok else ["process exited early"]}  # fmt: skip
+    return {
+        "mode": mode,
+        "robots": n,
+        "link_delay_ms": 0.0,
+        "ok": ok,
+        "secure": secure,
+        "repeat": repeat,
+        "outcome": "timeout",
+        "latency_ms": lat if ok else None,
+        "cycle_ms": {"p50": 100.0, "p99": 101.0, "max": 102.0} if ok else None,
+        "commands": 50 if ok else 0,
+        "load_average_1min": [1.0 + repeat, 1.5],
+        "notes": [] if ok else ["process exited early"],
+    }
 
 
 def test_secure_sweep_alternates_plain_and_secured(monkeypatch, tmp_path):
@@ -143,26 +184,38 @@ def test_secure_sweep_alternates_plain_and_secured(monkeypatch, tmp_path):
         return _secure_row(run.mode, run.robots, run.secure, 0, 2.0)
 
     monkeypatch.setattr(latency, "run_one", fake_run_one)
-    rows = latency.run_secure_sweep(["centralized"], [3], [0.0], 1.0, tmp_path, repeat=3,
-                                    log=False)  # fmt: skip
+    rows = latency.run_secure_sweep(["centralized"], [3], [0.0], 1.0, tmp_path, repeat=3, log=False)
     assert [s for s, _ in seen] == [False, True, True, False, False, True]
     assert [name for _, name in seen][:2] == ["centralized-n3-d0-r0", "centralized-n3-d0-secure-r0"]
     assert [(r["secure"], r["repeat"]) for r in rows] == [
-        (False, 0), (True, 0), (True, 1), (False, 1), (False, 2), (True, 2)]  # fmt: skip
+        (False, 0),
+        (True, 0),
+        (True, 1),
+        (False, 1),
+        (False, 2),
+        (True, 2),
+    ]
 
 
 def test_security_cells_targets_and_table_from_rows():
     rows = [
-        _secure_row("centralized", 3, False, 0, 2.0), _secure_row("centralized", 3, True, 0, 2.5),
-        _secure_row("centralized", 3, True, 1, 2.0), _secure_row("centralized", 3, False, 1, 2.2),
-        _secure_row("centralized", 3, False, 2, 2.1), _secure_row("centralized", 3, True, 2, 2.4),
-        _secure_row("decentralized", 3, False, 0, 0.5), _secure_row("decentralized", 3, True, 0, 2.0),
-        _secure_row("centralized", 6, False, 0, 3.0), _secure_row("centralized", 6, True, 0, 3.0,
-                                                                   ok=False),
-    ]  # fmt: skip
+        _secure_row("centralized", 3, False, 0, 2.0),
+        _secure_row("centralized", 3, True, 0, 2.5),
+        _secure_row("centralized", 3, True, 1, 2.0),
+        _secure_row("centralized", 3, False, 1, 2.2),
+        _secure_row("centralized", 3, False, 2, 2.1),
+        _secure_row("centralized", 3, True, 2, 2.4),
+        _secure_row("decentralized", 3, False, 0, 0.5),
+        _secure_row("decentralized", 3, True, 0, 2.0),
+        _secure_row("centralized", 6, False, 0, 3.0),
+        _secure_row("centralized", 6, True, 0, 3.0, ok=False),
+    ]
     cells = latency.compare_security(rows)
     assert [(c["mode"], c["robots"]) for c in cells] == [
-        ("centralized", 3), ("decentralized", 3), ("centralized", 6)]  # fmt: skip
+        ("centralized", 3),
+        ("decentralized", 3),
+        ("centralized", 6),
+    ]
     cen, dec, failed = cells
     assert cen["ok"]
     assert cen["pairs"] == 3
@@ -180,7 +233,9 @@ def test_security_cells_targets_and_table_from_rows():
     assert failed["notes"] == ["secure rep 0: process exited early"]
     targets = latency.evaluate_security(cells)
     assert [(t["target"].split(", ")[1], t["met"], t["within_noise"]) for t in targets] == [
-        ("centralized N=3", True, True), ("decentralized N=3", False, None)]  # fmt: skip
+        ("centralized N=3", True, True),
+        ("decentralized N=3", False, None),
+    ]
     table = latency.format_security_table(cells)
     lines = table.splitlines()
     assert len(lines) == len(cells) + 3
@@ -201,10 +256,23 @@ def test_repeat_goes_with_secure():
 def test_secure_bench_runs_plain_and_secured(tmp_path, capsys):
     """One 2-robot centralized cell, plain and secured, 1 s each: the plumbing, not the speed."""
     out, runs = tmp_path / "out", tmp_path / "runs"
-    code = latency.main([
-        "--secure", "--robots", "2", "--modes", "centralized", "--link-delay-ms", "0",
-        "--duration-s", "1", "--out", str(out), "--keep-runs", str(runs),
-    ])  # fmt: skip
+    code = latency.main(
+        [
+            "--secure",
+            "--robots",
+            "2",
+            "--modes",
+            "centralized",
+            "--link-delay-ms",
+            "0",
+            "--duration-s",
+            "1",
+            "--out",
+            str(out),
+            "--keep-runs",
+            str(runs),
+        ]
+    )
     printed = capsys.readouterr().out
     assert code == 0
     cells = json.loads((out / "results.json").read_text(encoding="utf-8"))
@@ -212,7 +280,11 @@ def test_secure_bench_runs_plain_and_secured(tmp_path, capsys):
     cell = cells[0]
     assert cell["ok"], cell["notes"]
     assert (cell["mode"], cell["robots"], cell["link_delay_ms"], cell["pairs"]) == (
-        "centralized", 2, 0.0, 1)  # fmt: skip
+        "centralized",
+        2,
+        0.0,
+        1,
+    )
     for side in ("plain", "secure"):
         assert cell[side]["ok_runs"] == 1
         assert cell[side]["commands"] > 0

@@ -27,8 +27,21 @@ def test_registered_in_fleet_bench():
 
 def test_two_scenarios_paper_and_orca(tmp_path, capsys):
     out = tmp_path / "out"
-    code = nav.main(["--scenarios", "2", "--jobs", "1", "--navigator", "paper,orca",
-                     "--time-limit-scale", "0.1", "--out", str(out), "--json"])  # fmt: skip
+    code = nav.main(
+        [
+            "--scenarios",
+            "2",
+            "--jobs",
+            "1",
+            "--navigator",
+            "paper,orca",
+            "--time-limit-scale",
+            "0.1",
+            "--out",
+            str(out),
+            "--json",
+        ]
+    )
     assert code == 0
     captured = capsys.readouterr()
     printed = json.loads(captured.out)
@@ -46,8 +59,9 @@ def test_two_scenarios_paper_and_orca(tmp_path, capsys):
     for row in rows:
         assert row["error"] is None
         assert len(row["time_ratio"]) == row["robots"] == len(row["lower_bound_s"])
-        assert row["success"] == (row["reached"] == row["robots"] and
-                                  row["contacts_rr"] + row["contacts_ro"] == 0)  # fmt: skip
+        assert row["success"] == (
+            row["reached"] == row["robots"] and row["contacts_rr"] + row["contacts_ro"] == 0
+        )
         layout = nav_layout(scenario_rng(0, row["scenario"]))
         assert row["time_limit_s"] == pytest.approx(0.1 * layout.time_limit_s, abs=0.05)
     paper = results["summary"]["paper"]
@@ -55,15 +69,19 @@ def test_two_scenarios_paper_and_orca(tmp_path, capsys):
     assert 0.0 <= paper["success_rate"] <= 1.0
     assert results["summary"]["orca"]["available"] is orca_ok
     assert {t["target"].split(": ")[1] for t in results["targets"]} == {
-        "success >= 98%", "0 robot-robot contacts", "success above ORCA's", "median time ratio <= 2"
-    }  # fmt: skip
+        "success >= 98%",
+        "0 robot-robot contacts",
+        "success above ORCA's",
+        "median time ratio <= 2",
+    }
     assert (out / "success_by_robots.png").read_bytes()[:8] == PNG_MAGIC
 
 
 def test_orca_unavailable_is_skipped_with_a_message(tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(orca_peer, "load_pyrvo", lambda: (None, "ORCA peer skipped: no pyrvo"))
-    code = nav.main(["--scenarios", "1", "--jobs", "1", "--navigator", "orca",
-                     "--out", str(tmp_path)])  # fmt: skip
+    code = nav.main(
+        ["--scenarios", "1", "--jobs", "1", "--navigator", "orca", "--out", str(tmp_path)]
+    )
     assert code == 0
     captured = capsys.readouterr()
     assert "ORCA peer skipped: no pyrvo" in captured.err
@@ -91,8 +109,13 @@ def test_table_says_what_each_controller_is():
 
 
 def test_bad_arguments_exit_with_usage(capsys):
-    for argv in (["--scenarios", "0"], ["--navigator", "full,rvo"], ["--jobs", "0"],
-                 ["--time-limit-scale", "-1"], ["--seed", "-2"]):  # fmt: skip
+    for argv in (
+        ["--scenarios", "0"],
+        ["--navigator", "full,rvo"],
+        ["--jobs", "0"],
+        ["--time-limit-scale", "-1"],
+        ["--seed", "-2"],
+    ):
         with pytest.raises(SystemExit) as err:
             nav.main(argv)
         assert err.value.code == 2
@@ -100,10 +123,22 @@ def test_bad_arguments_exit_with_usage(capsys):
 
 
 def _report(all_reached: bool, rr: int, ro: int, outcome: str) -> dict:
-    robots = [{"reached": all_reached, "time_to_goal_s": 20.0 if all_reached else None,
-               "min_robot_separation_m": 0.2, "min_obstacle_clearance_m": 0.5}] * 3  # fmt: skip
-    return {"outcome": outcome, "all_reached": all_reached, "robots": robots, "duration_s": 30.0,
-            "wall_s": 1.0, "contacts": {"robot_robot": rr, "robot_obstacle": ro}}  # fmt: skip
+    robots = [
+        {
+            "reached": all_reached,
+            "time_to_goal_s": 20.0 if all_reached else None,
+            "min_robot_separation_m": 0.2,
+            "min_obstacle_clearance_m": 0.5,
+        }
+    ] * 3
+    return {
+        "outcome": outcome,
+        "all_reached": all_reached,
+        "robots": robots,
+        "duration_s": 30.0,
+        "wall_s": 1.0,
+        "contacts": {"robot_robot": rr, "robot_obstacle": ro},
+    }
 
 
 def test_row_definitions():

@@ -49,13 +49,24 @@ def _parse(*argv: str):
 
 def test_common_setup_applies_the_overrides_to_the_config(tmp_path: Path):
     path = tmp_path / "fleet.toml"
-    path.write_text('fleet = "lab"\nscenario = "case1"\n[zenoh]\nconnect = ["tcp/10.0.0.1:7447"]\n'
-                    '[[robots]]\nid = 1\nlink = "tcp:127.0.0.1:8101"\n', encoding="utf-8")  # fmt: skip
+    path.write_text(
+        'fleet = "lab"\nscenario = "case1"\n[zenoh]\nconnect = ["tcp/10.0.0.1:7447"]\n'
+        '[[robots]]\nid = 1\nlink = "tcp:127.0.0.1:8101"\n',
+        encoding="utf-8",
+    )
     cfg = load_fleet_config(path)
     plain = common_setup(_parse("--config", str(path)), cert_name="operator")
     assert (plain.config, plain.zenoh, plain.fleet) == (cfg, cfg.zenoh, "lab")
-    args = _parse("--config", str(path), "--fleet", "other", "--zenoh-connect",
-                  "tcp/10.0.0.9:7447,tcp/10.0.0.8:7447", "--multicast", "on")  # fmt: skip
+    args = _parse(
+        "--config",
+        str(path),
+        "--fleet",
+        "other",
+        "--zenoh-connect",
+        "tcp/10.0.0.9:7447,tcp/10.0.0.8:7447",
+        "--multicast",
+        "on",
+    )
     s = common_setup(args, cert_name="operator")
     assert s.fleet == "other"
     assert s.zenoh.connect == ("tcp/10.0.0.9:7447", "tcp/10.0.0.8:7447")

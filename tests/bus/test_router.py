@@ -48,8 +48,9 @@ def test_fleet_router_routes_between_clients(tmp_path):
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     log = tmp_path / "router.log"
     with log.open("wb") as out:
-        router = subprocess.Popen(_fleet("router", "--listen", endpoint), stdout=out,
-                                  stderr=subprocess.STDOUT)  # fmt: skip
+        router = subprocess.Popen(
+            _fleet("router", "--listen", endpoint), stdout=out, stderr=subprocess.STDOUT
+        )
     try:
         assert _wait(lambda: "listening on" in log.read_text(), 20.0), log.read_text()
         assert f"listening on {endpoint} (plain TCP" in log.read_text()
@@ -82,8 +83,10 @@ def test_tools_without_a_router_exit_nonzero_and_say_start_fleet_router():
         "drive": _fleet("drive", "--robot", "1", "--v-m-s", "0.1", "--duration-s", "1", *base),
         "estop": _fleet("estop", *base),
     }
-    procs = {n: subprocess.Popen(a, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-             for n, a in tools.items()}  # fmt: skip
+    procs = {
+        n: subprocess.Popen(a, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        for n, a in tools.items()
+    }
     try:
         for name, proc in procs.items():
             _out, err = proc.communicate(timeout=30)

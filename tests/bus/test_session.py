@@ -68,8 +68,9 @@ def test_delayed_publisher_keeps_order_and_delays(peers):
     probe = TypedPublisher(a, key)
 
     def pose(seq: int) -> Pose:
-        return Pose(robot_id=2, seq=seq, stamp_ns=seq, x_m=0, y_m=0, theta_rad=0, v_m_s=0,
-                    omega_rad_s=0)  # fmt: skip
+        return Pose(
+            robot_id=2, seq=seq, stamp_ns=seq, x_m=0, y_m=0, theta_rad=0, v_m_s=0, omega_rad_s=0
+        )
 
     # Wait for the route with undelayed probes (seq 0), then send 20 delayed ones.
     assert _wait(lambda: (probe.put(pose(0)), bool(got))[1])

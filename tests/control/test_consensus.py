@@ -74,8 +74,15 @@ def test_not_strongly_connected_rejected():
         closed_form_goals(np.array([[0, 1.0], [0, 0]]), STARTS[:2], OFFSETS[:2])
 
 
-@pytest.mark.parametrize("graph", [cycle_graph(3), complete_graph(3), line_graph(3),
-                                   np.array([[0, 1, 0], [0, 0, 1], [2, 1, 0.0]])])  # fmt: skip
+@pytest.mark.parametrize(
+    "graph",
+    [
+        cycle_graph(3),
+        complete_graph(3),
+        line_graph(3),
+        np.array([[0, 1, 0], [0, 0, 1], [2, 1, 0.0]]),
+    ],
+)
 def test_distributed_rounds_reach_closed_form(graph):
     agents = [DistributedConsensus.create(graph, i, STARTS[i], OFFSETS[i], 5.0) for i in range(3)]
     rng = np.random.default_rng(1)

@@ -1,4 +1,5 @@
-"""The one driver around RobotController shared by master, decentralized agent and in-process runs."""
+"""The one driver around RobotController shared by master, decentralized agent and in-process
+runs."""
 
 from __future__ import annotations
 
@@ -281,8 +282,8 @@ def test_undeclared_rear_ring_is_cut_to_the_model_and_a_declared_one_is_used() -
         assert (a.v_m_s, a.omega_rad_s) == (b.v_m_s, b.omega_rad_s)
     assert (plain.scans_truncated, wide.scans_truncated) == (0, 3)
     rear = scenario.model_copy(
-        update={"robots": tuple(
-            r.model_copy(update={"rear_sonar": r.id == 2}) for r in scenario.robots
-        )}
-    )  # fmt: skip
+        update={
+            "robots": tuple(r.model_copy(update={"rear_sonar": r.id == 2}) for r in scenario.robots)
+        }
+    )
     assert fleet_spec(rear).models[1].n_sonars == 16

@@ -137,8 +137,13 @@ def test_crisp_fires_exactly_one_rule_everywhere():
     for _ in range(2_000):
         r = rng.uniform(0.1, 2.0, 16).tolist()
         goal = rng.uniform(-4, 4, 2)
-        d = decide(r, goal, robot=int(rng.integers(1, 4)), start=bool(rng.integers(2)),
-                   theta=float(rng.uniform(-3, 3)))  # fmt: skip
+        d = decide(
+            r,
+            goal,
+            robot=int(rng.integers(1, 4)),
+            start=bool(rng.integers(2)),
+            theta=float(rng.uniform(-3, 3)),
+        )
         assert sorted(d.strengths)[-1] == 1.0
         assert sum(d.strengths) == 1.0
 

@@ -138,11 +138,17 @@ def test_goal_inside_an_enclosure_is_reported_unreachable_not_reached() -> None:
     nav = Navigator(P3DX, 1, 0.1)
     nav.set_goal(2.0, 0.0)
     p = nav.escape
-    for a, b in (((1.4, -0.6), (2.6, -0.6)), ((2.6, -0.6), (2.6, 0.6)),
-                 ((2.6, 0.6), (1.4, 0.6)), ((1.4, 0.6), (1.4, -0.6))):  # fmt: skip
+    for a, b in (
+        ((1.4, -0.6), (2.6, -0.6)),
+        ((2.6, -0.6), (2.6, 0.6)),
+        ((2.6, 0.6), (1.4, 0.6)),
+        ((1.4, 0.6), (1.4, -0.6)),
+    ):
         n = 30
-        cells = {p.memory.cell(a[0] + (b[0] - a[0]) * k / n, a[1] + (b[1] - a[1]) * k / n)
-                 for k in range(n + 1)}  # fmt: skip
+        cells = {
+            p.memory.cell(a[0] + (b[0] - a[0]) * k / n, a[1] + (b[1] - a[1]) * k / n)
+            for k in range(n + 1)
+        }
         p.memory.add(cells, 0.0)
     statuses = set()
     for k in range(300):

@@ -89,10 +89,13 @@ class ScalarReference:
         half = 0.3 * model.sonar_beam_rad
         self.rear = any(abs(float(h)) > math.radians(120.0) for h in model.sonar_heading_rad)
         self.rays = [
-            (float(model.sonar_xy_m[i, 0]), float(model.sonar_xy_m[i, 1]),
-             tuple((math.cos(h + d), math.sin(h + d)) for d in (-half, 0.0, half)))
+            (
+                float(model.sonar_xy_m[i, 0]),
+                float(model.sonar_xy_m[i, 1]),
+                tuple((math.cos(h + d), math.sin(h + d)) for d in (-half, 0.0, half)),
+            )
             for i, h in enumerate(float(t) for t in model.sonar_heading_rad)
-        ]  # fmt: skip
+        ]
         self.steps = max(1, round(self.horizon_s / self.step_s))
         self.cos_half = math.cos(0.5 * model.sonar_beam_rad)
         self.radius = math.hypot(self.hl0 + self.margin_m, self.hw0 + self.margin_m) + 0.01
@@ -185,15 +188,21 @@ class ScalarReference:
 
 reading = st.one_of(st.just(FREE), st.floats(0.1, 2.5))
 scan = st.tuples(
-    st.floats(-0.3, 0.3), st.floats(-0.3, 0.3), st.floats(-0.6, 0.6),
-    st.lists(reading, min_size=16, max_size=16), st.integers(1, 3),
-)  # fmt: skip
+    st.floats(-0.3, 0.3),
+    st.floats(-0.3, 0.3),
+    st.floats(-0.6, 0.6),
+    st.lists(reading, min_size=16, max_size=16),
+    st.integers(1, 3),
+)
 command = st.tuples(st.floats(-0.3, 1.2), st.sampled_from([0.0, 1e-10, -0.7, 1.5, 3.0]))
 
 
 @settings(max_examples=80, deadline=None)
-@given(st.sampled_from([P3DX, P3AT]), st.lists(scan, min_size=1, max_size=8),
-       st.lists(command, min_size=1, max_size=4))  # fmt: skip
+@given(
+    st.sampled_from([P3DX, P3AT]),
+    st.lists(scan, min_size=1, max_size=8),
+    st.lists(command, min_size=1, max_size=4),
+)
 def test_same_decisions_as_the_scalar_reference(model, scans, commands):
     f, ref = FootprintFilter(model), ScalarReference(model)
     x = y = th = 0.0

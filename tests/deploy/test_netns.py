@@ -33,8 +33,13 @@ pytestmark = pytest.mark.slow
 
 TAG = f"f{os.getpid() % 100000}"
 HOSTS = ("m", "s", "a1", "a2")
-LAN_IP = {"r": "198.18.0.1", "m": "198.18.0.2", "s": "198.18.0.3", "a1": "198.18.0.11",
-          "a2": "198.18.0.12"}  # fmt: skip
+LAN_IP = {
+    "r": "198.18.0.1",
+    "m": "198.18.0.2",
+    "s": "198.18.0.3",
+    "a1": "198.18.0.11",
+    "a2": "198.18.0.12",
+}
 TIMEOUT_S = 0.5  # the fleet's command_timeout_s
 SCENARIO = """
 name = "netns-two"
@@ -152,16 +157,24 @@ def _start(procs: list, logs: Path, name: str, host: str, *args: str) -> subproc
 
 
 def _logs(procs: list) -> str:
-    return "\n".join(f"--- {n} (exit {p.poll()})\n{log.read_text(errors='replace')[-2000:]}"
-                     for n, p, log in procs if n != "truth")  # fmt: skip
+    return "\n".join(
+        f"--- {n} (exit {p.poll()})\n{log.read_text(errors='replace')[-2000:]}"
+        for n, p, log in procs
+        if n != "truth"
+    )
 
 
 def test_partitioned_robot_stops_within_the_timeout_and_rejoins(netns, tmp_path):
     certs = tmp_path / "certs"
     init_ca(certs, fleet="netns")
     issue(certs, "router", "router", hosts=(LAN_IP["r"],))
-    for role, name in (("master", "master"), ("robot", "robot-1"), ("robot", "robot-2"),
-                       ("operator", "operator"), ("sim", "sim")):  # fmt: skip
+    for role, name in (
+        ("master", "master"),
+        ("robot", "robot-1"),
+        ("robot", "robot-2"),
+        ("operator", "operator"),
+        ("sim", "sim"),
+    ):
         issue(certs, role, name)
     (tmp_path / "two.toml").write_text(SCENARIO, encoding="utf-8")
     fleet = f"ns{os.getpid()}"
@@ -181,16 +194,47 @@ def test_partitioned_robot_stops_within_the_timeout_and_rejoins(netns, tmp_path)
     try:
         _start(procs, tmp_path, "router", "r", "router", *cfg, "--listen", endpoint)
         assert _wait(lambda: "listening on" in (tmp_path / "router.log").read_text(), 20.0)
-        _start(procs, tmp_path, "sim", "s", "sim", str(tmp_path / "two.toml"), *cfg, "--host",
-               "0.0.0.0", "--port-base", "8101")  # fmt: skip
+        _start(
+            procs,
+            tmp_path,
+            "sim",
+            "s",
+            "sim",
+            str(tmp_path / "two.toml"),
+            *cfg,
+            "--host",
+            "0.0.0.0",
+            "--port-base",
+            "8101",
+        )
         for k in (1, 2):
-            _start(procs, tmp_path, f"agent{k}", f"a{k}", "agent", *cfg, "--robot", str(k),
-                   "--no-pose-file")  # fmt: skip
+            _start(
+                procs,
+                tmp_path,
+                f"agent{k}",
+                f"a{k}",
+                "agent",
+                *cfg,
+                "--robot",
+                str(k),
+                "--no-pose-file",
+            )
         with truth.path.open("wb") as out:
-            argv = ["ip", "netns", "exec", _ns("m"), sys.executable, "-m", "fleet.cli", "echo",
-                    f"fleet/{fleet}/sim/truth", *cfg]  # fmt: skip
-            procs.append(("truth", subprocess.Popen(argv, stdout=out, stderr=subprocess.DEVNULL),
-                          truth.path))  # fmt: skip
+            argv = [
+                "ip",
+                "netns",
+                "exec",
+                _ns("m"),
+                sys.executable,
+                "-m",
+                "fleet.cli",
+                "echo",
+                f"fleet/{fleet}/sim/truth",
+                *cfg,
+            ]
+            procs.append(
+                ("truth", subprocess.Popen(argv, stdout=out, stderr=subprocess.DEVNULL), truth.path)
+            )
         _start(procs, tmp_path, "master", "m", "master", *cfg)
         # Both robots under way, across the namespaces.
         assert _wait(lambda: truth.speed(1) > 0.05 and truth.speed(2) > 0.05, 60.0), _logs(procs)

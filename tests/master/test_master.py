@@ -41,10 +41,24 @@ class Robots:
         self.entities = [
             session.liveliness().declare_token(keys.alive_robot(FLEET, r)) for r in DISCS
         ]
-        self.entities.append(subscribe_typed(session, keys.all_robots(FLEET, "cmd_vel"), VelocityCommand,
-                                             lambda m, k: self._add(self.commands, m), drops))  # fmt: skip
-        self.entities.append(subscribe_typed(session, keys.all_robots(FLEET, "goal"), Goal,
-                                             lambda m, k: self.goals.__setitem__(m.robot_id, m), drops))  # fmt: skip
+        self.entities.append(
+            subscribe_typed(
+                session,
+                keys.all_robots(FLEET, "cmd_vel"),
+                VelocityCommand,
+                lambda m, k: self._add(self.commands, m),
+                drops,
+            )
+        )
+        self.entities.append(
+            subscribe_typed(
+                session,
+                keys.all_robots(FLEET, "goal"),
+                Goal,
+                lambda m, k: self.goals.__setitem__(m.robot_id, m),
+                drops,
+            )
+        )
         for rid in DISCS:
             self.entities.append(
                 session.declare_queryable(keys.state(FLEET, rid), self._state(rid))
@@ -60,10 +74,24 @@ class Robots:
 
     def sample(self, rid):
         spec = SCENARIO.robot(rid)
-        pose = Pose(robot_id=rid, seq=self.seq, stamp_ns=self.seq,
-                    x_m=spec.start_m[0], y_m=spec.start_m[1], theta_rad=0.0, v_m_s=0.0, omega_rad_s=0.0)  # fmt: skip
-        sonar = SonarScan(robot_id=rid, seq=self.seq, stamp_ns=self.seq, model=SCENARIO.robot(rid).model,
-                          ranges_m=(5.0,) * DISCS[rid], ages_s=(0.1,) * DISCS[rid])  # fmt: skip
+        pose = Pose(
+            robot_id=rid,
+            seq=self.seq,
+            stamp_ns=self.seq,
+            x_m=spec.start_m[0],
+            y_m=spec.start_m[1],
+            theta_rad=0.0,
+            v_m_s=0.0,
+            omega_rad_s=0.0,
+        )
+        sonar = SonarScan(
+            robot_id=rid,
+            seq=self.seq,
+            stamp_ns=self.seq,
+            model=SCENARIO.robot(rid).model,
+            ranges_m=(5.0,) * DISCS[rid],
+            ages_s=(0.1,) * DISCS[rid],
+        )
         return pose, sonar
 
     def _state(self, rid):
@@ -139,10 +167,24 @@ def test_master_drops_mismatched_and_malformed_payloads(sessions):
         short = TypedPublisher(robot_session, keys.sonar(FLEET, 3))
         raw = robot_session.declare_publisher(keys.sonar(FLEET, 1))
         pose, _ = robots.sample(2)
-        bad_scan = SonarScan(robot_id=3, seq=10**9, stamp_ns=10**9, model="p3dx",
-                             ranges_m=(0.2,) * 3, ages_s=(0.0,) * 3)  # fmt: skip
-        good_pose = Pose(robot_id=3, seq=10**9, stamp_ns=10**9, x_m=3.0, y_m=2.0, theta_rad=0.0,
-                         v_m_s=0.0, omega_rad_s=0.0)  # fmt: skip
+        bad_scan = SonarScan(
+            robot_id=3,
+            seq=10**9,
+            stamp_ns=10**9,
+            model="p3dx",
+            ranges_m=(0.2,) * 3,
+            ages_s=(0.0,) * 3,
+        )
+        good_pose = Pose(
+            robot_id=3,
+            seq=10**9,
+            stamp_ns=10**9,
+            x_m=3.0,
+            y_m=2.0,
+            theta_rad=0.0,
+            v_m_s=0.0,
+            omega_rad_s=0.0,
+        )
         TypedPublisher(robot_session, keys.pose(FLEET, 3)).put(good_pose)
         for _ in range(3):
             liar.put(pose)
@@ -182,8 +224,9 @@ def test_a_starting_master_adopts_the_goals_the_agents_hold(sessions, new_goals)
 
     queryable = robot_session.declare_queryable(keys.all_robots(FLEET, "goal"), answer)
     robots = Robots(robot_session)
-    master = Master(MasterOptions(fleet=FLEET, scenario=SCENARIO, mode="centralized",
-                                  new_goals=new_goals), hub)  # fmt: skip
+    master = Master(
+        MasterOptions(fleet=FLEET, scenario=SCENARIO, mode="centralized", new_goals=new_goals), hub
+    )
     thread = threading.Thread(target=master.run, daemon=True)
     thread.start()
     try:

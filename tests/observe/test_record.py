@@ -60,19 +60,52 @@ def _publish(session: zenoh.Session, ids: tuple[int, ...]) -> int:
     for seq in range(1, N + 1):
         for rid in ids:
             stamp = 1_000_000 * seq + rid
-            pubs[rid, "pose"].put(Pose(robot_id=rid, seq=seq, stamp_ns=stamp, x_m=rid + 0.01 * seq,
-                                       y_m=1.0, theta_rad=0.1, v_m_s=0.2, omega_rad_s=0.0))  # fmt: skip
-            pubs[rid, "sonar"].put(SonarScan(robot_id=rid, seq=seq, stamp_ns=stamp, model="p3dx",
-                                             ranges_m=(1.0,) * 8 + (5.0,) * 8, ages_s=(0.0,) * 16))  # fmt: skip
-            pubs[rid, "cmd_vel"].put(VelocityCommand(robot_id=rid, v_m_s=0.2, omega_rad_s=0.0,
-                                                     answers_seq=seq, answers_stamp_ns=stamp,
-                                                     source="master"))  # fmt: skip
+            pubs[rid, "pose"].put(
+                Pose(
+                    robot_id=rid,
+                    seq=seq,
+                    stamp_ns=stamp,
+                    x_m=rid + 0.01 * seq,
+                    y_m=1.0,
+                    theta_rad=0.1,
+                    v_m_s=0.2,
+                    omega_rad_s=0.0,
+                )
+            )
+            pubs[rid, "sonar"].put(
+                SonarScan(
+                    robot_id=rid,
+                    seq=seq,
+                    stamp_ns=stamp,
+                    model="p3dx",
+                    ranges_m=(1.0,) * 8 + (5.0,) * 8,
+                    ages_s=(0.0,) * 16,
+                )
+            )
+            pubs[rid, "cmd_vel"].put(
+                VelocityCommand(
+                    robot_id=rid,
+                    v_m_s=0.2,
+                    omega_rad_s=0.0,
+                    answers_seq=seq,
+                    answers_stamp_ns=stamp,
+                    source="master",
+                )
+            )
             sent += 3
             if seq % 10 == 0:
-                pubs[rid, "status"].put(RobotStatus(robot_id=rid, stamp_ns=stamp, model="p3dx",
-                                                    mode="centralized", phase="driving",
-                                                    link_up=True, motors_enabled=True,
-                                                    estopped=False))  # fmt: skip
+                pubs[rid, "status"].put(
+                    RobotStatus(
+                        robot_id=rid,
+                        stamp_ns=stamp,
+                        model="p3dx",
+                        mode="centralized",
+                        phase="driving",
+                        link_up=True,
+                        motors_enabled=True,
+                        estopped=False,
+                    )
+                )
                 pubs[rid, "goal"].put(Goal(robot_id=rid, x_m=2.0, y_m=2.0, tolerance_m=0.1))
                 sent += 2
         threading.Event().wait(0.005)
@@ -84,8 +117,14 @@ def test_record_roundtrip(peers, tmp_path):
     out = tmp_path / "run.mcap"
     stop = threading.Event()
     stats = PumpStats()
-    opts = RecordOptions(fleet=FLEET, out=out, scenario=load_scenario("case1"),
-                         scenario_ref="case1", mode="centralized", scene_rate_hz=1000.0)  # fmt: skip
+    opts = RecordOptions(
+        fleet=FLEET,
+        out=out,
+        scenario=load_scenario("case1"),
+        scenario_ref="case1",
+        mode="centralized",
+        scene_rate_hz=1000.0,
+    )
     worker = threading.Thread(target=record, args=(b, opts, stop, stats), daemon=True)
     worker.start()
     try:
@@ -94,9 +133,23 @@ def test_record_roundtrip(peers, tmp_path):
         assert wait_for(lambda: stats.per_topic.get("/alive/robot/1", 0) >= 1)
         # ... and once a probe pose reaches it, the route is in place for everything that follows.
         probe = TypedPublisher(a, keys.pose(FLEET, 9))
-        assert wait_for(lambda: (probe.put(Pose(robot_id=9, seq=0, stamp_ns=1, x_m=0, y_m=0,
-                                                theta_rad=0, v_m_s=0, omega_rad_s=0)),
-                                 stats.per_topic.get("/robot/9/pose", 0) >= 1)[1])  # fmt: skip
+        assert wait_for(
+            lambda: (
+                probe.put(
+                    Pose(
+                        robot_id=9,
+                        seq=0,
+                        stamp_ns=1,
+                        x_m=0,
+                        y_m=0,
+                        theta_rad=0,
+                        v_m_s=0,
+                        omega_rad_s=0,
+                    )
+                ),
+                stats.per_topic.get("/robot/9/pose", 0) >= 1,
+            )[1]
+        )
         sent = _publish(a, (1, 2))
         a.put(keys.pose(FLEET, 1), b"\x00not msgpack")
         ok = wait_for(lambda: stats.samples >= sent + 2 and stats.dropped_invalid == 1)

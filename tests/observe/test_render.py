@@ -28,8 +28,9 @@ PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 
 def _pose(rid: int, seq: int, x: float, y: float, th: float) -> Pose:
-    return Pose(robot_id=rid, seq=seq, stamp_ns=seq, x_m=x, y_m=y, theta_rad=th, v_m_s=0.3,
-                omega_rad_s=0.0)  # fmt: skip
+    return Pose(
+        robot_id=rid, seq=seq, stamp_ns=seq, x_m=x, y_m=y, theta_rad=th, v_m_s=0.3, omega_rad_s=0.0
+    )
 
 
 def test_robot_entity_decodes_to_what_was_built():
@@ -63,15 +64,17 @@ def test_obstacles_goal_and_sonar_decode():
         assert (cube.x_m, cube.y_m) == pytest.approx(box.center_m)
         assert cube.size_m[:2] == pytest.approx(box.size_m)
         assert cube.yaw_rad == pytest.approx(math.radians(box.yaw_deg))
-    (goal,) = decode_scene_update(builder.goal(Goal(robot_id=3, x_m=2.0, y_m=-1.0,
-                                                    tolerance_m=0.1, reached=True), T0_NS))  # fmt: skip
+    (goal,) = decode_scene_update(
+        builder.goal(Goal(robot_id=3, x_m=2.0, y_m=-1.0, tolerance_m=0.1, reached=True), T0_NS)
+    )
     assert goal.id == "goal/3"
     assert (goal.of("sphere")[0].x_m, goal.of("sphere")[0].y_m) == pytest.approx((2.0, -1.0))
     assert goal.of("sphere")[0].rgba[1] == pytest.approx(0.9)  # green once reached
     builder.robot(_pose(1, 1, 0.0, 0.0, 0.0), T0_NS)
     ranges = (1.0, 2.0) + (5.0,) * 14  # two echoes, the rest at the sonar's maximum
-    scan = SonarScan(robot_id=1, seq=1, stamp_ns=1, model="p3dx", ranges_m=ranges,
-                     ages_s=(0.0,) * 16)  # fmt: skip
+    scan = SonarScan(
+        robot_id=1, seq=1, stamp_ns=1, model="p3dx", ranges_m=ranges, ages_s=(0.0,) * 16
+    )
     (sonar,) = decode_scene_update(builder.sonar(scan, T0_NS))
     assert sonar.id == "sonar/1"
     assert len(sonar.of("sphere")) == 2
@@ -98,10 +101,18 @@ def recording(tmp_path):
                 x = r.start_m[0] + 0.03 * seq * math.cos(th)
                 y = r.start_m[1] + 0.03 * seq * math.sin(th)
                 truth.setdefault(r.id, []).append((t, x, y))
-                scan = SonarScan(robot_id=r.id, seq=seq, stamp_ns=seq, model=r.model,
-                                 ranges_m=(0.8,) * 4 + (5.0,) * 12, ages_s=(0.0,) * 16)  # fmt: skip
-                samples = [(keys.pose(FLEET, r.id), _pose(r.id, seq, x, y, th)),
-                           (f"{keys.robot_prefix(FLEET, r.id)}/sonar", scan)]  # fmt: skip
+                scan = SonarScan(
+                    robot_id=r.id,
+                    seq=seq,
+                    stamp_ns=seq,
+                    model=r.model,
+                    ranges_m=(0.8,) * 4 + (5.0,) * 12,
+                    ages_s=(0.0,) * 16,
+                )
+                samples = [
+                    (keys.pose(FLEET, r.id), _pose(r.id, seq, x, y, th)),
+                    (f"{keys.robot_prefix(FLEET, r.id)}/sonar", scan),
+                ]
                 if seq % 10 == 0:
                     goal = Goal(robot_id=r.id, x_m=x + 2.0, y_m=y, tolerance_m=0.1)
                     samples.append((f"{keys.robot_prefix(FLEET, r.id)}/goal", goal))
@@ -125,8 +136,9 @@ def test_render_draws_every_robot(recording, tmp_path):
     # Every robot's footprint colour (palette colour at alpha 0.8 over white) is in the image.
     img = imread(out)[..., :3]
     for rid in sc.ids:
-        (ent,) = [e for e in load_snapshot(path).topic("/scene/robots").values()
-                  if e.id == f"robot/{rid}"]  # fmt: skip
+        (ent,) = [
+            e for e in load_snapshot(path).topic("/scene/robots").values() if e.id == f"robot/{rid}"
+        ]
         cube = ent.of("cube")[0]
         blended = np.array(cube.rgba[:3]) * cube.rgba[3] + (1.0 - cube.rgba[3])
         close = np.all(np.abs(img - blended) < 0.03, axis=-1)

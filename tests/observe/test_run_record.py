@@ -33,10 +33,25 @@ SHARE_WITHIN = 0.99
 def recorded_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("run") / "case1"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "fleet.cli", "run", "case1", "--mode", "centralized",
-         "--time-scale", "3", "--record", "--quiet", "--out", str(out)],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True,
-    )  # fmt: skip
+        [
+            sys.executable,
+            "-m",
+            "fleet.cli",
+            "run",
+            "case1",
+            "--mode",
+            "centralized",
+            "--time-scale",
+            "3",
+            "--record",
+            "--quiet",
+            "--out",
+            str(out),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        start_new_session=True,
+    )
     try:
         stdout, _ = proc.communicate(timeout=240)
     finally:
@@ -88,10 +103,22 @@ def test_replay_check_reproduces_commands(recorded_run):
 
 def test_replay_check_cli(recorded_run):
     out = subprocess.run(
-        [sys.executable, "-m", "fleet.cli", "replay", str(recorded_run / "run.mcap"), "--check",
-         "--json", "--robot", "1"],
-        capture_output=True, text=True, timeout=120, check=False,
-    )  # fmt: skip
+        [
+            sys.executable,
+            "-m",
+            "fleet.cli",
+            "replay",
+            str(recorded_run / "run.mcap"),
+            "--check",
+            "--json",
+            "--robot",
+            "1",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
     assert out.returncode in (0, 1), out.stderr  # 1: some difference beyond the tolerances
     body = json.loads(out.stdout)
     assert body["p99_dv_m_s"] <= TOL_V_M_S
@@ -128,23 +155,38 @@ def test_replay_on_zenoh_into_a_real_master(recorded_run, tmp_path):
         f'listen = ["{endpoint}"]\nmulticast_scouting = false\n\n'
         + "".join(f'[[robots]]\nid = {r}\nlink = "tcp:127.0.0.1:{8100 + r}"\n\n' for r in robots),
         encoding="utf-8",
-    )  # fmt: skip
+    )
     log_path = tmp_path / "master.log"
     with log_path.open("wb") as log_fh:
         master = subprocess.Popen(
             [sys.executable, "-m", "fleet.cli", "master", "--config", str(config)],
-            stdout=log_fh, stderr=subprocess.STDOUT, start_new_session=True,
-        )  # fmt: skip
+            stdout=log_fh,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
     replay = None
     try:
         # The master logs its mode once its subscribers are declared.
-        assert wait_for(lambda: "centralized mode" in log_path.read_text(errors="replace"),
-                        timeout_s=60.0), log_path.read_text(errors="replace")  # fmt: skip
+        assert wait_for(
+            lambda: "centralized mode" in log_path.read_text(errors="replace"), timeout_s=60.0
+        ), log_path.read_text(errors="replace")
         replay = subprocess.Popen(
-            [sys.executable, "-m", "fleet.cli", "replay", str(path), "--fleet", "replayt",
-             "--zenoh-connect", endpoint, "--json"],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True,
-        )  # fmt: skip
+            [
+                sys.executable,
+                "-m",
+                "fleet.cli",
+                "replay",
+                str(path),
+                "--fleet",
+                "replayt",
+                "--zenoh-connect",
+                endpoint,
+                "--json",
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            start_new_session=True,
+        )
         stdout, stderr = replay.communicate(timeout=180)
     finally:
         for proc in (replay, master):

@@ -40,8 +40,9 @@ async def _connect(port: int, timeout_s: float):
     deadline = time.monotonic() + timeout_s
     for _ in range(int(timeout_s / 0.1) + 1):
         try:
-            return await connect(f"ws://127.0.0.1:{port}", subprotocols=SUBPROTOCOLS,
-                                 max_size=None, open_timeout=5)  # fmt: skip
+            return await connect(
+                f"ws://127.0.0.1:{port}", subprotocols=SUBPROTOCOLS, max_size=None, open_timeout=5
+            )
         except OSError:
             if time.monotonic() > deadline:
                 raise
@@ -86,10 +87,26 @@ async def _watch(port: int) -> tuple[dict[str, dict], dict[str, bytes]]:
 def test_run_view_serves_the_run(tmp_path):
     port = free_port()
     proc = subprocess.Popen(
-        [sys.executable, "-m", "fleet.cli", "run", "case1", "--mode", "centralized",
-         "--time-scale", "3", "--view", str(port), "--quiet", "--out", str(tmp_path / "run")],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True,
-    )  # fmt: skip
+        [
+            sys.executable,
+            "-m",
+            "fleet.cli",
+            "run",
+            "case1",
+            "--mode",
+            "centralized",
+            "--time-scale",
+            "3",
+            "--view",
+            str(port),
+            "--quiet",
+            "--out",
+            str(tmp_path / "run"),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        start_new_session=True,
+    )
     try:
         channels, first = asyncio.run(_watch(port))
         # Stop the run (the runner stops its children on SIGINT) and check it went down.

@@ -34,16 +34,21 @@ async def _client(port: int, topic: str, timeout_s: float) -> tuple[dict, dict]:
                 if isinstance(frame, bytes):
                     if channel is not None and frame[0] == 0x01:
                         sub_id, log_time = struct.unpack_from("<IQ", frame, 1)
-                        return channel, {"sub": sub_id, "log_time": log_time,
-                                         "data": frame[13:]}  # fmt: skip
+                        return channel, {"sub": sub_id, "log_time": log_time, "data": frame[13:]}
                     continue
                 body = json.loads(frame)
                 if body.get("op") == "advertise" and channel is None:
                     for ch in body["channels"]:
                         if ch["topic"] == topic:
                             channel = ch
-                            await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
-                                {"id": 7, "channelId": ch["id"]}]}))  # fmt: skip
+                            await ws.send(
+                                json.dumps(
+                                    {
+                                        "op": "subscribe",
+                                        "subscriptions": [{"id": 7, "channelId": ch["id"]}],
+                                    }
+                                )
+                            )
     raise AssertionError("no message")
 
 
@@ -64,8 +69,18 @@ def test_view_serves_live_fleet():
             seq = 0
             while not feeding.wait(0.05) and seq < 2000:
                 seq += 1
-                pub.put(Pose(robot_id=1, seq=seq, stamp_ns=seq, x_m=0.1 * seq, y_m=0.0,
-                             theta_rad=0.0, v_m_s=0.1, omega_rad_s=0.0))  # fmt: skip
+                pub.put(
+                    Pose(
+                        robot_id=1,
+                        seq=seq,
+                        stamp_ns=seq,
+                        x_m=0.1 * seq,
+                        y_m=0.0,
+                        theta_rad=0.0,
+                        v_m_s=0.1,
+                        omega_rad_s=0.0,
+                    )
+                )
 
         feeder = threading.Thread(target=feed, daemon=True)
         feeder.start()

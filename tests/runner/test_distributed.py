@@ -156,7 +156,8 @@ def test_builtin_scenario_reaches_distributed(name: str, mode: str, tmp_path: Pa
 
 
 class _StartLog:
-    """Stands in for a ProcessGroup: records the command line of every child it is asked to start."""
+    """Stands in for a ProcessGroup: records the command line of every child it is asked to
+    start."""
 
     def __init__(self) -> None:
         self.args: dict[str, list[str]] = {}
@@ -167,8 +168,14 @@ class _StartLog:
 
 @pytest.mark.parametrize("mode", MODES)
 def test_navigator_is_passed_to_the_controllers(mode: str, tmp_path: Path) -> None:
-    options = LaunchOptions(scenario_ref="case1", scenario=load_scenario("case1"), mode=mode,
-                            out_dir=tmp_path, navigator="paper", progress=False)  # fmt: skip
+    options = LaunchOptions(
+        scenario_ref="case1",
+        scenario=load_scenario("case1"),
+        mode=mode,
+        out_dir=tmp_path,
+        navigator="paper",
+        progress=False,
+    )
     log = _StartLog()
     _start_children(options, log, "f", "tcp/127.0.0.1:1", 30_000, tmp_path / "fleet.toml")
     # The agents' own controllers drive in decentralized mode and after a master failover.
@@ -196,10 +203,21 @@ def test_decentralized_consensus_reaches_the_fig2_goals(tmp_path: Path) -> None:
 def test_fleet_run_cli_subprocess(tmp_path: Path) -> None:
     out = tmp_path / "out"
     proc = subprocess.run(
-        _fleet("run", "case1", "--mode", "centralized", "--time-scale", "3", "--quiet",
-               "--out", str(out)),
-        capture_output=True, text=True, timeout=150,
-    )  # fmt: skip
+        _fleet(
+            "run",
+            "case1",
+            "--mode",
+            "centralized",
+            "--time-scale",
+            "3",
+            "--quiet",
+            "--out",
+            str(out),
+        ),
+        capture_output=True,
+        text=True,
+        timeout=150,
+    )
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "outcome reached" in proc.stdout
     report = _assert_outputs(out)
@@ -228,8 +246,9 @@ def test_sigint_stops_a_run_promptly_and_reports_it(tmp_path: Path) -> None:
     with err.open("wb") as fh:
         proc = subprocess.Popen(
             _fleet("run", "case3", "--mode", "centralized", "--time-scale", "2", "--out", str(out)),
-            stdout=subprocess.PIPE, stderr=fh,
-        )  # fmt: skip
+            stdout=subprocess.PIPE,
+            stderr=fh,
+        )
     try:
         # The progress line shows simulated time moving: the simulator is up and publishing.
         assert _wait_for(lambda: _sim_time_shown(err) >= 1.0, 60.0), err.read_text()
@@ -254,8 +273,10 @@ def test_goal_inside_a_box_ends_with_a_clear_report(tmp_path: Path) -> None:
     out = tmp_path / "out"
     proc = subprocess.run(
         _fleet("run", str(scenario), "--inproc", "--out", str(out)),
-        capture_output=True, text=True, timeout=120,
-    )  # fmt: skip
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 1, proc.stdout + proc.stderr
     report = _assert_outputs(out)
     # Robot 2 never claims its goal inside the box: it reports it unreachable, and the run

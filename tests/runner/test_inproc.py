@@ -16,10 +16,19 @@ from fleet.runner.report import Outcome
 from fleet.schemas.config import BUILTIN_SCENARIOS, NoiseConfig, Scenario, load_scenario
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
-TOP_KEYS = ("scenario", "mode", "consensus", "all_reached", "collisions", "duration_s",
-            "wall_s")  # fmt: skip
-ROBOT_KEYS = ("id", "model", "start", "goal", "final", "reached", "time_to_goal_s",
-              "path_length_m", "min_obstacle_clearance_m", "min_robot_separation_m")  # fmt: skip
+TOP_KEYS = ("scenario", "mode", "consensus", "all_reached", "collisions", "duration_s", "wall_s")
+ROBOT_KEYS = (
+    "id",
+    "model",
+    "start",
+    "goal",
+    "final",
+    "reached",
+    "time_to_goal_s",
+    "path_length_m",
+    "min_obstacle_clearance_m",
+    "min_robot_separation_m",
+)
 # Wall-clock measurements: they differ between two runs of the same seed.
 WALL_CLOCK = (("wall_s",), ("latency", "sense_to_command_ms"))
 
@@ -47,8 +56,12 @@ def test_builtin_scenario_reaches_without_collision(name: str, style: str) -> No
 
 def _noisy(scenario: Scenario) -> Scenario:
     """``scenario`` with sensor and odometry noise, so that the seed matters."""
-    noise = NoiseConfig(sonar_range_std_m=0.02, sonar_dropout_prob=0.02, odom_v_std_frac=0.01,
-                        odom_omega_std_frac=0.01)  # fmt: skip
+    noise = NoiseConfig(
+        sonar_range_std_m=0.02,
+        sonar_dropout_prob=0.02,
+        odom_v_std_frac=0.01,
+        odom_omega_std_frac=0.01,
+    )
     return scenario.model_copy(update={"noise": noise})
 
 

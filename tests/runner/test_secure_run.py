@@ -43,8 +43,12 @@ def test_issue_fleet_makes_every_process_certificate(tmp_path: Path) -> None:
 
 def test_secure_fleet_toml_gives_every_process_its_tls_files(tmp_path: Path) -> None:
     config = tmp_path / "fleet.toml"
-    config.write_text(_fleet_toml("f", "case1", "centralized", "goal", "tls/127.0.0.1:7999",
-                                  9000, (1, 2), secure=True), encoding="utf-8")  # fmt: skip
+    config.write_text(
+        _fleet_toml(
+            "f", "case1", "centralized", "goal", "tls/127.0.0.1:7999", 9000, (1, 2), secure=True
+        ),
+        encoding="utf-8",
+    )
     scenario = load_scenario("case1")
     options = LaunchOptions("case1", scenario, "centralized", tmp_path, secure=True)
     sec = _secure_setup(options, config)
@@ -67,10 +71,15 @@ def test_secure_fleet_toml_gives_every_process_its_tls_files(tmp_path: Path) -> 
 
 def test_secure_refuses_a_router_process(tmp_path: Path) -> None:
     config = tmp_path / "fleet.toml"
-    config.write_text(_fleet_toml("f", "case1", "centralized", "goal", "tls/127.0.0.1:7999",
-                                  9000, (1, 2), secure=True), encoding="utf-8")  # fmt: skip
-    options = LaunchOptions("case1", load_scenario("case1"), "centralized", tmp_path,
-                            secure=True, router_process=True)  # fmt: skip
+    config.write_text(
+        _fleet_toml(
+            "f", "case1", "centralized", "goal", "tls/127.0.0.1:7999", 9000, (1, 2), secure=True
+        ),
+        encoding="utf-8",
+    )
+    options = LaunchOptions(
+        "case1", load_scenario("case1"), "centralized", tmp_path, secure=True, router_process=True
+    )
     with pytest.raises(RunError, match="router_process"):
         _secure_setup(options, config)
 
@@ -109,8 +118,11 @@ class _Probe:
         except BusError as exc:
             self.plain_error = str(exc)
         certs = self.out / "certs"
-        tls = TlsFiles(ca=str(certs / "ca.crt"), cert=str(certs / "operator.crt"),
-                       key=str(certs / "operator.key"))  # fmt: skip
+        tls = TlsFiles(
+            ca=str(certs / "ca.crt"),
+            cert=str(certs / "operator.crt"),
+            key=str(certs / "operator.key"),
+        )
         heard = threading.Event()
         lock = threading.Lock()
 
@@ -137,10 +149,19 @@ def test_secure_distributed_run_commands_flow_over_tls(tmp_path: Path) -> None:
     scenario_path.write_text(bench_scenario_toml(2, style="online"), encoding="utf-8")
     scenario = load_scenario(str(scenario_path))
     probe = _Probe(out, 2)
-    result = run_distributed(LaunchOptions(
-        scenario_ref=str(scenario_path), scenario=scenario, mode="centralized", out_dir=out,
-        progress=False, duration_s=1.5, record=True, secure=True, hook=probe,
-    ))  # fmt: skip
+    result = run_distributed(
+        LaunchOptions(
+            scenario_ref=str(scenario_path),
+            scenario=scenario,
+            mode="centralized",
+            out_dir=out,
+            progress=False,
+            duration_s=1.5,
+            record=True,
+            secure=True,
+            hook=probe,
+        )
+    )
     rep = result.report
     assert result.outcome is Outcome.TIMEOUT, rep["notes"]
     assert rep["secure"] is True

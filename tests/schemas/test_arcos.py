@@ -89,12 +89,35 @@ def test_frame_limits() -> None:
 
 def test_command_numbers() -> None:
     expected = {
-        "PULSE": 0, "OPEN": 1, "CLOSE": 2, "ENABLE": 4, "SETA": 5, "SETV": 6, "SETO": 7,
-        "MOVE": 8, "ROTATE": 9, "SETRV": 10, "VEL": 11, "HEAD": 12, "DHEAD": 13, "CONFIG": 18,
-        "RVEL": 21, "SETRA": 23, "SONAR": 28, "STOP": 29, "VEL2": 32, "BUMPSTALL": 44,
-        "SONAR_CYCLE": 48, "HOSTBAUD": 50, "E_STOP": 55, "ESTALL": 56, "SIM_SET_POSE": 224,
-        "SIM_RESET": 225, "SIM_STAT": 237, "SIM_EXIT": 239,
-    }  # fmt: skip
+        "PULSE": 0,
+        "OPEN": 1,
+        "CLOSE": 2,
+        "ENABLE": 4,
+        "SETA": 5,
+        "SETV": 6,
+        "SETO": 7,
+        "MOVE": 8,
+        "ROTATE": 9,
+        "SETRV": 10,
+        "VEL": 11,
+        "HEAD": 12,
+        "DHEAD": 13,
+        "CONFIG": 18,
+        "RVEL": 21,
+        "SETRA": 23,
+        "SONAR": 28,
+        "STOP": 29,
+        "VEL2": 32,
+        "BUMPSTALL": 44,
+        "SONAR_CYCLE": 48,
+        "HOSTBAUD": 50,
+        "E_STOP": 55,
+        "ESTALL": 56,
+        "SIM_SET_POSE": 224,
+        "SIM_RESET": 225,
+        "SIM_STAT": 237,
+        "SIM_EXIT": 239,
+    }
     assert {c.name: c.value for c in Command} == expected
     assert (SYNC0, SYNC1, SYNC2) == (0, 1, 2)
 
@@ -539,18 +562,25 @@ def test_rollover_tracks_small_steps(raws: list[int], start: int) -> None:
 # A P3-DX's CONFIG reply as on the wire, laid out field by field as docs/arcos.md ("CONFIG reply")
 # gives ARIA's order (strings NUL-terminated, integers little-endian), then framed by hand.
 _CONFIG_BODY = (
-    b"\x20" + b"Pioneer\0" + b"p3dx\0" + b"DX-0042\0" + b"\x01"
+    b"\x20"
+    + b"Pioneer\0"
+    + b"p3dx\0"
+    + b"DX-0042\0"
+    + b"\x01"
     + struct.pack("<HHHHH", 360, 2200, 300, 1000, 1000)  # RotVelTop .. PwmMax
-    + b"Alice\0" + bytes((100, 0, 0))  # name, SipCycle ms, HostBaud, Aux1Baud
-    + struct.pack("<HH", 0, 1) + b"\x01"  # HasGripper, FrontSonar, RearSonar
-    + struct.pack("<HHH", 110, 256, 5000) + b"\x00"  # LowBattery, RevCount, Watchdog, MPacs
+    + b"Alice\0"
+    + bytes((100, 0, 0))  # name, SipCycle ms, HostBaud, Aux1Baud
+    + struct.pack("<HH", 0, 1)
+    + b"\x01"  # HasGripper, FrontSonar, RearSonar
+    + struct.pack("<HHH", 110, 256, 5000)
+    + b"\x00"  # LowBattery, RevCount, Watchdog, MPacs
     + struct.pack("<HHHH", 200, 100, 300, 50)  # StallVal, StallCount, JoyVel, JoyRotVel
     + struct.pack("<HH", 100, 1000)  # RotVelMax (deg/s), TransVelMax (mm/s)
     + struct.pack("<HHHHH", 100, 100, 40, 20, 0)  # RotAccel, RotDecel, RotKP/KV/KI
     + struct.pack("<HHHHH", 300, 600, 40, 30, 0)  # TransAccel, TransDecel, TransKP/KV/KI
     + bytes((5, 5, 0, 40))  # FrontBumps, RearBumps, HasCharger, SonarCycle ms
     + b"\x07\x00"  # later fields a reader ignores
-)  # fmt: skip
+)
 _CHK = checksum(_CONFIG_BODY)
 CONFIG_PACKET = (
     b"\xfa\xfb" + bytes((len(_CONFIG_BODY) + 2,)) + _CONFIG_BODY + bytes((_CHK >> 8, _CHK & 0xFF))
@@ -597,10 +627,11 @@ def test_decode_sim_stat_reference_layout() -> None:
     # Two strings, flags u32, intervals 100/100/98 ms, x 1500 mm, y -2500 mm, z 0, th 270 deg,
     # then geo fields (newer MobileSim) that a reader ignores.
     body = (
-        bytes((arcos.SIMSTAT_REPLY,)) + b"\0map.map\0"
+        bytes((arcos.SIMSTAT_REPLY,))
+        + b"\0map.map\0"
         + struct.pack("<IHHHiiii", 0x1, 100, 100, 98, 1500, -2500, 0, 270)
         + struct.pack("<ddd", 45.0, 7.0, 300.0)
-    )  # fmt: skip
+    )
     stat = arcos.decode_sim_stat(body)
     assert (stat.true_x_mm, stat.true_y_mm, stat.true_th_deg) == (1500, -2500, 270)
     assert stat.strings == ("", "map.map")

@@ -56,15 +56,26 @@ def test_good_file_loads(tmp_path):
         (lambda t: t.replace("id = 1\n", "", 1), "robots.0.id", "Field required"),
         (lambda t: t.replace("id = 2", "id = 1"), "robots", "duplicate robot ids [1]"),
         (lambda t: t.replace('"p3at"', '"roomba"'), "robots.1.model", "unknown model 'roomba'"),
-        (lambda t: t.replace("offset_m = [1.0, 0.0]", "offset_m = [1.0, 0.0, 2.0]"),
-         "robots.1.offset_m", "offset must have 2 values, got 3"),
-        (lambda t: t.replace('graph = "cycle"', 'graph = "explicit"\nadjacency = [[0, 1], [0, 0]]'),
-         "adjacency", "not strongly connected"),
-        (lambda t: t.replace("size_m = [1.0, 0.5]", "size_m = [-1.0, 0.5]"),
-         "obstacles.boxes.0.size_m", "box size must be positive"),
+        (
+            lambda t: t.replace("offset_m = [1.0, 0.0]", "offset_m = [1.0, 0.0, 2.0]"),
+            "robots.1.offset_m",
+            "offset must have 2 values, got 3",
+        ),
+        (
+            lambda t: t.replace(
+                'graph = "cycle"', 'graph = "explicit"\nadjacency = [[0, 1], [0, 0]]'
+            ),
+            "adjacency",
+            "not strongly connected",
+        ),
+        (
+            lambda t: t.replace("size_m = [1.0, 0.5]", "size_m = [-1.0, 0.5]"),
+            "obstacles.boxes.0.size_m",
+            "box size must be positive",
+        ),
         (lambda t: t + "\nthis is = not [ toml", "", "not valid TOML"),
     ],
-)  # fmt: skip
+)
 def test_bad_files_name_file_field_reason(tmp_path, edit, field, reason):
     path = _write(tmp_path, edit(GOOD))
     with pytest.raises(SchemaError) as info:
@@ -86,7 +97,9 @@ def test_parse_label_in_error():
 
 
 def test_fleet_config(tmp_path):
-    path = _write(tmp_path, """
+    path = _write(
+        tmp_path,
+        """
 fleet = "lab"
 scenario = "case1"
 [[robots]]
@@ -95,7 +108,9 @@ link = "tcp:127.0.0.1:8101"
 [[robots]]
 id = 2
 link = "serial:/dev/ttyUSB0"
-""", "fleet.toml")  # fmt: skip
+""",
+        "fleet.toml",
+    )
     conf = load_fleet_config(path)
     assert conf.link_for(2) == "serial:/dev/ttyUSB0"
     assert conf.load_scenario().name == "case1"

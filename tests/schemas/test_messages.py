@@ -27,26 +27,66 @@ positive = st.floats(min_value=0.0, allow_nan=False, allow_infinity=False, width
 ids = st.integers(1, 10_000)
 stamps = st.integers(0, 2**63 - 1)
 
-poses = st.builds(Pose, robot_id=ids, seq=stamps, stamp_ns=stamps, x_m=finite, y_m=finite,
-                  theta_rad=finite, v_m_s=finite, omega_rad_s=finite)  # fmt: skip
+poses = st.builds(
+    Pose,
+    robot_id=ids,
+    seq=stamps,
+    stamp_ns=stamps,
+    x_m=finite,
+    y_m=finite,
+    theta_rad=finite,
+    v_m_s=finite,
+    omega_rad_s=finite,
+)
 sonars = st.integers(0, 16).flatmap(
     lambda n: st.builds(
-        SonarScan, robot_id=ids, seq=stamps, stamp_ns=stamps,
+        SonarScan,
+        robot_id=ids,
+        seq=stamps,
+        stamp_ns=stamps,
         model=st.sampled_from(["p3dx", "p3at"]),
-        ranges_m=st.tuples(*[positive] * n), ages_s=st.tuples(*[positive] * n),
+        ranges_m=st.tuples(*[positive] * n),
+        ages_s=st.tuples(*[positive] * n),
     )
-)  # fmt: skip
-commands = st.builds(VelocityCommand, robot_id=ids, v_m_s=finite, omega_rad_s=finite,
-                     answers_seq=stamps, answers_stamp_ns=stamps,
-                     source=st.sampled_from(["master", "agent", "teleop"]))  # fmt: skip
-goals = st.builds(Goal, robot_id=ids, x_m=finite, y_m=finite,
-                  tolerance_m=st.floats(0.001, 10), reached=st.booleans())  # fmt: skip
-consensus = st.builds(ConsensusState, robot_id=ids, iteration=stamps, stamp_ns=stamps,
-                      x_m=finite, y_m=finite, converged=st.booleans())  # fmt: skip
-statuses = st.builds(RobotStatus, robot_id=ids, stamp_ns=stamps, model=st.text(max_size=8),
-                     mode=st.sampled_from(["centralized", "sequential", "decentralized"]),
-                     link_up=st.booleans(), motors_enabled=st.booleans(), estopped=st.booleans(),
-                     latency_p99_ms=finite, waiting_for=st.tuples(ids))  # fmt: skip
+)
+commands = st.builds(
+    VelocityCommand,
+    robot_id=ids,
+    v_m_s=finite,
+    omega_rad_s=finite,
+    answers_seq=stamps,
+    answers_stamp_ns=stamps,
+    source=st.sampled_from(["master", "agent", "teleop"]),
+)
+goals = st.builds(
+    Goal,
+    robot_id=ids,
+    x_m=finite,
+    y_m=finite,
+    tolerance_m=st.floats(0.001, 10),
+    reached=st.booleans(),
+)
+consensus = st.builds(
+    ConsensusState,
+    robot_id=ids,
+    iteration=stamps,
+    stamp_ns=stamps,
+    x_m=finite,
+    y_m=finite,
+    converged=st.booleans(),
+)
+statuses = st.builds(
+    RobotStatus,
+    robot_id=ids,
+    stamp_ns=stamps,
+    model=st.text(max_size=8),
+    mode=st.sampled_from(["centralized", "sequential", "decentralized"]),
+    link_up=st.booleans(),
+    motors_enabled=st.booleans(),
+    estopped=st.booleans(),
+    latency_p99_ms=finite,
+    waiting_for=st.tuples(ids),
+)
 estops = st.builds(EStop, engaged=st.booleans(), stamp_ns=stamps, reason=st.text(max_size=20))
 
 any_message = st.one_of(poses, sonars, commands, goals, consensus, statuses, estops)
@@ -71,8 +111,13 @@ def test_random_bytes_raise_only_schema_error(data):
         decode_any(data)
 
 
-@given(st.dictionaries(st.text(max_size=12), st.one_of(finite, st.text(), st.integers(-(2**63), 2**63 - 1)),
-                       max_size=8))  # fmt: skip
+@given(
+    st.dictionaries(
+        st.text(max_size=12),
+        st.one_of(finite, st.text(), st.integers(-(2**63), 2**63 - 1)),
+        max_size=8,
+    )
+)
 def test_random_maps_raise_only_schema_error(obj):
     obj["schema"] = "fleet.Pose"
     obj["version"] = 1

@@ -41,8 +41,14 @@ model = "p3dx"
 start_m = [0.0, 5.0]
 """
 
-NAMES = (("router", "router"), ("master", "master"), ("robot", "robot-1"),
-         ("robot", "robot-2"), ("operator", "operator"), ("sim", "sim"))  # fmt: skip
+NAMES = (
+    ("router", "router"),
+    ("master", "master"),
+    ("robot", "robot-1"),
+    ("robot", "robot-2"),
+    ("operator", "operator"),
+    ("sim", "sim"),
+)
 
 
 def wait_for(pred: Callable[[], object], timeout_s: float = 10.0, poll_s: float = 0.02) -> bool:
@@ -75,8 +81,16 @@ def client(endpoint: str, tls: TlsFiles | None) -> ZenohSettings:
     return ZenohSettings(mode="client", connect=(endpoint,), tls=tls)
 
 
-def write_config(path: Path, fleet: str, endpoint: str, sim_base: int, *, scenario: str,
-                 mode: str = "centralized", extra: str = "") -> Path:  # fmt: skip
+def write_config(
+    path: Path,
+    fleet: str,
+    endpoint: str,
+    sim_base: int,
+    *,
+    scenario: str,
+    mode: str = "centralized",
+    extra: str = "",
+) -> Path:
     """A secured fleet config next to ``certs/`` (the default [security] paths)."""
     path.write_text(
         f'fleet = "{fleet}"\nscenario = "{scenario}"\nmode = "{mode}"\n'
@@ -109,8 +123,9 @@ class Procs:
     ) -> subprocess.Popen:
         log = self.log_dir / f"{name}.log"
         with log.open("wb") as out:
-            proc = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT,
-                                    env={**os.environ, **(env or {})})  # fmt: skip
+            proc = subprocess.Popen(
+                argv, stdout=out, stderr=subprocess.STDOUT, env={**os.environ, **(env or {})}
+            )
         self.started.append((name, proc, log))
         return proc
 
@@ -121,8 +136,10 @@ class Procs:
         return ""
 
     def logs(self) -> str:
-        return "\n".join(f"--- {n} (exit {p.poll()})\n{path.read_text(errors='replace')[-3000:]}"
-                         for n, p, path in self.started)  # fmt: skip
+        return "\n".join(
+            f"--- {n} (exit {p.poll()})\n{path.read_text(errors='replace')[-3000:]}"
+            for n, p, path in self.started
+        )
 
     def stop_all(self, timeout_s: float = 8.0) -> None:
         for _n, proc, _l in reversed(self.started):
@@ -146,13 +163,18 @@ class Observer:
         self.truth: SimTruth | None = None
         self.drops = DropCounter()
         self._subs = [
-            subscribe_typed(session, keys.all_robots(fleet, "status"), RobotStatus,
-                            self._keep(self.status), self.drops),
-            subscribe_typed(session, keys.all_robots(fleet, "pose"), Pose,
-                            self._keep(self.pose), self.drops),
-            subscribe_typed(session, keys.sim_truth(fleet), SimTruth, self._on_truth,
-                            self.drops),
-        ]  # fmt: skip
+            subscribe_typed(
+                session,
+                keys.all_robots(fleet, "status"),
+                RobotStatus,
+                self._keep(self.status),
+                self.drops,
+            ),
+            subscribe_typed(
+                session, keys.all_robots(fleet, "pose"), Pose, self._keep(self.pose), self.drops
+            ),
+            subscribe_typed(session, keys.sim_truth(fleet), SimTruth, self._on_truth, self.drops),
+        ]
 
     def _keep(self, bucket: dict) -> Callable[[object, str], None]:
         def cb(msg: object, _key: str) -> None:

@@ -94,8 +94,12 @@ def test_json5_is_what_zenoh_takes_and_the_cli_prints_it(tmp_path):
     text = acl_json5(cfg)
     conf = zenoh.Config.from_json5(text)
     assert json.loads(conf.get_json("access_control/default_permission")) == "deny"
-    out = subprocess.run([sys.executable, "-m", "fleet.cli", "acl", "--config", str(path)],
-                         capture_output=True, text=True, timeout=30)  # fmt: skip
+    out = subprocess.run(
+        [sys.executable, "-m", "fleet.cli", "acl", "--config", str(path)],
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
     assert out.returncode == 0, out.stderr
     assert out.stdout == text
 

@@ -71,19 +71,31 @@ def secure_fleet(tmp_path_factory: pytest.TempPathFactory) -> Iterator[SecureFle
     operator = None
     observer = None
     try:
-        router = procs.start("router", fleet_cmd("router", "--config", str(config), "--listen",
-                                                 endpoint))  # fmt: skip
+        router = procs.start(
+            "router", fleet_cmd("router", "--config", str(config), "--listen", endpoint)
+        )
         assert wait_for(lambda: "listening on" in procs.log("router"), 20.0), procs.logs()
         assert router.poll() is None
-        procs.start("sim", fleet_cmd("sim", str(root / "two.toml"), "--config", str(config),
-                                     "--port-base", str(base)))  # fmt: skip
+        procs.start(
+            "sim",
+            fleet_cmd(
+                "sim", str(root / "two.toml"), "--config", str(config), "--port-base", str(base)
+            ),
+        )
         for rid in (1, 2):
-            procs.start(f"agent{rid}", fleet_cmd("agent", "--config", str(config), "--robot",
-                                                 str(rid), "--no-pose-file"))  # fmt: skip
+            procs.start(
+                f"agent{rid}",
+                fleet_cmd("agent", "--config", str(config), "--robot", str(rid), "--no-pose-file"),
+            )
         operator = open_session(client(endpoint, tls_of(certs, "operator")), retry=False)
         observer = Observer(operator, fleet)
-        up = wait_for(lambda: all((s := observer.latest_status(r)) is not None and s.link_up
-                                  for r in (1, 2)) and observer.true_xy(1) is not None, 40.0)  # fmt: skip
+        up = wait_for(
+            lambda: (
+                all((s := observer.latest_status(r)) is not None and s.link_up for r in (1, 2))
+                and observer.true_xy(1) is not None
+            ),
+            40.0,
+        )
         assert up, procs.logs()
         yield SecureFleet(fleet, endpoint, certs, config, procs, operator, observer)
     finally:
@@ -94,8 +106,14 @@ def secure_fleet(tmp_path_factory: pytest.TempPathFactory) -> Iterator[SecureFle
         procs.stop_all()
 
 
-def _command(sf: SecureFleet, session: zenoh.Session, key: str, source: str, duration_s: float,
-             v_m_s: float = 0.3) -> int:  # fmt: skip
+def _command(
+    sf: SecureFleet,
+    session: zenoh.Session,
+    key: str,
+    source: str,
+    duration_s: float,
+    v_m_s: float = 0.3,
+) -> int:
     """Publish, at 20 Hz for ``duration_s`` (s), commands for robot 1 that its agent would accept
     from the master: each answers robot 1's newest pose (so it is fresh). The number sent."""
     pub = session.declare_publisher(key, express=True)
@@ -105,10 +123,17 @@ def _command(sf: SecureFleet, session: zenoh.Session, key: str, source: str, dur
         for _ in range(int(duration_s * 20)):
             pose = sf.observer.latest_pose(1)
             if pose is not None:
-                cmd = VelocityCommand(robot_id=1, v_m_s=v_m_s, omega_rad_s=0.0,
-                                      answers_seq=pose.seq, answers_stamp_ns=pose.stamp_ns,
-                                      source=source, sender="test", sent_ns=time.time_ns(),
-                                      valid_s=0.5)  # fmt: skip
+                cmd = VelocityCommand(
+                    robot_id=1,
+                    v_m_s=v_m_s,
+                    omega_rad_s=0.0,
+                    answers_seq=pose.seq,
+                    answers_stamp_ns=pose.stamp_ns,
+                    source=source,
+                    sender="test",
+                    sent_ns=time.time_ns(),
+                    valid_s=0.5,
+                )
                 pub.put(encode(cmd))
                 sent += 1
             ev.wait(0.05)
@@ -140,8 +165,13 @@ def _rogue_gets_nothing(sf: SecureFleet, session: zenoh.Session, key: str, sourc
     status0 = sf.observer.latest_status(1)
     assert _command(sf, session, key, source, ROGUE_S) > 0
     # Wait for statuses sent after the rogue stopped (2 Hz), then compare.
-    assert wait_for(lambda: (s := sf.observer.latest_status(1)) is not None
-                    and s.stamp_ns > status0.stamp_ns + int(SETTLE_S * 1e9), 5.0)  # fmt: skip
+    assert wait_for(
+        lambda: (
+            (s := sf.observer.latest_status(1)) is not None
+            and s.stamp_ns > status0.stamp_ns + int(SETTLE_S * 1e9)
+        ),
+        5.0,
+    )
     assert sf.observer.accepted(1) == accepted0
     assert sf.observer.latest_status(1).commands_rejected == status0.commands_rejected
     assert _moved(sf, xy0) < 1e-3
@@ -157,8 +187,12 @@ def _refused(settings) -> bool:
 
 
 def test_tools_work_over_tls_with_the_operator_certificate(secure_fleet: SecureFleet):
-    out = subprocess.run(fleet_cmd("status", "--config", str(secure_fleet.config)),
-                         capture_output=True, text=True, timeout=30)  # fmt: skip
+    out = subprocess.run(
+        fleet_cmd("status", "--config", str(secure_fleet.config)),
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
     assert out.returncode == 0, out.stderr
     assert "robot 1:" in out.stdout
     assert "robot 2:" in out.stdout

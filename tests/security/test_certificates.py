@@ -68,14 +68,23 @@ def test_nothing_is_overwritten_and_names_are_checked(tmp_path):
 
 def test_cli_init_and_issue(tmp_path):
     fleet = [sys.executable, "-m", "fleet.cli", "keys"]
-    out = subprocess.run([*fleet, "init", str(tmp_path)], capture_output=True, text=True,
-                         timeout=30)  # fmt: skip
+    out = subprocess.run(
+        [*fleet, "init", str(tmp_path)], capture_output=True, text=True, timeout=30
+    )
     assert out.returncode == 0, out.stderr
-    out = subprocess.run([*fleet, "issue", str(tmp_path), "robot", "robot-1"],
-                         capture_output=True, text=True, timeout=30)  # fmt: skip
+    out = subprocess.run(
+        [*fleet, "issue", str(tmp_path), "robot", "robot-1"],
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
     assert out.returncode == 0, out.stderr
     assert common_name_of(tmp_path / "robot-1.crt") == "robot-1"
-    bad = subprocess.run([*fleet, "issue", str(tmp_path), "robot", "alice"],
-                         capture_output=True, text=True, timeout=30)  # fmt: skip
+    bad = subprocess.run(
+        [*fleet, "issue", str(tmp_path), "robot", "alice"],
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
     assert bad.returncode == 2
     assert "robot-<id>" in bad.stderr

@@ -26,8 +26,9 @@ def _certs(tmp_path, *names):
 
 def test_security_fills_tls_per_process_and_makes_endpoints_tls(tmp_path, monkeypatch):
     _certs(tmp_path, "robot-1", "alice")
-    cfg = load_fleet_config(_write(tmp_path, BASE + '[zenoh]\nconnect = ["tcp/10.0.0.1:7447"]\n'
-                                   "[security]\n"))  # fmt: skip
+    cfg = load_fleet_config(
+        _write(tmp_path, BASE + '[zenoh]\nconnect = ["tcp/10.0.0.1:7447"]\n[security]\n')
+    )
     z = cfg.zenoh_for("robot-1")
     assert z.mode == "client"
     assert z.connect == ("tls/10.0.0.1:7447",)

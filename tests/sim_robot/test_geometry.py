@@ -134,9 +134,18 @@ def test_component_forms_without_incidence_give_the_same_distances():
     u = unit(rng.choice([0.0, math.pi / 2, 0.3], 200))
     t, _ = ray_rect_hits(o, d, c, h, u)
     t_xy, none = ray_rect_hits_xy(
-        o[:, 0], o[:, 1], d[:, 0], d[:, 1], c[:, 0], c[:, 1], u[:, 0], u[:, 1], h[:, 0], h[:, 1],
+        o[:, 0],
+        o[:, 1],
+        d[:, 0],
+        d[:, 1],
+        c[:, 0],
+        c[:, 1],
+        u[:, 0],
+        u[:, 1],
+        h[:, 0],
+        h[:, 1],
         incidence=False,
-    )  # fmt: skip
+    )
     assert none is None
     assert t_xy.tobytes() == t.tobytes()
     r = h[:, 0]

@@ -433,9 +433,18 @@ def test_fleet_sim_subprocess_exits_cleanly_on_sigterm(tmp_path: Path):
     path.write_text(ONE_FACING_BOX, encoding="utf-8")
     port = free_port()
     cmd = [
-        sys.executable, "-m", "fleet.cli", "sim", str(path), "--port-base", str(port),
-        "--time-scale", "5", "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}",
-    ]  # fmt: skip
+        sys.executable,
+        "-m",
+        "fleet.cli",
+        "sim",
+        str(path),
+        "--port-base",
+        str(port),
+        "--time-scale",
+        "5",
+        "--zenoh-listen",
+        f"tcp/127.0.0.1:{free_port()}",
+    ]
     proc = subprocess.Popen(
         cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
     )
@@ -480,8 +489,11 @@ def test_config_per_model_and_setv_caps_vel():
         with connected(server.ports[1]) as c:  # robot 2, a P3-AT without its rear ring
             cfg = _config_of(c)
             assert (cfg.robot_type, cfg.subtype, cfg.serial, cfg.name) == (
-                "Pioneer", "p3at", "SIM", "fleet-sim",
-            )  # fmt: skip
+                "Pioneer",
+                "p3at",
+                "SIM",
+                "fleet-sim",
+            )
             assert (cfg.trans_vel_top_mm_s, cfg.rot_vel_top_deg_s) == (700, 140)
             assert (cfg.front_sonar, cfg.rear_sonar, cfg.sonar_count) == (1, 0, 8)
         with connected(server.ports[0]) as c:  # robot 1, a P3-DX reporting lower ceilings

@@ -32,8 +32,10 @@ def _cmd_agent(args: argparse.Namespace) -> int:
     if not (math.isfinite(args.link_delay_ms) and args.link_delay_ms >= 0):
         raise AgentError("--link-delay-ms must be finite and >= 0")
     spec = args.controller
-    if spec is None and ((args.mode or config.mode) == "decentralized"
-                         or (config.failover.enabled and not args.no_failover)):  # fmt: skip
+    if spec is None and (
+        (args.mode or config.mode) == "decentralized"
+        or (config.failover.enabled and not args.no_failover)
+    ):
         # Decentralized means this agent runs consensus and its own controller; with
         # failover the same controller takes over from a master that vanished.
         spec = DECENTRALIZED_CONTROLLER
@@ -48,12 +50,19 @@ def _cmd_agent(args: argparse.Namespace) -> int:
         # A custom controller brings its own navigation; it would silently ignore this.
         raise AgentError(f"--navigator applies to {DECENTRALIZED_CONTROLLER} only, not to {spec}")
     options = options_from_config(
-        config, args.robot, link=args.link, fleet=s.fleet, mode=args.mode,
-        allow_teleop=args.allow_teleop, zenoh=s.zenoh, latency_out=args.latency_out,
-        controller_factory=factory, link_delay_ns=round(args.link_delay_ms * 1e6),
+        config,
+        args.robot,
+        link=args.link,
+        fleet=s.fleet,
+        mode=args.mode,
+        allow_teleop=args.allow_teleop,
+        zenoh=s.zenoh,
+        latency_out=args.latency_out,
+        controller_factory=factory,
+        link_delay_ns=round(args.link_delay_ms * 1e6),
         state_dir=None if args.no_pose_file else (args.state_dir or default_state_dir()),
         pose_from_sim=args.pose_from_sim,
-    )  # fmt: skip
+    )
     return run_agent(options)
 
 
@@ -62,33 +71,73 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("agent", help="run one robot's agent (robot link <-> Zenoh, safety)")
     add_common_options(p, config_required=True)
     p.add_argument("--robot", type=int, required=True, metavar="ID", help="robot id")
-    p.add_argument("--link", default=None, metavar="SPEC",
-                   help="tcp:HOST:PORT or serial:/dev/ttyUSB0[@BAUD] (overrides the config)")  # fmt: skip
-    p.add_argument("--mode", choices=["centralized", "sequential", "decentralized"],
-                   default=None, help="control mode (default: the config's)")  # fmt: skip
-    p.add_argument("--allow-teleop", action="store_true",
-                   help="accept teleop commands (fleet drive)")  # fmt: skip
-    p.add_argument("--latency-out", type=Path, default=None, metavar="FILE",
-                   help="write a JSON latency summary here at exit")  # fmt: skip
-    p.add_argument("--controller", default=None, metavar="MODULE:CALLABLE",
-                   help="decentralized mode: factory of the local controller")  # fmt: skip
-    p.add_argument("--navigator", choices=NAVIGATORS, default="full",
-                   help="decentralized mode: full (the whole pipeline) or paper (the bare Fig. 5 "
-                        "controller) for the built-in controller (default full)")  # fmt: skip
-    p.add_argument("--link-delay-ms", type=float, default=0.0, metavar="MS",
-                   help="emulate a slow uplink: delay everything this agent puts on Zenoh (pose, "
-                        "sonar, status, consensus, goal, state replies) by MS ms (default 0)")  # fmt: skip
-    p.add_argument("--state-dir", type=Path, default=None, metavar="DIR",
-                   help="where the robot's pose file goes (written atomically >= 1/s and at exit; "
-                        "a restarted agent resumes from it; default $FLEET_STATE_DIR, else "
-                        "$XDG_STATE_HOME/fleet, else ~/.local/state/fleet)")  # fmt: skip
-    p.add_argument("--no-failover", action="store_true",
-                   help="when the master vanishes, stop and wait for it (command timeout) "
-                        "instead of driving on with the agent's own controller")  # fmt: skip
-    p.add_argument("--pose-from-sim", action="store_true",
-                   help="anchor the world pose to the simulator's true pose (SIM_STAT; MobileSim, "
-                        "AMRISim, fleet sim) at every connection, over the pose file")  # fmt: skip
-    p.add_argument("--no-pose-file", action="store_true",
-                   help="neither read nor write a pose file (start from initial_pose or the "
-                        "scenario start)")  # fmt: skip
+    p.add_argument(
+        "--link",
+        default=None,
+        metavar="SPEC",
+        help="tcp:HOST:PORT or serial:/dev/ttyUSB0[@BAUD] (overrides the config)",
+    )
+    p.add_argument(
+        "--mode",
+        choices=["centralized", "sequential", "decentralized"],
+        default=None,
+        help="control mode (default: the config's)",
+    )
+    p.add_argument(
+        "--allow-teleop", action="store_true", help="accept teleop commands (fleet drive)"
+    )
+    p.add_argument(
+        "--latency-out",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="write a JSON latency summary here at exit",
+    )
+    p.add_argument(
+        "--controller",
+        default=None,
+        metavar="MODULE:CALLABLE",
+        help="decentralized mode: factory of the local controller",
+    )
+    p.add_argument(
+        "--navigator",
+        choices=NAVIGATORS,
+        default="full",
+        help="decentralized mode: full (the whole pipeline) or paper (the bare Fig. 5 "
+        "controller) for the built-in controller (default full)",
+    )
+    p.add_argument(
+        "--link-delay-ms",
+        type=float,
+        default=0.0,
+        metavar="MS",
+        help="emulate a slow uplink: delay everything this agent puts on Zenoh (pose, "
+        "sonar, status, consensus, goal, state replies) by MS ms (default 0)",
+    )
+    p.add_argument(
+        "--state-dir",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="where the robot's pose file goes (written atomically >= 1/s and at exit; "
+        "a restarted agent resumes from it; default $FLEET_STATE_DIR, else "
+        "$XDG_STATE_HOME/fleet, else ~/.local/state/fleet)",
+    )
+    p.add_argument(
+        "--no-failover",
+        action="store_true",
+        help="when the master vanishes, stop and wait for it (command timeout) "
+        "instead of driving on with the agent's own controller",
+    )
+    p.add_argument(
+        "--pose-from-sim",
+        action="store_true",
+        help="anchor the world pose to the simulator's true pose (SIM_STAT; MobileSim, "
+        "AMRISim, fleet sim) at every connection, over the pose file",
+    )
+    p.add_argument(
+        "--no-pose-file",
+        action="store_true",
+        help="neither read nor write a pose file (start from initial_pose or the scenario start)",
+    )
     p.set_defaults(func=_cmd_agent)

@@ -20,9 +20,10 @@ A neighbour whose state is missing or older than ``stale_after_s`` (since its ar
 robot still, and the status says which neighbours are awaited. Times are monotonic ns of this
 machine.
 
-Neighbour information age (docs/design.md, "Timing and latency"), online style: each time a command is computed,
-for each neighbour, the age of the newest :class:`ConsensusState` received from it, kept in
-bounded windows and written to the agent's latency summary (:meth:`latency_extra`):
+Neighbour information age (docs/design.md, "Timing and latency"), online style:
+each time a command is computed, for each neighbour, the age of the newest :class:`ConsensusState`
+received from it, kept in bounded windows and written to the agent's latency summary
+(:meth:`latency_extra`):
 
 - ``neighbour_age_samples_ms``: ``now - state.stamp_ns`` (the sender's stamp): the whole age,
   link delay included; valid when sender and receiver share a monotonic clock (one host, as in
@@ -105,8 +106,9 @@ class DecentralizedController:
         if self._adopted:
             self._goal_fixed = True
             self.driver.set_goal(float(ctx.goal[0]), float(ctx.goal[1]))
-            log.info("robot %d: driving to the fleet's agreed goal (%.3f, %.3f)", self.rid,
-                     *ctx.goal)  # fmt: skip
+            log.info(
+                "robot %d: driving to the fleet's agreed goal (%.3f, %.3f)", self.rid, *ctx.goal
+            )
         self._note = ""
         self._phase = RobotPhase.CONSENSUS
         self._waiting: tuple[int, ...] = ()
@@ -125,8 +127,10 @@ class DecentralizedController:
         adj = self.spec.adjacency
         linked = np.flatnonzero((adj[self.index] > 0) | (adj[:, self.index] > 0))
         peers = sorted({self.spec.ids[j] for j in linked} - {self.rid})
-        self._subs = [subscribe_typed(s, keys.consensus(fleet, j), ConsensusState,
-                                      self._on_state, self.drops) for j in peers]  # fmt: skip
+        self._subs = [
+            subscribe_typed(s, keys.consensus(fleet, j), ConsensusState, self._on_state, self.drops)
+            for j in peers
+        ]
         # Every robot's pose, though: whichever robot comes near must be avoided.
         self._subs.append(
             subscribe_typed(s, keys.all_robots(fleet, "pose"), Pose, self._on_pose, self.drops)
@@ -153,17 +157,25 @@ class DecentralizedController:
         with self._lock:
             if self._rounds is None:
                 self._rounds = DistributedConsensus.create(
-                    self.spec.adjacency, self.index, np.array([pose.x_m, pose.y_m]),
-                    self.spec.offsets_m[self.index], _SPREAD_BOUND_M,
-                )  # fmt: skip
+                    self.spec.adjacency,
+                    self.index,
+                    np.array([pose.x_m, pose.y_m]),
+                    self.spec.offsets_m[self.index],
+                    _SPREAD_BOUND_M,
+                )
                 self._replay()
             rounds = self._rounds
             done = rounds.done
             if done and not self._goal_fixed:
                 self._goal_fixed = True
                 self.driver.set_goal(float(rounds.goal[0]), float(rounds.goal[1]))
-                log.info("robot %d: consensus done after %d rounds: goal (%.3f, %.3f)", self.rid,
-                         rounds.iteration, rounds.goal[0], rounds.goal[1])  # fmt: skip
+                log.info(
+                    "robot %d: consensus done after %d rounds: goal (%.3f, %.3f)",
+                    self.rid,
+                    rounds.iteration,
+                    rounds.goal[0],
+                    rounds.goal[1],
+                )
             missing = tuple(self.spec.ids[j] for j in rounds.missing())
             # Until the rounds are done the driver has no goal: it holds the robot still.
             result, update = self._drive(pose, sonar, now)
@@ -182,8 +194,9 @@ class DecentralizedController:
         pose has been seen (a controller built at a failover starts blind to them; poses come
         at 10 Hz) or ``_SIGHTING_WAIT_NS`` passed (a robot whose agent is down sends none)."""
         with self._lock:
-            unseen = tuple(j for j in self.spec.ids
-                           if j != self.rid and self.driver.book.position(j) is None)  # fmt: skip
+            unseen = tuple(
+                j for j in self.spec.ids if j != self.rid and self.driver.book.position(j) is None
+            )
             if unseen and now - self._built_ns < _SIGHTING_WAIT_NS:
                 self._waiting, self._phase = unseen, RobotPhase.WAITING_NEIGHBOURS
                 return 0.0, 0.0
@@ -202,8 +215,9 @@ class DecentralizedController:
             note += ", goal held by the fleet"
         elif rounds is not None and self.spec.style == "goal":
             note += f", round {rounds.iteration}/{rounds.rounds}"
-        return ControllerReport(phase=self._phase, neighbour_age_ms=self._age_ms,
-                                waiting_for=self._waiting, note=note)  # fmt: skip
+        return ControllerReport(
+            phase=self._phase, neighbour_age_ms=self._age_ms, waiting_for=self._waiting, note=note
+        )
 
     def latency_extra(self) -> dict[str, Any]:
         """Neighbour-age windows (ms) for the agent's latency summary (see the module docstring)."""
@@ -228,8 +242,9 @@ class DecentralizedController:
         self, pose: Pose, sonar: SonarScan, now: int
     ) -> tuple[DriveResult, GoalUpdate | None]:
         """The driver's step on this sample and the goal then due; called with the lock held."""
-        result = self.driver.step(pose.seq, pose.x_m, pose.y_m, pose.theta_rad, sonar.ranges_m,
-                                  sonar.ages_s, now)  # fmt: skip
+        result = self.driver.step(
+            pose.seq, pose.x_m, pose.y_m, pose.theta_rad, sonar.ranges_m, sonar.ages_s, now
+        )
         self._note = result.reason
         return result, self.driver.goal_due(now)
 
@@ -241,8 +256,16 @@ class DecentralizedController:
             return
         arrived = time.monotonic_ns()
         with self._lock:
-            self.driver.observe_pose(pose.robot_id, pose.seq, pose.x_m, pose.y_m, pose.theta_rad,
-                                     pose.v_m_s, pose.omega_rad_s, arrived)  # fmt: skip
+            self.driver.observe_pose(
+                pose.robot_id,
+                pose.seq,
+                pose.x_m,
+                pose.y_m,
+                pose.theta_rad,
+                pose.v_m_s,
+                pose.omega_rad_s,
+                arrived,
+            )
 
     def _on_status(self, status: RobotStatus, _key: str) -> None:
         if status.robot_id != self.rid or status.max_v_m_s <= 0.0 or status.max_omega_rad_s <= 0.0:
@@ -280,9 +303,16 @@ class DecentralizedController:
     def _publish_goal(self, update: GoalUpdate | None) -> None:
         if update is None:
             return
-        self._goal_pub.put(Goal(robot_id=self.rid, x_m=update.x_m, y_m=update.y_m,
-                                tolerance_m=update.tolerance_m, reached=update.reached,
-                                source="agent"))  # fmt: skip
+        self._goal_pub.put(
+            Goal(
+                robot_id=self.rid,
+                x_m=update.x_m,
+                y_m=update.y_m,
+                tolerance_m=update.tolerance_m,
+                reached=update.reached,
+                source="agent",
+            )
+        )
 
     # ------------------------------------------------------------------ goal style
     def _accept(self, msg: ConsensusState) -> None:
@@ -323,11 +353,17 @@ class DecentralizedController:
             if r is None:
                 return
             prev = r.previous_xi
-            msg = ConsensusState(robot_id=self.rid, iteration=r.iteration, stamp_ns=time.monotonic_ns(),
-                                 x_m=float(r.xi[0]), y_m=float(r.xi[1]),
-                                 prev_x_m=None if prev is None else float(prev[0]),
-                                 prev_y_m=None if prev is None else float(prev[1]),
-                                 converged=r.done, style="goal")  # fmt: skip
+            msg = ConsensusState(
+                robot_id=self.rid,
+                iteration=r.iteration,
+                stamp_ns=time.monotonic_ns(),
+                x_m=float(r.xi[0]),
+                y_m=float(r.xi[1]),
+                prev_x_m=None if prev is None else float(prev[0]),
+                prev_y_m=None if prev is None else float(prev[1]),
+                converged=r.done,
+                style="goal",
+            )
         self._state_pub.put(msg)
 
     # ------------------------------------------------------------------ online style
@@ -340,8 +376,16 @@ class DecentralizedController:
                 self._ages_ns.append(now - self._neighbour[j][0].stamp_ns)
                 self._arrival_ages_ns.append(round(age_s * 1e9))
         # Published after the step: neighbours get the state it has just advanced to.
-        self._state_pub.put(ConsensusState(robot_id=self.rid, iteration=pose.seq, stamp_ns=now,
-                                           x_m=float(xi[0]), y_m=float(xi[1]), style="online"))  # fmt: skip
+        self._state_pub.put(
+            ConsensusState(
+                robot_id=self.rid,
+                iteration=pose.seq,
+                stamp_ns=now,
+                x_m=float(xi[0]),
+                y_m=float(xi[1]),
+                style="online",
+            )
+        )
         if result.waiting_for:
             self._waiting, self._phase = result.waiting_for, RobotPhase.WAITING_NEIGHBOURS
         elif not result.held:

@@ -31,8 +31,11 @@ class Percentiles:
 
     def as_json(self) -> dict[str, float]:
         """``{"p50", "p99", "max"}`` in ms, rounded to µs."""
-        return {"p50": round(self.p50_ms, 3), "p99": round(self.p99_ms, 3),
-                "max": round(self.max_ms, 3)}  # fmt: skip
+        return {
+            "p50": round(self.p50_ms, 3),
+            "p99": round(self.p99_ms, 3),
+            "max": round(self.max_ms, 3),
+        }
 
 
 def _percentiles(values: deque[int]) -> Percentiles:
@@ -79,7 +82,8 @@ class LatencyRecorder:
             return _percentiles(self._cycle)
 
     def summary(self, **extra: Any) -> dict[str, Any]:
-        """A JSON-ready summary: ``extra``, samples, latency_ms, cycle_ms and the raw windows (ms)."""
+        """A JSON-ready summary: ``extra``, samples, latency_ms,
+        cycle_ms and the raw windows (ms)."""
         out: dict[str, Any] = dict(extra)
         out["samples"] = self.samples
         out["latency_ms"] = self.latency().as_json()

@@ -503,8 +503,12 @@ class ArcosClient:
         wait_s = self._remaining_s(deadline_ns, cap_s=self._reply_timeout_s)
         reply = self._await(lambda b: b[0] == arcos.CONFIG_REPLY, wait_s)
         if reply is None:
-            _log.warning("%s: no CONFIG reply within %.1f s: using the %s model's limits",
-                         self._name, wait_s, self.model_name)  # fmt: skip
+            _log.warning(
+                "%s: no CONFIG reply within %.1f s: using the %s model's limits",
+                self._name,
+                wait_s,
+                self.model_name,
+            )
             return
         self._take_config(reply)
 
@@ -522,8 +526,11 @@ class ArcosClient:
         self._send(Command.SIM_STAT, 1)
         reply = self._await(lambda b: b[0] == arcos.SIMSTAT_REPLY, timeout_s)
         if reply is None:
-            _log.warning("%s: no SIMSTAT reply to SIM_STAT within %.1f s (not a simulator?)",
-                         self._name, timeout_s)  # fmt: skip
+            _log.warning(
+                "%s: no SIMSTAT reply to SIM_STAT within %.1f s (not a simulator?)",
+                self._name,
+                timeout_s,
+            )
             return None
         try:
             return arcos.decode_sim_stat(reply).pose_m_rad
@@ -535,26 +542,31 @@ class ArcosClient:
         try:
             config = arcos.decode_config(body)
         except SchemaError as exc:
-            _log.warning("%s: CONFIG reply not understood (%s): using the model's limits",
-                         self._name, exc)  # fmt: skip
+            _log.warning(
+                "%s: CONFIG reply not understood (%s): using the model's limits", self._name, exc
+            )
             return
         self._config = config
         model = self.model
         reported = RobotLimits(
             config.max_v_m_s if config.max_v_m_s is not None else model.max_v_m_s,
-            config.max_omega_rad_s if config.max_omega_rad_s is not None
-            else model.max_omega_rad_s,
-        )  # fmt: skip
+            config.max_omega_rad_s if config.max_omega_rad_s is not None else model.max_omega_rad_s,
+        )
         self._limits = model.limits.tighter(reported)
         if config.rear_sonar:
             self._rear_present = True
         _log.info(
             "%s: CONFIG %s %s %r: top %.3f m/s %.3f rad/s, sonar %s; limits %.3f m/s %.3f rad/s",
-            self._name, config.robot_type, config.subtype, config.name or "",
-            reported.max_v_m_s, reported.max_omega_rad_s,
+            self._name,
+            config.robot_type,
+            config.subtype,
+            config.name or "",
+            reported.max_v_m_s,
+            reported.max_omega_rad_s,
             config.sonar_count if config.sonar_count is not None else "?",
-            self._limits.max_v_m_s, self._limits.max_omega_rad_s,
-        )  # fmt: skip
+            self._limits.max_v_m_s,
+            self._limits.max_omega_rad_s,
+        )
 
     def _apply_limits(self) -> None:
         """SETV, SETRV, SETA (accel, then -decel) and SETRA: the model's limits, each capped
@@ -667,9 +679,15 @@ class ArcosClient:
             self.sip_bursts += 1
             self.sips_superseded += superseded
             level = logging.WARNING if self.sip_bursts <= 3 else logging.DEBUG
-            _log.log(level, "%s: %d SIPs arrived in one burst after a %.2f s gap: only the "
-                     "newest is used (burst %d)", self._name, superseded + 1, gap_s,
-                     self.sip_bursts)  # fmt: skip
+            _log.log(
+                level,
+                "%s: %d SIPs arrived in one burst after a %.2f s gap: only the "
+                "newest is used (burst %d)",
+                self._name,
+                superseded + 1,
+                gap_s,
+                self.sip_bursts,
+            )
         self._last_out_ns = now
         sample = self._sample(sip, now)
         return dataclasses.replace(sample, superseded=superseded, gap_s=gap_s)
@@ -724,15 +742,24 @@ class ArcosClient:
             if bank.update(disc, range_m, now_ns):
                 if disc >= base and not self._rear_present:
                     self._rear_present = True
-                    _log.info("%s: rear sonar disc %d reports: using the %d-disc geometry",
-                              self._name, disc, bank.n_discs)  # fmt: skip
+                    _log.info(
+                        "%s: rear sonar disc %d reports: using the %d-disc geometry",
+                        self._name,
+                        disc,
+                        bank.n_discs,
+                    )
                 continue
             self.sonar_outside += 1
             if not self._outside_logged:
                 self._outside_logged = True
-                _log.warning("%s: sonar disc %d is outside the %s geometry (%d discs): dropped "
-                             "(counted; logged once)", self._name, disc, self.model_name,
-                             bank.n_discs)  # fmt: skip
+                _log.warning(
+                    "%s: sonar disc %d is outside the %s geometry (%d discs): dropped "
+                    "(counted; logged once)",
+                    self._name,
+                    disc,
+                    self.model_name,
+                    bank.n_discs,
+                )
 
     def _sample(self, sip: arcos.Sip, now: int) -> RobotSample:
         self._last_sip_ns = now

@@ -6,8 +6,8 @@ The agent publishes poses in the world frame (the scenario's), so it composes
 
     pose_world = origin (+) odom
 
-where ``(+)`` is SE(2) composition (:mod:`fleet.schemas.geometry`) and ``origin`` is the world pose at which this connection's
-odometry reads zero:
+where ``(+)`` is SE(2) composition (:mod:`fleet.schemas.geometry`)
+and ``origin`` is the world pose at which this connection's odometry reads zero:
 
 - first connection: ``origin`` = the robot's initial world pose (the fleet config's
   ``initial_pose`` or the scenario start pose);

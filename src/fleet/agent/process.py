@@ -305,16 +305,28 @@ class Agent:
                 log.error("robot %d: pose file not used: %s", rid, exc)
                 record = None
             if record is not None:
-                log.warning("robot %d: RESUMING from pose file %s: (%.3f, %.3f) m, %.3f rad "
-                            "(written by seq %d)", rid, path, record.x_m, record.y_m,
-                            record.theta_rad, record.seq)  # fmt: skip
+                log.warning(
+                    "robot %d: RESUMING from pose file %s: (%.3f, %.3f) m, %.3f rad "
+                    "(written by seq %d)",
+                    rid,
+                    path,
+                    record.x_m,
+                    record.y_m,
+                    record.theta_rad,
+                    record.seq,
+                )
                 return "state_file", (record.x_m, record.y_m, record.theta_rad)
         x, y, th = o.initial_pose
         if o.pose_source == "scenario_start_assumed":
-            log.warning("robot %d: NO POSE FILE and no initial_pose: ASSUMING the robot stands "
-                        "at its scenario start (%.3f, %.3f) m, %.3f rad; if it does not, every "
-                        "pose it publishes is wrong (give initial_pose in fleet.toml)",
-                        rid, x, y, th)  # fmt: skip
+            log.warning(
+                "robot %d: NO POSE FILE and no initial_pose: ASSUMING the robot stands "
+                "at its scenario start (%.3f, %.3f) m, %.3f rad; if it does not, every "
+                "pose it publishes is wrong (give initial_pose in fleet.toml)",
+                rid,
+                x,
+                y,
+                th,
+            )
         else:
             log.info("robot %d: anchored at initial_pose (%.3f, %.3f) m, %.3f rad", rid, x, y, th)
         return o.pose_source, o.initial_pose
@@ -365,9 +377,10 @@ class Agent:
             entities.append(s.declare_queryable(keys.estop_latch(o.fleet), self._on_latch_query))
             entities.append(s.declare_queryable(keys.state(o.fleet, rid), self._on_state_query))
             entities.append(
-                subscribe_typed(s, keys.all_robots(o.fleet, "goal"), Goal, self._on_goal,
-                                self._goal_drops)
-            )  # fmt: skip
+                subscribe_typed(
+                    s, keys.all_robots(o.fleet, "goal"), Goal, self._on_goal, self._goal_drops
+                )
+            )
             self._fetch_goals()  # after subscribing: no goal published meanwhile is missed
             entities.append(
                 s.declare_queryable(keys.all_robots(o.fleet, "goal"), self._on_goal_query)
@@ -382,8 +395,9 @@ class Agent:
                         keys.alive_master(o.fleet), self._on_master_alive, history=True
                     )
                 )
-            log.info("robot %d: agent up (fleet %s, mode %s, link %s)", rid, o.fleet, o.mode,
-                     o.link)  # fmt: skip
+            log.info(
+                "robot %d: agent up (fleet %s, mode %s, link %s)", rid, o.fleet, o.mode, o.link
+            )
             tick.start()
             if self._state_path is not None:
                 saver.start()
@@ -434,8 +448,12 @@ class Agent:
                 self._client.connect(timeout_s=self.options.connect_timeout_s)
             except AgentError as exc:
                 self._link_note = str(exc)
-                log.warning("robot %d: connect failed: %s (retry in %.2f s)",
-                            self.options.robot_id, exc, backoff_s)  # fmt: skip
+                log.warning(
+                    "robot %d: connect failed: %s (retry in %.2f s)",
+                    self.options.robot_id,
+                    exc,
+                    backoff_s,
+                )
                 self._stop.wait(backoff_s)
                 backoff_s = min(2.0 * backoff_s, longest_s)
                 continue
@@ -455,10 +473,15 @@ class Agent:
         self.gate.set_model(client.model)
         self.gate.set_limits(client.limits)
         lim = self.gate.limits
-        log.info("robot %d: limits %.3f m/s, %.3f rad/s (%s)", self.options.robot_id,
-                 lim.max_v_m_s, lim.max_omega_rad_s,
-                 "model and robot CONFIG" if client.robot_config is not None
-                 else "model; the robot sent no CONFIG")  # fmt: skip
+        log.info(
+            "robot %d: limits %.3f m/s, %.3f rad/s (%s)",
+            self.options.robot_id,
+            lim.max_v_m_s,
+            lim.max_omega_rad_s,
+            "model and robot CONFIG"
+            if client.robot_config is not None
+            else "model; the robot sent no CONFIG",
+        )
         # The odometry restarted at this connection: the next sample re-anchors it.
         self.frame.new_connection(self._sim_pose())
         self._ever_connected = True
@@ -467,8 +490,9 @@ class Agent:
             # A (re)connected robot starts stopped and stays so until a fresh accepted command.
             client.stop()
             self._last_sent = (0.0, 0.0)
-        log.info("robot %d: link up to %s (%s)", self.options.robot_id, client.name,
-                 client.model_name)  # fmt: skip
+        log.info(
+            "robot %d: link up to %s (%s)", self.options.robot_id, client.name, client.model_name
+        )
 
     def _sim_pose(self) -> Pose2D | None:
         """The simulator's true pose when ``pose_from_sim`` is set and the link answers."""
@@ -477,12 +501,19 @@ class Agent:
         rid = self.options.robot_id
         true_pose = self._client.request_sim_pose()
         if true_pose is None:
-            log.warning("robot %d: --pose-from-sim: the link did not answer SIM_STAT: "
-                        "anchoring from %s instead", rid, self.pose_source)  # fmt: skip
+            log.warning(
+                "robot %d: --pose-from-sim: the link did not answer SIM_STAT: "
+                "anchoring from %s instead",
+                rid,
+                self.pose_source,
+            )
             return None
         self.pose_source = "simulator"
-        log.warning("robot %d: ANCHORED to the simulator's true pose (%.3f, %.3f) m, %.3f rad",
-                    rid, *true_pose)  # fmt: skip
+        log.warning(
+            "robot %d: ANCHORED to the simulator's true pose (%.3f, %.3f) m, %.3f rad",
+            rid,
+            *true_pose,
+        )
         return true_pose
 
     def _read_loop(self) -> None:
@@ -501,14 +532,25 @@ class Agent:
         self._seq += 1
         stamp = sample.t_ns
         x_m, y_m, theta_rad = self.frame.to_world((sample.x_m, sample.y_m, sample.theta_rad))
-        pose = Pose(robot_id=o.robot_id, seq=self._seq, stamp_ns=stamp, x_m=x_m, y_m=y_m,
-                    theta_rad=theta_rad, v_m_s=sample.v_m_s,
-                    omega_rad_s=sample.omega_rad_s)  # fmt: skip
+        pose = Pose(
+            robot_id=o.robot_id,
+            seq=self._seq,
+            stamp_ns=stamp,
+            x_m=x_m,
+            y_m=y_m,
+            theta_rad=theta_rad,
+            v_m_s=sample.v_m_s,
+            omega_rad_s=sample.omega_rad_s,
+        )
         ranges = self._client.sonar_ranges_m()
-        sonar = SonarScan(robot_id=o.robot_id, seq=self._seq, stamp_ns=stamp,
-                          model=self._client.model.name,  # 16 discs once a rear ring reports
-                          ranges_m=tuple(float(r) for r in ranges[:32]),
-                          ages_s=_finite_ages(self._client.sonar_ages_s(stamp)[:32]))  # fmt: skip
+        sonar = SonarScan(
+            robot_id=o.robot_id,
+            seq=self._seq,
+            stamp_ns=stamp,
+            model=self._client.model.name,  # 16 discs once a rear ring reports
+            ranges_m=tuple(float(r) for r in ranges[:32]),
+            ages_s=_finite_ages(self._client.sonar_ages_s(stamp)[:32]),
+        )
         with self._sample_lock:
             self._latest = (pose, sonar)
             self._latest_sample = sample
@@ -532,12 +574,14 @@ class Agent:
                     log.debug("robot %d: contact stop not sent: %s", self.options.robot_id, exc)
         if rising:
             self.contacts += 1
-            log.warning("robot %d: CONTACT %d: %s%s%s; stopped", self.options.robot_id,
-                        self.contacts, "stall " if sample.stalled else "",
-                        f"front bumpers 0x{sample.front_bumpers:02x} " if sample.front_bumpers
-                        else "",
-                        f"rear bumpers 0x{sample.rear_bumpers:02x}" if sample.rear_bumpers
-                        else "")  # fmt: skip
+            log.warning(
+                "robot %d: CONTACT %d: %s%s%s; stopped",
+                self.options.robot_id,
+                self.contacts,
+                "stall " if sample.stalled else "",
+                f"front bumpers 0x{sample.front_bumpers:02x} " if sample.front_bumpers else "",
+                f"rear bumpers 0x{sample.rear_bumpers:02x}" if sample.rear_bumpers else "",
+            )
 
     def _stall_stop(self, why: str) -> None:
         """The agent itself stalled: forget the command in force and stop before anything else."""
@@ -570,9 +614,15 @@ class Agent:
             )
             if not moved and now - at_ns < self.options.state_write_s * _NS:
                 return
-        record = PoseRecord(fleet=self.options.fleet, robot_id=self.options.robot_id,
-                            x_m=pose[0], y_m=pose[1], theta_rad=pose[2],
-                            wall_ns=time.time_ns(), seq=self._seq)  # fmt: skip
+        record = PoseRecord(
+            fleet=self.options.fleet,
+            robot_id=self.options.robot_id,
+            x_m=pose[0],
+            y_m=pose[1],
+            theta_rad=pose[2],
+            wall_ns=time.time_ns(),
+            seq=self._seq,
+        )
         try:
             write_pose(path, record)
         except AgentError as exc:
@@ -589,9 +639,14 @@ class Agent:
         if result is None:
             return
         try:
-            cmd = VelocityCommand(robot_id=pose.robot_id, v_m_s=result[0],
-                                  omega_rad_s=result[1], answers_seq=pose.seq,
-                                  answers_stamp_ns=pose.stamp_ns, source="agent")  # fmt: skip
+            cmd = VelocityCommand(
+                robot_id=pose.robot_id,
+                v_m_s=result[0],
+                omega_rad_s=result[1],
+                answers_seq=pose.seq,
+                answers_stamp_ns=pose.stamp_ns,
+                source="agent",
+            )
         except ValidationError as exc:
             # A non-finite command from the controller is treated like garbage on the wire.
             self.gate.drop_invalid("local controller", str(exc.errors()[0].get("msg")))
@@ -644,9 +699,14 @@ class Agent:
                 hint = ""
                 if decision.source == "teleop" and decision.reason is Rejection.SOURCE:
                     hint = "; teleop is off: start the agent with --allow-teleop"
-                log.warning("robot %d: rejected %s command from %s: %s (first of its kind)%s",
-                            self.options.robot_id, decision.source or "a", source,
-                            decision.reason, hint)  # fmt: skip
+                log.warning(
+                    "robot %d: rejected %s command from %s: %s (first of its kind)%s",
+                    self.options.robot_id,
+                    decision.source or "a",
+                    source,
+                    decision.reason,
+                    hint,
+                )
         return decision
 
     def _on_cmd_vel(self, sample: zenoh.Sample) -> None:
@@ -688,8 +748,12 @@ class Agent:
                     log.debug("robot %d: e-stop not sent: %s", self.options.robot_id, exc)
         if changed:
             what = "ENGAGED" if msg.engaged else "released"
-            log.warning("robot %d: e-stop %s (%s)", self.options.robot_id, what,
-                        msg.reason or "no reason given")  # fmt: skip
+            log.warning(
+                "robot %d: e-stop %s (%s)",
+                self.options.robot_id,
+                what,
+                msg.reason or "no reason given",
+            )
         # The status is the confirmation `fleet estop` waits for: send it now, not in 0.5 s.
         self._publish_status(time.monotonic_ns())
 
@@ -698,8 +762,13 @@ class Agent:
         fleet (the other agents, the master) before it takes any command."""
         rid = self.options.robot_id
         try:
-            latches = query_typed(self._session, keys.estop_latch(self.options.fleet), EStop,
-                                  1.0, self.gate.drop_invalid)  # fmt: skip
+            latches = query_typed(
+                self._session,
+                keys.estop_latch(self.options.fleet),
+                EStop,
+                1.0,
+                self.gate.drop_invalid,
+            )
         except BusError as exc:
             log.warning("robot %d: e-stop latch not asked: %s", rid, exc)
             return
@@ -707,12 +776,19 @@ class Agent:
         if engaged is not None:
             self.gate.set_estop(True)
             self._estop_reason = engaged.reason
-            log.warning("robot %d: the fleet's e-stop is ENGAGED (%s): staying stopped until it "
-                        "is released", rid, engaged.reason or "no reason given")  # fmt: skip
+            log.warning(
+                "robot %d: the fleet's e-stop is ENGAGED (%s): staying stopped until it "
+                "is released",
+                rid,
+                engaged.reason or "no reason given",
+            )
 
     def _on_latch_query(self, query: zenoh.Query) -> None:
-        latch = EStop(engaged=self.gate.estopped, stamp_ns=time.monotonic_ns(),
-                      reason=self._estop_reason if self.gate.estopped else "")  # fmt: skip
+        latch = EStop(
+            engaged=self.gate.estopped,
+            stamp_ns=time.monotonic_ns(),
+            reason=self._estop_reason if self.gate.estopped else "",
+        )
         query.reply(keys.estop_latch(self.options.fleet), encode(latch))
 
     # ------------------------------------------------------------------ goals and failover
@@ -722,24 +798,34 @@ class Agent:
         o = self.options
         # Only with a router to lose: without connect endpoints (multicast peers) an agent
         # cannot tell a dead master from its own isolation, and must not drive blind.
-        return (o.mode != "decentralized" and o.config.failover.enabled
-                and o.controller_factory is not None and bool(o.zenoh.connect))  # fmt: skip
+        return (
+            o.mode != "decentralized"
+            and o.config.failover.enabled
+            and o.controller_factory is not None
+            and bool(o.zenoh.connect)
+        )
 
     def _context(self) -> ControllerContext:
         o = self.options
         with self._goals_lock:
             held = self._goals.get(o.robot_id)
-        return ControllerContext(session=self._session, fleet=o.fleet, robot_id=o.robot_id,
-                                 config=o.config, link_delay_ns=o.link_delay_ns,
-                                 goal=None if held is None else (held.x_m, held.y_m))  # fmt: skip
+        return ControllerContext(
+            session=self._session,
+            fleet=o.fleet,
+            robot_id=o.robot_id,
+            config=o.config,
+            link_delay_ns=o.link_delay_ns,
+            goal=None if held is None else (held.x_m, held.y_m),
+        )
 
     def _fetch_goals(self) -> None:
         """Ask the fleet for the goals it holds (the master's, kept by every agent): a
         restarted agent gets its robot's agreed goal back."""
         o = self.options
         try:
-            goals = query_typed(self._session, keys.all_robots(o.fleet, "goal"), Goal, 1.0,
-                                self._goal_drops.drop)  # fmt: skip
+            goals = query_typed(
+                self._session, keys.all_robots(o.fleet, "goal"), Goal, 1.0, self._goal_drops.drop
+            )
         except BusError as exc:
             log.warning("robot %d: goals not fetched: %s", o.robot_id, exc)
             return
@@ -748,8 +834,12 @@ class Agent:
         with self._goals_lock:
             own = self._goals.get(o.robot_id)
         if own is not None:
-            log.warning("robot %d: the fleet holds its goal (%.3f, %.3f): kept", o.robot_id,
-                        own.x_m, own.y_m)  # fmt: skip
+            log.warning(
+                "robot %d: the fleet holds its goal (%.3f, %.3f): kept",
+                o.robot_id,
+                own.x_m,
+                own.y_m,
+            )
 
     def _on_goal(self, goal: Goal, key: str) -> None:
         if keys.robot_id_from_key(key) != goal.robot_id:
@@ -774,8 +864,9 @@ class Agent:
         self._master_alive = alive
         if alive:
             self._master_seen = True
-        log.warning("robot %d: master %s", self.options.robot_id,
-                    "token seen" if alive else "token GONE")  # fmt: skip
+        log.warning(
+            "robot %d: master %s", self.options.robot_id, "token seen" if alive else "token GONE"
+        )
 
     def _arbitrate(self) -> None:
         """Master failover, on the tick thread: who commands the robot follows the master's
@@ -793,8 +884,11 @@ class Agent:
             lost = False
         elif self._reachable_since_ns is None:
             self._reachable_since_ns = now
-            threading.Thread(target=self._fetch_estop_latch, daemon=True,
-                             name=f"agent-{self.options.robot_id}-latch").start()  # fmt: skip
+            threading.Thread(
+                target=self._fetch_estop_latch,
+                daemon=True,
+                name=f"agent-{self.options.robot_id}-latch",
+            ).start()
         since = self._reachable_since_ns
         if lost and since is not None and now - since < _REJOIN_GRACE_NS:
             lost = False
@@ -819,8 +913,10 @@ class Agent:
             controller = self.options.controller_factory(ctx)
         except Exception:  # any failure: stay stopped, retry in 1 s
             self._retry_take_over_ns = now_ns + _NS
-            log.exception("robot %d: master lost, but the local controller failed to start: "
-                          "holding still", rid)  # fmt: skip
+            log.exception(
+                "robot %d: master lost, but the local controller failed to start: holding still",
+                rid,
+            )
             return
         with self._ctrl_lock, self._tx_lock:
             self.gate.set_local(True)
@@ -828,8 +924,11 @@ class Agent:
             self._controller = controller
             self._failed_over = True
             self.handovers += 1
-        log.warning("robot %d: HANDOVER master -> local controller (master lost; goal %s)",
-                    rid, "held by the fleet" if ctx.goal is not None else "to agree on")  # fmt: skip
+        log.warning(
+            "robot %d: HANDOVER master -> local controller (master lost; goal %s)",
+            rid,
+            "held by the fleet" if ctx.goal is not None else "to agree on",
+        )
         self._publish_status(time.monotonic_ns())
 
     def _hand_back(self) -> None:
@@ -843,8 +942,9 @@ class Agent:
             if controller is not None:
                 controller.close()
         why = "master back" if self._master_alive else "router unreachable: holding still"
-        log.warning("robot %d: HANDOVER local controller -> master (%s)", self.options.robot_id,
-                    why)  # fmt: skip
+        log.warning(
+            "robot %d: HANDOVER local controller -> master (%s)", self.options.robot_id, why
+        )
         self._publish_status(time.monotonic_ns())
 
     def _on_state_query(self, query: zenoh.Query) -> None:
@@ -857,14 +957,22 @@ class Agent:
         with self._sample_lock:
             sample = self._latest_sample
         lim = self.gate.limits
-        state = State(pose=pose, sonar=sonar, max_v_m_s=lim.max_v_m_s,
-                      max_omega_rad_s=lim.max_omega_rad_s,
-                      stalled=sample.stalled if sample is not None else False,
-                      front_bumpers=sample.front_bumpers if sample is not None else 0,
-                      rear_bumpers=sample.rear_bumpers if sample is not None else 0)  # fmt: skip
+        state = State(
+            pose=pose,
+            sonar=sonar,
+            max_v_m_s=lim.max_v_m_s,
+            max_omega_rad_s=lim.max_omega_rad_s,
+            stalled=sample.stalled if sample is not None else False,
+            front_bumpers=sample.front_bumpers if sample is not None else 0,
+            rear_bumpers=sample.rear_bumpers if sample is not None else 0,
+        )
         # With link-delay emulation the reply goes out link_delay_ns later, from the delay line.
-        reply_after(query, keys.state(self.options.fleet, self.options.robot_id),
-                    encode(state), self.options.link_delay_ns)  # fmt: skip
+        reply_after(
+            query,
+            keys.state(self.options.fleet, self.options.robot_id),
+            encode(state),
+            self.options.link_delay_ns,
+        )
 
     # ------------------------------------------------------------------ tick loop
 

@@ -236,8 +236,9 @@ class SafetyGate:
         if reason is None and cmd.source == "teleop":
             reason, teleop_left_ns = self._judge_teleop(cmd, wall)
         with self._lock:
-            if reason is None and (cmd.source not in self.sources
-                                   or local != (cmd.source == "agent")):  # fmt: skip
+            if reason is None and (
+                cmd.source not in self.sources or local != (cmd.source == "agent")
+            ):
                 # Again under the lock: a failover switch (set_local) racing this command wins,
                 # so the controller handing over never leaves a command in force.
                 reason = Rejection.SOURCE

@@ -67,26 +67,57 @@ def add_common_options(p: argparse.ArgumentParser, *, config_required: bool = Fa
 
     ``config_required``: the subcommand cannot run without a fleet config (agent, master).
     """
-    p.add_argument("--config", type=Path, required=config_required, default=None,
-                   metavar="FLEET.toml",
-                   help="fleet config file: fleet name, Zenoh settings (with [security], TLS with "
-                        "this process's certificate), scenario, robots; the flags below "
-                        "override it")  # fmt: skip
-    p.add_argument("--fleet", default=None, metavar="NAME",
-                   help=f"fleet name, the Zenoh key prefix fleet/NAME (default: the config's, "
-                        f"else '{DEFAULT_FLEET}')")  # fmt: skip
-    p.add_argument("--zenoh-mode", choices=["peer", "client", "router"], default=None,
-                   help="Zenoh mode (default: the config's, else client; a process given only "
-                        "--zenoh-listen is a peer)")  # fmt: skip
-    p.add_argument("--zenoh-connect", type=comma_list(), default=(), metavar="ENDPOINT,...",
-                   help="Zenoh endpoints to connect to, e.g. tcp/10.0.0.1:7447 (replace the "
-                        f"config's list; default {DEFAULT_ROUTER_ENDPOINT}, `fleet router`)")  # fmt: skip
-    p.add_argument("--zenoh-listen", type=comma_list(), default=(), metavar="ENDPOINT,...",
-                   help="Zenoh endpoints to listen on (replace the config's list)")  # fmt: skip
-    p.add_argument("--multicast", choices=["on", "off"], default=None,
-                   help="multicast scouting (default: the config's, else off)")  # fmt: skip
-    p.add_argument("--log-level", choices=LOG_LEVELS, default="info",
-                   help="the lowest level of log line written to stderr (default info)")  # fmt: skip
+    p.add_argument(
+        "--config",
+        type=Path,
+        required=config_required,
+        default=None,
+        metavar="FLEET.toml",
+        help="fleet config file: fleet name, Zenoh settings (with [security], TLS with "
+        "this process's certificate), scenario, robots; the flags below "
+        "override it",
+    )
+    p.add_argument(
+        "--fleet",
+        default=None,
+        metavar="NAME",
+        help=f"fleet name, the Zenoh key prefix fleet/NAME (default: the config's, "
+        f"else '{DEFAULT_FLEET}')",
+    )
+    p.add_argument(
+        "--zenoh-mode",
+        choices=["peer", "client", "router"],
+        default=None,
+        help="Zenoh mode (default: the config's, else client; a process given only "
+        "--zenoh-listen is a peer)",
+    )
+    p.add_argument(
+        "--zenoh-connect",
+        type=comma_list(),
+        default=(),
+        metavar="ENDPOINT,...",
+        help="Zenoh endpoints to connect to, e.g. tcp/10.0.0.1:7447 (replace the "
+        f"config's list; default {DEFAULT_ROUTER_ENDPOINT}, `fleet router`)",
+    )
+    p.add_argument(
+        "--zenoh-listen",
+        type=comma_list(),
+        default=(),
+        metavar="ENDPOINT,...",
+        help="Zenoh endpoints to listen on (replace the config's list)",
+    )
+    p.add_argument(
+        "--multicast",
+        choices=["on", "off"],
+        default=None,
+        help="multicast scouting (default: the config's, else off)",
+    )
+    p.add_argument(
+        "--log-level",
+        choices=LOG_LEVELS,
+        default="info",
+        help="the lowest level of log line written to stderr (default info)",
+    )
 
 
 @dataclass(frozen=True)

@@ -51,8 +51,9 @@ def router_settings(listen: Iterable[str] = (), tls: TlsFiles | None = None) -> 
         plain = [e for e in endpoints if not e.startswith("tls/")]
         if plain:
             raise BusError(f"a secured router listens on TLS only (tls/HOST:PORT), not {plain}")
-    return ZenohSettings(mode="router", listen=endpoints, connect=(), multicast_scouting=False,
-                         tls=tls)  # fmt: skip
+    return ZenohSettings(
+        mode="router", listen=endpoints, connect=(), multicast_scouting=False, tls=tls
+    )
 
 
 def open_router(settings: ZenohSettings, access_control: dict | None = None) -> zenoh.Session:
@@ -79,9 +80,12 @@ def open_router(settings: ZenohSettings, access_control: dict | None = None) -> 
 def describe_router(settings: ZenohSettings, access_control: dict | None) -> str:
     """One line: where the router listens, whether TLS and access control are on."""
     tls = "mutual TLS" if settings.tls is not None else "plain TCP, no authentication"
-    acl = (f"access control: {len(access_control.get('rules', []))} rules, default "
-           f"{access_control.get('default_permission', 'allow')}"
-           if access_control else "no access control")  # fmt: skip
+    acl = (
+        f"access control: {len(access_control.get('rules', []))} rules, default "
+        f"{access_control.get('default_permission', 'allow')}"
+        if access_control
+        else "no access control"
+    )
     return f"fleet router: listening on {', '.join(settings.listen)} ({tls}; {acl})"
 
 

@@ -66,15 +66,17 @@ def _tls_json(settings: ZenohSettings) -> str | None:
     plain = [e for e in (*settings.listen, *settings.connect) if not e.startswith("tls/")]
     if plain:
         raise BusError(f"TLS is on ([security]): every endpoint must be tls/..., not {plain}")
-    return json.dumps({
-        "root_ca_certificate": tls.ca,
-        "enable_mtls": True,
-        "verify_name_on_connect": tls.verify_name,
-        "listen_certificate": tls.cert,
-        "listen_private_key": tls.key,
-        "connect_certificate": tls.cert,
-        "connect_private_key": tls.key,
-    })  # fmt: skip
+    return json.dumps(
+        {
+            "root_ca_certificate": tls.ca,
+            "enable_mtls": True,
+            "verify_name_on_connect": tls.verify_name,
+            "listen_certificate": tls.cert,
+            "listen_private_key": tls.key,
+            "connect_certificate": tls.cert,
+            "connect_private_key": tls.key,
+        }
+    )
 
 
 def zenoh_config(
@@ -107,9 +109,12 @@ def zenoh_config(
             conf.insert_json5("connect/endpoints", json.dumps(list(settings.connect)))
             # Reconnect within about a second of a router restart (Zenoh's default backs off
             # to 4 s between attempts): robots stand still until their processes are back.
-            conf.insert_json5("connect/retry", json.dumps(
-                {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}
-            ))  # fmt: skip
+            conf.insert_json5(
+                "connect/retry",
+                json.dumps(
+                    {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}
+                ),
+            )
             if connect_timeout_s is None:
                 # Keep retrying a router or peer that is not up yet instead of failing at open.
                 conf.insert_json5("connect/timeout_ms", "-1")
@@ -125,10 +130,15 @@ def zenoh_config(
 def unreachable_message(settings: ZenohSettings, wait_s: float) -> str:
     """What a process that reached nobody says: the endpoints, and to start ``fleet router``."""
     what = "router" if settings.mode == "client" else "router or peer"
-    tls = (" and that it accepts this process's certificate (same fleet CA)"
-           if settings.tls is not None else "")  # fmt: skip
-    return (f"no Zenoh {what} reachable at {', '.join(settings.connect)} after {wait_s:g} s: "
-            f"start `fleet router` there (or check the address{tls})")  # fmt: skip
+    tls = (
+        " and that it accepts this process's certificate (same fleet CA)"
+        if settings.tls is not None
+        else ""
+    )
+    return (
+        f"no Zenoh {what} reachable at {', '.join(settings.connect)} after {wait_s:g} s: "
+        f"start `fleet router` there (or check the address{tls})"
+    )
 
 
 def connected(session: zenoh.Session) -> bool:
@@ -182,8 +192,10 @@ def open_session(
                 session = zenoh.open(conf)
             except zenoh.ZError as exc:
                 if "connect" not in str(exc).lower():
-                    raise BusError(f"cannot open zenoh session (client, connect="
-                                   f"{list(settings.connect)}): {exc}") from None  # fmt: skip
+                    raise BusError(
+                        f"cannot open zenoh session (client, connect="
+                        f"{list(settings.connect)}): {exc}"
+                    ) from None
                 if not retry:
                     raise BusError(message) from None
                 if attempt % _NAG_EVERY == 0:
@@ -305,7 +317,8 @@ class DelayLine:
                 log.debug("%s: delayed job failed: %s", self.name, exc)
 
     def _take(self) -> Callable[[], None] | None:
-        """The next due job; None after waiting (for a new job or the head's due time) or on close."""
+        """The next due job; None after waiting (for a new job or the head's due time)
+        or on close."""
         with self._cond:
             if self._closed:
                 return None
@@ -433,7 +446,8 @@ def subscribe_typed(
     callback: Callable[[M, str], None],
     drops: DropCounter,
 ) -> zenoh.Subscriber:
-    """Subscribe to ``key``; decoded ``cls`` messages go to ``callback(msg, key)``, bad ones to ``drops``."""
+    """Subscribe to ``key``; decoded ``cls`` messages go to ``callback(msg, key)``,
+    bad ones to ``drops``."""
 
     def handler(sample: zenoh.Sample) -> None:
         source = str(sample.key_expr)

@@ -61,7 +61,8 @@ def closed_form_goals(a: np.ndarray, starts_m: np.ndarray, offsets_m: np.ndarray
 
 
 def stable_step(a: np.ndarray) -> float:
-    """An Euler step (s) for which the discrete iteration of eq. (2) is stable: 1/(1 + max degree)."""
+    """An Euler step (s) for which the discrete iteration of eq. (2) is stable:
+    1/(1 + max degree)."""
     return 1.0 / (1.0 + float(np.max(np.asarray(a).sum(axis=1))))
 
 
@@ -174,7 +175,8 @@ class DistributedConsensus:
         spread_m: float,
         tol_m: float = 1e-4,
     ) -> DistributedConsensus:
-        """The agent ``index`` of graph ``a``, starting at ``start_m`` with offset δ = ``offset_m``."""
+        """The agent ``index`` of graph ``a``, starting at ``start_m`` with offset δ =
+        ``offset_m``."""
         dt = stable_step(a)
         listeners = frozenset(int(j) for j in np.flatnonzero(np.asarray(a)[:, index] > 0))
         return cls(

@@ -147,8 +147,15 @@ class PoseBook:
             ControlError: ``robot_id`` is not in the fleet.
         """
         self.spec.index(robot_id)  # raises for a robot outside the fleet
-        self._seen[robot_id] = _Seen(seq, float(x_m), float(y_m), float(theta_rad),
-                                     float(v_m_s), float(omega_rad_s), int(arrived_ns))  # fmt: skip
+        self._seen[robot_id] = _Seen(
+            seq,
+            float(x_m),
+            float(y_m),
+            float(theta_rad),
+            float(v_m_s),
+            float(omega_rad_s),
+            int(arrived_ns),
+        )
 
     def position(self, robot_id: int) -> tuple[float, float] | None:
         """The newest position (m) of ``robot_id``, None before its first pose."""
@@ -174,9 +181,20 @@ class PoseBook:
                 continue
             if (seen.x_m - x_m) ** 2 + (seen.y_m - y_m) ** 2 > SENSING_RANGE_M**2:
                 continue
-            out.append(RobotSighting(rid, seen.x_m, seen.y_m, seen.theta_rad, seen.v_m_s,
-                                     seen.omega_rad_s, age_s, self.spec.models[k].radius_m,
-                                     k + 1, self._reached.get(rid, False)))  # fmt: skip
+            out.append(
+                RobotSighting(
+                    rid,
+                    seen.x_m,
+                    seen.y_m,
+                    seen.theta_rad,
+                    seen.v_m_s,
+                    seen.omega_rad_s,
+                    age_s,
+                    self.spec.models[k].radius_m,
+                    k + 1,
+                    self._reached.get(rid, False),
+                )
+            )
         return tuple(out)
 
 
@@ -198,9 +216,10 @@ def first_pose_goals(
 class RobotDriver:
     """Drives robot ``robot_id``: the rules of the module docstring around its controller.
 
-    ``navigator`` is "full" or "paper" (``fleet.control.navigator.NAVIGATORS``); ``stale_after_s`` bounds the age of
-    a neighbour's online state (s since arrival); ``book`` is a pose book shared with other
-    drivers of the same process (a private one by default).
+    ``navigator`` is "full" or "paper" (``fleet.control.navigator.NAVIGATORS``);
+    ``stale_after_s`` bounds the age of a neighbour's online state (s since arrival);
+    ``book`` is a pose book shared with other drivers of the same process (a private one by
+    default).
     """
 
     def __init__(
@@ -339,8 +358,7 @@ class RobotDriver:
         neighbour_xi: dict[int, np.ndarray] | None = None
         ages: dict[int, float] = {}
         if self.online:
-            fresh = {j: s for j, s in self._states.items()
-                     if now_ns - s[1] <= self._stale_after_ns}  # fmt: skip
+            fresh = {j: s for j, s in self._states.items() if now_ns - s[1] <= self._stale_after_ns}
             missing = tuple(j for j in self.ctrl.weights if j not in fresh)
             if missing:
                 return self._hold(robot_time_s, f"waiting for neighbours {list(missing)}", missing)
@@ -348,8 +366,15 @@ class RobotDriver:
             ages = {j: max(0, now_ns - fresh[j][1]) / 1e9 for j in self.ctrl.weights}
         others = self.book.sightings(self.robot_id, x_m, y_m, now_ns)
         cmd = self.ctrl.step(x_m, y_m, theta_rad, ranges_m, neighbour_xi, robot_time_s, others)
-        self.last = DriveResult(cmd.v_m_s, cmd.omega_rad_s, cmd.status, "", robot_time_s,
-                                neighbour_ages_s=ages, others=others)  # fmt: skip
+        self.last = DriveResult(
+            cmd.v_m_s,
+            cmd.omega_rad_s,
+            cmd.status,
+            "",
+            robot_time_s,
+            neighbour_ages_s=ages,
+            others=others,
+        )
         return self.last
 
     def goal_due(self, now_ns: int) -> GoalUpdate | None:
@@ -389,8 +414,9 @@ class DriverGroup:
     ) -> None:
         self.spec = spec
         self.book = PoseBook(spec)
-        self.drivers = {rid: RobotDriver(spec, rid, navigator, config, book=self.book)
-                        for rid in spec.ids}  # fmt: skip
+        self.drivers = {
+            rid: RobotDriver(spec, rid, navigator, config, book=self.book) for rid in spec.ids
+        }
 
     def observe_pose(
         self,

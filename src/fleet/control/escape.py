@@ -1,4 +1,5 @@
-"""Escape with a progress guarantee: a route through the sonar memory under the freespace assumption.
+"""Escape with a progress guarantee: a route through the sonar memory under the freespace
+assumption.
 
 Beyond the paper. The Fig. 5 rules are reactive: a robot in a U-shaped pocket that opens away
 from its goal turns back into it for ever, and two robots before a gap stop for good. Here the
@@ -35,8 +36,16 @@ __all__ = ["EscapeConfig", "ObstacleMemory", "Route", "RoutePlanner"]
 _SQRT2 = math.sqrt(2.0)
 # Extra cost (cells) of each step between lethal cells: leaving them is allowed, dearly (tuned).
 _LEAVE_LETHAL_COST = 50.0
-_NEIGHBOURS = ((1, 0, 1.0), (-1, 0, 1.0), (0, 1, 1.0), (0, -1, 1.0),
-               (1, 1, _SQRT2), (1, -1, _SQRT2), (-1, 1, _SQRT2), (-1, -1, _SQRT2))  # fmt: skip
+_NEIGHBOURS = (
+    (1, 0, 1.0),
+    (-1, 0, 1.0),
+    (0, 1, 1.0),
+    (0, -1, 1.0),
+    (1, 1, _SQRT2),
+    (1, -1, _SQRT2),
+    (-1, 1, _SQRT2),
+    (-1, -1, _SQRT2),
+)
 
 
 @dataclass(frozen=True)
@@ -310,9 +319,11 @@ class RoutePlanner:
             i0, i1 = math.floor((x - r) / c), math.floor((x + r) / c)
             j0, j1 = math.floor((y - r) / c), math.floor((y + r) / c)
             gone.extend(
-                (i, j) for i in range(i0, i1 + 1) for j in range(j0, j1 + 1)
+                (i, j)
+                for i in range(i0, i1 + 1)
+                for j in range(j0, j1 + 1)
                 if (i, j) in cells and ((i + 0.5) * c - x) ** 2 + ((j + 0.5) * c - y) ** 2 <= r * r
-            )  # fmt: skip
+            )
         self.memory.clear(gone)
 
     def _in_disc(self, x_m: float, y_m: float) -> bool:

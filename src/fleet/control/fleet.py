@@ -207,8 +207,9 @@ class RobotController:
             ControlError: online style without every neighbour's state.
         """
         if not self.online:
-            return self.navigator.step(x_m, y_m, theta_rad, ranges_m, robot_time_s=robot_time_s,
-                                       others=others)  # fmt: skip
+            return self.navigator.step(
+                x_m, y_m, theta_rad, ranges_m, robot_time_s=robot_time_s, others=others
+            )
         missing = [j for j in self.weights if neighbour_xi is None or j not in neighbour_xi]
         if missing:
             raise ControlError(f"robot {self.robot_id} lacks neighbour states {missing}")
@@ -235,9 +236,16 @@ class RobotController:
         # The slot is only reached once the consensus itself has settled.
         settled = float(np.hypot(drift[0], drift[1])) <= self.spec.tolerance_m
         return self.navigator.step(
-            x_m, y_m, theta_rad, ranges_m, (float(u[0]), float(u[1])), length, settled,
-            robot_time_s=robot_time_s, others=others,
-        )  # fmt: skip
+            x_m,
+            y_m,
+            theta_rad,
+            ranges_m,
+            (float(u[0]), float(u[1])),
+            length,
+            settled,
+            robot_time_s=robot_time_s,
+            others=others,
+        )
 
 
 def sonar_fresh(ages_s: Sequence[float], n_discs: int, max_age_s: float = STALE_SONAR_S) -> bool:

@@ -426,16 +426,42 @@ def evaluate(
     ``robot_number`` is 1 for the first robot, 2 for the second, ... (NewWay speed and the
     per-robot speed offset). ``start`` is the S input; ``side_hint`` goes to :func:`new_way`.
     """
-    f = fire_rules(ranges_m, x_m, y_m, theta_rad, goal_x_m, goal_y_m, robot_number, start,
-                   regions, model, cfg, side_hint)  # fmt: skip
+    f = fire_rules(
+        ranges_m,
+        x_m,
+        y_m,
+        theta_rad,
+        goal_x_m,
+        goal_y_m,
+        robot_number,
+        start,
+        regions,
+        model,
+        cfg,
+        side_hint,
+    )
     w, vk, ok = f.strengths, f.v_m_s, f.omega_rad_s
     total = w[0] + w[1] + w[2] + w[3] + w[4] + w[5] + w[6]
     if total > 0.0:
         # Unrolled: this average runs on every decision of every robot.
-        v = (w[0] * vk[0] + w[1] * vk[1] + w[2] * vk[2] + w[3] * vk[3] + w[4] * vk[4]
-             + w[5] * vk[5] + w[6] * vk[6]) / total  # fmt: skip
-        omega = (w[0] * ok[0] + w[1] * ok[1] + w[2] * ok[2] + w[3] * ok[3] + w[4] * ok[4]
-                 + w[5] * ok[5] + w[6] * ok[6]) / total  # fmt: skip
+        v = (
+            w[0] * vk[0]
+            + w[1] * vk[1]
+            + w[2] * vk[2]
+            + w[3] * vk[3]
+            + w[4] * vk[4]
+            + w[5] * vk[5]
+            + w[6] * vk[6]
+        ) / total
+        omega = (
+            w[0] * ok[0]
+            + w[1] * ok[1]
+            + w[2] * ok[2]
+            + w[3] * ok[3]
+            + w[4] * ok[4]
+            + w[5] * ok[5]
+            + w[6] * ok[6]
+        ) / total
     else:
         v = omega = 0.0
     # Safety beyond the paper: never advance onto something already at the bumper.

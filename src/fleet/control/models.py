@@ -1,9 +1,11 @@
 """Robot models: speed and acceleration limits, footprints and sonar geometry.
 
 Limits are the paper's (section II-A): P3-DX 1.2 m/s and 300 deg/s, P3-AT 0.7 m/s and 140 deg/s.
-Footprints and sonar disc poses are ARIA's params files (docs/arcos.md, "Sonar geometry"). The P3-AT carries
-the 8 front discs only, as in the paper; :data:`P3AT_REAR` is the same robot with the optional rear
-ring (discs 8-15), which ``get_model("p3at", rear_ring=True)`` returns. All lengths in m, angles in rad, robot frame x forward, y left.
+Footprints and sonar disc poses are ARIA's params files (docs/arcos.md,
+"Sonar geometry"). The P3-AT carries the 8 front discs only, as in the paper;
+:data:`P3AT_REAR` is the same robot with the optional rear ring (discs 8-15),
+which ``get_model("p3at", rear_ring=True)`` returns. All lengths in m, angles in rad,
+robot frame x forward, y left.
 """
 
 from __future__ import annotations
@@ -105,6 +107,8 @@ def _ring(rows: list[tuple[int, int, int]]) -> tuple[np.ndarray, np.ndarray]:
     return xy, heading
 
 
+# Sonar disc tables (x mm, y mm, heading deg), four discs per row as in ARIA's params files, so
+# they can be checked against them line by line: hence the fmt: skip.
 _P3DX_SONAR = [
     (69, 136, 90), (114, 119, 50), (148, 78, 30), (166, 27, 10),
     (166, -27, -10), (148, -78, -30), (114, -119, -50), (69, -136, -90),

@@ -137,16 +137,20 @@ class Navigator:
         full = pipeline == "full"
         self.rules = PaperRules(model, robot_number, self.config, self.regions, extras=full)
         self.escape = RoutePlanner(0.5 * model.width_m, model.radius_m, EscapeConfig())
-        self.avoidance = RobotAvoidance(model, hand_length_m, OrcaConfig(),
-                                        self.limits.max_v_m_s, self.limits.max_omega_rad_s)  # fmt: skip
+        self.avoidance = RobotAvoidance(
+            model, hand_length_m, OrcaConfig(), self.limits.max_v_m_s, self.limits.max_omega_rad_s
+        )
         self.turns = TurnTaking(robot_number, model.radius_m, TurnTakingConfig())
         self.footprint = FootprintFilter(model)
         self._rear_view = any(abs(float(h)) > math.radians(120.0) for h in model.sonar_heading_rad)
         self._discs = tuple(
-            (float(model.sonar_xy_m[i, 0]), float(model.sonar_xy_m[i, 1]),
-             float(model.sonar_heading_rad[i]))
+            (
+                float(model.sonar_xy_m[i, 0]),
+                float(model.sonar_xy_m[i, 1]),
+                float(model.sonar_heading_rad[i]),
+            )
             for i in range(model.n_sonars)
-        )  # fmt: skip
+        )
         self.goal: tuple[float, float] | None = None
         self.reached = False
         self.unreachable = False
@@ -236,12 +240,14 @@ class Navigator:
         self.reached = False
         ranges = ranges_m.tolist() if isinstance(ranges_m, np.ndarray) else list(ranges_m)
         if self.pipeline == "paper":
-            out = self.rules.step(x_m, y_m, theta_rad, ranges, goal, dt_s, hand_input,
-                                  hand_length_m)  # fmt: skip
+            out = self.rules.step(
+                x_m, y_m, theta_rad, ranges, goal, dt_s, hand_input, hand_length_m
+            )
             v, w = self.limits.clamp(out.v_m_s, out.omega_rad_s)
             return NavCommand(v, w, _status(out.rule, out.u_turn), out.rule, dist)
-        return self._full(x_m, y_m, theta_rad, ranges, goal, dist, t_s, dt_s, hand_input,
-                          hand_length_m, others)  # fmt: skip
+        return self._full(
+            x_m, y_m, theta_rad, ranges, goal, dist, t_s, dt_s, hand_input, hand_length_m, others
+        )
 
     def _full(
         self,
@@ -262,13 +268,17 @@ class Navigator:
         static = mask_robot_echoes(ranges, x_m, y_m, theta_rad, self.model, seen)
         # 3. escape: the memory and the route give the subgoal; robots standing still are in
         # the way like obstacles.
-        self.escape.set_discs([
-            (o.x_m, o.y_m, self.avoidance.combined_radius(o) + _STILL_CLEARANCE_M) for o in seen
-            if self.avoidance.still(o)
-        ])  # fmt: skip
+        self.escape.set_discs(
+            [
+                (o.x_m, o.y_m, self.avoidance.combined_radius(o) + _STILL_CLEARANCE_M)
+                for o in seen
+                if self.avoidance.still(o)
+            ]
+        )
         if abs(self._last_omega) <= _MEMORY_MAX_TURN_RAD_S:
-            self.escape.observe(x_m, y_m, theta_rad, static, self._discs,
-                                self.model.sonar_max_m, t_s)  # fmt: skip
+            self.escape.observe(
+                x_m, y_m, theta_rad, static, self._discs, self.model.sonar_max_m, t_s
+            )
         self.escape.clear_around([(o.x_m, o.y_m, o.radius_m + _PHANTOM_SLACK_M) for o in seen])
         sub, route = self.escape.subgoal((x_m, y_m), goal, t_s)
         self.subgoal = sub
@@ -294,8 +304,9 @@ class Navigator:
             return NavCommand(0.0, 0.0, NavStatus.UNREACHABLE, None, dist)
         # 4. the paper's rules toward the subgoal.
         hand = hand_input if route is None else None
-        out = self.rules.step(x_m, y_m, theta_rad, static, sub, dt_s, hand, hand_length_m,
-                              allow_u_turn=route is None)  # fmt: skip
+        out = self.rules.step(
+            x_m, y_m, theta_rad, static, sub, dt_s, hand, hand_length_m, allow_u_turn=route is None
+        )
         v, w = out.v_m_s, out.omega_rad_s
         status = _status(out.rule, out.u_turn)
         # 5. turn-taking: no progress and a robot with right of way near: move out of its way.
@@ -305,8 +316,16 @@ class Navigator:
             ux, uy = yielding.away[0] * speed, yielding.away[1] * speed
             v, w = hand_to_unicycle(theta_rad, ux, uy, hand_length_m)
             status = NavStatus.YIELDING
-        v, w = self._guard(x_m, y_m, theta_rad, ranges, v, w, seen,
-                           yielding.to if yielding is not None else frozenset())  # fmt: skip
+        v, w = self._guard(
+            x_m,
+            y_m,
+            theta_rad,
+            ranges,
+            v,
+            w,
+            seen,
+            yielding.to if yielding is not None else frozenset(),
+        )
         return NavCommand(v, w, status, out.rule, dist)
 
     def _guard(
@@ -355,8 +374,7 @@ class Navigator:
             return None
         seen = _in_range(x_m, y_m, others)
         speed = self.turns.config.yield_speed_m_s
-        v, w = hand_to_unicycle(theta_rad, way.away[0] * speed, way.away[1] * speed,
-                                hand_length_m)  # fmt: skip
+        v, w = hand_to_unicycle(theta_rad, way.away[0] * speed, way.away[1] * speed, hand_length_m)
         v, w = self._guard(x_m, y_m, theta_rad, ranges, v, w, seen, way.to)
         return NavCommand(v, w, NavStatus.YIELDING, None, dist)
 
@@ -408,10 +426,10 @@ class Navigator:
 def _in_range(x_m: float, y_m: float, others: Sequence[RobotSighting]) -> list[RobotSighting]:
     """The sightings fresh enough and within sensing range, extrapolated to now."""
     return [
-        extrapolate(o) for o in others
-        if o.age_s <= MAX_SIGHTING_AGE_S
-        and math.hypot(o.x_m - x_m, o.y_m - y_m) <= SENSING_RANGE_M
-    ]  # fmt: skip
+        extrapolate(o)
+        for o in others
+        if o.age_s <= MAX_SIGHTING_AGE_S and math.hypot(o.x_m - x_m, o.y_m - y_m) <= SENSING_RANGE_M
+    ]
 
 
 def _status(rule: Rule, u_turn: bool) -> NavStatus:

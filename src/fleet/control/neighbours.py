@@ -86,5 +86,15 @@ def extrapolate(sighting: RobotSighting) -> RobotSighting:
         th2 = th
         x = sighting.x_m + v * dt * math.cos(th)
         y = sighting.y_m + v * dt * math.sin(th)
-    return RobotSighting(sighting.robot_id, x, y, th2, v, w, sighting.age_s, sighting.radius_m,
-                         sighting.robot_number, sighting.reached)  # fmt: skip
+    return RobotSighting(
+        sighting.robot_id,
+        x,
+        y,
+        th2,
+        v,
+        w,
+        sighting.age_s,
+        sighting.radius_m,
+        sighting.robot_number,
+        sighting.reached,
+    )

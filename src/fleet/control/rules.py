@@ -123,8 +123,20 @@ class PaperRules:
                 return RulesOutput(v, 0.0, Rule.U_SHAPE, True, None)
             self._leave_trap_s = 0.0
 
-        d = evaluate(ranges, x_m, y_m, theta_rad, goal[0], goal[1], self.robot_number,
-                     self.start, self.regions, self.model, cfg, self._side)  # fmt: skip
+        d = evaluate(
+            ranges,
+            x_m,
+            y_m,
+            theta_rad,
+            goal[0],
+            goal[1],
+            self.robot_number,
+            self.start,
+            self.regions,
+            self.model,
+            cfg,
+            self._side,
+        )
         self.last_decision = d
         if self.extras:
             self._remember_side(d, dt_s)

@@ -2,10 +2,10 @@
 
 Beyond the paper. Each sonar echo is placed in the robot frame (the disc pose plus the range
 along the beam centre and both beam edges). A candidate command (v, ω) is rolled out as a
-constant-twist arc over ``horizon_s``; if any echo would come within ``margin_m`` of the footprint at any rollout
-step (or, if it is already that close, any closer), the command is scaled down: first the linear speed, then the
-turn, down to a stop. A robot therefore never drives its body onto anything its sonar sees,
-whatever the rules asked for. Units: m, rad, s.
+constant-twist arc over ``horizon_s``; if any echo would come within ``margin_m`` of the footprint
+at any rollout step (or, if it is already that close, any closer), the command is scaled down:
+first the linear speed, then the turn, down to a stop. A robot therefore never drives its body onto
+anything its sonar sees, whatever the rules asked for. Units: m, rad, s.
 
 The rollouts run every control step for every robot, so they are numpy array expressions over
 all rollout poses of all candidate commands x all echoes at once; the arc poses themselves are
@@ -396,7 +396,8 @@ class FootprintFilter:
         return self._safe_batch(((v_m_s, omega_rad_s),), px, py, px * px + py * py, None)[0]
 
     def safe_many(self, commands: Sequence[tuple[float, float]]) -> list[bool]:
-        """:meth:`safe` of each (v, ω) (m/s, rad/s) against the points of the last :meth:`observe`."""
+        """:meth:`safe` of each (v, ω) (m/s, rad/s) against the points of the last
+        :meth:`observe`."""
         if self._floor is None and self._px.shape[0]:
             self._floor = self._floors(self._px, self._py)
         return self._safe_batch(commands, self._px, self._py, self._r2, self._floor)

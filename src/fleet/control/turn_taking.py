@@ -101,10 +101,11 @@ class TurnTaking:
             return self._yield
         self._yield = None
         near = {
-            o.robot_id: o for o in others
+            o.robot_id: o
+            for o in others
             if not o.reached
             and math.hypot(o.x_m - x_m, o.y_m - y_m) - o.radius_m - self.radius_m <= cfg.make_way_m
-        }  # fmt: skip
+        }
         # Each one's wait: since when it has stayed within ``moved_m`` of one spot (stopped, or
         # dithering in front of this robot).
         waits = {}
@@ -139,7 +140,8 @@ class TurnTaking:
         goal_distance_m: float,
         others: Sequence[RobotSighting],
     ) -> Yield | None:
-        """The current yield, if any, after one step at ``t_s`` (s) at distance ``goal_distance_m``."""
+        """The current yield, if any, after one step at ``t_s`` (s)
+        at distance ``goal_distance_m``."""
         cfg = self.config
         if goal_distance_m < self._best_m - cfg.progress_m or not math.isfinite(self._best_m):
             self._best_m, self._best_t_s = goal_distance_m, t_s
@@ -157,11 +159,11 @@ class TurnTaking:
         if not self.stalled(t_s):
             return None
         ahead = [
-            o for o in others
+            o
+            for o in others
             if o.robot_number < self.robot_number
-            and math.hypot(o.x_m - x_m, o.y_m - y_m) - o.radius_m - self.radius_m
-            <= cfg.conflict_m
-        ]  # fmt: skip
+            and math.hypot(o.x_m - x_m, o.y_m - y_m) - o.radius_m - self.radius_m <= cfg.conflict_m
+        ]
         if not ahead:
             return None
         self._yield = _yield_from(x_m, y_m, ahead)

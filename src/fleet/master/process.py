@@ -207,9 +207,14 @@ class Master:
     def _log_summary(self) -> None:
         rounds = sorted(self.cycle_ns)
         median_ms = rounds[len(rounds) // 2] / 1e6 if rounds else 0.0
-        log.info("master: %d commands sent, %d invalid payloads dropped, robots lost %s, "
-                 "sequential round median %.1f ms", self.commands_sent, self.drops.count,
-                 sorted(self._lost), median_ms)  # fmt: skip
+        log.info(
+            "master: %d commands sent, %d invalid payloads dropped, robots lost %s, "
+            "sequential round median %.1f ms",
+            self.commands_sent,
+            self.drops.count,
+            sorted(self._lost),
+            median_ms,
+        )
 
     def _refuse_a_second_master(self) -> None:
         """Two masters would both command every robot: a master whose token is seen wins.
@@ -220,8 +225,10 @@ class Master:
         token = keys.alive_master(self.options.fleet)
         replies = self.session.liveliness().get(token, timeout=self.options.query_timeout_s)
         if any(r.ok is not None for r in replies):
-            raise MasterError(f"another master already commands fleet {self.options.fleet!r} "
-                              f"(its token {token} is alive): stop it first")  # fmt: skip
+            raise MasterError(
+                f"another master already commands fleet {self.options.fleet!r} "
+                f"(its token {token} is alive): stop it first"
+            )
 
     # ------------------------------------------------------------------ e-stop latch
     def _on_estop(self, msg: EStop) -> None:
@@ -230,8 +237,13 @@ class Master:
         log.warning("master: fleet e-stop %s", "ENGAGED" if msg.engaged else "released")
 
     def _fetch_estop_latch(self) -> None:
-        latches = query_typed(self.session, keys.estop_latch(self.options.fleet), EStop,
-                              self.options.query_timeout_s, self.drops.drop)  # fmt: skip
+        latches = query_typed(
+            self.session,
+            keys.estop_latch(self.options.fleet),
+            EStop,
+            self.options.query_timeout_s,
+            self.drops.drop,
+        )
         engaged = next((latch for latch, _key in latches if latch.engaged), None)
         if engaged is not None:
             with self._lock:
@@ -242,8 +254,11 @@ class Master:
         with self._lock:
             held = self._estop
         engaged = held is not None and held.engaged
-        latch = EStop(engaged=engaged, stamp_ns=time.monotonic_ns(),
-                      reason=held.reason if engaged and held is not None else "")  # fmt: skip
+        latch = EStop(
+            engaged=engaged,
+            stamp_ns=time.monotonic_ns(),
+            reason=held.reason if engaged and held is not None else "",
+        )
         query.reply(keys.estop_latch(self.options.fleet), encode(latch))
 
     # ------------------------------------------------------------------ start-up
@@ -280,15 +295,19 @@ class Master:
         """Every robot's goal as the agents hold it, or None unless all robots have one."""
         found: dict[int, list[tuple[float, float]]] = {}
         selector = keys.all_robots(self.options.fleet, "goal")
-        for goal, _key in query_typed(self.session, selector, Goal, self.options.query_timeout_s,
-                                      self.drops.drop):  # fmt: skip
+        for goal, _key in query_typed(
+            self.session, selector, Goal, self.options.query_timeout_s, self.drops.drop
+        ):
             if goal.robot_id in self.spec.ids:
                 found.setdefault(goal.robot_id, []).append((goal.x_m, goal.y_m))
         missing = [rid for rid in self.spec.ids if rid not in found]
         if missing:
             if found:
-                log.warning("master: agents hold goals for %s but not %s: computing new goals",
-                            sorted(found), missing)  # fmt: skip
+                log.warning(
+                    "master: agents hold goals for %s but not %s: computing new goals",
+                    sorted(found),
+                    missing,
+                )
             return None
         goals = {}
         for rid, answers in found.items():
@@ -298,17 +317,29 @@ class Master:
             (best, count), *_ = votes.most_common(1)
             goals[rid] = next(a for a in answers if (round(a[0], 2), round(a[1], 2)) == best)
             if len(votes) > 1:
-                log.warning("master: agents disagree on robot %d's goal %s: using the one %d of "
-                            "%d hold", rid, answers, count, len(answers))  # fmt: skip
+                log.warning(
+                    "master: agents disagree on robot %d's goal %s: using the one %d of %d hold",
+                    rid,
+                    answers,
+                    count,
+                    len(answers),
+                )
         return goals
 
     def _publish_goal(self, rid: int, update: GoalUpdate) -> None:
         if update.reached and update.reached_changed:
             log.info("master: robot %d reached its goal; told to stop", rid)
         try:
-            self._goal_pubs[rid].put(Goal(robot_id=rid, x_m=update.x_m, y_m=update.y_m,
-                                          tolerance_m=update.tolerance_m, reached=update.reached,
-                                          source="master"))  # fmt: skip
+            self._goal_pubs[rid].put(
+                Goal(
+                    robot_id=rid,
+                    x_m=update.x_m,
+                    y_m=update.y_m,
+                    tolerance_m=update.tolerance_m,
+                    reached=update.reached,
+                    source="master",
+                )
+            )
         except zenoh.ZError as exc:
             log.warning("master: goal of robot %d not sent: %s", rid, exc)
 
@@ -360,8 +391,16 @@ class Master:
         """A robot's newest pose: for the replies (``_pose``) and for every driver."""
         arrived_ns = time.monotonic_ns()
         with self._drive_lock:
-            self.group.observe_pose(pose.robot_id, pose.seq, pose.x_m, pose.y_m, pose.theta_rad,
-                                    pose.v_m_s, pose.omega_rad_s, arrived_ns)  # fmt: skip
+            self.group.observe_pose(
+                pose.robot_id,
+                pose.seq,
+                pose.x_m,
+                pose.y_m,
+                pose.theta_rad,
+                pose.v_m_s,
+                pose.omega_rad_s,
+                arrived_ns,
+            )
             with self._lock:
                 self._pose[pose.robot_id] = pose
 
@@ -421,19 +460,28 @@ class Master:
         model = self.spec.models[self.spec.index(rid)]
         n_ranges = len(sonar.ranges_m)
         if n_ranges < model.n_sonars:
-            self.drops.drop(keys.sonar(self.options.fleet, rid),
-                            f"{n_ranges} ranges for a {model.name} with {model.n_sonars} discs")  # fmt: skip
+            self.drops.drop(
+                keys.sonar(self.options.fleet, rid),
+                f"{n_ranges} ranges for a {model.name} with {model.n_sonars} discs",
+            )
             return
         if n_ranges > model.n_sonars and rid not in self._extra_discs_logged:
             self._extra_discs_logged.add(rid)
-            log.warning("robot %d reports %d sonar discs, its scenario model %s has %d: using "
-                        "discs 0-%d (set rear_sonar = true in the scenario to use the rest)",
-                        rid, n_ranges, model.name, model.n_sonars, model.n_sonars - 1)  # fmt: skip
+            log.warning(
+                "robot %d reports %d sonar discs, its scenario model %s has %d: using "
+                "discs 0-%d (set rear_sonar = true in the scenario to use the rest)",
+                rid,
+                n_ranges,
+                model.name,
+                model.n_sonars,
+                model.n_sonars - 1,
+            )
         with self._drive_lock:
             now = time.monotonic_ns()
             self.group.share_states(now, to=(rid,))
-            result = self.group.step(rid, pose.seq, pose.x_m, pose.y_m, pose.theta_rad,
-                                     sonar.ranges_m, sonar.ages_s, now)  # fmt: skip
+            result = self.group.step(
+                rid, pose.seq, pose.x_m, pose.y_m, pose.theta_rad, sonar.ranges_m, sonar.ages_s, now
+            )
             update = self.group.drivers[rid].goal_due(now)
         self._send(rid, result.v_m_s, result.omega_rad_s, pose)
         if update is not None:
@@ -451,8 +499,16 @@ class Master:
         with self._lock:
             self._last_cmd[rid] = (pose.seq, v, w)
         try:
-            pub.put(VelocityCommand(robot_id=rid, v_m_s=v, omega_rad_s=w, answers_seq=pose.seq,
-                                    answers_stamp_ns=pose.stamp_ns, source="master"))  # fmt: skip
+            pub.put(
+                VelocityCommand(
+                    robot_id=rid,
+                    v_m_s=v,
+                    omega_rad_s=w,
+                    answers_seq=pose.seq,
+                    answers_stamp_ns=pose.stamp_ns,
+                    source="master",
+                )
+            )
         except zenoh.ZError as exc:
             log.warning("master: command to robot %d not sent: %s", rid, exc)
             return

@@ -21,9 +21,12 @@ __all__ = ["add_parsers"]
 
 def _add_options(p: argparse.ArgumentParser) -> None:
     add_common_options(p)
-    p.add_argument("--scenario", default=None, metavar="SCENARIO",
-                   help="scenario (built-in name or TOML) for obstacles and models "
-                        "(default: the config's)")  # fmt: skip
+    p.add_argument(
+        "--scenario",
+        default=None,
+        metavar="SCENARIO",
+        help="scenario (built-in name or TOML) for obstacles and models (default: the config's)",
+    )
 
 
 @dataclass(frozen=True)
@@ -59,14 +62,21 @@ def _cmd_record(args: argparse.Namespace) -> int:
     s = _setup(args)
     out = args.out or Path(f"{s.fleet}.mcap")
     options = RecordOptions(
-        fleet=s.fleet, out=out, zenoh=s.zenoh, scenario=s.scenario, scenario_ref=s.scenario_ref,
+        fleet=s.fleet,
+        out=out,
+        zenoh=s.zenoh,
+        scenario=s.scenario,
+        scenario_ref=s.scenario_ref,
         mode=s.config.mode if s.config is not None else "",
         style=(s.config.consensus or "") if s.config is not None else "",
-        duration_s=args.duration_s, scene_rate_hz=args.scene_rate_hz,
-    )  # fmt: skip
+        duration_s=args.duration_s,
+        scene_rate_hz=args.scene_rate_hz,
+    )
     stats = run_record(options)
-    print(f"recorded {stats.frames} messages ({stats.samples} samples, {stats.dropped_invalid} "
-          f"invalid, {stats.dropped_full} dropped) of fleet {s.fleet} into {out}")  # fmt: skip
+    print(
+        f"recorded {stats.frames} messages ({stats.samples} samples, {stats.dropped_invalid} "
+        f"invalid, {stats.dropped_full} dropped) of fleet {s.fleet} into {out}"
+    )
     return 0
 
 
@@ -76,9 +86,17 @@ def _cmd_view(args: argparse.Namespace) -> int:
     configure_logging(args.log_level)
     _positive_or_none(args.duration_s, "--duration-s")
     s = _setup(args)
-    stats = run_view(ViewOptions(fleet=s.fleet, zenoh=s.zenoh, scenario=s.scenario,
-                                 host=args.host, port=args.port, duration_s=args.duration_s,
-                                 scene_rate_hz=args.scene_rate_hz))  # fmt: skip
+    stats = run_view(
+        ViewOptions(
+            fleet=s.fleet,
+            zenoh=s.zenoh,
+            scenario=s.scenario,
+            host=args.host,
+            port=args.port,
+            duration_s=args.duration_s,
+            scene_rate_hz=args.scene_rate_hz,
+        )
+    )
     print(f"served {stats.frames} messages of fleet {s.fleet}")
     return 0
 
@@ -94,15 +112,25 @@ def _cmd_replay(args: argparse.Namespace) -> int:
         print(render_recording(args.file, args.render, at_s=args.at_s).describe())
         return 0
     if args.check:
-        result = check_inproc(args.file, robot=args.robot, navigator=args.navigator,
-                              scenario=load_scenario(args.scenario) if args.scenario else None)  # fmt: skip
+        result = check_inproc(
+            args.file,
+            robot=args.robot,
+            navigator=args.navigator,
+            scenario=load_scenario(args.scenario) if args.scenario else None,
+        )
         print(json.dumps(result.summary()) if args.json else result.describe())
         return 0 if result.within(args.tolerance_v_m_s, args.tolerance_omega_rad_s) else 1
     s = _setup(args)
     recorded_fleet = args.fleet is None and args.config is None
-    report = run_replay(ReplayOptions(path=args.file, fleet=None if recorded_fleet else s.fleet,
-                                      zenoh=s.zenoh, time_scale=args.time_scale,
-                                      robot=args.robot))  # fmt: skip
+    report = run_replay(
+        ReplayOptions(
+            path=args.file,
+            fleet=None if recorded_fleet else s.fleet,
+            zenoh=s.zenoh,
+            time_scale=args.time_scale,
+            robot=args.robot,
+        )
+    )
     print(json.dumps(report.summary()) if args.json else report.describe())
     return 0
 
@@ -111,44 +139,106 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     """Add ``record``, ``view`` and ``replay`` to the CLI's subparsers."""
     p = sub.add_parser("record", help="record every message of the fleet into an MCAP file")
     _add_options(p)
-    p.add_argument("--out", type=Path, default=None, metavar="FILE.mcap",
-                   help="the MCAP file (default <fleet>.mcap)")  # fmt: skip
-    p.add_argument("--duration-s", type=float, default=None, metavar="S",
-                   help="stop after S seconds (default: at Ctrl-C / SIGTERM)")  # fmt: skip
-    p.add_argument("--scene-rate-hz", type=float, default=10.0, metavar="HZ",
-                   help="most scene updates per robot per second (default 10)")  # fmt: skip
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        metavar="FILE.mcap",
+        help="the MCAP file (default <fleet>.mcap)",
+    )
+    p.add_argument(
+        "--duration-s",
+        type=float,
+        default=None,
+        metavar="S",
+        help="stop after S seconds (default: at Ctrl-C / SIGTERM)",
+    )
+    p.add_argument(
+        "--scene-rate-hz",
+        type=float,
+        default=10.0,
+        metavar="HZ",
+        help="most scene updates per robot per second (default 10)",
+    )
     p.set_defaults(func=_cmd_record)
 
     p = sub.add_parser("view", help="serve the fleet live to Foxglove (WebSocket)")
     _add_options(p)
     p.add_argument("--host", default="127.0.0.1", help="address to serve on (default 127.0.0.1)")
     p.add_argument("--port", type=int, default=8765, help="WebSocket port (default 8765)")
-    p.add_argument("--duration-s", type=float, default=None, metavar="S",
-                   help="stop after S seconds (default: at Ctrl-C / SIGTERM)")  # fmt: skip
-    p.add_argument("--scene-rate-hz", type=float, default=10.0, metavar="HZ",
-                   help="most scene updates per robot per second (default 10)")  # fmt: skip
+    p.add_argument(
+        "--duration-s",
+        type=float,
+        default=None,
+        metavar="S",
+        help="stop after S seconds (default: at Ctrl-C / SIGTERM)",
+    )
+    p.add_argument(
+        "--scene-rate-hz",
+        type=float,
+        default=10.0,
+        metavar="HZ",
+        help="most scene updates per robot per second (default 10)",
+    )
     p.set_defaults(func=_cmd_view)
 
     p = sub.add_parser("replay", help="republish a recording's sensor messages, or --check it")
     p.add_argument("file", type=Path, metavar="FILE.mcap", help="the recording (fleet record)")
     _add_options(p)
-    p.add_argument("--time-scale", type=float, default=1.0, metavar="K",
-                   help="recorded seconds per wall second: K x the recorded pace (default 1)")  # fmt: skip
-    p.add_argument("--robot", type=int, default=None, metavar="ID",
-                   help="only this robot's messages (replay) / commands (check)")  # fmt: skip
+    p.add_argument(
+        "--time-scale",
+        type=float,
+        default=1.0,
+        metavar="K",
+        help="recorded seconds per wall second: K x the recorded pace (default 1)",
+    )
+    p.add_argument(
+        "--robot",
+        type=int,
+        default=None,
+        metavar="ID",
+        help="only this robot's messages (replay) / commands (check)",
+    )
     what = p.add_mutually_exclusive_group()
-    what.add_argument("--check", action="store_true",
-                      help="recompute every recorded command with an in-process controller and "
-                           "report the largest difference (exit 1 beyond the tolerances)")  # fmt: skip
-    what.add_argument("--render", type=Path, default=None, metavar="OUT.png",
-                      help="draw the recorded scene (top-down, matplotlib) into OUT.png; no Zenoh")  # fmt: skip
-    p.add_argument("--at-s", type=float, default=None, metavar="S",
-                   help="--render: the scene S seconds after the first message (default: the end)")  # fmt: skip
-    p.add_argument("--navigator", default="full", choices=["full", "paper"],
-                   help="--check: the navigator the recorded master ran (default full)")  # fmt: skip
-    p.add_argument("--tolerance-v-m-s", type=float, default=0.05, metavar="M_S",
-                   help="--check: largest allowed speed difference (m/s, default 0.05)")  # fmt: skip
-    p.add_argument("--tolerance-omega-rad-s", type=float, default=0.1, metavar="RAD_S",
-                   help="--check: largest allowed turn-rate difference (rad/s, default 0.1)")  # fmt: skip
+    what.add_argument(
+        "--check",
+        action="store_true",
+        help="recompute every recorded command with an in-process controller and "
+        "report the largest difference (exit 1 beyond the tolerances)",
+    )
+    what.add_argument(
+        "--render",
+        type=Path,
+        default=None,
+        metavar="OUT.png",
+        help="draw the recorded scene (top-down, matplotlib) into OUT.png; no Zenoh",
+    )
+    p.add_argument(
+        "--at-s",
+        type=float,
+        default=None,
+        metavar="S",
+        help="--render: the scene S seconds after the first message (default: the end)",
+    )
+    p.add_argument(
+        "--navigator",
+        default="full",
+        choices=["full", "paper"],
+        help="--check: the navigator the recorded master ran (default full)",
+    )
+    p.add_argument(
+        "--tolerance-v-m-s",
+        type=float,
+        default=0.05,
+        metavar="M_S",
+        help="--check: largest allowed speed difference (m/s, default 0.05)",
+    )
+    p.add_argument(
+        "--tolerance-omega-rad-s",
+        type=float,
+        default=0.1,
+        metavar="RAD_S",
+        help="--check: largest allowed turn-rate difference (rad/s, default 0.1)",
+    )
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(func=_cmd_replay)

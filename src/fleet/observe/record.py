@@ -1,4 +1,5 @@
-"""``fleet record``: every message of a fleet into an MCAP file (channels: :mod:`fleet.observe.tap`).
+"""``fleet record``: every message of a fleet into an MCAP file (channels:
+:mod:`fleet.observe.tap`).
 
 The file holds, beside the messages: a ``fleet`` metadata record (fleet name, scenario reference,
 mode, consensus style, the recorder's clock offset ``wall_minus_monotonic_ns`` so that the
@@ -58,8 +59,13 @@ class McapSink:
         scenario: attached as ``scenario.json`` when given.
     """
 
-    def __init__(self, path: Path, metadata: dict[str, str], scenario: Scenario | None = None,
-                 compression: CompressionType = CompressionType.ZSTD) -> None:  # fmt: skip
+    def __init__(
+        self,
+        path: Path,
+        metadata: dict[str, str],
+        scenario: Scenario | None = None,
+        compression: CompressionType = CompressionType.ZSTD,
+    ) -> None:
         self.path = Path(path)
         self.metadata = dict(metadata)
         self.scenario = scenario
@@ -82,8 +88,13 @@ class McapSink:
         self._writer.add_metadata(FLEET_METADATA, self.metadata)
         if self.scenario is not None:
             now = time.time_ns()
-            self._writer.add_attachment(now, now, SCENARIO_ATTACHMENT, "application/json",
-                                        self.scenario.model_dump_json().encode())  # fmt: skip
+            self._writer.add_attachment(
+                now,
+                now,
+                SCENARIO_ATTACHMENT,
+                "application/json",
+                self.scenario.model_dump_json().encode(),
+            )
         return self
 
     def write(self, frame: Frame) -> None:
@@ -102,15 +113,25 @@ class McapSink:
             cid = w.register_channel(ch.topic, ch.message_encoding, sid, dict(ch.metadata))
             self._channels[(ch.topic, ch.schema_name)] = cid
         self.messages += 1
-        w.add_message(cid, frame.log_time_ns, frame.data, frame.publish_time_ns,
-                      sequence=self.messages & 0xFFFFFFFF)  # fmt: skip
+        w.add_message(
+            cid,
+            frame.log_time_ns,
+            frame.data,
+            frame.publish_time_ns,
+            sequence=self.messages & 0xFFFFFFFF,
+        )
 
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:  # fmt: skip
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
         try:
             if self._writer is not None:
-                self._writer.add_metadata(STATS_METADATA, {"messages": str(self.messages),
-                                                           **self.stats})  # fmt: skip
+                self._writer.add_metadata(
+                    STATS_METADATA, {"messages": str(self.messages), **self.stats}
+                )
                 self._writer.finish()
         finally:
             self._writer = None
@@ -192,11 +213,14 @@ def record(
         finally:
             for e in entities:
                 e.undeclare()
-        sink.stats = {"samples": str(stats.samples), "dropped_invalid": str(stats.dropped_invalid),
-                      "dropped_inbox_full": str(stats.dropped_full),
-                      "per_topic": json.dumps(stats.per_topic, sort_keys=True),
-                      "cpu_s": f"{(time.process_time_ns() - cpu0) / 1e9:.3f}",
-                      "wall_s": f"{(time.monotonic_ns() - wall0) / 1e9:.3f}"}  # fmt: skip
+        sink.stats = {
+            "samples": str(stats.samples),
+            "dropped_invalid": str(stats.dropped_invalid),
+            "dropped_inbox_full": str(stats.dropped_full),
+            "per_topic": json.dumps(stats.per_topic, sort_keys=True),
+            "cpu_s": f"{(time.process_time_ns() - cpu0) / 1e9:.3f}",
+            "wall_s": f"{(time.monotonic_ns() - wall0) / 1e9:.3f}",
+        }
     return stats
 
 
@@ -219,8 +243,9 @@ def run_record(options: RecordOptions) -> PumpStats:
     try:
         with stop_on_signals() as stop, open_session(options.zenoh) as session:
             if options.zenoh.connect and not _wait_peer(session, options.connect_wait_s):
-                log.warning("fleet record: no Zenoh peer reached at %s yet",
-                            list(options.zenoh.connect))  # fmt: skip
+                log.warning(
+                    "fleet record: no Zenoh peer reached at %s yet", list(options.zenoh.connect)
+                )
             return record(session, options, stop)
     except BusError as exc:
         raise ObserveError(str(exc)) from None

@@ -187,8 +187,18 @@ def _primitive(kind: str, buf: bytes) -> Primitive:
             text = v.decode("utf-8", errors="replace")
     qx, qy, qz, qw = quat
     yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
-    return Primitive(kind, pos[0], pos[1], pos[2], yaw, (size[0], size[1], size[2]),
-                     (rgba[0], rgba[1], rgba[2], rgba[3]), shaft + head, head, text)  # fmt: skip
+    return Primitive(
+        kind,
+        pos[0],
+        pos[1],
+        pos[2],
+        yaw,
+        (size[0], size[1], size[2]),
+        (rgba[0], rgba[1], rgba[2], rgba[3]),
+        shaft + head,
+        head,
+        text,
+    )
 
 
 def decode_scene_update(data: bytes) -> list[Entity]:
@@ -318,17 +328,21 @@ class RenderResult:
 
     def describe(self) -> str:
         """One human line."""
-        return (f"rendered {self.path}: robots {list(self.robots)} at t = {self.t_s:.1f} s "
-                f"({self.footprints} footprints, {self.headings} headings, {self.hands} hands, "
-                f"{self.goals} goals, {self.obstacles} obstacles, {self.trajectories} "
-                f"trajectories, {self.latest_echoes} newest echoes of {self.echoes})")  # fmt: skip
+        return (
+            f"rendered {self.path}: robots {list(self.robots)} at t = {self.t_s:.1f} s "
+            f"({self.footprints} footprints, {self.headings} headings, {self.hands} hands, "
+            f"{self.goals} goals, {self.obstacles} obstacles, {self.trajectories} "
+            f"trajectories, {self.latest_echoes} newest echoes of {self.echoes})"
+        )
 
 
 def _corners(p: Primitive) -> list[tuple[float, float]]:
     c, s = math.cos(p.yaw_rad), math.sin(p.yaw_rad)
     hx, hy = p.size_m[0] / 2, p.size_m[1] / 2
-    return [(p.x_m + c * x - s * y, p.y_m + s * x + c * y)
-            for x, y in ((hx, hy), (-hx, hy), (-hx, -hy), (hx, -hy))]  # fmt: skip
+    return [
+        (p.x_m + c * x - s * y, p.y_m + s * x + c * y)
+        for x, y in ((hx, hy), (-hx, hy), (-hx, -hy), (hx, -hy))
+    ]
 
 
 def _rgb(p: Primitive) -> tuple[float, float, float]:
@@ -345,18 +359,22 @@ def _legend() -> list[Line2D]:
         return Line2D([], [], ls="none", marker="o", ms=size, mfc=face, mec=edge, label=label)
 
     return [
-        Line2D([], [], ls="-", color="0.3", marker="o", mfc="none", label="path from start (poses)"),
+        Line2D(
+            [], [], ls="-", color="0.3", marker="o", mfc="none", label="path from start (poses)"
+        ),
         dot("hand point (L ahead)", "yellow", size=5.0),
         dot("goal (robot colour; bright green once reached)", "0.7", size=8.0),
         dot("newest echoes (robot colour)", "0.5", size=4.0),
         dot("earlier echoes", "0.55", edge="0.55", size=2.0),
-        Line2D([], [], ls="none", marker="s", ms=8, mfc="#968370", mec="0.2",
-               label="static obstacle"),
-    ]  # fmt: skip
+        Line2D(
+            [], [], ls="none", marker="s", ms=8, mfc="#968370", mec="0.2", label="static obstacle"
+        ),
+    ]
 
 
-def render_snapshot(snap: SceneSnapshot, out: Path, *, title: str | None = None,
-                    dpi: int = 130) -> RenderResult:  # fmt: skip
+def render_snapshot(
+    snap: SceneSnapshot, out: Path, *, title: str | None = None, dpi: int = 130
+) -> RenderResult:
     """Draw ``snap`` (see the module docstring) into the PNG ``out``.
 
     Raises:
@@ -367,17 +385,34 @@ def render_snapshot(snap: SceneSnapshot, out: Path, *, title: str | None = None,
     if not robots and not snap.trajectories:
         raise ObserveError("the recording holds no robot to draw (no scene, no poses)")
     fig, ax = plt.subplots(figsize=(8.0, 7.0))
-    counts = dict.fromkeys(("footprints", "headings", "hands", "goals", "obstacles",
-                            "trajectories", "latest"), 0)  # fmt: skip
+    counts = dict.fromkeys(
+        ("footprints", "headings", "hands", "goals", "obstacles", "trajectories", "latest"), 0
+    )
     try:
         for ent in snap.topic(SCENE_OBSTACLES).values():
             for p in ent.of("cube"):
-                ax.add_patch(Polygon(_corners(p), closed=True, facecolor=_rgb(p),
-                                     edgecolor="0.2", alpha=0.9, zorder=1))  # fmt: skip
+                ax.add_patch(
+                    Polygon(
+                        _corners(p),
+                        closed=True,
+                        facecolor=_rgb(p),
+                        edgecolor="0.2",
+                        alpha=0.9,
+                        zorder=1,
+                    )
+                )
                 counts["obstacles"] += 1
             for p in ent.of("cylinder"):
-                ax.add_patch(Circle((p.x_m, p.y_m), p.size_m[0] / 2, facecolor=_rgb(p),
-                                    edgecolor="0.2", alpha=0.9, zorder=1))  # fmt: skip
+                ax.add_patch(
+                    Circle(
+                        (p.x_m, p.y_m),
+                        p.size_m[0] / 2,
+                        facecolor=_rgb(p),
+                        edgecolor="0.2",
+                        alpha=0.9,
+                        zorder=1,
+                    )
+                )
                 counts["obstacles"] += 1
         if snap.echoes:
             ex, ey = zip(*snap.echoes, strict=True)
@@ -392,45 +427,101 @@ def render_snapshot(snap: SceneSnapshot, out: Path, *, title: str | None = None,
             if len(pts) < 2:
                 continue
             xs, ys = zip(*pts, strict=True)
-            ax.plot(xs, ys, "-", lw=1.2, color=colours.get(rid, (0.3, 0.3, 0.3)), alpha=0.8,
-                    zorder=3)  # fmt: skip
-            ax.plot(xs[0], ys[0], "o", mfc="none", color=colours.get(rid, (0.3, 0.3, 0.3)),
-                    zorder=3)  # fmt: skip
+            ax.plot(
+                xs, ys, "-", lw=1.2, color=colours.get(rid, (0.3, 0.3, 0.3)), alpha=0.8, zorder=3
+            )
+            ax.plot(
+                xs[0], ys[0], "o", mfc="none", color=colours.get(rid, (0.3, 0.3, 0.3)), zorder=3
+            )
             counts["trajectories"] += 1
         for ent in snap.topic(SCENE_SONAR).values():
             spheres = ent.of("sphere")
             if spheres:
-                ax.scatter([p.x_m for p in spheres], [p.y_m for p in spheres], s=14,
-                           color=[_rgb(p) for p in spheres], edgecolors="k", linewidths=0.4,
-                           zorder=6)  # fmt: skip
+                ax.scatter(
+                    [p.x_m for p in spheres],
+                    [p.y_m for p in spheres],
+                    s=14,
+                    color=[_rgb(p) for p in spheres],
+                    edgecolors="k",
+                    linewidths=0.4,
+                    zorder=6,
+                )
                 counts["latest"] += len(spheres)
         for ent in goals.values():
             for p in ent.of("sphere"):
-                ax.add_patch(Circle((p.x_m, p.y_m), max(p.size_m[0] / 2, 0.03), facecolor=_rgb(p),
-                                    edgecolor="k", alpha=max(p.rgba[3], 0.3), zorder=4))  # fmt: skip
+                ax.add_patch(
+                    Circle(
+                        (p.x_m, p.y_m),
+                        max(p.size_m[0] / 2, 0.03),
+                        facecolor=_rgb(p),
+                        edgecolor="k",
+                        alpha=max(p.rgba[3], 0.3),
+                        zorder=4,
+                    )
+                )
                 counts["goals"] += 1
         for ent in robots.values():
             for p in ent.of("cube"):
-                ax.add_patch(Polygon(_corners(p), closed=True, facecolor=_rgb(p), edgecolor="k",
-                                     alpha=max(p.rgba[3], 0.3), zorder=5))  # fmt: skip
+                ax.add_patch(
+                    Polygon(
+                        _corners(p),
+                        closed=True,
+                        facecolor=_rgb(p),
+                        edgecolor="k",
+                        alpha=max(p.rgba[3], 0.3),
+                        zorder=5,
+                    )
+                )
                 counts["footprints"] += 1
             for p in ent.of("arrow"):
                 dx, dy = p.length_m * math.cos(p.yaw_rad), p.length_m * math.sin(p.yaw_rad)
-                ax.add_patch(FancyArrow(p.x_m, p.y_m, dx, dy, width=0.03, head_width=0.1,
-                                        head_length=min(p.head_m, p.length_m),
-                                        length_includes_head=True, color="white",
-                                        ec="k", lw=0.5, zorder=7))  # fmt: skip
+                ax.add_patch(
+                    FancyArrow(
+                        p.x_m,
+                        p.y_m,
+                        dx,
+                        dy,
+                        width=0.03,
+                        head_width=0.1,
+                        head_length=min(p.head_m, p.length_m),
+                        length_includes_head=True,
+                        color="white",
+                        ec="k",
+                        lw=0.5,
+                        zorder=7,
+                    )
+                )
                 counts["headings"] += 1
             for p in ent.of("sphere"):
-                ax.add_patch(Circle((p.x_m, p.y_m), max(p.size_m[0] / 2, 0.03), facecolor=_rgb(p),
-                                    edgecolor="k", lw=0.5, zorder=8))  # fmt: skip
+                ax.add_patch(
+                    Circle(
+                        (p.x_m, p.y_m),
+                        max(p.size_m[0] / 2, 0.03),
+                        facecolor=_rgb(p),
+                        edgecolor="k",
+                        lw=0.5,
+                        zorder=8,
+                    )
+                )
                 counts["hands"] += 1
             for p in ent.of("text"):
-                ax.annotate(p.text, (p.x_m, p.y_m), xytext=(9, 9), textcoords="offset points",
-                            fontsize=10, fontweight="bold", zorder=9)  # fmt: skip
+                ax.annotate(
+                    p.text,
+                    (p.x_m, p.y_m),
+                    xytext=(9, 9),
+                    textcoords="offset points",
+                    fontsize=10,
+                    fontweight="bold",
+                    zorder=9,
+                )
         meta = snap.metadata
-        ax.set_title(title or (f"{meta.get('scenario') or 'recording'} "
-                               f"({meta.get('mode') or '?'}): scene at t = {snap.elapsed_s:.1f} s"))  # fmt: skip
+        ax.set_title(
+            title
+            or (
+                f"{meta.get('scenario') or 'recording'} "
+                f"({meta.get('mode') or '?'}): scene at t = {snap.elapsed_s:.1f} s"
+            )
+        )
         ax.set_xlabel("x (m), world frame")
         ax.set_ylabel("y (m)")
         ax.set_aspect("equal", adjustable="datalim")
@@ -447,13 +538,24 @@ def render_snapshot(snap: SceneSnapshot, out: Path, *, title: str | None = None,
     finally:
         plt.close(fig)
     ids = sorted({rid for rid in (_robot_id(k) for k in robots) if rid is not None})
-    return RenderResult(out, tuple(ids), counts["footprints"], counts["headings"], counts["hands"],
-                        counts["goals"], len(snap.echoes), counts["latest"], counts["obstacles"],
-                        counts["trajectories"], snap.elapsed_s)  # fmt: skip
+    return RenderResult(
+        out,
+        tuple(ids),
+        counts["footprints"],
+        counts["headings"],
+        counts["hands"],
+        counts["goals"],
+        len(snap.echoes),
+        counts["latest"],
+        counts["obstacles"],
+        counts["trajectories"],
+        snap.elapsed_s,
+    )
 
 
-def render_recording(path: Path, out: Path, *, at_s: float | None = None,
-                     title: str | None = None, dpi: int = 130) -> RenderResult:  # fmt: skip
+def render_recording(
+    path: Path, out: Path, *, at_s: float | None = None, title: str | None = None, dpi: int = 130
+) -> RenderResult:
     """:func:`load_snapshot` then :func:`render_snapshot`: the scene of ``path`` into ``out``.
 
     Raises:

@@ -1,10 +1,10 @@
 """``fleet replay``: a recording's sensor messages back on Zenoh, or its commands recomputed.
 
 - :func:`replay` republishes every recorded pose, sonar scan and status (optionally one robot's)
-  on ``fleet/<fleet>/<topic>`` at the recorded pace (log times) or ``time_scale`` x faster, holding the
-  robots' recorded liveliness tokens, so that a master (or an agent's local controller fed by a
-  test) runs against recorded inputs. Commands that come back on ``robot/*/cmd_vel`` are matched
-  to the recorded ones by (robot, ``answers_seq``) and compared.
+  on ``fleet/<fleet>/<topic>`` at the recorded pace (log times) or ``time_scale`` x faster,
+  holding the robots' recorded liveliness tokens, so that a master (or an agent's local controller
+  fed by a test) runs against recorded inputs. Commands that come back on ``robot/*/cmd_vel`` are
+  matched to the recorded ones by (robot, ``answers_seq``) and compared.
 - :func:`check_inproc` (``--check``) runs the master's controller in process, no Zenoh: a
   :class:`~fleet.control.driver.DriverGroup` built from the attached scenario is fed the recorded
   poses and sonar scans in log-time order exactly as the centralized master is (every pose to
@@ -119,8 +119,11 @@ def load_recording(path: Path) -> Recording:
                 cls = models.get(schema.name) if schema is not None else None
                 if cls is None or channel.message_encoding != "json":
                     continue
-                out.append(Recorded(channel.topic, int(message.log_time),
-                                    cls.model_validate_json(message.data)))  # fmt: skip
+                out.append(
+                    Recorded(
+                        channel.topic, int(message.log_time), cls.model_validate_json(message.data)
+                    )
+                )
     except (OSError, McapError, ValidationError, ValueError) as exc:
         raise ObserveError(f"{path}: cannot read recording: {type(exc).__name__}: {exc}") from None
     return Recording(path, meta, scenario, tuple(out))
@@ -151,8 +154,10 @@ class CheckResult:
     domega: list[float] = field(default_factory=list, repr=False)
 
     @staticmethod
-    def compare(recorded: dict[tuple[int, int], tuple[float, float]],
-                computed: dict[tuple[int, int], tuple[float, float]]) -> CheckResult:  # fmt: skip
+    def compare(
+        recorded: dict[tuple[int, int], tuple[float, float]],
+        computed: dict[tuple[int, int], tuple[float, float]],
+    ) -> CheckResult:
         """Match by (robot id, answers_seq) and measure the differences."""
         r = CheckResult(recorded=len(recorded), computed=len(computed))
         worst = -1.0
@@ -172,29 +177,43 @@ class CheckResult:
 
     def within(self, tol_v_m_s: float, tol_omega_rad_s: float) -> bool:
         """Something matched and every difference is within the tolerances."""
-        return (self.matched > 0 and self.max_dv_m_s <= tol_v_m_s
-                and self.max_domega_rad_s <= tol_omega_rad_s)  # fmt: skip
+        return (
+            self.matched > 0
+            and self.max_dv_m_s <= tol_v_m_s
+            and self.max_domega_rad_s <= tol_omega_rad_s
+        )
 
     def fraction_within(self, tol_v_m_s: float, tol_omega_rad_s: float) -> float:
         """The share (0-1) of matched commands within both tolerances (0 if none matched)."""
-        ok = sum(1 for dv, dw in zip(self.dv, self.domega, strict=True)
-                 if dv <= tol_v_m_s and dw <= tol_omega_rad_s)  # fmt: skip
+        ok = sum(
+            1
+            for dv, dw in zip(self.dv, self.domega, strict=True)
+            if dv <= tol_v_m_s and dw <= tol_omega_rad_s
+        )
         return ok / self.matched if self.matched else 0.0
 
     def summary(self) -> dict[str, object]:
         """The figures as a JSON-ready dict."""
-        return {"recorded": self.recorded, "computed": self.computed, "matched": self.matched,
-                "max_dv_m_s": self.max_dv_m_s, "max_domega_rad_s": self.max_domega_rad_s,
-                "p99_dv_m_s": self.p99_dv_m_s, "p99_domega_rad_s": self.p99_domega_rad_s,
-                "worst": list(self.worst) if self.worst else None}  # fmt: skip
+        return {
+            "recorded": self.recorded,
+            "computed": self.computed,
+            "matched": self.matched,
+            "max_dv_m_s": self.max_dv_m_s,
+            "max_domega_rad_s": self.max_domega_rad_s,
+            "p99_dv_m_s": self.p99_dv_m_s,
+            "p99_domega_rad_s": self.p99_domega_rad_s,
+            "worst": list(self.worst) if self.worst else None,
+        }
 
     def describe(self) -> str:
         """One human line."""
         where = f" (robot {self.worst[0]}, sample {self.worst[1]})" if self.worst else ""
-        return (f"commands: {self.matched} matched of {self.recorded} recorded, "
-                f"{self.computed} computed; largest difference |dv| {self.max_dv_m_s:.4f} m/s"
-                f"{where}, |domega| {self.max_domega_rad_s:.4f} rad/s; p99 |dv| "
-                f"{self.p99_dv_m_s:.4f} m/s, |domega| {self.p99_domega_rad_s:.4f} rad/s")  # fmt: skip
+        return (
+            f"commands: {self.matched} matched of {self.recorded} recorded, "
+            f"{self.computed} computed; largest difference |dv| {self.max_dv_m_s:.4f} m/s"
+            f"{where}, |domega| {self.max_domega_rad_s:.4f} rad/s; p99 |dv| "
+            f"{self.p99_dv_m_s:.4f} m/s, |domega| {self.p99_domega_rad_s:.4f} rad/s"
+        )
 
 
 def _recorded_commands(
@@ -240,8 +259,16 @@ def check_inproc(
         for m in rec.messages:
             msg, now = m.msg, m.log_time_ns
             if isinstance(msg, Pose) and msg.robot_id in ids:
-                group.observe_pose(msg.robot_id, msg.seq, msg.x_m, msg.y_m, msg.theta_rad,
-                                   msg.v_m_s, msg.omega_rad_s, now)  # fmt: skip
+                group.observe_pose(
+                    msg.robot_id,
+                    msg.seq,
+                    msg.x_m,
+                    msg.y_m,
+                    msg.theta_rad,
+                    msg.v_m_s,
+                    msg.omega_rad_s,
+                    now,
+                )
                 poses[msg.robot_id] = msg
                 if not goals_ready and set(poses) == ids:
                     if group.spec.style == "goal":
@@ -253,15 +280,21 @@ def check_inproc(
                 continue
             rid = msg.robot_id
             pose, sonar = poses.get(rid), sonars.get(rid)
-            if (not goals_ready or pose is None or sonar is None or pose.seq != sonar.seq
-                    or answered.get(rid, -1) >= pose.seq):  # fmt: skip
+            if (
+                not goals_ready
+                or pose is None
+                or sonar is None
+                or pose.seq != sonar.seq
+                or answered.get(rid, -1) >= pose.seq
+            ):
                 continue
             answered[rid] = pose.seq
             if len(sonar.ranges_m) != group.drivers[rid].model.n_sonars:
                 continue
             group.share_states(now, to=(rid,))
-            res = group.step(rid, pose.seq, pose.x_m, pose.y_m, pose.theta_rad, sonar.ranges_m,
-                             sonar.ages_s, now)  # fmt: skip
+            res = group.step(
+                rid, pose.seq, pose.x_m, pose.y_m, pose.theta_rad, sonar.ranges_m, sonar.ages_s, now
+            )
             if robot in (None, rid):
                 computed[(rid, pose.seq)] = (res.v_m_s, res.omega_rad_s)
     except ControlError as exc:
@@ -302,13 +335,15 @@ class ReplayReport:
 
     def summary(self) -> dict[str, object]:
         """The figures as a JSON-ready dict."""
-        return {"published": self.published, "wall_s": round(self.wall_s, 3),
-                "commands": self.check.summary()}  # fmt: skip
+        return {
+            "published": self.published,
+            "wall_s": round(self.wall_s, 3),
+            "commands": self.check.summary(),
+        }
 
     def describe(self) -> str:
         """Two human lines."""
-        return (f"replayed {self.published} messages in {self.wall_s:.1f} s\n"
-                f"{self.check.describe()}")  # fmt: skip
+        return f"replayed {self.published} messages in {self.wall_s:.1f} s\n{self.check.describe()}"
 
 
 def _events(rec: Recording, robot: int | None) -> Iterator[Recorded]:
@@ -363,8 +398,9 @@ def replay(session: zenoh.Session, options: ReplayOptions, stop: threading.Event
                     break
             pub = pubs.get(m.topic)
             if pub is None:
-                pub = session.declare_publisher(prefix + m.topic, express=True,
-                                                congestion_control=zenoh.CongestionControl.BLOCK)  # fmt: skip
+                pub = session.declare_publisher(
+                    prefix + m.topic, express=True, congestion_control=zenoh.CongestionControl.BLOCK
+                )
                 pubs[m.topic] = pub
             pub.put(encode(m.msg))
             published += 1

@@ -132,23 +132,48 @@ class SceneBuilder:
         rid, th = pose.robot_id, pose.theta_rad
         hand = self.hand_length_m
         entity = SceneEntity(
-            timestamp=_stamp(t_ns), frame_id=FRAME_ID, id=f"robot/{rid}",
-            cubes=[CubePrimitive(pose=_pose(pose.x_m, pose.y_m, _ROBOT_HEIGHT_M / 2, th),
-                                 size=Vector3(x=m.length_m, y=m.width_m, z=_ROBOT_HEIGHT_M),
-                                 color=_colour(rid, 0.8))],
-            arrows=[ArrowPrimitive(pose=_pose(pose.x_m, pose.y_m, _ROBOT_HEIGHT_M + 0.01, th),
-                                   shaft_length=0.6 * m.length_m, shaft_diameter=0.04,
-                                   head_length=0.12, head_diameter=0.1,
-                                   color=Color(r=1.0, g=1.0, b=1.0, a=1.0))],
-            spheres=[SpherePrimitive(pose=_pose(pose.x_m + hand * math.cos(th),
-                                                pose.y_m + hand * math.sin(th),
-                                                _ROBOT_HEIGHT_M + 0.05),
-                                     size=Vector3(x=_HAND_SIZE_M, y=_HAND_SIZE_M, z=_HAND_SIZE_M),
-                                     color=Color(r=1.0, g=1.0, b=0.0, a=1.0))],
-            texts=[TextPrimitive(pose=_pose(pose.x_m, pose.y_m, _ROBOT_HEIGHT_M + 0.3),
-                                 billboard=True, font_size=14.0, scale_invariant=True,
-                                 color=Color(r=1.0, g=1.0, b=1.0, a=1.0), text=f"{rid}")],
-        )  # fmt: skip
+            timestamp=_stamp(t_ns),
+            frame_id=FRAME_ID,
+            id=f"robot/{rid}",
+            cubes=[
+                CubePrimitive(
+                    pose=_pose(pose.x_m, pose.y_m, _ROBOT_HEIGHT_M / 2, th),
+                    size=Vector3(x=m.length_m, y=m.width_m, z=_ROBOT_HEIGHT_M),
+                    color=_colour(rid, 0.8),
+                )
+            ],
+            arrows=[
+                ArrowPrimitive(
+                    pose=_pose(pose.x_m, pose.y_m, _ROBOT_HEIGHT_M + 0.01, th),
+                    shaft_length=0.6 * m.length_m,
+                    shaft_diameter=0.04,
+                    head_length=0.12,
+                    head_diameter=0.1,
+                    color=Color(r=1.0, g=1.0, b=1.0, a=1.0),
+                )
+            ],
+            spheres=[
+                SpherePrimitive(
+                    pose=_pose(
+                        pose.x_m + hand * math.cos(th),
+                        pose.y_m + hand * math.sin(th),
+                        _ROBOT_HEIGHT_M + 0.05,
+                    ),
+                    size=Vector3(x=_HAND_SIZE_M, y=_HAND_SIZE_M, z=_HAND_SIZE_M),
+                    color=Color(r=1.0, g=1.0, b=0.0, a=1.0),
+                )
+            ],
+            texts=[
+                TextPrimitive(
+                    pose=_pose(pose.x_m, pose.y_m, _ROBOT_HEIGHT_M + 0.3),
+                    billboard=True,
+                    font_size=14.0,
+                    scale_invariant=True,
+                    color=Color(r=1.0, g=1.0, b=1.0, a=1.0),
+                    text=f"{rid}",
+                )
+            ],
+        )
         return SceneUpdate(entities=[entity]).encode()
 
     def goal(self, goal: Goal, t_ns: int) -> bytes:
@@ -157,14 +182,20 @@ class SceneBuilder:
         colour = Color(r=0.1, g=0.9, b=0.1, a=0.9) if goal.reached else _colour(goal.robot_id, 0.6)
         size = Vector3(x=_GOAL_SIZE_M, y=_GOAL_SIZE_M, z=_GOAL_SIZE_M)
         entity = SceneEntity(
-            timestamp=_stamp(t_ns), frame_id=FRAME_ID, id=f"goal/{goal.robot_id}",
-            spheres=[SpherePrimitive(pose=_pose(goal.x_m, goal.y_m, _GOAL_SIZE_M / 2), size=size,
-                                     color=colour)],
-        )  # fmt: skip
+            timestamp=_stamp(t_ns),
+            frame_id=FRAME_ID,
+            id=f"goal/{goal.robot_id}",
+            spheres=[
+                SpherePrimitive(
+                    pose=_pose(goal.x_m, goal.y_m, _GOAL_SIZE_M / 2), size=size, color=colour
+                )
+            ],
+        )
         return SceneUpdate(entities=[entity]).encode()
 
     def sonar(self, scan: SonarScan, t_ns: int) -> bytes | None:
-        """``sonar/<id>``: the echoes of ``scan`` in the world frame; None before a pose of the robot.
+        """``sonar/<id>``: the echoes of ``scan`` in the world frame;
+        None before a pose of the robot.
 
         A scan names its robot's model, which then also sizes its footprint.
         """
@@ -185,11 +216,16 @@ class SceneBuilder:
             sx, sy = float(m.sonar_xy_m[k, 0]), float(m.sonar_xy_m[k, 1])
             a = float(m.sonar_heading_rad[k])
             bx, by = sx + r * math.cos(a), sy + r * math.sin(a)
-            spheres.append(SpherePrimitive(
-                pose=_pose(pose.x_m + c * bx - s * by, pose.y_m + s * bx + c * by, 0.15),
-                size=size, color=_colour(scan.robot_id, 1.0)))  # fmt: skip
-        entity = SceneEntity(timestamp=_stamp(t_ns), frame_id=FRAME_ID,
-                             id=f"sonar/{scan.robot_id}", spheres=spheres)  # fmt: skip
+            spheres.append(
+                SpherePrimitive(
+                    pose=_pose(pose.x_m + c * bx - s * by, pose.y_m + s * bx + c * by, 0.15),
+                    size=size,
+                    color=_colour(scan.robot_id, 1.0),
+                )
+            )
+        entity = SceneEntity(
+            timestamp=_stamp(t_ns), frame_id=FRAME_ID, id=f"sonar/{scan.robot_id}", spheres=spheres
+        )
         return SceneUpdate(entities=[entity]).encode()
 
     def obstacles(self, t_ns: int) -> bytes | None:
@@ -202,28 +238,43 @@ class SceneBuilder:
         entities = []
         for box in ob.boxes:
             entities.append(
-                CubePrimitive(pose=_pose(box.center_m[0], box.center_m[1], h / 2,
-                                         math.radians(box.yaw_deg)),
-                              size=Vector3(x=box.size_m[0], y=box.size_m[1], z=h), color=grey))  # fmt: skip
+                CubePrimitive(
+                    pose=_pose(box.center_m[0], box.center_m[1], h / 2, math.radians(box.yaw_deg)),
+                    size=Vector3(x=box.size_m[0], y=box.size_m[1], z=h),
+                    color=grey,
+                )
+            )
         cylinders = [
-            CylinderPrimitive(pose=_pose(c.center_m[0], c.center_m[1], h / 2),
-                              size=Vector3(x=2 * c.radius_m, y=2 * c.radius_m, z=h),
-                              bottom_scale=1.0, top_scale=1.0, color=grey)
+            CylinderPrimitive(
+                pose=_pose(c.center_m[0], c.center_m[1], h / 2),
+                size=Vector3(x=2 * c.radius_m, y=2 * c.radius_m, z=h),
+                bottom_scale=1.0,
+                top_scale=1.0,
+                color=grey,
+            )
             for c in ob.circles
-        ]  # fmt: skip
+        ]
         for w in ob.walls:
             (x0, y0), (x1, y1) = w.start_m, w.end_m
             entities.append(
-                CubePrimitive(pose=_pose((x0 + x1) / 2, (y0 + y1) / 2, h / 2,
-                                         math.atan2(y1 - y0, x1 - x0)),
-                              size=Vector3(x=math.hypot(x1 - x0, y1 - y0), y=w.thickness_m, z=h),
-                              color=grey))  # fmt: skip
+                CubePrimitive(
+                    pose=_pose((x0 + x1) / 2, (y0 + y1) / 2, h / 2, math.atan2(y1 - y0, x1 - x0)),
+                    size=Vector3(x=math.hypot(x1 - x0, y1 - y0), y=w.thickness_m, z=h),
+                    color=grey,
+                )
+            )
         stamp = _stamp(t_ns)
-        scene = [SceneEntity(timestamp=stamp, frame_id=FRAME_ID, id=f"obstacle/{k}", cubes=[cube])
-                 for k, cube in enumerate(entities)]  # fmt: skip
+        scene = [
+            SceneEntity(timestamp=stamp, frame_id=FRAME_ID, id=f"obstacle/{k}", cubes=[cube])
+            for k, cube in enumerate(entities)
+        ]
         scene += [
-            SceneEntity(timestamp=stamp, frame_id=FRAME_ID, id=f"obstacle/{len(entities) + k}",
-                        cylinders=[cyl])
+            SceneEntity(
+                timestamp=stamp,
+                frame_id=FRAME_ID,
+                id=f"obstacle/{len(entities) + k}",
+                cylinders=[cyl],
+            )
             for k, cyl in enumerate(cylinders)
-        ]  # fmt: skip
+        ]
         return SceneUpdate(entities=scene).encode()

@@ -2,11 +2,11 @@
 
 Every key ``fleet/<fleet>/<rest>`` becomes the topic ``/<rest>`` (the fleet name is the file's or
 server's metadata, so a layout works for every fleet): ``/robot/1/pose``, ``/sim/truth``,
-``/alive/robot/1``, ... Each carries JSON messages (the pydantic model's ``model_dump(mode="json")``)
-with the JSON Schema of that model (``model_json_schema(mode="serialization")``), named by the
-wire schema name (``fleet.Pose``). Liveliness changes are :class:`Liveliness` messages on the
-token's topic. Scene updates (:mod:`fleet.observe.scene`) go on ``/scene/robots``,
-``/scene/sonar`` and ``/scene/obstacles``.
+``/alive/robot/1``, ... Each carries JSON messages (the pydantic model's
+``model_dump(mode="json")``) with the JSON Schema of that model
+(``model_json_schema(mode="serialization")``), named by the wire schema name (``fleet.Pose``).
+Liveliness changes are :class:`Liveliness` messages on the token's topic. Scene updates
+(:mod:`fleet.observe.scene`) go on ``/scene/robots``, ``/scene/sonar`` and ``/scene/obstacles``.
 
 Times: log time is the receive time (``time.time_ns()``, Unix epoch ns); publish time is the
 message's own ``stamp_ns`` (the sender's monotonic clock) where it has one, else the log time.
@@ -137,8 +137,9 @@ class FleetTap:
         scene_rate_hz: most robot and sonar scene updates per robot per second (log time).
     """
 
-    def __init__(self, fleet: str, scenario: Scenario | None = None,
-                 scene_rate_hz: float = 10.0) -> None:  # fmt: skip
+    def __init__(
+        self, fleet: str, scenario: Scenario | None = None, scene_rate_hz: float = 10.0
+    ) -> None:
         self.fleet = fleet
         self.scene = SceneBuilder(scenario)
         self.drops = DropCounter()
@@ -176,8 +177,11 @@ class FleetTap:
         topic = topic_of(self.fleet, key)
         stamp = getattr(msg, "stamp_ns", None)
         pub_ns = stamp if isinstance(stamp, int) else log_ns
-        out = [Frame(self._channel(topic, type(msg), key), msg.model_dump_json().encode(), log_ns,
-                     pub_ns)]  # fmt: skip
+        out = [
+            Frame(
+                self._channel(topic, type(msg), key), msg.model_dump_json().encode(), log_ns, pub_ns
+            )
+        ]
         scene: tuple[str, bytes | None] | None = None
         if isinstance(msg, Pose) and self._due("robot", msg.robot_id, log_ns):
             scene = (SCENE_ROBOTS, self.scene.robot(msg, log_ns))
@@ -269,8 +273,11 @@ def pump(
     def handle(item: tuple[str, bytes | None, bool, int]) -> None:
         key, payload, alive, log_ns = item
         stats.samples += 1
-        frames = (tap.on_liveliness(key, alive, log_ns) if payload is None
-                  else tap.on_sample(key, payload, log_ns))  # fmt: skip
+        frames = (
+            tap.on_liveliness(key, alive, log_ns)
+            if payload is None
+            else tap.on_sample(key, payload, log_ns)
+        )
         for frame in (*tap.periodic(log_ns), *frames):
             emit(frame)
         stats.dropped_invalid = tap.drops.count

@@ -54,8 +54,9 @@ class FoxgloveSink:
 
     def __enter__(self) -> FoxgloveSink:
         try:
-            self._server = foxglove.start_server(name=self.name, host=self.host,
-                                                 port=self.requested_port, context=self.context)  # fmt: skip
+            self._server = foxglove.start_server(
+                name=self.name, host=self.host, port=self.requested_port, context=self.context
+            )
         except (RuntimeError, OSError, ValueError) as exc:
             raise ObserveError(
                 f"cannot serve on {self.host}:{self.requested_port}: {exc}"
@@ -69,10 +70,16 @@ class FoxgloveSink:
         ch = frame.channel
         channel = self._channels.get((ch.topic, ch.schema_name))
         if channel is None:
-            schema = foxglove.Schema(name=ch.schema_name, encoding=ch.schema_encoding,
-                                     data=ch.schema_data)  # fmt: skip
-            channel = foxglove.Channel(ch.topic, schema=schema, message_encoding=ch.message_encoding,
-                                       context=self.context, metadata=dict(ch.metadata))  # fmt: skip
+            schema = foxglove.Schema(
+                name=ch.schema_name, encoding=ch.schema_encoding, data=ch.schema_data
+            )
+            channel = foxglove.Channel(
+                ch.topic,
+                schema=schema,
+                message_encoding=ch.message_encoding,
+                context=self.context,
+                metadata=dict(ch.metadata),
+            )
             self._channels[(ch.topic, ch.schema_name)] = channel
         channel.log(frame.data, log_time=frame.log_time_ns)
 

@@ -39,8 +39,10 @@ def summary_table(result: InprocResult) -> str:
         )
     lat = rep["latency"]["sense_to_command_ms"]
     cyc = rep["latency"]["cycle_ms"]
-    lines.append(f"sense-to-command latency ms: p50 {lat['p50']:.3f}  p99 {lat['p99']:.3f}  "
-                 f"max {lat['max']:.3f};  cycle ms: p50 {cyc['p50']:.1f}  p99 {cyc['p99']:.1f}")  # fmt: skip
+    lines.append(
+        f"sense-to-command latency ms: p50 {lat['p50']:.3f}  p99 {lat['p99']:.3f}  "
+        f"max {lat['max']:.3f};  cycle ms: p50 {cyc['p50']:.1f}  p99 {cyc['p99']:.1f}"
+    )
     for note in rep.get("notes", []):
         lines.append(f"note: {note}")
     return "\n".join(lines)
@@ -73,15 +75,26 @@ def _cmd_run(args: argparse.Namespace) -> int:
     mode = "inproc" if args.inproc else args.mode
     out = args.out or Path("runs") / f"{scenario.name}-{mode}-{time.strftime('%Y%m%d-%H%M%S')}"
     if args.inproc:
-        result = run_inproc(scenario, seed=args.seed, style=args.consensus, out_dir=out,
-                            navigator=args.navigator)  # fmt: skip
+        result = run_inproc(
+            scenario, seed=args.seed, style=args.consensus, out_dir=out, navigator=args.navigator
+        )
     else:
-        result = run_distributed(LaunchOptions(
-            scenario_ref=args.scenario, scenario=scenario, mode=args.mode, out_dir=out,
-            time_scale=args.time_scale, seed=args.seed, consensus=args.consensus,
-            navigator=args.navigator, progress=not args.quiet,
-            record=args.record, view_port=args.view, secure=args.secure,
-        ))  # fmt: skip
+        result = run_distributed(
+            LaunchOptions(
+                scenario_ref=args.scenario,
+                scenario=scenario,
+                mode=args.mode,
+                out_dir=out,
+                time_scale=args.time_scale,
+                seed=args.seed,
+                consensus=args.consensus,
+                navigator=args.navigator,
+                progress=not args.quiet,
+                record=args.record,
+                view_port=args.view,
+                secure=args.secure,
+            )
+        )
     print(summary_table(result))
     print(f"report: {out / 'report.json'}")
     print(f"figures: {out / 'trajectory.png'}  {out / 'speeds.png'}")
@@ -94,27 +107,65 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     """Add ``run`` to the CLI's subparsers."""
     p = sub.add_parser("run", help="run a scenario end to end and write a report and figures")
     p.add_argument("scenario", help="built-in scenario name or a TOML path")
-    p.add_argument("--mode", choices=["centralized", "sequential", "decentralized"],
-                   default="centralized", help="control mode (default centralized)")  # fmt: skip
-    p.add_argument("--inproc", action="store_true",
-                   help="same controllers and world in one process, lockstep, no Zenoh")  # fmt: skip
-    p.add_argument("--consensus", choices=["goal", "online"], default=None,
-                   help="consensus style (default: the scenario's)")  # fmt: skip
-    p.add_argument("--navigator", choices=NAVIGATORS, default="full",
-                   help="full (the whole pipeline) or paper (the bare Fig. 5 controller); "
-                        "passed to the master and, in decentralized mode, the agents")  # fmt: skip
-    p.add_argument("--out", type=Path, default=None, metavar="DIR",
-                   help="output folder (default runs/<scenario>-<mode>-<timestamp>)")  # fmt: skip
-    p.add_argument("--time-scale", type=float, default=1.0, metavar="K",
-                   help="simulated seconds per wall second (distributed runs)")  # fmt: skip
+    p.add_argument(
+        "--mode",
+        choices=["centralized", "sequential", "decentralized"],
+        default="centralized",
+        help="control mode (default centralized)",
+    )
+    p.add_argument(
+        "--inproc",
+        action="store_true",
+        help="same controllers and world in one process, lockstep, no Zenoh",
+    )
+    p.add_argument(
+        "--consensus",
+        choices=["goal", "online"],
+        default=None,
+        help="consensus style (default: the scenario's)",
+    )
+    p.add_argument(
+        "--navigator",
+        choices=NAVIGATORS,
+        default="full",
+        help="full (the whole pipeline) or paper (the bare Fig. 5 controller); "
+        "passed to the master and, in decentralized mode, the agents",
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="output folder (default runs/<scenario>-<mode>-<timestamp>)",
+    )
+    p.add_argument(
+        "--time-scale",
+        type=float,
+        default=1.0,
+        metavar="K",
+        help="simulated seconds per wall second (distributed runs)",
+    )
     p.add_argument("--seed", type=int, default=0, metavar="S", help="simulator seed (default 0)")
     p.add_argument("--quiet", action="store_true", help="no progress line")
-    p.add_argument("--record", action="store_true",
-                   help="distributed runs: record every message into <out>/run.mcap (fleet record)")  # fmt: skip
-    p.add_argument("--view", type=int, nargs="?", const=8765, default=None, metavar="PORT",
-                   help="distributed runs: serve the run live to Foxglove on ws://127.0.0.1:PORT "
-                        "(fleet view, default port 8765)")  # fmt: skip
-    p.add_argument("--secure", action="store_true",
-                   help="distributed runs: mutual TLS and access control on every link, with a "
-                        "fresh fleet CA and certificates in <out>/certs")  # fmt: skip
+    p.add_argument(
+        "--record",
+        action="store_true",
+        help="distributed runs: record every message into <out>/run.mcap (fleet record)",
+    )
+    p.add_argument(
+        "--view",
+        type=int,
+        nargs="?",
+        const=8765,
+        default=None,
+        metavar="PORT",
+        help="distributed runs: serve the run live to Foxglove on ws://127.0.0.1:PORT "
+        "(fleet view, default port 8765)",
+    )
+    p.add_argument(
+        "--secure",
+        action="store_true",
+        help="distributed runs: mutual TLS and access control on every link, with a "
+        "fresh fleet CA and certificates in <out>/certs",
+    )
     p.set_defaults(func=_cmd_run)

@@ -1,4 +1,5 @@
-"""Paper-style figures (rendered headless with Agg): trajectories (Fig. 9/11/13) and speeds (Fig. 10)."""
+"""Paper-style figures (rendered headless with Agg): trajectories (Fig. 9/11/13)
+and speeds (Fig. 10)."""
 
 from __future__ import annotations
 
@@ -26,18 +27,28 @@ def _rect(
     cx: float, cy: float, length: float, width: float, yaw: float
 ) -> list[tuple[float, float]]:
     c, s = math.cos(yaw), math.sin(yaw)
-    pts = [(0.5 * length, 0.5 * width), (-0.5 * length, 0.5 * width),
-           (-0.5 * length, -0.5 * width), (0.5 * length, -0.5 * width)]  # fmt: skip
+    pts = [
+        (0.5 * length, 0.5 * width),
+        (-0.5 * length, 0.5 * width),
+        (-0.5 * length, -0.5 * width),
+        (0.5 * length, -0.5 * width),
+    ]
     return [(cx + c * x - s * y, cy + s * x + c * y) for x, y in pts]
 
 
 def plot_trajectory(recorder: RunRecorder, path: Path, outline_every_s: float = 10.0) -> None:
-    """Paths with O at the start, X at the goal, robot outlines every ``outline_every_s``, obstacles."""
+    """Paths with O at the start, X at the goal, robot outlines every ``outline_every_s``,
+    obstacles."""
     fig, ax = plt.subplots(figsize=(7, 6))
     obstacles = recorder.scenario.obstacles
     for box in obstacles.boxes:
-        ax.add_patch(Polygon(_rect(*box.center_m, *box.size_m, math.radians(box.yaw_deg)),
-                             closed=True, color="0.35"))  # fmt: skip
+        ax.add_patch(
+            Polygon(
+                _rect(*box.center_m, *box.size_m, math.radians(box.yaw_deg)),
+                closed=True,
+                color="0.35",
+            )
+        )
     for circle in obstacles.circles:
         ax.add_patch(Circle(circle.center_m, circle.radius_m, color="0.35"))
     for wall in obstacles.walls:
@@ -54,8 +65,16 @@ def plot_trajectory(recorder: RunRecorder, path: Path, outline_every_s: float = 
             next_t = 0.0
             for t, x, y, th, *_ in tr.rows:
                 if t + 1e-9 >= next_t:
-                    ax.add_patch(Polygon(_rect(x, y, model.length_m, model.width_m, th), closed=True,
-                                         fill=False, ec=colour, lw=0.8, alpha=0.7))  # fmt: skip
+                    ax.add_patch(
+                        Polygon(
+                            _rect(x, y, model.length_m, model.width_m, th),
+                            closed=True,
+                            fill=False,
+                            ec=colour,
+                            lw=0.8,
+                            alpha=0.7,
+                        )
+                    )
                     next_t += outline_every_s
         ax.plot(*tr.start, marker="o", ms=10, mfc="none", mec=colour, mew=2)
         if tr.goal is not None:
@@ -65,8 +84,10 @@ def plot_trajectory(recorder: RunRecorder, path: Path, outline_every_s: float = 
     ax.set_ylabel("Y (m)")
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best", fontsize=8)
-    ax.set_title(f"{recorder.scenario.name} ({recorder.mode}, {recorder.consensus}): "
-                 f"O start, X goal, outline every {outline_every_s:g} s")  # fmt: skip
+    ax.set_title(
+        f"{recorder.scenario.name} ({recorder.mode}, {recorder.consensus}): "
+        f"O start, X goal, outline every {outline_every_s:g} s"
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

@@ -147,8 +147,9 @@ def _observe_poses(world: World, group: DriverGroup, seq: int) -> None:
     """Every robot's odometry pose at this instant, for every driver (age 0: one clock)."""
     for rid in group.drivers:
         p = world.odometry(rid)
-        group.observe_pose(rid, seq, p.x_m, p.y_m, p.theta_rad, p.v_m_s, p.omega_rad_s,
-                           world.time_ns)  # fmt: skip
+        group.observe_pose(
+            rid, seq, p.x_m, p.y_m, p.theta_rad, p.v_m_s, p.omega_rad_s, world.time_ns
+        )
 
 
 def _control(
@@ -181,8 +182,14 @@ def _record(world: World, recorder: RunRecorder, t_s: float) -> None:
     separations = world.robot_separations().min(axis=1)
     for k, rid in enumerate(world.ids):
         tr, od = world.truth(rid), world.odometry(rid)
-        recorder.sample(t_s, rid, (tr.x_m, tr.y_m, tr.theta_rad, tr.v_m_s, tr.omega_rad_s),
-                        (od.x_m, od.y_m, od.theta_rad), float(clearances[k]), float(separations[k]))  # fmt: skip
+        recorder.sample(
+            t_s,
+            rid,
+            (tr.x_m, tr.y_m, tr.theta_rad, tr.v_m_s, tr.omega_rad_s),
+            (od.x_m, od.y_m, od.theta_rad),
+            float(clearances[k]),
+            float(separations[k]),
+        )
     recorder.contact_pairs.update(world.contact_pairs())
 
 

@@ -2,9 +2,10 @@
 
 The runner opens the fleet's router (:func:`fleet.bus.open_router`, what ``fleet router`` runs)
 on a fresh loopback port (multicast scouting off); ``fleet sim``, one ``fleet agent`` per robot
-and, except in decentralized mode, ``fleet master`` are its clients. The runner records the simulator's ground truth and the goals, shows a
-progress line, stops when every robot holds its goal or the scenario's time limit (simulated)
-passes, then stops every child (SIGTERM, then SIGKILL) and writes the report.
+and, except in decentralized mode, ``fleet master`` are its clients. The runner records the
+simulator's ground truth and the goals, shows a progress line,
+stops when every robot holds its goal or the scenario's time limit (simulated) passes,
+then stops every child (SIGTERM, then SIGKILL) and writes the report.
 
 Benchmark runs (``LaunchOptions.duration_s``, used by ``fleet bench latency``) ignore goals: the
 measurement window opens 1 s after every robot's status shows accepted commands (so start-up is
@@ -60,10 +61,18 @@ from fleet.runner.netns import NetnsGroup, RobotNetns
 from fleet.runner.processes import Child, ProcessGroup
 from fleet.runner.report import Outcome, RunRecorder, write_outputs
 from fleet.schemas import keys
-from fleet.schemas.config import BUILTIN_SCENARIOS, Scenario, ZenohSettings, load_fleet_config
+from fleet.schemas.config import (
+    BUILTIN_SCENARIOS,
+    FleetConfig,
+    FleetRobot,
+    Scenario,
+    ZenohSettings,
+    dump_fleet_config,
+    load_fleet_config,
+)
 from fleet.schemas.constants import DECENTRALIZED_CONTROLLER, SIP_PERIOD_S
 from fleet.schemas.messages import Goal, RobotStatus, SimTruth
-from fleet.schemas.security import CERT_NAME_ENV, TlsFiles
+from fleet.schemas.security import CERT_NAME_ENV, SecurityConfig, TlsFiles
 from fleet.security.acl import access_control
 from fleet.security.keys import CA_CERT, issue_fleet
 from fleet.sim_robot.world import World
@@ -248,15 +257,19 @@ def _fleet_toml(
 ) -> str:
     """The run's fleet.toml; ``secure`` adds ``[security]`` (certificates in ``certs/`` beside
     it, the section's defaults); the robots' links go to the simulator on ``link_host``."""
-    robots = "\n".join(f'[[robots]]\nid = {rid}\nlink = "tcp:{link_host}:{base + k}"\n'
-                       for k, rid in enumerate(ids))  # fmt: skip
-    # Mutual TLS and access control, the section's defaults: certs/ca.crt, certs/<name>.crt.
-    security = "[security]\n\n" if secure else ""
-    return (
-        "# Written by fleet run: every process of this run reads it.\n"
-        f'fleet = "{fleet}"\nscenario = {json.dumps(scenario_ref)}\nmode = "{mode}"\nconsensus = "{style}"\n\n'
-        f'[zenoh]\nmode = "client"\nconnect = ["{endpoint}"]\nmulticast_scouting = false\n\n'
-        f"{security}{robots}"
+    config = FleetConfig(
+        fleet=fleet,
+        scenario=scenario_ref,
+        mode=mode,
+        consensus=style,
+        zenoh=ZenohSettings(mode="client", connect=(endpoint,), multicast_scouting=False),
+        robots=tuple(
+            FleetRobot(id=rid, link=f"tcp:{link_host}:{base + k}") for k, rid in enumerate(ids)
+        ),
+        **({"security": SecurityConfig()} if secure else {}),
+    )
+    return "# Written by fleet run: every process of this run reads it.\n" + dump_fleet_config(
+        config
     )
 
 
@@ -276,8 +289,10 @@ def _secure_setup(o: LaunchOptions, config: Path) -> _Security:
         RunError: with ``router_process`` (not supported), or the files cannot be made.
     """
     if o.router_process:
-        raise RunError("a secured run opens its router in the runner: secure and "
-                       "router_process do not go together")  # fmt: skip
+        raise RunError(
+            "a secured run opens its router in the runner: secure and "
+            "router_process do not go together"
+        )
     fc = load_fleet_config(config)
     certs = o.out_dir / "certs"
     try:
@@ -287,8 +302,11 @@ def _secure_setup(o: LaunchOptions, config: Path) -> _Security:
     except OSError as exc:
         raise RunError(f"cannot make the run's certificates in {certs}: {exc}") from None
     router = issued["router"]
-    tls = TlsFiles(ca=str((certs / CA_CERT).resolve()), cert=str(router.cert.resolve()),
-                   key=str(router.key.resolve()))  # fmt: skip
+    tls = TlsFiles(
+        ca=str((certs / CA_CERT).resolve()),
+        cert=str(router.cert.resolve()),
+        key=str(router.key.resolve()),
+    )
     return _Security(tls, access_control(fc, o.scenario))
 
 
@@ -367,8 +385,16 @@ class _Monitor:
                 speeds[rid] = abs(float(row[4]))
                 turns[rid] = abs(float(row[5]))
                 positions[rid] = (float(row[1]), float(row[2]))
-        return RunSnapshot(time.monotonic_ns(), self.sim_time_s, speeds, turns, positions,
-                           dict(self.goals), dict(self.statuses), self.recorder.collisions)  # fmt: skip
+        return RunSnapshot(
+            time.monotonic_ns(),
+            self.sim_time_s,
+            speeds,
+            turns,
+            positions,
+            dict(self.goals),
+            dict(self.statuses),
+            self.recorder.collisions,
+        )
 
     def _truth(self, msg: SimTruth) -> None:
         self.truth_seen += 1
@@ -384,8 +410,14 @@ class _Monitor:
         clear = probe.obstacle_clearances()[rows]
         for k, r in enumerate(robots):
             sep = float(seps[k].min())
-            rec.sample(self.sim_time_s, r.robot_id, (r.x_m, r.y_m, r.theta_rad, r.v_m_s, r.omega_rad_s),
-                       (r.odom_x_m, r.odom_y_m, r.odom_theta_rad), float(clear[k]), sep)  # fmt: skip
+            rec.sample(
+                self.sim_time_s,
+                r.robot_id,
+                (r.x_m, r.y_m, r.theta_rad, r.v_m_s, r.omega_rad_s),
+                (r.odom_x_m, r.odom_y_m, r.odom_theta_rad),
+                float(clear[k]),
+                sep,
+            )
             goal = rec.tracks[r.robot_id].goal
             if goal is not None:
                 self.dist[r.robot_id] = math.dist(goal, (r.x_m, r.y_m))
@@ -401,8 +433,9 @@ def run_distributed(options: LaunchOptions) -> InprocResult:
     """
     o = options
     if o.netns is not None and o.secure:
-        raise RunError("a robot in a network namespace is for plain runs: netns and secure "
-                       "do not go together")  # fmt: skip
+        raise RunError(
+            "a robot in a network namespace is for plain runs: netns and secure do not go together"
+        )
     wall0 = time.perf_counter()
     sc = o.scenario
     style = o.consensus or sc.consensus
@@ -416,15 +449,19 @@ def run_distributed(options: LaunchOptions) -> InprocResult:
     config = out / "fleet.toml"
     ref = _absolute_ref(o.scenario_ref)
     sim_host = "127.0.0.1" if o.netns is None else o.netns.serial_host
-    toml = _fleet_toml(fleet, ref, o.mode, style, endpoint, base, sc.ids, secure=o.secure,
-                       link_host=sim_host)  # fmt: skip
+    toml = _fleet_toml(
+        fleet, ref, o.mode, style, endpoint, base, sc.ids, secure=o.secure, link_host=sim_host
+    )
     config.write_text(toml, encoding="utf-8")
     security = _secure_setup(o, config) if o.secure else None
     recorder = RunRecorder(sc, o.mode, style, o.seed)
     recorder.navigator = o.navigator
     monitor = _Monitor(sc, recorder)
-    group = (ProcessGroup(out / "logs") if o.netns is None
-             else NetnsGroup(out / "logs", {f"agent{o.netns.robot_id}": o.netns.namespace}))  # fmt: skip
+    group = (
+        ProcessGroup(out / "logs")
+        if o.netns is None
+        else NetnsGroup(out / "logs", {f"agent{o.netns.robot_id}": o.netns.namespace})
+    )
     outcome = Outcome.FAILED
     interrupted = threading.Event()
 
@@ -456,8 +493,15 @@ def run_distributed(options: LaunchOptions) -> InprocResult:
                 ),
             ]
             # Status always: the robots' own contact counters go into the report.
-            entities.append(subscribe_typed(session, keys.all_robots(fleet, "status"),
-                                            RobotStatus, monitor.on_status, monitor.drops))  # fmt: skip
+            entities.append(
+                subscribe_typed(
+                    session,
+                    keys.all_robots(fleet, "status"),
+                    RobotStatus,
+                    monitor.on_status,
+                    monitor.drops,
+                )
+            )
             try:
                 _start_observers(o, group, session, fleet, config)
                 _start_children(o, group, fleet, endpoint, base, config, truth_ep)
@@ -483,8 +527,10 @@ def run_distributed(options: LaunchOptions) -> InprocResult:
         report["measured_wall_s"] = round(monitor.window_s, 3)
         report["warmup_commands"] = {str(k): v for k, v in monitor.warmup.items()}
         report["cpu_percent"] = monitor.cpu_percent
-    report["processes"] = {c.name: {"pid": c.pid, "exit_code": c.exited(), "log": str(c.log_path)}
-                           for c in group.children}  # fmt: skip
+    report["processes"] = {
+        c.name: {"pid": c.pid, "exit_code": c.exited(), "log": str(c.log_path)}
+        for c in group.children
+    }
     write_outputs(recorder, report, out)
     return InprocResult(outcome, report, recorder, out)
 
@@ -511,19 +557,35 @@ def _lan_endpoints(o: LaunchOptions, endpoint: str) -> tuple[str, ...]:
     return (f"tcp/{o.netns.lan_host}:{endpoint.rsplit(':', 1)[1]}",)
 
 
-def _start_observers(o: LaunchOptions, group: ProcessGroup, session, fleet: str,
-                     config: Path, timeout_s: float = 30.0) -> None:  # fmt: skip
+def _start_observers(
+    o: LaunchOptions,
+    group: ProcessGroup,
+    session,
+    fleet: str,
+    config: Path,
+    timeout_s: float = 30.0,
+) -> None:
     """``--record``: ``fleet record`` into ``<out>/run.mcap``; ``--view``: ``fleet view`` on
     ``view_port``. Started first (so stopped last) and, for the recorder, waited for (its
     liveliness token) so that the file holds the run from its first message."""
     if o.view_port is not None:
-        _start(o, group, "view", ["view", "--config", str(config), "--port", str(o.view_port)],
-               "operator")  # fmt: skip
+        _start(
+            o,
+            group,
+            "view",
+            ["view", "--config", str(config), "--port", str(o.view_port)],
+            "operator",
+        )
     if not o.record:
         return
     token = f"{keys.fleet_prefix(fleet)}/alive/recorder"
-    child = _start(o, group, "recorder", ["record", "--config", str(config), "--out",
-                                          str(o.out_dir / "run.mcap")], "operator")  # fmt: skip
+    child = _start(
+        o,
+        group,
+        "recorder",
+        ["record", "--config", str(config), "--out", str(o.out_dir / "run.mcap")],
+        "operator",
+    )
     pause = threading.Event()
     for _ in range(int(timeout_s / _POLL_S)):
         if any(r.ok is not None for r in session.liveliness().get(token, timeout=1.0)):
@@ -534,23 +596,58 @@ def _start_observers(o: LaunchOptions, group: ProcessGroup, session, fleet: str,
     raise RunError(f"fleet record did not start (log {child.log_path})")
 
 
-def _start_children(o: LaunchOptions, group: ProcessGroup, fleet: str, endpoint: str, base: int,
-                    config: Path, truth_ep: str | None = None) -> None:  # fmt: skip
+def _start_children(
+    o: LaunchOptions,
+    group: ProcessGroup,
+    fleet: str,
+    endpoint: str,
+    base: int,
+    config: Path,
+    truth_ep: str | None = None,
+) -> None:
     sc = o.scenario
     # A secured simulator takes its TLS files from the config (--fleet and the endpoint win).
     secured = ["--config", str(config)] if o.secure else []
     # A namespaced robot reaches the simulator over its serial link only.
     host = [] if o.netns is None else ["--host", o.netns.serial_host]
-    _start(o, group, "sim", ["sim", _absolute_ref(o.scenario_ref), "--port-base", str(base),
-                             "--time-scale", str(o.time_scale), "--seed", str(o.seed), "--fleet",
-                             fleet, "--zenoh-connect", truth_ep or endpoint, *secured, *host],
-           "sim")  # fmt: skip
+    _start(
+        o,
+        group,
+        "sim",
+        [
+            "sim",
+            _absolute_ref(o.scenario_ref),
+            "--port-base",
+            str(base),
+            "--time-scale",
+            str(o.time_scale),
+            "--seed",
+            str(o.seed),
+            "--fleet",
+            fleet,
+            "--zenoh-connect",
+            truth_ep or endpoint,
+            *secured,
+            *host,
+        ],
+        "sim",
+    )
     for rid in sc.ids:
         # Pose files go with the run: a run's fleet name is fresh, so they are never resumed,
         # and the user's state directory stays for the real robots.
-        args = ["agent", "--config", str(config), "--robot", str(rid), "--mode", o.mode,
-                "--latency-out", str(o.out_dir / f"latency-robot{rid}.json"),
-                "--state-dir", str(o.out_dir / "state")]  # fmt: skip
+        args = [
+            "agent",
+            "--config",
+            str(config),
+            "--robot",
+            str(rid),
+            "--mode",
+            o.mode,
+            "--latency-out",
+            str(o.out_dir / f"latency-robot{rid}.json"),
+            "--state-dir",
+            str(o.out_dir / "state"),
+        ]
         if o.pose_from_sim:
             args.append("--pose-from-sim")
         if o.link_delay_ms > 0:
@@ -565,8 +662,23 @@ def _start_children(o: LaunchOptions, group: ProcessGroup, fleet: str, endpoint:
     if o.mode != "decentralized":
         # The SIP period shrinks with the time scale; so does the sequential round period.
         rate = f"{o.time_scale / SIP_PERIOD_S:g}"
-        _start(o, group, "master", ["master", "--config", str(config), "--mode", o.mode,
-                                    "--rate-hz", rate, "--navigator", o.navigator], "master")  # fmt: skip
+        _start(
+            o,
+            group,
+            "master",
+            [
+                "master",
+                "--config",
+                str(config),
+                "--mode",
+                o.mode,
+                "--rate-hz",
+                rate,
+                "--navigator",
+                o.navigator,
+            ],
+            "master",
+        )
 
 
 class _BenchWindow:
@@ -607,8 +719,11 @@ class _BenchWindow:
         pids["runner"] = os.getpid()
         for name, pid in pids.items():
             t0, t1 = self.ticks0.get(name), proc_cpu_ticks(pid)
-            cpu[name] = (None if t0 is None or t1 is None
-                           else round(100.0 * (t1 - t0) / hz / (elapsed_ns / 1e9), 2))  # fmt: skip
+            cpu[name] = (
+                None
+                if t0 is None or t1 is None
+                else round(100.0 * (t1 - t0) / hz / (elapsed_ns / 1e9), 2)
+            )
         monitor.cpu_percent = cpu
         monitor.window_s = elapsed_ns / 1e9
         return True
@@ -655,8 +770,9 @@ def _supervise(
             if window.start_ns is None and now - t0 > o.startup_timeout_s:
                 _progress_end(o)
                 waiting = [r for r in sc.ids if monitor.accepted.get(r, 0) == 0]
-                rec.notes.append(f"robots {waiting} received no command within "
-                                 f"{o.startup_timeout_s:g} s")  # fmt: skip
+                rec.notes.append(
+                    f"robots {waiting} received no command within {o.startup_timeout_s:g} s"
+                )
                 return Outcome.FAILED
         elif rec.all_reached and len(monitor.goals) == len(sc.robots):
             _progress(o, monitor, now - t0)
@@ -680,8 +796,10 @@ def _progress(o: LaunchOptions, monitor: _Monitor, wall_s: float) -> None:
     rec = monitor.recorder
     n_reached = sum(t.reached for t in rec.tracks.values())
     dists = " ".join(f"{rid}:{monitor.dist.get(rid, math.nan):.2f}" for rid in rec.tracks)
-    sys.stderr.write(f"\r  t={monitor.sim_time_s:6.1f} s  reached {n_reached}/{len(rec.tracks)}  "
-                     f"distance to goal [m] {dists}  wall {wall_s:5.1f} s   ")  # fmt: skip
+    sys.stderr.write(
+        f"\r  t={monitor.sim_time_s:6.1f} s  reached {n_reached}/{len(rec.tracks)}  "
+        f"distance to goal [m] {dists}  wall {wall_s:5.1f} s   "
+    )
     sys.stderr.flush()
 
 

@@ -161,24 +161,44 @@ class NavLayout:
         """The layout as a validated :class:`~fleet.schemas.config.Scenario`: positions rounded
         to 1 mm, angles to 0.1 deg, noise to 4 decimals."""
         robots = tuple(
-            RobotSpec(id=k + 1, model=model, start_m=point_mm(self.starts_m[k]),
-                      heading_deg=round(self.headings_deg[k], 1), offset_m=point_mm(self.offsets_m[k]))
+            RobotSpec(
+                id=k + 1,
+                model=model,
+                start_m=point_mm(self.starts_m[k]),
+                heading_deg=round(self.headings_deg[k], 1),
+                offset_m=point_mm(self.offsets_m[k]),
+            )
             for k, model in enumerate(self.models)
-        )  # fmt: skip
+        )
         obstacles = Obstacles(
-            boxes=tuple(Box(center_m=point_mm((cx, cy)), size_m=point_mm((sx, sy)), yaw_deg=round(yaw, 1))
-                        for cx, cy, sx, sy, yaw in self.boxes),
-            circles=tuple(Circle(center_m=point_mm((cx, cy)), radius_m=round(r, 3))
-                          for cx, cy, r in self.circles),
-            walls=tuple(Wall(start_m=point_mm((x0, y0)), end_m=point_mm((x1, y1)),
-                             thickness_m=WALL_THICKNESS_M) for x0, y0, x1, y1 in self.walls),
-        )  # fmt: skip
+            boxes=tuple(
+                Box(center_m=point_mm((cx, cy)), size_m=point_mm((sx, sy)), yaw_deg=round(yaw, 1))
+                for cx, cy, sx, sy, yaw in self.boxes
+            ),
+            circles=tuple(
+                Circle(center_m=point_mm((cx, cy)), radius_m=round(r, 3))
+                for cx, cy, r in self.circles
+            ),
+            walls=tuple(
+                Wall(
+                    start_m=point_mm((x0, y0)),
+                    end_m=point_mm((x1, y1)),
+                    thickness_m=WALL_THICKNESS_M,
+                )
+                for x0, y0, x1, y1 in self.walls
+            ),
+        )
         return Scenario(
-            name=name, description=self.description(), graph="cycle", consensus="goal",
-            goal_tolerance_m=GOAL_TOLERANCE_M, time_limit_s=round(self.time_limit_s, 1),
+            name=name,
+            description=self.description(),
+            graph="cycle",
+            consensus="goal",
+            goal_tolerance_m=GOAL_TOLERANCE_M,
+            time_limit_s=round(self.time_limit_s, 1),
             noise=NoiseConfig(**{key: round(value, 4) for key, value in self.noise.items()}),
-            robots=robots, obstacles=obstacles,
-        )  # fmt: skip
+            robots=robots,
+            obstacles=obstacles,
+        )
 
 
 class _Shapes:
@@ -428,11 +448,20 @@ def _place(rng: np.random.Generator, design: _Design, attempt: int) -> NavLayout
     }
     longest_m = float(np.linalg.norm(goals - starts, axis=1).max())
     return NavLayout(
-        models=models, starts_m=starts, goals_m=goals, offsets_m=offsets, headings_deg=design.headings_deg,
-        boxes=tuple(boxes), circles=tuple(circles), walls=tuple(walls), gap_widths_m=tuple(gaps),
-        pocket_traps=tuple(traps), noise=noise,
-        time_limit_s=float(math.ceil(60.0 + 4.0 * longest_m / CRUISE_M_S)), attempts=attempt,
-    )  # fmt: skip
+        models=models,
+        starts_m=starts,
+        goals_m=goals,
+        offsets_m=offsets,
+        headings_deg=design.headings_deg,
+        boxes=tuple(boxes),
+        circles=tuple(circles),
+        walls=tuple(walls),
+        gap_widths_m=tuple(gaps),
+        pocket_traps=tuple(traps),
+        noise=noise,
+        time_limit_s=float(math.ceil(60.0 + 4.0 * longest_m / CRUISE_M_S)),
+        attempts=attempt,
+    )
 
 
 def _spread_points(rng: np.random.Generator, n: int, arena_m: float) -> np.ndarray | None:

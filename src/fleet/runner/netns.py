@@ -51,8 +51,9 @@ def ip(*args: str, check: bool = True) -> subprocess.CompletedProcess:
         RunError: with ``check``, ``ip`` failed (its message) or did not finish in 20 s.
     """
     try:
-        done = subprocess.run(["ip", *args], capture_output=True, text=True,
-                              timeout=_IP_TIMEOUT_S, check=False)  # fmt: skip
+        done = subprocess.run(
+            ["ip", *args], capture_output=True, text=True, timeout=_IP_TIMEOUT_S, check=False
+        )
     except (OSError, subprocess.TimeoutExpired) as exc:
         if not check:
             return subprocess.CompletedProcess(["ip", *args], 1, "", str(exc))
@@ -77,8 +78,9 @@ def unavailable_reason(probe: str | None = None) -> str | None:
     if made.returncode != 0:
         return f"cannot create a network namespace: {made.stderr.strip()}"
     try:
-        veth = ip("-n", probe, "link", "add", "x0", "type", "veth", "peer", "name", "x1",
-                  check=False)  # fmt: skip
+        veth = ip(
+            "-n", probe, "link", "add", "x0", "type", "veth", "peer", "name", "x1", check=False
+        )
         if veth.returncode != 0:
             return f"cannot create a veth pair: {veth.stderr.strip()}"
     finally:
@@ -181,22 +183,40 @@ def robot_netns(robot_id: int) -> Iterator[RobotNetns]:
     slot = _free_slot(int(tag))
     base = int(NETWORK.network_address) + slot * _SLOT
     addr = [str(ipaddress.IPv4Address(base + k)) for k in range(_SLOT)]
-    link = RobotNetns(robot_id, f"fleet{tag}r{robot_id}", "lan0", addr[1], addr[2], "ser0",
-                      addr[5], addr[6], (f"fl{tag}L", f"fl{tag}S"))  # fmt: skip
+    link = RobotNetns(
+        robot_id,
+        f"fleet{tag}r{robot_id}",
+        "lan0",
+        addr[1],
+        addr[2],
+        "ser0",
+        addr[5],
+        addr[6],
+        (f"fl{tag}L", f"fl{tag}S"),
+    )
     ns = link.namespace
     try:
         ip("netns", "add", ns)
         ip("-n", ns, "link", "set", "lo", "up")
-        pairs = ((link.outer_devs[0], link.lan_dev, link.lan_host, link.lan_addr),
-                 (link.outer_devs[1], link.serial_dev, link.serial_host, link.serial_addr))  # fmt: skip
+        pairs = (
+            (link.outer_devs[0], link.lan_dev, link.lan_host, link.lan_addr),
+            (link.outer_devs[1], link.serial_dev, link.serial_host, link.serial_addr),
+        )
         for outer, inner, host, mine in pairs:
             ip("link", "add", outer, "type", "veth", "peer", "name", inner, "netns", ns)
             ip("addr", "add", f"{host}/30", "dev", outer)
             ip("link", "set", outer, "up")
             ip("-n", ns, "addr", "add", f"{mine}/30", "dev", inner)
             ip("-n", ns, "link", "set", inner, "up")
-        log.info("robot %d: namespace %s, LAN %s-%s, serial %s-%s", robot_id, ns, link.lan_host,
-                 link.lan_addr, link.serial_host, link.serial_addr)  # fmt: skip
+        log.info(
+            "robot %d: namespace %s, LAN %s-%s, serial %s-%s",
+            robot_id,
+            ns,
+            link.lan_host,
+            link.lan_addr,
+            link.serial_host,
+            link.serial_addr,
+        )
         yield link
     finally:
         _teardown(link)

@@ -74,9 +74,15 @@ class ProcessGroup:
         self.children: list[Child] = []
 
     def start(self, name: str, args: list[str], env: dict[str, str] | None = None) -> Child:
-        """Start ``python -m fleet.cli *args`` with stdout and stderr to ``<log_dir>/<name>.log``."""
-        child = Child(name, self._spawn(name, args, env, "wb"), self.log_dir / f"{name}.log",
-                      tuple(args), tuple((env or {}).items()))  # fmt: skip
+        """Start ``python -m fleet.cli *args`` with stdout and stderr to
+        ``<log_dir>/<name>.log``."""
+        child = Child(
+            name,
+            self._spawn(name, args, env, "wb"),
+            self.log_dir / f"{name}.log",
+            tuple(args),
+            tuple((env or {}).items()),
+        )
         self.children.append(child)
         log.debug("started %s (pid %d): %s", name, child.pid, " ".join(args))
         return child
@@ -137,8 +143,12 @@ class ProcessGroup:
             try:
                 child.proc.wait(timeout=remaining)
             except subprocess.TimeoutExpired:
-                log.warning("%s (pid %d) did not stop in %.1f s: killing it", child.name, child.pid,
-                            timeout_s)  # fmt: skip
+                log.warning(
+                    "%s (pid %d) did not stop in %.1f s: killing it",
+                    child.name,
+                    child.pid,
+                    timeout_s,
+                )
                 child.proc.kill()
                 child.proc.wait(timeout=5.0)
         return {c.name: c.exited() for c in self.children}

@@ -39,8 +39,15 @@ def random_scenario(
             continue
         ring = 0.8 * n / math.pi
         phase = rng.uniform(0, math.tau)
-        offsets = np.array([[ring * math.cos(phase + math.tau * k / n), ring * math.sin(phase + math.tau * k / n)]
-                            for k in range(n)])  # fmt: skip
+        offsets = np.array(
+            [
+                [
+                    ring * math.cos(phase + math.tau * k / n),
+                    ring * math.sin(phase + math.tau * k / n),
+                ]
+                for k in range(n)
+            ]
+        )
         goals = closed_form_goals(cycle_graph(n), starts, offsets)
         if not _apart(goals, _ROBOT_CLEAR_M) or np.any(
             np.linalg.norm(goals - starts, axis=1) < 0.5
@@ -78,12 +85,27 @@ def _scenario(name: str, starts, offsets, boxes, rng: np.random.Generator) -> Sc
     for k, (s, d) in enumerate(zip(starts, offsets, strict=True)):
         model = "p3at" if rng.random() < 0.3 else "p3dx"
         heading = float(rng.uniform(-180, 180))
-        robots.append(RobotSpec(id=k + 1, model=model, start_m=point_mm(s),
-                                heading_deg=round(heading, 1), offset_m=point_mm(d)))  # fmt: skip
-    box_specs = tuple(Box(center_m=point_mm(centre), size_m=point_mm(size), yaw_deg=round(yaw, 1))
-                      for centre, _r, size, yaw in boxes)  # fmt: skip
-    return Scenario(name=name, graph="cycle", consensus="goal", time_limit_s=240.0,
-                    robots=tuple(robots), obstacles=Obstacles(boxes=box_specs))  # fmt: skip
+        robots.append(
+            RobotSpec(
+                id=k + 1,
+                model=model,
+                start_m=point_mm(s),
+                heading_deg=round(heading, 1),
+                offset_m=point_mm(d),
+            )
+        )
+    box_specs = tuple(
+        Box(center_m=point_mm(centre), size_m=point_mm(size), yaw_deg=round(yaw, 1))
+        for centre, _r, size, yaw in boxes
+    )
+    return Scenario(
+        name=name,
+        graph="cycle",
+        consensus="goal",
+        time_limit_s=240.0,
+        robots=tuple(robots),
+        obstacles=Obstacles(boxes=box_specs),
+    )
 
 
 def point_mm(xy: Sequence[float]) -> tuple[float, float]:
@@ -121,14 +143,23 @@ def bench_scenario(
         sign = 1.0 if k % 2 else -1.0
         # ξ_k = start - δ_k alternates between (0, -sign·travel) and its opposite along the
         # cycle, so consensus (ξ -> about 0) sends robot k to (x, sign·travel): parallel lanes.
-        robots.append(RobotSpec(id=k + 1, model="p3at" if k % 3 == 2 else "p3dx",
-                                start_m=point_mm((x, 0.0)), heading_deg=90.0 * sign,
-                                offset_m=point_mm((x, sign * travel_m))))  # fmt: skip
+        robots.append(
+            RobotSpec(
+                id=k + 1,
+                model="p3at" if k % 3 == 2 else "p3dx",
+                start_m=point_mm((x, 0.0)),
+                heading_deg=90.0 * sign,
+                offset_m=point_mm((x, sign * travel_m)),
+            )
+        )
     return Scenario(
         name=f"bench{n}",
         description=f"{n} robots in a row, alternate ones driving {travel_m:g} m up and down",
-        graph="cycle", consensus=style, time_limit_s=round(time_limit_s, 1), robots=tuple(robots),
-    )  # fmt: skip
+        graph="cycle",
+        consensus=style,
+        time_limit_s=round(time_limit_s, 1),
+        robots=tuple(robots),
+    )
 
 
 def bench_scenario_toml(n: int, **kwargs: float | str) -> str:

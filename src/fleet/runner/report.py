@@ -137,21 +137,27 @@ class RunRecorder:
         robots = []
         for tr in self.tracks.values():
             final = tr.rows[-1][1:3] if tr.rows else tr.start
-            robots.append({
-                "id": tr.robot_id,
-                "model": tr.model,
-                "start": [round(v, 4) for v in tr.start],
-                "goal": [round(v, 4) for v in tr.goal] if tr.goal else None,
-                "final": [round(float(v), 4) for v in final],
-                "final_error_m": round(math.dist(final, tr.goal), 4) if tr.goal else None,
-                "reached": tr.reached,
-                "status": "reached" if tr.reached else "unreachable" if tr.unreachable else "not reached",
-                "time_to_goal_s": round(tr.reached_at_s, 3) if tr.reached else None,
-                "path_length_m": round(tr.path_length_m, 4),
-                "min_obstacle_clearance_m": _finite(tr.min_obstacle_clearance_m),
-                "min_robot_separation_m": _finite(tr.min_robot_separation_m),
-                "contacts_reported": self.robot_reported_contacts.get(tr.robot_id),
-            })  # fmt: skip
+            robots.append(
+                {
+                    "id": tr.robot_id,
+                    "model": tr.model,
+                    "start": [round(v, 4) for v in tr.start],
+                    "goal": [round(v, 4) for v in tr.goal] if tr.goal else None,
+                    "final": [round(float(v), 4) for v in final],
+                    "final_error_m": round(math.dist(final, tr.goal), 4) if tr.goal else None,
+                    "reached": tr.reached,
+                    "status": "reached"
+                    if tr.reached
+                    else "unreachable"
+                    if tr.unreachable
+                    else "not reached",
+                    "time_to_goal_s": round(tr.reached_at_s, 3) if tr.reached else None,
+                    "path_length_m": round(tr.path_length_m, 4),
+                    "min_obstacle_clearance_m": _finite(tr.min_obstacle_clearance_m),
+                    "min_robot_separation_m": _finite(tr.min_robot_separation_m),
+                    "contacts_reported": self.robot_reported_contacts.get(tr.robot_id),
+                }
+            )
         lat = percentiles(self.latency_ms)
         cyc = percentiles(self.cycle_ms)
         reported = int(sum(self.robot_reported_contacts.values()))
@@ -210,10 +216,30 @@ def write_outputs(recorder: RunRecorder, report: dict, out_dir: Path) -> dict[st
         writer.writerow(["t", "robot", "source", "x", "y", "theta", "v", "omega"])
         for tr in recorder.tracks.values():
             for t, x, y, th, v, w, ox, oy, oth in tr.rows:
-                writer.writerow([f"{t:.3f}", tr.robot_id, "truth", f"{x:.4f}", f"{y:.4f}",
-                                 f"{th:.4f}", f"{v:.4f}", f"{w:.4f}"])  # fmt: skip
-                writer.writerow([f"{t:.3f}", tr.robot_id, "odom", f"{ox:.4f}", f"{oy:.4f}",
-                                 f"{oth:.4f}", f"{v:.4f}", f"{w:.4f}"])  # fmt: skip
+                writer.writerow(
+                    [
+                        f"{t:.3f}",
+                        tr.robot_id,
+                        "truth",
+                        f"{x:.4f}",
+                        f"{y:.4f}",
+                        f"{th:.4f}",
+                        f"{v:.4f}",
+                        f"{w:.4f}",
+                    ]
+                )
+                writer.writerow(
+                    [
+                        f"{t:.3f}",
+                        tr.robot_id,
+                        "odom",
+                        f"{ox:.4f}",
+                        f"{oy:.4f}",
+                        f"{oth:.4f}",
+                        f"{v:.4f}",
+                        f"{w:.4f}",
+                    ]
+                )
     plot_trajectory(recorder, paths["trajectory_png"])
     plot_speeds(recorder, paths["speeds_png"])
     return paths

@@ -526,6 +526,7 @@ def decode_sync2_reply(body: bytes) -> tuple[str, str, str]:
 
 # (field, kind) in the order ARIA's ArConfigPacketReader reads them (docs/arcos.md,
 # "CONFIG reply"); kinds: "s" NUL-terminated string, "B" uint8, "H" uint16 LE.
+# A table in packet order, several fields per row so it reads beside the reference (fmt: skip).
 _CONFIG_FIELDS: tuple[tuple[str, str], ...] = (
     ("robot_type", "s"), ("subtype", "s"), ("serial", "s"), ("four_mots", "B"),
     ("rot_vel_top_deg_s", "H"), ("trans_vel_top_mm_s", "H"),
@@ -737,13 +738,18 @@ def encode_sim_stat(stat: SimStat) -> bytes:
         _u("sim_interval_ms", stat.sim_interval_ms, 16),
         _u("real_interval_ms", stat.real_interval_ms, 16),
         _u("last_interval_ms", stat.last_interval_ms, 16),
-        stat.true_x_mm, stat.true_y_mm, stat.true_z_mm, stat.true_th_deg,
-    )  # fmt: skip
+        stat.true_x_mm,
+        stat.true_y_mm,
+        stat.true_z_mm,
+        stat.true_th_deg,
+    )
     first, second = stat.strings
     return frame(
-        bytes((SIMSTAT_REPLY,)) + _cstring("strings[0]", first) + _cstring("strings[1]", second)
+        bytes((SIMSTAT_REPLY,))
+        + _cstring("strings[0]", first)
+        + _cstring("strings[1]", second)
         + nums
-    )  # fmt: skip
+    )
 
 
 def decode_sim_stat(body: bytes) -> SimStat:
@@ -770,10 +776,16 @@ def decode_sim_stat(body: bytes) -> SimStat:
         )
     flags, sim_ms, real_ms, last_ms, x, y, z, th = _SIMSTAT_NUMS.unpack_from(body, pos)
     return SimStat(
-        true_x_mm=x, true_y_mm=y, true_th_deg=th, true_z_mm=z, flags=flags,
-        sim_interval_ms=sim_ms, real_interval_ms=real_ms, last_interval_ms=last_ms,
+        true_x_mm=x,
+        true_y_mm=y,
+        true_th_deg=th,
+        true_z_mm=z,
+        flags=flags,
+        sim_interval_ms=sim_ms,
+        real_interval_ms=real_ms,
+        last_interval_ms=last_ms,
         strings=(strings[0], strings[1]),
-    )  # fmt: skip
+    )
 
 
 # --------------------------------------------------------------------------- conversion

@@ -38,6 +38,7 @@ __all__ = [
     "Wall",
     "ZenohSettings",
     "builtin_scenario_names",
+    "dump_fleet_config",
     "dump_scenario",
     "load_fleet_config",
     "load_scenario",
@@ -320,7 +321,8 @@ class FleetRobot(_Strict):
 
 
 class FleetConfig(_Strict):
-    """A fleet: its name, scenario, mode, consensus style, Zenoh settings, safety and robot links."""
+    """A fleet: its name, scenario, mode, consensus style, Zenoh settings,
+    safety and robot links."""
 
     fleet: str = Field(pattern=r"^[A-Za-z0-9_\-]+$")
     scenario: str
@@ -333,7 +335,8 @@ class FleetConfig(_Strict):
     # Mutual TLS and the router's access control (fleet.schemas.security); None: off.
     security: SecurityConfig | None = None
     robots: tuple[FleetRobot, ...] = Field(min_length=1)
-    # Sequential mode: the most rounds per second (Hz) the master runs; other modes answer every SIP.
+    # Sequential mode: the most rounds per second (Hz) the master runs;
+    # other modes answer every SIP.
     control_rate_hz: float = Field(default=10.0, gt=0.0, le=100.0)
     source_dir: Annotated[str, Field(exclude=True)] = "."
 
@@ -361,14 +364,18 @@ class FleetConfig(_Strict):
             return self.zenoh
         z = self.zenoh
         if z.mode == "peer":
-            raise SchemaError("[security] needs every fleet process to be a client of the "
-                              'router: remove [zenoh] mode = "peer"')  # fmt: skip
-        return z.model_copy(update={
-            "tls": self.security.files(cert_name, Path(self.source_dir)),
-            "connect": tuple(tls_endpoint(e) for e in z.connect),
-            "listen": tuple(tls_endpoint(e) for e in z.listen),
-            "multicast_scouting": False,
-        })  # fmt: skip
+            raise SchemaError(
+                "[security] needs every fleet process to be a client of the "
+                'router: remove [zenoh] mode = "peer"'
+            )
+        return z.model_copy(
+            update={
+                "tls": self.security.files(cert_name, Path(self.source_dir)),
+                "connect": tuple(tls_endpoint(e) for e in z.connect),
+                "listen": tuple(tls_endpoint(e) for e in z.listen),
+                "multicast_scouting": False,
+            }
+        )
 
     def link_for(self, robot_id: int) -> str:
         """The link spec of ``robot_id``; KeyError if absent."""
@@ -437,6 +444,14 @@ def dump_scenario(scenario: Scenario) -> str:
     Fields left at their defaults are left out; floats are written exactly (shortest repr).
     """
     return tomli_w.dumps(scenario.model_dump(mode="json", exclude_defaults=True))
+
+
+def dump_fleet_config(config: FleetConfig) -> str:
+    """``config`` as TOML text that :func:`load_fleet_config` reads back into an equal config.
+
+    Only the fields that were given are written, so the defaults stay the reader's.
+    """
+    return tomli_w.dumps(config.model_dump(mode="json", exclude_unset=True))
 
 
 def builtin_scenario_names() -> tuple[str, ...]:

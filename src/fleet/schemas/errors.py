@@ -6,4 +6,5 @@ __all__ = ["SchemaError"]
 
 
 class SchemaError(FleetError):
-    """Bytes or a file that is not a valid message, packet, scenario or config; the text says why."""
+    """Bytes or a file that is not a valid message, packet, scenario or config;
+    the text says why."""

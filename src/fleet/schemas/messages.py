@@ -141,9 +141,10 @@ class RobotStatus(Message):
 
     Fields: model, mode, phase, link_up, motors_enabled, estopped, last_command_age_s (s since the
     last accepted command, -1 when none yet), latency_p50_ms and latency_p99_ms (sense-to-command,
-    docs/design.md, "Timing and latency"), cycle_p50_ms, commands_accepted, commands_rejected, dropped_invalid (payloads
-    that failed to decode), dropped_packets (bad ARCOS packets), neighbour_age_ms (decentralized:
-    age of the oldest neighbour state used), waiting_for (neighbour ids being waited for), note.
+    docs/design.md, "Timing and latency"), cycle_p50_ms, commands_accepted, commands_rejected,
+    dropped_invalid (payloads that failed to decode), dropped_packets (bad ARCOS packets),
+    neighbour_age_ms (decentralized: age of the oldest neighbour state used),
+    waiting_for (neighbour ids being waited for), note.
 
     Robot fidelity: max_v_m_s and max_omega_rad_s are the limits commands are clamped to (the
     model's, lowered to the robot's CONFIG; 0 before the link is up); sonar_discs the discs
@@ -151,11 +152,12 @@ class RobotStatus(Message):
     contacts the contact events so far; sip_bursts / sips_superseded the SIP bursts after a
     gap and the older SIPs in them not used; loop_stalls the agent's own stalls beyond the
     command timeout; pose_source where the world pose was anchored ("state_file",
-    "initial_pose", "scenario_start_assumed", "simulator"); allow_teleop whether teleop is accepted, and
-    teleop_accepted / teleop_rejected the teleop commands judged; controller who commands the
-    robot ("master", "local": its own controller, in decentralized mode or after a master
-    failover, "none"), master_alive whether the master's token is seen, handovers the
-    master-to-local and local-to-master handovers so far.
+    "initial_pose", "scenario_start_assumed", "simulator"); allow_teleop whether teleop is
+    accepted, and teleop_accepted / teleop_rejected the teleop commands judged;
+    controller who commands the robot ("master", "local": its own controller,
+    in decentralized mode or after a master failover, "none"),
+    master_alive whether the master's token is seen, handovers the master-to-local and
+    local-to-master handovers so far.
     """
 
     schema_name: ClassVar[str] = "fleet.RobotStatus"

@@ -96,8 +96,9 @@ class SecurityConfig(_Strict):
                 hint = (
                     "fleet keys init DIR" if field == "ca" else f"fleet keys issue DIR ROLE {name}"
                 )
-                raise SchemaError(f"[security] {field}: {path} does not exist (make it with "
-                                  f"`{hint}`)")  # fmt: skip
+                raise SchemaError(
+                    f"[security] {field}: {path} does not exist (make it with `{hint}`)"
+                )
             out[field] = str(path.resolve())
         return TlsFiles(verify_name=self.verify_name, **out)
 

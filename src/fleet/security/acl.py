@@ -26,10 +26,10 @@ Who may do what (``P`` = ``fleet/<fleet>``):
 - robot k's agent (``robot-<k>``): publish its own ``pose``, ``sonar``, ``status`` and its
   consensus state ``P/consensus/k`` (and its own ``goal`` when the fleet is decentralized or
   has master failover, where the agent computes goals), serve its own ``state`` and the goals
-  it holds (``P/robot/*/goal``) and the e-stop latch (``P/estop/latch``), hold its token ``P/alive/robot/k``; subscribe to its own
-  ``cmd_vel``, ``teleop`` and ``status``, the e-stop keys, its graph neighbours' consensus
-  states, every robot's ``pose`` and ``goal``; ask for goals and the e-stop latch; watch
-  ``P/alive/**``;
+  it holds (``P/robot/*/goal``) and the e-stop latch (``P/estop/latch``),
+  hold its token ``P/alive/robot/k``; subscribe to its own ``cmd_vel``, ``teleop`` and ``status``,
+  the e-stop keys, its graph neighbours' consensus states, every robot's ``pose`` and ``goal``;
+  ask for goals and the e-stop latch; watch ``P/alive/**``;
 - the master: publish every robot's ``cmd_vel`` and ``goal``; hold ``P/alive/master``; serve the
   e-stop latch; subscribe
   to and ask for anything under ``P``; watch ``P/alive/**``;
@@ -125,15 +125,28 @@ def access_control(config: FleetConfig, scenario: Scenario | None = None) -> dic
     for r in config.robots:
         g = _Grants()
         rid = r.id
-        g.add(_PUBLISH, keys.pose(f, rid), keys.sonar(f, rid), keys.status(f, rid),
-              keys.consensus(f, rid), keys.estop(f))  # fmt: skip
+        g.add(
+            _PUBLISH,
+            keys.pose(f, rid),
+            keys.sonar(f, rid),
+            keys.status(f, rid),
+            keys.consensus(f, rid),
+            keys.estop(f),
+        )
         if own_goals:
             g.add(_PUBLISH, keys.goal(f, rid))
         g.add(_SERVE, keys.state(f, rid), keys.all_robots(f, "goal"), keys.estop_latch(f))
         g.add(_TOKEN, keys.alive_robot(f, rid))
-        g.add(_SUBSCRIBE, keys.cmd_vel(f, rid), keys.teleop(f, rid), keys.status(f, rid),
-              keys.estop(f), keys.estop_release(f), keys.all_robots(f, "pose"),
-              keys.all_robots(f, "goal"))  # fmt: skip
+        g.add(
+            _SUBSCRIBE,
+            keys.cmd_vel(f, rid),
+            keys.teleop(f, rid),
+            keys.status(f, rid),
+            keys.estop(f),
+            keys.estop_release(f),
+            keys.all_robots(f, "pose"),
+            keys.all_robots(f, "goal"),
+        )
         g.add(_SUBSCRIBE, *(keys.consensus(f, j) for j in _neighbours(sc, rid)))
         g.add(_ASK, keys.all_robots(f, "goal"), keys.estop_latch(f))
         g.add(_WATCH, alive)
@@ -174,8 +187,15 @@ def access_control(config: FleetConfig, scenario: Scenario | None = None) -> dic
         ids = []
         for (message, flow), key_exprs in grants.by_kind.items():
             rule_id = f"{sid} {message} {flow}"
-            rules.append({"id": rule_id, "messages": [message], "flows": [flow],
-                          "permission": "allow", "key_exprs": list(key_exprs)})  # fmt: skip
+            rules.append(
+                {
+                    "id": rule_id,
+                    "messages": [message],
+                    "flows": [flow],
+                    "permission": "allow",
+                    "key_exprs": list(key_exprs),
+                }
+            )
             ids.append(rule_id)
         subj.append({"id": sid, "cert_common_names": list(cns)})
         policies.append({"id": sid, "rules": ids, "subjects": [sid]})
@@ -192,8 +212,12 @@ def acl_json5(config: FleetConfig, scenario: Scenario | None = None) -> str:
     """:func:`access_control` as the JSON5 a Zenoh config file takes (``access_control: {...}``),
     one rule, subject and policy per line."""
     acl = access_control(config, scenario)
-    lines = ["{", "  access_control: {", f"    enabled: {json.dumps(acl['enabled'])},",
-             f"    default_permission: {json.dumps(acl['default_permission'])},"]  # fmt: skip
+    lines = [
+        "{",
+        "  access_control: {",
+        f"    enabled: {json.dumps(acl['enabled'])},",
+        f"    default_permission: {json.dumps(acl['default_permission'])},",
+    ]
     for section in ("rules", "subjects", "policies"):
         lines.append(f"    {section}: [")
         lines += [f"      {json.dumps(item)}," for item in acl[section]]

@@ -24,8 +24,9 @@ __all__ = ["add_parsers"]
 
 def _cmd_router(args: argparse.Namespace) -> int:
     if not logging.getLogger().handlers:
-        logging.basicConfig(level=logging.INFO,
-                            format="%(asctime)s %(name)s %(levelname)s %(message)s")  # fmt: skip
+        logging.basicConfig(
+            level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s"
+        )
     config = load_fleet_config(args.config) if args.config is not None else None
     listen = tuple(args.listen)
     tls, acl = None, None
@@ -56,15 +57,28 @@ def _cmd_acl(args: argparse.Namespace) -> int:
 def add_parsers(sub: argparse._SubParsersAction) -> None:
     """Add ``router``, ``keys`` and ``acl`` to the CLI's subparsers."""
     p = sub.add_parser("router", help="run the fleet's Zenoh router (every process connects to it)")
-    p.add_argument("--config", type=Path, default=None, metavar="FLEET.toml",
-                   help="fleet config: with a [security] section the router listens on TLS "
-                        "only, requires fleet certificates (mTLS) and applies the generated "
-                        "access control")  # fmt: skip
-    p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
-                   help="endpoint to listen on (repeatable; default tcp/0.0.0.0:7447, "
-                        "tls/0.0.0.0:7447 with [security])")  # fmt: skip
-    p.add_argument("--no-acl", action="store_true",
-                   help="with [security]: TLS and certificates only, no access control")  # fmt: skip
+    p.add_argument(
+        "--config",
+        type=Path,
+        default=None,
+        metavar="FLEET.toml",
+        help="fleet config: with a [security] section the router listens on TLS "
+        "only, requires fleet certificates (mTLS) and applies the generated "
+        "access control",
+    )
+    p.add_argument(
+        "--listen",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="endpoint to listen on (repeatable; default tcp/0.0.0.0:7447, "
+        "tls/0.0.0.0:7447 with [security])",
+    )
+    p.add_argument(
+        "--no-acl",
+        action="store_true",
+        help="with [security]: TLS and certificates only, no access control",
+    )
     p.set_defaults(func=_cmd_router)
 
     p = sub.add_parser("keys", help="the fleet's certificate authority: init, issue")
@@ -76,12 +90,20 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     q = ks.add_parser("issue", help="issue DIR/NAME.crt and DIR/NAME.key, signed by the CA")
     q.add_argument("dir", type=Path, metavar="DIR")
     q.add_argument("role", choices=ROLES, metavar="ROLE", help=f"one of {', '.join(ROLES)}")
-    q.add_argument("name", metavar="NAME",
-                   help="the certificate's common name: router, master, robot-<id>, operator, "
-                        "sim (the names [security] expects by default), or another operator's")  # fmt: skip
-    q.add_argument("--host", action="append", default=[], metavar="HOST",
-                   help="router: a host name or IP address clients connect to (repeatable; "
-                        "localhost and 127.0.0.1 are always added)")  # fmt: skip
+    q.add_argument(
+        "name",
+        metavar="NAME",
+        help="the certificate's common name: router, master, robot-<id>, operator, "
+        "sim (the names [security] expects by default), or another operator's",
+    )
+    q.add_argument(
+        "--host",
+        action="append",
+        default=[],
+        metavar="HOST",
+        help="router: a host name or IP address clients connect to (repeatable; "
+        "localhost and 127.0.0.1 are always added)",
+    )
     q.set_defaults(func=_cmd_keys_issue)
 
     p = sub.add_parser("acl", help="print the router's access control (JSON5) for a fleet config")

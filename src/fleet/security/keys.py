@@ -1,4 +1,5 @@
-"""The fleet's certificate authority: ``fleet keys init DIR`` and ``fleet keys issue DIR ROLE NAME``.
+"""The fleet's certificate authority: ``fleet keys init DIR`` and ``fleet keys issue DIR ROLE
+NAME``.
 
 One directory holds the fleet's keys, as PEM files:
 
@@ -363,5 +364,7 @@ def verify_issued(ca: Path, cert: Path) -> None:
         raise SecurityError(f"{cert} was not issued by the CA {ca}") from None
     now = _now()
     if not (leaf.not_valid_before_utc <= now <= leaf.not_valid_after_utc):
-        raise SecurityError(f"{cert} is not valid now (valid {leaf.not_valid_before_utc} to "
-                            f"{leaf.not_valid_after_utc})")  # fmt: skip
+        raise SecurityError(
+            f"{cert} is not valid now (valid {leaf.not_valid_before_utc} to "
+            f"{leaf.not_valid_after_utc})"
+        )

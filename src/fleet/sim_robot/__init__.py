@@ -2,8 +2,9 @@
 
 ``world`` (pure numpy, no I/O) holds unicycle robots, obstacles, sonar, contacts and odometry;
 ``server`` serves each simulated robot as a Pioneer running ARCOS on TCP (MobileSim convention:
-ports 8101, 8102, ...) and publishes ground truth on Zenoh; ``commands`` is ``fleet sim``. Layering: imports ``fleet.schemas``,
-``fleet.control.models`` and ``fleet.bus`` only, never ``fleet.agent`` or ``fleet.master``.
+ports 8101, 8102, ...) and publishes ground truth on Zenoh; ``commands`` is ``fleet sim``.
+Layering: imports ``fleet.schemas``, ``fleet.control.models`` and ``fleet.bus`` only,
+never ``fleet.agent`` or ``fleet.master``.
 """
 
 from fleet.sim_robot.errors import SimError

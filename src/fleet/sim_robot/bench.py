@@ -65,10 +65,14 @@ def bench_scenario(n_robots: int) -> Scenario:
         raise SimError(f"need at least one robot, got {n_robots}")
     cols = math.ceil(math.sqrt(n_robots))
     robots = tuple(
-        RobotSpec(id=k + 1, model="p3dx", start_m=(3.0 * (k % cols), 3.0 * (k // cols)),
-                  heading_deg=(37 * k) % 360)
+        RobotSpec(
+            id=k + 1,
+            model="p3dx",
+            start_m=(3.0 * (k % cols), 3.0 * (k // cols)),
+            heading_deg=(37 * k) % 360,
+        )
         for k in range(n_robots)
-    )  # fmt: skip
+    )
     rows = math.ceil(n_robots / cols)
     boxes = tuple(
         Box(center_m=(3.0 * i + 1.5, 3.0 * j + 1.5), size_m=(0.6, 0.4), yaw_deg=15 * (i + j))
@@ -269,10 +273,19 @@ def build_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentPar
     """Add ``sim`` to the ``fleet bench`` subparsers."""
     p = subparsers.add_parser("sim", help="simulated world steps/s and sonar rays/s")
     p.add_argument("--json", action="store_true", help="print machine-readable rows")
-    p.add_argument("--robots", type=comma_list(int), default=ROBOT_COUNTS, metavar="N,...",
-                   help="robot counts to time (default 3,10,50)")  # fmt: skip
-    p.add_argument("--budget-s", type=float, default=_BUDGET_S,
-                   help="wall time per configuration (s, default 2)")  # fmt: skip
+    p.add_argument(
+        "--robots",
+        type=comma_list(int),
+        default=ROBOT_COUNTS,
+        metavar="N,...",
+        help="robot counts to time (default 3,10,50)",
+    )
+    p.add_argument(
+        "--budget-s",
+        type=float,
+        default=_BUDGET_S,
+        help="wall time per configuration (s, default 2)",
+    )
     p.set_defaults(func=cli)
     return p
 

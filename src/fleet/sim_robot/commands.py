@@ -74,19 +74,40 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("sim", help="simulate a scenario's robots as ARCOS robots on TCP ports")
     p.add_argument("scenario", help="built-in scenario name or a TOML path")
     add_common_options(p)
-    p.add_argument("--port-base", type=int, default=DEFAULT_PORT_BASE, metavar="PORT",
-                   help="TCP port of the first robot (default 8101; 0: any free ports)")  # fmt: skip
-    p.add_argument("--time-scale", type=float, default=1.0, metavar="K",
-                   help="simulated seconds per wall second (default 1)")  # fmt: skip
+    p.add_argument(
+        "--port-base",
+        type=int,
+        default=DEFAULT_PORT_BASE,
+        metavar="PORT",
+        help="TCP port of the first robot (default 8101; 0: any free ports)",
+    )
+    p.add_argument(
+        "--time-scale",
+        type=float,
+        default=1.0,
+        metavar="K",
+        help="simulated seconds per wall second (default 1)",
+    )
     p.add_argument("--seed", type=int, default=0, metavar="S", help="noise seed (default 0)")
-    p.add_argument("--host", default="127.0.0.1",
-                   help="address the robots' ARCOS ports listen on (default 127.0.0.1; 0.0.0.0 "
-                        "for agents on other machines)")  # fmt: skip
-    p.add_argument("--no-zenoh", action="store_true",
-                   help="do not join Zenoh at all (no ground truth published)")  # fmt: skip
-    p.add_argument("--rear-sonar", type=comma_list(int), default=(), metavar="ID,...",
-                   help="robots that carry the rear sonar ring (a P3-AT then has 16 discs; also "
-                        "a scenario's rear_sonar = true)")  # fmt: skip
+    p.add_argument(
+        "--host",
+        default="127.0.0.1",
+        help="address the robots' ARCOS ports listen on (default 127.0.0.1; 0.0.0.0 "
+        "for agents on other machines)",
+    )
+    p.add_argument(
+        "--no-zenoh",
+        action="store_true",
+        help="do not join Zenoh at all (no ground truth published)",
+    )
+    p.add_argument(
+        "--rear-sonar",
+        type=comma_list(int),
+        default=(),
+        metavar="ID,...",
+        help="robots that carry the rear sonar ring (a P3-AT then has 16 discs; also "
+        "a scenario's rear_sonar = true)",
+    )
     p.set_defaults(func=_cmd_sim)
 
 

@@ -167,9 +167,17 @@ def ray_rect_hits(
     that face's normal (1 for an origin inside).
     """
     t, cos_inc = ray_rect_hits_xy(
-        o[..., 0], o[..., 1], d[..., 0], d[..., 1], c[..., 0], c[..., 1], u[..., 0], u[..., 1],
-        h[..., 0], h[..., 1],
-    )  # fmt: skip
+        o[..., 0],
+        o[..., 1],
+        d[..., 0],
+        d[..., 1],
+        c[..., 0],
+        c[..., 1],
+        u[..., 0],
+        u[..., 1],
+        h[..., 0],
+        h[..., 1],
+    )
     return t, cos_inc
 
 

@@ -92,11 +92,19 @@ _MOTION = frozenset(
 )
 _IGNORED = frozenset(
     {
-        Command.SETA, Command.SETRA, Command.MOVE, Command.HEAD,
-        Command.DHEAD, Command.BUMPSTALL, Command.SONAR_CYCLE, Command.HOSTBAUD, Command.ESTALL,
-        Command.SIM_RESET, Command.SIM_EXIT,
+        Command.SETA,
+        Command.SETRA,
+        Command.MOVE,
+        Command.HEAD,
+        Command.DHEAD,
+        Command.BUMPSTALL,
+        Command.SONAR_CYCLE,
+        Command.HOSTBAUD,
+        Command.ESTALL,
+        Command.SIM_RESET,
+        Command.SIM_EXIT,
     }
-)  # fmt: skip
+)
 
 
 @dataclass(eq=False)
@@ -159,18 +167,47 @@ def sim_config(
     decel = round(model.max_decel_m_s2 * 1000.0)
     alpha = round(math.degrees(model.max_alpha_rad_s2))
     return arcos.RobotConfig(
-        robot_type="Pioneer", subtype=model.name, serial="SIM", four_mots=0,
-        rot_vel_top_deg_s=w_deg_s, trans_vel_top_mm_s=v_mm_s,
-        rot_accel_top_deg_s2=alpha, trans_accel_top_mm_s2=max(accel, decel), pwm_max=1000,
-        name=ROBOT_NAME, sip_cycle_ms=SIP_PERIOD_NS // 1_000_000, host_baud=0, aux1_baud=0,
-        has_gripper=0, front_sonar=1, rear_sonar=1 if rear_sonar else 0, low_battery_dv=110,
-        rev_count=16570, watchdog_ms=WATCHDOG_NS // 1_000_000, normal_mpacs=0, stall_val=200,
-        stall_count=100, joy_vel_mm_s=300, joy_rot_vel_deg_s=50, rot_vel_max_deg_s=w_deg_s,
-        trans_vel_max_mm_s=v_mm_s, rot_accel_deg_s2=alpha, rot_decel_deg_s2=alpha, rot_kp=40,
-        rot_kv=20, rot_ki=0, trans_accel_mm_s2=accel, trans_decel_mm_s2=decel, trans_kp=40,
-        trans_kv=30, trans_ki=0, front_bumps=5, rear_bumps=5, has_charger=0,
+        robot_type="Pioneer",
+        subtype=model.name,
+        serial="SIM",
+        four_mots=0,
+        rot_vel_top_deg_s=w_deg_s,
+        trans_vel_top_mm_s=v_mm_s,
+        rot_accel_top_deg_s2=alpha,
+        trans_accel_top_mm_s2=max(accel, decel),
+        pwm_max=1000,
+        name=ROBOT_NAME,
+        sip_cycle_ms=SIP_PERIOD_NS // 1_000_000,
+        host_baud=0,
+        aux1_baud=0,
+        has_gripper=0,
+        front_sonar=1,
+        rear_sonar=1 if rear_sonar else 0,
+        low_battery_dv=110,
+        rev_count=16570,
+        watchdog_ms=WATCHDOG_NS // 1_000_000,
+        normal_mpacs=0,
+        stall_val=200,
+        stall_count=100,
+        joy_vel_mm_s=300,
+        joy_rot_vel_deg_s=50,
+        rot_vel_max_deg_s=w_deg_s,
+        trans_vel_max_mm_s=v_mm_s,
+        rot_accel_deg_s2=alpha,
+        rot_decel_deg_s2=alpha,
+        rot_kp=40,
+        rot_kv=20,
+        rot_ki=0,
+        trans_accel_mm_s2=accel,
+        trans_decel_mm_s2=decel,
+        trans_kp=40,
+        trans_kv=30,
+        trans_ki=0,
+        front_bumps=5,
+        rear_bumps=5,
+        has_charger=0,
         sonar_cycle_ms=FIRING_PERIOD_NS // 1_000_000,
-    )  # fmt: skip
+    )
 
 
 class _SimWorld(World):

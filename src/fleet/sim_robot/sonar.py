@@ -85,9 +85,17 @@ def in_beam(
     because it runs on every candidate pair.
     """
     return _in_beam_xy(
-        origins[..., 0], origins[..., 1], heading_u[..., 0], heading_u[..., 1], cos_half,
-        sin_half, reach, centres[..., 0], centres[..., 1], bounds,
-    )  # fmt: skip
+        origins[..., 0],
+        origins[..., 1],
+        heading_u[..., 0],
+        heading_u[..., 1],
+        cos_half,
+        sin_half,
+        reach,
+        centres[..., 0],
+        centres[..., 1],
+        bounds,
+    )
 
 
 def _in_beam_xy(
@@ -162,9 +170,16 @@ def cast_discs(
         return best
     n_rays = offsets.shape[1]
     beams = _Beams(
-        origins[:, 0], origins[:, 1], np.cos(headings), np.sin(headings), np.cos(half_beam),
-        np.sin(half_beam), reach, owner, robot_xy,
-    )  # fmt: skip
+        origins[:, 0],
+        origins[:, 1],
+        np.cos(headings),
+        np.sin(headings),
+        np.cos(half_beam),
+        np.sin(half_beam),
+        reach,
+        owner,
+        robot_xy,
+    )
     angles = (headings[:, None] + offsets).ravel()
     ray_x, ray_y = np.cos(angles), np.sin(angles)
     rc, rh, ru, rown, rbound = rects
@@ -185,9 +200,15 @@ def cast_discs(
         o_d = (beams.ox.take(pg), beams.oy.take(pg), ray_x.take(ray), ray_y.take(ray))
         if own is not None:
             t, cos_inc = ray_rect_hits_xy(
-                *o_d, rc[:, 0].take(pk), rc[:, 1].take(pk), ru[:, 0].take(pk),
-                ru[:, 1].take(pk), rh[:, 0].take(pk), rh[:, 1].take(pk), incidence=incidence,
-            )  # fmt: skip
+                *o_d,
+                rc[:, 0].take(pk),
+                rc[:, 1].take(pk),
+                ru[:, 0].take(pk),
+                ru[:, 1].take(pk),
+                rh[:, 0].take(pk),
+                rh[:, 1].take(pk),
+                incidence=incidence,
+            )
         else:
             t, cos_inc = ray_circle_hits_xy(
                 *o_d, cc[:, 0].take(pk), cc[:, 1].take(pk), cr.take(pk), incidence=incidence
@@ -207,10 +228,17 @@ def _dense_candidates(
     """
     g, k = _pair_index(beams.ox.shape[0], centres.shape[0])
     meets = _in_beam_xy(
-        beams.ox.take(g), beams.oy.take(g), beams.ux.take(g), beams.uy.take(g),
-        beams.cos_half.take(g), beams.sin_half.take(g), beams.reach.take(g),
-        centres[:, 0].take(k), centres[:, 1].take(k), bounds.take(k),
-    )  # fmt: skip
+        beams.ox.take(g),
+        beams.oy.take(g),
+        beams.ux.take(g),
+        beams.uy.take(g),
+        beams.cos_half.take(g),
+        beams.sin_half.take(g),
+        beams.reach.take(g),
+        centres[:, 0].take(k),
+        centres[:, 1].take(k),
+        bounds.take(k),
+    )
     if own is not None:
         meets &= beams.owner.take(g) != own.take(k)
     sel = meets.nonzero()[0]
@@ -239,10 +267,17 @@ def _sparse_candidates(
         near &= np.arange(rxy.shape[0])[:, None] != own[None, :]
     g, k = np.nonzero(near.take(beams.owner, axis=0))
     keep = _in_beam_xy(
-        beams.ox.take(g), beams.oy.take(g), beams.ux.take(g), beams.uy.take(g),
-        beams.cos_half.take(g), beams.sin_half.take(g), beams.reach.take(g),
-        centres[:, 0].take(k), centres[:, 1].take(k), bounds.take(k),
-    )  # fmt: skip
+        beams.ox.take(g),
+        beams.oy.take(g),
+        beams.ux.take(g),
+        beams.uy.take(g),
+        beams.cos_half.take(g),
+        beams.sin_half.take(g),
+        beams.reach.take(g),
+        centres[:, 0].take(k),
+        centres[:, 1].take(k),
+        bounds.take(k),
+    )
     return g[keep], k[keep]
 
 

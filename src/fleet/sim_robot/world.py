@@ -27,10 +27,11 @@ Conventions (all SI: m, rad, m/s, rad/s; time is an integer count of ns since th
 
 In-process runs step it well over a hundred times faster than real time, and with a handful
 of robots numpy's per-call overhead outweighs the arithmetic: so the world keeps its hot paths
-on flat 1-D arrays, tests the few near pairs' overlaps in scalar Python, and reuses what depends on the
-poses alone (sonar echoes, clearances) while no robot moves, as well as a whole step of a fleet
-that stays exactly as it is. None of it changes a number: the same seed gives the same
-trajectories, contacts and ranges, bit for bit, as computing everything every time.
+on flat 1-D arrays, tests the few near pairs' overlaps in scalar Python,
+and reuses what depends on the poses alone (sonar echoes, clearances) while no robot moves,
+as well as a whole step of a fleet that stays exactly as it is. None of it changes a number:
+the same seed gives the same trajectories, contacts and ranges, bit for bit,
+as computing everything every time.
 """
 
 from __future__ import annotations
@@ -279,9 +280,12 @@ class World:
         robot, circle = (a.ravel() for a in np.indices((n, self._circ_r.shape[0])))
         self._rcirc_robot = robot
         self._rcirc = (
-            self._circ_c[:, 0].take(circle), self._circ_c[:, 1].take(circle), hx.take(robot),
-            hy.take(robot), self._circ_r.take(circle),
-        )  # fmt: skip
+            self._circ_c[:, 0].take(circle),
+            self._circ_c[:, 1].take(circle),
+            hx.take(robot),
+            hy.take(robot),
+            self._circ_r.take(circle),
+        )
         self._hx, self._hy = hx, hy
 
     def _init_sonar(self, rays_per_beam: int) -> None:
@@ -306,9 +310,13 @@ class World:
         # The fixed per-disc values a cast needs, gathered with one take: position (m) and
         # heading (rad) in the robot frame, half beam (rad).
         self._disc_static = np.stack(
-            (disc_xy[:, 0], disc_xy[:, 1], np.concatenate(th),
-             np.abs(self._disc_offsets).max(axis=1))
-        )  # fmt: skip
+            (
+                disc_xy[:, 0],
+                disc_xy[:, 1],
+                np.concatenate(th),
+                np.abs(self._disc_offsets).max(axis=1),
+            )
+        )
         self._base_list: list[int] = self._disc_base.tolist()
         self._ring_lists = [list(range(m.n_sonars)) for m in self.models]
         self._all_discs = np.arange(count)
@@ -750,10 +758,14 @@ class World:
         pts, rects = self._cl_points, self._cl_rects
         rcx, rcy = np.concatenate((ocx, cx)), np.concatenate((ocy, cy))
         d = point_rect_distance_xy(
-            np.concatenate((vx, ovx)).take(pts), np.concatenate((vy, ovy)).take(pts),
-            rcx.take(rects), rcy.take(rects), np.concatenate((oux, ux)).take(rects),
-            np.concatenate((ouy, uy)).take(rects), *self._cl_half,
-        )  # fmt: skip
+            np.concatenate((vx, ovx)).take(pts),
+            np.concatenate((vy, ovy)).take(pts),
+            rcx.take(rects),
+            rcy.take(rects),
+            np.concatenate((oux, ux)).take(rects),
+            np.concatenate((ouy, uy)).take(rects),
+            *self._cl_half,
+        )
         d = _nearest_corner(d)
         # Robot corners to obstacles and obstacle corners to robots; robots both ways (the
         # transpose); then 0 where the rectangles overlap.
@@ -801,7 +813,8 @@ class World:
         return float(rect_rect_distance(c[:1], h[:1], u[:1], c[1:], h[1:], u[1:])[0])
 
     def robot_separations(self) -> np.ndarray:
-        """(N, N) footprint-to-footprint distances (m) in scenario order; ``inf`` on the diagonal."""
+        """(N, N) footprint-to-footprint distances (m) in scenario order;
+        ``inf`` on the diagonal."""
         return self._clearance_cache()[1].copy()
 
     # ----------------------------------------------------------------------------- sonar

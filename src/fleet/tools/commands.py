@@ -74,13 +74,14 @@ def _cmd_drive(args: argparse.Namespace) -> int:
         print(f"fleet drive: robot {args.robot} is not in {args.config.name}", file=sys.stderr)
         return 1
     with _tool_session(s.zenoh) as session:
-        result = drive(session, s.fleet, args.robot, args.v_m_s, args.omega_rad_s,
-                       args.duration_s)  # fmt: skip
+        result = drive(session, s.fleet, args.robot, args.v_m_s, args.omega_rad_s, args.duration_s)
     if not result.ok:
         print(f"fleet drive: {result.error}", file=sys.stderr)
         return 1
-    print(f"robot {args.robot} of fleet {s.fleet}: its agent accepted {result.accepted} of "
-          f"{result.sent} teleop commands (last ones zero)")  # fmt: skip
+    print(
+        f"robot {args.robot} of fleet {s.fleet}: its agent accepted {result.accepted} of "
+        f"{result.sent} teleop commands (last ones zero)"
+    )
     return 0
 
 
@@ -110,14 +111,18 @@ def _cmd_estop(args: argparse.Namespace) -> int:
         # Keep repeating it a little, for agents that were still joining.
         send_estop(session, s.fleet, engaged, reason=args.reason, repeats=2)
     what = "ENGAGED" if engaged else "released"
-    print(f"e-stop {what} for fleet {s.fleet}: confirmed by robots {list(result.confirmed)} "
-          f"of live robots {list(result.alive)}")  # fmt: skip
+    print(
+        f"e-stop {what} for fleet {s.fleet}: confirmed by robots {list(result.confirmed)} "
+        f"of live robots {list(result.alive)}"
+    )
     if not result.alive:
         print("fleet estop: no live agent answered", file=sys.stderr)
         return 1
     if result.missing:
-        print(f"fleet estop: robots {list(result.missing)} did not confirm within 1 s",
-              file=sys.stderr)  # fmt: skip
+        print(
+            f"fleet estop: robots {list(result.missing)} did not confirm within 1 s",
+            file=sys.stderr,
+        )
         return 1
     return 0
 
@@ -125,29 +130,54 @@ def _cmd_estop(args: argparse.Namespace) -> int:
 def add_parsers(sub: argparse._SubParsersAction) -> None:
     """Add ``echo``, ``drive``, ``status`` and ``estop`` to the CLI's subparsers."""
     p = sub.add_parser("echo", help="print messages under a key expression as JSON lines")
-    p.add_argument("keyexpr", nargs="?", default=None,
-                   help="Zenoh key expression (default: every robot topic of the fleet)")  # fmt: skip
+    p.add_argument(
+        "keyexpr",
+        nargs="?",
+        default=None,
+        help="Zenoh key expression (default: every robot topic of the fleet)",
+    )
     add_common_options(p)
     p.add_argument("--count", type=int, default=None, metavar="N", help="stop after N messages")
-    p.add_argument("--duration-s", type=float, default=None, metavar="S",
-                   help="stop after S seconds (default: at Ctrl-C)")  # fmt: skip
+    p.add_argument(
+        "--duration-s",
+        type=float,
+        default=None,
+        metavar="S",
+        help="stop after S seconds (default: at Ctrl-C)",
+    )
     p.set_defaults(func=_cmd_echo)
 
     p = sub.add_parser("drive", help="teleoperate one robot for a while (needs --allow-teleop)")
     add_common_options(p)
     p.add_argument("--robot", type=int, required=True, metavar="ID", help="robot id")
-    p.add_argument("--v-m-s", type=float, required=True, metavar="M_S",
-                   help="linear speed (m/s, + forward)")  # fmt: skip
-    p.add_argument("--omega-rad-s", type=float, default=0.0, metavar="RAD_S",
-                   help="angular speed (rad/s, + counter-clockwise; default 0)")  # fmt: skip
-    p.add_argument("--duration-s", type=float, required=True, metavar="S",
-                   help="how long to drive (s); then the robot gets zero commands")  # fmt: skip
+    p.add_argument(
+        "--v-m-s", type=float, required=True, metavar="M_S", help="linear speed (m/s, + forward)"
+    )
+    p.add_argument(
+        "--omega-rad-s",
+        type=float,
+        default=0.0,
+        metavar="RAD_S",
+        help="angular speed (rad/s, + counter-clockwise; default 0)",
+    )
+    p.add_argument(
+        "--duration-s",
+        type=float,
+        required=True,
+        metavar="S",
+        help="how long to drive (s); then the robot gets zero commands",
+    )
     p.set_defaults(func=_cmd_drive)
 
     p = sub.add_parser("status", help="one line per live robot")
     add_common_options(p)
-    p.add_argument("--wait-s", type=float, default=1.0, metavar="S",
-                   help="how long to collect statuses (s, default 1)")  # fmt: skip
+    p.add_argument(
+        "--wait-s",
+        type=float,
+        default=1.0,
+        metavar="S",
+        help="how long to collect statuses (s, default 1)",
+    )
     p.add_argument("--json", action="store_true", help="one JSON RobotStatus per line")
     p.set_defaults(func=_cmd_status)
 

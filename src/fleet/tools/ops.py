@@ -237,8 +237,9 @@ def drive(
             return DriveResult(
                 0, -1, f"robot {robot_id}: its agent rejects teleop; start it with --allow-teleop"
             )
-        sent = _send_teleop(session, fleet, robot_id, v_m_s, omega_rad_s, duration_s,
-                            rate_hz, valid_s, stop)  # fmt: skip
+        sent = _send_teleop(
+            session, fleet, robot_id, v_m_s, omega_rad_s, duration_s, rate_hz, valid_s, stop
+        )
         done_ns = time.monotonic_ns()
         after = watch.wait(robot_id, done_ns, max(wait_s, 1.5))
     finally:
@@ -250,10 +251,15 @@ def drive(
         rejected = after.teleop_rejected - (before.teleop_rejected if before is not None else 0)
         why = " (it is e-stopped)" if after.estopped else ""
         if not after.allow_teleop:
-            return DriveResult(sent, 0, f"robot {robot_id}: its agent rejects teleop; start it "
-                               "with --allow-teleop")  # fmt: skip
-        return DriveResult(sent, 0, f"robot {robot_id}: its agent accepted none of {sent} teleop "
-                           f"commands ({rejected} rejected){why}")  # fmt: skip
+            return DriveResult(
+                sent, 0, f"robot {robot_id}: its agent rejects teleop; start it with --allow-teleop"
+            )
+        return DriveResult(
+            sent,
+            0,
+            f"robot {robot_id}: its agent accepted none of {sent} teleop "
+            f"commands ({rejected} rejected){why}",
+        )
     return DriveResult(sent, accepted, None)
 
 
@@ -278,10 +284,19 @@ def _send_teleop(
     sender = f"drive@{socket.gethostname()}:{os.getpid()}"[:100]
 
     def command(v: float, w: float, seq: int) -> bytes:
-        return encode(VelocityCommand(robot_id=robot_id, v_m_s=v, omega_rad_s=w,
-                                      answers_seq=seq, answers_stamp_ns=0, source="teleop",
-                                      sender=sender, sent_ns=time.time_ns(),
-                                      valid_s=valid_s))  # fmt: skip
+        return encode(
+            VelocityCommand(
+                robot_id=robot_id,
+                v_m_s=v,
+                omega_rad_s=w,
+                answers_seq=seq,
+                answers_stamp_ns=0,
+                source="teleop",
+                sender=sender,
+                sent_ns=time.time_ns(),
+                valid_s=valid_s,
+            )
+        )
 
     sent = 0
     try:
@@ -373,11 +388,13 @@ def estop_confirmed(
             rid
             for rid in sorted(alive)
             if watch.wait(
-                rid, sent_ns, max(0.0, (deadline - time.monotonic_ns()) / _NS),
+                rid,
+                sent_ns,
+                max(0.0, (deadline - time.monotonic_ns()) / _NS),
                 lambda st: st.estopped == engaged,
             )
             is not None
-        }  # fmt: skip
+        }
     finally:
         watch.close()
     return EstopResult(engaged, tuple(sorted(alive)), tuple(sorted(confirmed)))
