@@ -16,12 +16,12 @@ $(STAMP): $(BIN)/python pyproject.toml Makefile
 setup: $(STAMP)
 
 lint: setup
-	$(BIN)/ruff check src tests benches
-	$(BIN)/ruff format --check src tests benches
+	$(BIN)/ruff check src tests
+	$(BIN)/ruff format --check src tests
 
 format: setup
-	$(BIN)/ruff check --fix src tests benches
-	$(BIN)/ruff format src tests benches
+	$(BIN)/ruff check --fix src tests
+	$(BIN)/ruff format src tests
 
 test: lint
 	$(BIN)/python -m pytest -q

@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from testkit import fleet_argv
+
 __all__ = ["TIMEOUT_S", "fleet_command", "help_usage", "run_fleet", "subcommands"]
 
 # Generous: a loaded 2-core box takes about a second to import the CLI and fail on a bad file.
@@ -18,7 +20,7 @@ def fleet_command(*args: str) -> list[str]:
     script = Path(sys.executable).with_name("fleet")
     if script.is_file():
         return [str(script), *args]
-    return [sys.executable, "-m", "fleet.cli", *args]
+    return fleet_argv(*args)
 
 
 def run_fleet(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:

@@ -35,9 +35,10 @@ CONFIG_COMMANDS: dict[str, tuple[str, ...]] = {
     "record": ("--duration-s", "0.1"),
     "view": ("--duration-s", "0.1", "--port", "0"),
     "replay": ("missing.mcap",),
-    "router": ("--listen", "tcp/127.0.0.1:0"),
+    "router": ("--zenoh-listen", "tcp/127.0.0.1:0"),
     "acl": (),
     "sim": ("case1", "--no-zenoh", "--port-base", "0"),
+    "run": ("case1", "--inproc", "--quiet"),  # the base config is read before the run
 }
 # Subcommand (and a label) -> the arguments after its positional SCENARIO file.
 SCENARIO_COMMANDS: dict[str, tuple[str, ...]] = {
@@ -203,6 +204,8 @@ ZENOH_COMMANDS = (
     "record",
     "view",
     "replay",
+    "router",
+    "run",
 )
 COMMON_OPTIONS = (
     "--config",
@@ -214,11 +217,7 @@ COMMON_OPTIONS = (
     "--log-level",
 )
 # Subcommands whose options are not checked here, each with the reason.
-UNCHECKED_HELP = {
-    "router": "fleet.security's command line is being rewritten by the --secure work",
-    "keys": "fleet.security's command line is being rewritten by the --secure work",
-    "acl": "fleet.security's command line is being rewritten by the --secure work",
-}
+UNCHECKED_HELP: dict[str, str] = {}
 
 
 def _subparser(command: str) -> argparse.ArgumentParser:
@@ -274,3 +273,63 @@ def test_list_flags_take_commas():
     for bad in ("1,,2", "", "x"):
         with pytest.raises(SystemExit):
             build_parser("sim").parse_args(["sim", "case1", "--rear-sonar", bad])
+
+
+@pytest.mark.parametrize("mode", ["client", "peer"])
+def test_router_refuses_another_zenoh_mode(mode: str):
+    """A router is a router: one line naming the flag, exit code 2, before any Zenoh session."""
+    out = run_fleet("router", "--zenoh-mode", mode, "--zenoh-listen", "tcp/127.0.0.1:0")
+    assert "Traceback" not in out.stderr, out.stderr
+    assert out.returncode == 2, (out.returncode, out.stderr)
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1, out.stderr
+    assert lines[0].startswith("fleet router: --zenoh-mode "), lines[0]
+    assert mode in lines[0], lines[0]
+
+
+def test_router_keys_and_acl_flags():
+    """--listen and --host are gone (no prefix of the new names either); the new ones parse, and
+    keys and acl take --log-level but no Zenoh flag (they open no session)."""
+    for argv in (
+        ["router", "--listen", "tcp/127.0.0.1:7447"],
+        ["keys", "issue", "d", "router", "router", "--host", "h"],
+        ["keys", "issue", "d", "router", "router", "--hosts", "a,,b"],
+        ["keys", "init", "d", "--zenoh-connect", "tcp/a:1"],
+        ["acl", "--config", "f.toml", "--zenoh-mode", "client"],
+    ):
+        with pytest.raises(SystemExit):
+            build_parser(argv[0]).parse_args(argv)
+    args = build_parser("router").parse_args(
+        [
+            "router",
+            "--zenoh-listen",
+            "tcp/127.0.0.1:1,tcp/127.0.0.1:2",
+            "--zenoh-connect",
+            "tcp/10.0.0.2:7447",
+            "--multicast",
+            "off",
+            "--log-level",
+            "debug",
+            "--fleet",
+            "lab",
+            "--no-acl",
+        ]
+    )
+    assert args.zenoh_listen == ("tcp/127.0.0.1:1", "tcp/127.0.0.1:2")
+    assert args.zenoh_connect == ("tcp/10.0.0.2:7447",)
+    assert (args.multicast, args.log_level, args.fleet, args.no_acl) == (
+        "off",
+        "debug",
+        "lab",
+        True,
+    )
+    args = build_parser("keys").parse_args(
+        ["keys", "issue", "d", "router", "router", "--hosts", "10.0.0.5, robot1.lab"]
+    )
+    assert args.hosts == ("10.0.0.5", "robot1.lab")
+    for argv in (
+        ["keys", "init", "d", "--log-level", "warning"],
+        ["keys", "issue", "d", "robot", "robot-1", "--log-level", "error"],
+        ["acl", "--config", "f.toml", "--fleet", "x", "--log-level", "debug"],
+    ):
+        assert build_parser(argv[0]).parse_args(argv).log_level == argv[-1]

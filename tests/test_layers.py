@@ -2,7 +2,8 @@
 
 ``schemas`` <- ``control`` <- {``sim_robot``, ``agent``, ``master``}; ``control`` has no
 middleware (no zenoh, no pyserial); ``sim_robot``, ``agent`` and ``master`` never import one
-another; the operator tools are no part of the agent. Every import counts, at module level or
+another; the operator tools are no part of the agent; no product package imports the
+benchmarks (``fleet.bench``). Every import counts, at module level or
 inside a function.
 """
 
@@ -27,6 +28,7 @@ FORBIDDEN: dict[str, tuple[str, ...]] = {
         "fleet.runner",
         "fleet.observe",
         "fleet.security",
+        "fleet.bench",
         "zenoh",
         "serial",
     ),
@@ -39,6 +41,7 @@ FORBIDDEN: dict[str, tuple[str, ...]] = {
         "fleet.runner",
         "fleet.observe",
         "fleet.security",
+        "fleet.bench",
         "zenoh",
         "serial",
     ),
@@ -50,13 +53,45 @@ FORBIDDEN: dict[str, tuple[str, ...]] = {
         "fleet.master",
         "fleet.runner",
         "fleet.observe",
+        "fleet.bench",
         "serial",
     ),
-    "sim_robot": ("fleet.agent", "fleet.tools", "fleet.master", "fleet.runner", "fleet.observe"),
-    "agent": ("fleet.master", "fleet.sim_robot", "fleet.tools", "fleet.runner", "fleet.observe"),
-    "master": ("fleet.agent", "fleet.sim_robot", "fleet.tools", "fleet.runner", "fleet.observe"),
-    "tools": ("fleet.agent", "fleet.master", "fleet.sim_robot", "fleet.runner", "fleet.observe"),
-    "observe": ("fleet.agent", "fleet.tools", "fleet.master", "fleet.runner"),
+    "sim_robot": (
+        "fleet.agent",
+        "fleet.tools",
+        "fleet.master",
+        "fleet.runner",
+        "fleet.observe",
+        "fleet.bench",
+    ),
+    "agent": (
+        "fleet.master",
+        "fleet.sim_robot",
+        "fleet.tools",
+        "fleet.runner",
+        "fleet.observe",
+        "fleet.bench",
+    ),
+    "master": (
+        "fleet.agent",
+        "fleet.sim_robot",
+        "fleet.tools",
+        "fleet.runner",
+        "fleet.observe",
+        "fleet.bench",
+    ),
+    "tools": (
+        "fleet.agent",
+        "fleet.master",
+        "fleet.sim_robot",
+        "fleet.runner",
+        "fleet.observe",
+        "fleet.bench",
+    ),
+    "observe": ("fleet.agent", "fleet.tools", "fleet.master", "fleet.runner", "fleet.bench"),
+    # Benchmarks sit on top of everything; no product package imports them.
+    "runner": ("fleet.bench",),
+    "security": ("fleet.bench",),
 }
 
 

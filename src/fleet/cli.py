@@ -96,7 +96,7 @@ def _add_security(sub: argparse._SubParsersAction) -> None:
 
 
 def _add_bench(sub: argparse._SubParsersAction) -> None:
-    from benches.cli import add_bench_parsers
+    from fleet.bench.commands import add_bench_parsers
 
     bench = sub.add_parser("bench", help="benchmarks: controller, sim, latency")
     add_bench_parsers(bench.add_subparsers(dest="bench", required=True))

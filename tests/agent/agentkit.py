@@ -1,13 +1,10 @@
-"""Helpers shared by the agent tests: waiting on conditions, the simulator, the hub, a master."""
+"""Helpers shared by the agent tests: the simulator, the hub, a master (waiting and stopping
+processes: ``testkit``)."""
 
 from __future__ import annotations
 
-import signal
 import subprocess
-import sys
 import threading
-import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -25,17 +22,6 @@ id = 1
 model = "p3dx"
 start_m = [0.0, 0.0]
 """
-
-
-def wait_for(pred: Callable[[], object], timeout_s: float = 10.0, poll_s: float = 0.02) -> bool:
-    """Poll ``pred`` until it is truthy or ``timeout_s`` passes; its last truthiness."""
-    ev = threading.Event()
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        ev.wait(poll_s)
-    return bool(pred())
 
 
 def start_sim(
@@ -95,22 +81,6 @@ class AgentProc:
 
     def output(self) -> str:
         return self.log.read_text(errors="replace") if self.log.exists() else ""
-
-
-def fleet_cmd(*args: str) -> list[str]:
-    """argv for ``fleet ARGS`` with this interpreter."""
-    return [sys.executable, "-m", "fleet.cli", *args]
-
-
-def stop_process(proc: subprocess.Popen, timeout_s: float = 8.0) -> int:
-    """SIGTERM ``proc``, wait, then SIGKILL it; its exit code."""
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            return proc.wait(timeout=timeout_s)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-    return proc.wait(timeout=timeout_s)
 
 
 def write_config(path: Path, fleet: str, endpoint: str, sim_port: int) -> Path:

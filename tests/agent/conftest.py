@@ -14,13 +14,14 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
-from agentkit import ROBOT, AgentProc, Hub, Master, fleet_cmd, start_sim, stop_process, write_config
+from agentkit import ROBOT, AgentProc, Hub, Master, start_sim, write_config
 
 from fleet.bus import free_port, open_session, subscribe_typed
 from fleet.schemas import keys
 from fleet.schemas.config import ZenohSettings
 from fleet.schemas.messages import Pose, RobotStatus, SonarScan
 from fleet.sim_robot.server import SimServer
+from testkit import fleet_argv, stop_process
 
 _fleet_ids = itertools.count(1)
 
@@ -78,7 +79,7 @@ def start_agent(tmp_path: Path, hub: Hub, sim: SimServer) -> Iterator[Callable[.
         log = tmp_path / f"agent{k}.log"
         with log.open("wb") as out:
             proc = subprocess.Popen(
-                fleet_cmd("agent", "--config", str(cfg), "--robot", str(ROBOT), *extra),
+                fleet_argv("agent", "--config", str(cfg), "--robot", str(ROBOT), *extra),
                 stdout=out,
                 stderr=subprocess.STDOUT,
                 env={**os.environ, "FLEET_STATE_DIR": str(tmp_path / "state"), **(env or {})},

@@ -10,10 +10,11 @@ import subprocess
 from pathlib import Path
 
 import pytest
-from agentkit import ROBOT, Hub, fleet_cmd, start_sim, stop_process, wait_for
+from agentkit import ROBOT, Hub, start_sim
 
 from fleet.schemas import keys
 from fleet.schemas.messages import EStop, RobotPhase, State, VelocityCommand, decode, encode
+from testkit import fleet_argv, stop_process, wait_for
 
 pytestmark = pytest.mark.slow
 
@@ -92,7 +93,7 @@ def test_estop_stops_holds_and_releases(hub, start_agent, master):
     assert wait_for(lambda: _moving(hub), 5.0), agent.output()
 
     # The tool publishes the e-stop a few times; the master keeps commanding throughout.
-    estop = fleet_cmd("estop", "--fleet", hub.fleet, "--zenoh-connect", hub.endpoint)
+    estop = fleet_argv("estop", "--fleet", hub.fleet, "--zenoh-connect", hub.endpoint)
     subprocess.run(estop, check=True, timeout=20, capture_output=True)
     assert wait_for(lambda: _stopped(hub), 2.5)
     assert wait_for(lambda: _status(hub, lambda s: s.estopped and s.phase == "estopped"), 2.0)
@@ -201,7 +202,7 @@ def test_survives_simulator_restart(hub, start_agent, master, sim):
 
 def _drive(hub: Hub, seconds: float) -> subprocess.Popen:
     return subprocess.Popen(
-        fleet_cmd(
+        fleet_argv(
             "drive",
             "--robot",
             str(ROBOT),
@@ -250,7 +251,7 @@ def test_echo_prints_pose_json_lines(hub, start_agent):
     agent = start_agent()
     _up(hub, agent)
     out = subprocess.run(
-        fleet_cmd(
+        fleet_argv(
             "echo", keys.pose(hub.fleet, ROBOT), "--count", "3", "--zenoh-connect", hub.endpoint
         ),
         check=True,
@@ -269,7 +270,7 @@ def test_status_tool_lists_the_robot(hub, start_agent):
     agent = start_agent()
     _up(hub, agent)
     out = subprocess.run(
-        fleet_cmd(
+        fleet_argv(
             "status",
             "--json",
             "--wait-s",

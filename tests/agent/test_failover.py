@@ -10,10 +10,11 @@ from __future__ import annotations
 import subprocess
 
 import pytest
-from agentkit import ROBOT, Hub, fleet_cmd, stop_process, wait_for
+from agentkit import ROBOT, Hub
 
 from fleet.schemas import keys
 from fleet.schemas.messages import Goal, decode, encode
+from testkit import fleet_argv, stop_process, wait_for
 
 pytestmark = pytest.mark.slow
 
@@ -88,11 +89,11 @@ def test_a_restarted_agent_stays_stopped_while_the_estop_is_latched(hub, start_a
     # A real master holds the latch too (it waits for robots 2 and 3 of fig2 and never drives).
     log = (tmp_path / "master.log").open("wb")
     master = subprocess.Popen(
-        fleet_cmd("master", "--config", str(agent.config)), stdout=log, stderr=subprocess.STDOUT
+        fleet_argv("master", "--config", str(agent.config)), stdout=log, stderr=subprocess.STDOUT
     )
     try:
         assert wait_for(lambda: _latched(hub) is False, 15.0)
-        estop = fleet_cmd("estop", "--fleet", hub.fleet, "--zenoh-connect", hub.endpoint)
+        estop = fleet_argv("estop", "--fleet", hub.fleet, "--zenoh-connect", hub.endpoint)
         subprocess.run(estop, check=True, timeout=20, capture_output=True)
         assert wait_for(lambda: _latched(hub) is True, 5.0)
         agent.proc.kill()

@@ -10,7 +10,7 @@ import subprocess
 from collections.abc import Iterator
 
 import pytest
-from agentkit import ROBOT, Hub, fleet_cmd, stop_process, wait_for
+from agentkit import ROBOT, Hub
 
 from fleet.bus import free_port
 from fleet.control.models import RobotLimits
@@ -18,6 +18,7 @@ from fleet.schemas import keys
 from fleet.schemas.config import parse_scenario
 from fleet.schemas.messages import State, decode
 from fleet.sim_robot.server import SimServer
+from testkit import fleet_argv, stop_process, wait_for
 
 pytestmark = pytest.mark.slow
 
@@ -162,7 +163,7 @@ def test_no_pose_file_warns_loudly(hub, start_agent):
 def _drive(hub: Hub, robot: int = ROBOT, config=None) -> subprocess.CompletedProcess:
     extra = ["--config", str(config)] if config is not None else []
     return subprocess.run(
-        fleet_cmd(
+        fleet_argv(
             "drive",
             "--robot",
             str(robot),
@@ -207,10 +208,10 @@ def test_estop_reports_confirmations(hub, start_agent):
     agent = start_agent()
     _up(hub, agent)
     base = ["--fleet", hub.fleet, "--zenoh-connect", hub.endpoint]
-    out = subprocess.run(fleet_cmd("estop", *base), capture_output=True, text=True, timeout=30)
+    out = subprocess.run(fleet_argv("estop", *base), capture_output=True, text=True, timeout=30)
     assert out.returncode == 0, (out, agent.output())
     assert "confirmed by robots [1] of live robots [1]" in out.stdout
     out = subprocess.run(
-        fleet_cmd("estop", "--release", *base), capture_output=True, text=True, timeout=30
+        fleet_argv("estop", "--release", *base), capture_output=True, text=True, timeout=30
     )
     assert out.returncode == 0, out

@@ -152,16 +152,6 @@ class FakeRobot:
         return (cmd, arg) in self.commands
 
 
-def wait_until(predicate: Callable[[], bool], timeout_s: float = 5.0) -> bool:
-    """Poll a condition until it holds or the timeout passes."""
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if predicate():
-            return True
-        time.sleep(0.01)
-    return predicate()
-
-
 @contextlib.contextmanager
 def tcp_robot(robot: FakeRobot) -> Iterator[int]:
     """Serve one connection at a time for ``robot`` on 127.0.0.1; yields the port."""

@@ -1,35 +1,24 @@
 """``fleet router`` and reachability (issue 11): a router routes between clients; a tool that
 reaches no router exits non-zero naming the endpoint and "start `fleet router`"; a long-running
-process says so loudly and connects once the router is up."""
+process says so loudly and connects once the router is up. ``fleet router`` takes the common
+options: ``--zenoh-listen``, ``--zenoh-connect`` (a mesh of routers), ``--multicast``,
+``--log-level``."""
 
 from __future__ import annotations
 
 import logging
 import signal
 import subprocess
-import sys
 import threading
 import time
 
 import pytest
 
 from fleet.bus import BusError, connected, free_port, open_router, open_session, router_settings
-from fleet.bus.router import DEFAULT_LISTEN, DEFAULT_TLS_LISTEN
+from fleet.bus.router import DEFAULT_LISTEN, DEFAULT_TLS_LISTEN, describe_router
 from fleet.schemas.config import ZenohSettings
 from fleet.schemas.security import TlsFiles
-
-
-def _wait(pred, timeout_s=10.0):
-    ev = threading.Event()
-    for _ in range(int(timeout_s / 0.02)):
-        if pred():
-            return True
-        ev.wait(0.02)
-    return bool(pred())
-
-
-def _fleet(*args: str) -> list[str]:
-    return [sys.executable, "-m", "fleet.cli", *args]
+from testkit import fleet_argv, wait_for
 
 
 def test_defaults_reach_for_the_local_router():
@@ -41,36 +30,92 @@ def test_defaults_reach_for_the_local_router():
     assert router_settings(tls=tls).listen == (DEFAULT_TLS_LISTEN,)
     with pytest.raises(BusError, match="TLS only"):
         router_settings(("tcp/127.0.0.1:1",), tls)
+    with pytest.raises(BusError, match="TLS only"):
+        router_settings(tls=tls, connect=("tcp/10.0.0.2:7447",))
+    mesh = router_settings(("tcp/0.0.0.0:7448",), connect=("tcp/10.0.0.2:7447",), multicast=True)
+    assert (mesh.mode, mesh.connect, mesh.multicast_scouting) == (
+        "router",
+        ("tcp/10.0.0.2:7447",),
+        True,
+    )
+    assert "routers: tcp/10.0.0.2:7447; multicast scouting on)" in describe_router(mesh, None)
+
+
+def _start_router(log, *args: str) -> subprocess.Popen:
+    """A real ``fleet router ARGS`` process, stdout and stderr into ``log``."""
+    with log.open("wb") as out:
+        return subprocess.Popen(fleet_argv("router", *args), stdout=out, stderr=subprocess.STDOUT)
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        proc.kill()
+        proc.wait(timeout=10)
 
 
 @pytest.mark.slow
 def test_fleet_router_routes_between_clients(tmp_path):
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     log = tmp_path / "router.log"
-    with log.open("wb") as out:
-        router = subprocess.Popen(
-            _fleet("router", "--listen", endpoint), stdout=out, stderr=subprocess.STDOUT
-        )
+    router = _start_router(
+        log, "--zenoh-listen", endpoint, "--multicast", "off", "--log-level", "warning"
+    )
     try:
-        assert _wait(lambda: "listening on" in log.read_text(), 20.0), log.read_text()
+        assert wait_for(lambda: "listening on" in log.read_text(), 20.0), log.read_text()
         assert f"listening on {endpoint} (plain TCP" in log.read_text()
+        assert "multicast" not in log.read_text()
         got = []
         settings = ZenohSettings(connect=(endpoint,))
         with open_session(settings, retry=False) as a, open_session(settings, retry=False) as b:
             assert connected(a)
             sub = a.declare_subscriber("t/x", lambda s: got.append(s.payload.to_bytes()))
             pub = b.declare_publisher("t/x")
-            assert _wait(lambda: pub.matching_status.matching, 5.0)
+            assert wait_for(lambda: pub.matching_status.matching, 5.0)
             pub.put(b"hello")
-            assert _wait(lambda: got == [b"hello"], 5.0)
+            assert wait_for(lambda: got == [b"hello"], 5.0)
             sub.undeclare()
             pub.undeclare()
         router.send_signal(signal.SIGTERM)
         assert router.wait(timeout=10) == 0
+        # --log-level warning: the router's INFO line ("router <zid> up") was not written.
+        assert " INFO " not in log.read_text(), log.read_text()
     finally:
-        if router.poll() is None:
-            router.kill()
-            router.wait(timeout=10)
+        _stop(router)
+
+
+@pytest.mark.slow
+def test_routers_form_a_mesh_with_zenoh_connect(tmp_path):
+    """A client of router A hears a client of router B: B (a real ``fleet router``) connects to
+    A, which is not up yet when B starts (B keeps retrying)."""
+    ep_a, ep_b = f"tcp/127.0.0.1:{free_port()}", f"tcp/127.0.0.1:{free_port()}"
+    log = tmp_path / "router-b.log"
+    router_b = _start_router(
+        log, "--zenoh-listen", ep_b, "--zenoh-connect", ep_a, "--log-level", "debug"
+    )
+    try:
+        assert wait_for(lambda: "listening on" in log.read_text(), 20.0), log.read_text()
+        assert (
+            f"listening on {ep_b} (plain TCP, no authentication; no access control; "
+            f"routers: {ep_a})" in log.read_text()
+        )
+        assert " INFO " in log.read_text(), log.read_text()  # --log-level debug
+        got = []
+        with (
+            open_router(router_settings((ep_a,))),
+            open_session(ZenohSettings(connect=(ep_a,)), retry=False) as a,
+            open_session(ZenohSettings(connect=(ep_b,)), retry=False) as b,
+        ):
+            sub = a.declare_subscriber("t/mesh", lambda s: got.append(s.payload.to_bytes()))
+            pub = b.declare_publisher("t/mesh")
+            assert wait_for(lambda: pub.matching_status.matching, 15.0), log.read_text()
+            pub.put(b"across")
+            assert wait_for(lambda: got == [b"across"], 5.0)
+            sub.undeclare()
+            pub.undeclare()
+        router_b.send_signal(signal.SIGTERM)
+        assert router_b.wait(timeout=10) == 0
+    finally:
+        _stop(router_b)
 
 
 @pytest.mark.slow
@@ -78,10 +123,10 @@ def test_tools_without_a_router_exit_nonzero_and_say_start_fleet_router():
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     base = ("--zenoh-connect", endpoint)
     tools = {
-        "status": _fleet("status", *base),
-        "echo": _fleet("echo", "--count", "1", *base),
-        "drive": _fleet("drive", "--robot", "1", "--v-m-s", "0.1", "--duration-s", "1", *base),
-        "estop": _fleet("estop", *base),
+        "status": fleet_argv("status", *base),
+        "echo": fleet_argv("echo", "--count", "1", *base),
+        "drive": fleet_argv("drive", "--robot", "1", "--v-m-s", "0.1", "--duration-s", "1", *base),
+        "estop": fleet_argv("estop", *base),
     }
     procs = {
         n: subprocess.Popen(a, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -114,7 +159,7 @@ def test_long_running_client_says_so_then_connects(caplog):
     thread = threading.Thread(target=opener, daemon=True)
     thread.start()
     try:
-        assert _wait(lambda: "start `fleet router`" in caplog.text, 10.0)
+        assert wait_for(lambda: "start `fleet router`" in caplog.text, 10.0)
         assert endpoint in caplog.text
         assert thread.is_alive()  # still trying
         with open_router(router_settings((endpoint,))):

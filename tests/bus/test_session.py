@@ -1,6 +1,5 @@
 """Two real Zenoh peers on 127.0.0.1 with scouting off: typed pub/sub, drop counting, link delay."""
 
-import threading
 import time
 
 import pytest
@@ -9,32 +8,20 @@ from fleet.bus import (
     DelayLine,
     DropCounter,
     TypedPublisher,
-    free_port,
-    open_session,
     reply_after,
     subscribe_typed,
 )
 from fleet.schemas import keys
-from fleet.schemas.config import ZenohSettings
 from fleet.schemas.messages import Pose
+from testkit import wait_for, zenoh_pair
+
+WAIT_S = 5.0  # loopback: a message or a reply later than this counts as lost
 
 
 @pytest.fixture
 def peers():
-    port = free_port()
-    a = open_session(ZenohSettings(listen=(f"tcp/127.0.0.1:{port}",)))
-    b = open_session(ZenohSettings(connect=(f"tcp/127.0.0.1:{port}",)))
-    with a, b:
+    with zenoh_pair() as (a, b):
         yield a, b
-
-
-def _wait(pred, timeout_s=5.0):
-    ev = threading.Event()
-    for _ in range(int(timeout_s / 0.02)):
-        if pred():
-            return True
-        ev.wait(0.02)
-    return pred()
 
 
 def test_typed_roundtrip_and_drops(peers):
@@ -49,10 +36,10 @@ def test_typed_roundtrip_and_drops(peers):
     )
     raw = a.declare_publisher(key)
     # The subscription needs a moment to propagate: resend until the first arrives.
-    assert _wait(lambda: (pub.put(pose), bool(got))[1])
+    assert wait_for(lambda: (pub.put(pose), bool(got))[1], WAIT_S)
     assert got[0] == pose
     raw.put(b"\x00garbage")
-    assert _wait(lambda: drops.count >= 1)
+    assert wait_for(lambda: drops.count >= 1, WAIT_S)
     sub.undeclare()
 
 
@@ -73,18 +60,19 @@ def test_delayed_publisher_keeps_order_and_delays(peers):
         )
 
     # Wait for the route with undelayed probes (seq 0), then send 20 delayed ones.
-    assert _wait(lambda: (probe.put(pose(0)), bool(got))[1])
+    assert wait_for(lambda: (probe.put(pose(0)), bool(got))[1], WAIT_S)
     delayed = TypedPublisher(a, key, delay_ns=delay_ns)
     sent_ns: dict[int, int] = {}
     for seq in range(1, 21):
         sent_ns[seq] = time.monotonic_ns()
         delayed.put(pose(seq))
-    assert _wait(lambda: sum(1 for s, _t in got if s > 0) == 20)
+    assert wait_for(lambda: sum(1 for s, _t in got if s > 0) == 20, WAIT_S)
     arrivals = [(s, t) for s, t in got if s > 0]
     assert [s for s, _t in arrivals] == list(range(1, 21))
     for seq, t in arrivals:
         assert t - sent_ns[seq] >= delay_ns
-    assert _wait(lambda: delayed.published == 20)  # counted by the delay thread after its put
+    # Counted by the delay thread after its put.
+    assert wait_for(lambda: delayed.published == 20, WAIT_S)
     delayed.undeclare()
     probe.undeclare()
     sub.undeclare()
@@ -124,6 +112,6 @@ def test_delayed_query_reply(peers):
                 return True
         return False
 
-    assert _wait(ask)
+    assert wait_for(ask, WAIT_S)
     assert elapsed[-1] >= delay_ns
     qbl.undeclare()

@@ -22,10 +22,17 @@ from fleet.control.graph import (
     line_graph,
 )
 from fleet.schemas.config import load_scenario
+from testkit import reference_goals
 
+# Documented reference values: the paper's fig. 2 experiment (section III-B) starts the robots
+# at r_1 = (0, 0), r_2 = (1, 5), r_3 = (3, 2) with offsets δ_1 = (0, 0), δ_2 = (0.75, 1.299),
+# δ_3 = (1.5, 0).
 STARTS = np.array([[0.0, 0.0], [1.0, 5.0], [3.0, 2.0]])
 OFFSETS = np.array([[0.0, 0.0], [0.75, 1.299], [1.5, 0.0]])
-FIG2_GOALS = np.array([[0.583, 1.900], [1.333, 3.199], [2.083, 1.900]])
+# The directed cycle 1 <- 2 <- 3 <- 1 (fig2's graph), written out rather than built.
+CYCLE3 = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
+# Balanced, so eq. (2) ends at the offset-corrected average of the starts plus each offset.
+FIG2_GOALS = (STARTS - OFFSETS).mean(axis=0) + OFFSETS
 
 
 def test_builders_and_laplacian():
@@ -43,9 +50,10 @@ def test_builders_and_laplacian():
 
 
 def test_fig2_goals_cycle():
+    assert np.allclose(reference_goals(CYCLE3, STARTS, OFFSETS), FIG2_GOALS, atol=1e-12)
     goals = closed_form_goals(cycle_graph(3), STARTS, OFFSETS)
-    assert np.allclose(goals, FIG2_GOALS, atol=1e-3)
-    assert np.allclose(scenario_goals(load_scenario("fig2")), FIG2_GOALS, atol=1e-3)
+    assert np.allclose(goals, FIG2_GOALS, atol=1e-9)
+    assert np.allclose(scenario_goals(load_scenario("fig2")), FIG2_GOALS, atol=1e-9)
 
 
 def test_ode_matches_closed_form():
@@ -60,7 +68,7 @@ def test_unbalanced_digraph_uses_left_eigenvector():
     assert not is_balanced(a)
     w = left_eigenvector(a)
     assert np.allclose(w @ laplacian(a), 0, atol=1e-12)
-    expected = (w @ (STARTS - OFFSETS))[None, :] + OFFSETS
+    expected = reference_goals(a, STARTS, OFFSETS)
     goals = closed_form_goals(a, STARTS, OFFSETS)
     assert np.allclose(goals, expected)
     # The offset-corrected average would be wrong here: the eigenvector is not uniform.
@@ -98,7 +106,7 @@ def test_distributed_rounds_reach_closed_form(graph):
             agents[i].try_step()
     assert all(a.done for a in agents)
     goals = np.array([a.goal for a in agents])
-    assert np.allclose(goals, closed_form_goals(graph, STARTS, OFFSETS), atol=1e-3)
+    assert np.allclose(goals, reference_goals(graph, STARTS, OFFSETS), atol=1e-3)
 
 
 def test_distributed_waits_for_missing_neighbour():

@@ -2,10 +2,10 @@
 
 import numpy as np
 
-from fleet.control.consensus import closed_form_goals
 from fleet.control.fleet import RobotController, fleet_spec, sonar_fresh
 from fleet.control.position import hand_position
 from fleet.schemas.config import load_scenario
+from testkit import reference_goals
 
 
 def test_sonar_fresh_needs_every_disc_recently_read():
@@ -29,7 +29,7 @@ def test_online_states_agree_on_the_closed_form_of_the_hands():
         for rid, c in ctrls.items():
             c.step(*poses[rid], free[: c.model.n_sonars], xis, step * 0.1)
     hands = np.array([hand_position(*poses[r.id], scenario.hand_length_m) for r in scenario.robots])
-    expected = closed_form_goals(spec.adjacency, hands, spec.offsets_m)
+    expected = reference_goals(spec.adjacency, hands, spec.offsets_m)
     got = np.array(
         [ctrls[r.id].info_state(*poses[r.id]) + ctrls[r.id].offset_m for r in scenario.robots]
     )

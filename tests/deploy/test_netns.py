@@ -18,8 +18,6 @@ import json
 import os
 import subprocess
 import sys
-import threading
-import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,6 +26,7 @@ import pytest
 
 from fleet.runner.netns import ip, unavailable_reason
 from fleet.security.keys import init_ca, issue
+from testkit import stop_processes, wait_for
 
 pytestmark = pytest.mark.slow
 
@@ -41,6 +40,7 @@ LAN_IP = {
     "a2": "198.18.0.12",
 }
 TIMEOUT_S = 0.5  # the fleet's command_timeout_s
+POLL_S = 0.05  # each check re-reads the whole ground-truth file
 SCENARIO = """
 name = "netns-two"
 description = "Two robots 10 m apart meet in the middle (formation 3 m apart)"
@@ -125,16 +125,6 @@ class Truth:
         return abs(r["v_m_s"]) if r is not None else -1.0
 
 
-def _wait(pred, timeout_s: float, poll_s: float = 0.05) -> bool:
-    ev = threading.Event()
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        ev.wait(poll_s)
-    return bool(pred())
-
-
 @pytest.fixture
 def netns() -> Iterator[None]:
     reason = unavailable_reason(f"{TAG}probe")
@@ -192,8 +182,10 @@ def test_partitioned_robot_stops_within_the_timeout_and_rejoins(netns, tmp_path)
     truth = Truth(tmp_path / "truth.jsonl")
     procs: list = []
     try:
-        _start(procs, tmp_path, "router", "r", "router", *cfg, "--listen", endpoint)
-        assert _wait(lambda: "listening on" in (tmp_path / "router.log").read_text(), 20.0)
+        _start(procs, tmp_path, "router", "r", "router", *cfg, "--zenoh-listen", endpoint)
+        assert wait_for(
+            lambda: "listening on" in (tmp_path / "router.log").read_text(), 20.0, POLL_S
+        )
         _start(
             procs,
             tmp_path,
@@ -237,12 +229,14 @@ def test_partitioned_robot_stops_within_the_timeout_and_rejoins(netns, tmp_path)
             )
         _start(procs, tmp_path, "master", "m", "master", *cfg)
         # Both robots under way, across the namespaces.
-        assert _wait(lambda: truth.speed(1) > 0.05 and truth.speed(2) > 0.05, 60.0), _logs(procs)
-        _wait(lambda: False, 1.0)  # let robot 2 get up to speed (1 s)
+        assert wait_for(lambda: truth.speed(1) > 0.05 and truth.speed(2) > 0.05, 60.0, POLL_S), (
+            _logs(procs)
+        )
+        wait_for(lambda: False, 1.0, POLL_S)  # let robot 2 get up to speed (1 s)
 
         ip("-n", _ns("a2"), "link", "set", "la2", "down")
         cut = truth.latest(2)
-        stopped = _wait(lambda: truth.speed(2) < 0.01, 5.0)
+        stopped = wait_for(lambda: truth.speed(2) < 0.01, 5.0, POLL_S)
         after = truth.latest(2)
         assert stopped, _logs(procs)
         # Simulated time from the cut to standstill: the timeout plus braking (and SIP period).
@@ -250,20 +244,12 @@ def test_partitioned_robot_stops_within_the_timeout_and_rejoins(netns, tmp_path)
         print(f"robot 2 stopped {stop_s:.2f} s (simulated) after its link went down")
         assert stop_s <= TIMEOUT_S + 1.5
         held = truth.latest(2)
-        _wait(lambda: False, 2.0)  # partitioned for 2 s more: it must not move
+        wait_for(lambda: False, 2.0, POLL_S)  # partitioned for 2 s more: it must not move
         assert abs(truth.latest(2)["x_m"] - held["x_m"]) < 0.01
 
         ip("-n", _ns("a2"), "link", "set", "la2", "up")
-        assert _wait(lambda: truth.speed(2) > 0.05, 30.0), _logs(procs)
+        assert wait_for(lambda: truth.speed(2) > 0.05, 30.0, POLL_S), _logs(procs)
         for name, proc, _log in procs:
             assert proc.poll() is None, (name, _logs(procs))
     finally:
-        for _n, proc, _l in reversed(procs):
-            if proc.poll() is None:
-                proc.terminate()
-        for _n, proc, _l in reversed(procs):
-            try:
-                proc.wait(timeout=8)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(timeout=8)
+        stop_processes([proc for _n, proc, _l in reversed(procs)], timeout_s=8.0)

@@ -1,26 +1,14 @@
-"""Shared helpers of the observe tests: waiting, reading MCAP back, a tiny protobuf reader."""
+"""Shared helpers of the observe tests: reading MCAP back, a tiny protobuf reader."""
 
 from __future__ import annotations
 
 import json
-import threading
-from collections.abc import Callable
 from pathlib import Path
 
 from mcap.reader import make_reader
 
 from fleet.observe.tap import Liveliness
 from fleet.schemas.messages import MESSAGE_TYPES, Message
-
-
-def wait_for(pred: Callable[[], bool], timeout_s: float = 10.0) -> bool:
-    """Poll ``pred`` every 20 ms until it holds or ``timeout_s`` passes."""
-    ev = threading.Event()
-    for _ in range(int(timeout_s / 0.02)):
-        if pred():
-            return True
-        ev.wait(0.02)
-    return pred()
 
 
 def read_mcap(path: Path):

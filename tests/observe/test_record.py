@@ -8,13 +8,13 @@ import threading
 
 import pytest
 import zenoh
-from observekit import read_mcap, scene_entities, validate_json, wait_for
+from observekit import read_mcap, scene_entities, validate_json
 
-from fleet.bus import TypedPublisher, free_port, open_session
+from fleet.bus import TypedPublisher
 from fleet.observe.record import RecordOptions, record
 from fleet.observe.tap import PumpStats
 from fleet.schemas import keys
-from fleet.schemas.config import ZenohSettings, load_scenario
+from fleet.schemas.config import load_scenario
 from fleet.schemas.messages import (
     Goal,
     Message,
@@ -24,6 +24,7 @@ from fleet.schemas.messages import (
     VelocityCommand,
     encode,
 )
+from testkit import wait_for, zenoh_pair
 
 FLEET = "rec"
 N = 20  # samples per robot
@@ -31,10 +32,7 @@ N = 20  # samples per robot
 
 @pytest.fixture
 def peers():
-    port = free_port()
-    a = open_session(ZenohSettings(listen=(f"tcp/127.0.0.1:{port}",)))
-    b = open_session(ZenohSettings(connect=(f"tcp/127.0.0.1:{port}",)))
-    with a, b:
+    with zenoh_pair() as (a, b):
         yield a, b
 
 

@@ -9,14 +9,14 @@ import json
 import os
 import signal
 import subprocess
-import sys
 
 import pytest
-from observekit import read_mcap, scene_entities, validate_json, wait_for
+from observekit import read_mcap, scene_entities, validate_json
 
 from fleet.bus import free_port
 from fleet.observe.render import render_recording
 from fleet.observe.replay import check_inproc, load_recording
+from testkit import fleet_argv, wait_for
 
 pytestmark = pytest.mark.slow
 
@@ -33,10 +33,7 @@ SHARE_WITHIN = 0.99
 def recorded_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("run") / "case1"
     proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "fleet.cli",
+        fleet_argv(
             "run",
             "case1",
             "--mode",
@@ -47,7 +44,7 @@ def recorded_run(tmp_path_factory):
             "--quiet",
             "--out",
             str(out),
-        ],
+        ),
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         start_new_session=True,
@@ -103,17 +100,14 @@ def test_replay_check_reproduces_commands(recorded_run):
 
 def test_replay_check_cli(recorded_run):
     out = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "fleet.cli",
+        fleet_argv(
             "replay",
             str(recorded_run / "run.mcap"),
             "--check",
             "--json",
             "--robot",
             "1",
-        ],
+        ),
         capture_output=True,
         text=True,
         timeout=120,
@@ -159,7 +153,7 @@ def test_replay_on_zenoh_into_a_real_master(recorded_run, tmp_path):
     log_path = tmp_path / "master.log"
     with log_path.open("wb") as log_fh:
         master = subprocess.Popen(
-            [sys.executable, "-m", "fleet.cli", "master", "--config", str(config)],
+            fleet_argv("master", "--config", str(config)),
             stdout=log_fh,
             stderr=subprocess.STDOUT,
             start_new_session=True,
@@ -171,10 +165,7 @@ def test_replay_on_zenoh_into_a_real_master(recorded_run, tmp_path):
             lambda: "centralized mode" in log_path.read_text(errors="replace"), timeout_s=60.0
         ), log_path.read_text(errors="replace")
         replay = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "fleet.cli",
+            fleet_argv(
                 "replay",
                 str(path),
                 "--fleet",
@@ -182,7 +173,7 @@ def test_replay_on_zenoh_into_a_real_master(recorded_run, tmp_path):
                 "--zenoh-connect",
                 endpoint,
                 "--json",
-            ],
+            ),
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             start_new_session=True,

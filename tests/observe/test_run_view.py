@@ -10,13 +10,13 @@ import os
 import signal
 import struct
 import subprocess
-import sys
 import time
 
 import pytest
 from observekit import scene_entities
 
 from fleet.bus import free_port
+from testkit import fleet_argv
 
 websockets = pytest.importorskip("websockets")
 from websockets.asyncio.client import connect  # noqa: E402
@@ -87,10 +87,7 @@ async def _watch(port: int) -> tuple[dict[str, dict], dict[str, bytes]]:
 def test_run_view_serves_the_run(tmp_path):
     port = free_port()
     proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "fleet.cli",
+        fleet_argv(
             "run",
             "case1",
             "--mode",
@@ -102,7 +99,7 @@ def test_run_view_serves_the_run(tmp_path):
             "--quiet",
             "--out",
             str(tmp_path / "run"),
-        ],
+        ),
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         start_new_session=True,

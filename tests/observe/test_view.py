@@ -9,13 +9,14 @@ import struct
 import threading
 
 import pytest
-from observekit import scene_entities, wait_for
+from observekit import scene_entities
 
-from fleet.bus import TypedPublisher, free_port, open_session
+from fleet.bus import TypedPublisher
 from fleet.observe.view import ViewOptions, view
 from fleet.schemas import keys
-from fleet.schemas.config import ZenohSettings, load_scenario
+from fleet.schemas.config import load_scenario
 from fleet.schemas.messages import Pose
+from testkit import wait_for, zenoh_pair
 
 websockets = pytest.importorskip("websockets")
 from websockets.asyncio.client import connect  # noqa: E402
@@ -53,12 +54,9 @@ async def _client(port: int, topic: str, timeout_s: float) -> tuple[dict, dict]:
 
 
 def test_view_serves_live_fleet():
-    port = free_port()
-    a = open_session(ZenohSettings(listen=(f"tcp/127.0.0.1:{port}",)))
-    b = open_session(ZenohSettings(connect=(f"tcp/127.0.0.1:{port}",)))
     stop = threading.Event()
     ready: list[int] = []
-    with a, b:
+    with zenoh_pair() as (a, b):
         opts = ViewOptions(fleet=FLEET, scenario=load_scenario("case1"), port=0)
         worker = threading.Thread(target=view, args=(b, opts, stop, ready.append), daemon=True)
         worker.start()

@@ -12,26 +12,21 @@ import os
 import re
 import signal
 import subprocess
-import sys
-import threading
-import time
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from fleet.control.consensus import scenario_goals
+from fleet.control.fleet import fleet_spec
 from fleet.runner.launch import LaunchOptions, _start_children, run_distributed
 from fleet.runner.report import Outcome
-from fleet.schemas.config import load_scenario
+from fleet.schemas.config import load_scenario, parse_scenario
+from testkit import fleet_argv, reference_goals, wait_for
 
 TIME_SCALE = 3.0
 MODES = ("centralized", "sequential", "decentralized")
 OUTPUT_FILES = ("report.json", "trajectories.csv", "trajectory.png", "speeds.png")
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
-# Issue 4: the fig2 rendezvous-in-formation goals.
-FIG2_GOALS = ((0.583, 1.900), (1.333, 3.199), (2.083, 1.900))
 
 GOAL_IN_BOX = """
 name = "goal-in-box"
@@ -59,19 +54,11 @@ size_m = [1.0, 1.0]
 """
 
 
-def _fleet(*args: str) -> list[str]:
-    return [sys.executable, "-m", "fleet.cli", *args]
-
-
-def _wait_for(pred: Callable[[], object], timeout_s: float, poll_s: float = 0.1) -> bool:
-    """Poll ``pred`` until it is truthy or ``timeout_s`` passes; its last truthiness."""
-    ev = threading.Event()
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        ev.wait(poll_s)
-    return bool(pred())
+def _scenario_reference(scenario: object) -> np.ndarray:
+    """Eq. (2)'s goals (N, 2) from the scenario's starts, offsets and graph (``testkit``)."""
+    spec = fleet_spec(scenario)
+    starts = [r.start_m for r in scenario.robots]  # type: ignore[attr-defined]
+    return reference_goals(spec.adjacency, np.array(starts, dtype=float), spec.offsets_m)
 
 
 def _fleet_process_alive(pid: int) -> bool:
@@ -194,8 +181,8 @@ def test_decentralized_consensus_reaches_the_fig2_goals(tmp_path: Path) -> None:
     _assert_no_child_left(report)
     assert "master" not in report["processes"]
     goals = np.array([r["goal"] for r in report["robots"]], dtype=float)
-    np.testing.assert_allclose(goals, scenario_goals(fig2), atol=0.01)
-    np.testing.assert_allclose(goals, np.array(FIG2_GOALS), atol=0.01)
+    # Issue 4: the agents' distributed rounds agree on eq. (2)'s closed form within 1 cm.
+    np.testing.assert_allclose(goals, _scenario_reference(fig2), atol=0.01)
     _assert_reached(report)
 
 
@@ -203,7 +190,7 @@ def test_decentralized_consensus_reaches_the_fig2_goals(tmp_path: Path) -> None:
 def test_fleet_run_cli_subprocess(tmp_path: Path) -> None:
     out = tmp_path / "out"
     proc = subprocess.run(
-        _fleet(
+        fleet_argv(
             "run",
             "case1",
             "--mode",
@@ -245,13 +232,15 @@ def test_sigint_stops_a_run_promptly_and_reports_it(tmp_path: Path) -> None:
     err = tmp_path / "stderr.txt"
     with err.open("wb") as fh:
         proc = subprocess.Popen(
-            _fleet("run", "case3", "--mode", "centralized", "--time-scale", "2", "--out", str(out)),
+            fleet_argv(
+                "run", "case3", "--mode", "centralized", "--time-scale", "2", "--out", str(out)
+            ),
             stdout=subprocess.PIPE,
             stderr=fh,
         )
     try:
         # The progress line shows simulated time moving: the simulator is up and publishing.
-        assert _wait_for(lambda: _sim_time_shown(err) >= 1.0, 60.0), err.read_text()
+        assert wait_for(lambda: _sim_time_shown(err) >= 1.0, 60.0, poll_s=0.1), err.read_text()
         assert proc.poll() is None
         proc.send_signal(signal.SIGINT)
         stdout, _ = proc.communicate(timeout=30)
@@ -272,7 +261,7 @@ def test_goal_inside_a_box_ends_with_a_clear_report(tmp_path: Path) -> None:
     scenario.write_text(GOAL_IN_BOX, encoding="utf-8")
     out = tmp_path / "out"
     proc = subprocess.run(
-        _fleet("run", str(scenario), "--inproc", "--out", str(out)),
+        fleet_argv("run", str(scenario), "--inproc", "--out", str(out)),
         capture_output=True,
         text=True,
         timeout=120,
@@ -285,7 +274,11 @@ def test_goal_inside_a_box_ends_with_a_clear_report(tmp_path: Path) -> None:
     assert report["all_reached"] is False
     assert report["collisions"] == 0, report["contact_pairs"]
     by_id = {r["id"]: r for r in report["robots"]}
-    assert by_id[2]["goal"] == pytest.approx([4.5, 0.0], abs=1e-3)
+    # Robot 2's goal from eq. (2) is the box's centre, as the scenario was built to make it.
+    in_box = parse_scenario(GOAL_IN_BOX, "goal-in-box")
+    goal_2 = _scenario_reference(in_box)[1]
+    assert goal_2 == pytest.approx(in_box.obstacles.boxes[0].center_m, abs=1e-9)
+    assert by_id[2]["goal"] == pytest.approx(goal_2, abs=1e-3)
     assert by_id[2]["reached"] is False
     assert by_id[2]["status"] == "unreachable"
     assert by_id[1]["reached"] is True

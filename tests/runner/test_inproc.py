@@ -8,12 +8,16 @@ import json
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from fleet.cli import main
+from fleet.control.fleet import fleet_spec
 from fleet.runner.inproc import run_inproc
 from fleet.runner.report import Outcome
 from fleet.schemas.config import BUILTIN_SCENARIOS, NoiseConfig, Scenario, load_scenario
+from fleet.schemas.constants import SIP_PERIOD_S
+from testkit import reference_goals
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 TOP_KEYS = ("scenario", "mode", "consensus", "all_reached", "collisions", "duration_s", "wall_s")
@@ -47,11 +51,32 @@ def test_builtin_scenario_reaches_without_collision(name: str, style: str) -> No
     assert rep["duration_s"] < scenario.time_limit_s
     # Online style steers the hand point, L ahead of the centre, onto the formation slot.
     slack_m = scenario.goal_tolerance_m + (scenario.hand_length_m if style == "online" else 0.0)
-    for robot in rep["robots"]:
+    expected = _expected_goals(scenario, style)
+    for robot, goal in zip(rep["robots"], expected, strict=True):
         assert robot["reached"] is True
         assert robot["goal"] is not None
         assert robot["time_to_goal_s"] is not None
         assert math.dist(robot["final"], robot["goal"]) <= slack_m + 1e-6
+        if style == "goal":
+            # Eq. (2)'s closed form from the starts (the report rounds to 0.1 mm).
+            assert robot["goal"] == pytest.approx(goal, abs=1e-4), robot["id"]
+        else:
+            # The centre goal puts the hand, L ahead, on its consensus state, which has
+            # settled within the tolerance of eq. (2)'s point for the initial hands.
+            off_m = math.dist(robot["goal"], goal)
+            assert abs(off_m - scenario.hand_length_m) <= scenario.goal_tolerance_m, robot["id"]
+
+
+def _expected_goals(scenario: Scenario, style: str) -> np.ndarray:
+    """Where eq. (2) puts each robot (goal style) or its hand (online style), from the
+    scenario's starts, headings, offsets and graph, computed by ``testkit``."""
+    spec = fleet_spec(scenario, style=style)
+    points = np.array([r.start_m for r in scenario.robots], dtype=float)
+    if style == "online":
+        # Eq. (3): the hand is L ahead of the centre along the heading.
+        headings = np.array([r.heading_rad for r in scenario.robots], dtype=float)
+        points += scenario.hand_length_m * np.column_stack([np.cos(headings), np.sin(headings)])
+    return reference_goals(spec.adjacency, points, spec.offsets_m)
 
 
 def _noisy(scenario: Scenario) -> Scenario:
@@ -112,7 +137,9 @@ def test_report_has_every_key_and_the_files(tmp_path: Path) -> None:
     assert set(lat["sense_to_command_ms"]) >= {"p50", "p99", "max"}
     assert set(lat["cycle_ms"]) >= {"p50", "p99"}
     assert 0.0 < lat["sense_to_command_ms"]["p50"] <= lat["sense_to_command_ms"]["max"]
-    assert lat["cycle_ms"]["p50"] == pytest.approx(100.0)
+    # Measured from the robots' sample times: one command per SIP period.
+    assert lat["cycle_ms"]["p50"] == pytest.approx(SIP_PERIOD_S * 1e3)
+    assert lat["cycle_ms"]["p99"] == pytest.approx(SIP_PERIOD_S * 1e3)
     assert set(rep["messages"]) >= {"published", "dropped_invalid"}
 
     with (tmp_path / "trajectories.csv").open(newline="", encoding="utf-8") as fh:

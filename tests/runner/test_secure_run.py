@@ -13,13 +13,19 @@ from pathlib import Path
 
 import pytest
 
+from fleet.bench.scenarios import bench_scenario_toml
+from fleet.bench.window import run_windowed
 from fleet.bus import BusError, open_session
 from fleet.cli import main as fleet_main
 from fleet.observe.replay import load_recording
 from fleet.runner.errors import RunError
-from fleet.runner.launch import LaunchOptions, _fleet_toml, _secure_setup, run_distributed
+from fleet.runner.launch import (
+    HookVerdict,
+    LaunchOptions,
+    _fleet_toml,
+    _secure_setup,
+)
 from fleet.runner.processes import ProcessGroup
-from fleet.runner.random_scenarios import bench_scenario_toml
 from fleet.runner.report import Outcome
 from fleet.schemas import keys
 from fleet.schemas.config import ZenohSettings, load_fleet_config, load_scenario
@@ -102,12 +108,12 @@ class _Probe:
         self.plain_error: str | None = None
         self.operator_statuses: set[str] = set()
 
-    def __call__(self, _group: ProcessGroup, snap) -> frozenset[str]:
+    def __call__(self, _group: ProcessGroup, snap) -> HookVerdict:
         ready = len(snap.statuses) == self.robots and all(
             st.commands_accepted > 0 for st in snap.statuses.values()
         )
         if self.done or not ready:
-            return frozenset()
+            return HookVerdict()
         self.done = True
         fc = load_fleet_config(self.out / "fleet.toml")
         tls_ep = fc.zenoh.connect[0]
@@ -137,7 +143,7 @@ class _Probe:
             sub = session.declare_subscriber(keys.all_robots(fc.fleet, "status"), on_status)
             heard.wait(10.0)  # statuses come at 2 Hz
             sub.undeclare()
-        return frozenset()
+        return HookVerdict()
 
 
 @pytest.mark.slow
@@ -149,27 +155,27 @@ def test_secure_distributed_run_commands_flow_over_tls(tmp_path: Path) -> None:
     scenario_path.write_text(bench_scenario_toml(2, style="online"), encoding="utf-8")
     scenario = load_scenario(str(scenario_path))
     probe = _Probe(out, 2)
-    result = run_distributed(
+    result = run_windowed(
         LaunchOptions(
             scenario_ref=str(scenario_path),
             scenario=scenario,
             mode="centralized",
             out_dir=out,
             progress=False,
-            duration_s=1.5,
             record=True,
             secure=True,
-            hook=probe,
-        )
+        ),
+        1.5,
+        inner=probe,
     )
     rep = result.report
     assert result.outcome is Outcome.TIMEOUT, rep["notes"]
     assert rep["secure"] is True
     assert rep["latency"]["sense_to_command_ms"]["p50"] > 0.0
     assert all(p["exit_code"] is not None for p in rep["processes"].values())
-    text = (out / "fleet.toml").read_text(encoding="utf-8")
-    assert "[security]" in text
-    assert 'connect = ["tls/127.0.0.1:' in text
+    written = load_fleet_config(out / "fleet.toml")
+    assert written.security is not None
+    assert written.zenoh.connect[0].startswith("tls/127.0.0.1:")
     for name in CERT_NAMES:
         assert (out / "certs" / f"{name}.crt").is_file()
     # During the run: no way in without TLS; the operator certificate hears every robot.

@@ -8,11 +8,8 @@ with ``python -m fleet.cli`` and killed by PID at the end (``Procs.stop_all``).
 from __future__ import annotations
 
 import os
-import signal
 import subprocess
-import sys
 import threading
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,6 +23,7 @@ from fleet.schemas.config import ZenohSettings
 from fleet.schemas.messages import Pose, RobotStatus, SimTruth
 from fleet.schemas.security import TlsFiles
 from fleet.security.keys import init_ca, issue
+from testkit import fleet_argv, stop_processes
 
 TWO_ROBOTS = """
 name = "secure-two"
@@ -49,17 +47,6 @@ NAMES = (
     ("operator", "operator"),
     ("sim", "sim"),
 )
-
-
-def wait_for(pred: Callable[[], object], timeout_s: float = 10.0, poll_s: float = 0.02) -> bool:
-    """Poll ``pred`` until truthy or ``timeout_s`` (s) pass; its last truthiness."""
-    ev = threading.Event()
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        ev.wait(poll_s)
-    return bool(pred())
 
 
 def make_certs(directory: Path, hosts: tuple[str, ...] = ()) -> Path:
@@ -107,7 +94,7 @@ def write_config(
 
 def fleet_cmd(*args: str, netns: str | None = None) -> list[str]:
     """argv for ``fleet ARGS`` with this interpreter (inside ``netns`` when given)."""
-    argv = [sys.executable, "-m", "fleet.cli", *args]
+    argv = fleet_argv(*args)
     return ["ip", "netns", "exec", netns, *argv] if netns else argv
 
 
@@ -142,15 +129,7 @@ class Procs:
         )
 
     def stop_all(self, timeout_s: float = 8.0) -> None:
-        for _n, proc, _l in reversed(self.started):
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGTERM)
-        for _n, proc, _l in reversed(self.started):
-            try:
-                proc.wait(timeout=timeout_s)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(timeout=timeout_s)
+        stop_processes([proc for _n, proc, _l in reversed(self.started)], timeout_s)
 
 
 class Observer:

@@ -4,13 +4,15 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 
 import pytest
 import zenoh
+from securekit import make_certs, write_config
 
+from fleet.cli import build_parser
 from fleet.schemas.config import load_fleet_config
-from fleet.security import SecurityError, access_control, acl_json5
+from fleet.security import SecurityError, access_control, acl_json5, commands
+from testkit import fleet_argv
 
 CONFIG = """
 fleet = "lab"
@@ -95,7 +97,7 @@ def test_json5_is_what_zenoh_takes_and_the_cli_prints_it(tmp_path):
     conf = zenoh.Config.from_json5(text)
     assert json.loads(conf.get_json("access_control/default_permission")) == "deny"
     out = subprocess.run(
-        [sys.executable, "-m", "fleet.cli", "acl", "--config", str(path)],
+        fleet_argv("acl", "--config", str(path)),
         capture_output=True,
         text=True,
         timeout=30,
@@ -104,8 +106,63 @@ def test_json5_is_what_zenoh_takes_and_the_cli_prints_it(tmp_path):
     assert out.stdout == text
 
 
+def test_cli_fleet_overrides_the_key_prefixes(tmp_path):
+    path, _cfg = _config(tmp_path)
+    acl = fleet_argv("acl", "--config", str(path), "--log-level", "debug")
+    out = subprocess.run([*acl, "--fleet", "other"], capture_output=True, text=True, timeout=30)
+    assert out.returncode == 0, out.stderr
+    assert "fleet/other/robot/1/pose" in out.stdout
+    assert "fleet/lab/" not in out.stdout
+    bad = subprocess.run([*acl, "--fleet", "a/*"], capture_output=True, text=True, timeout=30)
+    assert bad.returncode == 2, bad.stderr
+    assert bad.stderr.startswith("fleet acl: --fleet 'a/*'"), bad.stderr
+    assert len(bad.stderr.strip().splitlines()) == 1, bad.stderr
+
+
+def test_secured_router_mesh_needs_no_acl(tmp_path):
+    """The generated ACL grants other routers nothing, so a secured router with --zenoh-connect
+    and access control is refused (one line, exit 2) rather than dropping all mesh traffic."""
+    make_certs(tmp_path / "certs")
+    config = write_config(
+        tmp_path / "fleet.toml", "t", "tls/127.0.0.1:7447", 8101, scenario="case1"
+    )
+    router = fleet_argv("router", "--config", str(config))
+    out = subprocess.run(
+        [*router, "--zenoh-connect", "tcp/127.0.0.1:1", "--zenoh-listen", "tcp/127.0.0.1:0"],
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
+    assert out.returncode == 2, out.stderr
+    assert out.stderr.startswith("fleet router: --zenoh-connect with [security] needs --no-acl")
+    assert len(out.stderr.strip().splitlines()) == 1, out.stderr
+
+
 def test_no_security_section_no_acl(tmp_path):
     path = tmp_path / "plain.toml"
     path.write_text('fleet = "x"\nscenario = "case1"\n[[robots]]\nid = 1\nlink = "tcp:h:1"\n')
     with pytest.raises(SecurityError, match=r"no \[security\]"):
         access_control(load_fleet_config(path))
+
+
+def test_router_applies_fleet_and_converts_endpoints_to_tls(tmp_path, monkeypatch):
+    """``fleet router --fleet`` names the ACL's key prefixes; with [security] its tcp/ listen and
+    connect endpoints are used as tls/ (what it would run is captured, no router is opened)."""
+    make_certs(tmp_path / "certs")
+    config = write_config(
+        tmp_path / "fleet.toml", "t", "tls/127.0.0.1:7447", 8101, scenario="case1"
+    )
+    ran: list = []
+    monkeypatch.setattr(commands, "run_router", lambda settings, acl: ran.append((settings, acl)))
+    base = ["router", "--config", str(config), "--zenoh-listen", "tcp/127.0.0.1:7999"]
+    for extra in (["--fleet", "other"], ["--no-acl", "--zenoh-connect", "tcp/10.0.0.2:7447"]):
+        args = build_parser("router").parse_args([*base, *extra])
+        args.func(args)
+    (settings, acl), (mesh, no_acl) = ran
+    assert settings.listen == ("tls/127.0.0.1:7999",)
+    assert (settings.mode, settings.connect, settings.multicast_scouting) == ("router", (), False)
+    assert settings.tls is not None
+    assert settings.tls.cert.endswith("router.crt")
+    assert "fleet/other/robot/1/pose" in json.dumps(acl)
+    assert "fleet/t/" not in json.dumps(acl)
+    assert (mesh.connect, no_acl) == (("tls/10.0.0.2:7447",), None)

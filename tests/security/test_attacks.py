@@ -27,7 +27,6 @@ from securekit import (
     fleet_cmd,
     make_certs,
     tls_of,
-    wait_for,
     write_config,
 )
 
@@ -37,6 +36,7 @@ from fleet.schemas import keys
 from fleet.schemas.messages import EStop, VelocityCommand, encode
 from fleet.security.keys import init_ca, issue
 from fleet.tools.ops import estop_confirmed, send_estop
+from testkit import wait_for
 
 pytestmark = pytest.mark.slow
 
@@ -72,7 +72,7 @@ def secure_fleet(tmp_path_factory: pytest.TempPathFactory) -> Iterator[SecureFle
     observer = None
     try:
         router = procs.start(
-            "router", fleet_cmd("router", "--config", str(config), "--listen", endpoint)
+            "router", fleet_cmd("router", "--config", str(config), "--zenoh-listen", endpoint)
         )
         assert wait_for(lambda: "listening on" in procs.log("router"), 20.0), procs.logs()
         assert router.poll() is None

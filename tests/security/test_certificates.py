@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import stat
 import subprocess
-import sys
 
 import pytest
 from cryptography import x509
@@ -12,6 +11,7 @@ from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
 from fleet.security import SecurityError, common_name_of, init_ca, issue, verify_issued
 from fleet.security.keys import check_name
+from testkit import fleet_argv
 
 
 def _cert(path) -> x509.Certificate:
@@ -67,9 +67,12 @@ def test_nothing_is_overwritten_and_names_are_checked(tmp_path):
 
 
 def test_cli_init_and_issue(tmp_path):
-    fleet = [sys.executable, "-m", "fleet.cli", "keys"]
+    fleet = fleet_argv("keys")
     out = subprocess.run(
-        [*fleet, "init", str(tmp_path)], capture_output=True, text=True, timeout=30
+        [*fleet, "init", str(tmp_path), "--log-level", "warning"],
+        capture_output=True,
+        text=True,
+        timeout=30,
     )
     assert out.returncode == 0, out.stderr
     out = subprocess.run(
@@ -88,3 +91,32 @@ def test_cli_init_and_issue(tmp_path):
     )
     assert bad.returncode == 2
     assert "robot-<id>" in bad.stderr
+
+
+def test_cli_issue_hosts_go_into_the_subject_alt_name(tmp_path):
+    """``--hosts`` takes one comma list (names and addresses alike); each is in the SAN."""
+    fleet = fleet_argv("keys")
+    init_ca(tmp_path)
+    out = subprocess.run(
+        [*fleet, "issue", str(tmp_path), "router", "router", "--hosts", "10.0.0.5,robot1.lab"],
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
+    assert out.returncode == 0, out.stderr
+    san = (
+        _cert(tmp_path / "router.crt")
+        .extensions.get_extension_for_class(x509.SubjectAlternativeName)
+        .value
+    )
+    assert "robot1.lab" in san.get_values_for_type(x509.DNSName)
+    assert {str(a) for a in san.get_values_for_type(x509.IPAddress)} >= {"10.0.0.5", "127.0.0.1"}
+    for old in (["--host", "10.0.0.6"], ["--hosts", "a,,b"]):
+        bad = subprocess.run(
+            [*fleet, "issue", str(tmp_path), "router", "router-2", *old],
+            capture_output=True,
+            text=True,
+            timeout=30,
+        )
+        assert bad.returncode == 2, bad.stderr
+        assert not (tmp_path / "router-2.crt").exists()

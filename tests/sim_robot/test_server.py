@@ -9,7 +9,6 @@ import os
 import signal
 import socket
 import subprocess
-import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -24,6 +23,7 @@ from fleet.schemas.config import ZenohSettings, parse_scenario
 from fleet.schemas.messages import SimTruth
 from fleet.sim_robot.errors import SimError
 from fleet.sim_robot.server import SimServer
+from testkit import fleet_argv, wait_for
 
 TIME_SCALE = 10.0  # 2 s of simulated silence is 0.2 s of wall time
 WALL_TIMEOUT_S = 10.0
@@ -156,14 +156,6 @@ def connected(port: int) -> Iterator[Client]:
         c.close()
 
 
-def wait_for(cond: Callable[[], bool], timeout_s: float = WALL_TIMEOUT_S) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not cond():
-        if time.monotonic() > deadline:
-            raise AssertionError("condition not met in time")
-        time.sleep(0.01)
-
-
 def test_handshake_then_drive_at_commanded_speed():
     with serving(OPEN_FLOOR) as server, connected(server.ports[0]) as c:
         assert c.subclass == "p3dx"
@@ -205,7 +197,7 @@ def test_vel2_and_sim_set_pose():
                 t = server.world.truth(2)
             return abs(t.x_m - 5.0) < 0.5 and abs(t.theta_rad - math.pi / 2) < 0.1
 
-        wait_for(moved)
+        assert wait_for(moved)
 
 
 def test_watchdog_stops_after_two_simulated_seconds():
@@ -277,7 +269,7 @@ def test_malformed_bytes_are_dropped_and_counted():
         bad_checksum = good[:-1] + bytes(((good[-1] + 1) & 0xFF,))
         bad_argument = arcos.frame(bytes((Command.VEL, 0x77, 1, 2)))
         c.send(b"\x00garbage\xfa\xfb\xff" + bad_checksum + bad_argument + os.urandom(64))
-        wait_for(lambda: server.dropped_packets >= 3)
+        assert wait_for(lambda: server.dropped_packets >= 3)
         c.send(bytes(arcos.MAX_LENGTH_BYTE))  # flush any header hidden in the random bytes
         c.cmd(Command.ENABLE, 1)
         c.cmd(Command.VEL, 250)
@@ -295,13 +287,13 @@ def test_disconnect_stops_robot_and_reconnect_handshakes_again():
             with second:  # one client per robot: the second is refused
                 second.settimeout(WALL_TIMEOUT_S)
                 assert second.recv(16) == b""
-        wait_for(lambda: not server.connected(1))
+        assert wait_for(lambda: not server.connected(1))
 
         def stopped() -> bool:
             with server.lock:
                 return server.world.truth(1).v_m_s == 0.0 and not server.world.motors_enabled(1)
 
-        wait_for(stopped)
+        assert wait_for(stopped)
         with server.lock:
             x_true = server.world.truth(1).x_m
         assert x_true > 0.1
@@ -350,7 +342,7 @@ def test_odometry_starts_at_zero_per_connection_and_seto_resets_it():
             c.sip_until(lambda s: s.th_raw > 0)
             c.cmd(Command.RVEL, 0)
             c.sip_until(lambda s: s.type == arcos.SIP_STOPPED)
-        wait_for(lambda: not server.connected(3))
+        assert wait_for(lambda: not server.connected(3))
         with server.lock:
             before = server.world.truth(3)
             world_odom = server.world.odometry(3)
@@ -411,7 +403,7 @@ def test_truth_on_zenoh():
         session = open_session(ZenohSettings(connect=(f"tcp/127.0.0.1:{port}",)))
         try:
             sub = subscribe_typed(session, keys.sim_truth(fleet), SimTruth, on_truth, DropCounter())
-            wait_for(lambda: len(received) >= 3)
+            assert wait_for(lambda: len(received) >= 3)
             sub.undeclare()
         finally:
             session.close()
@@ -432,10 +424,7 @@ def test_fleet_sim_subprocess_exits_cleanly_on_sigterm(tmp_path: Path):
     path = tmp_path / "one.toml"
     path.write_text(ONE_FACING_BOX, encoding="utf-8")
     port = free_port()
-    cmd = [
-        sys.executable,
-        "-m",
-        "fleet.cli",
+    cmd = fleet_argv(
         "sim",
         str(path),
         "--port-base",
@@ -444,7 +433,7 @@ def test_fleet_sim_subprocess_exits_cleanly_on_sigterm(tmp_path: Path):
         "5",
         "--zenoh-listen",
         f"tcp/127.0.0.1:{free_port()}",
-    ]
+    )
     proc = subprocess.Popen(
         cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
     )

@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import logging
 import math
-import signal
 import threading
 import time
 from collections.abc import Callable
@@ -78,6 +77,7 @@ from fleet.schemas.messages import (
     decode,
     encode,
 )
+from fleet.signals import stop_on_signals
 
 __all__ = ["Agent", "AgentOptions", "options_from_config", "run_agent"]
 
@@ -1124,14 +1124,5 @@ def run_agent(options: AgentOptions) -> int:
     """
     with open_session(options.zenoh) as session:
         agent = Agent(options, session)
-
-        def on_signal(signum: int, _frame: object) -> None:
-            log.info("robot %d: signal %d, shutting down", options.robot_id, signum)
-            agent.stop()
-
-        previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
-        try:
+        with stop_on_signals(agent.stop):
             return agent.run()
-        finally:
-            for sig, handler in previous.items():
-                signal.signal(sig, handler)

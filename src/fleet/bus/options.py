@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import argparse
 import logging
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal, TypeVar
@@ -62,10 +62,17 @@ def comma_list(item: Callable[[str], T] = str) -> Callable[[str], tuple[T, ...]]
     return parse
 
 
-def add_common_options(p: argparse.ArgumentParser, *, config_required: bool = False) -> None:
+def add_common_options(
+    p: argparse.ArgumentParser,
+    *,
+    config_required: bool = False,
+    help_for: Mapping[str, str] | None = None,
+) -> None:
     """Add the options shared by every subcommand that touches Zenoh to ``p``.
 
     ``config_required``: the subcommand cannot run without a fleet config (agent, master).
+    ``help_for``: help texts replacing the shared ones, by flag (``{"--zenoh-listen": ...}``),
+    for a subcommand whose defaults differ (``fleet router``); the flags stay the same.
     """
     p.add_argument(
         "--config",
@@ -118,6 +125,10 @@ def add_common_options(p: argparse.ArgumentParser, *, config_required: bool = Fa
         default="info",
         help="the lowest level of log line written to stderr (default info)",
     )
+    if help_for:
+        actions = {flag: a for a in p._actions for flag in a.option_strings}
+        for flag, text in help_for.items():
+            actions[flag].help = text  # a KeyError: a flag that is not one of the above
 
 
 @dataclass(frozen=True)

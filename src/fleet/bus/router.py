@@ -7,13 +7,17 @@ from a fleet config's ``[security]``) it listens on TLS only (default ``tls/0.0.
 requires a certificate signed by the fleet CA from every client, and applies the access-control
 section it is given (``fleet.security.acl``, generated from the fleet config). ``fleet run``
 opens its router with :func:`open_router` too.
+
+Routers can form a mesh: a router given ``connect`` endpoints (``fleet router --zenoh-connect``)
+connects to those routers and routes between its clients and theirs; it keeps retrying one that
+is not up yet, in the background, so start order does not matter.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
-import signal
 import sys
 import threading
 from collections.abc import Iterable
@@ -23,6 +27,7 @@ import zenoh
 from fleet.bus.session import BusError, zenoh_config
 from fleet.schemas.config import ZenohSettings
 from fleet.schemas.security import TlsFiles
+from fleet.signals import stop_on_signals
 
 __all__ = [
     "DEFAULT_LISTEN",
@@ -39,20 +44,33 @@ DEFAULT_LISTEN = "tcp/0.0.0.0:7447"
 DEFAULT_TLS_LISTEN = "tls/0.0.0.0:7447"
 
 
-def router_settings(listen: Iterable[str] = (), tls: TlsFiles | None = None) -> ZenohSettings:
-    """Router-mode settings: ``listen`` (default :data:`DEFAULT_LISTEN`, or
-    :data:`DEFAULT_TLS_LISTEN` with ``tls``), no connect endpoints, multicast scouting off.
+def router_settings(
+    listen: Iterable[str] = (),
+    tls: TlsFiles | None = None,
+    *,
+    connect: Iterable[str] = (),
+    multicast: bool = False,
+) -> ZenohSettings:
+    """Router-mode settings.
+
+    Args:
+        listen: endpoints to listen on (default :data:`DEFAULT_LISTEN`, or
+            :data:`DEFAULT_TLS_LISTEN` with ``tls``).
+        tls: mutual TLS with these files; every endpoint must then be ``tls/``.
+        connect: other routers to connect to (a mesh); default none.
+        multicast: multicast scouting, so that peers and clients on the LAN find this router.
 
     Raises:
-        BusError: ``tls`` is given with a listen endpoint that is not ``tls/``.
+        BusError: ``tls`` is given with a listen or connect endpoint that is not ``tls/``.
     """
     endpoints = tuple(listen) or ((DEFAULT_TLS_LISTEN,) if tls is not None else (DEFAULT_LISTEN,))
+    routers = tuple(connect)
     if tls is not None:
-        plain = [e for e in endpoints if not e.startswith("tls/")]
+        plain = [e for e in (*endpoints, *routers) if not e.startswith("tls/")]
         if plain:
-            raise BusError(f"a secured router listens on TLS only (tls/HOST:PORT), not {plain}")
+            raise BusError(f"a secured router uses TLS only (tls/HOST:PORT), not {plain}")
     return ZenohSettings(
-        mode="router", listen=endpoints, connect=(), multicast_scouting=False, tls=tls
+        mode="router", listen=endpoints, connect=routers, multicast_scouting=multicast, tls=tls
     )
 
 
@@ -78,7 +96,8 @@ def open_router(settings: ZenohSettings, access_control: dict | None = None) -> 
 
 
 def describe_router(settings: ZenohSettings, access_control: dict | None) -> str:
-    """One line: where the router listens, whether TLS and access control are on."""
+    """One line: where the router listens, whether TLS and access control are on, and (when
+    set) the routers it connects to and multicast scouting."""
     tls = "mutual TLS" if settings.tls is not None else "plain TCP, no authentication"
     acl = (
         f"access control: {len(access_control.get('rules', []))} rules, default "
@@ -86,7 +105,9 @@ def describe_router(settings: ZenohSettings, access_control: dict | None) -> str
         if access_control
         else "no access control"
     )
-    return f"fleet router: listening on {', '.join(settings.listen)} ({tls}; {acl})"
+    extra = f"; routers: {', '.join(settings.connect)}" if settings.connect else ""
+    extra += "; multicast scouting on" if settings.multicast_scouting else ""
+    return f"fleet router: listening on {', '.join(settings.listen)} ({tls}; {acl}{extra})"
 
 
 def run_router(
@@ -103,21 +124,13 @@ def run_router(
         BusError: the router could not be opened.
     """
     stop = stop or threading.Event()
-    in_main = threading.current_thread() is threading.main_thread()
-    previous = {}
-    if in_main:
-
-        def on_signal(_signum: int, _frame: object) -> None:
-            stop.set()
-
-        previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        with open_router(settings, access_control) as session:
-            print(describe_router(settings, access_control), flush=True)
-            log.info("router %s up", session.info.zid())
-            stop.wait()
-    finally:
-        for s, handler in previous.items():
-            signal.signal(s, handler)
+    with contextlib.ExitStack() as stack:
+        # Python lets only the main thread set signal handlers (tests run routers in threads).
+        if threading.current_thread() is threading.main_thread():
+            stack.enter_context(stop_on_signals(stop.set))
+        session = stack.enter_context(open_router(settings, access_control))
+        print(describe_router(settings, access_control), flush=True)
+        log.info("router %s up", session.info.zid())
+        stop.wait()
     print("fleet router: stopped", file=sys.stderr, flush=True)
     return 0

@@ -226,7 +226,7 @@ def _goal_visible(
     ux, uy = math.cos(bearing), math.sin(bearing)
     cos, sin, remainder, tau, pi = math.cos, math.sin, math.remainder, math.tau, math.pi
     blocked = 0.0
-    # This loop is about half of a decision's cost (benches/controller.py), so wrap_angle, the
+    # This loop is about half of a decision's cost (fleet/bench/controller.py), so wrap_angle, the
     # clamp to the beam and _occupied are inlined; each keeps the exact float semantics
     # (min(a, b) is ``b if b < a else a``, max(a, b) is ``b if b > a else a``).
     discs = zip(regions.headings, regions.disc_x_m, regions.disc_y_m, strict=True)

@@ -16,7 +16,6 @@ driver's pace. Times are monotonic ns.
 from __future__ import annotations
 
 import logging
-import signal
 import threading
 import time
 from collections import Counter
@@ -50,6 +49,7 @@ from fleet.schemas.messages import (
     decode,
     encode,
 )
+from fleet.signals import stop_on_signals
 
 __all__ = ["Master", "MasterOptions", "run_master"]
 
@@ -525,10 +525,5 @@ def run_master(options: MasterOptions) -> int:
         settings = settings.model_copy(update={"lease_ms": options.lease_ms})
     with open_session(settings) as session:
         master = Master(options, session)
-
-        def on_signal(_signum: int, _frame: object) -> None:
-            master.stop()
-
-        signal.signal(signal.SIGINT, on_signal)
-        signal.signal(signal.SIGTERM, on_signal)
-        return master.run()
+        with stop_on_signals(master.stop):
+            return master.run()

@@ -135,6 +135,24 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_run_options(p: argparse.ArgumentParser) -> None:
+    """The options ``fleet record`` and ``fleet view`` share: how long, how often."""
+    p.add_argument(
+        "--duration-s",
+        type=float,
+        default=None,
+        metavar="S",
+        help="stop after S seconds (default: at Ctrl-C / SIGTERM)",
+    )
+    p.add_argument(
+        "--scene-rate-hz",
+        type=float,
+        default=10.0,
+        metavar="HZ",
+        help="most scene updates per robot per second (default 10)",
+    )
+
+
 def add_parsers(sub: argparse._SubParsersAction) -> None:
     """Add ``record``, ``view`` and ``replay`` to the CLI's subparsers."""
     p = sub.add_parser("record", help="record every message of the fleet into an MCAP file")
@@ -146,40 +164,14 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         metavar="FILE.mcap",
         help="the MCAP file (default <fleet>.mcap)",
     )
-    p.add_argument(
-        "--duration-s",
-        type=float,
-        default=None,
-        metavar="S",
-        help="stop after S seconds (default: at Ctrl-C / SIGTERM)",
-    )
-    p.add_argument(
-        "--scene-rate-hz",
-        type=float,
-        default=10.0,
-        metavar="HZ",
-        help="most scene updates per robot per second (default 10)",
-    )
+    _add_run_options(p)
     p.set_defaults(func=_cmd_record)
 
     p = sub.add_parser("view", help="serve the fleet live to Foxglove (WebSocket)")
     _add_options(p)
     p.add_argument("--host", default="127.0.0.1", help="address to serve on (default 127.0.0.1)")
     p.add_argument("--port", type=int, default=8765, help="WebSocket port (default 8765)")
-    p.add_argument(
-        "--duration-s",
-        type=float,
-        default=None,
-        metavar="S",
-        help="stop after S seconds (default: at Ctrl-C / SIGTERM)",
-    )
-    p.add_argument(
-        "--scene-rate-hz",
-        type=float,
-        default=10.0,
-        metavar="HZ",
-        help="most scene updates per robot per second (default 10)",
-    )
+    _add_run_options(p)
     p.set_defaults(func=_cmd_view)
 
     p = sub.add_parser("replay", help="republish a recording's sensor messages, or --check it")

@@ -32,11 +32,11 @@ from fleet.observe.tap import (
     Inbox,
     PumpStats,
     pump,
-    stop_on_signals,
     subscribe_fleet,
 )
 from fleet.schemas import keys
 from fleet.schemas.config import Scenario, ZenohSettings
+from fleet.signals import stop_on_signals
 
 __all__ = ["McapSink", "RecordOptions", "record", "recorder_token", "run_record"]
 

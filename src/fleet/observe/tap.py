@@ -14,14 +14,12 @@ message's own ``stamp_ns`` (the sender's monotonic clock) where it has one, else
 
 from __future__ import annotations
 
-import contextlib
 import json
 import logging
 import queue
-import signal
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import ClassVar
 
@@ -300,19 +298,3 @@ def pump(
     stats.dropped_invalid = tap.drops.count
     stats.dropped_full = inbox.dropped
     return stats
-
-
-@contextlib.contextmanager
-def stop_on_signals() -> Iterator[threading.Event]:
-    """An event set by SIGINT or SIGTERM while the block runs; the old handlers come back after."""
-    stop = threading.Event()
-
-    def on_signal(_signum: int, _frame: object) -> None:
-        stop.set()
-
-    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield stop
-    finally:
-        for s, handler in previous.items():
-            signal.signal(s, handler)

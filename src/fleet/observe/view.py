@@ -24,10 +24,10 @@ from fleet.observe.tap import (
     Inbox,
     PumpStats,
     pump,
-    stop_on_signals,
     subscribe_fleet,
 )
 from fleet.schemas.config import Scenario, ZenohSettings
+from fleet.signals import stop_on_signals
 
 __all__ = ["FoxgloveSink", "ViewOptions", "run_view", "view"]
 

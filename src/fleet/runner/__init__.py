@@ -3,7 +3,8 @@
 This package sits on top of every other one: it may import ``sim_robot``, ``agent`` and
 ``master`` code (the distributed launcher only starts them as separate processes). Modules:
 ``inproc`` (lockstep runs), ``launch`` and ``processes`` (the distributed run), ``report`` and
-``figures`` (outputs), ``random_scenarios`` (seeded test scenarios). The package itself only
+``figures`` (outputs), ``netns`` (a robot laptop in its own network namespace). Benchmarks
+built on these runs live in :mod:`fleet.bench`. The package itself only
 exports its error class, so that importing it stays cheap for the other processes' CLI.
 """
 

@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import argparse
-import logging
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from fleet.bus.options import add_common_options, configure_logging
 from fleet.control.navigator import NAVIGATORS
+from fleet.runner.errors import RunError
 
 if TYPE_CHECKING:
     from fleet.runner.inproc import InprocResult
@@ -62,21 +63,25 @@ def exit_code(result: InprocResult) -> int:
 
 def _cmd_run(args: argparse.Namespace) -> int:
     # Imported here so that ``fleet agent`` and friends never load the simulator.
+    from fleet.bus.options import fleet_name
     from fleet.runner.inproc import run_inproc
     from fleet.runner.launch import LaunchOptions, run_distributed
-    from fleet.schemas.config import load_scenario
+    from fleet.schemas.config import load_fleet_config, load_scenario
 
-    logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(levelname)s %(message)s")
-    if args.inproc and args.secure:
-        from fleet.runner.errors import RunError
-
-        raise RunError("--secure secures a distributed run's Zenoh links; --inproc has none")
+    configure_logging(args.log_level)
+    _check_zenoh_options(args)
+    base_config = load_fleet_config(args.config) if args.config is not None else None
+    if base_config is not None and base_config.security is not None:
+        raise RunError(
+            f"{args.config}: a run makes its own certificates: drop [security] and pass --secure"
+        )
+    consensus = args.consensus or (base_config.consensus if base_config is not None else None)
     scenario = load_scenario(args.scenario)
     mode = "inproc" if args.inproc else args.mode
     out = args.out or Path("runs") / f"{scenario.name}-{mode}-{time.strftime('%Y%m%d-%H%M%S')}"
     if args.inproc:
         result = run_inproc(
-            scenario, seed=args.seed, style=args.consensus, out_dir=out, navigator=args.navigator
+            scenario, seed=args.seed, style=consensus, out_dir=out, navigator=args.navigator
         )
     else:
         result = run_distributed(
@@ -87,12 +92,17 @@ def _cmd_run(args: argparse.Namespace) -> int:
                 out_dir=out,
                 time_scale=args.time_scale,
                 seed=args.seed,
-                consensus=args.consensus,
+                consensus=consensus,
                 navigator=args.navigator,
                 progress=not args.quiet,
                 record=args.record,
                 view_port=args.view,
                 secure=args.secure,
+                fleet=fleet_name(args.fleet, base_config) if args.fleet or base_config else None,
+                router_listen=tuple(args.zenoh_listen),
+                router_connect=tuple(args.zenoh_connect),
+                multicast=args.multicast == "on",
+                base_config=base_config,
             )
         )
     print(summary_table(result))
@@ -101,6 +111,51 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if getattr(args, "record", False) and not args.inproc:
         print(f"recording: {out / 'run.mcap'}")
     return exit_code(result)
+
+
+def _check_zenoh_options(args: argparse.Namespace) -> None:
+    """The Zenoh options describe the run's own router: refuse what it cannot be.
+
+    Raises:
+        RunError: ``--zenoh-mode`` other than router, Zenoh options or ``--secure`` with
+            ``--inproc`` (no Zenoh there), or ``--zenoh-connect`` with ``--secure``.
+    """
+    if args.zenoh_mode not in (None, "router"):
+        raise RunError(
+            f"--zenoh-mode {args.zenoh_mode}: a distributed run hosts the fleet's router itself "
+            "(mode router); its processes are the router's clients"
+        )
+    zenoh_given = [
+        flag
+        for flag, given in (
+            ("--secure", args.secure),
+            ("--zenoh-listen", args.zenoh_listen),
+            ("--zenoh-connect", args.zenoh_connect),
+            ("--multicast", args.multicast is not None),
+            ("--zenoh-mode", args.zenoh_mode is not None),
+        )
+        if given
+    ]
+    if args.inproc and zenoh_given:
+        raise RunError(f"{', '.join(zenoh_given)}: a distributed run's Zenoh; --inproc has none")
+    if args.secure and args.zenoh_connect:
+        raise RunError("--zenoh-connect: a secured run's router joins no other router")
+
+
+_RUN_HELP = {
+    "--config": "fleet config whose [safety], [failover], control_rate_hz and consensus go "
+    "into the run (robots and links are the simulator's; no [security]: use --secure)",
+    "--fleet": "the run's fleet name, key prefix fleet/NAME (default: the config's, else a "
+    "fresh runNNNNNN, so that runs side by side never hear each other)",
+    "--zenoh-mode": "the run hosts the fleet's router itself: only router is accepted",
+    "--zenoh-connect": "routers for the run's router to join, e.g. tcp/10.0.0.1:7447 "
+    "(default none)",
+    "--zenoh-listen": "more endpoints for the run's router to listen on, so that tools on "
+    "other hosts can join, e.g. tcp/0.0.0.0:7447 (default: a fresh loopback port only)",
+    "--multicast": "multicast scouting on the run's router (default off)",
+    "--log-level": "the runner's own log level (default warning, which keeps the progress "
+    "line clean; the processes log to <out>/logs)",
+}
 
 
 def add_parsers(sub: argparse._SubParsersAction) -> None:
@@ -168,4 +223,5 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         help="distributed runs: mutual TLS and access control on every link, with a "
         "fresh fleet CA and certificates in <out>/certs",
     )
-    p.set_defaults(func=_cmd_run)
+    add_common_options(p, help_for=_RUN_HELP)
+    p.set_defaults(func=_cmd_run, log_level="warning")

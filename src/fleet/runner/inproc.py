@@ -83,6 +83,7 @@ def run_inproc(
             recorder.set_goal(rid, gx, gy)
 
     still = _Stillness(deadlock_s)
+    last_s: dict[int, float] = {}  # robot id -> robot time (s) of its last command
     limit_s = time_limit_s if time_limit_s is not None else scenario.time_limit_s
     max_steps = math.ceil(limit_s / world.dt_s)
     outcome = Outcome.TIMEOUT
@@ -95,7 +96,7 @@ def run_inproc(
         if step % _CONTROL_EVERY == 0:
             t_s = world.time_ns / 1e9
             _record(world, recorder, t_s)
-            if _control(world, group, banks, read_ns, recorder, step // _CONTROL_EVERY):
+            if _control(world, group, banks, read_ns, recorder, step // _CONTROL_EVERY, last_s):
                 outcome = Outcome.REACHED
                 break
             if recorder.all_settled:
@@ -159,8 +160,12 @@ def _control(
     read_ns: dict[int, np.ndarray],
     recorder: RunRecorder,
     seq: int,
+    last_command_s: dict[int, float],
 ) -> bool:
-    """Control step ``seq``: every robot's command from the same instant; True once all reached."""
+    """Control step ``seq``: every robot's command from the same instant; True once all reached.
+
+    The cycle recorded is each robot's robot time (s, from its sample numbers) since its last
+    command, ``last_command_s`` (updated here)."""
     now_ns = world.time_ns
     _observe_poses(world, group, seq)
     # Every driver sees its neighbours' states of the same instant (a synchronous update).
@@ -171,7 +176,9 @@ def _control(
         t0 = time.perf_counter_ns()
         res = group.step(rid, seq, p.x_m, p.y_m, p.theta_rad, banks[rid], ages_s, now_ns)
         recorder.latency_ms.append((time.perf_counter_ns() - t0) / 1e6)
-        recorder.cycle_ms.append(_CONTROL_EVERY * world.dt_s * 1e3)
+        if rid in last_command_s:
+            recorder.cycle_ms.append((res.robot_time_s - last_command_s[rid]) * 1e3)
+        last_command_s[rid] = res.robot_time_s
         world.set_command(rid, res.v_m_s, res.omega_rad_s)
         recorder.mark_reached(rid, now_ns / 1e9, driver.reached, driver.unreachable)
     return all(d.reached for d in group.drivers.values())

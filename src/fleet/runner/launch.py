@@ -7,13 +7,10 @@ simulator's ground truth and the goals, shows a progress line,
 stops when every robot holds its goal or the scenario's time limit (simulated) passes,
 then stops every child (SIGTERM, then SIGKILL) and writes the report.
 
-Benchmark runs (``LaunchOptions.duration_s``, used by ``fleet bench latency``) ignore goals: the
-measurement window opens 1 s after every robot's status shows accepted commands (so start-up is
-left out) and closes ``duration_s`` of wall time later (outcome ``timeout`` with a note). The report
-then also holds, per child, the CPU percent over the window (``/proc/<pid>/stat`` utime + stime)
-and, per robot, how many commands preceded the window (``warmup_commands``), which
-:func:`steady_samples` drops from the agents' raw latency windows. ``link_delay_ms`` is passed
-to every agent as ``--link-delay-ms`` (link-delay emulation, see :mod:`fleet.agent.process`).
+A run normally stops on goals; with ``stop_on_goals`` off it goes on until its
+:data:`RunHook` stops it (a benchmark's measurement window, :mod:`fleet.bench.window`) or the
+time limit passes. ``link_delay_ms`` is passed to every agent as ``--link-delay-ms``
+(link-delay emulation, see :mod:`fleet.agent.process`).
 
 Secured runs (``LaunchOptions.secure``, ``fleet run --secure``, ``fleet bench latency --secure``)
 make a fresh fleet CA and every process's certificate in ``<out>/certs``
@@ -32,10 +29,8 @@ import contextlib
 import json
 import logging
 import math
-import os
 import queue
 import shutil
-import signal
 import socket
 import sys
 import threading
@@ -72,19 +67,19 @@ from fleet.schemas.config import (
 )
 from fleet.schemas.constants import DECENTRALIZED_CONTROLLER, SIP_PERIOD_S
 from fleet.schemas.messages import Goal, RobotStatus, SimTruth
-from fleet.schemas.security import CERT_NAME_ENV, SecurityConfig, TlsFiles
+from fleet.schemas.security import CERT_NAME_ENV, SecurityConfig, TlsFiles, tls_endpoint
 from fleet.security.acl import access_control
 from fleet.security.keys import CA_CERT, issue_fleet
+from fleet.signals import stop_on_signals
 from fleet.sim_robot.world import World
 
 __all__ = [
+    "HookVerdict",
     "LaunchOptions",
     "RunHook",
     "RunSnapshot",
     "free_port_block",
-    "proc_cpu_ticks",
     "run_distributed",
-    "steady_samples",
 ]
 
 log = logging.getLogger(__name__)
@@ -108,8 +103,8 @@ class LaunchOptions:
             agents (``--navigator``).
         progress: print a progress line on stderr.
         startup_timeout_s: wall time allowed for every robot to show up.
-        duration_s: benchmark run: stop this much wall time (s) after every robot's status shows
-            accepted commands, whatever the goals (None: stop on goals or the time limit).
+        stop_on_goals: stop once every robot holds its goal; off, the run goes on until
+            ``hook`` stops it or the time limit passes.
         link_delay_ms: link-delay emulation passed to every agent (``--link-delay-ms``, ms).
         pose_from_sim: the agents anchor to the simulator's true pose at every connection
             (``--pose-from-sim``), so that a restarted simulator's robots are found; off, a
@@ -119,10 +114,20 @@ class LaunchOptions:
             that it can be killed and restarted (``fleet bench faults``).
         hook: called on the runner's thread every poll (50 ms) with the process group and a
             :class:`RunSnapshot`; it may stop, kill and restart children (fault injection) and
-            returns the names of the children allowed to be down at that moment.
+            returns a :class:`HookVerdict`: the children allowed to be down at that moment, and
+            whether to end the run now.
         secure: mutual TLS and access control on every link (see the module docstring);
             certificates in ``<out>/certs`` (replaced if the folder exists). Not with
             ``router_process``.
+        fleet: the fleet name (None: a fresh ``runNNNNNN``, so that runs side by side never
+            hear each other).
+        router_listen: more endpoints for the run's router to listen on (``tls/`` in a secured
+            run), so that tools on other hosts can join the run.
+        router_connect: routers for the run's router to connect to (it joins their network).
+        multicast: multicast scouting on the run's router (default off).
+        base_config: a fleet config whose ``[safety]``, ``[failover]`` and ``control_rate_hz``
+            (the ones it sets) go into the run's ``fleet.toml``; its robots' links and Zenoh
+            settings do not (the run's robots are the simulator's).
         netns: robot ``netns.robot_id``'s agent runs in that network namespace (made by the
             caller, :func:`fleet.runner.netns.robot_netns`): it joins the router over its LAN
             link (the router listens on ``netns.lan_host`` too) and its robot over its serial
@@ -141,7 +146,7 @@ class LaunchOptions:
     navigator: str = "full"
     progress: bool = True
     startup_timeout_s: float = 60.0
-    duration_s: float | None = None
+    stop_on_goals: bool = True
     link_delay_ms: float = 0.0
     record: bool = False
     view_port: int | None = None
@@ -149,6 +154,11 @@ class LaunchOptions:
     router_process: bool = False
     hook: RunHook | None = field(default=None, compare=False)
     secure: bool = False
+    fleet: str | None = None
+    router_listen: tuple[str, ...] = ()
+    router_connect: tuple[str, ...] = ()
+    multicast: bool = False
+    base_config: FleetConfig | None = None
     netns: RobotNetns | None = None
 
 
@@ -177,43 +187,22 @@ class RunSnapshot:
     collisions: int
 
 
-RunHook = Callable[[ProcessGroup, RunSnapshot], frozenset[str]]
+@dataclass(frozen=True)
+class HookVerdict:
+    """A :data:`RunHook`'s answer to one poll.
 
-
-def proc_cpu_ticks(pid: int) -> int | None:
-    """utime + stime (clock ticks, ``os.sysconf("SC_CLK_TCK")`` per s) of ``pid`` from /proc.
-
-    None when the process is gone or /proc is unavailable.
+    Attributes:
+        may_be_down: names of the children allowed to be down (stopped, killed) now.
+        stop: end the run now with this outcome (None: go on).
+        note: why the run ends, put in the report's notes (with ``stop``).
     """
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text(encoding="ascii")
-    except OSError:
-        return None
-    # Fields after the command name (in parentheses, which may hold spaces): state is field 3,
-    # utime and stime are fields 14 and 15.
-    fields = stat[stat.rfind(")") + 2 :].split()
-    try:
-        return int(fields[11]) + int(fields[12])
-    except (IndexError, ValueError):
-        return None
+
+    may_be_down: frozenset[str] = frozenset()
+    stop: Outcome | None = None
+    note: str = ""
 
 
-def steady_samples(data: dict, name: str) -> list[float]:
-    """An agent summary's raw ``{name}_samples_ms`` window without its warm-up values.
-
-    ``data["warmup_commands"]`` (set by the runner from the report's ``warmup_commands``) is the
-    number of commands accepted before the measurement window opened; the raw window holds the
-    newest values only, so only the warm-up values still in it are dropped.
-    """
-    raw = data.get(f"{name}_samples_ms")
-    if not isinstance(raw, list):
-        return []
-    warm = int(data.get("warmup_commands", 0))
-    # ``samples`` commands were recorded in all; cycle times are one fewer than commands.
-    total = int(data.get("samples", len(raw))) - (1 if name == "cycle" else 0)
-    older = max(0, total - len(raw))  # values already pushed out of the window
-    skip = min(len(raw), max(0, warm - older))
-    return [float(v) for v in raw[skip:]]
+RunHook = Callable[[ProcessGroup, RunSnapshot], HookVerdict]
 
 
 def free_port_block(n: int, rng: np.random.Generator, attempts: int = 200) -> int:
@@ -254,9 +243,17 @@ def _fleet_toml(
     ids,
     secure: bool = False,
     link_host: str = "127.0.0.1",
+    base_config: FleetConfig | None = None,
 ) -> str:
     """The run's fleet.toml; ``secure`` adds ``[security]`` (certificates in ``certs/`` beside
-    it, the section's defaults); the robots' links go to the simulator on ``link_host``."""
+    it, the section's defaults); the robots' links go to the simulator on ``link_host``;
+    ``base_config``'s safety, failover and sequential rate (those it sets) are kept."""
+    kept = {"safety", "failover", "control_rate_hz"}
+    inherited = (
+        {}
+        if base_config is None
+        else {k: getattr(base_config, k) for k in base_config.model_fields_set & kept}
+    )
     config = FleetConfig(
         fleet=fleet,
         scenario=scenario_ref,
@@ -267,6 +264,7 @@ def _fleet_toml(
             FleetRobot(id=rid, link=f"tcp:{link_host}:{base + k}") for k, rid in enumerate(ids)
         ),
         **({"security": SecurityConfig()} if secure else {}),
+        **inherited,
     )
     return "# Written by fleet run: every process of this run reads it.\n" + dump_fleet_config(
         config
@@ -334,10 +332,6 @@ class _Monitor:
         self.dist: dict[int, float] = {}
         self.accepted: dict[int, int] = {}  # robot id -> commands accepted, from its status
         self.statuses: dict[int, RobotStatus] = {}
-        # Benchmark runs (duration_s): filled in by _BenchWindow.
-        self.warmup: dict[int, int] = {}
-        self.window_s = 0.0
-        self.cpu_percent: dict[str, float | None] = {}
 
     def on_truth(self, msg: SimTruth, _key: str) -> None:
         self._offer(msg)
@@ -442,7 +436,7 @@ def run_distributed(options: LaunchOptions) -> InprocResult:
     out = o.out_dir
     out.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng()
-    fleet = f"run{rng.integers(1_000_000):06d}"
+    fleet = o.fleet or f"run{rng.integers(1_000_000):06d}"
     zport = free_port()
     endpoint = f"{'tls' if o.secure else 'tcp'}/127.0.0.1:{zport}"
     base = free_port_block(len(sc.robots), rng)
@@ -450,7 +444,16 @@ def run_distributed(options: LaunchOptions) -> InprocResult:
     ref = _absolute_ref(o.scenario_ref)
     sim_host = "127.0.0.1" if o.netns is None else o.netns.serial_host
     toml = _fleet_toml(
-        fleet, ref, o.mode, style, endpoint, base, sc.ids, secure=o.secure, link_host=sim_host
+        fleet,
+        ref,
+        o.mode,
+        style,
+        endpoint,
+        base,
+        sc.ids,
+        secure=o.secure,
+        link_host=sim_host,
+        base_config=o.base_config,
     )
     config.write_text(toml, encoding="utf-8")
     security = _secure_setup(o, config) if o.secure else None
@@ -463,70 +466,58 @@ def run_distributed(options: LaunchOptions) -> InprocResult:
         else NetnsGroup(out / "logs", {f"agent{o.netns.robot_id}": o.netns.namespace})
     )
     outcome = Outcome.FAILED
-    interrupted = threading.Event()
-
-    def on_signal(_signum: int, _frame: object) -> None:
-        interrupted.set()
-
-    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     # With a router process (which may be killed), truth comes straight from the simulator
     # over a link of its own, so that the runner sees the robots while the router is down.
     truth_ep = f"tcp/127.0.0.1:{free_port()}" if o.router_process else endpoint
-    try:
-        with contextlib.ExitStack() as stack:
-            session = stack.enter_context(_open_hub(o, group, endpoint, security))
-            truth_session = session
-            if o.router_process:
-                truth_session = stack.enter_context(
-                    open_session(ZenohSettings(mode="peer", listen=(truth_ep,)))
-                )
-            entities = [
-                subscribe_typed(
-                    truth_session,
-                    keys.sim_truth(fleet),
-                    SimTruth,
-                    monitor.on_truth,
-                    monitor.drops,
-                ),
-                subscribe_typed(
-                    session, keys.all_robots(fleet, "goal"), Goal, monitor.on_goal, monitor.drops
-                ),
-            ]
-            # Status always: the robots' own contact counters go into the report.
-            entities.append(
-                subscribe_typed(
-                    session,
-                    keys.all_robots(fleet, "status"),
-                    RobotStatus,
-                    monitor.on_status,
-                    monitor.drops,
-                )
+    with contextlib.ExitStack() as stack:
+        interrupted = stack.enter_context(stop_on_signals())
+        session = stack.enter_context(_open_hub(o, group, endpoint, security))
+        truth_session = session
+        if o.router_process:
+            truth_session = stack.enter_context(
+                open_session(ZenohSettings(mode="peer", listen=(truth_ep,)))
             )
-            try:
-                _start_observers(o, group, session, fleet, config)
-                _start_children(o, group, fleet, endpoint, base, config, truth_ep)
-                outcome = _supervise(o, group, monitor, interrupted)
-            finally:
-                group.stop()
-                monitor.drain()
-                for e in entities:
-                    e.undeclare()
-    finally:
-        for s, handler in previous.items():
-            signal.signal(s, handler)
+        entities = [
+            subscribe_typed(
+                truth_session,
+                keys.sim_truth(fleet),
+                SimTruth,
+                monitor.on_truth,
+                monitor.drops,
+            ),
+            subscribe_typed(
+                session, keys.all_robots(fleet, "goal"), Goal, monitor.on_goal, monitor.drops
+            ),
+        ]
+        # Status always: the robots' own contact counters go into the report.
+        entities.append(
+            subscribe_typed(
+                session,
+                keys.all_robots(fleet, "status"),
+                RobotStatus,
+                monitor.on_status,
+                monitor.drops,
+            )
+        )
+        try:
+            _start_observers(o, group, session, fleet, config)
+            _start_children(o, group, fleet, endpoint, base, config, truth_ep)
+            outcome = _supervise(o, group, monitor, interrupted)
+        finally:
+            group.stop()
+            monitor.drain()
+            for e in entities:
+                e.undeclare()
     if outcome is Outcome.REACHED and not recorder.all_reached:
         outcome = Outcome.TIMEOUT
-    _collect_latency(recorder, out, sc.ids, monitor.warmup)
+    _collect_latency(recorder, out, sc.ids)
     recorder.dropped_invalid += monitor.drops.count
     report = recorder.report(outcome, time.perf_counter() - wall0)
     report["time_scale"] = o.time_scale
     if o.secure:
         report["secure"] = True
-    if o.duration_s is not None:
+    if o.link_delay_ms > 0:
         report["link_delay_ms"] = o.link_delay_ms
-        report["measured_wall_s"] = round(monitor.window_s, 3)
-        report["warmup_commands"] = {str(k): v for k, v in monitor.warmup.items()}
-        report["cpu_percent"] = monitor.cpu_percent
     report["processes"] = {
         c.name: {"pid": c.pid, "exit_code": c.exited(), "log": str(c.log_path)}
         for c in group.children
@@ -542,11 +533,22 @@ def _open_hub(
     with ``security``, TLS only, mTLS and the access control), or with ``router_process`` a
     client of a ``fleet router`` child; every child is its client."""
     if security is not None:
-        return open_router(router_settings((endpoint,), security.tls), security.access_control)
-    listen = (endpoint, *_lan_endpoints(o, endpoint))
+        listen = (endpoint, *(tls_endpoint(e) for e in o.router_listen))
+        settings = router_settings(
+            listen,
+            security.tls,
+            connect=tuple(tls_endpoint(e) for e in o.router_connect),
+            multicast=o.multicast,
+        )
+        return open_router(settings, security.access_control)
+    listen = (endpoint, *_lan_endpoints(o, endpoint), *o.router_listen)
     if not o.router_process:
-        return open_router(router_settings(listen=listen))
-    group.start("router", ["router", *(a for e in listen for a in ("--listen", e))])
+        return open_router(router_settings(listen, connect=o.router_connect, multicast=o.multicast))
+    argv = ["router", "--zenoh-listen", ",".join(listen)]
+    if o.router_connect:
+        argv += ["--zenoh-connect", ",".join(o.router_connect)]
+    argv += ["--multicast", "on" if o.multicast else "off"]
+    group.start("router", argv)
     return open_session(ZenohSettings(mode="client", connect=(endpoint,)), retry=True)
 
 
@@ -681,64 +683,12 @@ def _start_children(
         )
 
 
-class _BenchWindow:
-    """The measurement window of a benchmark run (``LaunchOptions.duration_s``).
-
-    It opens ``settle_s`` after every robot's status first shows an accepted command (the first
-    commands of a run hit first-use code paths; statuses come at 2 Hz), recording the statuses'
-    counts then as the warm-up and each process's CPU ticks, and closes ``duration_s`` of wall
-    time later, setting the monitor's CPU percents (of one core; children and the runner itself)
-    and the window length.
-    """
-
-    def __init__(self, duration_s: float, ids: tuple[int, ...], settle_s: float = 1.0) -> None:
-        self.duration_ns = int(duration_s * 1e9)
-        self.settle_ns = int(settle_s * 1e9)
-        self.ids = ids
-        self.ready_ns: int | None = None
-        self.start_ns: int | None = None
-        self.ticks0: dict[str, int | None] = {}
-
-    def update(self, group: ProcessGroup, monitor: _Monitor, now_ns: int) -> bool:
-        """Open or close the window at ``now_ns`` (monotonic); True once it is closed."""
-        if self.start_ns is None:
-            if self.ready_ns is None and all(monitor.accepted.get(r, 0) > 0 for r in self.ids):
-                self.ready_ns = now_ns
-            if self.ready_ns is not None and now_ns - self.ready_ns >= self.settle_ns:
-                self.start_ns = now_ns
-                monitor.warmup = {rid: monitor.accepted[rid] for rid in self.ids}
-                self.ticks0 = {c.name: proc_cpu_ticks(c.pid) for c in group.children}
-                self.ticks0["runner"] = proc_cpu_ticks(os.getpid())
-            return False
-        elapsed_ns = now_ns - self.start_ns
-        if elapsed_ns < self.duration_ns:
-            return False
-        hz = os.sysconf("SC_CLK_TCK")
-        cpu: dict[str, float | None] = {}
-        pids = {c.name: c.pid for c in group.children}
-        pids["runner"] = os.getpid()
-        for name, pid in pids.items():
-            t0, t1 = self.ticks0.get(name), proc_cpu_ticks(pid)
-            cpu[name] = (
-                None
-                if t0 is None or t1 is None
-                else round(100.0 * (t1 - t0) / hz / (elapsed_ns / 1e9), 2)
-            )
-        monitor.cpu_percent = cpu
-        monitor.window_s = elapsed_ns / 1e9
-        return True
-
-
 def _supervise(
     o: LaunchOptions, group: ProcessGroup, monitor: _Monitor, interrupted: threading.Event
 ) -> Outcome:
     sc = o.scenario
     # Wall-clock guard on top of the simulated limit, in case the simulator stalls.
     wall_limit = o.startup_timeout_s + 2.0 * sc.time_limit_s / o.time_scale + 10.0
-    window = None
-    if o.duration_s is not None:
-        wall_limit = o.startup_timeout_s + o.duration_s + 10.0
-        window = _BenchWindow(o.duration_s, sc.ids)
     t0 = time.monotonic()
     next_progress = t0
     rec = monitor.recorder
@@ -750,7 +700,12 @@ def _supervise(
             return Outcome.INTERRUPTED
         monitor.drain()
         if o.hook is not None:
-            may_be_down = o.hook(group, monitor.snapshot())
+            verdict = o.hook(group, monitor.snapshot())
+            may_be_down = verdict.may_be_down
+            if verdict.stop is not None:
+                _progress_end(o)
+                rec.notes.append(verdict.note)
+                return verdict.stop
         dead = [c for c in group.dead() if c.name not in may_be_down]
         if dead:
             _progress_end(o)
@@ -762,19 +717,7 @@ def _supervise(
         if monitor.truth_seen == 0 and now - t0 > o.startup_timeout_s:
             rec.notes.append("no ground truth from the simulator")
             return Outcome.FAILED
-        if window is not None:
-            if window.update(group, monitor, time.monotonic_ns()):
-                _progress_end(o)
-                rec.notes.append(f"benchmark duration {o.duration_s:g} s (wall) elapsed")
-                return Outcome.TIMEOUT
-            if window.start_ns is None and now - t0 > o.startup_timeout_s:
-                _progress_end(o)
-                waiting = [r for r in sc.ids if monitor.accepted.get(r, 0) == 0]
-                rec.notes.append(
-                    f"robots {waiting} received no command within {o.startup_timeout_s:g} s"
-                )
-                return Outcome.FAILED
-        elif rec.all_reached and len(monitor.goals) == len(sc.robots):
+        if o.stop_on_goals and rec.all_reached and len(monitor.goals) == len(sc.robots):
             _progress(o, monitor, now - t0)
             _progress_end(o)
             return Outcome.REACHED
@@ -809,14 +752,13 @@ def _progress_end(o: LaunchOptions) -> None:
         sys.stderr.flush()
 
 
-def _collect_latency(
-    recorder: RunRecorder, out: Path, ids, warmup: dict[int, int] | None = None
-) -> None:
-    """Pool the agents' latency summaries (raw samples when present) into the report.
+def _raw_samples(data: dict, name: str) -> list[float]:
+    raw = data.get(f"{name}_samples_ms")
+    return [float(v) for v in raw] if isinstance(raw, list) else []
 
-    ``warmup`` (benchmark runs): robot id -> commands before the measurement window; those are
-    left out, and the count is added to the agent's summary file as ``warmup_commands``.
-    """
+
+def _collect_latency(recorder: RunRecorder, out: Path, ids) -> None:
+    """Pool the agents' latency summaries (their raw sample windows) into the report."""
     lat: list[float] = []
     cyc: list[float] = []
     for rid in ids:
@@ -826,11 +768,8 @@ def _collect_latency(
         except (OSError, ValueError) as exc:
             recorder.notes.append(f"no latency summary from robot {rid}: {exc}")
             continue
-        if warmup:
-            data["warmup_commands"] = int(warmup.get(rid, 0))
-            path.write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
-        lat += steady_samples(data, "latency")
-        cyc += steady_samples(data, "cycle")
+        lat += _raw_samples(data, "latency")
+        cyc += _raw_samples(data, "cycle")
         recorder.published += int(data.get("published", 0))
         recorder.dropped_invalid += int(data.get("dropped_invalid", 0))
     recorder.latency_ms = lat

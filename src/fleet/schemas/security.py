@@ -39,7 +39,7 @@ class TlsFiles(_Strict):
     """PEM files (absolute paths) of one process: the fleet CA, its certificate and its key.
 
     ``verify_name``: a client checks that the router's certificate names the host it connects
-    to (``fleet keys issue DIR router NAME --host ADDRESS``).
+    to (``fleet keys issue DIR router NAME --hosts ADDRESS,...``).
     """
 
     ca: str

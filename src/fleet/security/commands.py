@@ -3,77 +3,146 @@ in :mod:`fleet.bus.router`, :mod:`fleet.security.keys` and :mod:`fleet.security.
 
 ``fleet router`` lives here rather than in ``fleet.bus`` because, with a ``[security]`` section,
 it needs the access-control list generated from the fleet config, and ``bus`` imports only
-``schemas`` and zenoh.
+``schemas`` and zenoh. It takes the common options of every subcommand that touches Zenoh
+(:func:`fleet.bus.options.add_common_options`), with a router's meaning: ``--zenoh-listen`` is
+where it listens (default ``tcp/0.0.0.0:7447``), ``--zenoh-connect`` the other routers it
+connects to (a mesh; the config's ``[zenoh] connect`` is where the fleet's clients find this
+router, so the router never connects there), ``--zenoh-mode`` may only say ``router``, and
+``--fleet`` names the fleet whose keys the generated access control covers.
+
+``fleet keys`` and ``fleet acl`` take ``--log-level`` but none of the Zenoh options: they open
+no Zenoh session. ``keys`` writes certificate files into a folder, ``acl`` prints the access
+control a router would apply; a Zenoh flag there would do nothing, and a flag that is accepted
+and ignored misleads. ``acl`` takes ``--config`` (what it prints comes from it) and ``--fleet``
+(the generated key prefixes ``fleet/NAME``, as ``fleet router --fleet`` applies them).
 """
 
 from __future__ import annotations
 
 import argparse
-import logging
+import re
 import sys
 from pathlib import Path
 
-from fleet.bus.router import router_settings, run_router
-from fleet.schemas.config import load_fleet_config
+from fleet.bus.options import (
+    LOG_LEVELS,
+    add_common_options,
+    comma_list,
+    common_setup,
+    configure_logging,
+)
+from fleet.bus.router import DEFAULT_LISTEN, DEFAULT_TLS_LISTEN, router_settings, run_router
+from fleet.schemas.config import FleetConfig, load_fleet_config
 from fleet.schemas.security import tls_endpoint
 from fleet.security.acl import access_control, acl_json5
+from fleet.security.errors import SecurityError
 from fleet.security.keys import ROLES, init_ca, issue
 
 __all__ = ["add_parsers"]
 
+# The router's certificate name under [security].
+_CERT_NAME = "router"
+# What FleetConfig.fleet accepts: --fleet goes into key expressions (fleet/NAME/...) unchecked
+# by the config's validation, so it is held to the same rule here.
+_FLEET_NAME = re.compile(r"[A-Za-z0-9_\-]+")
+
+
+def _with_fleet(config: FleetConfig, fleet: str) -> FleetConfig:
+    """``config`` with its fleet name replaced by ``fleet`` (``--fleet``).
+
+    Raises:
+        SecurityError: ``fleet`` is not a valid fleet name.
+    """
+    if fleet == config.fleet:
+        return config
+    if not _FLEET_NAME.fullmatch(fleet):
+        raise SecurityError(f"--fleet {fleet!r}: a fleet name is letters, digits, '_' and '-'")
+    return config.model_copy(update={"fleet": fleet})
+
 
 def _cmd_router(args: argparse.Namespace) -> int:
-    if not logging.getLogger().handlers:
-        logging.basicConfig(
-            level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s"
+    configure_logging(args.log_level)
+    if args.zenoh_mode not in (None, "router"):
+        raise SecurityError(
+            f"--zenoh-mode {args.zenoh_mode}: a router runs in Zenoh mode router only "
+            "(leave --zenoh-mode out)"
         )
-    config = load_fleet_config(args.config) if args.config is not None else None
-    listen = tuple(args.listen)
-    tls, acl = None, None
-    if config is not None and config.security is not None:
-        tls = config.security.files("router", Path(config.source_dir))
+    s = common_setup(args, _CERT_NAME)
+    tls = s.zenoh.tls
+    # Only the flags: the config's [zenoh] lists say how the fleet's clients reach this router.
+    listen, connect = tuple(args.zenoh_listen), tuple(args.zenoh_connect)
+    if tls is not None:
         listen = tuple(tls_endpoint(e) for e in listen)
-        acl = None if args.no_acl else access_control(config)
-    return run_router(router_settings(listen, tls), acl)
+        connect = tuple(tls_endpoint(e) for e in connect)
+    acl = None
+    if s.config is not None and s.config.security is not None and not args.no_acl:
+        if connect:
+            # The generated ACL names fleet processes only: another router's traffic (CN
+            # "router") would match no subject and be denied, a mesh that silently drops all.
+            raise SecurityError(
+                "--zenoh-connect with [security] needs --no-acl: the generated access "
+                "control grants other routers nothing"
+            )
+        acl = access_control(_with_fleet(s.config, s.fleet))
+    # s.zenoh.multicast_scouting: --multicast, else the config's ([security] makes it off).
+    settings = router_settings(listen, tls, connect=connect, multicast=s.zenoh.multicast_scouting)
+    return run_router(settings, acl)
 
 
 def _cmd_keys_init(args: argparse.Namespace) -> int:
+    configure_logging(args.log_level)
     path = init_ca(args.dir, fleet=args.fleet)
     print(f"fleet CA written: {path} and {path.with_suffix('.key')} (keep the key private)")
     return 0
 
 
 def _cmd_keys_issue(args: argparse.Namespace) -> int:
-    done = issue(args.dir, args.role, args.name, hosts=tuple(args.host))
+    configure_logging(args.log_level)
+    done = issue(args.dir, args.role, args.name, hosts=tuple(args.hosts))
     print(f"issued {args.role} certificate CN={done.common_name}: {done.cert}, {done.key}")
     return 0
 
 
 def _cmd_acl(args: argparse.Namespace) -> int:
-    sys.stdout.write(acl_json5(load_fleet_config(args.config)))
+    configure_logging(args.log_level)
+    config = load_fleet_config(args.config)
+    if args.fleet:
+        config = _with_fleet(config, args.fleet)
+    sys.stdout.write(acl_json5(config))
     return 0
+
+
+def _add_log_level(p: argparse.ArgumentParser) -> None:
+    """``--log-level`` alone, as :func:`add_common_options` defines it, for the commands that
+    open no Zenoh session."""
+    p.add_argument(
+        "--log-level",
+        choices=LOG_LEVELS,
+        default="info",
+        help="the lowest level of log line written to stderr (default info)",
+    )
+
+
+_ROUTER_HELP = {
+    "--config": "fleet config: the fleet name and, with a [security] section, TLS only, fleet "
+    "certificates (mTLS) and the generated access control; its [zenoh] connect and listen "
+    "lists are for the fleet's clients and not used here",
+    "--fleet": "fleet name, whose keys fleet/NAME/... the generated access control covers "
+    "(default: the config's)",
+    "--zenoh-mode": "a router runs in mode router only: any other value is refused",
+    "--zenoh-connect": "other routers to connect to, forming a mesh, e.g. tcp/10.0.0.2:7447 "
+    "(default none; retried until they are up; with [security] only with --no-acl)",
+    "--zenoh-listen": f"endpoints to listen on (default {DEFAULT_LISTEN}, {DEFAULT_TLS_LISTEN} "
+    "with [security], where tcp/ ones are used as tls/)",
+    "--multicast": "multicast scouting, so that peers and clients on the LAN find this router "
+    "(default: the config's, else off; with [security] off unless on is given)",
+}
 
 
 def add_parsers(sub: argparse._SubParsersAction) -> None:
     """Add ``router``, ``keys`` and ``acl`` to the CLI's subparsers."""
     p = sub.add_parser("router", help="run the fleet's Zenoh router (every process connects to it)")
-    p.add_argument(
-        "--config",
-        type=Path,
-        default=None,
-        metavar="FLEET.toml",
-        help="fleet config: with a [security] section the router listens on TLS "
-        "only, requires fleet certificates (mTLS) and applies the generated "
-        "access control",
-    )
-    p.add_argument(
-        "--listen",
-        action="append",
-        default=[],
-        metavar="ENDPOINT",
-        help="endpoint to listen on (repeatable; default tcp/0.0.0.0:7447, "
-        "tls/0.0.0.0:7447 with [security])",
-    )
+    add_common_options(p, help_for=_ROUTER_HELP)
     p.add_argument(
         "--no-acl",
         action="store_true",
@@ -83,12 +152,21 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
 
     p = sub.add_parser("keys", help="the fleet's certificate authority: init, issue")
     ks = p.add_subparsers(dest="keys_command", required=True)
-    q = ks.add_parser("init", help="create the fleet CA (DIR/ca.crt, DIR/ca.key)")
-    q.add_argument("dir", type=Path, metavar="DIR")
-    q.add_argument("--fleet", default="fleet", help="fleet name put in the CA's name")
+    # Nested parsers do not inherit the CLI's allow_abbrev=False: without it, the old --host
+    # would pass as an abbreviation of --hosts.
+    q = ks.add_parser(
+        "init", help="create the fleet CA (DIR/ca.crt, DIR/ca.key)", allow_abbrev=False
+    )
+    q.add_argument("dir", type=Path, metavar="DIR", help="folder for the CA (made if missing)")
+    q.add_argument(
+        "--fleet", default="fleet", metavar="NAME", help="fleet name put in the CA's name"
+    )
+    _add_log_level(q)
     q.set_defaults(func=_cmd_keys_init)
-    q = ks.add_parser("issue", help="issue DIR/NAME.crt and DIR/NAME.key, signed by the CA")
-    q.add_argument("dir", type=Path, metavar="DIR")
+    q = ks.add_parser(
+        "issue", help="issue DIR/NAME.crt and DIR/NAME.key, signed by the CA", allow_abbrev=False
+    )
+    q.add_argument("dir", type=Path, metavar="DIR", help="the CA's folder (fleet keys init)")
     q.add_argument("role", choices=ROLES, metavar="ROLE", help=f"one of {', '.join(ROLES)}")
     q.add_argument(
         "name",
@@ -97,15 +175,30 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         "sim (the names [security] expects by default), or another operator's",
     )
     q.add_argument(
-        "--host",
-        action="append",
-        default=[],
-        metavar="HOST",
-        help="router: a host name or IP address clients connect to (repeatable; "
-        "localhost and 127.0.0.1 are always added)",
+        "--hosts",
+        type=comma_list(),
+        default=(),
+        metavar="HOST,...",
+        help="host names or IP addresses the process is reached at, put in the certificate "
+        "(a router's: those clients connect to, e.g. 10.0.0.5,robot1.lab; localhost and "
+        "127.0.0.1 are always added for a router)",
     )
+    _add_log_level(q)
     q.set_defaults(func=_cmd_keys_issue)
 
     p = sub.add_parser("acl", help="print the router's access control (JSON5) for a fleet config")
-    p.add_argument("--config", type=Path, required=True, metavar="FLEET.toml")
+    p.add_argument(
+        "--config",
+        type=Path,
+        required=True,
+        metavar="FLEET.toml",
+        help="fleet config with a [security] section",
+    )
+    p.add_argument(
+        "--fleet",
+        default=None,
+        metavar="NAME",
+        help="fleet name for the key prefixes fleet/NAME/... (default: the config's)",
+    )
+    _add_log_level(p)
     p.set_defaults(func=_cmd_acl)

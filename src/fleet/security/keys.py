@@ -9,7 +9,7 @@ One directory holds the fleet's keys, as PEM files:
   identifies every other process by that CN (``fleet.security.acl``).
 
 Roles and their names: ``router`` (any name; its certificate also names the hosts it is reached
-at, ``--host``), ``master``, ``robot`` (``robot-<id>``, the robot id of the fleet config),
+at, ``--hosts``), ``master``, ``robot`` (``robot-<id>``, the robot id of the fleet config),
 ``operator`` (people and their tools: status, echo, drive, e-stop, record, view) and ``sim``
 (the simulator, which publishes ground truth). Every certificate is good for TLS server and
 client authentication, so any of them can be a router's or a client's. Private keys are written

@@ -10,13 +10,12 @@ from __future__ import annotations
 
 import argparse
 import logging
-import signal
-import threading
 from collections.abc import Collection
 
 from fleet.bus.options import add_common_options, comma_list, common_setup, configure_logging
 from fleet.schemas.config import Scenario, ZenohSettings, load_scenario
 from fleet.schemas.constants import DEFAULT_FLEET
+from fleet.signals import stop_on_signals
 from fleet.sim_robot.server import DEFAULT_PORT_BASE, SimServer
 
 __all__ = ["add_parsers", "run_server"]
@@ -49,23 +48,15 @@ def run_server(
         zenoh=zenoh_settings,
         rear_sonar=rear_sonar,
     )
-    stop = threading.Event()
-
-    def on_signal(signum: int, _frame: object) -> None:
-        log.info("signal %d: shutting down", signum)
-        stop.set()
-
-    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        server.start()
-        # Bounded waits so signals are handled promptly and a dead server thread is noticed.
-        while not stop.wait(0.2):
-            if server.stopped.is_set():
-                break
-    finally:
-        server.stop()
-        for s, handler in previous.items():
-            signal.signal(s, handler)
+    with stop_on_signals() as stop:
+        try:
+            server.start()
+            # Bounded waits so signals are handled promptly and a dead server thread is noticed.
+            while not stop.wait(0.2):
+                if server.stopped.is_set():
+                    break
+        finally:
+            server.stop()
     return 1 if server.crashed else 0
 
 

@@ -6,8 +6,8 @@ import json
 import numpy as np
 import pytest
 
-from benches import cli, nav, orca_peer
-from fleet.runner.nav_scenarios import nav_layout, scenario_rng
+from fleet.bench import commands, nav, orca_peer
+from fleet.bench.nav_scenarios import nav_layout, scenario_rng
 from fleet.schemas.config import load_scenario, parse_scenario
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -16,11 +16,11 @@ PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 def test_registered_in_fleet_bench():
     assert (
         "nav",
-        ("benches.nav",),
+        "fleet.bench.nav",
         "navigation success vs ORCA on random scenarios",
-    ) in cli.BENCHES
+    ) in commands.BENCHES
     parser = argparse.ArgumentParser()
-    cli.add_bench_parsers(parser.add_subparsers(dest="bench"))
+    commands.add_bench_parsers(parser.add_subparsers(dest="bench"))
     args = parser.parse_args(["nav", "--scenarios", "2", "--json"])
     assert args.bench_args == ["--scenarios", "2", "--json"]
 

@@ -4,14 +4,12 @@ speed is never asserted."""
 import argparse
 import json
 import math
-import os
 
 import pytest
 
-from benches import cli, latency
+from fleet.bench import commands, latency
+from fleet.bench.scenarios import bench_scenario
 from fleet.control.fleet import fleet_spec
-from fleet.runner.launch import proc_cpu_ticks, steady_samples
-from fleet.runner.random_scenarios import bench_scenario
 
 
 def _positive_percentiles(p: dict) -> None:
@@ -117,28 +115,6 @@ def test_targets_and_table_from_rows():
     assert "sequential" in table
 
 
-def test_steady_samples_drops_the_warmup_still_in_the_window():
-    data = {
-        "samples": 5,
-        "warmup_commands": 2,
-        "latency_samples_ms": [9, 8, 1, 2, 3],
-        "cycle_samples_ms": [90, 100, 101, 99],
-    }
-    assert steady_samples(data, "latency") == [1.0, 2.0, 3.0]
-    assert steady_samples(data, "cycle") == [101.0, 99.0]
-    # Older values already pushed out of a bounded window count towards the warm-up.
-    data = {"samples": 10, "warmup_commands": 7, "latency_samples_ms": [1, 2, 3, 4, 5]}
-    assert steady_samples(data, "latency") == [3.0, 4.0, 5.0]
-    assert steady_samples({}, "latency") == []
-
-
-def test_cpu_ticks_of_this_process():
-    ticks = proc_cpu_ticks(os.getpid())
-    assert ticks is not None
-    assert ticks >= 0
-    assert proc_cpu_ticks(2**22 + 12345) is None
-
-
 @pytest.mark.parametrize("n", [2, 3, 24])
 def test_bench_scenario_drives_far_without_crossing(n):
     sc = bench_scenario(n)
@@ -153,7 +129,7 @@ def test_bench_scenario_drives_far_without_crossing(n):
 
 def test_registered_under_fleet_bench():
     parser = argparse.ArgumentParser()
-    cli.add_bench_parsers(parser.add_subparsers(dest="bench"))
+    commands.add_bench_parsers(parser.add_subparsers(dest="bench"))
     args = parser.parse_args(["latency", "--robots", "2"])
     assert args.bench_args == ["--robots", "2"]
 

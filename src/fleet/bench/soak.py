@@ -17,7 +17,6 @@ with ``results.json`` beside it.
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import tempfile
@@ -25,9 +24,11 @@ from pathlib import Path
 
 import numpy as np
 
-from fleet.runner.launch import LaunchOptions, RunSnapshot, run_distributed
+from fleet.bench.args import add_output_options, at_least, bench_parser
+from fleet.bench.scenarios import bench_scenario_toml
+from fleet.bench.window import run_windowed
+from fleet.runner.launch import HookVerdict, LaunchOptions, RunSnapshot
 from fleet.runner.processes import ProcessGroup
-from fleet.runner.random_scenarios import bench_scenario_toml
 from fleet.schemas.config import load_scenario
 
 __all__ = ["RssSampler", "main", "rss_kib"]
@@ -56,14 +57,14 @@ class RssSampler:
         self.samples: dict[str, list[tuple[int, int]]] = {}  # name -> (wall ns, KiB)
         self._next_ns = 0
 
-    def __call__(self, group: ProcessGroup, snap: RunSnapshot) -> frozenset[str]:
+    def __call__(self, group: ProcessGroup, snap: RunSnapshot) -> HookVerdict:
         if snap.wall_ns >= self._next_ns:
             self._next_ns = snap.wall_ns + self.every_ns
             for child in group.children:
                 kib = rss_kib(child.pid)
                 if kib is not None:
                     self.samples.setdefault(child.name, []).append((snap.wall_ns, kib))
-        return frozenset()
+        return HookVerdict()
 
     def growth(self, warmup_fraction: float) -> dict[str, dict[str, float]]:
         """name -> RSS after warm-up, at the end (KiB) and growth (%)."""
@@ -138,7 +139,7 @@ def run_soak(
     path = out / "scenario.toml"
     path.write_text(bench_scenario_toml(robots, style="online"), encoding="utf-8")
     sampler = RssSampler(sample_s)
-    result = run_distributed(
+    result = run_windowed(
         LaunchOptions(
             scenario_ref=str(path),
             scenario=load_scenario(str(path)),
@@ -146,9 +147,9 @@ def run_soak(
             out_dir=out,
             consensus="online",
             progress=False,
-            duration_s=duration_s,
-            hook=sampler,
-        )
+        ),
+        duration_s,
+        inner=sampler,
     )
     rep = result.report
     stale = accepted = 0
@@ -186,8 +187,10 @@ def run_soak(
 
 def main(argv: list[str] | None = None) -> int:
     """Run the soak; print the table (or JSON); exit 1 when a target is missed."""
-    p = argparse.ArgumentParser(prog="fleet bench soak", description=__doc__.split("\n")[0])
-    p.add_argument("--robots", type=int, default=24, metavar="N", help="robots (default 24)")
+    p = bench_parser("soak", __doc__)
+    p.add_argument(
+        "--robots", type=at_least(2), default=24, metavar="N", help="robots (default 24)"
+    )
     p.add_argument(
         "--duration-s",
         type=float,
@@ -214,8 +217,7 @@ def main(argv: list[str] | None = None) -> int:
         default=0.2,
         help="share of the run before the RSS baseline (default 0.2)",
     )
-    p.add_argument("--out", type=Path, default=None, help="output folder (default: a temp dir)")
-    p.add_argument("--json", action="store_true", help="print results as JSON")
+    add_output_options(p, out_default=None, out_help="output folder (default: a temp dir)")
     args = p.parse_args(argv)
     if args.robots < 2 or args.duration_s <= 0 or args.sample_s <= 0:
         p.error("--robots must be >= 2, --duration-s and --sample-s > 0")

@@ -6,12 +6,12 @@ import json
 
 import numpy as np
 
-from fleet.sim_robot.bench import bench_scenario, format_table, main, naive_sonar, run
+from fleet.bench.sim import format_table, main, naive_sonar, run, world_scenario
 from fleet.sim_robot.world import World
 
 
 def test_naive_sonar_matches_vectorized():
-    world = World(bench_scenario(10), np.random.default_rng(0))
+    world = World(world_scenario(10), np.random.default_rng(0))
     for rid in world.ids:
         world.set_motors(rid, True)
         world.set_command(rid, 0.4, 0.3)
@@ -21,7 +21,7 @@ def test_naive_sonar_matches_vectorized():
 
 
 def test_bench_scenario_has_obstacles_and_free_starts():
-    sc = bench_scenario(50)
+    sc = world_scenario(50)
     assert len(sc.robots) == 50
     assert len(sc.obstacles.boxes) >= 4
     world = World(sc, np.random.default_rng(0))

@@ -51,11 +51,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from fleet.bench.errors import BenchError
+from fleet.bench.scenarios import point_mm
 from fleet.control.consensus import closed_form_goals
 from fleet.control.graph import cycle_graph
 from fleet.control.models import get_model
 from fleet.control.position import PGains
-from fleet.runner.random_scenarios import point_mm
 from fleet.schemas.config import Box, Circle, NoiseConfig, Obstacles, RobotSpec, Scenario, Wall
 from fleet.sim_robot.geometry import point_rect_distance, rect_rect_distance, unit
 
@@ -93,10 +94,10 @@ def scenario_rng(seed: int, k: int) -> np.random.Generator:
     """The Generator scenario ``k`` of ``seed`` is drawn from (both must be >= 0).
 
     Raises:
-        ValueError: a negative seed or index.
+        BenchError: a negative seed or index.
     """
     if seed < 0 or k < 0:
-        raise ValueError(f"seed and scenario index must be >= 0, got seed {seed}, index {k}")
+        raise BenchError(f"seed and scenario index must be >= 0, got seed {seed}, index {k}")
     return np.random.default_rng([seed, k])
 
 
@@ -289,23 +290,23 @@ def nav_layout(rng: np.random.Generator, max_attempts: int = 1000) -> NavLayout:
     """A random solvable layout drawn from ``rng`` (the distribution is the module docstring's).
 
     Raises:
-        ValueError: no valid layout in ``max_attempts`` draws (``max_attempts`` < 1 included).
+        BenchError: no valid layout in ``max_attempts`` draws (``max_attempts`` < 1 included).
     """
     if max_attempts < 1:
-        raise ValueError(f"max_attempts must be >= 1, got {max_attempts}")
+        raise BenchError(f"max_attempts must be >= 1, got {max_attempts}")
     design = _Design.draw(rng)
     for attempt in range(1, max_attempts + 1):
         layout = _place(rng, design, attempt)
         if layout is not None:
             return layout
-    raise ValueError(f"no valid navigation scenario in {max_attempts} attempts")
+    raise BenchError(f"no valid navigation scenario in {max_attempts} attempts")
 
 
 def nav_scenario(rng: np.random.Generator, name: str = "nav") -> Scenario:
     """A random solvable navigation scenario drawn from ``rng`` (see the module docstring).
 
     Raises:
-        ValueError: no valid layout found (does not happen in practice).
+        BenchError: no valid layout found (does not happen in practice).
     """
     return nav_layout(rng).scenario(name)
 
@@ -314,10 +315,10 @@ def nav_layouts(n: int, seed: int) -> list[NavLayout]:
     """Layouts 0..n-1 of ``seed``; layout k depends on (``seed``, k) only.
 
     Raises:
-        ValueError: ``n`` < 1 or ``seed`` < 0.
+        BenchError: ``n`` < 1 or ``seed`` < 0.
     """
     if n < 1:
-        raise ValueError(f"need at least 1 scenario, got {n}")
+        raise BenchError(f"need at least 1 scenario, got {n}")
     return [nav_layout(scenario_rng(seed, k)) for k in range(n)]
 
 
@@ -326,7 +327,7 @@ def nav_scenarios(n: int, seed: int) -> list[Scenario]:
     k) only, not on ``n``.
 
     Raises:
-        ValueError: ``n`` < 1 or ``seed`` < 0.
+        BenchError: ``n`` < 1 or ``seed`` < 0.
     """
     return [layout.scenario(f"nav-s{seed}-{k}") for k, layout in enumerate(nav_layouts(n, seed))]
 

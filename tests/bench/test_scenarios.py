@@ -8,8 +8,8 @@ left out echoes near the body's corner); they stay here as regressions.
 import numpy as np
 import pytest
 
+from fleet.bench.scenarios import random_scenario
 from fleet.runner.inproc import run_inproc
-from fleet.runner.random_scenarios import random_scenario
 
 REGRESSIONS = (5, 13, 14)
 

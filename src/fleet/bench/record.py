@@ -31,7 +31,6 @@ machine and its load). The runs' folders go to a temporary folder, removed after
 
 from __future__ import annotations
 
-import argparse
 import itertools
 import json
 import os
@@ -48,10 +47,13 @@ from typing import Any
 
 from mcap.reader import make_reader
 
+from fleet.bench.args import add_output_options, at_least, bench_parser
+from fleet.bench.scenarios import bench_scenario_toml
+from fleet.bench.window import proc_cpu_ticks, run_windowed
+from fleet.bus.options import comma_list
 from fleet.observe.record import McapSink
 from fleet.observe.tap import ChannelSpec, Frame
-from fleet.runner.launch import LaunchOptions, proc_cpu_ticks, run_distributed
-from fleet.runner.random_scenarios import bench_scenario_toml
+from fleet.runner.launch import LaunchOptions
 from fleet.runner.report import Outcome, percentiles
 from fleet.schemas.config import load_scenario
 
@@ -254,16 +256,16 @@ def run_one(n: int, duration_s: float, run_dir: Path, mode: str = "centralized")
     sampler = CpuSampler()
     sampler.start()
     try:
-        result = run_distributed(
+        result = run_windowed(
             LaunchOptions(
                 scenario_ref=str(scenario_path),
                 scenario=scenario,
                 mode=mode,
                 out_dir=run_dir,
                 progress=False,
-                duration_s=duration_s,
                 record=True,
-            )
+            ),
+            duration_s,
         )
     finally:
         sampler.stop()
@@ -331,22 +333,12 @@ def format_table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-def _robots(text: str) -> list[int]:
-    try:
-        ns = [int(v) for v in text.split(",") if v.strip()]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected N,N,..., got {text!r}") from None
-    if not ns or any(n < 2 for n in ns):
-        raise argparse.ArgumentTypeError("robot counts must be >= 2")
-    return ns
-
-
 def main(argv: list[str] | None = None) -> int:
     """``fleet bench record``; returns the exit code (0, or 1 when a run failed)."""
-    p = argparse.ArgumentParser(prog="fleet bench record", description=__doc__.split("\n")[0])
+    p = bench_parser("record", __doc__)
     p.add_argument(
         "--robots",
-        type=_robots,
+        type=comma_list(at_least(2)),
         default=[3, 24],
         metavar="N,N,...",
         help="robot counts, the first is the baseline (default 3,24)",
@@ -367,21 +359,12 @@ def main(argv: list[str] | None = None) -> int:
         default="centralized",
         help="control mode (default centralized)",
     )
-    p.add_argument(
-        "--out",
-        type=Path,
-        default=DEFAULT_OUT,
-        metavar="DIR",
-        help=f"results folder (default {DEFAULT_OUT})",
+    add_output_options(
+        p,
+        out_default=DEFAULT_OUT,
+        out_help=f"results folder (default {DEFAULT_OUT})",
+        keep_runs="logs, report, run.mcap",
     )
-    p.add_argument(
-        "--keep-runs",
-        type=Path,
-        default=None,
-        metavar="DIR",
-        help="keep each run's folder (logs, report, run.mcap) under DIR",
-    )
-    p.add_argument("--json", action="store_true", help="print the results as JSON")
     args = p.parse_args(argv)
     if not (args.duration_s > 0 and args.duration_s < 3600):
         p.error("--duration-s must be in (0, 3600)")

@@ -71,6 +71,7 @@ from typing import Any
 
 import numpy as np
 
+from fleet.bench.errors import BenchError
 from fleet.control.consensus import scenario_goals
 from fleet.control.models import get_model
 from fleet.control.position import PGains
@@ -111,7 +112,7 @@ _FIRST_TRIES = 4  # best candidates per robot checked at once, before the rest
 GRAZE_M = 1e-3
 
 
-class OrcaUnavailableError(RuntimeError):
+class OrcaUnavailableError(BenchError):
     """pyrvo (the RVO2 bindings) cannot be imported."""
 
 

@@ -1,7 +1,7 @@
 """``fleet bench nav``: navigation success of the fleet's controllers against ORCA, on the same
 seeded random scenarios.
 
-Scenarios come from :func:`fleet.runner.nav_scenarios.nav_layout` (3-10 robots of both models,
+Scenarios come from :func:`fleet.bench.nav_scenarios.nav_layout` (3-10 robots of both models,
 boxes, circles, walls with one gap, U pockets, some robots starting inside a pocket that opens
 away from their goal, mild sensor and odometry noise; solvable by construction; see that
 module's docstring); scenario k of seed S depends on (S, k) only. Each scenario is run by every
@@ -9,7 +9,7 @@ selected controller:
 
 - ``full`` and ``paper``: :func:`fleet.runner.inproc.run_inproc` with that navigator (the whole
   pipeline, or the bare Fig. 5 fuzzy controller), world noise seeded with k;
-- ``orca``: :func:`benches.orca_peer.run_orca`, the idealised peer (RVO2 holonomic discs with
+- ``orca``: :func:`fleet.bench.orca_peer.run_orca`, the idealised peer (RVO2 holonomic discs with
   perfect state and obstacle map, preferred velocity from a global roadmap as in RVO2's Roadmap
   example; needs pyrvo, else it is reported as unavailable).
 
@@ -53,11 +53,19 @@ from typing import Any
 
 import numpy as np
 
-from benches import orca_peer
+from fleet.bench import orca_peer
+from fleet.bench.args import (
+    add_output_options,
+    at_least,
+    bench_parser,
+    one_of,
+    positive_float,
+    positive_int,
+)
+from fleet.bench.nav_scenarios import MAX_ROBOTS, MIN_ROBOTS, NavLayout, nav_layout, scenario_rng
 from fleet.bus.options import comma_list
 from fleet.control.position import PGains
 from fleet.runner.inproc import run_inproc
-from fleet.runner.nav_scenarios import MAX_ROBOTS, MIN_ROBOTS, NavLayout, nav_layout, scenario_rng
 
 __all__ = [
     "CONTROLLERS",
@@ -155,7 +163,6 @@ def _row(
             time_ratio=[None] * layout.n_robots,
             min_separation_m=None,
             min_obstacle_clearance_m=None,
-            duration_s=None,
             wall_s=None,
         )
         return row
@@ -397,81 +404,47 @@ def run_all(
     return rows, time.monotonic() - t0
 
 
-def _controllers(text: str) -> list[str]:
-    names = [v.strip() for v in text.split(",") if v.strip()]
-    bad = [v for v in names if v not in CONTROLLERS]
-    if bad or not names:
-        raise argparse.ArgumentTypeError(f"choose from {','.join(CONTROLLERS)}, got {text!r}")
-    return list(dict.fromkeys(names))
-
-
-def _positive_int(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
-    return value
-
-
-def _non_negative_int(text: str) -> int:
-    value = int(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
-    return value
-
-
-def _positive_float(text: str) -> float:
-    value = float(text)
-    if not (value > 0.0 and math.isfinite(value)):
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}")
-    return value
-
-
 def build_parser() -> argparse.ArgumentParser:
     """Arguments of ``fleet bench nav``."""
-    p = argparse.ArgumentParser(prog="fleet bench nav", description=__doc__.split("\n\n")[0])
+    p = bench_parser("nav", __doc__)
     p.add_argument(
         "--scenarios",
-        type=_positive_int,
+        type=positive_int,
         default=DEFAULT_SCENARIOS,
         metavar="N",
         help=f"random scenarios (default {DEFAULT_SCENARIOS})",
     )
     p.add_argument(
         "--seed",
-        type=_non_negative_int,
+        type=at_least(0),
         default=0,
         metavar="S",
         help="scenario seed; scenario k depends on (S, k) only (default 0)",
     )
     p.add_argument(
         "--jobs",
-        type=_positive_int,
+        type=positive_int,
         default=os.cpu_count() or 1,
         metavar="J",
         help="worker processes (default: the CPU count)",
     )
     p.add_argument(
         "--navigator",
-        type=_controllers,
+        type=comma_list(one_of(CONTROLLERS)),
         default=list(CONTROLLERS),
         metavar="C,C",
         help="controllers among full,paper,orca (default all three)",
     )
     p.add_argument(
         "--time-limit-scale",
-        type=_positive_float,
+        type=positive_float,
         default=1.0,
         metavar="F",
         help="multiply every scenario's time limit by F (default 1)",
     )
-    p.add_argument(
-        "--out",
-        type=Path,
-        default=None,
-        metavar="DIR",
-        help="results folder (default runs/bench-nav-<timestamp>)",
+    add_output_options(
+        p, out_default=None, out_help="results folder (default runs/bench-nav-<timestamp>)"
     )
-    p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument(
         "--merge",
         type=comma_list(Path),
@@ -526,7 +499,7 @@ def merge(paths: Sequence[Path], out_dir: Path, as_json: bool) -> int:
 def main(argv: list[str] | None = None) -> int:
     """``fleet bench nav``; returns 0, or 1 when a run raised an error."""
     args = build_parser().parse_args(argv)
-    controllers: list[str] = args.navigator
+    controllers = list(dict.fromkeys(args.navigator))  # a name given twice runs once
     out_dir: Path = args.out or Path("runs") / f"bench-nav-{time.strftime('%Y%m%d-%H%M%S')}"
     if args.merge:
         return merge(args.merge, out_dir, args.json)
@@ -571,7 +544,7 @@ def main(argv: list[str] | None = None) -> int:
         "date": time.strftime("%Y-%m-%d %H:%M:%S"),
     }
     generator = {
-        "module": "fleet.runner.nav_scenarios",
+        "module": "fleet.bench.nav_scenarios",
         "attempts_mean": round(float(np.mean(attempts)), 3) if attempts else None,
         "attempts_max": max(attempts) if attempts else None,
         "first_draw_share": _rate([a == 1 for a in attempts]),

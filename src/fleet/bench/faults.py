@@ -40,7 +40,6 @@ on, and any of them that stops during the fault is noted. Times are the runner's
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import json
 import math
@@ -51,8 +50,11 @@ import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from fleet.bench.args import add_output_options, bench_parser, one_of, positive_float
+from fleet.bench.errors import BenchError
+from fleet.bus.options import comma_list
 from fleet.runner.errors import RunError
-from fleet.runner.launch import LaunchOptions, RunSnapshot, run_distributed
+from fleet.runner.launch import HookVerdict, LaunchOptions, RunSnapshot, run_distributed
 from fleet.runner.netns import RobotNetns, robot_netns, unavailable_reason
 from fleet.runner.processes import Child, ProcessGroup
 from fleet.schemas.config import load_scenario
@@ -132,7 +134,7 @@ class FaultInjector:
         link: RobotNetns | None = None,
     ) -> None:
         if fault not in FAULTS:
-            raise ValueError(f"unknown fault {fault!r}; expected one of {', '.join(FAULTS)}")
+            raise BenchError(f"unknown fault {fault!r}; expected one of {', '.join(FAULTS)}")
         self.fault = fault
         self.pause_ns = round(pause_s * _NS)
         self.inject_after_s = inject_after_s
@@ -157,7 +159,7 @@ class FaultInjector:
             "router-kill": "router",
         }.get(self.fault, "master")
 
-    def __call__(self, group: ProcessGroup, snap: RunSnapshot) -> frozenset[str]:
+    def __call__(self, group: ProcessGroup, snap: RunSnapshot) -> HookVerdict:
         self._last = snap
         if self._t0_ns is None:
             self._maybe_inject(group, snap)
@@ -167,10 +169,10 @@ class FaultInjector:
             self._observe(snap)
         down = self._victim_name()
         if self.fault == "link-down":
-            return frozenset()  # every process stays up: only a link is cut
+            return HookVerdict()  # every process stays up: only a link is cut
         if self._t0_ns is not None and (self._end_ns is None or self.fault == "master-kill"):
-            return frozenset({down})
-        return frozenset()
+            return HookVerdict(frozenset({down}))
+        return HookVerdict()
 
     def _set_link(self, up: bool) -> bool:
         """link-down: set the robot's LAN link up or down; False (noted) when that failed."""
@@ -436,12 +438,14 @@ def format_table(results: list[FaultResult]) -> str:
 def main(argv: list[str] | None = None) -> int:
     """Run the fault runs; print the table (or JSON); exit 1 when a target is missed (a
     skipped fault misses none)."""
-    p = argparse.ArgumentParser(prog="fleet bench faults", description=__doc__.split("\n")[0])
+    p = bench_parser("faults", __doc__)
     p.add_argument("--scenario", default="case3", help="scenario (default case3)")
     p.add_argument(
         "--faults",
-        default=",".join(FAULTS),
-        help=f"comma-separated faults among {', '.join(FAULTS)} (default: all)",
+        type=comma_list(one_of(FAULTS)),
+        default=FAULTS,
+        metavar="F,F,...",
+        help=f"faults among {','.join(FAULTS)} (default: all)",
     )
     p.add_argument(
         "--mode",
@@ -451,23 +455,19 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument(
         "--time-scale",
-        type=float,
+        type=positive_float,
         default=2.0,
         help="simulated seconds per wall second (default 2)",
     )
     p.add_argument(
         "--pause-s",
-        type=float,
+        type=positive_float,
         default=3.0,
         help="how long a stopped or killed process stays down (s, default 3)",
     )
-    p.add_argument("--out", type=Path, default=None, help="output folder (default: a temp dir)")
-    p.add_argument("--json", action="store_true", help="print results as JSON")
+    add_output_options(p, out_default=None, out_help="output folder (default: a temp dir)")
     args = p.parse_args(argv)
-    faults = [f.strip() for f in args.faults.split(",") if f.strip()]
-    unknown = [f for f in faults if f not in FAULTS]
-    if unknown:
-        p.error(f"unknown faults {unknown}; expected among {', '.join(FAULTS)}")
+    faults = list(dict.fromkeys(args.faults))  # a fault given twice runs once
     out = args.out or Path(tempfile.mkdtemp(prefix="fleet-faults-"))
     results = []
     for fault in faults:

@@ -54,8 +54,11 @@ from typing import Any
 
 import numpy as np
 
-from fleet.runner.launch import LaunchOptions, run_distributed, steady_samples
-from fleet.runner.random_scenarios import bench_scenario_toml
+from fleet.bench.args import add_output_options, at_least, bench_parser, non_negative_float, one_of
+from fleet.bench.scenarios import bench_scenario_toml
+from fleet.bench.window import run_windowed, steady_samples
+from fleet.bus.options import comma_list
+from fleet.runner.launch import LaunchOptions
 from fleet.runner.report import Outcome, percentiles
 from fleet.schemas.config import load_scenario
 
@@ -107,38 +110,6 @@ class BenchRun:
         )
 
 
-def _csv(kind: type, text: str) -> list:
-    try:
-        values = [kind(v) for v in text.split(",") if v.strip()]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a comma-separated list, got {text!r}") from None
-    if not values:
-        raise argparse.ArgumentTypeError("empty list")
-    return values
-
-
-def _modes(text: str) -> list[str]:
-    modes = _csv(str, text)
-    bad = [m for m in modes if m not in MODES]
-    if bad:
-        raise argparse.ArgumentTypeError(f"unknown modes {bad}; choose from {list(MODES)}")
-    return modes
-
-
-def _robots(text: str) -> list[int]:
-    ns = _csv(int, text)
-    if any(n < 2 for n in ns):
-        raise argparse.ArgumentTypeError("every robot count must be >= 2")
-    return ns
-
-
-def _delays(text: str) -> list[float]:
-    ds = _csv(float, text)
-    if any(not (d >= 0 and np.isfinite(d)) for d in ds):
-        raise argparse.ArgumentTypeError("link delays must be finite and >= 0 (ms)")
-    return ds
-
-
 def _agent_files(run_dir: Path, ids: Sequence[int]) -> dict[int, dict[str, Any]]:
     files: dict[int, dict[str, Any]] = {}
     for rid in ids:
@@ -167,7 +138,7 @@ def run_one(run: BenchRun, run_dir: Path, style: str = "online") -> dict[str, An
     scenario_path = run_dir / "scenario.toml"
     scenario_path.write_text(bench_scenario_toml(run.robots, style=style), encoding="utf-8")
     scenario = load_scenario(str(scenario_path))
-    result = run_distributed(
+    result = run_windowed(
         LaunchOptions(
             scenario_ref=str(scenario_path),
             scenario=scenario,
@@ -175,14 +146,15 @@ def run_one(run: BenchRun, run_dir: Path, style: str = "online") -> dict[str, An
             out_dir=run_dir,
             consensus=style,
             progress=False,
-            duration_s=run.duration_s,
             link_delay_ms=run.link_delay_ms,
             secure=run.secure,
-        )
+        ),
+        run.duration_s,
     )
     rep = result.report
     files = _agent_files(run_dir, scenario.ids)
-    cpu = rep.get("cpu_percent", {})
+    cpu = rep["cpu_percent"]
+    warmup = rep["warmup_commands"]
     lat: list[float] = []
     cyc: list[float] = []
     age: list[float] = []
@@ -192,7 +164,9 @@ def run_one(run: BenchRun, run_dir: Path, style: str = "online") -> dict[str, An
         data = files.get(rid)
         if data is None:
             continue
-        lat_r, cyc_r = steady_samples(data, "latency"), steady_samples(data, "cycle")
+        warm = int(warmup.get(str(rid), 0))
+        lat_r = steady_samples(data, "latency", warm)
+        cyc_r = steady_samples(data, "cycle", warm)
         lat += lat_r
         cyc += cyc_r
         age += _raw(data, "neighbour_age_samples_ms")
@@ -736,24 +710,24 @@ def _main_secure(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """``fleet bench latency``; returns the exit code (0, or 1 when a run failed)."""
-    p = argparse.ArgumentParser(prog="fleet bench latency", description=__doc__.split("\n")[0])
+    p = bench_parser("latency", __doc__)
     p.add_argument(
         "--robots",
-        type=_robots,
+        type=comma_list(at_least(2)),
         default=[3, 6, 12, 24],
         metavar="N,N,...",
         help="robot counts (default 3,6,12,24)",
     )
     p.add_argument(
         "--modes",
-        type=_modes,
+        type=comma_list(one_of(MODES)),
         default=list(MODES),
         metavar="M,M,...",
         help="modes (default sequential,centralized,decentralized)",
     )
     p.add_argument(
         "--link-delay-ms",
-        type=_delays,
+        type=comma_list(non_negative_float),
         default=[0.0, 50.0],
         metavar="D,D,...",
         help="injected uplink delays per agent, ms (default 0,50)",
@@ -771,22 +745,13 @@ def main(argv: list[str] | None = None) -> int:
         default="online",
         help="consensus style (default online: neighbour states used every sample)",
     )
-    p.add_argument(
-        "--out",
-        type=Path,
-        default=DEFAULT_OUT,
-        metavar="DIR",
-        help=f"results folder (default {DEFAULT_OUT})",
-    )
-    p.add_argument(
-        "--keep-runs",
-        type=Path,
-        default=None,
-        metavar="DIR",
-        help="keep each run's folder (logs, report) under DIR",
+    add_output_options(
+        p,
+        out_default=DEFAULT_OUT,
+        out_help=f"results folder (default {DEFAULT_OUT})",
+        keep_runs="logs, report",
     )
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
-    p.add_argument("--json", action="store_true", help="print the results as JSON")
     p.add_argument(
         "--secure",
         action="store_true",

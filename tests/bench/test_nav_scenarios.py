@@ -5,10 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from fleet.control.consensus import scenario_goals
-from fleet.control.models import get_model
-from fleet.runner import nav_scenarios as ns
-from fleet.runner.nav_scenarios import (
+from fleet.bench import nav_scenarios as ns
+from fleet.bench.errors import BenchError
+from fleet.bench.nav_scenarios import (
     WALL_THICKNESS_M,
     nav_layout,
     nav_layouts,
@@ -16,6 +15,8 @@ from fleet.runner.nav_scenarios import (
     nav_scenarios,
     scenario_rng,
 )
+from fleet.control.consensus import scenario_goals
+from fleet.control.models import get_model
 from fleet.schemas.config import Scenario, dump_scenario, parse_scenario
 from fleet.sim_robot.geometry import point_rect_distance, unit
 
@@ -153,9 +154,9 @@ def test_reachability_rejects_a_sealed_start():
 
 
 def test_bad_arguments_are_clear_errors():
-    with pytest.raises(ValueError, match="at least 1 scenario"):
+    with pytest.raises(BenchError, match="at least 1 scenario"):
         nav_scenarios(0, 0)
-    with pytest.raises(ValueError, match=">= 0"):
+    with pytest.raises(BenchError, match=">= 0"):
         nav_scenarios(1, -1)
-    with pytest.raises(ValueError, match="max_attempts"):
+    with pytest.raises(BenchError, match="max_attempts"):
         nav_layout(np.random.default_rng(0), max_attempts=0)

@@ -13,24 +13,14 @@ import os
 
 import pytest
 
-from benches import faults
+from fleet.bench import faults
+from fleet.bench.errors import BenchError
 from fleet.runner.netns import ip
 
 pytestmark = pytest.mark.slow
 
 
-@pytest.mark.parametrize(
-    "fault",
-    [
-        "master-kill",
-        "master-stop",
-        "master-restart",
-        "agent-kill",
-        "sim-restart",
-        "router-kill",
-        "link-down",
-    ],
-)
+@pytest.mark.parametrize("fault", faults.FAULTS)
 def test_fault_is_survived(fault, tmp_path):
     result, report = faults.run_fault(fault, tmp_path / fault, pause_s=2.0)
     if result.skipped:
@@ -96,7 +86,7 @@ def test_table_json_and_exit_code(tmp_path, capsys, monkeypatch):
         faults.main(["--faults", "power-cut"])
     table = faults.format_table([faults.FaultResult("master-kill")])
     assert table.splitlines()[0].startswith("| fault ")
-    with pytest.raises(ValueError, match="unknown fault"):
+    with pytest.raises(BenchError, match="unknown fault"):
         faults.FaultInjector("power-cut")
 
 

@@ -7,7 +7,7 @@ import os
 
 import pytest
 
-from benches import soak
+from fleet.bench import soak
 
 
 def test_rss_of_this_process_and_of_a_missing_one():

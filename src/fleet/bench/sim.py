@@ -25,6 +25,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from fleet.bench.args import bench_parser
 from fleet.bus.options import comma_list
 from fleet.schemas.config import Box, Obstacles, RobotSpec, Scenario
 from fleet.sim_robot.errors import SimError
@@ -32,7 +33,7 @@ from fleet.sim_robot.geometry import rect_vertices, unit
 from fleet.sim_robot.sonar import FIRING_PERIOD_NS
 from fleet.sim_robot.world import World
 
-__all__ = ["BenchRow", "bench_scenario", "build_parser", "cli", "main", "naive_sonar", "run"]
+__all__ = ["BenchRow", "build_parser", "main", "naive_sonar", "run", "world_scenario"]
 
 ROBOT_COUNTS = (3, 10, 50)
 # Each configuration runs for this much wall time or this many steps, whichever comes first.
@@ -55,7 +56,7 @@ class BenchRow:
     realtime_factor: float
 
 
-def bench_scenario(n_robots: int) -> Scenario:
+def world_scenario(n_robots: int) -> Scenario:
     """``n_robots`` P3-DX on a 3 m grid with a box between every other pair of grid columns.
 
     Raises:
@@ -217,7 +218,7 @@ def run(
     rows = []
     for n in counts:
         for label, schedule in (("full", _full_sonar), ("arcos", _arcos_sonar)):
-            world = World(bench_scenario(n), np.random.default_rng(seed))
+            world = World(world_scenario(n), np.random.default_rng(seed))
             _drive(world)
             timed = _time_steps(world, schedule(world), budget_s)
             rows.append(_row(n, label, world.dt_s, timed))
@@ -227,7 +228,7 @@ def run(
 
 
 def _naive_row(n: int, seed: int, budget_s: float) -> BenchRow:
-    world = World(bench_scenario(n), np.random.default_rng(seed))
+    world = World(world_scenario(n), np.random.default_rng(seed))
     _drive(world)
     world.step(10)
     for rid in world.ids:
@@ -269,9 +270,9 @@ def format_table(rows: Sequence[BenchRow]) -> str:
     return "\n".join(lines)
 
 
-def build_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    """Add ``sim`` to the ``fleet bench`` subparsers."""
-    p = subparsers.add_parser("sim", help="simulated world steps/s and sonar rays/s")
+def build_parser() -> argparse.ArgumentParser:
+    """Arguments of ``fleet bench sim``."""
+    p = bench_parser("sim", __doc__)
     p.add_argument("--json", action="store_true", help="print machine-readable rows")
     p.add_argument(
         "--robots",
@@ -286,26 +287,18 @@ def build_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentPar
         default=_BUDGET_S,
         help="wall time per configuration (s, default 2)",
     )
-    p.set_defaults(func=cli)
     return p
 
 
-def cli(args: argparse.Namespace) -> int:
-    """Run ``fleet bench sim`` with parsed arguments; prints a table or JSON rows."""
+def main(argv: Sequence[str] | None = None) -> int:
+    """``fleet bench sim`` and ``python -m fleet.bench.sim``: prints a table or JSON rows."""
+    args = build_parser().parse_args(argv)
     rows = run(args.robots, budget_s=args.budget_s)
     if args.json:
         print(json.dumps([asdict(r) for r in rows]))
     else:
         print(format_table(rows))
     return 0
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """Stand-alone entry point: ``python -m fleet.sim_robot.bench [--json]``."""
-    parser = argparse.ArgumentParser(prog="fleet bench")
-    build_parser(parser.add_subparsers(dest="bench", required=True))
-    args = parser.parse_args(["sim", *(argv if argv is not None else [])])
-    return int(args.func(args))
 
 
 if __name__ == "__main__":

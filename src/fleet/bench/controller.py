@@ -51,6 +51,7 @@ from typing import Any
 
 import numpy as np
 
+from fleet.bench.args import bench_parser, positive_int
 from fleet.control import fuzzy
 from fleet.control.fuzzy import AvoidanceConfig, Decision, Regions, Rule, build_regions, evaluate
 from fleet.control.models import P3DX, RobotModel
@@ -553,29 +554,20 @@ def format_table(result: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def _positive_int(text: str) -> int:
-    """argparse type: an integer >= 1."""
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
-    return value
-
-
 def build_parser() -> argparse.ArgumentParser:
     """Arguments of ``fleet bench controller``."""
-    p = argparse.ArgumentParser(
-        prog="fleet bench controller",
-        description="Time the fuzzy avoidance controller per decision against scikit-fuzzy.",
+    p = bench_parser(
+        "controller", "Time the fuzzy avoidance controller per decision against scikit-fuzzy."
     )
     p.add_argument(
         "--n",
-        type=_positive_int,
+        type=positive_int,
         default=DEFAULT_N,
         help=f"decisions to time (default {DEFAULT_N})",
     )
     p.add_argument(
         "--peer-n",
-        type=_positive_int,
+        type=positive_int,
         default=DEFAULT_PEER_N,
         help=f"decisions for the scikit-fuzzy peer, 10-20 ms each (default {DEFAULT_PEER_N})",
     )
@@ -585,7 +577,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of ``fleet bench controller`` and ``python -m benches.controller``."""
+    """Entry point of ``fleet bench controller`` and ``python -m fleet.bench.controller``."""
     args = build_parser().parse_args(argv)
     result = run(args.n, args.seed, peer_n=args.peer_n)
     if args.json:
