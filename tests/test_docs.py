@@ -1,6 +1,6 @@
 """Citations of docs/design.md and docs/arcos.md point at sections that exist.
 
-The code, tests, benches and README cite the documents as ``docs/arcos.md, "Framing"`` (a
+The code, tests and README cite the documents as ``docs/arcos.md, "Framing"`` (a
 section name in quotes after the file) or as Markdown links ``docs/design.md#key-space``; each
 cited section must be a heading of that document. Documents that the repository does not hold
 must not be cited at all (the design and ARCOS reference used to live outside it).
@@ -23,7 +23,7 @@ _LINK = re.compile(r"\((?:docs/)?(design|arcos)\.md#([a-z0-9-]+)\)")
 
 def _sources() -> list[Path]:
     files = [ROOT / "README.md", *DOCS.values()]
-    for folder in ("src", "tests", "benches"):
+    for folder in ("src", "tests"):
         files.extend(p for p in (ROOT / folder).rglob("*.py") if p.is_file())
     return files
 

@@ -117,3 +117,29 @@ def test_package_imports_point_one_way(package: str) -> None:
         if any(module == bad or module.startswith(bad + ".") for bad in FORBIDDEN[package])
     ]
     assert not problems, "\n".join(problems)
+
+
+# Top-level modules every package may import: they import nothing of the project's but the
+# root error class, and no middleware.
+BASE_MODULES = {"errors.py": ("fleet.",), "signals.py": ("fleet.",)}
+
+
+@pytest.mark.parametrize("name", sorted(BASE_MODULES))
+def test_base_modules_import_no_package(name: str) -> None:
+    problems = [
+        f"fleet/{name}:{line}: imports {module}"
+        for line, module in _imports(SRC / name)
+        if module.startswith(BASE_MODULES[name]) or module in ("zenoh", "serial")
+    ]
+    assert not problems, "\n".join(problems)
+
+
+def test_only_the_cli_imports_the_benchmarks() -> None:
+    product = [p for p in SRC.glob("*.py") if p.name != "cli.py"]
+    problems = [
+        f"{path.relative_to(SRC.parent)}:{line}: imports {module}"
+        for path in product
+        for line, module in _imports(path)
+        if module == "fleet.bench" or module.startswith("fleet.bench.")
+    ]
+    assert not problems, "\n".join(problems)

@@ -43,7 +43,8 @@ def wait_for(pred: Callable[[], T], timeout_s: float = 10.0, poll_s: float = 0.0
 
     Returns the value ``pred`` returned last: the first truthy one, else the falsy one of its
     evaluation at (or just after) the deadline, so that ``assert wait_for(...)`` fails exactly
-    when the condition never held. ``pred`` is a check: this never re-runs anything else.
+    when the condition never held. Only ``pred`` is called again: it may act (re-send a
+    message, say) as well as check, but no run is ever repeated.
     """
     if timeout_s < 0.0 or poll_s <= 0.0:
         raise ValueError(f"timeout_s {timeout_s} must be >= 0 and poll_s {poll_s} > 0")
@@ -66,11 +67,12 @@ def zenoh_pair(listener_mode: str = "peer") -> Iterator[tuple[zenoh.Session, zen
     other session is a client connected to it (``ZenohSettings``' mode for a connecting one).
     """
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    listener = open_session(
-        ZenohSettings(mode=listener_mode, listen=(endpoint,), multicast_scouting=False)
-    )
-    other = open_session(ZenohSettings(connect=(endpoint,), multicast_scouting=False))
-    with listener, other:
+    with (
+        open_session(
+            ZenohSettings(mode=listener_mode, listen=(endpoint,), multicast_scouting=False)
+        ) as listener,
+        open_session(ZenohSettings(connect=(endpoint,), multicast_scouting=False)) as other,
+    ):
         yield listener, other
 
 

@@ -98,7 +98,9 @@ def _add_security(sub: argparse._SubParsersAction) -> None:
 def _add_bench(sub: argparse._SubParsersAction) -> None:
     from fleet.bench.commands import add_bench_parsers
 
-    bench = sub.add_parser("bench", help="benchmarks: controller, sim, latency")
+    bench = sub.add_parser(
+        "bench", help="benchmarks: controller, sim, latency, nav, faults, soak, record"
+    )
     add_bench_parsers(bench.add_subparsers(dest="bench", required=True))
 
 

@@ -3,14 +3,11 @@
 from __future__ import annotations
 
 import contextlib
-import logging
 import signal
 import threading
 from collections.abc import Callable, Iterator
 
 __all__ = ["stop_on_signals"]
-
-log = logging.getLogger(__name__)
 
 _SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
@@ -25,8 +22,8 @@ def stop_on_signals(on_stop: Callable[[], None] | None = None) -> Iterator[threa
     """
     stop = threading.Event()
 
-    def on_signal(signum: int, _frame: object) -> None:
-        log.info("signal %d: shutting down", signum)
+    # No logging in the handler: it may interrupt a log call, and logging is not reentrant.
+    def on_signal(_signum: int, _frame: object) -> None:
         stop.set()
         if on_stop is not None:
             on_stop()

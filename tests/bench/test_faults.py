@@ -9,6 +9,7 @@ needs network namespaces (root, ``ip``, veth pairs): skipped with the reason els
 from __future__ import annotations
 
 import json
+import math
 import os
 
 import pytest
@@ -47,7 +48,7 @@ def test_fault_is_survived(fault, tmp_path):
         assert result.to_stopped_or_handed_s <= 2.0
         # The robot's namespace (and with it its veth pairs) is gone.
         assert f"fleet{os.getpid()}" not in ip("netns", "list").stdout
-    if not result.all_reached and report["outcome"] == "timeout":
+    if not result.all_reached and report["outcome"] == "timeout" and _wedged(report):
         # Failover worked (asserted above), but a robot's navigator wedged itself beside a
         # box and held still until the time limit: the navigator's known residual failure
         # (fleet bench nav: 1.8 % of scenarios), seen here once in about ten master-kill runs.
@@ -66,6 +67,18 @@ def test_fault_is_survived(fault, tmp_path):
         text = (logs / "agent2.log").read_text()
         assert "RESUMING from pose file" in text
         assert "the fleet holds its goal" in text
+
+
+def _wedged(report: dict) -> bool:
+    """Whether every robot short of its goal got well on its way there first (at least 0.5 m
+    closer than it started) and then held still: a navigator deadlock, not a robot lost to the
+    fault (one that never drove again stays about as far as it started, or farther)."""
+    short = [r for r in report["robots"] if not r["reached"]]
+    return bool(short) and all(
+        r["goal"] is not None
+        and math.dist(r["final"], r["goal"]) < math.dist(r["start"], r["goal"]) - 0.5
+        for r in short
+    )
 
 
 def test_table_json_and_exit_code(tmp_path, capsys, monkeypatch):

@@ -77,3 +77,28 @@ def test_cpu_ticks_of_this_process() -> None:
     assert ticks is not None
     assert ticks >= 0
     assert proc_cpu_ticks(2**22 + 12345) is None
+
+
+def test_an_inner_hooks_stop_ends_the_run_and_closes_an_open_window(tmp_path: Path) -> None:
+    stop_at_s = 3.0
+
+    def inner(_group: ProcessGroup, snap: RunSnapshot) -> HookVerdict:
+        if snap.wall_ns >= stop_at_s * S:
+            return HookVerdict(frozenset({"sim"}), Outcome.FAILED, "inner says stop")
+        return HookVerdict()
+
+    group = ProcessGroup(tmp_path)
+    w = BenchWindow(10.0, (1,), settle_s=1.0, inner=inner)
+    assert w(group, _snap(0.0, {1: 1})).stop is None
+    assert w(group, _snap(1.0, {1: 5})).stop is None  # the window opens
+    verdict = w(group, _snap(3.0, {1: 20}))
+    assert verdict == HookVerdict(frozenset({"sim"}), Outcome.FAILED, "inner says stop")
+    assert w.closed
+    assert abs(w.window_s - 2.0) < 1e-9
+
+
+def test_a_window_that_never_opened_is_not_closed(tmp_path: Path) -> None:
+    w = BenchWindow(1.0, (1,))
+    w(ProcessGroup(tmp_path), _snap(0.0, {1: 0}))
+    assert not w.closed
+    assert w.cpu_percent == {}

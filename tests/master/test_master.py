@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from fleet.bus import DropCounter, TypedPublisher, subscribe_typed
+from fleet.control.fleet import fleet_spec
 from fleet.control.graph import adjacency
 from fleet.master.process import Master, MasterOptions
 from fleet.schemas import keys
@@ -447,11 +448,12 @@ def _online_goals(rounds: list[int]) -> np.ndarray:
     ``rounds``, eq. (2) as the sequential master applies it (robot 1, 2, 3 in turn, each with
     its neighbours' newest states: Gauss-Seidel), from the fig2 poses (heading 0)."""
     a = adjacency(SCENARIO.graph, len(DISCS))
-    k = 0.2  # FleetSpec.online_gain, 1/s
+    k = fleet_spec(SCENARIO).online_gain  # 1/s
     hand = np.array([SCENARIO.hand_length_m, 0.0])  # eq. 3 at heading 0
     xi = STARTS + hand - OFFSETS  # ξ_i(0) = h_i(0) - δ_i
     previous = None
     for seq in rounds:
+        # A gap longer than 0.5 s does not advance the consensus further (control/fleet.py).
         dt = 0.0 if previous is None else min(max(seq * SIP_PERIOD_S - previous, 0.0), 0.5)
         previous = seq * SIP_PERIOD_S
         for i in range(len(DISCS)):

@@ -11,7 +11,13 @@ import zenoh
 
 from fleet.bus import free_port, open_session
 from fleet.cli import main as fleet_main
-from fleet.runner.launch import HookVerdict, LaunchOptions, _fleet_toml, run_distributed
+from fleet.runner.launch import (
+    HookVerdict,
+    LaunchOptions,
+    _fleet_toml,
+    _start_children,
+    run_distributed,
+)
 from fleet.runner.processes import ProcessGroup
 from fleet.runner.report import Outcome
 from fleet.schemas import keys
@@ -21,6 +27,7 @@ from fleet.schemas.config import (
     load_fleet_config,
     load_scenario,
 )
+from fleet.schemas.constants import SIP_PERIOD_S
 
 
 def _base(tmp_path: Path, extra: str = "") -> Path:
@@ -67,12 +74,52 @@ def test_the_run_config_keeps_the_base_configs_safety_failover_and_rate(tmp_path
     )
 
 
+class _StartLog:
+    """Stands in for a ProcessGroup: the command line of every child it is asked to start."""
+
+    def __init__(self) -> None:
+        self.args: dict[str, list[str]] = {}
+
+    def start(self, name: str, args: list[str]) -> None:
+        self.args[name] = args
+
+
+# (the config's line, its rate in rounds per robot second: else one round per SIP)
+@pytest.mark.parametrize(
+    ("rate_line", "rate_hz"), [("control_rate_hz = 4.0\n", 4.0), ("", 1.0 / SIP_PERIOD_S)]
+)
+def test_the_master_paces_rounds_at_the_base_configs_rate(
+    tmp_path: Path, rate_line: str, rate_hz: float
+) -> None:
+    path = tmp_path / "mine.toml"
+    path.write_text(
+        f'fleet = "lab"\nscenario = "case1"\n{rate_line}'
+        '[[robots]]\nid = 1\nlink = "serial:/dev/x"\n',
+        encoding="utf-8",
+    )
+    options = LaunchOptions(
+        scenario_ref="case1",
+        scenario=load_scenario("case1"),
+        mode="sequential",
+        out_dir=tmp_path,
+        time_scale=3.0,
+        progress=False,
+        base_config=load_fleet_config(path),
+    )
+    log = _StartLog()
+    _start_children(options, log, "f", "tcp/127.0.0.1:1", 30_000, tmp_path / "fleet.toml")
+    master = log.args["master"]
+    # Rounds per wall second: the rate per robot second times the time scale.
+    assert float(master[master.index("--rate-hz") + 1]) == pytest.approx(3.0 * rate_hz)
+
+
 @pytest.mark.parametrize(
     ("argv", "message"),
     [
         (["--zenoh-mode", "client"], "hosts the fleet's router itself"),
         (["--inproc", "--zenoh-listen", "tcp/127.0.0.1:7"], "--inproc has none"),
         (["--inproc", "--multicast", "on"], "--inproc has none"),
+        (["--inproc", "--fleet", "x"], "--inproc has none"),
         (["--secure", "--zenoh-connect", "tcp/127.0.0.1:7"], "joins no other router"),
     ],
 )

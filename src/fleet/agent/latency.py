@@ -82,8 +82,7 @@ class LatencyRecorder:
             return _percentiles(self._cycle)
 
     def summary(self, **extra: Any) -> dict[str, Any]:
-        """A JSON-ready summary: ``extra``, samples, latency_ms,
-        cycle_ms and the raw windows (ms)."""
+        """A JSON-ready summary: ``extra``, samples, latency, cycle and raw windows (ms)."""
         out: dict[str, Any] = dict(extra)
         out["samples"] = self.samples
         out["latency_ms"] = self.latency().as_json()

@@ -1,5 +1,7 @@
-"""argparse types shared by the benchmarks' command lines (list flags use
-:func:`fleet.bus.options.comma_list` with these as items)."""
+"""argparse types and options shared by the benchmarks' command lines.
+
+List flags use :func:`fleet.bus.options.comma_list` with these types as items.
+"""
 
 from __future__ import annotations
 

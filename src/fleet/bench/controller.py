@@ -81,8 +81,7 @@ _KIND_P = (0.40, 0.20, 0.18, 0.08, 0.08, 0.06)
 
 @dataclass(frozen=True)
 class BenchInput:
-    """One controller input: sonar ranges (m), pose (m, rad), goal (m), robot number, S,
-    side hint."""
+    """One controller input: ranges (m), pose (m, rad), goal (m), robot number, S, side."""
 
     ranges_m: list[float]
     x_m: float

@@ -97,8 +97,7 @@ _PROGRESS_STEP = 0.05
 
 @dataclass(frozen=True)
 class Task:
-    """One run: scenario ``index`` of ``seed`` with ``controller``,
-    time limit x ``time_limit_scale``."""
+    """One run: scenario ``index`` of ``seed``, ``controller``, limit x ``time_limit_scale``."""
 
     seed: int
     index: int

@@ -191,8 +191,11 @@ class Roadmap:
 def segment_clearance(
     p: np.ndarray, q: np.ndarray, edge_a: np.ndarray, edge_b: np.ndarray
 ) -> np.ndarray:
-    """Distance (m) from each segment ``p``-``q`` (..., 2) to the nearest edge ``edge_a``-
-    ``edge_b`` (E, 2): 0 where they cross, inf without edges; shape (...)."""
+    """Distance (m) from each segment ``p``-``q`` (..., 2) to the nearest edge.
+
+    Edges run from ``edge_a`` to ``edge_b`` (E, 2); 0 where they cross, inf without edges;
+    shape (...).
+    """
     p = np.asarray(p, dtype=float)
     q = np.asarray(q, dtype=float)
     if edge_a.shape[0] == 0:

@@ -137,7 +137,11 @@ def run_soak(
     """One soak run of ``duration_s`` (s of wall time); its results (see the module docstring)."""
     out.mkdir(parents=True, exist_ok=True)
     path = out / "scenario.toml"
-    path.write_text(bench_scenario_toml(robots, style="online"), encoding="utf-8")
+    # A simulated time limit past the soak's end (time scale 1), so that the window closes first.
+    limit_s = max(3600.0, 2.0 * duration_s)
+    path.write_text(
+        bench_scenario_toml(robots, style="online", time_limit_s=limit_s), encoding="utf-8"
+    )
     sampler = RssSampler(sample_s)
     result = run_windowed(
         LaunchOptions(

@@ -14,13 +14,15 @@ latency windows. A run whose robots receive no command within the start-up timeo
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 from pathlib import Path
 
+from fleet.bench.errors import BenchError
 from fleet.runner.inproc import InprocResult
 from fleet.runner.launch import HookVerdict, LaunchOptions, RunHook, RunSnapshot, run_distributed
 from fleet.runner.processes import ProcessGroup
-from fleet.runner.report import Outcome
+from fleet.runner.report import Outcome, percentiles
 
 __all__ = ["BenchWindow", "proc_cpu_ticks", "run_windowed", "steady_samples"]
 
@@ -64,12 +66,14 @@ class BenchWindow:
     """A :data:`~fleet.runner.RunHook` that ends a run ``duration_s`` (wall) after it settles.
 
     ``inner``: another hook (a memory sampler, say) called first on every poll; its verdict's
-    ``may_be_down`` is passed on. ``startup_timeout_s``: wall time from the first poll within
-    which every robot must have received a command.
+    ``may_be_down`` is passed on, and a stop it asks for ends the run (the window closes
+    there). ``startup_timeout_s``: wall time from the first poll within which every robot must
+    have received a command.
 
     After the run: :attr:`warmup` (robot id -> commands accepted before the window),
     :attr:`cpu_percent` (process name -> percent of one core over the window, None when unknown)
-    and :attr:`window_s` (the window's length, s).
+    :attr:`window_s` (the window's length, s) and :attr:`closed` (whether the window closed:
+    not when the run ended another way, at its time limit say).
     """
 
     def __init__(
@@ -93,10 +97,16 @@ class BenchWindow:
         self.warmup: dict[int, int] = {}
         self.cpu_percent: dict[str, float | None] = {}
         self.window_s = 0.0
+        self.closed = False
 
     def __call__(self, group: ProcessGroup, snap: RunSnapshot) -> HookVerdict:
-        down = self.inner(group, snap).may_be_down if self.inner is not None else frozenset()
+        inner = self.inner(group, snap) if self.inner is not None else HookVerdict()
+        down = inner.may_be_down
         now_ns = snap.wall_ns
+        if inner.stop is not None:
+            if self.start_ns is not None:
+                self._close(group, now_ns - self.start_ns)
+            return inner
         if self.first_ns is None:
             self.first_ns = now_ns
         accepted = {r: s.commands_accepted for r, s in snap.statuses.items()}
@@ -136,6 +146,7 @@ class BenchWindow:
                 else round(100.0 * (t1 - t0) / hz / (elapsed_ns / 1e9), 2)
             )
         self.window_s = elapsed_ns / 1e9
+        self.closed = True
 
 
 def run_windowed(
@@ -143,15 +154,60 @@ def run_windowed(
 ) -> InprocResult:
     """A distributed run of ``options`` ended by a :class:`BenchWindow` of ``duration_s`` (wall).
 
-    ``inner``: a hook run inside the window's (see :class:`BenchWindow`). The report also holds
-    ``measured_wall_s`` (the window's length), ``warmup_commands`` (robot id -> commands before
-    the window) and ``cpu_percent`` (process name -> percent of one core over the window).
+    ``inner``: a hook run inside the window's (see :class:`BenchWindow`); ``options.hook`` must
+    be None. The report also holds ``measured_wall_s`` (the window's length),
+    ``warmup_commands`` (robot id -> commands before the window) and ``cpu_percent`` (process
+    name -> percent of one core over the window), and its latency figures leave the warm-up
+    out, as do the agents' summary files (``warmup_commands`` added). A run whose window never
+    closed (it ended at its time limit, say) is ``failed``, with a note.
+
+    Raises:
+        BenchError: ``options.hook`` is set.
     """
+    if options.hook is not None:
+        raise BenchError("run_windowed sets the run's hook: pass yours as inner")
     window = BenchWindow(
         duration_s, options.scenario.ids, startup_timeout_s=options.startup_timeout_s, inner=inner
     )
-    result = run_distributed(dataclasses.replace(options, stop_on_goals=False, hook=window))
-    result.report["measured_wall_s"] = round(window.window_s, 3)
-    result.report["warmup_commands"] = {str(k): v for k, v in window.warmup.items()}
-    result.report["cpu_percent"] = window.cpu_percent
-    return result
+    # The guard: start-up, the window and its settling, and time to stop the processes.
+    wall_limit_s = options.startup_timeout_s + duration_s + window.settle_ns / 1e9 + 30.0
+    result = run_distributed(
+        dataclasses.replace(options, stop_on_goals=False, hook=window, wall_limit_s=wall_limit_s)
+    )
+    report = result.report
+    report["measured_wall_s"] = round(window.window_s, 3)
+    report["warmup_commands"] = {str(k): v for k, v in window.warmup.items()}
+    report["cpu_percent"] = window.cpu_percent
+    _steady_latency(report, options.out_dir, window.warmup)
+    outcome = result.outcome
+    if not window.closed and outcome is not Outcome.FAILED:
+        outcome = Outcome.FAILED
+        report["outcome"] = outcome.value
+        report["notes"].append(f"the {duration_s:g} s measurement window never closed")
+    (options.out_dir / "report.json").write_text(
+        json.dumps(report, indent=2) + "\n", encoding="utf-8"
+    )
+    return dataclasses.replace(result, outcome=outcome)
+
+
+def _steady_latency(report: dict, out_dir: Path, warmup: dict[int, int]) -> None:
+    """The report's latency figures from the agents' samples after the warm-up; each agent's
+    summary file gets its ``warmup_commands``."""
+    lat: list[float] = []
+    cyc: list[float] = []
+    for rid, warm in warmup.items():
+        path = out_dir / f"latency-robot{rid}.json"
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            continue  # the runner noted the missing summary
+        data["warmup_commands"] = warm
+        path.write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
+        lat += steady_samples(data, "latency", warm)
+        cyc += steady_samples(data, "cycle", warm)
+    if lat:
+        cycle = percentiles(cyc)
+        report["latency"] = {
+            "sense_to_command_ms": percentiles(lat),
+            "cycle_ms": {"p50": cycle["p50"], "p99": cycle["p99"]},
+        }

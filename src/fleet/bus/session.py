@@ -317,8 +317,7 @@ class DelayLine:
                 log.debug("%s: delayed job failed: %s", self.name, exc)
 
     def _take(self) -> Callable[[], None] | None:
-        """The next due job; None after waiting (for a new job or the head's due time)
-        or on close."""
+        """The next due job; None after a wait (for a new job or the head's due time) or closed."""
         with self._cond:
             if self._closed:
                 return None

@@ -61,8 +61,7 @@ def closed_form_goals(a: np.ndarray, starts_m: np.ndarray, offsets_m: np.ndarray
 
 
 def stable_step(a: np.ndarray) -> float:
-    """An Euler step (s) for which the discrete iteration of eq. (2) is stable:
-    1/(1 + max degree)."""
+    """A stable Euler step (s) for the discrete iteration of eq. (2): 1/(1 + max degree)."""
     return 1.0 / (1.0 + float(np.max(np.asarray(a).sum(axis=1))))
 
 
@@ -175,8 +174,7 @@ class DistributedConsensus:
         spread_m: float,
         tol_m: float = 1e-4,
     ) -> DistributedConsensus:
-        """The agent ``index`` of graph ``a``, starting at ``start_m`` with offset δ =
-        ``offset_m``."""
+        """Agent ``index`` of graph ``a``: start ``start_m``, formation offset δ ``offset_m``."""
         dt = stable_step(a)
         listeners = frozenset(int(j) for j in np.flatnonzero(np.asarray(a)[:, index] > 0))
         return cls(

@@ -140,8 +140,7 @@ class TurnTaking:
         goal_distance_m: float,
         others: Sequence[RobotSighting],
     ) -> Yield | None:
-        """The current yield, if any, after one step at ``t_s`` (s)
-        at distance ``goal_distance_m``."""
+        """The current yield, if any, after a step at ``t_s`` (s), ``goal_distance_m`` out."""
         cfg = self.config
         if goal_distance_m < self._best_m - cfg.progress_m or not math.isfinite(self._best_m):
             self._best_m, self._best_t_s = goal_distance_m, t_s

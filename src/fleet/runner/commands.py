@@ -63,7 +63,6 @@ def exit_code(result: InprocResult) -> int:
 
 def _cmd_run(args: argparse.Namespace) -> int:
     # Imported here so that ``fleet agent`` and friends never load the simulator.
-    from fleet.bus.options import fleet_name
     from fleet.runner.inproc import run_inproc
     from fleet.runner.launch import LaunchOptions, run_distributed
     from fleet.schemas.config import load_fleet_config, load_scenario
@@ -98,7 +97,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
                 record=args.record,
                 view_port=args.view,
                 secure=args.secure,
-                fleet=fleet_name(args.fleet, base_config) if args.fleet or base_config else None,
+                fleet=args.fleet,
                 router_listen=tuple(args.zenoh_listen),
                 router_connect=tuple(args.zenoh_connect),
                 multicast=args.multicast == "on",
@@ -117,8 +116,8 @@ def _check_zenoh_options(args: argparse.Namespace) -> None:
     """The Zenoh options describe the run's own router: refuse what it cannot be.
 
     Raises:
-        RunError: ``--zenoh-mode`` other than router, Zenoh options or ``--secure`` with
-            ``--inproc`` (no Zenoh there), or ``--zenoh-connect`` with ``--secure``.
+        RunError: ``--zenoh-mode`` other than router, or Zenoh options, ``--fleet`` or
+            ``--secure`` with ``--inproc`` (no Zenoh there).
     """
     if args.zenoh_mode not in (None, "router"):
         raise RunError(
@@ -129,6 +128,7 @@ def _check_zenoh_options(args: argparse.Namespace) -> None:
         flag
         for flag, given in (
             ("--secure", args.secure),
+            ("--fleet", args.fleet is not None),
             ("--zenoh-listen", args.zenoh_listen),
             ("--zenoh-connect", args.zenoh_connect),
             ("--multicast", args.multicast is not None),
@@ -138,15 +138,14 @@ def _check_zenoh_options(args: argparse.Namespace) -> None:
     ]
     if args.inproc and zenoh_given:
         raise RunError(f"{', '.join(zenoh_given)}: a distributed run's Zenoh; --inproc has none")
-    if args.secure and args.zenoh_connect:
-        raise RunError("--zenoh-connect: a secured run's router joins no other router")
 
 
 _RUN_HELP = {
     "--config": "fleet config whose [safety], [failover], control_rate_hz and consensus go "
-    "into the run (robots and links are the simulator's; no [security]: use --secure)",
-    "--fleet": "the run's fleet name, key prefix fleet/NAME (default: the config's, else a "
-    "fresh runNNNNNN, so that runs side by side never hear each other)",
+    "into the run (its fleet name, robots and links do not: the run's robots are the "
+    "simulator's; no [security]: use --secure)",
+    "--fleet": "the run's fleet name, key prefix fleet/NAME (default: a fresh runNNNNNN, so "
+    "that runs side by side, or a real fleet, never hear each other)",
     "--zenoh-mode": "the run hosts the fleet's router itself: only router is accepted",
     "--zenoh-connect": "routers for the run's router to join, e.g. tcp/10.0.0.1:7447 "
     "(default none)",

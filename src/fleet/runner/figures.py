@@ -1,5 +1,4 @@
-"""Paper-style figures (rendered headless with Agg): trajectories (Fig. 9/11/13)
-and speeds (Fig. 10)."""
+"""Paper-style figures, rendered headless (Agg): trajectories (Fig. 9/11/13), speeds (Fig. 10)."""
 
 from __future__ import annotations
 

@@ -105,6 +105,9 @@ class LaunchOptions:
         startup_timeout_s: wall time allowed for every robot to show up.
         stop_on_goals: stop once every robot holds its goal; off, the run goes on until
             ``hook`` stops it or the time limit passes.
+        wall_limit_s: end the run (outcome ``timeout``) after this much wall time (s) whatever
+            happens (None: start-up timeout + twice the scenario's time limit at the time scale
+            + 10 s, a guard should the simulator stall).
         link_delay_ms: link-delay emulation passed to every agent (``--link-delay-ms``, ms).
         pose_from_sim: the agents anchor to the simulator's true pose at every connection
             (``--pose-from-sim``), so that a restarted simulator's robots are found; off, a
@@ -147,6 +150,7 @@ class LaunchOptions:
     progress: bool = True
     startup_timeout_s: float = 60.0
     stop_on_goals: bool = True
+    wall_limit_s: float | None = None
     link_delay_ms: float = 0.0
     record: bool = False
     view_port: int | None = None
@@ -296,7 +300,9 @@ def _secure_setup(o: LaunchOptions, config: Path) -> _Security:
     try:
         if certs.is_dir():
             shutil.rmtree(certs)
-        issued = issue_fleet(certs, [r.id for r in fc.robots], fleet=fc.fleet)
+        issued = issue_fleet(
+            certs, [r.id for r in fc.robots], fleet=fc.fleet, hosts=_router_hosts(o)
+        )
     except OSError as exc:
         raise RunError(f"cannot make the run's certificates in {certs}: {exc}") from None
     router = issued["router"]
@@ -430,6 +436,11 @@ def run_distributed(options: LaunchOptions) -> InprocResult:
         raise RunError(
             "a robot in a network namespace is for plain runs: netns and secure do not go together"
         )
+    if o.secure and (o.router_connect or o.multicast):
+        raise RunError(
+            "a secured run's router joins no other router and does no multicast scouting "
+            "(its access control covers this run's processes only)"
+        )
     wall0 = time.perf_counter()
     sc = o.scenario
     style = o.consensus or sc.consensus
@@ -440,6 +451,10 @@ def run_distributed(options: LaunchOptions) -> InprocResult:
     zport = free_port()
     endpoint = f"{'tls' if o.secure else 'tcp'}/127.0.0.1:{zport}"
     base = free_port_block(len(sc.robots), rng)
+    if o.progress:
+        # Tools joining from elsewhere need the fleet name and where the router listens.
+        where = ", ".join((endpoint, *o.router_listen))
+        sys.stderr.write(f"fleet run: fleet {fleet}, router on {where}\n")
     config = out / "fleet.toml"
     ref = _absolute_ref(o.scenario_ref)
     sim_host = "127.0.0.1" if o.netns is None else o.netns.serial_host
@@ -524,6 +539,17 @@ def run_distributed(options: LaunchOptions) -> InprocResult:
     }
     write_outputs(recorder, report, out)
     return InprocResult(outcome, report, recorder, out)
+
+
+def _router_hosts(o: LaunchOptions) -> tuple[str, ...]:
+    """The hosts of the run's extra listen endpoints, for the router's certificate (so that
+    tools on other hosts can verify it); wildcard addresses name no host and are left out."""
+    hosts = []
+    for endpoint in o.router_listen:
+        host = endpoint.partition("/")[2].rpartition(":")[0].strip("[]")
+        if host and host not in ("0.0.0.0", "::", "localhost", "127.0.0.1"):
+            hosts.append(host)
+    return tuple(dict.fromkeys(hosts))
 
 
 def _open_hub(
@@ -635,8 +661,8 @@ def _start_children(
         "sim",
     )
     for rid in sc.ids:
-        # Pose files go with the run: a run's fleet name is fresh, so they are never resumed,
-        # and the user's state directory stays for the real robots.
+        # Pose files go with the run (a fresh one for each run, so they are never resumed), and
+        # the user's state directory stays for the real robots.
         args = [
             "agent",
             "--config",
@@ -662,8 +688,15 @@ def _start_children(
             args += ["--zenoh-connect", ",".join(_lan_endpoints(o, endpoint))]
         _start(o, group, f"agent{rid}", args, f"robot-{rid}")
     if o.mode != "decentralized":
-        # The SIP period shrinks with the time scale; so does the sequential round period.
-        rate = f"{o.time_scale / SIP_PERIOD_S:g}"
+        # The SIP period shrinks with the time scale; so does the sequential round period
+        # (a base config's control_rate_hz, if it sets one, else one round per SIP).
+        base = o.base_config
+        rate_hz = (
+            base.control_rate_hz
+            if base is not None and "control_rate_hz" in base.model_fields_set
+            else 1.0 / SIP_PERIOD_S
+        )
+        rate = f"{rate_hz * o.time_scale:g}"
         _start(
             o,
             group,
@@ -688,12 +721,18 @@ def _supervise(
 ) -> Outcome:
     sc = o.scenario
     # Wall-clock guard on top of the simulated limit, in case the simulator stalls.
-    wall_limit = o.startup_timeout_s + 2.0 * sc.time_limit_s / o.time_scale + 10.0
+    wall_limit_s = (
+        o.wall_limit_s
+        if o.wall_limit_s is not None
+        else o.startup_timeout_s + 2.0 * sc.time_limit_s / o.time_scale + 10.0
+    )
     t0 = time.monotonic()
+    deadline = t0 + wall_limit_s
     next_progress = t0
     rec = monitor.recorder
-    may_be_down: frozenset[str] = frozenset()
-    for _ in range(int(wall_limit / _POLL_S) + 1):
+    verdict = HookVerdict()
+    # Bounded by the deadline; the count only backs it up (each pass waits _POLL_S at least).
+    for _ in range(int(wall_limit_s / _POLL_S) + 1):
         if interrupted.wait(_POLL_S):
             _progress_end(o)
             rec.notes.append("interrupted")
@@ -701,19 +740,22 @@ def _supervise(
         monitor.drain()
         if o.hook is not None:
             verdict = o.hook(group, monitor.snapshot())
-            may_be_down = verdict.may_be_down
-            if verdict.stop is not None:
-                _progress_end(o)
-                rec.notes.append(verdict.note)
-                return verdict.stop
-        dead = [c for c in group.dead() if c.name not in may_be_down]
+        # A child that died counts even when the hook ends the run at the same poll.
+        dead = [c for c in group.dead() if c.name not in verdict.may_be_down]
         if dead:
             _progress_end(o)
             names = ", ".join(f"{c.name} (exit {c.exited()}, log {c.log_path})" for c in dead)
             rec.notes.append(f"process exited early: {names}")
             log.error("fleet run: process exited early: %s", names)
             return Outcome.FAILED
+        if verdict.stop is not None:
+            _progress_end(o)
+            if verdict.note:
+                rec.notes.append(verdict.note)
+            return verdict.stop
         now = time.monotonic()
+        if now >= deadline:
+            break
         if monitor.truth_seen == 0 and now - t0 > o.startup_timeout_s:
             rec.notes.append("no ground truth from the simulator")
             return Outcome.FAILED

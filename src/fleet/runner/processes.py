@@ -74,8 +74,7 @@ class ProcessGroup:
         self.children: list[Child] = []
 
     def start(self, name: str, args: list[str], env: dict[str, str] | None = None) -> Child:
-        """Start ``python -m fleet.cli *args`` with stdout and stderr to
-        ``<log_dir>/<name>.log``."""
+        """Start ``python -m fleet.cli *args``, its output in ``<log_dir>/<name>.log``."""
         child = Child(
             name,
             self._spawn(name, args, env, "wb"),

@@ -321,8 +321,7 @@ class FleetRobot(_Strict):
 
 
 class FleetConfig(_Strict):
-    """A fleet: its name, scenario, mode, consensus style, Zenoh settings,
-    safety and robot links."""
+    """A fleet: name, scenario, mode, consensus style, Zenoh, safety, failover, robot links."""
 
     fleet: str = Field(pattern=r"^[A-Za-z0-9_\-]+$")
     scenario: str

@@ -6,5 +6,4 @@ __all__ = ["SchemaError"]
 
 
 class SchemaError(FleetError):
-    """Bytes or a file that is not a valid message, packet, scenario or config;
-    the text says why."""
+    """Not a valid message, packet, scenario or config (bytes or a file); the text says why."""

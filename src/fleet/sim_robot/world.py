@@ -813,8 +813,7 @@ class World:
         return float(rect_rect_distance(c[:1], h[:1], u[:1], c[1:], h[1:], u[1:])[0])
 
     def robot_separations(self) -> np.ndarray:
-        """(N, N) footprint-to-footprint distances (m) in scenario order;
-        ``inf`` on the diagonal."""
+        """(N, N) footprint-to-footprint distances (m), scenario order; ``inf`` on the diagonal."""
         return self._clearance_cache()[1].copy()
 
     # ----------------------------------------------------------------------------- sonar
