@@ -13,7 +13,7 @@ import pytest
 from agentkit import ROBOT, Hub
 
 from fleet.schemas import keys
-from fleet.schemas.messages import Goal, decode, encode
+from fleet.schemas.messages import Goal, MasterStandDown, decode, encode
 from testkit import fleet_argv, stop_process, wait_for
 
 pytestmark = pytest.mark.slow
@@ -81,6 +81,40 @@ def test_no_failover_holds_still(hub, start_agent):
     assert hub.status().controller == "none"
     assert hub.status().handovers == 0
     assert all(abs(p.v_m_s) < 0.01 for p in hub.poses_since(n))
+
+
+def test_a_master_that_stood_down_is_not_failed_over(hub, start_agent):
+    agent = start_agent()
+    assert wait_for(lambda: hub.n_poses() >= 3, 15.0), agent.output()
+    token = hub.session.liveliness().declare_token(keys.alive_master(hub.fleet))
+    goal_pub = hub.session.declare_publisher(keys.goal(hub.fleet, ROBOT))
+    try:
+        goal_pub.put(encode(GOAL))
+        assert wait_for(lambda: _status(hub, lambda s: s.controller == "master"), 5.0)
+        assert wait_for(lambda: _held_goal(hub) == (GOAL.x_m, GOAL.y_m), 5.0), agent.output()
+        notice = MasterStandDown(stamp_ns=1, reason="operator stop")
+        hub.session.put(keys.master_stand_down(hub.fleet), encode(notice))
+        assert wait_for(lambda: "STANDS DOWN (operator stop)" in agent.output(), 5.0)
+        token.undeclare()
+        token = None
+        assert wait_for(lambda: _status(hub, lambda s: not s.master_alive), 3.0)
+        # Past the rejoin grace and a failover's 0.1 s: the robot stands, nobody drives it.
+        n = hub.n_poses()
+        assert not wait_for(lambda: _status(hub, lambda s: s.controller == "local"), 3.0)
+        assert hub.status().handovers == 0
+        assert "HANDOVER" not in agent.output()
+        assert all(abs(p.v_m_s) < 0.01 for p in hub.poses_since(n))
+        # A master that is back commands again; a later crash (no notice) is failed over.
+        token = hub.session.liveliness().declare_token(keys.alive_master(hub.fleet))
+        assert wait_for(lambda: _status(hub, lambda s: s.controller == "master"), 5.0)
+        token.undeclare()
+        token = None
+        assert wait_for(lambda: _status(hub, lambda s: s.controller == "local"), 3.0)
+        assert hub.status().handovers == 1
+    finally:
+        if token is not None:
+            token.undeclare()
+        goal_pub.undeclare()
 
 
 def test_a_restarted_agent_stays_stopped_while_the_estop_is_latched(hub, start_agent, tmp_path):

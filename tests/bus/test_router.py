@@ -98,7 +98,8 @@ def test_routers_form_a_mesh_with_zenoh_connect(tmp_path):
             f"listening on {ep_b} (plain TCP, no authentication; no access control; "
             f"routers: {ep_a})" in log.read_text()
         )
-        assert " INFO " in log.read_text(), log.read_text()  # --log-level debug
+        # --log-level debug: the INFO line follows the status line (stdout flushed first).
+        assert wait_for(lambda: " INFO " in log.read_text(), 5.0), log.read_text()
         got = []
         with (
             open_router(router_settings((ep_a,))),

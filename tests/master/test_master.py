@@ -9,6 +9,7 @@ from contextlib import contextmanager
 
 import numpy as np
 import pytest
+import zenoh
 
 from fleet.bus import DropCounter, TypedPublisher, subscribe_typed
 from fleet.control.fleet import fleet_spec
@@ -17,7 +18,15 @@ from fleet.master.process import Master, MasterOptions
 from fleet.schemas import keys
 from fleet.schemas.config import load_scenario
 from fleet.schemas.constants import SIP_PERIOD_S
-from fleet.schemas.messages import Goal, Pose, SonarScan, State, VelocityCommand, encode
+from fleet.schemas.messages import (
+    Goal,
+    MasterStandDown,
+    Pose,
+    SonarScan,
+    State,
+    VelocityCommand,
+    encode,
+)
 from testkit import reference_goals, wait_for, zenoh_pair
 
 FLEET = "mtest"
@@ -484,3 +493,39 @@ def test_online_master_moves_the_goals_by_eq2_each_step(scripted):
     assert np.abs(expected - STARTS).max() > 0.3
     spread = np.ptp(expected - OFFSETS, axis=0)
     assert np.all(spread < np.ptp(STARTS - OFFSETS, axis=0))
+
+
+# ---------------------------------------------------------------------- stand-down
+
+
+def test_a_master_stopped_on_purpose_stands_down_before_its_token_goes(scripted, sessions):
+    _hub, watcher = sessions
+    events: list[str] = []
+    lock = threading.Lock()
+
+    def on_notice(msg: MasterStandDown, _key: str) -> None:
+        with lock:
+            events.append(f"notice:{msg.reason}")
+
+    def on_token(sample) -> None:
+        with lock:
+            events.append("token:" + ("up" if sample.kind == zenoh.SampleKind.PUT else "gone"))
+
+    subs = [
+        subscribe_typed(
+            watcher, keys.master_stand_down(FLEET), MasterStandDown, on_notice, DropCounter()
+        ),
+        watcher.liveliness().declare_subscriber(keys.alive_master(FLEET), on_token),
+    ]
+    try:
+        robots, master = scripted("centralized")
+        with serving(master):
+            assert wait_for(lambda: "token:up" in list(events))
+            assert wait_for(lambda: len(robots.commands) > 3)
+        assert wait_for(lambda: "token:gone" in list(events), 5.0)
+        with lock:
+            seen = list(events)
+        assert seen == ["token:up", "notice:master stopped", "token:gone"], seen
+    finally:
+        for sub in subs:
+            sub.undeclare()

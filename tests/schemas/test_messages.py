@@ -13,6 +13,7 @@ from fleet.schemas.messages import (
     ConsensusState,
     EStop,
     Goal,
+    MasterStandDown,
     Pose,
     RobotStatus,
     SonarScan,
@@ -88,8 +89,9 @@ statuses = st.builds(
     waiting_for=st.tuples(ids),
 )
 estops = st.builds(EStop, engaged=st.booleans(), stamp_ns=stamps, reason=st.text(max_size=20))
+stand_downs = st.builds(MasterStandDown, stamp_ns=stamps, reason=st.text(max_size=20))
 
-any_message = st.one_of(poses, sonars, commands, goals, consensus, statuses, estops)
+any_message = st.one_of(poses, sonars, commands, goals, consensus, statuses, estops, stand_downs)
 
 
 @given(any_message)

@@ -68,6 +68,7 @@ from fleet.schemas.geometry import wrap_angle
 from fleet.schemas.messages import (
     EStop,
     Goal,
+    MasterStandDown,
     Pose,
     RobotPhase,
     RobotStatus,
@@ -118,7 +119,8 @@ class AgentOptions:
         controller_factory: builds the agent's own controller, or None: in decentralized mode at
             start; in centralized/sequential mode when the master's liveliness token vanishes
             and ``config.failover.enabled`` (master failover), closed again when a master is
-            back.
+            back. Not when the master stood down first (``MasterStandDown``: it was stopped
+            on purpose): then the robot holds still until a master is back.
         link_delay_ns: link-delay emulation: delay (ns) of everything this agent publishes or
             replies on Zenoh (see the module docstring); 0 for none.
         state_dir: where the pose file goes (:mod:`fleet.agent.statefile`); None for none.
@@ -283,6 +285,8 @@ class Agent:
         self._estop_reason = ""
         self._master_alive = False
         self._master_seen = False
+        # The master said it stops on purpose: hold still, no failover, until a master is back.
+        self._stood_down = False
         self._failed_over = False
         # Since when the router has been reachable (long ago: from the start); None while cut
         # off.
@@ -390,6 +394,15 @@ class Agent:
                 self._controller = o.controller_factory(self._context())
             else:
                 # Watched whether or not failover is on: the status tells the master is alive.
+                entities.append(
+                    subscribe_typed(
+                        s,
+                        keys.master_stand_down(o.fleet),
+                        MasterStandDown,
+                        self._on_stand_down,
+                        self._goal_drops,
+                    )
+                )
                 entities.append(
                     s.liveliness().declare_subscriber(
                         keys.alive_master(o.fleet), self._on_master_alive, history=True
@@ -859,11 +872,21 @@ class Agent:
             if selector.intersects(zenoh.KeyExpr(key)):
                 query.reply(key, encode(goal))
 
+    def _on_stand_down(self, notice: MasterStandDown, _key: str) -> None:
+        self._stood_down = True
+        log.warning(
+            "robot %d: the master STANDS DOWN (%s): holding still until a master is back, "
+            "no failover",
+            self.options.robot_id,
+            notice.reason or "no reason given",
+        )
+
     def _on_master_alive(self, sample: zenoh.Sample) -> None:
         alive = sample.kind == zenoh.SampleKind.PUT
         self._master_alive = alive
         if alive:
             self._master_seen = True
+            self._stood_down = False
         log.warning(
             "robot %d: master %s", self.options.robot_id, "token seen" if alive else "token GONE"
         )
@@ -874,7 +897,8 @@ class Agent:
         if not self._failover_enabled:
             return
         now = time.monotonic_ns()
-        lost = self._master_seen and not self._master_alive
+        # A master that stood down was stopped on purpose: its robots stand still.
+        lost = self._master_seen and not self._master_alive and not self._stood_down
         # An agent cut off from the router lost everyone's token, the master's included: it
         # must not drive blind to the other robots' poses, so it stops (command timeout). Back
         # on the router, it gives the master's token a moment to arrive before failing over,

@@ -41,6 +41,7 @@ from fleet.schemas.errors import SchemaError
 from fleet.schemas.messages import (
     EStop,
     Goal,
+    MasterStandDown,
     Pose,
     RobotStatus,
     SonarScan,
@@ -56,6 +57,8 @@ __all__ = ["Master", "MasterOptions", "run_master"]
 log = logging.getLogger(__name__)
 
 _WAIT_SLICE_S = 0.05
+# How long the stand-down notice leads the token's end (s): over one router, well ahead.
+_STAND_DOWN_LEAD_S = 0.2
 
 
 @dataclass(frozen=True)
@@ -138,6 +141,7 @@ class Master:
         """Serve until :meth:`stop`; returns the exit code (0)."""
         o, s = self.options, self.session
         self._refuse_a_second_master()
+        commanding = False
         entities: list = [
             *subscribe_estop(s, o.fleet, self._on_estop, self.drops.drop),
         ]
@@ -178,6 +182,7 @@ class Master:
             # driving themselves after a failover hand back to a master that is ready.
             self._refuse_a_second_master()
             entities.append(s.liveliness().declare_token(keys.alive_master(o.fleet)))
+            commanding = True
             log.info("master: commanding (token %s declared)", keys.alive_master(o.fleet))
             period_ns = int(1e9 / o.rate_hz)
             while not self._stop.is_set():
@@ -197,12 +202,27 @@ class Master:
                 latest = dict(self._pose)
             for rid in self.spec.ids:
                 self._send(rid, 0.0, 0.0, latest.get(rid))
+            if commanding and self._stop.is_set():
+                self._stand_down()
             for e in entities:
                 e.undeclare()
             for pub in (*self._cmd_pubs.values(), *self._goal_pubs.values()):
                 pub.undeclare()
             self._log_summary()
         return 0
+
+    def _stand_down(self) -> None:
+        """Tell the agents this master stops on purpose, before its token goes: they hold still
+        instead of failing over. A crash sends no notice, so they fail over then."""
+        notice = MasterStandDown(stamp_ns=time.time_ns(), reason="master stopped")
+        pub = TypedPublisher(self.session, keys.master_stand_down(self.options.fleet))
+        try:
+            pub.put(notice)
+            # The token's end travels apart from data: give the notice a head start.
+            threading.Event().wait(_STAND_DOWN_LEAD_S)
+        finally:
+            pub.undeclare()
+        log.info("master: stood down (agents hold still until a master is back)")
 
     def _log_summary(self) -> None:
         rounds = sorted(self.cycle_ns)

@@ -123,6 +123,12 @@ def alive_master(fleet: str) -> str:
     return f"{fleet_prefix(fleet)}/alive/master"
 
 
+def master_stand_down(fleet: str) -> str:
+    """The master's notice that it stops on purpose (``MasterStandDown``): agents then hold
+    still instead of failing over to their own controllers."""
+    return f"{fleet_prefix(fleet)}/master/stand_down"
+
+
 def sim_truth(fleet: str) -> str:
     """Ground truth published by the simulator."""
     return f"{fleet_prefix(fleet)}/sim/truth"

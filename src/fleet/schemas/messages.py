@@ -20,6 +20,7 @@ __all__ = [
     "ConsensusState",
     "EStop",
     "Goal",
+    "MasterStandDown",
     "Message",
     "Pose",
     "RobotPhase",
@@ -249,6 +250,16 @@ class EStop(Message):
     reason: str = ""
 
 
+class MasterStandDown(Message):
+    """The master stops on purpose (Ctrl-C, ``systemctl stop``): its token will go, and the
+    agents hold still until a master returns rather than driving on their own (a crash or a
+    partition sends no notice: then they fail over)."""
+
+    schema_name: ClassVar[str] = "fleet.MasterStandDown"
+    stamp_ns: int = Field(ge=0, le=_I64)
+    reason: str = ""
+
+
 class RobotTruth(Message):
     """Ground-truth state of one simulated robot."""
 
@@ -288,6 +299,7 @@ MESSAGE_TYPES: dict[str, type[Message]] = {
         ConsensusState,
         State,
         EStop,
+        MasterStandDown,
         RobotTruth,
         SimTruth,
     )

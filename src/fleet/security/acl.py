@@ -28,9 +28,11 @@ Who may do what (``P`` = ``fleet/<fleet>``):
   has master failover, where the agent computes goals), serve its own ``state`` and the goals
   it holds (``P/robot/*/goal``) and the e-stop latch (``P/estop/latch``),
   hold its token ``P/alive/robot/k``; subscribe to its own ``cmd_vel``, ``teleop`` and ``status``,
-  the e-stop keys, its graph neighbours' consensus states, every robot's ``pose`` and ``goal``;
+  the e-stop keys, its graph neighbours' consensus states, every robot's ``pose`` and ``goal``,
+  the master's stand-down notice;
   ask for goals and the e-stop latch; watch ``P/alive/**``;
-- the master: publish every robot's ``cmd_vel`` and ``goal``; hold ``P/alive/master``; serve the
+- the master: publish every robot's ``cmd_vel`` and ``goal`` and its stand-down notice; hold
+  ``P/alive/master``; serve the
   e-stop latch; subscribe
   to and ask for anything under ``P``; watch ``P/alive/**``;
 - operators: publish ``teleop`` for any robot and *release* the e-stop
@@ -146,6 +148,7 @@ def access_control(config: FleetConfig, scenario: Scenario | None = None) -> dic
             keys.estop_release(f),
             keys.all_robots(f, "pose"),
             keys.all_robots(f, "goal"),
+            keys.master_stand_down(f),
         )
         g.add(_SUBSCRIBE, *(keys.consensus(f, j) for j in _neighbours(sc, rid)))
         g.add(_ASK, keys.all_robots(f, "goal"), keys.estop_latch(f))
@@ -153,7 +156,13 @@ def access_control(config: FleetConfig, scenario: Scenario | None = None) -> dic
         subjects[robot_cn(rid)] = ([robot_cn(rid)], g)
 
     g = _Grants()
-    g.add(_PUBLISH, keys.all_robots(f, "cmd_vel"), keys.all_robots(f, "goal"), keys.estop(f))
+    g.add(
+        _PUBLISH,
+        keys.all_robots(f, "cmd_vel"),
+        keys.all_robots(f, "goal"),
+        keys.estop(f),
+        keys.master_stand_down(f),
+    )
     g.add(_TOKEN, keys.alive_master(f))
     g.add(_SERVE, keys.estop_latch(f))
     g.add(_SUBSCRIBE, everything)
