@@ -128,9 +128,19 @@ def _run(ref: str, mode: str, out: Path, time_scale: float = TIME_SCALE) -> dict
     return report
 
 
+# Every mode on case1 (the simplest) and crossing4 (four robots crossing: the hardest for
+# robot-robot avoidance); case2 and case3 in the modes they are not run in elsewhere (case3 runs
+# centralized in every fault test of tests/bench/test_faults.py), which keeps make test's time.
+BUILTIN_RUNS = [
+    *((name, mode) for name in ("case1", "crossing4") for mode in MODES),
+    ("case2", "sequential"),
+    ("case2", "decentralized"),
+    ("case3", "decentralized"),
+]
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("mode", MODES)
-@pytest.mark.parametrize("name", ["case1", "case2", "case3", "crossing4"])
+@pytest.mark.parametrize(("name", "mode"), BUILTIN_RUNS)
 def test_builtin_scenario_reaches_distributed(name: str, mode: str, tmp_path: Path) -> None:
     # One run each: a timeout, even without any contact (robots waiting on each other), fails.
     report = _run(name, mode, tmp_path / "out")
