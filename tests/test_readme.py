@@ -17,6 +17,8 @@ import pytest
 
 from clikit import help_usage
 from clikit import subcommands as _subcommands
+from fleet.schemas.config import load_fleet_config
+from fleet.security.acl import acl_json5
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -175,3 +177,12 @@ def test_every_flag_the_readme_names_is_in_the_subcommands_help():
                         f"takes {{{choices.group(1)}}}, not {wrong}"
                     )
     assert not problems, "\n".join(problems)
+
+
+def test_the_generated_access_control_shown_is_what_fleet_acl_prints() -> None:
+    text = README.read_text(encoding="utf-8")
+    start = text.index("<details><summary>generated access control")
+    shown = text[text.index("```json5\n", start) + len("```json5\n") :]
+    shown = shown[: shown.index("\n```")]
+    config = load_fleet_config(README.parent / "deploy" / "fleet.example.toml")
+    assert shown == acl_json5(config).rstrip("\n")

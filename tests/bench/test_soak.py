@@ -32,7 +32,17 @@ def test_growth_is_measured_after_the_warmup():
 @pytest.mark.slow
 def test_short_soak_of_two_robots(tmp_path, capsys):
     code = soak.main(
-        ["--robots", "2", "--duration-s", "6", "--sample-s", "0.5", "--out", str(tmp_path), "--json"]
+        [
+            "--robots",
+            "2",
+            "--duration-s",
+            "6",
+            "--sample-s",
+            "0.5",
+            "--out",
+            str(tmp_path),
+            "--json",
+        ]
     )
     res = json.loads(capsys.readouterr().out)
     assert set(res["per_process"]) == {"sim", "agent1", "agent2", "master"}
