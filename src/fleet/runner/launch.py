@@ -3,9 +3,9 @@
 The runner opens the fleet's router (:func:`fleet.bus.open_router`, what ``fleet router`` runs)
 on a fresh loopback port (multicast scouting off); ``fleet sim``, one ``fleet agent`` per robot
 and, except in decentralized mode, ``fleet master`` are its clients. The runner records the
-simulator's ground truth and the goals, shows a progress line,
-stops when every robot holds its goal or the scenario's time limit (simulated) passes,
-then stops every child (SIGTERM, then SIGKILL) and writes the report.
+simulator's ground truth and the goals, shows a progress line, stops when every robot holds its
+goal or the scenario's time limit (simulated) passes, then stops every child (SIGTERM, then
+SIGKILL) and writes the report.
 
 A run normally stops on goals; with ``stop_on_goals`` off it goes on until its
 :data:`RunHook` stops it (a benchmark's measurement window, :mod:`fleet.bench.window`) or the
