@@ -1,4 +1,4 @@
-"""``fleet run case1 --view PORT`` as real processes: a ``websockets`` client on the run's
+"""``fleet run SCENARIO --view PORT`` as real processes: a ``websockets`` client on the run's
 Foxglove server sees the fleet's channels advertised (JSON with schemas, scene as protobuf) and
 messages arrive on each, commands included (so sim, agents, master and the view are all live)."""
 
@@ -15,6 +15,7 @@ import time
 import pytest
 from observekit import scene_entities
 
+from fleet.bench.scenarios import bench_scenario_toml
 from fleet.bus import free_port
 from testkit import fleet_argv
 
@@ -86,14 +87,19 @@ async def _watch(port: int) -> tuple[dict[str, dict], dict[str, bytes]]:
 
 def test_run_view_serves_the_run(tmp_path):
     port = free_port()
+    # A run that cannot end before the client has seen every topic (a short one could, on a
+    # loaded machine): two robots driving 15 m apart at 0.4 m/s, about 40 s at time scale 1; the
+    # test interrupts it as soon as the client is done.
+    scenario = tmp_path / "long.toml"
+    scenario.write_text(bench_scenario_toml(2), encoding="utf-8")
     proc = subprocess.Popen(
         fleet_argv(
             "run",
-            "case1",
+            str(scenario),
             "--mode",
             "centralized",
             "--time-scale",
-            "3",
+            "1",
             "--view",
             str(port),
             "--quiet",
@@ -116,7 +122,7 @@ def test_run_view_serves_the_run(tmp_path):
     text = stdout.decode(errors="replace")
     # Interrupted (exit 1), or done already (0: every goal reached, 1: not).
     assert proc.returncode in (0, 1), text
-    assert "scenario case1" in text, text
+    assert "scenario bench2" in text, text
     for topic, schema_name in WANTED.items():
         ch = channels[topic]
         assert ch["schemaName"] == schema_name
