@@ -1,6 +1,8 @@
 """Two real Zenoh peers on 127.0.0.1 with scouting off: typed pub/sub, drop counting, link delay."""
 
+import socket
 import time
+from pathlib import Path
 
 import pytest
 
@@ -8,6 +10,8 @@ from fleet.bus import (
     DelayLine,
     DropCounter,
     TypedPublisher,
+    free_port,
+    free_port_block,
     reply_after,
     subscribe_typed,
 )
@@ -115,3 +119,15 @@ def test_delayed_query_reply(peers):
     assert wait_for(ask, WAIT_S)
     assert elapsed[-1] >= delay_ns
     qbl.undeclare()
+
+
+def test_free_ports_lie_below_the_ephemeral_range_and_are_not_handed_out_twice():
+    low = int(Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()[0])
+    ports = [free_port() for _ in range(200)]
+    assert len(set(ports)) == len(ports)
+    assert all(20_000 <= p < low for p in ports)
+    base = free_port_block(8)
+    assert not set(range(base, base + 8)) & set(ports)
+    for p in range(base, base + 8):  # every port of the block binds
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+            s.bind(("127.0.0.1", p))

@@ -30,8 +30,7 @@ from securekit import (
     write_config,
 )
 
-from fleet.bus import BusError, free_port, open_session
-from fleet.runner.launch import free_port_block
+from fleet.bus import BusError, free_port, free_port_block, open_session
 from fleet.schemas import keys
 from fleet.schemas.messages import EStop, VelocityCommand, encode
 from fleet.security.keys import init_ca, issue

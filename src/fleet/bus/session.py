@@ -8,6 +8,7 @@ process-wide :class:`DelayLine`, whose one background thread puts them on the wi
 
 from __future__ import annotations
 
+import collections
 import heapq
 import itertools
 import json
@@ -16,8 +17,10 @@ import socket
 import threading
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import TypeVar
 
+import numpy as np
 import zenoh
 
 from fleet.errors import FleetError
@@ -216,11 +219,66 @@ def open_session(
     return session
 
 
+# The ports this process handed out lately (bounded): never handed out twice in a row.
+_handed_order: collections.deque[int] = collections.deque(maxlen=256)
+_handed: set[int] = set()
+_handed_lock = threading.Lock()
+
+
+def _ephemeral_low(default: int = 32_768) -> int:
+    """The lowest port the kernel hands out to outgoing connections (Linux's range)."""
+    try:
+        text = Path("/proc/sys/net/ipv4/ip_local_port_range").read_text(encoding="ascii")
+        return int(text.split()[0])
+    except (OSError, ValueError, IndexError):
+        return default
+
+
+def free_port_block(n: int, rng: np.random.Generator | None = None, attempts: int = 1000) -> int:
+    """A base port b such that b .. b+n-1 were all free on 127.0.0.1 a moment ago.
+
+    The block lies below the kernel's ephemeral range when it can: whoever binds it does so a
+    moment (or seconds) later, and meanwhile outgoing connections take ephemeral ports, which
+    could take a port handed out from that range.
+
+    Raises:
+        BusError: no such block found.
+    """
+    rng = rng if rng is not None else np.random.default_rng()
+    low, ephemeral = 20_000, _ephemeral_low()
+    high = ephemeral if ephemeral - low > 10 * n else 60_000
+    for _ in range(attempts):
+        base = int(rng.integers(low, high - n))
+        ports = range(base, base + n)
+        with _handed_lock:
+            # A port handed out here is not bound yet, so the check below would pass it again.
+            if any(p in _handed for p in ports):
+                continue
+        socks = []
+        try:
+            for p in ports:
+                s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+                socks.append(s)
+                s.bind(("127.0.0.1", p))
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+        with _handed_lock:
+            for p in ports:
+                if len(_handed_order) == _handed_order.maxlen:
+                    _handed.discard(_handed_order[0])
+                _handed_order.append(p)
+                _handed.add(p)
+        return base
+    raise BusError(f"no block of {n} free TCP ports found on 127.0.0.1")
+
+
 def free_port() -> int:
-    """A TCP port on 127.0.0.1 that was free a moment ago (for tests and ``fleet run``)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
+    """A TCP port on 127.0.0.1 that was free a moment ago (for tests and ``fleet run``), below
+    the ephemeral range (see :func:`free_port_block`)."""
+    return free_port_block(1)
 
 
 class DropCounter:

@@ -31,7 +31,6 @@ import logging
 import math
 import queue
 import shutil
-import socket
 import sys
 import threading
 import time
@@ -45,6 +44,7 @@ import zenoh
 from fleet.bus import (
     DropCounter,
     free_port,
+    free_port_block,
     open_router,
     open_session,
     router_settings,
@@ -78,7 +78,6 @@ __all__ = [
     "LaunchOptions",
     "RunHook",
     "RunSnapshot",
-    "free_port_block",
     "run_distributed",
 ]
 
@@ -207,29 +206,6 @@ class HookVerdict:
 
 
 RunHook = Callable[[ProcessGroup, RunSnapshot], HookVerdict]
-
-
-def free_port_block(n: int, rng: np.random.Generator, attempts: int = 200) -> int:
-    """A base port b such that b .. b+n-1 were all free on 127.0.0.1 a moment ago.
-
-    Raises:
-        RunError: no such block found.
-    """
-    for _ in range(attempts):
-        base = int(rng.integers(20_000, 60_000 - n))
-        socks = []
-        try:
-            for p in range(base, base + n):
-                s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", p))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RunError(f"no block of {n} free TCP ports found on 127.0.0.1")
 
 
 def _absolute_ref(ref: str) -> str:
