@@ -307,7 +307,9 @@ class SimServer:
         self.truth_published = 0
         self._next_fire_ns = 0
         self._sip_due_ns: list[int] = []
-        self._next_truth_ns = 0
+        # Truth goes out at every multiple of TRUTH_PERIOD_NS of simulated time; the first check
+        # follows the first step (20 ms), so the first is due at one period, not at 0.
+        self._next_truth_ns = TRUTH_PERIOD_NS
 
     # --------------------------------------------------------------------- lifecycle
     @property
