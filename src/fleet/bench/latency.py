@@ -395,6 +395,11 @@ def evaluate_security(cells: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     return out
 
 
+def _row_prefix(row: dict[str, Any]) -> str:
+    """A table line's first cells: mode, robot count, injected delay."""
+    return f"{row['mode']:<13} {row['robots']:>3} {row['link_delay_ms']:>5g} | "
+
+
 def format_security_table(cells: Sequence[dict[str, Any]]) -> str:
     """One line per cell: plain and secured p50 / p99 (medians over runs), the added p50 and p99
     (median paired difference) with the paired p50 differences' range, the load seen."""
@@ -405,7 +410,7 @@ def format_security_table(cells: Sequence[dict[str, Any]]) -> str:
     )
     lines = [head, "-" * len(head)]
     for c in cells:
-        prefix = f"{c['mode']:<13} {c['robots']:>3} {c['link_delay_ms']:>5g} | "
+        prefix = _row_prefix(c)
         if not c["ok"]:
             lines.append(prefix + "failed: " + "; ".join(c["notes"])[:80])
             continue
@@ -508,7 +513,7 @@ def format_table(rows: Sequence[dict[str, Any]]) -> str:
     )
     lines = [head, "-" * len(head)]
     for r in rows:
-        prefix = f"{r['mode']:<13} {r['robots']:>3} {r['link_delay_ms']:>5g} | "
+        prefix = _row_prefix(r)
         if not r["ok"]:
             lines.append(prefix + "failed: " + "; ".join(r["notes"])[:80])
             continue

@@ -55,6 +55,7 @@ from fleet.observe.record import McapSink
 from fleet.observe.tap import ChannelSpec, Frame
 from fleet.runner.launch import LaunchOptions
 from fleet.runner.report import Outcome, percentiles
+from fleet.runner.report import format_or_dash as _fmt
 from fleet.schemas.config import load_scenario
 
 __all__ = ["CpuSampler", "format_table", "main", "run_one", "steady_figures"]
@@ -293,10 +294,6 @@ def run_one(n: int, duration_s: float, run_dir: Path, mode: str = "centralized")
     row.update(figures)
     row["ok"] = bool(figures["ok"]) and cpu.get("recorder") is not None
     return row
-
-
-def _fmt(v: Any, spec: str) -> str:
-    return format(v, spec) if isinstance(v, int | float) else "-"
 
 
 def format_table(rows: list[dict[str, Any]]) -> str:

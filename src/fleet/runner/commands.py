@@ -19,6 +19,8 @@ __all__ = ["add_parsers", "exit_code", "summary_table"]
 
 def summary_table(result: InprocResult) -> str:
     """The end-of-run table: one line per robot, then the fleet figures."""
+    from fleet.runner.report import format_or_dash as fmt
+
     rep = result.report
     lines = [
         f"scenario {rep['scenario']}  mode {rep['mode']}  consensus {rep['consensus']}  "
@@ -28,10 +30,6 @@ def summary_table(result: InprocResult) -> str:
         f"{'clear m':>7} {'sep m':>6}",
     ]
     for r in rep["robots"]:
-
-        def fmt(v, spec):
-            return format(v, spec) if isinstance(v, int | float) else "-"
-
         lines.append(
             f"{r['id']:>5} {r['model']:<5} {('yes' if r['reached'] else 'no'):<7} "
             f"{fmt(r['time_to_goal_s'], '8.1f'):>8} {fmt(r['final_error_m'], '7.3f'):>7} "

@@ -18,7 +18,7 @@ import numpy as np
 
 from fleet.schemas.config import Scenario
 
-__all__ = ["Outcome", "RobotTrack", "RunRecorder", "percentiles", "write_outputs"]
+__all__ = ["Outcome", "RobotTrack", "RunRecorder", "format_or_dash", "percentiles", "write_outputs"]
 
 
 class Outcome(StrEnum):
@@ -30,6 +30,11 @@ class Outcome(StrEnum):
     TIMEOUT = "timeout"
     INTERRUPTED = "interrupted"
     FAILED = "failed"
+
+
+def format_or_dash(value: object, spec: str) -> str:
+    """``value`` formatted with ``spec`` for a table cell; "-" when it is not a number (None)."""
+    return format(value, spec) if isinstance(value, int | float) else "-"
 
 
 def percentiles(values_ms: list[float] | np.ndarray) -> dict[str, float]:
