@@ -30,8 +30,11 @@ waiting on each other or dithering; runs are not cut short: an early stop after 
 progress turned 15 of 27 such runs of ``full``, which reach later, into deadlocks);
 *contact rate* = fraction of runs with at least one contact, robot-robot and robot-obstacle
 separately; *reach rate* = reached robots / robots, over all runs; *time ratio* = a reached
-robot's time to goal / its straight-line lower bound (start-goal distance / 0.4 m/s, the
-cruise speed), pooled over robots and runs; *min separation* = a run's smallest
+robot's time to goal / its straight-line lower bound (:func:`straight_line_time_s`: the
+straight line from its start to its goal's tolerance circle driven from rest to rest at its
+model's top speed within its acceleration and deceleration limits, a trapezoid or triangle
+speed profile), pooled over robots and runs; *time / ORCA's* = the same robot's time to goal
+over ORCA's in the same scenario, over the robots both reached; *min separation* = a run's smallest
 footprint-to-footprint gap between robots (ORCA: disc to disc), summarised by its minimum and
 median over runs; *true final error* = a reached robot's distance from its true final
 position to its goal, *believed final error* = the same from the pose its controller believed
@@ -80,7 +83,7 @@ from fleet.bench.nav_scenarios import (
     scenario_rng,
 )
 from fleet.bench.table import Column, Table
-from fleet.control.position import PGains
+from fleet.control.models import RobotModel, get_model
 from fleet.runner.inproc import MAX_FIX_RATE_HZ, InprocOptions, run_inproc
 from fleet.sim_robot.cli import localization_spec
 from fleet.sim_robot.localization import LocalizationSpec
@@ -97,6 +100,7 @@ __all__ = [
     "plot_success_by_robots",
     "run_all",
     "run_task",
+    "straight_line_time_s",
     "summarize",
 ]
 
@@ -138,6 +142,30 @@ class Task:
     def column(self) -> str:
         """The table column of the run: the controller, ``+loc`` with localization."""
         return self.controller + (LOC_SUFFIX if self.localization is not None else "")
+
+
+def straight_line_time_s(distance_m: float, model: RobotModel) -> float:
+    """The least time (s) ``model`` needs to drive ``distance_m`` (m) in a straight line from
+    rest to rest: accelerate at its acceleration limit a to its top speed v, cruise, brake at
+    its deceleration limit b (a trapezoid); on a line too short to reach v, the triangle that
+    peaks at sqrt(2 d a b / (a + b))."""
+    d = max(0.0, distance_m)
+    v, a, b = model.max_v_m_s, model.max_accel_m_s2, model.max_decel_m_s2
+    ramps_m = v * v / (2.0 * a) + v * v / (2.0 * b)
+    if d >= ramps_m:
+        return (d - ramps_m) / v + v / a + v / b
+    peak = math.sqrt(2.0 * d * a * b / (a + b))
+    return peak / a + peak / b
+
+
+def lower_bounds_s(layout: NavLayout, goal_tolerance_m: float) -> list[float]:
+    """Each robot's lower bound on its time to goal (s): :func:`straight_line_time_s` of the
+    line from its start to its goal's tolerance circle (it has reached once within it)."""
+    distances = np.linalg.norm(layout.goals_m - layout.starts_m, axis=1) - goal_tolerance_m
+    return [
+        straight_line_time_s(float(d), get_model(name))
+        for d, name in zip(distances, layout.models, strict=True)
+    ]
 
 
 def run_task(task: Task) -> dict[str, Any]:
@@ -182,8 +210,7 @@ def _row(
 ) -> dict[str, Any]:
     """The compact row of one run (times in s, distances in m). ``believed``: each robot's
     final believed pose (None: the controller's state is the truth, as ORCA's)."""
-    cruise = PGains().cruise_m_s
-    bound_s = [float(v) for v in np.linalg.norm(layout.goals_m - layout.starts_m, axis=1) / cruise]
+    bound_s = lower_bounds_s(layout, task.goal_tolerance_m or GOAL_TOLERANCE_M)
     row: dict[str, Any] = {
         "scenario": task.index,
         "controller": task.column,

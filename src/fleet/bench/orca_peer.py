@@ -5,7 +5,8 @@ Each robot is a holonomic disc of its model's enclosing radius
 knowledge of every position and velocity, no sensing, no acceleration limit and no heading. It
 shares with the fleet's runs the starts, the goals (the closed form of eq. 2,
 :func:`fleet.control.consensus.scenario_goals`), the goal tolerance, the time limit and the speed
-limit, the fleet's cruise speed ``PGains().cruise_m_s`` (0.4 m/s).
+limit, each robot's model's top speed (p3dx 1.2 m/s, p3at 0.7 m/s), what the fleet's governor
+allows in the open.
 
 - RVO2 steps 0.1 s; agents consider neighbours within 5 m (the sonar range), at most 10 of them,
   with time horizons of 3 s for agents and 1.5 s for obstacles.
@@ -35,7 +36,7 @@ limit, the fleet's cruise speed ``PGains().cruise_m_s`` (0.4 m/s).
   stands (clearing obstacles by r - 2 cm, so that a robot ORCA holds against a wall still sees
   along it), the one with the least straight distance + roadmap distance to the goal; exact
   ties go to the farther point, so a robot standing on a node moves on. Its preferred velocity
-  points at that waypoint at the cruise speed, scaled by (that remaining distance) / 0.5 m
+  points at that waypoint at the robot's top speed, scaled by (that remaining distance) / 0.5 m
   inside the last 0.5 m, and is 0 once the goal is reached. A robot that sees no waypoint
   (pushed into an obstacle's margin) heads for the best one regardless, which is its goal
   itself where the roadmap does not reach it; the report counts the robot-steps of each kind
@@ -74,7 +75,6 @@ import numpy as np
 from fleet.bench.errors import BenchError
 from fleet.control.consensus import scenario_goals
 from fleet.control.models import get_model
-from fleet.control.position import PGains
 from fleet.schemas.config import Scenario
 from fleet.sim_robot.geometry import point_rect_distance, rect_vertices, unit
 from fleet.sim_robot.world import CONTACT_RELEASE_M
@@ -392,9 +392,17 @@ class _Watch:
     least gaps and deepest overlaps, each robot's reach (with its hysteresis) and path length,
     and how often a robot saw its waypoint."""
 
-    def __init__(self, shapes: Shapes, starts: np.ndarray, goals: np.ndarray, radii: np.ndarray):
+    def __init__(
+        self,
+        shapes: Shapes,
+        starts: np.ndarray,
+        goals: np.ndarray,
+        radii: np.ndarray,
+        top_m_s: np.ndarray,
+    ):
         n = len(radii)
         self.shapes, self.starts, self.goals, self.radii = shapes, starts, goals, radii
+        self.top_m_s = top_m_s  # (N,) each robot's top speed (m/s)
         self.rr_open = np.zeros((n, n), dtype=bool)
         self.ro_open = np.zeros((n, shapes.count), dtype=bool)
         self.rr_events = self.ro_events = 0
@@ -459,8 +467,7 @@ def _simulator(pyrvo: ModuleType, watch: _Watch, polygons: list[list[tuple[float
     """RVO2's simulator with one agent per robot (at its start) and the obstacle polygons."""
     sim = pyrvo.RVOSimulator()
     sim.set_time_step(DT_S)
-    cruise = PGains().cruise_m_s
-    for (x, y), r in zip(watch.starts, watch.radii, strict=True):
+    for (x, y), r, top in zip(watch.starts, watch.radii, watch.top_m_s, strict=True):
         sim.add_agent(
             [float(x), float(y)],
             NEIGHBOR_DIST_M,
@@ -468,7 +475,7 @@ def _simulator(pyrvo: ModuleType, watch: _Watch, polygons: list[list[tuple[float
             TIME_HORIZON_S,
             TIME_HORIZON_OBST_S,
             float(r),
-            cruise,
+            float(top),
         )
     for poly in polygons:
         sim.add_obstacle(poly)
@@ -480,7 +487,6 @@ def _preferred(roadmap: Roadmap, watch: _Watch, rng: np.random.Generator) -> np.
     """(N, 2) preferred velocities (m/s): towards each moving robot's waypoint, slowing in the
     last :data:`SLOW_RADIUS_M`, plus the random perturbation; counts the waypoints seen."""
     n, pos, radii = len(watch.radii), watch.pos, watch.radii
-    cruise = PGains().cruise_m_s
     pref = np.zeros((n, 2))
     moving = np.nonzero(~watch.reached)[0]
     target, remaining_m, seen = _waypoints(roadmap, moving, pos[moving], radii[moving])
@@ -488,7 +494,7 @@ def _preferred(roadmap: Roadmap, watch: _Watch, rng: np.random.Generator) -> np.
     watch.waypoint_steps["unseen"] += int((~seen).sum())
     heading = target - pos[moving]
     norm = np.maximum(np.hypot(heading[:, 0], heading[:, 1]), 1e-9)[:, None]
-    speed = cruise * np.minimum(1.0, remaining_m / SLOW_RADIUS_M)[:, None]
+    speed = (watch.top_m_s[moving] * np.minimum(1.0, remaining_m / SLOW_RADIUS_M))[:, None]
     pref[moving] = heading / norm * speed
     angle = rng.uniform(0.0, math.tau, n)
     pref += rng.uniform(0.0, PERTURB_M_S, n)[:, None] * np.stack(
@@ -523,10 +529,12 @@ def run_orca(
     wall0 = time.perf_counter()
     rng = np.random.default_rng(seed)
     limit_s = scenario.time_limit_s if time_limit_s is None else time_limit_s
-    radii = np.array([get_model(r.model).radius_m for r in scenario.robots])
+    models = [get_model(r.model) for r in scenario.robots]
+    radii = np.array([m.radius_m for m in models])
+    top_m_s = np.array([m.max_v_m_s for m in models])
     shapes = _obstacles(scenario)
     starts = np.array([r.start_m for r in scenario.robots], dtype=float)
-    watch = _Watch(shapes, starts, scenario_goals(scenario), radii)
+    watch = _Watch(shapes, starts, scenario_goals(scenario), radii, top_m_s)
     polygons = _polygons(shapes)
     sim = _simulator(pyrvo, watch, polygons)
     roadmap = build_roadmap(polygons, shapes, watch.goals, radii)

@@ -92,6 +92,8 @@ class AvoidanceConfig:
         turn_deadband_rad: heading errors below this need no turn, for TP (rad, tuned).
         speed_offset_frac: cruise speed lowered by this fraction per robot number (paper IV-C:
             "slightly different linear speed outputs"; the fraction is tuned).
+        governed_offset_frac: the same for a governed speed (the full navigator, whose
+            turn-taking and ORCA break ties as well; tuned).
         crisp: step memberships: exactly one Fig. 5 row fires (the table as printed).
         gains: the P controller of III-B (k_v, k_ω in 1/s, cruise cap in m/s; tuned).
     """
@@ -111,6 +113,7 @@ class AvoidanceConfig:
     slow_distance_m: float = 1.0
     turn_deadband_rad: float = math.radians(10.0)
     speed_offset_frac: float = 0.05
+    governed_offset_frac: float = 0.0
     crisp: bool = False
     gains: PGains = field(default_factory=PGains)
 
@@ -170,6 +173,9 @@ class FuzzyInput(NamedTuple):
         start: the S input of Fig. 5.
         side_hint: the NewWay side chosen earlier in the manoeuvre (+1/-1, 0 for none), see
             :func:`new_way`.
+        cruise_m_s: the full navigator's governed speed (m/s, :mod:`fleet.control.governor`,
+            braking for the goal): the P controller drives at it times cos(Δθ); None: the
+            paper's P law k_v Δr cos(Δθ) within the gains' fixed cruise.
     """
 
     ranges_m: Sequence[float]
@@ -181,6 +187,7 @@ class FuzzyInput(NamedTuple):
     robot_number: int
     start: bool
     side_hint: int = 0
+    cruise_m_s: float | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -364,9 +371,10 @@ def new_way(
 
 
 @lru_cache(maxsize=64, typed=True)
-def _cruise_gains(k_v: float, k_omega: float, cruise_m_s: float) -> PGains:
-    # One PGains per (config, robot number) instead of one per decision.
-    return PGains(k_v, k_omega, cruise_m_s)
+def _uncapped_gains(k_v: float, k_omega: float) -> PGains:
+    # One PGains per config instead of one per decision; the cruise cap is applied after
+    # p_control (min(min(v, cap), top) is min(min(v, top), cap) for cap <= top).
+    return PGains(k_v, k_omega, math.inf)
 
 
 _RULES = tuple(Rule)
@@ -396,11 +404,24 @@ def fire_rules(inp: FuzzyInput, ctx: FuzzyContext) -> RuleFiring:
     """
     ranges_m, robot_number, regions, cfg = inp.ranges_m, inp.robot_number, ctx.regions, ctx.config
     gains = cfg.gains
-    scale = max(0.1, 1.0 - cfg.speed_offset_frac * (robot_number - 1))
-    cruise = _cruise_gains(gains.k_v, gains.k_omega, gains.cruise_m_s * scale)
+    if inp.cruise_m_s is None:
+        scale = max(0.1, 1.0 - cfg.speed_offset_frac * (robot_number - 1))
+        cruise = gains.cruise_m_s * scale
+    else:
+        scale = max(0.1, 1.0 - cfg.governed_offset_frac * (robot_number - 1))
+        cruise = inp.cruise_m_s * scale
     v_p, w_p, dist, bearing = p_control(
-        inp.x_m, inp.y_m, inp.theta_rad, inp.goal_x_m, inp.goal_y_m, cruise, ctx.model
+        inp.x_m,
+        inp.y_m,
+        inp.theta_rad,
+        inp.goal_x_m,
+        inp.goal_y_m,
+        _uncapped_gains(gains.k_v, gains.k_omega),
+        ctx.model,
     )
+    # Governed, the cap itself brakes for the goal (fleet.control.governor), so the P law keeps
+    # only its heading factor, and a far subgoal (a route point) is not slowed for.
+    v_p = min(v_p, cruise) if inp.cruise_m_s is None else cruise * max(0.0, math.cos(bearing))
     band, crisp = cfg.band_m, cfg.crisp
 
     fo = _region(ranges_m, regions.front, band, crisp)
@@ -417,7 +438,7 @@ def fire_rules(inp: FuzzyInput, ctx: FuzzyContext) -> RuleFiring:
     w_inverse = -turn_sign * gains.k_omega * (math.tau - abs(bearing))
     # Rule 3 drives straight past the blocked side; with the goal abeam cos(Δθ) ~ 0 would stop
     # it there for good, so its P speed keeps at least half of k_v Δr.
-    v_along = min(cruise.cruise_m_s, max(v_p, 0.5 * gains.k_v * dist))
+    v_along = min(cruise, max(v_p, 0.5 * gains.k_v * dist))
     w_u = turn_sign * cfg.u_turn_omega_rad_s
     s7 = min(fo, gvx, ux)
     side, v_nw, w_nw = 0, 0.0, 0.0

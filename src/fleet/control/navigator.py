@@ -52,6 +52,7 @@ from fleet.control.stages import (
     Escape,
     Footprint,
     GoalCheck,
+    Governor,
     Limits,
     MakeWay,
     NavContext,
@@ -109,7 +110,14 @@ class Pipeline:
 
 
 # Stages that read ``NavContext.seen``, which the Others stage fills.
-_READ_SEEN: tuple[type, ...] = (Escape, Progress, TurnTakingStage, RobotAvoidanceStage, Footprint)
+_READ_SEEN: tuple[type, ...] = (
+    Escape,
+    Progress,
+    Governor,
+    TurnTakingStage,
+    RobotAvoidanceStage,
+    Footprint,
+)
 
 
 def _is(factory: StageFactory, cls: type) -> bool:
@@ -124,6 +132,7 @@ FULL = Pipeline(
         Others,
         Escape,
         Progress,
+        Governor,
         PaperRulesStage,
         TurnTakingStage,
         RobotAvoidanceStage,

@@ -26,8 +26,10 @@ __all__ = [
 class PGains:
     """Gains of the P controller: ``k_v`` (1/s), ``k_omega`` (1/s), and the cruise cap (m/s).
 
-    ``cruise_m_s`` caps the linear speed below the model limit: a sonar sweep takes ~0.32 s, so a
-    robot at full 1.2 m/s would travel 0.4 m between two readings of the same disc.
+    ``cruise_m_s`` caps the linear speed below the model limit in the bare paper controller
+    (``--navigator paper``), which has no footprint filter: a sonar sweep takes ~0.32 s, so a
+    robot at full 1.2 m/s would travel 0.4 m between two readings of the same disc. The full
+    navigator replaces it every step by the governor's cap (:mod:`fleet.control.governor`).
     """
 
     k_v: float = 0.5

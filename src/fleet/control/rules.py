@@ -10,7 +10,8 @@ refinements found necessary on random scenarios, each beyond the paper:
 - S re-arms when avoidance has left the goal behind, and one turn direction is kept per
   alignment phase (rules 1 and 6 turn opposite ways and their average can cancel to ω = 0);
 - after a U-turn the robot leaves the trap before turning back toward the goal;
-- a speed governor slows the robot near echoes within 60° of forward.
+- the speed it drives at is a cap handed in each step (the full navigator's governor stage,
+  :mod:`fleet.control.governor`), instead of the fixed cruise of the P controller's gains.
 
 All timers are durations in seconds of robot time. Units: m, rad, s.
 """
@@ -44,8 +45,6 @@ _U_TURN_MAX_S = 8.0
 _LEAVE_TRAP_S = 2.0
 # A NewWay side is forgotten after the front has been clear this long (s, tuned).
 _SIDE_MEMORY_S = 3.0
-# The governor looks at discs within this bearing of forward (rad, tuned).
-_GOVERNED_RAD = math.radians(60.0)
 
 
 @dataclass(frozen=True)
@@ -76,9 +75,6 @@ class PaperRules:
         self.hand_length_m = hand_length_m
         self.extras = extras
         self.start = True
-        self._governed = [
-            i for i, h in enumerate(fuzzy.regions.headings) if abs(h) <= _GOVERNED_RAD
-        ]
         self._u_turn_target: float | None = None
         self._u_turn_s = 0.0
         self._leave_trap_s = 0.0
@@ -95,14 +91,18 @@ class PaperRules:
         dt_s: float,
         hand_input: tuple[float, float] | None = None,
         allow_u_turn: bool = True,
+        cruise_m_s: float | None = None,
     ) -> RulesOutput:
         """One decision from ``pose`` (m, rad) toward ``goal`` (m) after ``dt_s`` (s) of robot
         time since the last.
 
         ``allow_u_turn`` False keeps the U-shape rule from committing to a 180° rotation (the
         full navigator, while it follows a route out of the trap, has a better way out).
+        ``cruise_m_s`` caps the forward speed (m/s, the governor's cap); None: the gains'
+        fixed cruise (the paper's controller).
         """
         cfg = self.config
+        cruise = cfg.gains.cruise_m_s if cruise_m_s is None else cruise_m_s
         x_m, y_m, theta_rad = pose
         if self._u_turn_target is not None:
             err = wrap_angle(self._u_turn_target - theta_rad)
@@ -116,12 +116,21 @@ class PaperRules:
             self._leave_trap_s -= dt_s
             front = min(ranges[i] for i, _h, _t in self.fuzzy.regions.front)
             if front > cfg.front_near_m + cfg.band_m:
-                v = min(0.5 * cfg.gains.cruise_m_s, self.governor(ranges))
+                v = 0.5 * cruise
                 return RulesOutput(v, 0.0, Rule.U_SHAPE, True, None)
             self._leave_trap_s = 0.0
 
         inp = FuzzyInput(
-            ranges, x_m, y_m, theta_rad, goal[0], goal[1], self.robot_number, self.start, self._side
+            ranges,
+            x_m,
+            y_m,
+            theta_rad,
+            goal[0],
+            goal[1],
+            self.robot_number,
+            self.start,
+            self._side,
+            cruise_m_s,
         )
         d = evaluate(inp, self.fuzzy)
         self.last_decision = d
@@ -138,8 +147,7 @@ class PaperRules:
         if hand_input is not None and d.rule in FREE_RULES:
             v, w = hand_to_unicycle(theta_rad, hand_input[0], hand_input[1], self.hand_length_m)
             v, w = self.fuzzy.model.clamp(max(0.0, v), w)
-        if self.extras:
-            v = min(v, self.governor(ranges))
+            v = min(v, cruise)
         return RulesOutput(v, w, d.rule, False, d)
 
     def _update_start(self, d: Decision) -> None:
@@ -173,18 +181,3 @@ class PaperRules:
             toward = 1 if d.goal_bearing_rad >= 0.0 else -1
             self._turn_dir = toward if d.predicates.tp >= 0.5 else -toward
         return self._turn_dir * max(abs(w), _DECISIVE_RAD_S)
-
-    def governor(self, ranges: Sequence[float]) -> float:
-        """Speed cap (m/s) from the nearest echo within 60° of forward (beyond the paper).
-
-        The paper's regions are static and its "P control" rules run at full speed beside an
-        obstacle. As in bubble rebound, where the bubble grows with speed, the cap falls
-        linearly from the cruise speed at ``slow_distance_m`` to the NewWay creep speed at the
-        bumper guard distance.
-        """
-        cfg = self.config
-        near = min(ranges[i] for i in self._governed)
-        span = cfg.slow_distance_m - cfg.stop_distance_m
-        frac = min(1.0, max(0.0, (near - cfg.stop_distance_m) / span))
-        creep = cfg.newway_speed_m_s * self.robot_number
-        return max(creep, frac * cfg.gains.cruise_m_s)

@@ -60,7 +60,7 @@ class FootprintFilter:
     """
 
     model: RobotModel
-    horizon_s: float = 0.8
+    horizon_s: float = 1.2
     step_s: float = 0.1
     margin_m: float = 0.05
     back_off_m_s: float = 0.1

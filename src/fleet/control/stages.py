@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING, Protocol
 
 from fleet.control.escape import Route
 from fleet.control.fuzzy import Rule
+from fleet.control.governor import RobotApproach, SpeedGovernor
 from fleet.control.models import RobotLimits, RobotModel
 from fleet.control.neighbours import RobotSighting, extrapolate
 from fleet.control.position import hand_to_unicycle
@@ -37,6 +38,7 @@ __all__ = [
     "Escape",
     "Footprint",
     "GoalCheck",
+    "Governor",
     "Limits",
     "MakeWay",
     "NavContext",
@@ -64,6 +66,9 @@ _STILL_CLEARANCE_M = 0.05
 _BACK_OFF_M_S = 0.08
 _BACK_OFF_STRIP_M = 0.3
 _BACK_OFF_SIDE_M = 0.05
+# The governor reads the discs within this bearing of forward (rad, tuned): what a turn of the
+# rules can bring ahead within a step or two.
+_GOVERNED_RAD = math.radians(60.0)
 
 
 class NavStatus(StrEnum):
@@ -98,6 +103,8 @@ class NavContext:
         v_m_s, omega_rad_s, status, rule: the command so far, its status and the Fig. 5 rule
             that drove it.
         full_share: robots this one takes the whole avoidance for (it yields to them).
+        speed_cap_m_s: the forward speed the governor allows (:class:`Governor`); None
+            without one: the rules' fixed cruise.
         settled: the command is chosen; only guard stages run on.
         done: the command is final; no stage runs on.
     """
@@ -121,6 +128,7 @@ class NavContext:
     status: NavStatus = NavStatus.DRIVING
     rule: Rule | None = None
     full_share: frozenset[int] = frozenset()
+    speed_cap_m_s: float | None = None
     settled: bool = False
     done: bool = False
 
@@ -303,6 +311,50 @@ class Progress:
         )
 
 
+class Governor:
+    """The speed cap (:class:`~fleet.control.governor.SpeedGovernor`) for the stages after it:
+    full speed in the open, slower near echoes ahead (the static scan) and near robots that
+    the robot closes in on (the robots seen), never beyond what the footprint filter covers."""
+
+    name = "governor"
+    guard = False
+
+    def __init__(self, nav: Navigator) -> None:
+        self.nav = nav
+        self._discs = [
+            i for i, h in enumerate(nav.model.sonar_heading_rad) if abs(h) <= _GOVERNED_RAD
+        ]
+        self._bumper_m = nav.config.stop_distance_m
+        self._floor_m_s = nav.config.newway_speed_m_s * nav.robot_number
+        self._governor: SpeedGovernor | None = None
+
+    def run(self, ctx: NavContext) -> None:
+        nav, (x, y, th) = self.nav, ctx.pose
+        governor = self._governor
+        if governor is None or governor.max_v_m_s != min(ctx.limits.max_v_m_s, nav.model.max_v_m_s):
+            governor = SpeedGovernor.of(
+                nav.model,
+                ctx.limits.max_v_m_s,
+                nav.footprint.horizon_s,
+                nav.config.gains.k_omega,
+                self._floor_m_s,
+            )
+            self._governor = governor
+        ranges = ctx.static_ranges_m
+        room = min(ranges[i] for i in self._discs) - self._bumper_m
+        c, s = math.cos(th), math.sin(th)
+        own = nav.model.radius_m
+        robots = []
+        for o in ctx.seen:
+            dx, dy = o.x_m - x, o.y_m - y
+            dist = math.hypot(dx, dy) or 1e-9
+            ux, uy = dx / dist, dy / dist
+            toward = -o.v_m_s * (math.cos(o.theta_rad) * ux + math.sin(o.theta_rad) * uy)
+            gap = dist - own - o.radius_m - o.margin_m
+            robots.append(RobotApproach(gap, toward, c * ux + s * uy))
+        ctx.speed_cap_m_s = governor.cap_m_s(room, ctx.goal_distance_m, robots)
+
+
 class PaperRulesStage:
     """Stage 4: the paper's rules (Fig. 5, :class:`~fleet.control.rules.PaperRules`) toward the
     subgoal; the online hand input and the U-turn only while no route is followed."""
@@ -317,7 +369,13 @@ class PaperRulesStage:
         route = ctx.route
         hand = ctx.hand_input if route is None else None
         out = self.rules.step(
-            ctx.pose, ctx.static_ranges_m, ctx.subgoal, ctx.dt_s, hand, allow_u_turn=route is None
+            ctx.pose,
+            ctx.static_ranges_m,
+            ctx.subgoal,
+            ctx.dt_s,
+            hand,
+            allow_u_turn=route is None,
+            cruise_m_s=ctx.speed_cap_m_s,
         )
         ctx.v_m_s, ctx.omega_rad_s, ctx.rule = out.v_m_s, out.omega_rad_s, out.rule
         if out.u_turn:
@@ -343,7 +401,8 @@ class TurnTakingStage:
 
 
 class RobotAvoidanceStage:
-    """Stage 6: ORCA on the hand points (:class:`~fleet.control.robot_avoidance.RobotAvoidance`)."""
+    """Stage 6: ORCA on the hand points (:class:`~fleet.control.robot_avoidance.RobotAvoidance`)
+    within the governor's speed cap (the fixed cruise without a governor)."""
 
     name = "robot avoidance"
     guard = True
@@ -353,8 +412,9 @@ class RobotAvoidanceStage:
         self.cruise_m_s = nav.config.gains.cruise_m_s
 
     def run(self, ctx: NavContext) -> None:
+        cap = self.cruise_m_s if ctx.speed_cap_m_s is None else ctx.speed_cap_m_s
         ctx.v_m_s, ctx.omega_rad_s = self.avoidance.step(
-            ctx.pose, ctx.v_m_s, ctx.omega_rad_s, ctx.seen, self.cruise_m_s, ctx.full_share
+            ctx.pose, ctx.v_m_s, ctx.omega_rad_s, ctx.seen, cap, ctx.full_share
         )
 
 
