@@ -11,7 +11,8 @@ It stops within the room ``d`` ahead of it when
 For the static world ``d`` is the clearance ahead less the bumper guard; for another robot, the
 gap between their enclosing circles, and the speed that must fit is the closing speed (this
 robot's forward speed toward it plus the other's speed toward this one): v cos b + u <= S(gap).
-The goal is room too: the cap brakes for it, S(goal distance), and within k_goal d (k_goal
+The goal is room too: the cap brakes for it, S(goal distance) with the command latency
+alone for t (the goal is known, not sensed), and within k_goal d (k_goal
 about the turn gain, so that the heading error still shrinks as the goal nears, rather than
 the robot circling it). The footprint filter is the last guard: it rolls each command out as
 a constant twist for its horizon H, so it sees an obstacle in time only when v H covers the
@@ -115,5 +116,6 @@ class SpeedGovernor:
             if r.cos_bearing > 0.0:
                 cap = min(cap, (stopping_speed_m_s(r.gap_m, a, t) - r.closing_m_s) / r.cos_bearing)
         cap = max(self.floor_m_s, cap)
-        goal = min(stopping_speed_m_s(goal_m, a, t), self.goal_gain_per_s * goal_m)
+        # The goal is known, not sensed: only the command latency delays the braking for it.
+        goal = min(stopping_speed_m_s(goal_m, a, COMMAND_LATENCY_S), self.goal_gain_per_s * goal_m)
         return min(cap, goal)

@@ -68,7 +68,7 @@ _BACK_OFF_STRIP_M = 0.3
 _BACK_OFF_SIDE_M = 0.05
 # The governor reads the discs within this bearing of forward (rad, tuned): what a turn of the
 # rules can bring ahead within a step or two.
-_GOVERNED_RAD = math.radians(60.0)
+_GOVERNED_RAD = math.radians(35.0)
 
 
 class NavStatus(StrEnum):
