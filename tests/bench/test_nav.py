@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from fleet.bench import cli, nav, orca_peer
-from fleet.bench.nav_scenarios import nav_layout, scenario_rng
+from fleet.bench.nav_scenarios import GOAL_TOLERANCE_M, nav_layout, scenario_rng
+from fleet.control.models import P3AT, P3DX, get_model
 from fleet.schemas.config import load_scenario, parse_scenario
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -174,13 +175,41 @@ def test_row_definitions():
     assert summary["reach_rate"] == 0.5
 
 
+def test_the_bound_is_the_rest_to_rest_trapezoid_at_top_speed():
+    # P3-DX: 1.2 m/s, 0.5 m/s² up (2.4 s, 1.44 m), 0.8 m/s² down (1.5 s, 0.9 m).
+    assert nav.straight_line_time_s(6.0, P3DX) == pytest.approx(2.4 + (6.0 - 2.34) / 1.2 + 1.5)
+    # P3-AT: 0.7 m/s, 1.4 s and 0.49 m up, 0.875 s and 0.30625 m down.
+    assert nav.straight_line_time_s(3.0, P3AT) == pytest.approx(1.4 + (3.0 - 0.79625) / 0.7 + 0.875)
+    # Too short for the top speed: the triangle peaking at sqrt(2 d a b / (a + b)).
+    peak = (2 * 1.0 * 0.5 * 0.8 / 1.3) ** 0.5
+    assert peak < P3DX.max_v_m_s
+    assert nav.straight_line_time_s(1.0, P3DX) == pytest.approx(peak / 0.5 + peak / 0.8)
+    # Where trapezoid and triangle meet they agree; nothing to drive takes no time.
+    assert nav.straight_line_time_s(2.34, P3DX) == pytest.approx(2.4 + 1.5)
+    assert nav.straight_line_time_s(2.34 - 1e-9, P3DX) == pytest.approx(2.4 + 1.5)
+    assert nav.straight_line_time_s(0.0, P3DX) == 0.0
+    assert nav.straight_line_time_s(-0.05, P3AT) == 0.0
+
+
+def test_each_robots_bound_is_its_models_line_to_the_tolerance_circle():
+    layout = nav_layout(scenario_rng(0, 0))
+    bounds = nav.lower_bounds_s(layout, GOAL_TOLERANCE_M)
+    assert set(layout.models) == {"p3at", "p3dx"}
+    for i, name in enumerate(layout.models):
+        d = float(np.linalg.norm(layout.goals_m[i] - layout.starts_m[i])) - GOAL_TOLERANCE_M
+        assert bounds[i] == nav.straight_line_time_s(d, get_model(name))
+        # No faster than the top speed all the way.
+        assert bounds[i] > d / get_model(name).max_v_m_s
+
+
 def test_orca_peer_head_on_swap_reaches_without_contact():
     report = orca_peer.run_orca(load_scenario("case1"), seed=0, time_limit_s=60.0)
     assert report["outcome"] == "reached"
     assert report["contacts"] == {"robot_robot": 0, "robot_obstacle": 0}
     for robot in report["robots"]:
         assert robot["reached"]
-        assert robot["time_to_goal_s"] >= 6.0 / 0.4  # 6 m at the 0.4 m/s cruise speed at best
+        # 6 m less the tolerance at the robot's top speed at best (ORCA has no acceleration).
+        assert robot["time_to_goal_s"] >= 5.9 / get_model(robot["model"]).max_v_m_s
         assert robot["min_robot_separation_m"] >= 0.0
 
 
@@ -248,13 +277,13 @@ thickness_m = 0.1
 
 
 def _clean_and_timely(report: dict, detour_s: float) -> None:
-    """Every robot reached, without contact, within ``detour_s`` of 6 m at the cruise speed."""
+    """Every robot reached, without contact, within ``detour_s`` of 6 m at its top speed."""
     assert report["outcome"] == "reached"
     assert report["contacts"] == {"robot_robot": 0, "robot_obstacle": 0}
     assert report["max_overlap_m"]["robot_obstacle"] <= orca_peer.GRAZE_M
     for robot in report["robots"]:
         assert robot["reached"]
-        assert robot["time_to_goal_s"] <= 6.0 / 0.4 + detour_s
+        assert robot["time_to_goal_s"] <= 6.0 / get_model(robot["model"]).max_v_m_s + detour_s
 
 
 def test_orca_peer_goes_around_a_box_face_on():
