@@ -66,8 +66,9 @@ _STILL_CLEARANCE_M = 0.05
 _BACK_OFF_M_S = 0.08
 _BACK_OFF_STRIP_M = 0.3
 _BACK_OFF_SIDE_M = 0.05
-# The governor reads the discs within this bearing of forward (rad, tuned): what a turn of the
-# rules can bring ahead within a step or two.
+# The governor reads the discs within this bearing of forward (rad, tuned: the front region),
+# and toward the side the robot turns to, as far as its turn rate sweeps the heading while it
+# reacts and stops from its top speed.
 _GOVERNED_RAD = math.radians(35.0)
 
 
@@ -321,9 +322,8 @@ class Governor:
 
     def __init__(self, nav: Navigator) -> None:
         self.nav = nav
-        self._discs = [
-            i for i, h in enumerate(nav.model.sonar_heading_rad) if abs(h) <= _GOVERNED_RAD
-        ]
+        self._headings = [float(h) for h in nav.model.sonar_heading_rad]
+        self._front = [i for i, h in enumerate(self._headings) if abs(h) <= _GOVERNED_RAD]
         self._bumper_m = nav.config.stop_distance_m
         self._floor_m_s = nav.config.newway_speed_m_s * nav.robot_number
         self._governor: SpeedGovernor | None = None
@@ -340,8 +340,7 @@ class Governor:
                 self._floor_m_s,
             )
             self._governor = governor
-        ranges = ctx.static_ranges_m
-        room = min(ranges[i] for i in self._discs) - self._bumper_m
+        room = self._near_m(ctx.static_ranges_m, governor) - self._bumper_m
         c, s = math.cos(th), math.sin(th)
         own = nav.model.radius_m
         robots = []
@@ -353,6 +352,24 @@ class Governor:
             gap = dist - own - o.radius_m - o.margin_m
             robots.append(RobotApproach(gap, toward, c * ux + s * uy))
         ctx.speed_cap_m_s = governor.cap_m_s(room, ctx.goal_distance_m, robots)
+
+    def _near_m(self, ranges: Sequence[float], governor: SpeedGovernor) -> float:
+        """The nearest reading (m) ahead: of the front discs, and of the discs the last turn
+        rate sweeps ahead while the robot reacts and stops from its top speed (a robot
+        turning hard brings its side discs' echoes ahead faster than it can brake)."""
+        w = self.nav.last_omega_rad_s
+        near = min(ranges[i] for i in self._front)
+        if abs(w) < 1e-9:
+            return near
+        top = governor.max_v_m_s
+        sweep = abs(w) * (governor.reaction_s + top / (2.0 * governor.decel_m_s2))
+        # Bearings from the front region's far edge on the other side, the way the robot turns.
+        side = 1.0 if w > 0 else -1.0
+        reach = 2.0 * _GOVERNED_RAD + sweep
+        for i, h in enumerate(self._headings):
+            if (side * h + _GOVERNED_RAD) % math.tau <= reach and ranges[i] < near:
+                near = ranges[i]
+        return near
 
 
 class PaperRulesStage:
