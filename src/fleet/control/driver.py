@@ -419,7 +419,7 @@ class RobotDriver:
     def _new_tracker(self) -> OnlineTracker | None:
         if self.spec.style != "online":
             return None
-        return OnlineTracker(self.spec, self.robot_id, self.navigator.config.gains.cruise_m_s)
+        return OnlineTracker(self.spec, self.robot_id, self.navigator.cruise_m_s)
 
     def _note_own(self, pose: PoseSample) -> None:
         """Keep this robot's newest pose; the online state starts at the first one seen

@@ -20,7 +20,9 @@ extras), the robot's limits. ``"full"`` (the default) runs, every step:
 3. **escape** (:mod:`~fleet.control.escape`): the sonar memory and a route under the freespace
    assumption give the subgoal the rules head for (the goal itself when the way is clear);
    then the **progress** checker (:mod:`~fleet.control.progress`): unreachable when no route
-   exists from close by, or the goal is walled in;
+   exists from close by, or the goal is walled in; then the **governor**
+   (:mod:`~fleet.control.governor`): the speed cap of the stages after it, as fast as the
+   robot can stop in the room ahead, before the robots it closes in on and at the goal;
 4. **paper rules** (:mod:`~fleet.control.rules`, Fig. 5) toward the subgoal;
 5. **turn-taking** (:mod:`~fleet.control.turn_taking`): a robot that makes no progress yields
    to the robots with right of way near it;
@@ -221,6 +223,14 @@ class Navigator:
     def unreachable(self) -> bool:
         """The progress checker found the goal unreachable (no route, or walled in)."""
         return self.progress.unreachable
+
+    @property
+    def cruise_m_s(self) -> float:
+        """The top speed (m/s) an online hand target may ask for: the robot's where a governor
+        stage caps the speed every step, else the gains' fixed cruise (the paper's)."""
+        if any(isinstance(s, Governor) for s in self.stages):
+            return self.limits.max_v_m_s
+        return self.config.gains.cruise_m_s
 
     @property
     def start(self) -> bool:

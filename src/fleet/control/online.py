@@ -34,7 +34,7 @@ class HandTarget:
     Attributes:
         goal_m: the centre goal that puts the hand on its target ξ_i + δ_i at the current
             heading (m).
-        hand_m_s: the hand's velocity u (m/s) of eq. (6), capped at the cruise speed.
+        hand_m_s: the hand's velocity u (m/s) of eq. (6), capped at the tracker's speed.
         settled: the consensus itself has settled (|dξ_i/dt| / k within the goal tolerance):
             only then may the slot be declared reached.
     """
@@ -54,7 +54,9 @@ def hand_state(
 class OnlineTracker:
     """Robot ``robot_id``'s online consensus state ξ_i and its hand target (eq. 2, 3, 5, 6).
 
-    ``cruise_m_s`` caps the hand's speed (the navigator's cruise speed).
+    ``cruise_m_s`` caps the hand's speed (m/s): the navigator's
+    :attr:`~fleet.control.navigator.Navigator.cruise_m_s`, the robot's top speed under the full
+    navigator, whose governor caps the speed that reaches the wheels every step.
     """
 
     def __init__(self, spec: FleetSpec, robot_id: int, cruise_m_s: float) -> None:
