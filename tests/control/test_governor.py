@@ -166,3 +166,34 @@ def test_the_full_navigator_slows_for_a_robot_coming_head_on():
     stop = stopping_speed_m_s(gap_m, P3DX.max_decel_m_s2, REACTION_S)
     assert _cap_m_s((parked,)) == pytest.approx(stop)
     assert _cap_m_s((coming,)) == pytest.approx(stop - 1.0)
+
+
+def _cap_with_echo_m_s(disc_deg: float, last_omega_rad_s: float) -> float | None:
+    """The cap with an echo 0.5 m off the disc heading ``disc_deg``, after a step that turned
+    at ``last_omega_rad_s``."""
+    ranges = tuple(
+        0.5 if math.isclose(h, math.radians(disc_deg)) else P3DX.sonar_max_m
+        for h in P3DX.sonar_heading_rad
+    )
+    nav = Navigator(P3DX, 1, 0.1)
+    nav.set_goal(8.0, 0.0)
+    nav.last_omega_rad_s = last_omega_rad_s
+    ctx = NavContext(
+        (0.0, 0.0, 0.0), ranges, ranges, 0.0, 0.1, (8.0, 0.0), 8.0, (8.0, 0.0), (), None, True,
+        nav.limits,
+    )  # fmt: skip
+    next(s for s in nav.stages if isinstance(s, Governor)).run(ctx)
+    return ctx.speed_cap_m_s
+
+
+def test_a_side_echo_slows_a_robot_only_when_its_turn_brings_it_ahead():
+    room_m = 0.5 - AvoidanceConfig().stop_distance_m
+    slow = stopping_speed_m_s(room_m, P3DX.max_decel_m_s2, REACTION_S)
+    assert _cap_with_echo_m_s(10.0, 0.0) == pytest.approx(slow)  # ahead
+    assert _cap_with_echo_m_s(50.0, 0.0) == P3DX.max_v_m_s  # driving straight past it
+    assert _cap_with_echo_m_s(50.0, -1.0) == P3DX.max_v_m_s  # turning away from it
+    assert _cap_with_echo_m_s(50.0, 1.0) == pytest.approx(slow)  # turning toward it
+    # Sweep = |ω| (t + v/2a) = 1.17 s |ω|: the right rear disc (-130°) is 95° beyond the front
+    # region, so a right turn brings it ahead from 1.42 rad/s on.
+    assert _cap_with_echo_m_s(-130.0, -1.0) == P3DX.max_v_m_s
+    assert _cap_with_echo_m_s(-130.0, -2.0) == pytest.approx(slow)
