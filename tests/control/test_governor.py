@@ -197,3 +197,17 @@ def test_a_side_echo_slows_a_robot_only_when_its_turn_brings_it_ahead():
     # region, so a right turn brings it ahead from 1.42 rad/s on.
     assert _cap_with_echo_m_s(-130.0, -1.0) == P3DX.max_v_m_s
     assert _cap_with_echo_m_s(-130.0, -2.0) == pytest.approx(slow)
+
+
+def test_the_footprint_filter_refuses_top_speed_toward_an_echo_within_the_stop():
+    """An echo 1.3 m off the front discs is nearer than the stop from 1.2 m/s (1.4 m with the
+    reaction): the filter's roll-out reaches it and scales the command down."""
+    ranges = tuple(
+        1.3 if abs(h) <= math.radians(10.0) else P3DX.sonar_max_m for h in P3DX.sonar_heading_rad
+    )
+    ahead_m = 0.166 + 1.3 * math.cos(math.radians(10.0)) - 0.5 * P3DX.length_m
+    assert ahead_m < _stop_distance_m(P3DX.max_v_m_s, P3DX.max_decel_m_s2, REACTION_S)
+    footprint = FootprintFilter(P3DX)
+    footprint.observe(0.0, 0.0, 0.0, ranges)
+    v, _w = footprint.filter(P3DX.max_v_m_s, 0.0)
+    assert v < P3DX.max_v_m_s
