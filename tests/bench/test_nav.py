@@ -103,10 +103,32 @@ def test_table_says_what_each_controller_is():
     report["robots"] = report["robots"][:1] * layout.n_robots
     rows = [nav._row(nav.Task(0, 0, c), layout, 100.0, report, None) for c in nav.CONTROLLERS]
     table = nav.format_table(nav.summarize(rows, nav.CONTROLLERS), nav.CONTROLLERS, [])
-    assert table.splitlines()[-1] == (
+    assert table.splitlines()[-2] == (
         "full: our whole pipeline; paper: the bare Fig. 5 controller; orca: RVO2 holonomic "
         "discs, perfect state and obstacle map, roadmap preferred velocity"
     )
+    assert table.splitlines()[-1] == nav.BOUND_NOTE
+    assert "from rest to rest at its model's top speed" in nav.BOUND_NOTE
+
+
+def test_time_over_orcas_pairs_the_robots_both_reached():
+    layout = nav_layout(scenario_rng(0, 0))
+    n = layout.n_robots
+    report = _report(all_reached=True, rr=0, ro=0, outcome="reached")
+    orca = {**report, "robots": [{**report["robots"][0], "time_to_goal_s": 10.0}] * n}
+    fleet = {**report, "robots": [{**report["robots"][0], "time_to_goal_s": 15.0}] * n}
+    fleet["robots"][0] = {**fleet["robots"][0], "reached": False}
+    rows = [
+        nav._row(nav.Task(0, 0, "full"), layout, 100.0, fleet, None),
+        nav._row(nav.Task(0, 0, "orca"), layout, 100.0, orca, None),
+    ]
+    summary = nav.summarize(rows, ["full", "orca"])
+    assert summary["full"]["time_vs_orca_median"] == 1.5
+    assert summary["full"]["time_vs_orca_p90"] == 1.5
+    assert summary["orca"]["time_vs_orca_median"] is None
+    alone = nav.summarize(rows[:1], ["full"])["full"]
+    assert alone["time_vs_orca_median"] is None
+    assert "time / ORCA's, median" in nav.format_table(summary, ["full", "orca"], [])
 
 
 def test_bad_arguments_exit_with_usage(capsys):

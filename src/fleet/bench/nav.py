@@ -117,6 +117,12 @@ CONTROLLER_NOTES = {
     "paper" + LOC_SUFFIX: "the same, fed the pose fused from odometry and --localization",
     "orca": "RVO2 holonomic discs, perfect state and obstacle map, roadmap preferred velocity",
 }
+# Under the table: what the time ratios are against.
+BOUND_NOTE = (
+    "lower bound: each robot's straight line to its goal's tolerance circle, from rest to rest "
+    "at its model's top speed within its acceleration and deceleration limits (ORCA has none); "
+    "time / ORCA's: per robot, over the robots both reached"
+)
 DEFAULT_SCENARIOS = 200
 TARGET_SUCCESS = 0.98
 TARGET_TIME_RATIO = 2.0
@@ -337,6 +343,7 @@ def summarize(rows: Sequence[dict[str, Any]], controllers: Sequence[str]) -> dic
             "deadlock_rate": round(deadlocks / len(mine), 4),
             "time_ratio_median": round(float(np.median(ratios)), 3) if ratios else None,
             "time_ratio_p90": round(float(np.percentile(ratios, 90)), 3) if ratios else None,
+            **_versus_orca(mine, rows),
             "true_final_error_median_m": _quantile(true_err, 50),
             "true_final_error_p90_m": _quantile(true_err, 90),
             "believed_final_error_median_m": _quantile(believed, 50),
@@ -356,6 +363,23 @@ def summarize(rows: Sequence[dict[str, Any]], controllers: Sequence[str]) -> dic
             ),
         }
     return out
+
+
+def _versus_orca(mine: Sequence[dict[str, Any]], rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """Median and p90 of each robot's time to goal over ORCA's in the same scenario, over the
+    robots both reached (None without ORCA rows, and for ORCA itself)."""
+    orca = {r["scenario"]: r["time_to_goal_s"] for r in rows if r["controller"] == "orca"}
+    pairs = [
+        t / o
+        for r in mine
+        if r["controller"] != "orca" and r["scenario"] in orca
+        for t, o in zip(r["time_to_goal_s"], orca[r["scenario"]], strict=True)
+        if t is not None and o is not None and o > 0.0
+    ]
+    return {
+        "time_vs_orca_median": round(float(np.median(pairs)), 3) if pairs else None,
+        "time_vs_orca_p90": round(float(np.percentile(pairs, 90)), 3) if pairs else None,
+    }
 
 
 def _quantile(values: Sequence[float], q: float) -> float | None:
@@ -452,6 +476,8 @@ _FIGURES: tuple[tuple[str, Callable[[dict[str, Any]], str]], ...] = (
     ("deadlocks", lambda s: f"{s['deadlocks']} ({_pct(s['deadlock_rate'])})"),
     ("time / lower bound, median", lambda s: _num(s["time_ratio_median"], ".2f")),
     ("time / lower bound, p90", lambda s: _num(s["time_ratio_p90"], ".2f")),
+    ("time / ORCA's, median", lambda s: _num(s.get("time_vs_orca_median"), ".2f")),
+    ("time / ORCA's, p90", lambda s: _num(s.get("time_vs_orca_p90"), ".2f")),
     ("true final error m, median", lambda s: _num(s.get("true_final_error_median_m"), ".3f")),
     ("true final error m, p90", lambda s: _num(s.get("true_final_error_p90_m"), ".3f")),
     (
@@ -481,6 +507,7 @@ def format_table(
         )
     ]
     lines.append("; ".join(f"{c}: {CONTROLLER_NOTES[c]}" for c in controllers))
+    lines.append(BOUND_NOTE)
     for c in controllers:
         s = summary.get(c, {})
         if not s.get("available", True):
