@@ -369,6 +369,8 @@ def _versus_orca(mine: Sequence[dict[str, Any]], rows: Sequence[dict[str, Any]])
     """Median and p90 of each robot's time to goal over ORCA's in the same scenario, over the
     robots both reached (None without ORCA rows, and for ORCA itself)."""
     orca = {r["scenario"]: r["time_to_goal_s"] for r in rows if r["controller"] == "orca"}
+    if not orca:
+        return {"time_vs_orca_median": None, "time_vs_orca_p90": None}
     pairs = [
         t / o
         for r in mine
