@@ -173,11 +173,26 @@ class FaultInjector:
         if self._t0_ns is not None:
             self._observe(snap)
         down = self._victim_name()
+        hold = self._recovering(snap)
         if self.fault == "link-down":
-            return HookVerdict()  # every process stays up: only a link is cut
+            return HookVerdict(hold=hold)  # every process stays up: only a link is cut
         if self._t0_ns is not None and (self._end_ns is None or self.fault == "master-kill"):
-            return HookVerdict(frozenset({down}))
-        return HookVerdict()
+            return HookVerdict(frozenset({down}), hold=hold)
+        return HookVerdict(hold=hold)
+
+    def _recovering(self, snap: RunSnapshot) -> bool:
+        """The recovery is still to be seen, so robots at their goals do not end the run: the
+        fault has not ended, or ended less than its window ago, or a master that came back has
+        not had every robot handed back yet (fast robots reach their goals in the meantime)."""
+        if self._t0_ns is None:
+            return False
+        if self._end_ns is None or snap.wall_ns < self._end_ns + FAULT_WINDOW_S * _NS:
+            return True
+        if self.fault not in ("master-stop", "master-restart"):
+            return False
+        return any(
+            s.handovers - self._handovers0.get(rid, 0) < 2 for rid, s in snap.statuses.items()
+        )
 
     def _set_link(self, up: bool) -> bool:
         """link-down: set the robot's LAN link up or down; False (noted) when that failed."""

@@ -199,11 +199,14 @@ class HookVerdict:
         may_be_down: names of the children allowed to be down (stopped, killed) now.
         stop: end the run now with this outcome (None: go on).
         note: why the run ends, put in the report's notes (with ``stop``).
+        hold: the run does not end on goals yet: the hook still watches something happen
+            (a fault's recovery); the time limits still end it.
     """
 
     may_be_down: frozenset[str] = frozenset()
     stop: Outcome | None = None
     note: str = ""
+    hold: bool = False
 
 
 RunHook = Callable[[ProcessGroup, RunSnapshot], HookVerdict]
@@ -713,7 +716,12 @@ def _supervise(
         if monitor.truth_seen == 0 and now - t0 > o.startup_timeout_s:
             rec.notes.append("no ground truth from the simulator")
             return Outcome.FAILED
-        if o.stop_on_goals and rec.all_reached and len(monitor.goals) == len(sc.robots):
+        if (
+            o.stop_on_goals
+            and not verdict.hold
+            and rec.all_reached
+            and len(monitor.goals) == len(sc.robots)
+        ):
             _progress(o, monitor, now - t0)
             _progress_end(o)
             return Outcome.REACHED
