@@ -19,6 +19,7 @@ BENCHES: tuple[tuple[str, str, str], ...] = (
     ("sim", "fleet.bench.sim", "simulated world steps/s and sonar rays/s"),
     ("latency", "fleet.bench.latency", "end-to-end command latency"),
     ("nav", "fleet.bench.nav", "navigation success vs ORCA on random scenarios"),
+    ("step", "fleet.bench.step", "navigator cost per robot-step, stage by stage, full vs paper"),
     ("faults", "fleet.bench.faults", "fault injection: master/agent/simulator/router failures"),
     ("soak", "fleet.bench.soak", "long run: memory growth, stale commands, process exits"),
     ("record", "fleet.bench.record", "fleet record CPU, messages/s and file size at N robots"),
