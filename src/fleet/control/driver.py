@@ -121,6 +121,8 @@ class PoseBook:
         self.spec = spec
         self._seen: dict[int, PoseSample] = {}
         self._heard: dict[int, bool] = {}
+        # Robot id -> (the sample, the instant, the reached flag) a sighting was built of.
+        self._sighted: dict[int, tuple[PoseSample, int, bool, RobotSighting]] = {}
         self._flags_heard = reached is None
         self._reached = self._heard_reached if reached is None else reached
 
@@ -158,6 +160,8 @@ class PoseBook:
         ``age_s`` is that time since arrival (s), never negative; ``reached`` its flag now.
         """
         out = []
+        cache = self._sighted
+        reach2 = SENSING_RANGE_M**2
         for k, rid in enumerate(self.spec.ids):
             seen = self._seen.get(rid)
             if rid == robot_id or seen is None:
@@ -165,22 +169,28 @@ class PoseBook:
             age_s = max(0, now_ns - seen.arrived_ns) / 1e9
             if age_s > MAX_SIGHTING_AGE_S:
                 continue
-            if (seen.x_m - x_m) ** 2 + (seen.y_m - y_m) ** 2 > SENSING_RANGE_M**2:
+            if (seen.x_m - x_m) ** 2 + (seen.y_m - y_m) ** 2 > reach2:
                 continue
-            out.append(
-                RobotSighting(
-                    rid,
-                    seen.x_m,
-                    seen.y_m,
-                    seen.theta_rad,
-                    seen.v_m_s,
-                    seen.omega_rad_s,
-                    age_s,
-                    self.spec.models[k].radius_m,
-                    k + 1,
-                    self._reached(rid),
-                )
+            reached = self._reached(rid)
+            # The drivers of one process ask at one instant: each sighting is built once.
+            hit = cache.get(rid)
+            if hit is not None and hit[0] is seen and hit[1] == now_ns and hit[2] == reached:
+                out.append(hit[3])
+                continue
+            sighting = RobotSighting(
+                rid,
+                seen.x_m,
+                seen.y_m,
+                seen.theta_rad,
+                seen.v_m_s,
+                seen.omega_rad_s,
+                age_s,
+                self.spec.models[k].radius_m,
+                k + 1,
+                reached,
             )
+            cache[rid] = (seen, now_ns, reached, sighting)
+            out.append(sighting)
         return tuple(out)
 
     def _heard_reached(self, robot_id: int) -> bool:

@@ -91,13 +91,70 @@ class EscapeConfig:
     free_short_m: float = 0.25
 
 
+class _Layers:
+    """Per-cell counters on a dense grid (layers x cells) that grows to hold every cell it is
+    given; a cell outside reads 0."""
+
+    # Cells added on each side when the grid grows (a robot drives on: fewer regrowths).
+    _PAD = 32
+
+    def __init__(self, n_layers: int) -> None:
+        self.i0 = self.j0 = 0
+        self.a = np.zeros((n_layers, 0, 0), dtype=np.int16)
+
+    def hold(self, i_lo: int, i_hi: int, j_lo: int, j_hi: int) -> None:
+        """Grow the grid to hold cells i_lo..i_hi x j_lo..j_hi (inclusive)."""
+        n_l, ni, nj = self.a.shape
+        i0, j0 = self.i0, self.j0
+        if ni and i0 <= i_lo and i_hi < i0 + ni and j0 <= j_lo and j_hi < j0 + nj:
+            return
+        if ni:
+            i_lo, i_hi = min(i_lo, i0), max(i_hi, i0 + ni - 1)
+            j_lo, j_hi = min(j_lo, j0), max(j_hi, j0 + nj - 1)
+        pad = self._PAD
+        grown = np.zeros((n_l, i_hi - i_lo + 1 + 2 * pad, j_hi - j_lo + 1 + 2 * pad), np.int16)
+        if ni:
+            oi, oj = i0 - (i_lo - pad), j0 - (j_lo - pad)
+            grown[:, oi : oi + ni, oj : oj + nj] = self.a
+        self.a, self.i0, self.j0 = grown, i_lo - pad, j_lo - pad
+
+    def get(self, layer: int, i: int, j: int) -> int:
+        """The counter of cell (i, j)."""
+        i, j = i - self.i0, j - self.j0
+        ni, nj = self.a.shape[1:]
+        return int(self.a[layer, i, j]) if 0 <= i < ni and 0 <= j < nj else 0
+
+    def any(self, layer: int, ii: np.ndarray, jj: np.ndarray) -> np.ndarray:
+        """Per cell (ii[k], jj[k]): its counter is not 0."""
+        ii, jj = ii - self.i0, jj - self.j0
+        ni, nj = self.a.shape[1:]
+        inside = (ii >= 0) & (ii < ni) & (jj >= 0) & (jj < nj)
+        out = np.zeros(ii.shape, dtype=bool)
+        out[inside] = self.a[layer, ii[inside], jj[inside]] != 0
+        return out
+
+    def window(self, layer: int, lo: tuple[int, int], shape: tuple[int, int]) -> np.ndarray:
+        """Which cells of the window of ``shape`` from cell ``lo`` have a counter not 0."""
+        out = np.zeros(shape, dtype=bool)
+        ni, nj = self.a.shape[1:]
+        a_i, a_j = max(lo[0], self.i0), max(lo[1], self.j0)
+        b_i = min(lo[0] + shape[0], self.i0 + ni)
+        b_j = min(lo[1] + shape[1], self.j0 + nj)
+        if a_i < b_i and a_j < b_j:
+            out[a_i - lo[0] : b_i - lo[0], a_j - lo[1] : b_j - lo[1]] = (
+                self.a[layer, a_i - self.i0 : b_i - self.i0, a_j - self.j0 : b_j - self.j0] != 0
+            )
+        return out
+
+
 class ObstacleMemory:
     """Echo cells in the odometry frame (cell -> time last seen, s), and their lethal zone.
 
     ``zones`` are sets of cell offsets around an echo cell, e.g. where a robot's centre may not
     go (lethal) and where its straight lines should not pass (clear sight); the memory keeps,
-    per zone and cell, how many echo cells cover it, so that a lookup costs one dictionary
-    access whatever the robot's size.
+    per zone and cell, how many echo cells cover it (a dense grid, layer 0 the echo cells
+    themselves), so that a lookup costs one array access whatever the robot's size, and many
+    lookups one array expression.
     """
 
     def __init__(
@@ -110,8 +167,13 @@ class ObstacleMemory:
         self.cells: dict[tuple[int, int], float] = {}
         # Bumped whenever a cell appears or goes, so that callers can cache their checks.
         self.version = 0
-        self._zones = zones
-        self._counts: tuple[dict[tuple[int, int], int], ...] = tuple({} for _ in zones)
+        # Per layer (0: the cells, then one per zone), the offsets of an echo cell's marks.
+        self._offsets = tuple(
+            (np.array([di for di, _ in z], dtype=np.int64), np.array([dj for _, dj in z], np.int64))
+            for z in (((0, 0),), *zones)
+        )
+        self._reach = max((max(abs(di), abs(dj)) for z in zones for di, dj in z), default=0)
+        self.layers = _Layers(len(self._offsets))
 
     def cell(self, x_m: float, y_m: float) -> tuple[int, int]:
         """The grid cell of a point (m)."""
@@ -120,41 +182,45 @@ class ObstacleMemory:
 
     def covered(self, key: tuple[int, int], zone: int = 0) -> bool:
         """Whether cell ``key`` lies in zone ``zone`` of some echo cell."""
-        return key in self._counts[zone]
+        return self.layers.get(zone + 1, key[0], key[1]) != 0
+
+    def _mark(self, keys: list[tuple[int, int]], delta: int) -> None:
+        """Add ``delta`` to every layer's marks of the echo cells ``keys``."""
+        ci = np.array([k[0] for k in keys], dtype=np.int64)
+        cj = np.array([k[1] for k in keys], dtype=np.int64)
+        reach = self._reach
+        layers = self.layers
+        layers.hold(
+            int(ci.min()) - reach,
+            int(ci.max()) + reach,
+            int(cj.min()) - reach,
+            int(cj.max()) + reach,
+        )
+        for layer, (di, dj) in enumerate(self._offsets):
+            ii = (ci[:, None] + di[None, :]).ravel() - layers.i0
+            jj = (cj[:, None] + dj[None, :]).ravel() - layers.j0
+            np.add.at(layers.a[layer], (ii, jj), delta)
 
     def add(self, keys: Iterable[tuple[int, int]], t_s: float) -> int:
         """Mark echo cells seen at ``t_s``; returns how many are new."""
-        new = 0
         cells = self.cells
+        fresh = []
         for key in keys:
             if key not in cells:
-                new += 1
-                i, j = key
-                for offsets, counts in zip(self._zones, self._counts, strict=True):
-                    for di, dj in offsets:
-                        k = (i + di, j + dj)
-                        counts[k] = counts.get(k, 0) + 1
+                fresh.append(key)
             cells[key] = t_s
-        if new:
+        if fresh:
+            self._mark(fresh, 1)
             self.version += 1
-        return new
+        return len(fresh)
 
     def clear(self, keys: Iterable[tuple[int, int]]) -> None:
         """Forget cells (seen through, or too old)."""
         cells = self.cells
-        for key in keys:
-            if cells.pop(key, None) is None:
-                continue
-            self.version += 1
-            i, j = key
-            for offsets, counts in zip(self._zones, self._counts, strict=True):
-                for di, dj in offsets:
-                    k = (i + di, j + dj)
-                    n = counts[k] - 1
-                    if n:
-                        counts[k] = n
-                    else:
-                        del counts[k]
+        gone = [key for key in keys if cells.pop(key, None) is not None]
+        if gone:
+            self._mark(gone, -1)
+            self.version += len(gone)
 
     def expire(self, t_s: float) -> None:
         """Forget cells not seen for ``memory_s``."""
@@ -192,7 +258,8 @@ class RoutePlanner:
         # Subgoals are chosen so that the straight line to them keeps the body and the rules'
         # goal-visible corridor clear of echoes: the rules then drive there with P control.
         self._sight = _disc_offsets(radius_m + config.sight_m, c)
-        self.memory = ObstacleMemory(c, config.memory_s, (self._lethal, self._sight))
+        # Zones 0 lethal, 1 clear sight, 2 comfort (the cost grid's).
+        self.memory = ObstacleMemory(c, config.memory_s, (self._lethal, self._sight, self._comfort))
         self.route: Route | None = None
         self._goal: tuple[float, float] | None = None
         self._discs: tuple[tuple[float, float, float], ...] = ()
@@ -242,10 +309,13 @@ class RoutePlanner:
             px = np.array(free_x)[:, None] + np.cos(heads)[:, None] * t[None, :]
             py = np.array(free_y)[:, None] + np.sin(heads)[:, None] * t[None, :]
             keep = t[None, :] <= lengths[:, None]
-            ii = np.floor(px[keep] * inv).astype(np.int64).tolist()
-            jj = np.floor(py[keep] * inv).astype(np.int64).tolist()
-            seen_free = set(zip(ii, jj, strict=True)) - set(hits)
-            mem.clear([k for k in seen_free if k in mem.cells])
+            ii = np.floor(px[keep] * inv).astype(np.int64)
+            jj = np.floor(py[keep] * inv).astype(np.int64)
+            # Only the cells the memory holds matter: found with one array lookup.
+            held = mem.layers.any(0, ii, jj)
+            if held.any():
+                seen_free = set(zip(ii[held].tolist(), jj[held].tolist(), strict=True))
+                mem.clear(seen_free - set(hits))
         new = mem.add(hits, t_s)
         mem.expire(t_s)
         return new
@@ -271,15 +341,9 @@ class RoutePlanner:
                 cost[d2 < (r + comfort) ** 2] = 1.0 + self.config.comfort_cost
         if not self.memory.cells:
             return lethal, cost
-        pts = np.array(list(self.memory.cells), dtype=np.int64) - np.array(lo)
-        for offsets, mark in ((self._comfort, "comfort"), (self._lethal, "lethal")):
-            for di, dj in offsets:
-                ii, jj = pts[:, 0] + di, pts[:, 1] + dj
-                ok = (ii >= 0) & (ii < shape[0]) & (jj >= 0) & (jj < shape[1])
-                if mark == "lethal":
-                    lethal[ii[ok], jj[ok]] = True
-                else:
-                    cost[ii[ok], jj[ok]] = 1.0 + self.config.comfort_cost
+        layers = self.memory.layers
+        cost[layers.window(3, lo, shape)] = 1.0 + self.config.comfort_cost
+        lethal |= layers.window(1, lo, shape)
         return lethal, cost
 
     def set_discs(self, discs: Sequence[tuple[float, float, float]]) -> None:
@@ -314,15 +378,19 @@ class RoutePlanner:
         if not cells:
             return
         c = self.config.cell_m
+        layers = self.memory.layers
         gone = []
         for x, y, r in circles:
             i0, i1 = math.floor((x - r) / c), math.floor((x + r) / c)
             j0, j1 = math.floor((y - r) / c), math.floor((y + r) / c)
+            box = layers.window(0, (i0, j0), (i1 - i0 + 1, j1 - j0 + 1))
+            if not box.any():
+                continue
+            di, dj = box.nonzero()
             gone.extend(
                 (i, j)
-                for i in range(i0, i1 + 1)
-                for j in range(j0, j1 + 1)
-                if (i, j) in cells and ((i + 0.5) * c - x) ** 2 + ((j + 0.5) * c - y) ** 2 <= r * r
+                for i, j in zip((di + i0).tolist(), (dj + j0).tolist(), strict=True)
+                if ((i + 0.5) * c - x) ** 2 + ((j + 0.5) * c - y) ** 2 <= r * r
             )
         self.memory.clear(gone)
 
@@ -352,14 +420,14 @@ class RoutePlanner:
         n = max(1, math.ceil(length / (0.5 * self.config.cell_m)))
         inv = 1.0 / self.config.cell_m
         dx, dy = (b[0] - a[0]) / n, (b[1] - a[1]) / n
-        counts = mem._counts[zone]
-        if zone and (math.floor(a[0] * inv), math.floor(a[1] * inv)) in counts:
+        layer = zone + 1
+        if zone and mem.layers.get(layer, math.floor(a[0] * inv), math.floor(a[1] * inv)):
             # Starting inside the sight zone (close to a wall): the lethal zone is the test.
-            counts = mem._counts[0]
-        for k in range(1, n + 1):
-            if (math.floor((a[0] + k * dx) * inv), math.floor((a[1] + k * dy) * inv)) in counts:
-                return False
-        return True
+            layer = 1
+        k = np.arange(1, n + 1, dtype=float)
+        ii = np.floor((a[0] + k * dx) * inv).astype(np.int64)
+        jj = np.floor((a[1] + k * dy) * inv).astype(np.int64)
+        return not mem.layers.any(layer, ii, jj).any()
 
     # ------------------------------------------------------------------ planning
     def plan(self, start: tuple[float, float], goal: tuple[float, float], t_s: float) -> Route:

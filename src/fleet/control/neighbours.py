@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 __all__ = [
     "MAX_SIGHTING_AGE_S",
@@ -59,12 +60,14 @@ class RobotSighting:
     robot_number: int
     reached: bool = False
 
-    @property
+    # Cached: every stage asks for them, for every robot, every step (cached_property writes
+    # the instance's __dict__, which a frozen dataclass allows; equality ignores it).
+    @cached_property
     def still(self) -> bool:
         """It stands still (see ``STILL_M_S``, ``STILL_RAD_S``)."""
         return abs(self.v_m_s) < STILL_M_S and abs(self.omega_rad_s) < STILL_RAD_S
 
-    @property
+    @cached_property
     def margin_m(self) -> float:
         """Extra clearance (m) for the age of the information."""
         return _MARGIN_PER_AGE_M_S * max(0.0, self.age_s)
@@ -77,6 +80,9 @@ def extrapolate(sighting: RobotSighting) -> RobotSighting:
     ahead. ``age_s`` is kept: it still says how old the information is, and so the margin.
     """
     dt = max(0.0, min(sighting.age_s, MAX_SIGHTING_AGE_S))
+    if dt == 0.0:
+        # Nothing to predict (the arc below would give the very same numbers).
+        return sighting
     v, w, th = sighting.v_m_s, sighting.omega_rad_s, sighting.theta_rad
     if abs(w) > 1e-6:
         th2 = th + w * dt

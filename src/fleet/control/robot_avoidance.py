@@ -19,6 +19,8 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numpy as np
+
 from fleet.control.errors import ControlError
 from fleet.control.models import RobotModel
 from fleet.control.neighbours import RobotSighting
@@ -32,7 +34,7 @@ from fleet.control.orca import (
 from fleet.control.position import unicycle_to_hand_velocity
 from fleet.schemas.geometry import Pose2D, wrap_angle
 
-__all__ = ["OrcaConfig", "RobotAvoidance", "hand_radius", "mask_robot_echoes"]
+__all__ = ["EchoMask", "OrcaConfig", "RobotAvoidance", "hand_radius", "mask_robot_echoes"]
 
 # An echo within this distance (m) of another robot's enclosing circle is that robot (tuned:
 # sonar range noise and the 0.1 s between pose and scan).
@@ -61,6 +63,95 @@ class OrcaConfig:
     max_turn_rad_s: float = 1.5
 
 
+# Slack (m) of the broad phase of :class:`EchoMask`: numpy's distances may differ from
+# math.hypot's in the last bits; the exact test decides the pairs within it.
+_BROAD_SLACK_M = 1e-9
+
+
+class EchoMask:
+    """:func:`mask_robot_echoes` for one model, its disc geometry worked out once.
+
+    A numpy broad phase (every disc x every robot) keeps the pairs whose range test may hold;
+    only those are tested exactly, disc by disc and robot by robot in order, with the scalar
+    formulas: the result is exactly the scalar one's.
+    """
+
+    def __init__(self, model: RobotModel) -> None:
+        self.top_m = model.sonar_max_m
+        self.half_beam_rad = 0.5 * model.sonar_beam_rad
+        xy = np.asarray(model.sonar_xy_m, dtype=float).reshape(-1, 2)
+        self._dx, self._dy = xy[:, 0].copy(), xy[:, 1].copy()
+        self._discs = [
+            (float(dx), float(dy), float(h))
+            for dx, dy, h in zip(self._dx, self._dy, model.sonar_heading_rad, strict=True)
+        ]
+
+    def mask(
+        self,
+        ranges_m: Sequence[float],
+        x_m: float,
+        y_m: float,
+        theta_rad: float,
+        others: Sequence[RobotSighting],
+    ) -> list[float]:
+        """``ranges_m`` with every disc whose echo another robot explains set to max range."""
+        out = list(ranges_m)
+        if not others:
+            return out
+        top = self.top_m
+        n = min(len(out), len(self._discs))
+        r = np.asarray(out[:n], dtype=float)
+        c, s = math.cos(theta_rad), math.sin(theta_rad)
+        ox = x_m + c * self._dx[:n] - s * self._dy[:n]
+        oy = y_m + s * self._dx[:n] + c * self._dy[:n]
+        px = np.array([o.x_m for o in others])
+        py = np.array([o.y_m for o in others])
+        radii = [o.radius_m + o.margin_m + _ECHO_SLACK_M for o in others]
+        rad = np.array(radii)
+        ex, ey = px[None, :] - ox[:, None], py[None, :] - oy[:, None]
+        dist = np.sqrt(ex * ex + ey * ey)
+        rr = r[:, None]
+        maybe = (dist - rad - _BROAD_SLACK_M <= rr) & (rr <= dist + rad + _BROAD_SLACK_M)
+        maybe &= rr < top
+        for k in np.flatnonzero(maybe.any(axis=1)).tolist():
+            dx, dy, h = self._discs[k]
+            if self._explained(
+                out[k],
+                x_m + c * dx - s * dy,
+                y_m + s * dx + c * dy,
+                theta_rad + h,
+                others,
+                radii,
+                maybe[k],
+            ):
+                out[k] = top
+        return out
+
+    def _explained(
+        self,
+        r: float,
+        ox: float,
+        oy: float,
+        heading: float,
+        others: Sequence[RobotSighting],
+        radii: Sequence[float],
+        candidates: np.ndarray,
+    ) -> bool:
+        """The exact test of one reading ``r`` (m) of the disc at (ox, oy) (m) looking along
+        ``heading`` (rad), against the candidate robots, in order."""
+        for j in np.flatnonzero(candidates).tolist():
+            o, radius = others[j], radii[j]
+            dist = math.hypot(o.x_m - ox, o.y_m - oy)
+            if not (dist - radius <= r <= dist + radius):
+                continue
+            if dist <= radius:
+                return True
+            bearing = abs(wrap_angle(math.atan2(o.y_m - oy, o.x_m - ox) - heading))
+            if bearing - math.asin(radius / dist) <= self.half_beam_rad:
+                return True
+        return False
+
+
 def mask_robot_echoes(
     ranges_m: Sequence[float],
     x_m: float,
@@ -75,32 +166,9 @@ def mask_robot_echoes(
     margin and the slack) meets the disc's beam (its full width: the sonar reports the nearest
     surface anywhere in the cone) at the range read. ``others`` must already be extrapolated
     to the scan's time. A static obstacle behind the other robot is hidden by it anyway.
+    (:class:`EchoMask` keeps the model's geometry for many calls.)
     """
-    out = list(ranges_m)
-    if not others:
-        return out
-    c, s = math.cos(theta_rad), math.sin(theta_rad)
-    top = model.sonar_max_m
-    half_beam = 0.5 * model.sonar_beam_rad
-    for k, r in enumerate(out):
-        if r >= top:
-            continue
-        dx, dy = float(model.sonar_xy_m[k, 0]), float(model.sonar_xy_m[k, 1])
-        ox, oy = x_m + c * dx - s * dy, y_m + s * dx + c * dy
-        heading = theta_rad + float(model.sonar_heading_rad[k])
-        for o in others:
-            radius = o.radius_m + o.margin_m + _ECHO_SLACK_M
-            dist = math.hypot(o.x_m - ox, o.y_m - oy)
-            if not (dist - radius <= r <= dist + radius):
-                continue
-            if dist <= radius:
-                out[k] = top
-                break
-            bearing = abs(wrap_angle(math.atan2(o.y_m - oy, o.x_m - ox) - heading))
-            if bearing - math.asin(radius / dist) <= half_beam:
-                out[k] = top
-                break
-    return out
+    return EchoMask(model).mask(ranges_m, x_m, y_m, theta_rad, others)
 
 
 def hand_radius(model: RobotModel, hand_length_m: float) -> float:

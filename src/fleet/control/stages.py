@@ -25,7 +25,7 @@ from fleet.control.fuzzy import Rule
 from fleet.control.models import RobotLimits, RobotModel
 from fleet.control.neighbours import RobotSighting, extrapolate
 from fleet.control.position import hand_to_unicycle
-from fleet.control.robot_avoidance import mask_robot_echoes
+from fleet.control.robot_avoidance import EchoMask
 from fleet.control.rules import FREE_RULES
 from fleet.control.turn_taking import Yield
 from fleet.schemas.geometry import Pose2D, wrap_angle
@@ -227,13 +227,13 @@ class Others:
     guard = False
 
     def __init__(self, nav: Navigator) -> None:
-        self.model = nav.model
+        self.echoes = EchoMask(nav.model)
 
     def run(self, ctx: NavContext) -> None:
         x, y, th = ctx.pose
         seen = [extrapolate(o) for o in ctx.others]
         ctx.seen = seen
-        ctx.static_ranges_m = mask_robot_echoes(ctx.ranges_m, x, y, th, self.model, seen)
+        ctx.static_ranges_m = self.echoes.mask(ctx.ranges_m, x, y, th, seen)
 
 
 class Escape:
