@@ -103,10 +103,11 @@ class _Layers:
         self.a = np.zeros((n_layers, 0, 0), dtype=np.int16)
 
     def hold(self, i_lo: int, i_hi: int, j_lo: int, j_hi: int) -> None:
-        """Grow the grid to hold cells i_lo..i_hi x j_lo..j_hi (inclusive)."""
+        """Grow the grid to hold cells i_lo..i_hi x j_lo..j_hi (inclusive) off its edge."""
         n_l, ni, nj = self.a.shape
         i0, j0 = self.i0, self.j0
-        if ni and i0 <= i_lo and i_hi < i0 + ni and j0 <= j_lo and j_hi < j0 + nj:
+        # Strictly inside: the edge cells stay unmarked (see :meth:`any`).
+        if ni and i0 < i_lo and i_hi < i0 + ni - 1 and j0 < j_lo and j_hi < j0 + nj - 1:
             return
         if ni:
             i_lo, i_hi = min(i_lo, i0), max(i_hi, i0 + ni - 1)
@@ -125,13 +126,24 @@ class _Layers:
         return int(self.a[layer, i, j]) if 0 <= i < ni and 0 <= j < nj else 0
 
     def any(self, layer: int, ii: np.ndarray, jj: np.ndarray) -> np.ndarray:
-        """Per cell (ii[k], jj[k]): its counter is not 0."""
-        ii, jj = ii - self.i0, jj - self.j0
+        """Per cell (ii[k], jj[k]): its counter is not 0.
+
+        Cells outside are looked up on the grid's edge, which holds no marks (the grid keeps
+        ``_PAD`` cells round every mark), so they read 0 as they should.
+        """
         ni, nj = self.a.shape[1:]
-        inside = (ii >= 0) & (ii < ni) & (jj >= 0) & (jj < nj)
-        out = np.zeros(ii.shape, dtype=bool)
-        out[inside] = self.a[layer, ii[inside], jj[inside]] != 0
-        return out
+        if not ni:
+            return np.zeros(ii.shape, dtype=bool)
+        ci = np.clip(ii - self.i0, 0, ni - 1)
+        cj = np.clip(jj - self.j0, 0, nj - 1)
+        return self.a[layer][ci, cj] != 0
+
+    def any_in(self, layer: int, i_lo: int, i_hi: int, j_lo: int, j_hi: int) -> bool:
+        """Whether a cell of i_lo..i_hi x j_lo..j_hi (inclusive) has a counter not 0."""
+        ni, nj = self.a.shape[1:]
+        a_i, b_i = max(i_lo - self.i0, 0), min(i_hi + 1 - self.i0, ni)
+        a_j, b_j = max(j_lo - self.j0, 0), min(j_hi + 1 - self.j0, nj)
+        return a_i < b_i and a_j < b_j and bool(self.a[layer, a_i:b_i, a_j:b_j].any())
 
     def window(self, layer: int, lo: tuple[int, int], shape: tuple[int, int]) -> np.ndarray:
         """Which cells of the window of ``shape`` from cell ``lo`` have a counter not 0."""
@@ -383,9 +395,9 @@ class RoutePlanner:
         for x, y, r in circles:
             i0, i1 = math.floor((x - r) / c), math.floor((x + r) / c)
             j0, j1 = math.floor((y - r) / c), math.floor((y + r) / c)
-            box = layers.window(0, (i0, j0), (i1 - i0 + 1, j1 - j0 + 1))
-            if not box.any():
+            if not layers.any_in(0, i0, i1, j0, j1):
                 continue
+            box = layers.window(0, (i0, j0), (i1 - i0 + 1, j1 - j0 + 1))
             di, dj = box.nonzero()
             gone.extend(
                 (i, j)
@@ -572,53 +584,62 @@ def _astar(
 ) -> list[tuple[int, int]]:
     """8-connected A* from ``start`` toward ``goal``; lethal cells are entered only from lethal
     cells (so a robot already too close may leave). Without a route, the path to the expanded
-    cell nearest the goal."""
+    cell nearest the goal.
+
+    Cells are flat indices i * n_j + j (ordered as the (i, j) pairs, so that ties in the heap
+    break as they would on the pairs) with flat lists for the costs, the parents and the closed
+    set: the same search, without a tuple and a dictionary lookup per neighbour.
+    """
     n_i, n_j = lethal.shape
     gi, gj = goal
-    lethal_l = lethal.tolist()
-    cost_l = cost.tolist()
-    best_g: dict[tuple[int, int], float] = {start: 0.0}
-    parent: dict[tuple[int, int], tuple[int, int]] = {}
-    heap = [(math.hypot(start[0] - gi, start[1] - gj), 0.0, start)]
-    nearest, nearest_h = start, math.inf
-    closed: set[tuple[int, int]] = set()
+    lethal_l = lethal.ravel().tolist()
+    cost_l = cost.ravel().tolist()
+    n_cells = n_i * n_j
+    best_g = [math.inf] * n_cells
+    parent = [-1] * n_cells
+    closed = bytearray(n_cells)
+    start_k, goal_k = start[0] * n_j + start[1], gi * n_j + gj
+    best_g[start_k] = 0.0
+    heap = [(math.hypot(start[0] - gi, start[1] - gj), 0.0, start_k)]
+    nearest, nearest_h = start_k, math.inf
+    hypot, push, pop = math.hypot, heapq.heappush, heapq.heappop
     for _ in range(max_expansions):
         if not heap:
             break
-        _f, g_cost, cur = heapq.heappop(heap)
-        if cur in closed:
+        _f, g_cost, cur = pop(heap)
+        if closed[cur]:
             continue
-        closed.add(cur)
-        ci, cj = cur
-        h = math.hypot(ci - gi, cj - gj)
+        closed[cur] = 1
+        ci, cj = divmod(cur, n_j)
+        h = hypot(ci - gi, cj - gj)
         if h < nearest_h:
             nearest, nearest_h = cur, h
-        if cur == goal:
+        if cur == goal_k:
             break
-        from_lethal = lethal_l[ci][cj]
+        from_lethal = lethal_l[cur]
         for di, dj, step in _NEIGHBOURS:
             ni, nj = ci + di, cj + dj
             if not (0 <= ni < n_i and 0 <= nj < n_j):
                 continue
-            nxt = (ni, nj)
-            if nxt in closed:
+            nxt = ni * n_j + nj
+            if closed[nxt]:
                 continue
-            if lethal_l[ni][nj]:
+            if lethal_l[nxt]:
                 if not from_lethal:
                     continue
                 extra = _LEAVE_LETHAL_COST
             else:
                 extra = 0.0
-            ng = g_cost + step * cost_l[ni][nj] + extra
-            if ng < best_g.get(nxt, math.inf):
+            ng = g_cost + step * cost_l[nxt] + extra
+            if ng < best_g[nxt]:
                 best_g[nxt] = ng
                 parent[nxt] = cur
-                heapq.heappush(heap, (ng + math.hypot(ni - gi, nj - gj), ng, nxt))
+                push(heap, (ng + hypot(ni - gi, nj - gj), ng, nxt))
     path = [nearest]
-    for _ in range(n_i * n_j):
+    for _ in range(n_cells):
         node = path[-1]
-        if node == start:
+        if node == start_k:
             break
         path.append(parent[node])
     path.reverse()
-    return path
+    return [divmod(k, n_j) for k in path]

@@ -63,17 +63,20 @@ class OrcaConfig:
     max_turn_rad_s: float = 1.5
 
 
-# Slack (m) of the broad phase of :class:`EchoMask`: numpy's distances may differ from
-# math.hypot's in the last bits; the exact test decides the pairs within it.
-_BROAD_SLACK_M = 1e-9
+# Margin (m, rad) within which a decision :class:`EchoMask` takes with numpy is taken again
+# with the scalar formulas (numpy's hypot, atan2 and asin may differ from math's in the last
+# bits): decisions are exactly the scalar ones.
+_ROUNDING = 1e-9
+# With fewer robots than this around, the scalar loop is cheaper than numpy's set-up.
+_ARRAYS_FROM = 8
 
 
 class EchoMask:
     """:func:`mask_robot_echoes` for one model, its disc geometry worked out once.
 
-    A numpy broad phase (every disc x every robot) keeps the pairs whose range test may hold;
-    only those are tested exactly, disc by disc and robot by robot in order, with the scalar
-    formulas: the result is exactly the scalar one's.
+    Every disc x every robot at once with numpy; a disc whose decision depends on a margin
+    within ``_ROUNDING`` of 0 is decided again with the scalar formulas, robot by robot in
+    order: the result is exactly the scalar one's.
     """
 
     def __init__(self, model: RobotModel) -> None:
@@ -81,9 +84,10 @@ class EchoMask:
         self.half_beam_rad = 0.5 * model.sonar_beam_rad
         xy = np.asarray(model.sonar_xy_m, dtype=float).reshape(-1, 2)
         self._dx, self._dy = xy[:, 0].copy(), xy[:, 1].copy()
+        self._h = np.asarray(model.sonar_heading_rad, dtype=float).copy()
         self._discs = [
             (float(dx), float(dy), float(h))
-            for dx, dy, h in zip(self._dx, self._dy, model.sonar_heading_rad, strict=True)
+            for dx, dy, h in zip(self._dx, self._dy, self._h, strict=True)
         ]
 
     def mask(
@@ -98,33 +102,56 @@ class EchoMask:
         out = list(ranges_m)
         if not others:
             return out
-        top = self.top_m
+        if len(others) < _ARRAYS_FROM:
+            return self._scalar(out, x_m, y_m, theta_rad, others)
         n = min(len(out), len(self._discs))
-        r = np.asarray(out[:n], dtype=float)
+        r = np.asarray(out[:n], dtype=float)[:, None]
         c, s = math.cos(theta_rad), math.sin(theta_rad)
-        ox = x_m + c * self._dx[:n] - s * self._dy[:n]
-        oy = y_m + s * self._dx[:n] + c * self._dy[:n]
-        px = np.array([o.x_m for o in others])
-        py = np.array([o.y_m for o in others])
+        ox = (x_m + c * self._dx[:n] - s * self._dy[:n])[:, None]
+        oy = (y_m + s * self._dx[:n] + c * self._dy[:n])[:, None]
         radii = [o.radius_m + o.margin_m + _ECHO_SLACK_M for o in others]
-        rad = np.array(radii)
-        ex, ey = px[None, :] - ox[:, None], py[None, :] - oy[:, None]
+        rad = np.array(radii)[None, :]
+        ex = np.array([o.x_m for o in others])[None, :] - ox
+        ey = np.array([o.y_m for o in others])[None, :] - oy
         dist = np.sqrt(ex * ex + ey * ey)
-        rr = r[:, None]
-        maybe = (dist - rad - _BROAD_SLACK_M <= rr) & (rr <= dist + rad + _BROAD_SLACK_M)
-        maybe &= rr < top
-        for k in np.flatnonzero(maybe.any(axis=1)).tolist():
+        # Margins of the scalar tests: within the range band, inside the circle, in the cone.
+        lo, hi, inside = r - (dist - rad), (dist + rad) - r, rad - dist
+        bearing = np.abs(
+            (np.arctan2(ey, ex) - (theta_rad + self._h[:n])[:, None] + math.pi) % math.tau - math.pi
+        )
+        cone = self.half_beam_rad - (
+            bearing - np.arcsin(np.minimum(rad / np.maximum(dist, 1e-12), 1.0))
+        )
+        hit = (lo >= 0.0) & (hi >= 0.0) & ((inside >= 0.0) | (cone >= 0.0))
+        near = np.minimum(np.minimum(np.abs(lo), np.abs(hi)), np.abs(inside)) <= _ROUNDING
+        near |= np.abs(cone) <= _ROUNDING
+        echo = r[:, 0] < self.top_m
+        sure = echo & (hit & ~near).any(axis=1)
+        for k in np.flatnonzero(sure).tolist():
+            out[k] = self.top_m
+        for k in np.flatnonzero(echo & ~sure & near.any(axis=1)).tolist():
             dx, dy, h = self._discs[k]
-            if self._explained(
-                out[k],
-                x_m + c * dx - s * dy,
-                y_m + s * dx + c * dy,
-                theta_rad + h,
-                others,
-                radii,
-                maybe[k],
+            ox_k, oy_k = x_m + c * dx - s * dy, y_m + s * dx + c * dy
+            if self._explained(out[k], ox_k, oy_k, theta_rad + h, others, radii):
+                out[k] = self.top_m
+        return out
+
+    def _scalar(
+        self,
+        out: list[float],
+        x_m: float,
+        y_m: float,
+        theta_rad: float,
+        others: Sequence[RobotSighting],
+    ) -> list[float]:
+        """:meth:`mask` disc by disc with the scalar formulas (``out``: the readings, m)."""
+        c, s = math.cos(theta_rad), math.sin(theta_rad)
+        radii = [o.radius_m + o.margin_m + _ECHO_SLACK_M for o in others]
+        for k, (dx, dy, h) in enumerate(self._discs[: len(out)]):
+            if out[k] < self.top_m and self._explained(
+                out[k], x_m + c * dx - s * dy, y_m + s * dx + c * dy, theta_rad + h, others, radii
             ):
-                out[k] = top
+                out[k] = self.top_m
         return out
 
     def _explained(
@@ -135,12 +162,10 @@ class EchoMask:
         heading: float,
         others: Sequence[RobotSighting],
         radii: Sequence[float],
-        candidates: np.ndarray,
     ) -> bool:
-        """The exact test of one reading ``r`` (m) of the disc at (ox, oy) (m) looking along
-        ``heading`` (rad), against the candidate robots, in order."""
-        for j in np.flatnonzero(candidates).tolist():
-            o, radius = others[j], radii[j]
+        """The scalar test of one reading ``r`` (m) of the disc at (ox, oy) (m) looking along
+        ``heading`` (rad), robot by robot."""
+        for o, radius in zip(others, radii, strict=True):
             dist = math.hypot(o.x_m - ox, o.y_m - oy)
             if not (dist - radius <= r <= dist + radius):
                 continue
