@@ -63,32 +63,20 @@ class OrcaConfig:
     max_turn_rad_s: float = 1.5
 
 
-# Margin (m, rad) within which a decision :class:`EchoMask` takes with numpy is taken again
-# with the scalar formulas (numpy's hypot, atan2 and asin may differ from math's in the last
-# bits): decisions are exactly the scalar ones.
-_ROUNDING = 1e-9
-# With fewer robots than this around, the scalar loop is cheaper than numpy's set-up.
-_ARRAYS_FROM = 8
-
-
 class EchoMask:
-    """:func:`mask_robot_echoes` for one model, its disc geometry worked out once.
-
-    Every disc x every robot at once with numpy; a disc whose decision depends on a margin
-    within ``_ROUNDING`` of 0 is decided again with the scalar formulas, robot by robot in
-    order: the result is exactly the scalar one's.
-    """
+    """:func:`mask_robot_echoes` for one model, its disc geometry worked out once (as floats:
+    indexing the model's arrays per disc and robot cost more than the test itself)."""
 
     def __init__(self, model: RobotModel) -> None:
         self.top_m = model.sonar_max_m
         self.half_beam_rad = 0.5 * model.sonar_beam_rad
         xy = np.asarray(model.sonar_xy_m, dtype=float).reshape(-1, 2)
-        self._dx, self._dy = xy[:, 0].copy(), xy[:, 1].copy()
-        self._h = np.asarray(model.sonar_heading_rad, dtype=float).copy()
         self._discs = [
             (float(dx), float(dy), float(h))
-            for dx, dy, h in zip(self._dx, self._dy, self._h, strict=True)
+            for dx, dy, h in zip(xy[:, 0], xy[:, 1], model.sonar_heading_rad, strict=True)
         ]
+        # Farthest disc from the centre (m), and a little for rounding.
+        self._rho_m = max((math.hypot(dx, dy) for dx, dy, _h in self._discs), default=0.0) + 1e-6
 
     def mask(
         self,
@@ -102,56 +90,23 @@ class EchoMask:
         out = list(ranges_m)
         if not others:
             return out
-        if len(others) < _ARRAYS_FROM:
-            return self._scalar(out, x_m, y_m, theta_rad, others)
-        n = min(len(out), len(self._discs))
-        r = np.asarray(out[:n], dtype=float)[:, None]
         c, s = math.cos(theta_rad), math.sin(theta_rad)
-        ox = (x_m + c * self._dx[:n] - s * self._dy[:n])[:, None]
-        oy = (y_m + s * self._dx[:n] + c * self._dy[:n])[:, None]
-        radii = [o.radius_m + o.margin_m + _ECHO_SLACK_M for o in others]
-        rad = np.array(radii)[None, :]
-        ex = np.array([o.x_m for o in others])[None, :] - ox
-        ey = np.array([o.y_m for o in others])[None, :] - oy
-        dist = np.sqrt(ex * ex + ey * ey)
-        # Margins of the scalar tests: within the range band, inside the circle, in the cone.
-        lo, hi, inside = r - (dist - rad), (dist + rad) - r, rad - dist
-        bearing = np.abs(
-            (np.arctan2(ey, ex) - (theta_rad + self._h[:n])[:, None] + math.pi) % math.tau - math.pi
-        )
-        cone = self.half_beam_rad - (
-            bearing - np.arcsin(np.minimum(rad / np.maximum(dist, 1e-12), 1.0))
-        )
-        hit = (lo >= 0.0) & (hi >= 0.0) & ((inside >= 0.0) | (cone >= 0.0))
-        near = np.minimum(np.minimum(np.abs(lo), np.abs(hi)), np.abs(inside)) <= _ROUNDING
-        near |= np.abs(cone) <= _ROUNDING
-        echo = r[:, 0] < self.top_m
-        sure = echo & (hit & ~near).any(axis=1)
-        for k in np.flatnonzero(sure).tolist():
-            out[k] = self.top_m
-        for k in np.flatnonzero(echo & ~sure & near.any(axis=1)).tolist():
-            dx, dy, h = self._discs[k]
-            ox_k, oy_k = x_m + c * dx - s * dy, y_m + s * dx + c * dy
-            if self._explained(out[k], ox_k, oy_k, theta_rad + h, others, radii):
-                out[k] = self.top_m
-        return out
-
-    def _scalar(
-        self,
-        out: list[float],
-        x_m: float,
-        y_m: float,
-        theta_rad: float,
-        others: Sequence[RobotSighting],
-    ) -> list[float]:
-        """:meth:`mask` disc by disc with the scalar formulas (``out``: the readings, m)."""
-        c, s = math.cos(theta_rad), math.sin(theta_rad)
-        radii = [o.radius_m + o.margin_m + _ECHO_SLACK_M for o in others]
+        # Per robot: position, radius, distance from this robot's centre and how far a
+        # reading may be from that distance and still meet it (a disc is within _rho_m of the
+        # centre): most pairs fail that cheap test, which the exact one implies.
+        near = []
+        for o in others:
+            radius = o.radius_m + o.margin_m + _ECHO_SLACK_M
+            centre = math.hypot(o.x_m - x_m, o.y_m - y_m)
+            near.append((o.x_m, o.y_m, radius, centre, radius + self._rho_m))
+        top = self.top_m
         for k, (dx, dy, h) in enumerate(self._discs[: len(out)]):
-            if out[k] < self.top_m and self._explained(
-                out[k], x_m + c * dx - s * dy, y_m + s * dx + c * dy, theta_rad + h, others, radii
-            ):
-                out[k] = self.top_m
+            r = out[k]
+            if r >= top:
+                continue
+            ox, oy = x_m + c * dx - s * dy, y_m + s * dx + c * dy
+            if self._explained(r, ox, oy, theta_rad + h, near):
+                out[k] = top
         return out
 
     def _explained(
@@ -160,18 +115,19 @@ class EchoMask:
         ox: float,
         oy: float,
         heading: float,
-        others: Sequence[RobotSighting],
-        radii: Sequence[float],
+        near: Sequence[tuple[float, float, float, float, float]],
     ) -> bool:
-        """The scalar test of one reading ``r`` (m) of the disc at (ox, oy) (m) looking along
-        ``heading`` (rad), robot by robot."""
-        for o, radius in zip(others, radii, strict=True):
-            dist = math.hypot(o.x_m - ox, o.y_m - oy)
+        """Whether a robot of ``near`` explains the reading ``r`` (m) of the disc at (ox, oy)
+        (m) looking along ``heading`` (rad): the scalar test, robot by robot."""
+        for px, py, radius, centre, reach in near:
+            if abs(r - centre) > reach:
+                continue
+            dist = math.hypot(px - ox, py - oy)
             if not (dist - radius <= r <= dist + radius):
                 continue
             if dist <= radius:
                 return True
-            bearing = abs(wrap_angle(math.atan2(o.y_m - oy, o.x_m - ox) - heading))
+            bearing = abs(wrap_angle(math.atan2(py - oy, px - ox) - heading))
             if bearing - math.asin(radius / dist) <= self.half_beam_rad:
                 return True
         return False
@@ -287,7 +243,8 @@ class RobotAvoidance:
             # Beyond twice what both can close within the horizon: no constraint to add.
             if gap > 2.0 * reach:
                 continue
-            o_u = unicycle_to_hand_velocity(o.theta_rad, o.v_m_s, o.omega_rad_s, hl)
+            # Eq. (4) as unicycle_to_hand_velocity, in floats (no array per robot).
+            o_u = (oc * o.v_m_s - hl * os_ * o.omega_rad_s, os_ * o.v_m_s + hl * oc * o.omega_rad_s)
             if still and gap < 0.0:
                 # Discs overlap a robot standing still (two parked side by side, discs being
                 # larger than bodies): do not approach it, but do not flee it either; the
@@ -297,7 +254,7 @@ class RobotAvoidance:
                 lines.append(HalfPlane((0.0, 0.0), (-dy / norm, dx / norm)))
                 continue
             share = 1.0 if still or o.robot_id in full_share else 0.5
-            nb = OrcaNeighbour(o_hand, (float(o_u[0]), float(o_u[1])), radius, share)
+            nb = OrcaNeighbour(o_hand, o_u, radius, share)
             horizon = cfg.still_horizon_s if still else cfg.time_horizon_s
             lines.append(orca_half_plane(hand, self._last_u, own, nb, horizon, cfg.time_step_s))
         pref = unicycle_to_hand_velocity(theta_rad, v_m_s, omega_rad_s, hl)
