@@ -134,8 +134,9 @@ class _Layers:
         ni, nj = self.a.shape[1:]
         if not ni:
             return np.zeros(ii.shape, dtype=bool)
-        ci = np.clip(ii - self.i0, 0, ni - 1)
-        cj = np.clip(jj - self.j0, 0, nj - 1)
+        # ufuncs, not np.clip (whose Python wrapper costs more than the lookup).
+        ci = np.minimum(np.maximum(ii - self.i0, 0), ni - 1)
+        cj = np.minimum(np.maximum(jj - self.j0, 0), nj - 1)
         return self.a[layer][ci, cj] != 0
 
     def any_in(self, layer: int, i_lo: int, i_hi: int, j_lo: int, j_hi: int) -> bool:
@@ -143,7 +144,7 @@ class _Layers:
         ni, nj = self.a.shape[1:]
         a_i, b_i = max(i_lo - self.i0, 0), min(i_hi + 1 - self.i0, ni)
         a_j, b_j = max(j_lo - self.j0, 0), min(j_hi + 1 - self.j0, nj)
-        return a_i < b_i and a_j < b_j and bool(self.a[layer, a_i:b_i, a_j:b_j].any())
+        return a_i < b_i and a_j < b_j and np.count_nonzero(self.a[layer, a_i:b_i, a_j:b_j]) > 0
 
     def window(self, layer: int, lo: tuple[int, int], shape: tuple[int, int]) -> np.ndarray:
         """Which cells of the window of ``shape`` from cell ``lo`` have a counter not 0."""
@@ -185,6 +186,8 @@ class ObstacleMemory:
             for z in (((0, 0),), *zones)
         )
         self._reach = max((max(abs(di), abs(dj)) for z in zones for di, dj in z), default=0)
+        # No cell was seen before this (s): a lower bound of the cells' times.
+        self._oldest_s = math.inf
         self.layers = _Layers(len(self._offsets))
 
     def cell(self, x_m: float, y_m: float) -> tuple[int, int]:
@@ -216,6 +219,7 @@ class ObstacleMemory:
     def add(self, keys: Iterable[tuple[int, int]], t_s: float) -> int:
         """Mark echo cells seen at ``t_s``; returns how many are new."""
         cells = self.cells
+        self._oldest_s = min(self._oldest_s, t_s)
         fresh = []
         for key in keys:
             if key not in cells:
@@ -237,9 +241,13 @@ class ObstacleMemory:
     def expire(self, t_s: float) -> None:
         """Forget cells not seen for ``memory_s``."""
         old = t_s - self.memory_s
+        if old <= self._oldest_s:
+            # No cell is older (cells' times only grow): no need to look at each.
+            return
         stale = [k for k, t in self.cells.items() if t < old]
         if stale:
             self.clear(stale)
+        self._oldest_s = min(self.cells.values(), default=math.inf)
 
 
 @dataclass(frozen=True)
@@ -280,6 +288,12 @@ class RoutePlanner:
         self._route_cache: tuple[object, ...] | None = None
         step = 0.5 * c
         self._free_steps = np.arange(step, config.echo_range_m + step, step)
+        self._disc_src: Sequence[tuple[float, float, float]] | None = None
+        self._disc_xy: tuple[np.ndarray, np.ndarray, list[float]] = (
+            np.zeros(0),
+            np.zeros(0),
+            [],
+        )
 
     def observe(
         self,
@@ -301,36 +315,53 @@ class RoutePlanner:
         mem = self.memory
         c, s = math.cos(theta_rad), math.sin(theta_rad)
         inv = 1.0 / cfg.cell_m
-        hits: list[tuple[int, int]] = []
-        free_x: list[float] = []
-        free_y: list[float] = []
-        free_len: list[float] = []
-        for (dx, dy, h), r in zip(discs, ranges_m, strict=False):
-            ox, oy = x_m + c * dx - s * dy, y_m + s * dx + c * dy
-            ux, uy = math.cos(theta_rad + h), math.sin(theta_rad + h)
-            if r < min(max_range_m - 1e-6, cfg.echo_range_m):
-                hits.append((math.floor((ox + r * ux) * inv), math.floor((oy + r * uy) * inv)))
-            free_x.append(ox)
-            free_y.append(oy)
-            free_len.append(min(r, cfg.echo_range_m) - cfg.free_short_m)
+        dx, dy, headings = self._disc_arrays(discs)
+        n = min(len(headings), len(ranges_m))
+        r = np.asarray(ranges_m[:n], dtype=float)
+        dx, dy, headings = dx[:n], dy[:n], headings[:n]
+        # All discs at once; the beam directions with math, as the scalar formulation did.
+        ox, oy = x_m + c * dx - s * dy, y_m + s * dx + c * dy
+        ux = np.array([math.cos(theta_rad + h) for h in headings])
+        uy = np.array([math.sin(theta_rad + h) for h in headings])
+        echo = r < min(max_range_m - 1e-6, cfg.echo_range_m)
+        hits = list(
+            zip(
+                np.floor((ox + r * ux) * inv)[echo].astype(np.int64).tolist(),
+                np.floor((oy + r * uy) * inv)[echo].astype(np.int64).tolist(),
+                strict=True,
+            )
+        )
         if mem.cells:
             # Sample every beam centre at half cells, all beams at once.
             t = self._free_steps
-            lengths = np.array(free_len)
-            heads = theta_rad + np.array([h for _x, _y, h in discs[: len(free_len)]])
-            px = np.array(free_x)[:, None] + np.cos(heads)[:, None] * t[None, :]
-            py = np.array(free_y)[:, None] + np.sin(heads)[:, None] * t[None, :]
+            lengths = np.minimum(r, cfg.echo_range_m) - cfg.free_short_m
+            heads = theta_rad + np.array(headings)
+            px = ox[:, None] + np.cos(heads)[:, None] * t[None, :]
+            py = oy[:, None] + np.sin(heads)[:, None] * t[None, :]
             keep = t[None, :] <= lengths[:, None]
             ii = np.floor(px[keep] * inv).astype(np.int64)
             jj = np.floor(py[keep] * inv).astype(np.int64)
             # Only the cells the memory holds matter: found with one array lookup.
             held = mem.layers.any(0, ii, jj)
-            if held.any():
+            if np.count_nonzero(held):
                 seen_free = set(zip(ii[held].tolist(), jj[held].tolist(), strict=True))
                 mem.clear(seen_free - set(hits))
         new = mem.add(hits, t_s)
         mem.expire(t_s)
         return new
+
+    def _disc_arrays(
+        self, discs: Sequence[tuple[float, float, float]]
+    ) -> tuple[np.ndarray, np.ndarray, list[float]]:
+        """The discs' x and y (m) as arrays and their headings (rad), kept for the same discs."""
+        if self._disc_src is not discs:
+            self._disc_src = discs
+            self._disc_xy = (
+                np.array([d[0] for d in discs], dtype=float),
+                np.array([d[1] for d in discs], dtype=float),
+                [d[2] for d in discs],
+            )
+        return self._disc_xy
 
     # ------------------------------------------------------------------ grids
     def _grids(
@@ -439,7 +470,7 @@ class RoutePlanner:
         k = np.arange(1, n + 1, dtype=float)
         ii = np.floor((a[0] + k * dx) * inv).astype(np.int64)
         jj = np.floor((a[1] + k * dy) * inv).astype(np.int64)
-        return not mem.layers.any(layer, ii, jj).any()
+        return not np.count_nonzero(mem.layers.any(layer, ii, jj))
 
     # ------------------------------------------------------------------ planning
     def plan(self, start: tuple[float, float], goal: tuple[float, float], t_s: float) -> Route:

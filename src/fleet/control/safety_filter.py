@@ -138,7 +138,7 @@ class FootprintFilter:
         Disc by disc; a reading at the maximum range (no echo) or beyond ``_reach_m`` gives none.
         """
         echo = ~((r >= self.model.sonar_max_m - 1e-6) | (r > self._reach_m))
-        if not echo.any():
+        if not np.count_nonzero(echo):
             return _NO_POINTS, _NO_POINTS
         # All discs' points, then those of the echoing discs (cheaper than gathering first).
         n = 3 * r.shape[0]
