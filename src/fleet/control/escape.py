@@ -144,7 +144,7 @@ class _Layers:
         ni, nj = self.a.shape[1:]
         a_i, b_i = max(i_lo - self.i0, 0), min(i_hi + 1 - self.i0, ni)
         a_j, b_j = max(j_lo - self.j0, 0), min(j_hi + 1 - self.j0, nj)
-        return a_i < b_i and a_j < b_j and np.count_nonzero(self.a[layer, a_i:b_i, a_j:b_j]) > 0
+        return a_i < b_i and a_j < b_j and bool(np.count_nonzero(self.a[layer, a_i:b_i, a_j:b_j]))
 
     def window(self, layer: int, lo: tuple[int, int], shape: tuple[int, int]) -> np.ndarray:
         """Which cells of the window of ``shape`` from cell ``lo`` have a counter not 0."""
@@ -288,6 +288,11 @@ class RoutePlanner:
         self._route_cache: tuple[object, ...] | None = None
         step = 0.5 * c
         self._free_steps = np.arange(step, config.echo_range_m + step, step)
+        self._route_arrays: tuple[Route | None, np.ndarray, np.ndarray] = (
+            None,
+            np.zeros(0),
+            np.zeros(0),
+        )
         self._disc_src: Sequence[tuple[float, float, float]] | None = None
         self._disc_xy: tuple[np.ndarray, np.ndarray, list[float]] = (
             np.zeros(0),
@@ -472,6 +477,33 @@ class RoutePlanner:
         jj = np.floor((a[1] + k * dy) * inv).astype(np.int64)
         return not np.count_nonzero(mem.layers.any(layer, ii, jj))
 
+    def _route_xy(self, route: Route) -> tuple[np.ndarray, np.ndarray]:
+        """The route's points (m) as x and y arrays, kept while it is the route."""
+        if self._route_arrays[0] is not route:
+            pts = np.array(route.points, dtype=float).reshape(-1, 2)
+            self._route_arrays = (route, pts[:, 0].copy(), pts[:, 1].copy())
+        return self._route_arrays[1], self._route_arrays[2]
+
+    def _route_clear(self, route: Route) -> bool:
+        """No point of the route (but the first) has become lethal since it was planned."""
+        xs, ys = self._route_xy(route)
+        inv = 1.0 / self.config.cell_m  # the memory's own inverse, as blocked() uses
+        ii = np.floor(xs[1:] * inv).astype(np.int64)
+        jj = np.floor(ys[1:] * inv).astype(np.int64)
+        if np.count_nonzero(self.memory.layers.any(1, ii, jj)):
+            return False
+        return not (self._discs and any(self._in_disc(x, y) for x, y in route.points[1:]))
+
+    def _nearest(self, route: Route, position: tuple[float, float]) -> int:
+        """Index of the route point nearest ``position`` (the first of equals, by math.dist):
+        numpy finds the few within rounding of the nearest, math.dist decides among them."""
+        xs, ys = self._route_xy(route)
+        ex, ey = xs - position[0], ys - position[1]
+        dist = np.sqrt(ex * ex + ey * ey)
+        pts = route.points
+        near = np.flatnonzero(dist <= dist.min() + 1e-9).tolist()
+        return min(near, key=lambda k: math.dist(pts[k], position))
+
     # ------------------------------------------------------------------ planning
     def plan(self, start: tuple[float, float], goal: tuple[float, float], t_s: float) -> Route:
         """The cheapest route from ``start`` to ``goal`` through the memory (A*, 8-connected).
@@ -551,11 +583,11 @@ class RoutePlanner:
         near = 0
         if route is not None and not stale:
             if self._route_cache != (*state, id(route)):
-                stale = not _route_clear(self, route)
+                stale = not self._route_clear(route)
                 self._route_cache = (*state, id(route))
             if not stale:
                 pts = route.points
-                near = min(range(len(pts)), key=lambda k: math.dist(pts[k], position))
+                near = self._nearest(route, position)
                 stale = math.dist(pts[near], position) > cfg.stray_m
         if route is None or stale:
             route = self.plan(position, goal, t_s)
@@ -588,11 +620,6 @@ def _segment_point_distance(
     den = ux * ux + uy * uy
     t = 0.0 if den <= 0.0 else min(1.0, max(0.0, ((p[0] - a[0]) * ux + (p[1] - a[1]) * uy) / den))
     return math.hypot(a[0] + t * ux - p[0], a[1] + t * uy - p[1])
-
-
-def _route_clear(planner: RoutePlanner, route: Route) -> bool:
-    """No point of the route has become lethal since it was planned."""
-    return not any(planner.blocked(x, y) for x, y in route.points[1:])
 
 
 def _disc_offsets(radius_m: float, cell_m: float) -> tuple[tuple[int, int], ...]:
