@@ -63,27 +63,24 @@ class OrcaConfig:
     max_turn_rad_s: float = 1.5
 
 
-# Slack (m) of the distance band test :class:`EchoMask` runs with numpy (whose sqrt of a sum
-# of squares may differ from math.hypot in the last bits): pairs within it are tested again.
-_ROUNDING = 1e-9
-
-
 class EchoMask:
-    """:func:`mask_robot_echoes` for one model, its disc geometry worked out once.
+    """:func:`mask_robot_echoes` for one model, its disc geometry worked out once (as floats:
+    indexing the model's arrays per disc and robot cost more than the test itself).
 
-    The distance band test runs for every disc and robot at once (numpy); only the pairs it
-    keeps go through the scalar test, so the result is exactly the scalar formulation's.
+    Scalar on purpose: numpy over 16 discs x a dozen robots measured slower (its per-call
+    set-up), even as a broad phase before the scalar test (``fleet bench step``).
     """
 
     def __init__(self, model: RobotModel) -> None:
         self.top_m = model.sonar_max_m
         self.half_beam_rad = 0.5 * model.sonar_beam_rad
         xy = np.asarray(model.sonar_xy_m, dtype=float).reshape(-1, 2)
-        self._dx, self._dy = xy[:, 0].copy(), xy[:, 1].copy()
         self._discs = [
             (float(dx), float(dy), float(h))
             for dx, dy, h in zip(xy[:, 0], xy[:, 1], model.sonar_heading_rad, strict=True)
         ]
+        # Farthest disc from the centre (m), and a little for rounding.
+        self._rho_m = max((math.hypot(dx, dy) for dx, dy, _h in self._discs), default=0.0) + 1e-6
 
     def mask(
         self,
@@ -98,41 +95,46 @@ class EchoMask:
         if not others:
             return out
         c, s = math.cos(theta_rad), math.sin(theta_rad)
-        n = min(len(out), len(self._discs))
-        r = np.asarray(out[:n], dtype=float)
-        radii = [o.radius_m + o.margin_m + _ECHO_SLACK_M for o in others]
-        # The first test (the reading within the robot's circle's distance band) for every
-        # disc and robot at once, with _ROUNDING to spare; the pairs it keeps are tested with
-        # the scalar formulas, disc by disc.
-        ox = x_m + c * self._dx[:n] - s * self._dy[:n]
-        oy = y_m + s * self._dx[:n] + c * self._dy[:n]
-        ex = np.array([o.x_m for o in others])[None, :] - ox[:, None]
-        ey = np.array([o.y_m for o in others])[None, :] - oy[:, None]
-        band = np.abs(np.sqrt(ex * ex + ey * ey) - r[:, None]) <= np.array(radii) + _ROUNDING
-        band &= (r < self.top_m)[:, None]
-        discs, robots = band.nonzero()
-        done = -1
-        for k, j in zip(discs.tolist(), robots.tolist(), strict=True):
-            if k == done:
+        # Per robot: position, radius, distance from this robot's centre and how far a
+        # reading may be from that distance and still meet it (a disc is within _rho_m of the
+        # centre): most pairs fail that cheap test, which the exact one implies.
+        near = []
+        for o in others:
+            radius = o.radius_m + o.margin_m + _ECHO_SLACK_M
+            centre = math.hypot(o.x_m - x_m, o.y_m - y_m)
+            near.append((o.x_m, o.y_m, radius, centre, radius + self._rho_m))
+        top = self.top_m
+        for k, (dx, dy, h) in enumerate(self._discs[: len(out)]):
+            r = out[k]
+            if r >= top:
                 continue
-            dx, dy, h = self._discs[k]
-            ox_k, oy_k = x_m + c * dx - s * dy, y_m + s * dx + c * dy
-            if self._explained(out[k], ox_k, oy_k, theta_rad + h, others[j], radii[j]):
-                out[k], done = self.top_m, k
+            ox, oy = x_m + c * dx - s * dy, y_m + s * dx + c * dy
+            if self._explained(r, ox, oy, theta_rad + h, near):
+                out[k] = top
         return out
 
     def _explained(
-        self, r: float, ox: float, oy: float, heading: float, o: RobotSighting, radius: float
+        self,
+        r: float,
+        ox: float,
+        oy: float,
+        heading: float,
+        near: Sequence[tuple[float, float, float, float, float]],
     ) -> bool:
-        """Whether robot ``o`` (its circle ``radius`` m) explains the reading ``r`` (m) of the
-        disc at (ox, oy) (m) looking along ``heading`` (rad): the scalar test."""
-        dist = math.hypot(o.x_m - ox, o.y_m - oy)
-        if not (dist - radius <= r <= dist + radius):
-            return False
-        if dist <= radius:
-            return True
-        bearing = abs(wrap_angle(math.atan2(o.y_m - oy, o.x_m - ox) - heading))
-        return bearing - math.asin(radius / dist) <= self.half_beam_rad
+        """Whether a robot of ``near`` explains the reading ``r`` (m) of the disc at (ox, oy)
+        (m) looking along ``heading`` (rad): the scalar test, robot by robot."""
+        for px, py, radius, centre, reach in near:
+            if abs(r - centre) > reach:
+                continue
+            dist = math.hypot(px - ox, py - oy)
+            if not (dist - radius <= r <= dist + radius):
+                continue
+            if dist <= radius:
+                return True
+            bearing = abs(wrap_angle(math.atan2(py - oy, px - ox) - heading))
+            if bearing - math.asin(radius / dist) <= self.half_beam_rad:
+                return True
+        return False
 
 
 def mask_robot_echoes(
