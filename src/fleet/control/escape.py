@@ -189,6 +189,8 @@ class ObstacleMemory:
         # No cell was seen before this (s): a lower bound of the cells' times.
         self._oldest_s = math.inf
         self.layers = _Layers(len(self._offsets))
+        # The grid's shape and the offsets' steps in it (see _mark).
+        self._flat: tuple[tuple[int, int], np.ndarray] = ((0, 0), np.zeros(0, dtype=np.int64))
 
     def cell(self, x_m: float, y_m: float) -> tuple[int, int]:
         """The grid cell of a point (m)."""
@@ -211,10 +213,17 @@ class ObstacleMemory:
             int(cj.min()) - reach,
             int(cj.max()) + reach,
         )
-        for layer, (di, dj) in enumerate(self._offsets):
-            ii = (ci[:, None] + di[None, :]).ravel() - layers.i0
-            jj = (cj[:, None] + dj[None, :]).ravel() - layers.j0
-            np.add.at(layers.a[layer], (ii, jj), delta)
+        _n_l, ni, nj = layers.a.shape
+        if self._flat[0] != (ni, nj):
+            # Every layer's offsets as steps in the flat grid (layer, i, j): one update.
+            self._flat = (
+                (ni, nj),
+                np.concatenate(
+                    [k * ni * nj + di * nj + dj for k, (di, dj) in enumerate(self._offsets)]
+                ),
+            )
+        base = (ci - layers.i0) * nj + (cj - layers.j0)
+        np.add.at(layers.a.reshape(-1), (base[:, None] + self._flat[1][None, :]).ravel(), delta)
 
     def add(self, keys: Iterable[tuple[int, int]], t_s: float) -> int:
         """Mark echo cells seen at ``t_s``; returns how many are new."""
@@ -336,7 +345,15 @@ class RoutePlanner:
                 strict=True,
             )
         )
-        if mem.cells:
+        # Only if the memory holds a cell where the beams' free stretches may go.
+        reach = cfg.echo_range_m + 1.0
+        if mem.cells and mem.layers.any_in(
+            0,
+            math.floor((x_m - reach) * inv),
+            math.floor((x_m + reach) * inv),
+            math.floor((y_m - reach) * inv),
+            math.floor((y_m + reach) * inv),
+        ):
             # Sample every beam centre at half cells, all beams at once.
             t = self._free_steps
             lengths = np.minimum(r, cfg.echo_range_m) - cfg.free_short_m
