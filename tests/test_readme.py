@@ -104,7 +104,8 @@ def subcommands(*command: str) -> tuple[str, ...]:
 @functools.cache
 def nested(command: str) -> tuple[str, ...]:
     """The subcommands of ``fleet COMMAND`` (``bench``'s, ``keys``'s), () when it has none."""
-    found = re.search(r"\{([a-z0-9_,-]+)\} \.\.\.", _usage_of((command,)))
+    # argparse may wrap the "..." onto the next line (a long list of subcommands).
+    found = re.search(r"\{([a-z0-9_,-]+)\}\s+\.\.\.", _usage_of((command,)))
     return tuple(found.group(1).split(",")) if found else ()
 
 
