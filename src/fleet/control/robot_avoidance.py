@@ -39,6 +39,8 @@ __all__ = ["EchoMask", "OrcaConfig", "RobotAvoidance", "hand_radius", "mask_robo
 # An echo within this distance (m) of another robot's enclosing circle is that robot (tuned:
 # sonar range noise and the 0.1 s between pose and scan).
 _ECHO_SLACK_M = 0.15
+# Slack (m) of a lower bound that leaves robots out before the exact test would.
+_ROUNDING_M = 1e-9
 
 
 @dataclass(frozen=True)
@@ -237,12 +239,17 @@ class RobotAvoidance:
         reach = max_speed_m_s * cfg.time_horizon_s
         lines = []
         for o in others:
-            oc, os_ = math.cos(o.theta_rad), math.sin(o.theta_rad)
-            o_hand = (o.x_m + hl * oc, o.y_m + hl * os_)
             radius = self.neighbour_radius(o)
             still = self.still(o)
             # Beside a robot standing still (passed like a box) see ``_beside_still_m``.
             own = self._beside_still_m if still else self.radius_m
+            # Hands are L from their centres: the centres' distance less 2 L bounds the hands'
+            # from below, so a robot far beyond the reach below is left out before the rest.
+            apart = math.hypot(o.x_m - x_m, o.y_m - y_m) - 2.0 * hl - radius - own
+            if apart > 2.0 * reach + _ROUNDING_M:
+                continue
+            oc, os_ = math.cos(o.theta_rad), math.sin(o.theta_rad)
+            o_hand = (o.x_m + hl * oc, o.y_m + hl * os_)
             gap = math.dist(hand, o_hand) - radius - own
             # Beyond twice what both can close within the horizon: no constraint to add.
             if gap > 2.0 * reach:
