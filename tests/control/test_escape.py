@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
 from fleet.control.escape import EscapeConfig, ObstacleMemory, RoutePlanner
@@ -31,6 +32,38 @@ def test_memory_counts_lethal_zones_and_forgets_them() -> None:
     mem.expire(6.5)
     assert not mem.covered((4, 3))
     assert not mem.cells
+
+
+def test_memory_zone_counts_match_counting_by_hand() -> None:
+    zones = (((0, 0), (1, 0), (0, -2)), ((-1, -1), (0, 0), (1, 1), (2, 2)))
+    mem = ObstacleMemory(0.1, 100.0, zones)
+    rng = np.random.default_rng(5)
+    held: set[tuple[int, int]] = set()
+    for t in range(200):
+        keys = [tuple(int(v) for v in rng.integers(-40, 40, 2)) for _ in range(3)]
+        mem.add(keys, float(t))
+        held |= set(keys)
+        gone = [k for k in held if rng.random() < 0.1]
+        mem.clear(gone)
+        held -= set(gone)
+    assert set(mem.cells) == held
+    for z, offsets in enumerate(zones):
+        want = {(i + di, j + dj) for i, j in held for di, dj in offsets}
+        for i in range(-45, 45):
+            for j in range(-45, 45):
+                assert mem.covered((i, j), z) == ((i, j) in want)
+
+
+def test_memory_grid_follows_the_cells_not_everywhere_they_were() -> None:
+    mem = ObstacleMemory(0.1, 5.0, (((0, 0), (1, 0)),))
+    for step in range(50):
+        x = 200 * step  # 20 m on each time: the old cells have expired
+        mem.add([(x, 0)], 10.0 * step)
+        mem.expire(10.0 * step)
+        assert mem.covered((x + 1, 0))
+        assert not mem.covered((x - 200, 0))
+        assert not mem.covered((x + 10_000, -10_000))  # far outside the grid
+    assert mem.layers.a.shape[1] < 300
 
 
 def test_clear_way_gives_the_goal_itself() -> None:
