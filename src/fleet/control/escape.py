@@ -228,7 +228,15 @@ class ObstacleMemory:
                 ),
             )
         base = (ci - layers.i0) * nj + (cj - layers.j0)
-        np.add.at(layers.a.reshape(-1), (base[:, None] + self._flat[1][None, :]).ravel(), delta)
+        flat = layers.a.reshape(-1)
+        steps = (base[:, None] + self._flat[1][None, :]).ravel()
+        if len(keys) == 1:
+            # One cell's marks are distinct cells: a plain indexed add (np.add.at, which
+            # handles repeats, costs ten times more).
+            flat[steps] += delta
+            return
+        where, times = np.unique(steps, return_counts=True)
+        flat[where] += (times * delta).astype(flat.dtype)
 
     def add(self, keys: Iterable[tuple[int, int]], t_s: float) -> int:
         """Mark echo cells seen at ``t_s``; returns how many are new."""
@@ -307,12 +315,6 @@ class RoutePlanner:
             np.zeros(0),
             np.zeros(0),
         )
-        self._disc_src: Sequence[tuple[float, float, float]] | None = None
-        self._disc_xy: tuple[np.ndarray, np.ndarray, list[float]] = (
-            np.zeros(0),
-            np.zeros(0),
-            [],
-        )
 
     def observe(
         self,
@@ -334,22 +336,19 @@ class RoutePlanner:
         mem = self.memory
         c, s = math.cos(theta_rad), math.sin(theta_rad)
         inv = 1.0 / cfg.cell_m
-        dx, dy, headings = self._disc_arrays(discs)
-        n = min(len(headings), len(ranges_m))
-        r = np.asarray(ranges_m[:n], dtype=float)
-        dx, dy, headings = dx[:n], dy[:n], headings[:n]
-        # All discs at once; the beam directions with math, as the scalar formulation did.
-        ox, oy = x_m + c * dx - s * dy, y_m + s * dx + c * dy
-        ux = np.array([math.cos(theta_rad + h) for h in headings])
-        uy = np.array([math.sin(theta_rad + h) for h in headings])
-        echo = r < min(max_range_m - 1e-6, cfg.echo_range_m)
-        hits = list(
-            zip(
-                np.floor((ox + r * ux) * inv)[echo].astype(np.int64).tolist(),
-                np.floor((oy + r * uy) * inv)[echo].astype(np.int64).tolist(),
-                strict=True,
-            )
-        )
+        hits: list[tuple[int, int]] = []
+        free_x: list[float] = []
+        free_y: list[float] = []
+        free_len: list[float] = []
+        # Disc by disc in Python: with 8 or 16 discs this beats numpy's per-call set-up.
+        for (dx, dy, h), r in zip(discs, ranges_m, strict=False):
+            ox, oy = x_m + c * dx - s * dy, y_m + s * dx + c * dy
+            ux, uy = math.cos(theta_rad + h), math.sin(theta_rad + h)
+            if r < min(max_range_m - 1e-6, cfg.echo_range_m):
+                hits.append((math.floor((ox + r * ux) * inv), math.floor((oy + r * uy) * inv)))
+            free_x.append(ox)
+            free_y.append(oy)
+            free_len.append(min(r, cfg.echo_range_m) - cfg.free_short_m)
         # Only if the memory holds a cell where the beams' free stretches may go.
         reach = cfg.echo_range_m + 1.0
         if mem.cells and mem.layers.any_in(
@@ -361,10 +360,10 @@ class RoutePlanner:
         ):
             # Sample every beam centre at half cells, all beams at once.
             t = self._free_steps
-            lengths = np.minimum(r, cfg.echo_range_m) - cfg.free_short_m
-            heads = theta_rad + np.array(headings)
-            px = ox[:, None] + np.cos(heads)[:, None] * t[None, :]
-            py = oy[:, None] + np.sin(heads)[:, None] * t[None, :]
+            lengths = np.array(free_len)
+            heads = theta_rad + np.array([h for _x, _y, h in discs[: len(free_len)]])
+            px = np.array(free_x)[:, None] + np.cos(heads)[:, None] * t[None, :]
+            py = np.array(free_y)[:, None] + np.sin(heads)[:, None] * t[None, :]
             keep = t[None, :] <= lengths[:, None]
             ii = np.floor(px[keep] * inv).astype(np.int64)
             jj = np.floor(py[keep] * inv).astype(np.int64)
@@ -376,19 +375,6 @@ class RoutePlanner:
         new = mem.add(hits, t_s)
         mem.expire(t_s)
         return new
-
-    def _disc_arrays(
-        self, discs: Sequence[tuple[float, float, float]]
-    ) -> tuple[np.ndarray, np.ndarray, list[float]]:
-        """The discs' x and y (m) as arrays and their headings (rad), kept for the same discs."""
-        if self._disc_src is not discs:
-            self._disc_src = discs
-            self._disc_xy = (
-                np.array([d[0] for d in discs], dtype=float),
-                np.array([d[1] for d in discs], dtype=float),
-                [d[2] for d in discs],
-            )
-        return self._disc_xy
 
     # ------------------------------------------------------------------ grids
     def _grids(
