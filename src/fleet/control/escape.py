@@ -111,15 +111,22 @@ class _Layers:
             return
         # Only the block that holds marks moves over: the grid follows the memory as the
         # robot drives on rather than growing to everywhere it has been.
-        used = self.a.any(axis=0)
-        rows, cols = np.flatnonzero(used.any(axis=1)), np.flatnonzero(used.any(axis=0))
-        if rows.shape[0]:
-            r0, r1, c0, c1 = int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
+        used = np.count_nonzero(self.a, axis=0)
+        rows = np.flatnonzero(np.count_nonzero(used, axis=1))
+        cols = np.flatnonzero(np.count_nonzero(used, axis=0))
+        held = (
+            (int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1)
+            if rows.shape[0]
+            else None
+        )
+        if held is not None:
+            r0, r1, c0, c1 = held
             i_lo, i_hi = min(i_lo, i0 + r0), max(i_hi, i0 + r1 - 1)
             j_lo, j_hi = min(j_lo, j0 + c0), max(j_hi, j0 + c1 - 1)
         pad = self._PAD
         grown = np.zeros((n_l, i_hi - i_lo + 1 + 2 * pad, j_hi - j_lo + 1 + 2 * pad), np.int16)
-        if rows.shape[0]:
+        if held is not None:
+            r0, r1, c0, c1 = held
             oi, oj = i0 + r0 - (i_lo - pad), j0 + c0 - (j_lo - pad)
             grown[:, oi : oi + r1 - r0, oj : oj + c1 - c0] = self.a[:, r0:r1, c0:c1]
         self.a, self.i0, self.j0 = grown, i_lo - pad, j_lo - pad
