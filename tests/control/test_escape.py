@@ -49,6 +49,7 @@ def test_memory_zone_counts_match_counting_by_hand() -> None:
     assert set(mem.cells) == held
     for z, offsets in enumerate(zones):
         want = {(i + di, j + dj) for i, j in held for di, dj in offsets}
+        assert mem.covering[z] == want
         for i in range(-45, 45):
             for j in range(-45, 45):
                 assert mem.covered((i, j), z) == ((i, j) in want)

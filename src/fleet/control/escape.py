@@ -201,6 +201,9 @@ class ObstacleMemory:
         # No cell was seen before this (s): a lower bound of the cells' times.
         self._oldest_s = math.inf
         self.layers = _Layers(len(self._offsets))
+        # The cells zones 0 and 1 cover, as sets too: a lookup one at a time is a set's
+        # (segment_clear samples cell by cell and mostly stops early).
+        self.covering: tuple[set[tuple[int, int]], set[tuple[int, int]]] = (set(), set())
         # The grid's shape and the offsets' steps in it (see _mark).
         self._flat: tuple[tuple[int, int], np.ndarray] = ((0, 0), np.zeros(0, dtype=np.int64))
 
@@ -240,10 +243,25 @@ class ObstacleMemory:
         if len(keys) == 1:
             # One cell's marks are distinct cells: a plain indexed add (np.add.at, which
             # handles repeats, costs ten times more).
-            flat[steps] += delta
-            return
-        where, times = np.unique(steps, return_counts=True)
-        flat[where] += (times * delta).astype(flat.dtype)
+            where, added = steps, delta
+        else:
+            where, times = np.unique(steps, return_counts=True)
+            added = (times * delta).astype(flat.dtype)
+        flat[where] += added
+        # Cells of the lethal and sight zones that came to be or ceased to be covered.
+        now = flat[where]
+        crossed = where[now == added] if delta > 0 else where[now == 0]
+        layer, rest = np.divmod(crossed, ni * nj)
+        ii, jj = np.divmod(rest, nj)
+        for zone in (0, 1):
+            pick = layer == zone + 1
+            cells = zip(
+                (ii[pick] + layers.i0).tolist(), (jj[pick] + layers.j0).tolist(), strict=True
+            )
+            if delta > 0:
+                self.covering[zone].update(cells)
+            else:
+                self.covering[zone].difference_update(cells)
 
     def add(self, keys: Iterable[tuple[int, int]], t_s: float) -> int:
         """Mark echo cells seen at ``t_s``; returns how many are new."""
@@ -487,10 +505,13 @@ class RoutePlanner:
         if zone and mem.layers.get(layer, math.floor(a[0] * inv), math.floor(a[1] * inv)):
             # Starting inside the sight zone (close to a wall): the lethal zone is the test.
             layer = 1
-        k = np.arange(1, n + 1, dtype=float)
-        ii = np.floor((a[0] + k * dx) * inv).astype(np.int64)
-        jj = np.floor((a[1] + k * dy) * inv).astype(np.int64)
-        return not np.count_nonzero(mem.layers.any(layer, ii, jj))
+        # Sample by sample, stopping at the first covered one (a block is usually near; a
+        # set lookup beats numpy's set-up for such short runs).
+        covering = mem.covering[layer - 1]
+        for k in range(1, n + 1):
+            if (math.floor((a[0] + k * dx) * inv), math.floor((a[1] + k * dy) * inv)) in covering:
+                return False
+        return True
 
     def _route_xy(self, route: Route) -> tuple[np.ndarray, np.ndarray]:
         """The route's points (m) as x and y arrays, kept while it is the route."""
