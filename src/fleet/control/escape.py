@@ -36,6 +36,8 @@ __all__ = ["EscapeConfig", "ObstacleMemory", "Route", "RoutePlanner"]
 _SQRT2 = math.sqrt(2.0)
 # Extra cost (cells) of each step between lethal cells: leaving them is allowed, dearly (tuned).
 _LEAVE_LETHAL_COST = 50.0
+# A segment's samples checked one by one before the rest go as one array expression.
+_SCALAR_SAMPLES = 64
 _NEIGHBOURS = (
     (1, 0, 1.0),
     (-1, 0, 1.0),
@@ -505,13 +507,19 @@ class RoutePlanner:
         if zone and mem.layers.get(layer, math.floor(a[0] * inv), math.floor(a[1] * inv)):
             # Starting inside the sight zone (close to a wall): the lethal zone is the test.
             layer = 1
-        # Sample by sample, stopping at the first covered one (a block is usually near; a
-        # set lookup beats numpy's set-up for such short runs).
+        # The first samples one by one, stopping at the first covered one (a block is
+        # usually near; a set lookup beats numpy's set-up for such short runs); the rest of a
+        # long segment (a far goal) as one array expression.
         covering = mem.covering[layer - 1]
-        for k in range(1, n + 1):
+        for k in range(1, min(n, _SCALAR_SAMPLES) + 1):
             if (math.floor((a[0] + k * dx) * inv), math.floor((a[1] + k * dy) * inv)) in covering:
                 return False
-        return True
+        if n <= _SCALAR_SAMPLES:
+            return True
+        k = np.arange(_SCALAR_SAMPLES + 1, n + 1, dtype=float)
+        ii = np.floor((a[0] + k * dx) * inv).astype(np.int64)
+        jj = np.floor((a[1] + k * dy) * inv).astype(np.int64)
+        return not np.count_nonzero(mem.layers.any(layer, ii, jj))
 
     def _route_xy(self, route: Route) -> tuple[np.ndarray, np.ndarray]:
         """The route's points (m) as x and y arrays, kept while it is the route."""
