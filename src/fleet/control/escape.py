@@ -36,6 +36,8 @@ __all__ = ["EscapeConfig", "ObstacleMemory", "Route", "RoutePlanner"]
 _SQRT2 = math.sqrt(2.0)
 # Extra cost (cells) of each step between lethal cells: leaving them is allowed, dearly (tuned).
 _LEAVE_LETHAL_COST = 50.0
+# A segment's samples checked one by one before the rest go as one array expression.
+_SCALAR_SAMPLES = 64
 _NEIGHBOURS = (
     (1, 0, 1.0),
     (-1, 0, 1.0),
@@ -91,13 +93,95 @@ class EscapeConfig:
     free_short_m: float = 0.25
 
 
+class _Layers:
+    """Per-cell counters on a dense grid (layers x cells) that grows to hold every cell it is
+    given; a cell outside reads 0."""
+
+    # Cells added on each side when the grid grows (a robot drives on: fewer regrowths).
+    _PAD = 32
+
+    def __init__(self, n_layers: int) -> None:
+        self.i0 = self.j0 = 0
+        self.a = np.zeros((n_layers, 0, 0), dtype=np.int16)
+
+    def hold(self, i_lo: int, i_hi: int, j_lo: int, j_hi: int) -> None:
+        """Grow the grid to hold cells i_lo..i_hi x j_lo..j_hi (inclusive) off its edge."""
+        n_l, ni, nj = self.a.shape
+        i0, j0 = self.i0, self.j0
+        # Strictly inside: the edge cells stay unmarked (see :meth:`any`).
+        if ni and i0 < i_lo and i_hi < i0 + ni - 1 and j0 < j_lo and j_hi < j0 + nj - 1:
+            return
+        # Only the block that holds marks moves over: the grid follows the memory as the
+        # robot drives on rather than growing to everywhere it has been.
+        used = np.count_nonzero(self.a, axis=0)
+        rows = np.flatnonzero(np.count_nonzero(used, axis=1))
+        cols = np.flatnonzero(np.count_nonzero(used, axis=0))
+        held = (
+            (int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1)
+            if rows.shape[0]
+            else None
+        )
+        if held is not None:
+            r0, r1, c0, c1 = held
+            i_lo, i_hi = min(i_lo, i0 + r0), max(i_hi, i0 + r1 - 1)
+            j_lo, j_hi = min(j_lo, j0 + c0), max(j_hi, j0 + c1 - 1)
+        pad = self._PAD
+        grown = np.zeros((n_l, i_hi - i_lo + 1 + 2 * pad, j_hi - j_lo + 1 + 2 * pad), np.int16)
+        if held is not None:
+            r0, r1, c0, c1 = held
+            oi, oj = i0 + r0 - (i_lo - pad), j0 + c0 - (j_lo - pad)
+            grown[:, oi : oi + r1 - r0, oj : oj + c1 - c0] = self.a[:, r0:r1, c0:c1]
+        self.a, self.i0, self.j0 = grown, i_lo - pad, j_lo - pad
+
+    def get(self, layer: int, i: int, j: int) -> int:
+        """The counter of cell (i, j)."""
+        i, j = i - self.i0, j - self.j0
+        ni, nj = self.a.shape[1:]
+        return int(self.a[layer, i, j]) if 0 <= i < ni and 0 <= j < nj else 0
+
+    def any(self, layer: int, ii: np.ndarray, jj: np.ndarray) -> np.ndarray:
+        """Per cell (ii[k], jj[k]): its counter is not 0.
+
+        Cells outside are looked up on the grid's edge, which holds no marks (the grid keeps
+        ``_PAD`` cells round every mark), so they read 0 as they should.
+        """
+        ni, nj = self.a.shape[1:]
+        if not ni:
+            return np.zeros(ii.shape, dtype=bool)
+        # ufuncs, not np.clip (whose Python wrapper costs more than the lookup).
+        ci = np.minimum(np.maximum(ii - self.i0, 0), ni - 1)
+        cj = np.minimum(np.maximum(jj - self.j0, 0), nj - 1)
+        return self.a[layer][ci, cj] != 0
+
+    def any_in(self, layer: int, i_lo: int, i_hi: int, j_lo: int, j_hi: int) -> bool:
+        """Whether a cell of i_lo..i_hi x j_lo..j_hi (inclusive) has a counter not 0."""
+        ni, nj = self.a.shape[1:]
+        a_i, b_i = max(i_lo - self.i0, 0), min(i_hi + 1 - self.i0, ni)
+        a_j, b_j = max(j_lo - self.j0, 0), min(j_hi + 1 - self.j0, nj)
+        return a_i < b_i and a_j < b_j and bool(np.count_nonzero(self.a[layer, a_i:b_i, a_j:b_j]))
+
+    def window(self, layer: int, lo: tuple[int, int], shape: tuple[int, int]) -> np.ndarray:
+        """Which cells of the window of ``shape`` from cell ``lo`` have a counter not 0."""
+        out = np.zeros(shape, dtype=bool)
+        ni, nj = self.a.shape[1:]
+        a_i, a_j = max(lo[0], self.i0), max(lo[1], self.j0)
+        b_i = min(lo[0] + shape[0], self.i0 + ni)
+        b_j = min(lo[1] + shape[1], self.j0 + nj)
+        if a_i < b_i and a_j < b_j:
+            out[a_i - lo[0] : b_i - lo[0], a_j - lo[1] : b_j - lo[1]] = (
+                self.a[layer, a_i - self.i0 : b_i - self.i0, a_j - self.j0 : b_j - self.j0] != 0
+            )
+        return out
+
+
 class ObstacleMemory:
     """Echo cells in the odometry frame (cell -> time last seen, s), and their lethal zone.
 
     ``zones`` are sets of cell offsets around an echo cell, e.g. where a robot's centre may not
     go (lethal) and where its straight lines should not pass (clear sight); the memory keeps,
-    per zone and cell, how many echo cells cover it, so that a lookup costs one dictionary
-    access whatever the robot's size.
+    per zone and cell, how many echo cells cover it (a dense grid, layer 0 the echo cells
+    themselves), so that a lookup costs one array access whatever the robot's size, and many
+    lookups one array expression.
     """
 
     def __init__(
@@ -110,8 +194,20 @@ class ObstacleMemory:
         self.cells: dict[tuple[int, int], float] = {}
         # Bumped whenever a cell appears or goes, so that callers can cache their checks.
         self.version = 0
-        self._zones = zones
-        self._counts: tuple[dict[tuple[int, int], int], ...] = tuple({} for _ in zones)
+        # Per layer (0: the cells, then one per zone), the offsets of an echo cell's marks.
+        self._offsets = tuple(
+            (np.array([di for di, _ in z], dtype=np.int64), np.array([dj for _, dj in z], np.int64))
+            for z in (((0, 0),), *zones)
+        )
+        self._reach = max((max(abs(di), abs(dj)) for z in zones for di, dj in z), default=0)
+        # No cell was seen before this (s): a lower bound of the cells' times.
+        self._oldest_s = math.inf
+        self.layers = _Layers(len(self._offsets))
+        # The cells zones 0 and 1 cover, as sets too: a lookup one at a time is a set's
+        # (segment_clear samples cell by cell and mostly stops early).
+        self.covering: tuple[set[tuple[int, int]], set[tuple[int, int]]] = (set(), set())
+        # The grid's shape and the offsets' steps in it (see _mark).
+        self._flat: tuple[tuple[int, int], np.ndarray] = ((0, 0), np.zeros(0, dtype=np.int64))
 
     def cell(self, x_m: float, y_m: float) -> tuple[int, int]:
         """The grid cell of a point (m)."""
@@ -120,48 +216,87 @@ class ObstacleMemory:
 
     def covered(self, key: tuple[int, int], zone: int = 0) -> bool:
         """Whether cell ``key`` lies in zone ``zone`` of some echo cell."""
-        return key in self._counts[zone]
+        return self.layers.get(zone + 1, key[0], key[1]) != 0
+
+    def _mark(self, keys: list[tuple[int, int]], delta: int) -> None:
+        """Add ``delta`` to every layer's marks of the echo cells ``keys``."""
+        ci = np.array([k[0] for k in keys], dtype=np.int64)
+        cj = np.array([k[1] for k in keys], dtype=np.int64)
+        reach = self._reach
+        layers = self.layers
+        layers.hold(
+            int(ci.min()) - reach,
+            int(ci.max()) + reach,
+            int(cj.min()) - reach,
+            int(cj.max()) + reach,
+        )
+        _n_l, ni, nj = layers.a.shape
+        if self._flat[0] != (ni, nj):
+            # Every layer's offsets as steps in the flat grid (layer, i, j): one update.
+            self._flat = (
+                (ni, nj),
+                np.concatenate(
+                    [k * ni * nj + di * nj + dj for k, (di, dj) in enumerate(self._offsets)]
+                ),
+            )
+        base = (ci - layers.i0) * nj + (cj - layers.j0)
+        flat = layers.a.reshape(-1)
+        steps = (base[:, None] + self._flat[1][None, :]).ravel()
+        if len(keys) == 1:
+            # One cell's marks are distinct cells: a plain indexed add (np.add.at, which
+            # handles repeats, costs ten times more).
+            where, added = steps, delta
+        else:
+            where, times = np.unique(steps, return_counts=True)
+            added = (times * delta).astype(flat.dtype)
+        flat[where] += added
+        # Cells of the lethal and sight zones that came to be or ceased to be covered.
+        now = flat[where]
+        crossed = where[now == added] if delta > 0 else where[now == 0]
+        layer, rest = np.divmod(crossed, ni * nj)
+        ii, jj = np.divmod(rest, nj)
+        for zone in (0, 1):
+            pick = layer == zone + 1
+            cells = zip(
+                (ii[pick] + layers.i0).tolist(), (jj[pick] + layers.j0).tolist(), strict=True
+            )
+            if delta > 0:
+                self.covering[zone].update(cells)
+            else:
+                self.covering[zone].difference_update(cells)
 
     def add(self, keys: Iterable[tuple[int, int]], t_s: float) -> int:
         """Mark echo cells seen at ``t_s``; returns how many are new."""
-        new = 0
         cells = self.cells
+        self._oldest_s = min(self._oldest_s, t_s)
+        fresh = []
         for key in keys:
             if key not in cells:
-                new += 1
-                i, j = key
-                for offsets, counts in zip(self._zones, self._counts, strict=True):
-                    for di, dj in offsets:
-                        k = (i + di, j + dj)
-                        counts[k] = counts.get(k, 0) + 1
+                fresh.append(key)
             cells[key] = t_s
-        if new:
+        if fresh:
+            self._mark(fresh, 1)
             self.version += 1
-        return new
+        return len(fresh)
 
     def clear(self, keys: Iterable[tuple[int, int]]) -> None:
         """Forget cells (seen through, or too old)."""
         cells = self.cells
-        for key in keys:
-            if cells.pop(key, None) is None:
-                continue
-            self.version += 1
-            i, j = key
-            for offsets, counts in zip(self._zones, self._counts, strict=True):
-                for di, dj in offsets:
-                    k = (i + di, j + dj)
-                    n = counts[k] - 1
-                    if n:
-                        counts[k] = n
-                    else:
-                        del counts[k]
+        gone = [key for key in keys if cells.pop(key, None) is not None]
+        if gone:
+            self._mark(gone, -1)
+            self.version += len(gone)
 
     def expire(self, t_s: float) -> None:
         """Forget cells not seen for ``memory_s``."""
         old = t_s - self.memory_s
+        if old <= self._oldest_s:
+            # No cell is older (cells' times only grow): no need to look at each.
+            return
         stale = [k for k, t in self.cells.items() if t < old]
         if stale:
             self.clear(stale)
+        self._oldest_s = min(self.cells.values(), default=math.inf)
 
 
 @dataclass(frozen=True)
@@ -192,7 +327,8 @@ class RoutePlanner:
         # Subgoals are chosen so that the straight line to them keeps the body and the rules'
         # goal-visible corridor clear of echoes: the rules then drive there with P control.
         self._sight = _disc_offsets(radius_m + config.sight_m, c)
-        self.memory = ObstacleMemory(c, config.memory_s, (self._lethal, self._sight))
+        # Zones 0 lethal, 1 clear sight, 2 comfort (the cost grid's).
+        self.memory = ObstacleMemory(c, config.memory_s, (self._lethal, self._sight, self._comfort))
         self.route: Route | None = None
         self._goal: tuple[float, float] | None = None
         self._discs: tuple[tuple[float, float, float], ...] = ()
@@ -201,6 +337,11 @@ class RoutePlanner:
         self._route_cache: tuple[object, ...] | None = None
         step = 0.5 * c
         self._free_steps = np.arange(step, config.echo_range_m + step, step)
+        self._route_arrays: tuple[Route | None, np.ndarray, np.ndarray] = (
+            None,
+            np.zeros(0),
+            np.zeros(0),
+        )
 
     def observe(
         self,
@@ -226,6 +367,7 @@ class RoutePlanner:
         free_x: list[float] = []
         free_y: list[float] = []
         free_len: list[float] = []
+        # Disc by disc in Python: with 8 or 16 discs this beats numpy's per-call set-up.
         for (dx, dy, h), r in zip(discs, ranges_m, strict=False):
             ox, oy = x_m + c * dx - s * dy, y_m + s * dx + c * dy
             ux, uy = math.cos(theta_rad + h), math.sin(theta_rad + h)
@@ -234,7 +376,15 @@ class RoutePlanner:
             free_x.append(ox)
             free_y.append(oy)
             free_len.append(min(r, cfg.echo_range_m) - cfg.free_short_m)
-        if mem.cells:
+        # Only if the memory holds a cell where the beams' free stretches may go.
+        reach = cfg.echo_range_m + 1.0
+        if mem.cells and mem.layers.any_in(
+            0,
+            math.floor((x_m - reach) * inv),
+            math.floor((x_m + reach) * inv),
+            math.floor((y_m - reach) * inv),
+            math.floor((y_m + reach) * inv),
+        ):
             # Sample every beam centre at half cells, all beams at once.
             t = self._free_steps
             lengths = np.array(free_len)
@@ -242,10 +392,13 @@ class RoutePlanner:
             px = np.array(free_x)[:, None] + np.cos(heads)[:, None] * t[None, :]
             py = np.array(free_y)[:, None] + np.sin(heads)[:, None] * t[None, :]
             keep = t[None, :] <= lengths[:, None]
-            ii = np.floor(px[keep] * inv).astype(np.int64).tolist()
-            jj = np.floor(py[keep] * inv).astype(np.int64).tolist()
-            seen_free = set(zip(ii, jj, strict=True)) - set(hits)
-            mem.clear([k for k in seen_free if k in mem.cells])
+            ii = np.floor(px[keep] * inv).astype(np.int64)
+            jj = np.floor(py[keep] * inv).astype(np.int64)
+            # Only the cells the memory holds matter: found with one array lookup.
+            held = mem.layers.any(0, ii, jj)
+            if np.count_nonzero(held):
+                seen_free = set(zip(ii[held].tolist(), jj[held].tolist(), strict=True))
+                mem.clear(seen_free - set(hits))
         new = mem.add(hits, t_s)
         mem.expire(t_s)
         return new
@@ -271,15 +424,9 @@ class RoutePlanner:
                 cost[d2 < (r + comfort) ** 2] = 1.0 + self.config.comfort_cost
         if not self.memory.cells:
             return lethal, cost
-        pts = np.array(list(self.memory.cells), dtype=np.int64) - np.array(lo)
-        for offsets, mark in ((self._comfort, "comfort"), (self._lethal, "lethal")):
-            for di, dj in offsets:
-                ii, jj = pts[:, 0] + di, pts[:, 1] + dj
-                ok = (ii >= 0) & (ii < shape[0]) & (jj >= 0) & (jj < shape[1])
-                if mark == "lethal":
-                    lethal[ii[ok], jj[ok]] = True
-                else:
-                    cost[ii[ok], jj[ok]] = 1.0 + self.config.comfort_cost
+        layers = self.memory.layers
+        cost[layers.window(3, lo, shape)] = 1.0 + self.config.comfort_cost
+        lethal |= layers.window(1, lo, shape)
         return lethal, cost
 
     def set_discs(self, discs: Sequence[tuple[float, float, float]]) -> None:
@@ -314,15 +461,19 @@ class RoutePlanner:
         if not cells:
             return
         c = self.config.cell_m
+        layers = self.memory.layers
         gone = []
         for x, y, r in circles:
             i0, i1 = math.floor((x - r) / c), math.floor((x + r) / c)
             j0, j1 = math.floor((y - r) / c), math.floor((y + r) / c)
+            if not layers.any_in(0, i0, i1, j0, j1):
+                continue
+            box = layers.window(0, (i0, j0), (i1 - i0 + 1, j1 - j0 + 1))
+            di, dj = box.nonzero()
             gone.extend(
                 (i, j)
-                for i in range(i0, i1 + 1)
-                for j in range(j0, j1 + 1)
-                if (i, j) in cells and ((i + 0.5) * c - x) ** 2 + ((j + 0.5) * c - y) ** 2 <= r * r
+                for i, j in zip((di + i0).tolist(), (dj + j0).tolist(), strict=True)
+                if ((i + 0.5) * c - x) ** 2 + ((j + 0.5) * c - y) ** 2 <= r * r
             )
         self.memory.clear(gone)
 
@@ -352,14 +503,50 @@ class RoutePlanner:
         n = max(1, math.ceil(length / (0.5 * self.config.cell_m)))
         inv = 1.0 / self.config.cell_m
         dx, dy = (b[0] - a[0]) / n, (b[1] - a[1]) / n
-        counts = mem._counts[zone]
-        if zone and (math.floor(a[0] * inv), math.floor(a[1] * inv)) in counts:
+        layer = zone + 1
+        if zone and mem.layers.get(layer, math.floor(a[0] * inv), math.floor(a[1] * inv)):
             # Starting inside the sight zone (close to a wall): the lethal zone is the test.
-            counts = mem._counts[0]
-        for k in range(1, n + 1):
-            if (math.floor((a[0] + k * dx) * inv), math.floor((a[1] + k * dy) * inv)) in counts:
+            layer = 1
+        # The first samples one by one, stopping at the first covered one (a block is
+        # usually near; a set lookup beats numpy's set-up for such short runs); the rest of a
+        # long segment (a far goal) as one array expression.
+        covering = mem.covering[layer - 1]
+        for k in range(1, min(n, _SCALAR_SAMPLES) + 1):
+            if (math.floor((a[0] + k * dx) * inv), math.floor((a[1] + k * dy) * inv)) in covering:
                 return False
-        return True
+        if n <= _SCALAR_SAMPLES:
+            return True
+        k = np.arange(_SCALAR_SAMPLES + 1, n + 1, dtype=float)
+        ii = np.floor((a[0] + k * dx) * inv).astype(np.int64)
+        jj = np.floor((a[1] + k * dy) * inv).astype(np.int64)
+        return not np.count_nonzero(mem.layers.any(layer, ii, jj))
+
+    def _route_xy(self, route: Route) -> tuple[np.ndarray, np.ndarray]:
+        """The route's points (m) as x and y arrays, kept while it is the route."""
+        if self._route_arrays[0] is not route:
+            pts = np.array(route.points, dtype=float).reshape(-1, 2)
+            self._route_arrays = (route, pts[:, 0].copy(), pts[:, 1].copy())
+        return self._route_arrays[1], self._route_arrays[2]
+
+    def _route_clear(self, route: Route) -> bool:
+        """No point of the route (but the first) has become lethal since it was planned."""
+        xs, ys = self._route_xy(route)
+        inv = 1.0 / self.config.cell_m  # the memory's own inverse, as blocked() uses
+        ii = np.floor(xs[1:] * inv).astype(np.int64)
+        jj = np.floor(ys[1:] * inv).astype(np.int64)
+        if np.count_nonzero(self.memory.layers.any(1, ii, jj)):
+            return False
+        return not (self._discs and any(self._in_disc(x, y) for x, y in route.points[1:]))
+
+    def _nearest(self, route: Route, position: tuple[float, float]) -> int:
+        """Index of the route point nearest ``position`` (the first of equals, by math.dist):
+        numpy finds the few within rounding of the nearest, math.dist decides among them."""
+        xs, ys = self._route_xy(route)
+        ex, ey = xs - position[0], ys - position[1]
+        dist = np.sqrt(ex * ex + ey * ey)
+        pts = route.points
+        near = np.flatnonzero(dist <= dist.min() + 1e-9).tolist()
+        return min(near, key=lambda k: math.dist(pts[k], position))
 
     # ------------------------------------------------------------------ planning
     def plan(self, start: tuple[float, float], goal: tuple[float, float], t_s: float) -> Route:
@@ -440,11 +627,11 @@ class RoutePlanner:
         near = 0
         if route is not None and not stale:
             if self._route_cache != (*state, id(route)):
-                stale = not _route_clear(self, route)
+                stale = not self._route_clear(route)
                 self._route_cache = (*state, id(route))
             if not stale:
                 pts = route.points
-                near = min(range(len(pts)), key=lambda k: math.dist(pts[k], position))
+                near = self._nearest(route, position)
                 stale = math.dist(pts[near], position) > cfg.stray_m
         if route is None or stale:
             route = self.plan(position, goal, t_s)
@@ -479,11 +666,6 @@ def _segment_point_distance(
     return math.hypot(a[0] + t * ux - p[0], a[1] + t * uy - p[1])
 
 
-def _route_clear(planner: RoutePlanner, route: Route) -> bool:
-    """No point of the route has become lethal since it was planned."""
-    return not any(planner.blocked(x, y) for x, y in route.points[1:])
-
-
 def _disc_offsets(radius_m: float, cell_m: float) -> tuple[tuple[int, int], ...]:
     """Cell offsets within ``radius_m`` of a cell (cell centres, m)."""
     r = math.ceil(radius_m / cell_m)
@@ -504,53 +686,62 @@ def _astar(
 ) -> list[tuple[int, int]]:
     """8-connected A* from ``start`` toward ``goal``; lethal cells are entered only from lethal
     cells (so a robot already too close may leave). Without a route, the path to the expanded
-    cell nearest the goal."""
+    cell nearest the goal.
+
+    Cells are flat indices i * n_j + j (ordered as the (i, j) pairs, so that ties in the heap
+    break as they would on the pairs) with flat lists for the costs, the parents and the closed
+    set: the same search, without a tuple and a dictionary lookup per neighbour.
+    """
     n_i, n_j = lethal.shape
     gi, gj = goal
-    lethal_l = lethal.tolist()
-    cost_l = cost.tolist()
-    best_g: dict[tuple[int, int], float] = {start: 0.0}
-    parent: dict[tuple[int, int], tuple[int, int]] = {}
-    heap = [(math.hypot(start[0] - gi, start[1] - gj), 0.0, start)]
-    nearest, nearest_h = start, math.inf
-    closed: set[tuple[int, int]] = set()
+    lethal_l = lethal.ravel().tolist()
+    cost_l = cost.ravel().tolist()
+    n_cells = n_i * n_j
+    best_g = [math.inf] * n_cells
+    parent = [-1] * n_cells
+    closed = bytearray(n_cells)
+    start_k, goal_k = start[0] * n_j + start[1], gi * n_j + gj
+    best_g[start_k] = 0.0
+    heap = [(math.hypot(start[0] - gi, start[1] - gj), 0.0, start_k)]
+    nearest, nearest_h = start_k, math.inf
+    hypot, push, pop = math.hypot, heapq.heappush, heapq.heappop
     for _ in range(max_expansions):
         if not heap:
             break
-        _f, g_cost, cur = heapq.heappop(heap)
-        if cur in closed:
+        _f, g_cost, cur = pop(heap)
+        if closed[cur]:
             continue
-        closed.add(cur)
-        ci, cj = cur
-        h = math.hypot(ci - gi, cj - gj)
+        closed[cur] = 1
+        ci, cj = divmod(cur, n_j)
+        h = hypot(ci - gi, cj - gj)
         if h < nearest_h:
             nearest, nearest_h = cur, h
-        if cur == goal:
+        if cur == goal_k:
             break
-        from_lethal = lethal_l[ci][cj]
+        from_lethal = lethal_l[cur]
         for di, dj, step in _NEIGHBOURS:
             ni, nj = ci + di, cj + dj
             if not (0 <= ni < n_i and 0 <= nj < n_j):
                 continue
-            nxt = (ni, nj)
-            if nxt in closed:
+            nxt = ni * n_j + nj
+            if closed[nxt]:
                 continue
-            if lethal_l[ni][nj]:
+            if lethal_l[nxt]:
                 if not from_lethal:
                     continue
                 extra = _LEAVE_LETHAL_COST
             else:
                 extra = 0.0
-            ng = g_cost + step * cost_l[ni][nj] + extra
-            if ng < best_g.get(nxt, math.inf):
+            ng = g_cost + step * cost_l[nxt] + extra
+            if ng < best_g[nxt]:
                 best_g[nxt] = ng
                 parent[nxt] = cur
-                heapq.heappush(heap, (ng + math.hypot(ni - gi, nj - gj), ng, nxt))
+                push(heap, (ng + hypot(ni - gi, nj - gj), ng, nxt))
     path = [nearest]
-    for _ in range(n_i * n_j):
+    for _ in range(n_cells):
         node = path[-1]
-        if node == start:
+        if node == start_k:
             break
         path.append(parent[node])
     path.reverse()
-    return path
+    return [divmod(k, n_j) for k in path]

@@ -19,6 +19,8 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numpy as np
+
 from fleet.control.errors import ControlError
 from fleet.control.models import RobotModel
 from fleet.control.neighbours import RobotSighting
@@ -32,11 +34,13 @@ from fleet.control.orca import (
 from fleet.control.position import unicycle_to_hand_velocity
 from fleet.schemas.geometry import Pose2D, wrap_angle
 
-__all__ = ["OrcaConfig", "RobotAvoidance", "hand_radius", "mask_robot_echoes"]
+__all__ = ["EchoMask", "OrcaConfig", "RobotAvoidance", "hand_radius", "mask_robot_echoes"]
 
 # An echo within this distance (m) of another robot's enclosing circle is that robot (tuned:
 # sonar range noise and the 0.1 s between pose and scan).
 _ECHO_SLACK_M = 0.15
+# Slack (m) of a lower bound that leaves robots out before the exact test would.
+_ROUNDING_M = 1e-9
 
 
 @dataclass(frozen=True)
@@ -61,6 +65,80 @@ class OrcaConfig:
     max_turn_rad_s: float = 1.5
 
 
+class EchoMask:
+    """:func:`mask_robot_echoes` for one model, its disc geometry worked out once (as floats:
+    indexing the model's arrays per disc and robot cost more than the test itself).
+
+    Scalar on purpose: numpy over 16 discs x a dozen robots measured slower (its per-call
+    set-up), even as a broad phase before the scalar test (``fleet bench step``).
+    """
+
+    def __init__(self, model: RobotModel) -> None:
+        self.top_m = model.sonar_max_m
+        self.half_beam_rad = 0.5 * model.sonar_beam_rad
+        xy = np.asarray(model.sonar_xy_m, dtype=float).reshape(-1, 2)
+        self._discs = [
+            (float(dx), float(dy), float(h))
+            for dx, dy, h in zip(xy[:, 0], xy[:, 1], model.sonar_heading_rad, strict=True)
+        ]
+        # Farthest disc from the centre (m), and a little for rounding.
+        self._rho_m = max((math.hypot(dx, dy) for dx, dy, _h in self._discs), default=0.0) + 1e-6
+
+    def mask(
+        self,
+        ranges_m: Sequence[float],
+        x_m: float,
+        y_m: float,
+        theta_rad: float,
+        others: Sequence[RobotSighting],
+    ) -> list[float]:
+        """``ranges_m`` with every disc whose echo another robot explains set to max range."""
+        out = list(ranges_m)
+        if not others:
+            return out
+        c, s = math.cos(theta_rad), math.sin(theta_rad)
+        # Per robot: position, radius, distance from this robot's centre and how far a
+        # reading may be from that distance and still meet it (a disc is within _rho_m of the
+        # centre): most pairs fail that cheap test, which the exact one implies.
+        near = []
+        for o in others:
+            radius = o.radius_m + o.margin_m + _ECHO_SLACK_M
+            centre = math.hypot(o.x_m - x_m, o.y_m - y_m)
+            near.append((o.x_m, o.y_m, radius, centre, radius + self._rho_m))
+        top = self.top_m
+        for k, (dx, dy, h) in enumerate(self._discs[: len(out)]):
+            r = out[k]
+            if r >= top:
+                continue
+            ox, oy = x_m + c * dx - s * dy, y_m + s * dx + c * dy
+            if self._explained(r, ox, oy, theta_rad + h, near):
+                out[k] = top
+        return out
+
+    def _explained(
+        self,
+        r: float,
+        ox: float,
+        oy: float,
+        heading: float,
+        near: Sequence[tuple[float, float, float, float, float]],
+    ) -> bool:
+        """Whether a robot of ``near`` explains the reading ``r`` (m) of the disc at (ox, oy)
+        (m) looking along ``heading`` (rad): the scalar test, robot by robot."""
+        for px, py, radius, centre, reach in near:
+            if abs(r - centre) > reach:
+                continue
+            dist = math.hypot(px - ox, py - oy)
+            if not (dist - radius <= r <= dist + radius):
+                continue
+            if dist <= radius:
+                return True
+            bearing = abs(wrap_angle(math.atan2(py - oy, px - ox) - heading))
+            if bearing - math.asin(radius / dist) <= self.half_beam_rad:
+                return True
+        return False
+
+
 def mask_robot_echoes(
     ranges_m: Sequence[float],
     x_m: float,
@@ -75,32 +153,9 @@ def mask_robot_echoes(
     margin and the slack) meets the disc's beam (its full width: the sonar reports the nearest
     surface anywhere in the cone) at the range read. ``others`` must already be extrapolated
     to the scan's time. A static obstacle behind the other robot is hidden by it anyway.
+    (:class:`EchoMask` keeps the model's geometry for many calls.)
     """
-    out = list(ranges_m)
-    if not others:
-        return out
-    c, s = math.cos(theta_rad), math.sin(theta_rad)
-    top = model.sonar_max_m
-    half_beam = 0.5 * model.sonar_beam_rad
-    for k, r in enumerate(out):
-        if r >= top:
-            continue
-        dx, dy = float(model.sonar_xy_m[k, 0]), float(model.sonar_xy_m[k, 1])
-        ox, oy = x_m + c * dx - s * dy, y_m + s * dx + c * dy
-        heading = theta_rad + float(model.sonar_heading_rad[k])
-        for o in others:
-            radius = o.radius_m + o.margin_m + _ECHO_SLACK_M
-            dist = math.hypot(o.x_m - ox, o.y_m - oy)
-            if not (dist - radius <= r <= dist + radius):
-                continue
-            if dist <= radius:
-                out[k] = top
-                break
-            bearing = abs(wrap_angle(math.atan2(o.y_m - oy, o.x_m - ox) - heading))
-            if bearing - math.asin(radius / dist) <= half_beam:
-                out[k] = top
-                break
-    return out
+    return EchoMask(model).mask(ranges_m, x_m, y_m, theta_rad, others)
 
 
 def hand_radius(model: RobotModel, hand_length_m: float) -> float:
@@ -184,17 +239,23 @@ class RobotAvoidance:
         reach = max_speed_m_s * cfg.time_horizon_s
         lines = []
         for o in others:
-            oc, os_ = math.cos(o.theta_rad), math.sin(o.theta_rad)
-            o_hand = (o.x_m + hl * oc, o.y_m + hl * os_)
             radius = self.neighbour_radius(o)
             still = self.still(o)
             # Beside a robot standing still (passed like a box) see ``_beside_still_m``.
             own = self._beside_still_m if still else self.radius_m
+            # Hands are L from their centres: the centres' distance less 2 L bounds the hands'
+            # from below, so a robot far beyond the reach below is left out before the rest.
+            apart = math.hypot(o.x_m - x_m, o.y_m - y_m) - 2.0 * hl - radius - own
+            if apart > 2.0 * reach + _ROUNDING_M:
+                continue
+            oc, os_ = math.cos(o.theta_rad), math.sin(o.theta_rad)
+            o_hand = (o.x_m + hl * oc, o.y_m + hl * os_)
             gap = math.dist(hand, o_hand) - radius - own
             # Beyond twice what both can close within the horizon: no constraint to add.
             if gap > 2.0 * reach:
                 continue
-            o_u = unicycle_to_hand_velocity(o.theta_rad, o.v_m_s, o.omega_rad_s, hl)
+            # Eq. (4) as unicycle_to_hand_velocity, in floats (no array per robot).
+            o_u = (oc * o.v_m_s - hl * os_ * o.omega_rad_s, os_ * o.v_m_s + hl * oc * o.omega_rad_s)
             if still and gap < 0.0:
                 # Discs overlap a robot standing still (two parked side by side, discs being
                 # larger than bodies): do not approach it, but do not flee it either; the
@@ -204,7 +265,7 @@ class RobotAvoidance:
                 lines.append(HalfPlane((0.0, 0.0), (-dy / norm, dx / norm)))
                 continue
             share = 1.0 if still or o.robot_id in full_share else 0.5
-            nb = OrcaNeighbour(o_hand, (float(o_u[0]), float(o_u[1])), radius, share)
+            nb = OrcaNeighbour(o_hand, o_u, radius, share)
             horizon = cfg.still_horizon_s if still else cfg.time_horizon_s
             lines.append(orca_half_plane(hand, self._last_u, own, nb, horizon, cfg.time_step_s))
         pref = unicycle_to_hand_velocity(theta_rad, v_m_s, omega_rad_s, hl)
