@@ -67,6 +67,11 @@ def test_two_robot_runs_give_positive_numbers(tmp_path):
     assert summary["rows"] == rows
     assert (out / "latency_vs_robots.png").stat().st_size > 0
     assert (out / "cycle_vs_robots.png").stat().st_size > 0
+    assert (out / "scale_vs_robots.png").stat().st_size > 0
+    assert central["cpu_percent_per_agent"]["role"] == "relay"
+    assert decentral["cpu_percent_per_agent"]["role"] == "pipeline"
+    assert central["master_cpu_ms_per_robot_step"] > 0.0
+    assert decentral["master_cpu_ms_per_robot_step"] is None
 
 
 def _row(mode: str, n: int, delay: float, lat: float, cyc: float) -> dict:
@@ -80,10 +85,55 @@ def _row(mode: str, n: int, delay: float, lat: float, cyc: float) -> dict:
         "latency_ms": p,
         "cycle_ms": c,
         "neighbour_age_ms": p if mode == "decentralized" else None,
-        "cpu_percent_per_agent": {"mean": 1.0, "max": 1.5},
+        "cpu_percent_per_agent": {
+            "role": "pipeline" if mode == "decentralized" else "relay",
+            "mean": 1.0,
+            "max": 1.5,
+        },
         "cpu_percent": {"master": 5.0},
+        "master_cpu_ms_per_robot_step": 0.4 if mode != "decentralized" else None,
         "notes": [],
     }
+
+
+def test_scale_targets_table_by_role_and_plot(tmp_path):
+    """Issue 21's targets: N=3 latency, N=48 cycle, latency and neighbour age, CPU per agent;
+    the table puts each row's CPU under its role; the scale figure is written."""
+    rows = [
+        _row("centralized", 3, 0.0, 0.9, 100.0),
+        _row("decentralized", 3, 0.0, 0.8, 100.0),
+        _row("centralized", 48, 0.0, 12.0, 130.0),
+        _row("decentralized", 48, 0.0, 0.5, 110.0),
+    ]
+    rows[1]["cpu_percent_per_agent"]["mean"] = 2.0
+    met = {t["target"]: t["met"] for t in latency.evaluate_scale_targets(rows)}
+    assert met["centralized latency p50 at N=3 (ms) <= 1"] is True
+    assert met["centralized latency p99 at N=3 (ms) <= 2"] is True  # 2 x 0.9
+    assert met["decentralized latency p50 at N=3 (ms) <= 0.7"] is False
+    assert met["centralized cycle p99 at N=48 (ms) <= 120"] is False  # 131
+    assert met["decentralized cycle p99 at N=48 (ms) <= 120"] is True
+    assert met["centralized latency p99 at N=48 (ms) <= 20"] is False  # 24
+    assert met["neighbour age p99 at N=48 (ms) <= 300"] is True
+    assert met["CPU per agent (pipeline), decentralized N=3 (%) <= 1.5"] is False
+    assert met["CPU per agent (relay), centralized N=48 (%) <= 1.5"] is True
+    lines = latency.format_table(rows).splitlines()
+    header = lines[0]
+    relay, pipeline = header.index("cpu relay"), header.index("pipeline")
+    central, decentral = lines[2], lines[3]
+    assert central[relay : relay + 9].strip() == "1.00"
+    assert decentral[relay : relay + 9].strip() in ("", "-")
+    assert decentral[pipeline : pipeline + 8].strip() == "2.00"
+    assert "0.400" in central
+    (path,) = latency.plot_scale(rows, tmp_path)
+    assert path.name == "scale_vs_robots.png"
+    assert path.stat().st_size > 0
+
+
+def test_master_cpu_per_robot_step():
+    # 10% of a core over 15 s is 1.5 s of CPU; over 3000 commands, 0.5 ms each.
+    assert latency.master_ms_per_step(10.0, 15.0, 3000) == pytest.approx(0.5)
+    assert latency.master_ms_per_step(None, 15.0, 3000) is None
+    assert latency.master_ms_per_step(10.0, 15.0, 0) is None
 
 
 def test_targets_and_table_from_rows():
@@ -97,6 +147,9 @@ def test_targets_and_table_from_rows():
         _row("centralized", 12, 50.0, 51.0, 100.0),
     ]
     targets = latency.evaluate_targets(rows)
+    scale = latency.evaluate_scale_targets(rows)
+    assert targets[len(targets) - len(scale) :] == scale
+    targets = targets[: len(targets) - len(scale)]
     met = {
         t["target"].split(" ")[0] + str(t.get("value_ms", t.get("value"))): t["met"]
         for t in targets

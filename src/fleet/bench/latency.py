@@ -87,6 +87,16 @@ DECENTRALIZED_SPREAD = 2.0
 SEQ_CENTRAL_RATIO = 8.0
 RATIO_N = 12
 RATIO_DELAY_MS = 50.0
+# Speed and scale targets (issue 21): ms at N=3 without delay; at the largest N, the cycle and
+# latency p99 (ms), the neighbour age p99 (ms); every agent's CPU (% of one core at 10 Hz).
+SMALL_N = 3
+SMALL_TARGETS_MS = (("centralized", "p50", 1.0), ("centralized", "p99", 2.0))
+SMALL_DECENTRAL_P50_MS = 0.7
+SCALE_N = 48
+SCALE_CYCLE_P99_MS = 120.0
+SCALE_LATENCY_P99_MS = 20.0
+SCALE_AGE_P99_MS = 300.0
+AGENT_CPU_PERCENT = 1.5
 # Cost of security target: TLS + ACL add at most this much to the p50 latency (ms) at N robots.
 SECURE_ADDED_P50_MS = 1.0
 SECURE_N = 3
@@ -197,6 +207,7 @@ def run_one(run: BenchRun, run_dir: Path, style: ConsensusStyle = "online") -> d
     agent_cpu = [v for k, v in cpu.items() if k.startswith("agent") and v is not None]
     ok = result.outcome is not Outcome.FAILED and bool(pooled.latency) and len(files) == run.robots
     decentral = run.mode == "decentralized"
+    window_s = rep.get("measured_wall_s")
     notes = list(rep.get("notes", []))
     if decentral and not pooled.age:
         notes.append(f"{style} style: no neighbour information used while driving (age 0)")
@@ -216,13 +227,29 @@ def run_one(run: BenchRun, run_dir: Path, style: ConsensusStyle = "online") -> d
         "neighbour_age_ms": percentiles(pooled.age) if ok and decentral else None,
         "neighbour_age_since_arrival_ms": percentiles(pooled.arrival) if ok and decentral else None,
         "cpu_percent_per_agent": {
+            # A decentralized agent runs the pipeline; any other only relays (SIPs out,
+            # commands in).
+            "role": "pipeline" if decentral else "relay",
             "mean": round(float(np.mean(agent_cpu)), 2) if agent_cpu else None,
             "max": round(float(np.max(agent_cpu)), 2) if agent_cpu else None,
         },
+        "master_cpu_ms_per_robot_step": master_ms_per_step(
+            cpu.get("master"), window_s, len(pooled.latency)
+        ),
         "cpu_percent": cpu,
         "per_robot": pooled.per_robot,
         "notes": notes,
     }
+
+
+def master_ms_per_step(
+    cpu_percent: float | None, window_s: float | None, commands: int
+) -> float | None:
+    """The master's CPU (ms of one core) per robot-step: its CPU over the window over the
+    commands the agents accepted in it (one per robot-step); None without a master."""
+    if cpu_percent is None or not window_s or commands <= 0:
+        return None
+    return round(cpu_percent / 100.0 * window_s * 1e3 / commands, 4)
 
 
 @dataclass(frozen=True)
@@ -479,8 +506,61 @@ def _find(rows: Sequence[dict[str, Any]], mode: str, n: int, delay: float) -> di
     return None
 
 
+def _target(name: str, value: float, limit: float) -> dict[str, Any]:
+    """A target at most ``limit``: its name, measured value, met."""
+    return {"target": f"{name} <= {limit:g}", "value": round(value, 3), "met": value <= limit}
+
+
+def evaluate_scale_targets(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Issue 21's targets these rows decide (no delay): latency at N=3, the cycle, latency and
+    neighbour age at N=48 in both modes, and each run's mean CPU per agent."""
+    out: list[dict[str, Any]] = []
+    small = _find(rows, "centralized", SMALL_N, 0.0)
+    for mode, q, limit in SMALL_TARGETS_MS:
+        if small is not None:
+            v = small["latency_ms"][q]
+            out.append(_target(f"{mode} latency {q} at N={SMALL_N} (ms)", v, limit))
+    dec = _find(rows, "decentralized", SMALL_N, 0.0)
+    if dec is not None:
+        v = dec["latency_ms"]["p50"]
+        out.append(
+            _target(f"decentralized latency p50 at N={SMALL_N} (ms)", v, SMALL_DECENTRAL_P50_MS)
+        )
+    for mode in ("centralized", "decentralized"):
+        r = _find(rows, mode, SCALE_N, 0.0)
+        if r is None:
+            continue
+        out.append(
+            _target(
+                f"{mode} cycle p99 at N={SCALE_N} (ms)", r["cycle_ms"]["p99"], SCALE_CYCLE_P99_MS
+            )
+        )
+        out.append(
+            _target(
+                f"{mode} latency p99 at N={SCALE_N} (ms)",
+                r["latency_ms"]["p99"],
+                SCALE_LATENCY_P99_MS,
+            )
+        )
+        if r["neighbour_age_ms"] is not None:
+            out.append(
+                _target(
+                    f"neighbour age p99 at N={SCALE_N} (ms)",
+                    r["neighbour_age_ms"]["p99"],
+                    SCALE_AGE_P99_MS,
+                )
+            )
+    for r in rows:
+        cpu = r["cpu_percent_per_agent"] if r["ok"] and r["link_delay_ms"] == 0.0 else {}
+        if cpu.get("mean") is not None:
+            name = f"CPU per agent ({cpu.get('role', 'agent')}), {r['mode']} N={r['robots']} (%)"
+            out.append(_target(name, cpu["mean"], AGENT_CPU_PERCENT))
+    return out
+
+
 def evaluate_targets(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
-    """The issue's targets that these rows can decide: name, measured value, limit, met."""
+    """The issue's targets that these rows can decide: name, measured value, limit, met
+    (:func:`evaluate_scale_targets` after the earlier ones)."""
     out: list[dict[str, Any]] = []
     for n, limit in CENTRALIZED_P99_MS.items():
         r = _find(rows, "centralized", n, 0.0)
@@ -542,7 +622,7 @@ def evaluate_targets(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
                     "r2": round(r2, 4),
                 }
             )
-    return out
+    return out + evaluate_scale_targets(rows)
 
 
 LATENCY_TABLE = Table(
@@ -556,8 +636,10 @@ LATENCY_TABLE = Table(
         Column("max", 8, fmt=".1f"),
         Column("nbr age p50", 11, fmt=".1f", before=GROUP),
         Column("p99", 7, fmt=".1f"),
-        Column("cpu/agent", 9, fmt=".1f", before=GROUP),
+        Column("cpu relay", 9, fmt=".2f", before=GROUP),
+        Column("pipeline", 8, fmt=".2f"),
         Column("master", 6, fmt=".1f"),
+        Column("ms/step", 7, fmt=".3f"),
     ]
 )
 
@@ -574,9 +656,16 @@ def _latency_cells(r: dict[str, Any]) -> list[object]:
         *(cyc[k] for k in ("p50", "p99", "max")),
         age.get("p50"),
         age.get("p99"),
-        r["cpu_percent_per_agent"]["mean"],
+        *_cpu_by_role(r["cpu_percent_per_agent"]),
         r["cpu_percent"].get("master"),
+        r.get("master_cpu_ms_per_robot_step"),
     ]
+
+
+def _cpu_by_role(cpu: dict[str, Any]) -> tuple[float | None, float | None]:
+    """(relay, pipeline): the mean CPU per agent in its role's column, None in the other."""
+    mean = cpu.get("mean")
+    return (None, mean) if cpu.get("role") == "pipeline" else (mean, None)
 
 
 def format_table(rows: Sequence[dict[str, Any]]) -> str:
@@ -585,7 +674,9 @@ def format_table(rows: Sequence[dict[str, Any]]) -> str:
         (_latency_cells(r) for r in rows),
         notes=[
             "(ms; delay = injected uplink delay per agent, ms; cpu = % of one core over "
-            "the window; nbr age = decentralized neighbour information age)"
+            "the window, per agent that relays (master modes) or runs the pipeline "
+            "(decentralized), and the master's; ms/step = master CPU per robot-step; "
+            "nbr age = decentralized neighbour information age)"
         ],
     )
 
@@ -650,7 +741,57 @@ def plot(rows: Sequence[dict[str, Any]], out_dir: Path) -> list[Path]:
         fig.savefig(path, dpi=120)
         plt.close(fig)
         paths.append(path)
-    return paths
+    return [*paths, *plot_scale(rows, out_dir)]
+
+
+def plot_scale(rows: Sequence[dict[str, Any]], out_dir: Path) -> list[Path]:
+    """``scale_vs_robots.png``: latency p50 and p99 (left) and cycle p99 (right) against N,
+    centralized and decentralized, without injected delay, with the issue's targets dashed;
+    none without such a row."""
+    rows = [
+        r
+        for r in rows
+        if r["ok"] and r["link_delay_ms"] == 0.0 and r["mode"] in ("centralized", "decentralized")
+    ]
+    if not rows:
+        return []
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    colours = {"centralized": "tab:blue", "decentralized": "tab:green"}
+    fig, (ax_lat, ax_cyc) = plt.subplots(1, 2, figsize=(11.0, 4.5))
+    for mode, colour in colours.items():
+        pts = sorted((r["robots"], r) for r in rows if r["mode"] == mode)
+        if not pts:
+            continue
+        n = [p[0] for p in pts]
+        for q, style in (("p50", "-o"), ("p99", ":s")):
+            lat = [max(p[1]["latency_ms"][q], 1e-3) for p in pts]
+            ax_lat.plot(n, lat, style, color=colour, label=f"{mode} {q}")
+        ax_cyc.plot(
+            n, [p[1]["cycle_ms"]["p99"] for p in pts], ":s", color=colour, label=f"{mode} p99"
+        )
+    ax_lat.axhline(SCALE_LATENCY_P99_MS, ls="--", color="grey", label=f"target p99 at N={SCALE_N}")
+    ax_cyc.axhline(SCALE_CYCLE_P99_MS, ls="--", color="grey", label="target p99")
+    ns = sorted({r["robots"] for r in rows})
+    for ax, title in ((ax_lat, "sense-to-command latency (ms)"), (ax_cyc, "cycle time (ms)")):
+        ax.set_xscale("log")
+        ax.set_xticks(ns, [str(k) for k in ns])
+        ax.minorticks_off()
+        ax.set_xlabel("robots N")
+        ax.set_ylabel(title)
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=7)
+    ax_lat.set_yscale("log")
+    ax_lat.set_title("latency vs N (no injected delay)", fontsize=10)
+    ax_cyc.set_title("cycle p99 vs N (SIP period 100 ms)", fontsize=10)
+    fig.tight_layout()
+    path = out_dir / "scale_vs_robots.png"
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return [path]
 
 
 def plot_security(cells: Sequence[dict[str, Any]], out_dir: Path) -> list[Path]:
