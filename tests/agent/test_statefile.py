@@ -92,3 +92,27 @@ def test_the_latch_file_keeps_what_the_latch_holds_and_an_unreadable_one_counts_
     assert unreadable is not None
     assert unreadable.engaged
     assert "unreadable latch file" in unreadable.reason
+
+
+def test_a_moving_robots_pose_file_is_fsynced_at_most_every_s_and_always_when_forced(
+    tmp_path, monkeypatch
+):
+    """Every write lands (a restart reads the newest), but only one per ``every_s`` and the
+    forced ones pay the two fsyncs (file and directory)."""
+    import fleet.schemas.records as records
+
+    synced: list[int] = []
+    real_fsync = records.os.fsync
+    monkeypatch.setattr(records.os, "fsync", lambda fd: (synced.append(fd), real_fsync(fd)))
+    path = tmp_path / "f-robot1.json"
+    writer = PoseWriter(path, "f", 1, every_s=1.0)
+    s = 1_000_000_000
+    for k in range(10):  # 10 Hz, 2 cm per sample: every sample is written
+        writer.save((0.02 * k, 0.0, 0.0), k + 1, 10 * s + k * s // 10, 99 * s, force=False)
+        assert read_pose(path, "f", 1).seq == k + 1
+    assert len(synced) == 2  # the first write only: file and directory
+    writer.save((0.3, 0.0, 0.0), 11, 11 * s, 99 * s, force=False)  # 1 s after the first
+    assert len(synced) == 4
+    writer.save((0.32, 0.0, 0.0), 12, 11 * s + s // 10, 99 * s, force=True, clean_exit=True)
+    assert len(synced) == 6
+    assert read_pose(path, "f", 1).clean_exit

@@ -5,7 +5,8 @@ Small JSON files per fleet and robot in the state directory: ``<fleet>-robot<id>
 pose, :class:`PoseRecord`) and ``<fleet>-robot<id>-estop.json`` (the latch, :class:`LatchRecord`),
 validated when read. Written atomically: the bytes go to a temporary file beside it, which is
 flushed and fsynced, renamed over the old file, and the directory fsynced; a crash at any point
-leaves either the old or the new file, never a torn one.
+leaves either the old or the new file, never a torn one. The pose file of a moving robot is
+fsynced at most once per ``state_write_s`` (:class:`PoseWriter`).
 
 The default directory is ``$FLEET_STATE_DIR``, else ``$XDG_STATE_HOME/fleet``, else
 ``~/.local/state/fleet``. Reading, writing and paths are :mod:`fleet.schemas.records`'s.
@@ -102,13 +103,14 @@ class LatchRecord(_RobotRecord):
 R = TypeVar("R", PoseRecord, LatchRecord)
 
 
-def write_pose(path: Path, record: PoseRecord) -> None:
-    """Write ``record`` to ``path`` atomically (temporary file, fsync, rename, fsync dir).
+def write_pose(path: Path, record: PoseRecord, *, sync: bool = True) -> None:
+    """Write ``record`` to ``path`` atomically (temporary file, fsync, rename, fsync dir; no
+    fsync unless ``sync``: see :func:`~fleet.schemas.records.write_record`).
 
     Raises:
         AgentError: the directory cannot be made or the file cannot be written.
     """
-    _write(path, record, "pose file")
+    _write(path, record, "pose file", sync=sync)
 
 
 def write_latch(path: Path, record: LatchRecord) -> None:
@@ -139,9 +141,9 @@ def read_latch(path: Path, fleet: str, robot_id: int) -> LatchRecord | None:
     return _read(path, LatchRecord, fleet, robot_id, "e-stop latch file")
 
 
-def _write(path: Path, record: PoseRecord | LatchRecord, what: str) -> None:
+def _write(path: Path, record: PoseRecord | LatchRecord, what: str, sync: bool = True) -> None:
     try:
-        write_record(path, record, what)
+        write_record(path, record, what, sync=sync)
     except SchemaError as exc:
         raise AgentError(str(exc)) from None
 
@@ -220,10 +222,16 @@ class PoseWriter:
     """Writes the robot's pose file when it moved (1 cm, 0.01 rad), ``every_s`` passed, or on
     demand; times are arguments (monotonic ``now_ns``, wall ``wall_ns``). One writer thread.
 
+    A write made durable (fsync'd, :func:`write_pose`) at most ``every_s`` after the last
+    durable one, and every forced write; the ones between (a moving robot's, up to 10 per
+    second) only renamed into place: a restarted agent reads the newest, a rebooted machine
+    one at most ``every_s`` old (or, rarely, none: the robot then waits for an operator).
+    Ten fsync'd writes a second were a third of a relaying agent's CPU.
+
     Args:
         path: the pose file.
         fleet, robot_id: whose pose it is.
-        every_s: longest interval between writes (s).
+        every_s: longest interval between writes, and between durable writes (s).
     """
 
     def __init__(self, path: Path, fleet: str, robot_id: int, every_s: float) -> None:
@@ -232,6 +240,7 @@ class PoseWriter:
         self._robot_id = robot_id
         self._every_ns = int(every_s * _NS)
         self._written: tuple[Pose2D, int] | None = None
+        self._synced_ns: int | None = None
 
     def due(self, pose: Pose2D, now_ns: int) -> bool:
         """Whether ``pose`` at ``now_ns`` should be written."""
@@ -268,9 +277,12 @@ class PoseWriter:
             seq=seq,
             clean_exit=clean_exit,
         )
+        sync = force or self._synced_ns is None or now_ns - self._synced_ns >= self._every_ns
         try:
-            write_pose(self.path, record)
+            write_pose(self.path, record, sync=sync)
         except AgentError as exc:
             log.warning("robot %d: %s", self._robot_id, exc)
             return
         self._written = (pose, now_ns)
+        if sync:
+            self._synced_ns = now_ns

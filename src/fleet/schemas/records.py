@@ -65,8 +65,12 @@ def robot_file(state_dir: Path, fleet: str, robot_id: int, suffix: str = "") -> 
     return Path(state_dir) / f"{_SAFE.sub('_', fleet)}-robot{robot_id}{suffix}.json"
 
 
-def write_record(path: Path, record: _Record, what: str) -> None:
+def write_record(path: Path, record: _Record, what: str, *, sync: bool = True) -> None:
     """Write ``record`` to ``path`` atomically; ``what`` names the file in errors.
+
+    ``sync`` False skips both fsyncs: the rename is still atomic for every process (a crashed
+    writer leaves the old or the new file), but after a power loss the file may be the older
+    one or empty (unreadable, so unused), never a torn record.
 
     Raises:
         SchemaError: the directory cannot be made or the file cannot be written.
@@ -80,10 +84,13 @@ def write_record(path: Path, record: _Record, what: str) -> None:
         fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
         try:
             os.write(fd, data)
-            os.fsync(fd)
+            if sync:
+                os.fsync(fd)
         finally:
             os.close(fd)
         os.replace(tmp, path)
+        if not sync:
+            return
         dir_fd = os.open(path.parent, os.O_RDONLY)
         try:
             os.fsync(dir_fd)
