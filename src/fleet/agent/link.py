@@ -18,7 +18,6 @@ Every failure is an :class:`~fleet.agent.errors.AgentError` naming the link.
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import logging
 import math
 import threading
@@ -808,8 +807,7 @@ class ArcosClient:
                 self.sip_bursts,
             )
         self._last_out_ns = now
-        sample = self._sample(sip, now)
-        return dataclasses.replace(sample, superseded=superseded, gap_s=gap_s)
+        return self._sample(sip, now, superseded, gap_s)
 
     def _drain_available(self) -> None:
         """Feed the parser every byte the transport already holds, without waiting."""
@@ -878,7 +876,7 @@ class ArcosClient:
                     bank.n_discs,
                 )
 
-    def _sample(self, sip: arcos.Sip, now: int) -> RobotSample:
+    def _sample(self, sip: arcos.Sip, now: int, superseded: int, gap_s: float) -> RobotSample:
         self._last_sip_ns = now
         self.sips_received += 1
         f = self.factors
@@ -901,6 +899,8 @@ class ArcosClient:
             moving=sip.moving,
             battery_v=sip.battery_v,
             sonar_m=sonar_m,
+            superseded=superseded,
+            gap_s=gap_s,
         )
 
     def sonar_ranges_m(self) -> np.ndarray:

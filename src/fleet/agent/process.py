@@ -41,12 +41,12 @@ the delay shows in the sense-to-command latency of every command computed off th
 from __future__ import annotations
 
 import logging
-import math
 import threading
 import time
 from collections.abc import Callable
 from typing import Any, Literal, cast
 
+import numpy as np
 import zenoh
 from pydantic import ValidationError
 
@@ -108,8 +108,9 @@ _STILL_M_S = 0.02
 _STILL_RAD_S = 0.02
 
 
-def _finite_ages(ages_s: Any) -> tuple[float, ...]:
-    return tuple(float(a) if math.isfinite(a) else NEVER_READ_AGE_S for a in ages_s)
+def _finite_ages(ages_s: np.ndarray) -> tuple[float, ...]:
+    """The ages as Python floats, a disc never read (inf) as :data:`NEVER_READ_AGE_S`."""
+    return tuple(np.where(np.isfinite(ages_s), ages_s, NEVER_READ_AGE_S).tolist())
 
 
 class Agent:
@@ -473,7 +474,8 @@ class Agent:
             stamp_ns=stamp,
             # 16 discs once a rear ring reports; a model's name is one the schema knows.
             model=cast(_SonarModel, self._client.model.name),
-            ranges_m=tuple(float(r) for r in ranges[:32]),
+            # Python floats straight from numpy (tolist), not one float() per disc.
+            ranges_m=tuple(ranges[:32].tolist()),
             ages_s=_finite_ages(self._client.sonar_ages_s(stamp)[:32]),
         )
         with self._sample_lock:

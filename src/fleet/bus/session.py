@@ -20,6 +20,7 @@ import socket
 import ssl
 import threading
 import time
+import typing
 from collections.abc import Callable
 from enum import Enum
 from pathlib import Path
@@ -681,6 +682,40 @@ def shared_delay_line() -> DelayLine:
         return _shared_line
 
 
+def _is_flat(annotation: object) -> bool:
+    """No pydantic model anywhere in ``annotation`` (a field's type, with its arguments)."""
+    from pydantic import BaseModel
+
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return False
+    return all(_is_flat(arg) for arg in typing.get_args(annotation))
+
+
+_FLAT: dict[type, bool] = {}
+
+
+def _encoder() -> Callable[[Message], bytes]:
+    """:func:`fleet.schemas.messages.encode`, the same bytes, without ``model_dump`` for a
+    message whose fields hold no nested model (Pose, SonarScan, VelocityCommand, ...): its
+    validated ``__dict__`` packs as the dump would (tuples and lists as arrays, a ``StrEnum``
+    as its string), in half the time; other messages go through ``encode``."""
+    from fleet.schemas.messages import encode
+    from fleet.schemas.wire import pack_map
+
+    def fast(msg: Message) -> bytes:
+        cls = type(msg)
+        flat = _FLAT.get(cls)
+        if flat is None:
+            flat = _FLAT[cls] = all(_is_flat(f.annotation) for f in cls.model_fields.values())
+        if not flat:
+            return encode(msg)
+        body: dict[str, object] = {"schema": msg.schema_name, "version": msg.schema_version}
+        body.update(msg.__dict__)
+        return pack_map(body)
+
+    return fast
+
+
 class TypedPublisher:
     """A declared publisher that encodes messages and counts what it sent.
 
@@ -709,9 +744,7 @@ class TypedPublisher:
     ) -> None:
         if delay_ns < 0:
             raise ValueError(f"delay_ns must be >= 0, got {delay_ns}")
-        from fleet.schemas.messages import encode
-
-        self._encode = encode
+        self._encode = _encoder()
         self._session = session
         self._express = express
         self._priority = zenoh.Priority.REAL_TIME if express else zenoh.Priority.DATA
