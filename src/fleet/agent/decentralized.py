@@ -44,16 +44,27 @@ from collections import deque
 from typing import Any
 
 import numpy as np
+import zenoh
 
 from fleet.agent.local import ControllerContext, ControllerReport
 from fleet.bus import DropCounter, TypedPublisher, subscribe_typed
 from fleet.control.consensus import DistributedConsensus
 from fleet.control.driver import DriveResult, GoalUpdate, RobotDriver
 from fleet.control.models import RobotLimits
+from fleet.control.neighbours import SENSING_RANGE_M
 from fleet.control.spec import fleet_spec
 from fleet.control.values import PoseSample, SonarSample
 from fleet.schemas import keys
-from fleet.schemas.messages import ConsensusState, Goal, Pose, RobotPhase, RobotStatus, SonarScan
+from fleet.schemas.errors import SchemaError
+from fleet.schemas.messages import (
+    ConsensusState,
+    Goal,
+    Pose,
+    RobotPhase,
+    RobotStatus,
+    SonarScan,
+    decode,
+)
 
 __all__ = ["DecentralizedController", "make_controller"]
 
@@ -65,6 +76,56 @@ _SPREAD_BOUND_M = 100.0
 _AGE_WINDOW = 10_000
 # With an adopted goal, how long (ns) to wait for every other robot's first pose before driving.
 _SIGHTING_WAIT_NS = 1_000_000_000
+# A robot farther than FAR_M is decoded only once per FAR_EVERY_NS: even closing at
+# MAX_CLOSING_M_S (two robots at full speed, with room to spare) it cannot come within
+# SENSING_RANGE_M (where the driver sees robots) before its next pose is decoded.
+MAX_CLOSING_M_S = 3.0
+FAR_EVERY_NS = 500_000_000
+FAR_M = SENSING_RANGE_M + MAX_CLOSING_M_S * FAR_EVERY_NS / 1e9
+
+
+class FarRobots:
+    """Which robots' poses to decode: all near ones, a far one's once per ``FAR_EVERY_NS``.
+
+    Every agent hears every robot's pose (``robot/*/pose``), N - 1 per sample; decoding each
+    made a decentralized agent's cost grow with the fleet. Pure: times are arguments.
+    """
+
+    def __init__(self) -> None:
+        self._skip_until_ns: dict[int, int] = {}
+        self._ids: dict[str, int | None] = {}
+        self.skipped = 0
+
+    def robot_id(self, key: str) -> int | None:
+        """The robot id in a pose key, remembered per key."""
+        rid = self._ids.get(key)
+        if rid is None and key not in self._ids:
+            rid = self._ids[key] = keys.robot_id_from_key(key)
+        return rid
+
+    def skip(self, robot_id: int | None, now_ns: int) -> bool:
+        """True when this pose need not be decoded (its robot is far; counted)."""
+        if robot_id is None or now_ns >= self._skip_until_ns.get(robot_id, 0):
+            return False
+        self.skipped += 1
+        return True
+
+    def decoded(
+        self,
+        robot_id: int,
+        xy_m: tuple[float, float],
+        own_xy_m: tuple[float, float] | None,
+        now_ns: int,
+    ) -> None:
+        """A pose of ``robot_id`` at ``xy_m`` was decoded at ``now_ns``; this robot is at
+        ``own_xy_m`` (None before its first sample: every pose is decoded)."""
+        if own_xy_m is None:
+            return
+        dx, dy = xy_m[0] - own_xy_m[0], xy_m[1] - own_xy_m[1]
+        if dx * dx + dy * dy > FAR_M * FAR_M:
+            self._skip_until_ns[robot_id] = now_ns + FAR_EVERY_NS
+        else:
+            self._skip_until_ns.pop(robot_id, None)
 
 
 class DecentralizedController:
@@ -124,9 +185,12 @@ class DecentralizedController:
             subscribe_typed(s, keys.consensus(fleet, j), ConsensusState, self._on_state, self.drops)
             for j in peers
         ]
-        # Every robot's pose, though: whichever robot comes near must be avoided.
+        # Every robot's pose, though: whichever robot comes near must be avoided (far ones
+        # decoded at 2 Hz: FarRobots).
+        self.far = FarRobots()
+        self._own_xy: tuple[float, float] | None = None
         self._subs.append(
-            subscribe_typed(s, keys.all_robots(fleet, "pose"), Pose, self._on_pose, self.drops)
+            s.declare_subscriber(keys.all_robots(fleet, "pose"), self._on_pose_sample)
         )
         # Its own agent's status: the limits its robot accepts (CONFIG) bound every command.
         self._subs.append(
@@ -143,6 +207,7 @@ class DecentralizedController:
     def on_sample(self, pose: Pose, sonar: SonarScan) -> tuple[float, float] | None:
         """The command answering this sample; (0, 0) while consensus or a neighbour is awaited."""
         now = time.monotonic_ns()
+        self._own_xy = (pose.x_m, pose.y_m)
         if self.spec.style == "online":
             return self._online(pose, sonar, now)
         if self._adopted:
@@ -225,6 +290,7 @@ class DecentralizedController:
             arrival = list(self._arrival_ages_ns)
         return {
             "consensus": self.spec.style,
+            "far_poses_skipped": self.far.skipped,
             "neighbour_age_samples_ms": [round(v / 1e6, 4) for v in ages],
             "neighbour_arrival_age_samples_ms": [round(v / 1e6, 4) for v in arrival],
         }
@@ -254,15 +320,29 @@ class DecentralizedController:
         self._note = result.reason
         return result, self.driver.goal_due(now)
 
-    def _on_pose(self, pose: Pose, key: str) -> None:
+    def _on_pose_sample(self, sample: zenoh.Sample) -> None:
+        """A robot's pose from the wire: decoded unless its robot is far (:class:`FarRobots`)."""
+        key = str(sample.key_expr)
+        rid = self.far.robot_id(key)
+        if self.far.skip(rid, time.monotonic_ns()):
+            return
+        try:
+            pose = decode(sample.payload.to_bytes(), Pose)
+        except SchemaError as exc:
+            self.drops.drop(key, str(exc))
+            return
+        self._on_pose(pose, key, rid)
+
+    def _on_pose(self, pose: Pose, key: str, key_rid: int | None) -> None:
         if pose.robot_id not in self.spec.ids:
             return
-        if keys.robot_id_from_key(key) != pose.robot_id:
+        if key_rid != pose.robot_id:
             self.drops.drop(key, f"pose of robot {pose.robot_id} on {key}")
             return
         arrived = time.monotonic_ns()
         with self._lock:
             self.driver.observe_pose(PoseSample.from_pose(pose, arrived))
+        self.far.decoded(pose.robot_id, (pose.x_m, pose.y_m), self._own_xy, arrived)
 
     def _on_status(self, status: RobotStatus, _key: str) -> None:
         if status.robot_id != self.rid or status.max_v_m_s <= 0.0 or status.max_omega_rad_s <= 0.0:
