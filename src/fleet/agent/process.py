@@ -11,8 +11,9 @@ Threads (all stopped through one :class:`threading.Event`):
   when a simulator says the robot was moved or an operator sets its pose,
   calibrated and, under ``[localization]``, fused with the external fixes
   (:class:`~fleet.agent.odometry.PoseBelief`),
-  publishes :class:`Pose` and :class:`SonarScan` (express), keeps the newest pair for the
-  ``state`` queryable and, in decentralized mode, runs the :class:`LocalController`; reconnects
+  keeps the newest pair for the ``state`` queryable, in decentralized mode runs the
+  :class:`LocalController` (first: its command waits for nothing else), and publishes
+  :class:`Pose` and :class:`SonarScan` (express); reconnects
   after the link drops, keeping the robot stopped (phase ``link_down``);
 - **tick** (``output_rate_hz``, 20 Hz): sends the :class:`SafetyGate` output whenever it changes
   (so a timed-out command becomes a stop within one tick), calls the client's keepalive so the
@@ -481,13 +482,14 @@ class Agent:
         with self._sample_lock:
             self._latest = (pose, sonar)
             self._latest_sample = sample
+        # A local controller answers first: its command's latency does not wait for the puts.
+        self._run_controller(pose, sonar)
         if self._pose_pub is not None and self._sonar_pub is not None:
             try:
                 self._pose_pub.put(pose)
                 self._sonar_pub.put(sonar)
             except zenoh.ZError as exc:
                 log.warning("robot %d: sample %d not published: %s", o.robot_id, self._seq, exc)
-        self._run_controller(pose, sonar)
 
     def _follow_late_config(self) -> None:
         """A CONFIG reply that came after the connection (the robot was slow to answer) lowers
