@@ -94,11 +94,11 @@ def test_the_latch_file_keeps_what_the_latch_holds_and_an_unreadable_one_counts_
     assert "unreadable latch file" in unreadable.reason
 
 
-def test_a_moving_robots_pose_file_is_fsynced_at_most_every_s_and_always_when_forced(
+def test_a_moving_robots_pose_file_is_written_4_times_a_second_and_fsynced_once(
     tmp_path, monkeypatch
 ):
-    """Every write lands (a restart reads the newest), but only one per ``every_s`` and the
-    forced ones pay the two fsyncs (file and directory)."""
+    """At 10 Hz and 2 cm per sample, a write every 0.25 s (a restart reads the newest), and
+    only one per ``every_s``, and the forced ones, pay the two fsyncs (file and directory)."""
     import fleet.schemas.records as records
 
     synced: list[int] = []
@@ -107,12 +107,14 @@ def test_a_moving_robots_pose_file_is_fsynced_at_most_every_s_and_always_when_fo
     path = tmp_path / "f-robot1.json"
     writer = PoseWriter(path, "f", 1, every_s=1.0)
     s = 1_000_000_000
-    for k in range(10):  # 10 Hz, 2 cm per sample: every sample is written
+    written = []
+    for k in range(10):  # 10 Hz for 1 s
         writer.save((0.02 * k, 0.0, 0.0), k + 1, 10 * s + k * s // 10, 99 * s, force=False)
-        assert read_pose(path, "f", 1).seq == k + 1
+        written.append(read_pose(path, "f", 1).seq)
+    assert written == [1, 1, 1, 4, 4, 4, 7, 7, 7, 10]  # 0, 0.3, 0.6, 0.9 s
     assert len(synced) == 2  # the first write only: file and directory
-    writer.save((0.3, 0.0, 0.0), 11, 11 * s, 99 * s, force=False)  # 1 s after the first
+    writer.save((0.3, 0.0, 0.0), 11, 11 * s + s // 5, 99 * s, force=False)  # 1.2 s after it
     assert len(synced) == 4
-    writer.save((0.32, 0.0, 0.0), 12, 11 * s + s // 10, 99 * s, force=True, clean_exit=True)
+    writer.save((0.32, 0.0, 0.0), 12, 11 * s + s // 4, 99 * s, force=True, clean_exit=True)
     assert len(synced) == 6
     assert read_pose(path, "f", 1).clean_exit

@@ -34,7 +34,12 @@ MESSAGES: list[Message] = [
     _POSE,
     _SONAR,
     VelocityCommand(
-        robot_id=3, v_m_s=0.2, omega_rad_s=-0.1, answers_seq=7, answers_stamp_ns=123, source="master"
+        robot_id=3,
+        v_m_s=0.2,
+        omega_rad_s=-0.1,
+        answers_seq=7,
+        answers_stamp_ns=123,
+        source="master",
     ),
     Goal(robot_id=3, x_m=1.0, y_m=2.0, tolerance_m=0.1, reached=True, source="agent"),
     ConsensusState(robot_id=3, iteration=4, stamp_ns=9, x_m=0.5, y_m=0.5, style="online"),

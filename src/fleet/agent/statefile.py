@@ -218,15 +218,21 @@ def load_pose(path: Path, fleet: str, robot_id: int) -> tuple[PoseRecord | None,
     return record, ""
 
 
-class PoseWriter:
-    """Writes the robot's pose file when it moved (1 cm, 0.01 rad), ``every_s`` passed, or on
-    demand; times are arguments (monotonic ``now_ns``, wall ``wall_ns``). One writer thread.
+# A moving robot's pose file is rewritten at most this often (ns): after a crash the robot
+# drives on blind until its 2 s watchdog stops it anyway, so 0.25 s adds little to what a
+# restart cannot know, and ten writes a second were a third of a relaying agent's CPU.
+MOVING_EVERY_NS = 250_000_000
 
-    A write made durable (fsync'd, :func:`write_pose`) at most ``every_s`` after the last
-    durable one, and every forced write; the ones between (a moving robot's, up to 10 per
-    second) only renamed into place: a restarted agent reads the newest, a rebooted machine
-    one at most ``every_s`` old (or, rarely, none: the robot then waits for an operator).
-    Ten fsync'd writes a second were a third of a relaying agent's CPU.
+
+class PoseWriter:
+    """Writes the robot's pose file when it moved (1 cm, 0.01 rad; at most every
+    :data:`MOVING_EVERY_NS`), ``every_s`` passed, or on demand; times are arguments (monotonic
+    ``now_ns``, wall ``wall_ns``). One writer thread.
+
+    A write is made durable (fsync'd, :func:`write_pose`) at most ``every_s`` after the last
+    durable one, and every forced write; the ones between (a moving robot's, 4 per second)
+    are only renamed into place: a restarted agent reads the newest, a rebooted machine one
+    at most ``every_s`` old (or, rarely, none: the robot then waits for an operator).
 
     Args:
         path: the pose file.
@@ -251,7 +257,8 @@ class PoseWriter:
         moved = (
             math.hypot(pose[0] - lx, pose[1] - ly) >= 0.01 or abs(wrap_angle(pose[2] - lth)) >= 0.01
         )
-        return moved or now_ns - at_ns >= self._every_ns
+        since_ns = now_ns - at_ns
+        return (moved and since_ns >= MOVING_EVERY_NS) or since_ns >= self._every_ns
 
     def save(
         self,
