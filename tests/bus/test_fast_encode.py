@@ -59,5 +59,48 @@ def test_only_messages_without_nested_models_take_the_flat_path() -> None:
     fast = _encoder()
     for msg in MESSAGES:
         fast(msg)
-    assert _FLAT[Pose] and _FLAT[SonarScan] and _FLAT[VelocityCommand] and _FLAT[Goal]
+    for cls in (Pose, SonarScan, VelocityCommand, Goal):
+        assert _FLAT[cls]
     assert not _FLAT[State]  # pose and sonar inside: model_dump
+
+
+def test_skip_repeats_hands_on_each_change_once_over_real_zenoh() -> None:
+    """Goals resent unchanged reach the callback once; a change, and the same goal on
+    another key, get through."""
+    from fleet.bus import DropCounter, TypedPublisher, subscribe_typed
+    from fleet.schemas import keys
+    from testkit import wait_for, zenoh_pair
+
+    heard: list[tuple[Goal, str]] = []
+    goal = Goal(robot_id=2, x_m=1.0, y_m=2.0, tolerance_m=0.1, reached=False, source="master")
+    with zenoh_pair() as (a, b):
+        sub = subscribe_typed(
+            a,
+            keys.all_robots("f", "goal"),
+            Goal,
+            lambda g, k: heard.append((g, k)),
+            DropCounter(),
+            skip_repeats=True,
+        )
+        pub2 = TypedPublisher(b, keys.goal("f", 2))
+        pub3 = TypedPublisher(b, keys.goal("f", 3))
+        reached = goal.model_copy(update={"reached": True})
+        # The last put tells when all before it (one key, in order) have arrived.
+        for _ in range(5):
+            pub2.put(goal)
+        pub2.put(reached)
+        pub3.put(goal.model_copy(update={"robot_id": 3}))
+        assert wait_for(
+            lambda: len(heard) >= 2 and any(k.endswith("/3/goal") for _, k in heard), 5.0
+        )
+        assert wait_for(
+            lambda: [g.reached for g, k in heard if k.endswith("/2/goal")] == [False, True], 5.0
+        )
+        for _ in range(3):
+            pub2.put(reached)
+        pub2.put(goal)  # after the repeats on its key, in order: they came before it
+        flags = [False, True, False]
+        assert wait_for(lambda: [g.reached for g, k in heard if k.endswith("/2/goal")] == flags)
+        for p in (pub2, pub3):
+            p.undeclare()
+        sub.undeclare()

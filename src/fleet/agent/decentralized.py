@@ -200,7 +200,14 @@ class DecentralizedController:
         )
         # ... and whether it holds its goal: a robot at its goal makes way for one stuck by it.
         self._subs.append(
-            subscribe_typed(s, keys.all_robots(fleet, "goal"), Goal, self._on_goal, self.drops)
+            subscribe_typed(
+                s,
+                keys.all_robots(fleet, "goal"),
+                Goal,
+                self._on_goal,
+                self.drops,
+                skip_repeats=True,
+            )
         )
 
     # ------------------------------------------------------------------ LocalController

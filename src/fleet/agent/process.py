@@ -245,7 +245,12 @@ class Agent:
         entities.append(s.declare_queryable(keys.state(o.fleet, rid), self._on_state_query))
         entities.append(
             subscribe_typed(
-                s, keys.all_robots(o.fleet, "goal"), Goal, self.goals.hear, self._goal_drops
+                s,
+                keys.all_robots(o.fleet, "goal"),
+                Goal,
+                self.goals.hear,
+                self._goal_drops,
+                skip_repeats=True,  # resent unchanged at 2 Hz per robot; hear() keeps the newest
             )
         )
         self._fetch_goals()  # after subscribing: no goal published meanwhile is missed

@@ -837,15 +837,29 @@ def subscribe_typed(
     cls: type[M],
     callback: Callable[[M, str], None],
     drops: DropCounter,
+    *,
+    skip_repeats: bool = False,
 ) -> zenoh.Subscriber:
     """Subscribe to ``key``; decoded ``cls`` messages go to ``callback(msg, key)``,
-    bad ones to ``drops``."""
+    bad ones to ``drops``.
+
+    ``skip_repeats``: a payload byte for byte the same as the previous one on its key is
+    neither decoded nor handed on (for an idempotent ``callback`` of a message resent
+    unchanged, as goals are at 2 Hz: every agent hears every robot's); one payload per key
+    is kept."""
     from fleet.schemas.messages import decode
+
+    last: dict[str, bytes] = {}
 
     def handler(sample: zenoh.Sample) -> None:
         source = str(sample.key_expr)
+        data = sample.payload.to_bytes()
+        if skip_repeats:
+            if last.get(source) == data:
+                return
+            last[source] = data
         try:
-            msg = decode(sample.payload.to_bytes(), cls)
+            msg = decode(data, cls)
         except SchemaError as exc:
             drops.drop(source, str(exc))
             return
