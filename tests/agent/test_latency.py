@@ -53,3 +53,14 @@ def test_write_summary(tmp_path):
     assert data["robot_id"] == 3
     assert data["samples"] == 1
     assert data["latency_ms"]["p50"] == pytest.approx(2.0)
+
+
+def test_a_full_window_keeps_the_newest_in_order_in_the_summary():
+    rec = LatencyRecorder(window=4)
+    for i in range(7):
+        rec.record(i * 100 * MS, (i + 1) * MS)
+    data = rec.summary()
+    assert data["latency_samples_ms"] == [4.0, 5.0, 6.0, 7.0]
+    assert data["cycle_samples_ms"] == [100.0, 100.0, 100.0, 100.0]
+    assert rec.latency().p50_ms == pytest.approx(5.5)
+    assert rec.latency().max_ms == pytest.approx(7.0)

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import threading
-from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -38,10 +37,36 @@ class Percentiles:
         }
 
 
-def _percentiles(values: deque[int]) -> Percentiles:
-    if not values:
+class _Window:
+    """The newest ``size`` values (int ns) in a preallocated ring: no per-value allocation,
+    and a view for the percentiles instead of a copy of a deque."""
+
+    def __init__(self, size: int) -> None:
+        self._buf = np.zeros(size, dtype=np.int64)
+        self._next = 0
+        self._full = False
+
+    def append(self, value_ns: int) -> None:
+        self._buf[self._next] = value_ns
+        self._next += 1
+        if self._next == self._buf.size:
+            self._next, self._full = 0, True
+
+    def values(self) -> np.ndarray:
+        """The values held, in no particular order (a view: read it under the caller's lock)."""
+        return self._buf if self._full else self._buf[: self._next]
+
+    def in_order(self) -> np.ndarray:
+        """The values held, oldest first (a copy)."""
+        if not self._full:
+            return self._buf[: self._next].copy()
+        return np.concatenate((self._buf[self._next :], self._buf[: self._next]))
+
+
+def _percentiles(values_ns: np.ndarray) -> Percentiles:
+    if not values_ns.size:
         return Percentiles(0, 0.0, 0.0, 0.0)
-    arr = np.fromiter(values, dtype=np.int64, count=len(values)) / 1e6
+    arr = values_ns / 1e6
     p50, p99 = np.percentile(arr, [50.0, 99.0])
     return Percentiles(int(arr.size), float(p50), float(p99), float(arr.max()))
 
@@ -57,8 +82,8 @@ class LatencyRecorder:
         if window < 1:
             raise ValueError(f"window must be >= 1, got {window}")
         self._lock = threading.Lock()
-        self._latency: deque[int] = deque(maxlen=window)
-        self._cycle: deque[int] = deque(maxlen=window)
+        self._latency = _Window(window)
+        self._cycle = _Window(window)
         self._last_ns: int | None = None
         self.samples = 0
 
@@ -74,12 +99,12 @@ class LatencyRecorder:
     def latency(self) -> Percentiles:
         """Sense-to-command latency over the window."""
         with self._lock:
-            return _percentiles(self._latency)
+            return _percentiles(self._latency.values())
 
     def cycle(self) -> Percentiles:
         """Cycle time over the window."""
         with self._lock:
-            return _percentiles(self._cycle)
+            return _percentiles(self._cycle.values())
 
     def summary(self, **extra: Any) -> dict[str, Any]:
         """A JSON-ready summary: ``extra``, samples, latency, cycle and raw windows (ms)."""
@@ -89,8 +114,10 @@ class LatencyRecorder:
         out["cycle_ms"] = self.cycle().as_json()
         # The raw windows let a run pool every robot's values into fleet-wide percentiles.
         with self._lock:
-            out["latency_samples_ms"] = [round(v / 1e6, 4) for v in self._latency]
-            out["cycle_samples_ms"] = [round(v / 1e6, 4) for v in self._cycle]
+            out["latency_samples_ms"] = [
+                round(v / 1e6, 4) for v in self._latency.in_order().tolist()
+            ]
+            out["cycle_samples_ms"] = [round(v / 1e6, 4) for v in self._cycle.in_order().tolist()]
         return out
 
 
