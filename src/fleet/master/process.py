@@ -1,11 +1,8 @@
 """The master process: goals from consensus, then per-robot controllers in one of two modes.
 
 - ``centralized``: the master subscribes to every robot's pose and sonar; the moment both of a
-  sample (same ``seq``) are in, that robot is posted to the master's one stepping thread, which
-  runs its controller on its newest sample and sends the command. Zenoh's callbacks only
-  decode, so a step never holds up the samples behind it; a robot whose next sample comes
-  before its turn is stepped once, on the newer (a master behind the fleet skips stale
-  samples instead of working off a backlog).
+  sample (same ``seq``) are in, that robot's controller runs and its command goes out. Robots
+  never wait for each other.
 - ``sequential``: the paper's scheme: visit robot 1, 2, ..., N in turn, query its ``state``,
   compute, publish, move on.
 
@@ -99,40 +96,6 @@ class MasterOptions:
     new_goals: bool = False
 
 
-class _Mailbox:
-    """Robots with a complete new sample to answer, each at most once, oldest first.
-
-    Zenoh's callbacks only decode and post; one worker steps. A robot posted again before its
-    turn keeps its place and its newest sample answers (the older is never stepped): a master
-    behind the fleet answers each robot's freshest sample instead of working off a backlog,
-    and the callbacks, never blocked by a step, keep taking samples in."""
-
-    def __init__(self) -> None:
-        self._cond = threading.Condition()
-        self._ready: dict[int, None] = {}  # an ordered set
-        self.superseded = 0
-
-    def post(self, robot_id: int) -> None:
-        """Robot ``robot_id`` has a new complete sample."""
-        with self._cond:
-            if robot_id in self._ready:
-                self.superseded += 1
-                return
-            self._ready[robot_id] = None
-            self._cond.notify()
-
-    def take(self, timeout_s: float) -> int | None:
-        """The robot waiting longest, or None after ``timeout_s`` (s) without one."""
-        with self._cond:
-            if not self._ready and not self._cond.wait(timeout_s):
-                return None
-            if not self._ready:
-                return None
-            rid = next(iter(self._ready))
-            del self._ready[rid]
-            return rid
-
-
 class Master:
     """Runs the fleet's controllers from one process; see the module docstring."""
 
@@ -173,8 +136,6 @@ class Master:
         self._goal_pubs: dict[int, TypedPublisher] = {}
         self.commands_sent = 0
         self.cycle_ns: list[int] = []
-        self._mailbox = _Mailbox()
-        self._steps_done = threading.Event()
         self.latch = EStopLatch()  # the fleet's e-stop as this master holds it
 
     def stop(self) -> None:
@@ -224,10 +185,7 @@ class Master:
         log.info(
             "master: %s mode, %s style, robots %s", o.mode, self.spec.style, list(self.spec.ids)
         )
-        worker = threading.Thread(target=self._step_loop, name="master-steps", daemon=True)
         try:
-            if o.mode == "centralized":
-                worker.start()
             self._wait_for_robots()
             if self._stop.is_set():
                 return 0
@@ -253,10 +211,6 @@ class Master:
         finally:
             with self._tx_lock:
                 self._closing = True
-            # Its own event: ``_stop`` set here would pass a crash for a stop on purpose.
-            self._steps_done.set()
-            if worker.is_alive():
-                worker.join(timeout=2.0)
             # A last stop answering each robot's newest sample, so that the agents accept it.
             with self._lock:
                 latest = dict(self._pose)
@@ -289,12 +243,11 @@ class Master:
         median_ms = rounds[len(rounds) // 2] / 1e6 if rounds else 0.0
         log.info(
             "master: %d commands sent, %d invalid payloads dropped, robots lost %s, "
-            "sequential round median %.1f ms, %d samples superseded before their step",
+            "sequential round median %.1f ms",
             self.commands_sent,
             self.drops.count,
             sorted(self._lost),
             median_ms,
-            self._mailbox.superseded,
         )
 
     def _refuse_a_second_master(self) -> None:
@@ -470,7 +423,7 @@ class Master:
                 self._pose[pose.robot_id] = pose
 
     def _maybe_control(self, rid: int) -> None:
-        """Centralized: robot ``rid`` goes to the worker once both halves of a sample are in."""
+        """Centralized: run robot ``rid``'s controller once both halves of a sample are in."""
         if not self._goals_ready.is_set():
             return
         with self._lock:
@@ -479,25 +432,8 @@ class Master:
                 return
             if self._answered.get(rid, -1) >= pose.seq:
                 return
-        self._mailbox.post(rid)
-
-    def _step_loop(self) -> None:
-        """Centralized: the worker. Steps each posted robot on its newest complete sample."""
-        while not (self._stop.is_set() or self._steps_done.is_set()):
-            rid = self._mailbox.take(_WAIT_SLICE_S)
-            if rid is None:
-                continue
-            with self._lock:
-                pose, sonar = self._pose.get(rid), self._sonar.get(rid)
-                if pose is None or sonar is None or pose.seq != sonar.seq:
-                    continue  # the next sample's pose is in, its sonar not yet: posted again
-                if self._answered.get(rid, -1) >= pose.seq:
-                    continue
-                self._answered[rid] = pose.seq
-            try:
-                self._control(rid, pose, sonar)
-            except Exception:  # one robot's failed step must not stop every robot's answers
-                log.exception("master: robot %d's step failed", rid)
+            self._answered[rid] = pose.seq
+        self._control(rid, pose, sonar)
 
     # ------------------------------------------------------------------ control
     def _sequential_round(self) -> None:
