@@ -746,15 +746,13 @@ def plot(rows: Sequence[dict[str, Any]], out_dir: Path) -> list[Path]:
 
 def plot_scale(rows: Sequence[dict[str, Any]], out_dir: Path) -> list[Path]:
     """``scale_vs_robots.png``: latency p50 and p99 (left) and cycle p99 (right) against N,
-    centralized and decentralized, without injected delay, with the issue's targets dashed;
-    none without such a row."""
-    rows = [
-        r
-        for r in rows
-        if r["ok"] and r["link_delay_ms"] == 0.0 and r["mode"] in ("centralized", "decentralized")
-    ]
+    centralized and decentralized, at the sweep's smallest injected delay (the targets'
+    is none), with the issue's targets dashed; none without such a row."""
+    rows = [r for r in rows if r["ok"] and r["mode"] in ("centralized", "decentralized")]
     if not rows:
         return []
+    delay = min(r["link_delay_ms"] for r in rows)
+    rows = [r for r in rows if r["link_delay_ms"] == delay]
     import matplotlib
 
     matplotlib.use("Agg")
@@ -785,7 +783,7 @@ def plot_scale(rows: Sequence[dict[str, Any]], out_dir: Path) -> list[Path]:
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=7)
     ax_lat.set_yscale("log")
-    ax_lat.set_title("latency vs N (no injected delay)", fontsize=10)
+    ax_lat.set_title(f"latency vs N ({delay:g} ms injected delay)", fontsize=10)
     ax_cyc.set_title("cycle p99 vs N (SIP period 100 ms)", fontsize=10)
     fig.tight_layout()
     path = out_dir / "scale_vs_robots.png"
