@@ -84,6 +84,13 @@ def test_skip_repeats_hands_on_each_change_once_over_real_zenoh() -> None:
         )
         pub2 = TypedPublisher(b, keys.goal("f", 2))
         pub3 = TypedPublisher(b, keys.goal("f", 3))
+        # Until the subscription has reached the publishers' side: a changing goal of robot 4.
+        warm = TypedPublisher(b, keys.goal("f", 4))
+        for k in range(200):
+            warm.put(goal.model_copy(update={"robot_id": 4, "x_m": float(k)}))
+            if wait_for(lambda: heard, 0.05):
+                break
+        heard.clear()
         reached = goal.model_copy(update={"reached": True})
         # The last put tells when all before it (one key, in order) have arrived.
         for _ in range(5):
@@ -101,6 +108,34 @@ def test_skip_repeats_hands_on_each_change_once_over_real_zenoh() -> None:
         pub2.put(goal)  # after the repeats on its key, in order: they came before it
         flags = [False, True, False]
         assert wait_for(lambda: [g.reached for g, k in heard if k.endswith("/2/goal")] == flags)
-        for p in (pub2, pub3):
+        for p in (pub2, pub3, warm):
             p.undeclare()
         sub.undeclare()
+
+
+def test_a_message_whose_dump_adds_or_changes_fields_is_dumped() -> None:
+    from typing import ClassVar
+
+    from pydantic import computed_field, field_serializer
+
+    class Computed(Message):
+        schema_name: ClassVar[str] = "test.Computed"
+        x_m: float
+
+        @computed_field
+        @property
+        def double_m(self) -> float:
+            return 2 * self.x_m
+
+    class Serialized(Message):
+        schema_name: ClassVar[str] = "test.Serialized"
+        x_m: float
+
+        @field_serializer("x_m")
+        def _rounded(self, value: float) -> float:
+            return round(value, 1)
+
+    fast = _encoder()
+    for msg in (Computed(x_m=1.25), Serialized(x_m=1.25)):
+        assert fast(msg) == encode(msg)
+        assert not _FLAT[type(msg)]

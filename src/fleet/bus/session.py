@@ -706,7 +706,14 @@ def _encoder() -> Callable[[Message], bytes]:
         cls = type(msg)
         flat = _FLAT.get(cls)
         if flat is None:
-            flat = _FLAT[cls] = all(_is_flat(f.annotation) for f in cls.model_fields.values())
+            # Nothing that model_dump would add or change: computed fields, serializers.
+            decorators = cls.__pydantic_decorators__
+            flat = _FLAT[cls] = (
+                all(_is_flat(f.annotation) for f in cls.model_fields.values())
+                and not cls.model_computed_fields
+                and not decorators.field_serializers
+                and not decorators.model_serializers
+            )
         if not flat:
             return encode(msg)
         body: dict[str, object] = {"schema": msg.schema_name, "version": msg.schema_version}
