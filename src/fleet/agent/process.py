@@ -11,8 +11,9 @@ Threads (all stopped through one :class:`threading.Event`):
   when a simulator says the robot was moved or an operator sets its pose,
   calibrated and, under ``[localization]``, fused with the external fixes
   (:class:`~fleet.agent.odometry.PoseBelief`),
-  publishes :class:`Pose` and :class:`SonarScan` (express), keeps the newest pair for the
-  ``state`` queryable and, in decentralized mode, runs the :class:`LocalController`; reconnects
+  keeps the newest pair for the ``state`` queryable, in decentralized mode runs the
+  :class:`LocalController` (first: its command waits for nothing else), and publishes
+  :class:`Pose` and :class:`SonarScan` (express); reconnects
   after the link drops, keeping the robot stopped (phase ``link_down``);
 - **tick** (``output_rate_hz``, 20 Hz): sends the :class:`SafetyGate` output whenever it changes
   (so a timed-out command becomes a stop within one tick), calls the client's keepalive so the
@@ -41,12 +42,12 @@ the delay shows in the sense-to-command latency of every command computed off th
 from __future__ import annotations
 
 import logging
-import math
 import threading
 import time
 from collections.abc import Callable
 from typing import Any, Literal, cast
 
+import numpy as np
 import zenoh
 from pydantic import ValidationError
 
@@ -108,8 +109,9 @@ _STILL_M_S = 0.02
 _STILL_RAD_S = 0.02
 
 
-def _finite_ages(ages_s: Any) -> tuple[float, ...]:
-    return tuple(float(a) if math.isfinite(a) else NEVER_READ_AGE_S for a in ages_s)
+def _finite_ages(ages_s: np.ndarray) -> tuple[float, ...]:
+    """The ages as Python floats, a disc never read (inf) as :data:`NEVER_READ_AGE_S`."""
+    return tuple(np.where(np.isfinite(ages_s), ages_s, NEVER_READ_AGE_S).tolist())
 
 
 class Agent:
@@ -243,7 +245,12 @@ class Agent:
         entities.append(s.declare_queryable(keys.state(o.fleet, rid), self._on_state_query))
         entities.append(
             subscribe_typed(
-                s, keys.all_robots(o.fleet, "goal"), Goal, self.goals.hear, self._goal_drops
+                s,
+                keys.all_robots(o.fleet, "goal"),
+                Goal,
+                self.goals.hear,
+                self._goal_drops,
+                skip_repeats=True,  # resent unchanged at 2 Hz per robot; hear() keeps the newest
             )
         )
         self._fetch_goals()  # after subscribing: no goal published meanwhile is missed
@@ -473,19 +480,21 @@ class Agent:
             stamp_ns=stamp,
             # 16 discs once a rear ring reports; a model's name is one the schema knows.
             model=cast(_SonarModel, self._client.model.name),
-            ranges_m=tuple(float(r) for r in ranges[:32]),
+            # Python floats straight from numpy (tolist), not one float() per disc.
+            ranges_m=tuple(ranges[:32].tolist()),
             ages_s=_finite_ages(self._client.sonar_ages_s(stamp)[:32]),
         )
         with self._sample_lock:
             self._latest = (pose, sonar)
             self._latest_sample = sample
+        # A local controller answers first: its command's latency does not wait for the puts.
+        self._run_controller(pose, sonar)
         if self._pose_pub is not None and self._sonar_pub is not None:
             try:
                 self._pose_pub.put(pose)
                 self._sonar_pub.put(sonar)
             except zenoh.ZError as exc:
                 log.warning("robot %d: sample %d not published: %s", o.robot_id, self._seq, exc)
-        self._run_controller(pose, sonar)
 
     def _follow_late_config(self) -> None:
         """A CONFIG reply that came after the connection (the robot was slow to answer) lowers

@@ -20,6 +20,7 @@ import socket
 import ssl
 import threading
 import time
+import typing
 from collections.abc import Callable
 from enum import Enum
 from pathlib import Path
@@ -681,6 +682,47 @@ def shared_delay_line() -> DelayLine:
         return _shared_line
 
 
+def _is_flat(annotation: object) -> bool:
+    """No pydantic model anywhere in ``annotation`` (a field's type, with its arguments)."""
+    from pydantic import BaseModel
+
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return False
+    return all(_is_flat(arg) for arg in typing.get_args(annotation))
+
+
+_FLAT: dict[type, bool] = {}
+
+
+def _encoder() -> Callable[[Message], bytes]:
+    """:func:`fleet.schemas.messages.encode`, the same bytes, without ``model_dump`` for a
+    message whose fields hold no nested model (Pose, SonarScan, VelocityCommand, ...): its
+    validated ``__dict__`` packs as the dump would (tuples and lists as arrays, a ``StrEnum``
+    as its string), in half the time; other messages go through ``encode``."""
+    from fleet.schemas.messages import encode
+    from fleet.schemas.wire import pack_map
+
+    def fast(msg: Message) -> bytes:
+        cls = type(msg)
+        flat = _FLAT.get(cls)
+        if flat is None:
+            # Nothing that model_dump would add or change: computed fields, serializers.
+            decorators = cls.__pydantic_decorators__
+            flat = _FLAT[cls] = (
+                all(_is_flat(f.annotation) for f in cls.model_fields.values())
+                and not cls.model_computed_fields
+                and not decorators.field_serializers
+                and not decorators.model_serializers
+            )
+        if not flat:
+            return encode(msg)
+        body: dict[str, object] = {"schema": msg.schema_name, "version": msg.schema_version}
+        body.update(msg.__dict__)
+        return pack_map(body)
+
+    return fast
+
+
 class TypedPublisher:
     """A declared publisher that encodes messages and counts what it sent.
 
@@ -709,9 +751,7 @@ class TypedPublisher:
     ) -> None:
         if delay_ns < 0:
             raise ValueError(f"delay_ns must be >= 0, got {delay_ns}")
-        from fleet.schemas.messages import encode
-
-        self._encode = encode
+        self._encode = _encoder()
         self._session = session
         self._express = express
         self._priority = zenoh.Priority.REAL_TIME if express else zenoh.Priority.DATA
@@ -804,15 +844,29 @@ def subscribe_typed(
     cls: type[M],
     callback: Callable[[M, str], None],
     drops: DropCounter,
+    *,
+    skip_repeats: bool = False,
 ) -> zenoh.Subscriber:
     """Subscribe to ``key``; decoded ``cls`` messages go to ``callback(msg, key)``,
-    bad ones to ``drops``."""
+    bad ones to ``drops``.
+
+    ``skip_repeats``: a payload byte for byte the same as the previous one on its key is
+    neither decoded nor handed on (for an idempotent ``callback`` of a message resent
+    unchanged, as goals are at 2 Hz: every agent hears every robot's); one payload per key
+    is kept."""
     from fleet.schemas.messages import decode
+
+    last: dict[str, bytes] = {}
 
     def handler(sample: zenoh.Sample) -> None:
         source = str(sample.key_expr)
+        data = sample.payload.to_bytes()
+        if skip_repeats:
+            if last.get(source) == data:
+                return
+            last[source] = data
         try:
-            msg = decode(sample.payload.to_bytes(), cls)
+            msg = decode(data, cls)
         except SchemaError as exc:
             drops.drop(source, str(exc))
             return
