@@ -10,6 +10,7 @@ import pytest
 from fleet.agent.phase import GoalProgress, PhaseFacts, goal_progress, robot_phase
 from fleet.agent.pose_anchor import PoseAnchor
 from fleet.agent.statefile import PoseRecord
+from fleet.control.models import P3DX
 from fleet.schemas.config import PoseConfig
 from fleet.schemas.geometry import wrap_angle
 from fleet.schemas.messages import Goal, Pose, RobotPhase
@@ -22,7 +23,7 @@ GOAL_POSE = (5.905, 0.021, 0.1)
 CFG = PoseConfig()  # resume 60 s, check 1 s, jump 0.3 m / 15 deg
 
 
-def _record(age_s: float, pose=GOAL_POSE) -> PoseRecord:
+def _record(age_s: float, pose=GOAL_POSE, twist=(0.0, 0.0)) -> PoseRecord:
     return PoseRecord(
         fleet="f",
         robot_id=1,
@@ -31,6 +32,8 @@ def _record(age_s: float, pose=GOAL_POSE) -> PoseRecord:
         theta_rad=pose[2],
         wall_ns=WALL - int(age_s * S),
         seq=7,
+        v_m_s=twist[0],
+        omega_rad_s=twist[1],
     )
 
 
@@ -56,6 +59,32 @@ def test_a_young_pose_file_is_a_crash_restart_even_away_from_the_start():
     assert "RESUMING from pose file" in got.why
     assert "crash restart" in got.why
     assert "3.0 s ago" in got.why
+
+
+def test_a_crash_restart_puts_a_moving_robot_where_its_stop_ended():
+    # Killed at 1.2 m/s heading along x: the link stopped the robot, which braked at 0.8 m/s²
+    # for 0.9 m; the restart resumes there, not where the last write found it.
+    moving = _record(3.0, pose=(1.0, 2.0, 0.0), twist=(1.2, 0.0))
+    got = _anchor(moving).on_connect(None, MONO, WALL, P3DX)
+    assert got.pose == pytest.approx((1.0 + braking_distance(1.2), 2.0, 0.0), abs=1e-3)
+    assert got.verified
+    assert "0.90 m on from" in got.why
+    # Without the robot's model (or standing still) the file's pose is the resumed one.
+    assert _anchor(moving).on_connect(None, MONO, WALL).pose == (1.0, 2.0, 0.0)
+    still = _anchor(_record(3.0)).on_connect(None, MONO, WALL, P3DX)
+    assert still.pose == GOAL_POSE
+    assert "on from" not in still.why
+
+
+def test_an_unverified_pose_file_is_not_moved_on():
+    # Only a crash restart predicts the stop: an old file's pose is a guess an operator checks.
+    got = _anchor(_record(3600.0, twist=(1.2, 0.0))).on_connect(None, MONO, WALL, P3DX)
+    assert got.pose == GOAL_POSE
+    assert not got.verified
+
+
+def braking_distance(v_m_s: float) -> float:
+    return v_m_s**2 / (2 * P3DX.max_decel_m_s2)
 
 
 @pytest.mark.parametrize("age_s", [60.0, 3600.0, -60.0])

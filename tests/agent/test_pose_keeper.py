@@ -7,6 +7,7 @@ from fleet.agent.odometry import PoseBelief, WorldFrame
 from fleet.agent.pose_anchor import PoseAnchor
 from fleet.agent.pose_keeper import PoseKeeper
 from fleet.agent.statefile import PoseWriter, read_pose
+from fleet.control.models import P3DX
 from fleet.schemas.config import PoseConfig
 from fleet.schemas.messages import PoseCommand
 
@@ -36,7 +37,7 @@ def _confirm(stamp_ns: int) -> PoseCommand:
 def test_nothing_drives_before_an_operator_confirms_an_unverified_pose(tmp_path):
     keeper, told = _keeper(tmp_path, asks_sim=False)
     assert told == [False]  # from the start, before any connection
-    anchor = keeper.anchor_connection(None, MONO, WALL)
+    anchor = keeper.anchor_connection(None, MONO, WALL, P3DX)
     assert not anchor.verified
     assert told == [False, False]
     assert keeper.operator_command(_confirm(1))
@@ -50,7 +51,7 @@ def test_nothing_drives_before_an_operator_confirms_an_unverified_pose(tmp_path)
 
 def test_a_simulators_pose_anchors_and_a_jump_while_still_reanchors(tmp_path):
     keeper, told = _keeper(tmp_path, asks_sim=True)
-    assert keeper.anchor_connection((1.0, 2.0, 0.0), MONO, WALL).verified
+    assert keeper.anchor_connection((1.0, 2.0, 0.0), MONO, WALL, P3DX).verified
     assert told[-1] is True
     assert keeper.belief.to_world(MONO, (0.0, 0.0, 0.0)) == (1.0, 2.0, 0.0)
     # Moving, or after a burst, the answer says nothing; standing, a 3 m jump is a move.
@@ -61,7 +62,7 @@ def test_a_simulators_pose_anchors_and_a_jump_while_still_reanchors(tmp_path):
 
 def test_an_operator_set_applies_at_the_next_sample(tmp_path):
     keeper, _told = _keeper(tmp_path, asks_sim=False)
-    keeper.anchor_connection(None, MONO, WALL)
+    keeper.anchor_connection(None, MONO, WALL, P3DX)
     assert not keeper.apply_operator_set((0.0, 0.0, 0.0))  # nothing set yet
     set_cmd = PoseCommand(robot_id=1, stamp_ns=3, action="set", x_m=2.0, y_m=1.0, sender="op")
     assert keeper.operator_command(set_cmd)
@@ -71,12 +72,12 @@ def test_an_operator_set_applies_at_the_next_sample(tmp_path):
 
 def test_the_pose_file_is_written_only_while_the_pose_is_verified(tmp_path):
     keeper, _told = _keeper(tmp_path, asks_sim=False)
-    keeper.anchor_connection(None, MONO, WALL)
+    keeper.anchor_connection(None, MONO, WALL, P3DX)
     keeper.belief.to_world(MONO, (0.0, 0.0, 0.0))
-    keeper.save(1, MONO, WALL, force=True)
+    keeper.save((0.0, 0.0), 1, MONO, WALL, force=True)
     assert read_pose(tmp_path / "f-robot1.json", "f", 1) is None  # unverified: not written
     keeper.operator_command(_confirm(1))
-    keeper.save(2, MONO, WALL, force=True, clean_exit=True)
+    keeper.save((0.0, 0.0), 2, MONO, WALL, force=True, clean_exit=True)
     record = read_pose(tmp_path / "f-robot1.json", "f", 1)
     assert record is not None
     assert (record.seq, record.clean_exit) == (2, True)

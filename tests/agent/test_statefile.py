@@ -65,15 +65,15 @@ def test_pose_writer_writes_on_motion_or_age_only(tmp_path):
     path = tmp_path / "f-robot1.json"
     writer = PoseWriter(path, "f", 1, every_s=1.0)
     s = 1_000_000_000
-    writer.save((0.0, 0.0, 0.0), 1, 10 * s, 99 * s, force=False)
+    writer.save((0.0, 0.0, 0.0), (0.0, 0.0), 1, 10 * s, 99 * s, force=False)
     assert read_pose(path, "f", 1).seq == 1
-    writer.save((0.005, 0.0, 0.0), 2, 10 * s + s // 2, 99 * s, force=False)
+    writer.save((0.005, 0.0, 0.0), (0.0, 0.0), 2, 10 * s + s // 2, 99 * s, force=False)
     assert read_pose(path, "f", 1).seq == 1  # moved 5 mm within 1 s: not yet
-    writer.save((0.02, 0.0, 0.0), 3, 10 * s + s // 2, 99 * s, force=False)
+    writer.save((0.02, 0.0, 0.0), (0.0, 0.0), 3, 10 * s + s // 2, 99 * s, force=False)
     assert read_pose(path, "f", 1).seq == 3  # moved 2 cm
-    writer.save((0.02, 0.0, 0.0), 4, 11 * s + s // 2, 100 * s, force=False)
+    writer.save((0.02, 0.0, 0.0), (0.0, 0.0), 4, 11 * s + s // 2, 100 * s, force=False)
     assert read_pose(path, "f", 1).wall_ns == 100 * s  # 1 s passed
-    writer.save((0.02, 0.0, 0.0), 5, 11 * s + s // 2, 101 * s, force=True)
+    writer.save((0.02, 0.0, 0.0), (0.0, 0.0), 5, 11 * s + s // 2, 101 * s, force=True)
     assert read_pose(path, "f", 1).seq == 5
 
 
@@ -94,10 +94,10 @@ def test_the_latch_file_keeps_what_the_latch_holds_and_an_unreadable_one_counts_
     assert "unreadable latch file" in unreadable.reason
 
 
-def test_a_moving_robots_pose_file_is_written_4_times_a_second_and_fsynced_once(
+def test_a_moving_robots_pose_file_is_written_10_times_a_second_and_fsynced_once(
     tmp_path, monkeypatch
 ):
-    """At 10 Hz and 2 cm per sample, a write every 0.25 s (a restart reads the newest), and
+    """At 10 Hz and 2 cm per sample, a write every 0.1 s (a restart reads the newest), and
     only one per ``every_s``, and the forced ones, pay the two fsyncs (file and directory)."""
     import fleet.schemas.records as records
 
@@ -108,13 +108,28 @@ def test_a_moving_robots_pose_file_is_written_4_times_a_second_and_fsynced_once(
     writer = PoseWriter(path, "f", 1, every_s=1.0)
     s = 1_000_000_000
     written = []
-    for k in range(10):  # 10 Hz for 1 s
-        writer.save((0.02 * k, 0.0, 0.0), k + 1, 10 * s + k * s // 10, 99 * s, force=False)
+    for k in range(10):  # 10 Hz for 1 s, at 0.2 m/s
+        pose, now_ns = (0.02 * k, 0.0, 0.0), 10 * s + k * s // 10
+        writer.save(pose, (0.2, 0.0), k + 1, now_ns, 99 * s, force=False)
         written.append(read_pose(path, "f", 1).seq)
-    assert written == [1, 1, 1, 4, 4, 4, 7, 7, 7, 10]  # 0, 0.3, 0.6, 0.9 s
+    assert written == list(range(1, 11))
     assert len(synced) == 2  # the first write only: file and directory
-    writer.save((0.3, 0.0, 0.0), 11, 11 * s + s // 5, 99 * s, force=False)  # 1.2 s after it
+    writer.save((0.3, 0.0, 0.0), (0.2, 0.0), 11, 11 * s + s // 5, 99 * s, force=False)  # 1.2 s on
     assert len(synced) == 4
-    writer.save((0.32, 0.0, 0.0), 12, 11 * s + s // 4, 99 * s, force=True, clean_exit=True)
+    writer.save(
+        (0.32, 0.0, 0.0), (0.0, 0.0), 12, 11 * s + s // 4, 99 * s, force=True, clean_exit=True
+    )
     assert len(synced) == 6
     assert read_pose(path, "f", 1).clean_exit
+
+
+def test_the_pose_file_keeps_the_twist_within_what_a_robot_can_do(tmp_path):
+    path = tmp_path / "f-robot1.json"
+    writer = PoseWriter(path, "f", 1, every_s=1.0)
+    writer.save((1.0, 0.0, 0.0), (1.2, -0.5), 1, 0, 0, force=True)
+    rec = read_pose(path, "f", 1)
+    assert (rec.v_m_s, rec.omega_rad_s) == (1.2, -0.5)
+    # A twist no robot drives is bounded, a non-finite one is 0: the file always reads back.
+    writer.save((1.0, 0.0, 0.0), (40.0, float("nan")), 2, 0, 0, force=True)
+    rec = read_pose(path, "f", 1)
+    assert (rec.v_m_s, rec.omega_rad_s) == (3.0, 0.0)

@@ -58,9 +58,10 @@ def test_fault_is_survived(fault, tmp_path):
         assert f"fleet{os.getpid()}" not in ip("netns", "list").stdout
     assert result.all_reached, (result.notes, report["robots"])
     assert result.max_goal_error_m is not None
-    # A killed agent resumes from its pose file, which cannot know how far the robot coasted
-    # after the kill (~0.09 m braking from 0.38 m/s) nor what moved since the last write (up to
-    # 0.1 s: 0.076 m at time scale 2): its robot's belief may be off by that much at its goal.
+    # A killed agent resumes where the robot's stop from the pose file's twist ended (0.3 m
+    # from 0.7 m/s; 0.4-0.8 m off when it resumed at the file's pose), but cannot know what
+    # moved between the last write and the kill (up to 0.1 s: 0.14 m at 0.7 m/s, time scale
+    # 2): its robot's belief may be off by that much at its goal.
     bound_m = 0.3 if fault == "agent-kill" else 0.15
     assert result.max_goal_error_m <= bound_m
     if fault == "master-restart":
@@ -68,6 +69,7 @@ def test_fault_is_survived(fault, tmp_path):
     if fault == "agent-kill":
         text = (logs / "agent2.log").read_text()
         assert "RESUMING from pose file" in text
+        assert "m on from" in text  # killed while driving: resumed where its stop ended
         assert "the fleet holds its goal" in text
 
 

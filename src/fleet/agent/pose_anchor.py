@@ -47,6 +47,8 @@ from dataclasses import dataclass
 
 from fleet.agent.errors import AgentError
 from fleet.agent.statefile import PoseRecord
+from fleet.control.braking import braking_pose
+from fleet.control.models import RobotModel
 from fleet.schemas.config import FleetConfig, PoseConfig
 from fleet.schemas.errors import SchemaError
 from fleet.schemas.geometry import Pose2D, relative, wrap_angle
@@ -209,9 +211,17 @@ class PoseAnchor:
 
     # ------------------------------------------------------------------ connections
 
-    def on_connect(self, sim_pose: Pose2D | None, now_ns: int, wall_ns: int) -> Anchor:
+    def on_connect(
+        self,
+        sim_pose: Pose2D | None,
+        now_ns: int,
+        wall_ns: int,
+        model: RobotModel | None = None,
+    ) -> Anchor:
         """The link (re)connected; ``sim_pose`` is the simulator's answer to SIM_STAT (None: not
-        asked or no answer), ``now_ns`` the monotonic and ``wall_ns`` the wall clock."""
+        asked or no answer), ``now_ns`` the monotonic and ``wall_ns`` the wall clock;
+        ``model``: the connected robot's, whose limits put a crash restart's robot where its
+        stop ended (None: at the pose file's pose)."""
         with self._lock:
             first = not self._connected_once
             self._connected_once = True
@@ -237,24 +247,16 @@ class PoseAnchor:
                 self._next_check_ns = now_ns + self._period_ns if self.asks_sim else None
                 self._absolute_check = self.asks_sim
                 if first:
-                    anchor = self._first_without_sim(wall_ns)
+                    anchor = self._first_without_sim(wall_ns, model)
                 else:
                     anchor = Anchor(None, self._source, self._verified, self._why)
             self._verified, self._source, self._why = anchor.verified, anchor.source, anchor.why
             return anchor
 
-    def _first_without_sim(self, wall_ns: int) -> Anchor:
+    def _first_without_sim(self, wall_ns: int, model: RobotModel | None) -> Anchor:
         cfg, start, rec = self._config, self._start, self._record
         if rec is not None and self._crash_restart(rec, wall_ns):
-            pose = (rec.x_m, rec.y_m, rec.theta_rad)
-            age_s = max(wall_ns - rec.wall_ns, 0) / _NS
-            return Anchor(
-                pose,
-                "state_file",
-                True,
-                f"RESUMING from pose file at {_fmt(pose)}: a crash restart, written "
-                f"{age_s:.1f} s ago",
-            )
+            return self._resume(rec, wall_ns, model)
         if self._assume_start:
             return Anchor(
                 start,
@@ -284,6 +286,30 @@ class PoseAnchor:
             why += f", and it disagrees with initial_pose {_fmt(start)}"
         return Anchor(
             pose, "state_file", False, f"{why}: holding {_fmt(pose)} unverified (fleet pose)"
+        )
+
+    @staticmethod
+    def _resume(rec: PoseRecord, wall_ns: int, model: RobotModel | None) -> Anchor:
+        """A crash restart: the robot rests where the stop from the file's twist ended (its
+        link stopped it when the agent died); what it drove between the last write and the
+        crash is what no restart can know."""
+        written = (rec.x_m, rec.y_m, rec.theta_rad)
+        pose = written
+        if model is not None and (rec.v_m_s or rec.omega_rad_s):
+            pose = braking_pose(written, rec.v_m_s, rec.omega_rad_s, model)
+        age_s = max(wall_ns - rec.wall_ns, 0) / _NS
+        stop = (
+            ""
+            if pose == written
+            else f", {math.dist(pose[:2], written[:2]):.2f} m on from {_fmt(written)} "
+            f"(its stop from {rec.v_m_s:.2f} m/s, {rec.omega_rad_s:.2f} rad/s)"
+        )
+        return Anchor(
+            pose,
+            "state_file",
+            True,
+            f"RESUMING from pose file at {_fmt(pose)}{stop}: a crash restart, written "
+            f"{age_s:.1f} s ago",
         )
 
     def _crash_restart(self, record: PoseRecord, wall_ns: int) -> bool:

@@ -18,6 +18,7 @@ from fleet.agent.odometry import PoseBelief, WorldFrame, pose_belief
 from fleet.agent.options import AgentOptions
 from fleet.agent.pose_anchor import Anchor, PoseAnchor
 from fleet.agent.statefile import PoseWriter, load_pose, state_path
+from fleet.control.models import RobotModel
 from fleet.schemas.geometry import Pose2D
 from fleet.schemas.messages import PoseCommand
 
@@ -60,11 +61,13 @@ class PoseKeeper:
         with self._lock:
             self._set_verified(False)
 
-    def anchor_connection(self, sim_pose: Pose2D | None, now_ns: int, wall_ns: int) -> Anchor:
+    def anchor_connection(
+        self, sim_pose: Pose2D | None, now_ns: int, wall_ns: int, model: RobotModel
+    ) -> Anchor:
         """Anchor the connection's odometry (0 at every connection) as the anchor decides;
-        ``sim_pose``: the simulator's answer, None without one."""
+        ``sim_pose``: the simulator's answer, None without one; ``model``: the robot's."""
         with self._lock:
-            anchor = self.anchor.on_connect(sim_pose, now_ns, wall_ns)
+            anchor = self.anchor.on_connect(sim_pose, now_ns, wall_ns, model)
             self.belief.new_connection(anchor.pose)
             self._set_verified(self.anchor.verified)
         return anchor
@@ -117,14 +120,22 @@ class PoseKeeper:
         return True
 
     def save(
-        self, seq: int, now_ns: int, wall_ns: int, *, force: bool, clean_exit: bool = False
+        self,
+        twist: tuple[float, float],
+        seq: int,
+        now_ns: int,
+        wall_ns: int,
+        *,
+        force: bool,
+        clean_exit: bool = False,
     ) -> None:
         """Write the pose file (:class:`PoseWriter`), only while the pose is verified: an
-        unverified pose written with a fresh stamp would pass for a crash restart's."""
+        unverified pose written with a fresh stamp would pass for a crash restart's.
+        ``twist``: the robot's last measured (v m/s, omega rad/s)."""
         pose = self.belief.last_world
         if self._writer is None or pose is None or not self.anchor.verified:
             return
-        self._writer.save(pose, seq, now_ns, wall_ns, force=force, clean_exit=clean_exit)
+        self._writer.save(pose, twist, seq, now_ns, wall_ns, force=force, clean_exit=clean_exit)
 
 
 def keep_pose(o: AgentOptions, set_verified: Callable[[bool], None]) -> PoseKeeper:

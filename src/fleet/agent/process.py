@@ -144,6 +144,7 @@ class Agent:
         self._latest: tuple[Pose, SonarScan] | None = None
         self._latest_sample: RobotSample | None = None
         self._seq = 0
+        self._twist = (0.0, 0.0)  # the last sample's (v m/s, omega rad/s), for the pose file
         # The anchor, the belief and the pose file; the gate drives only on a verified pose.
         self.pose_keeper = keep_pose(options, self.gate.set_pose_verified)
         self._fix_drops = DropCounter()
@@ -402,7 +403,9 @@ class Agent:
         # A link that does not answer within 1 s (the client warns) is a real robot.
         keeper = self.pose_keeper
         sim_pose = self._client.request_sim_pose() if keeper.anchor.asks_sim else None
-        anchor = keeper.anchor_connection(sim_pose, time.monotonic_ns(), time.time_ns())
+        anchor = keeper.anchor_connection(
+            sim_pose, time.monotonic_ns(), time.time_ns(), self._client.model
+        )
         if anchor.pose is None:
             log.info("robot %d: reconnected: %s", rid, anchor.why)
         elif anchor.verified:
@@ -457,6 +460,7 @@ class Agent:
                 f"{sample.superseded + 1} SIPs in one burst after {sample.gap_s:.2f} s"
             )
         self._seq += 1
+        self._twist = (sample.v_m_s, sample.omega_rad_s)
         stamp = sample.t_ns
         odom = (sample.x_m, sample.y_m, sample.theta_rad)
         self.pose_keeper.anchor.travel(odom)
@@ -552,7 +556,12 @@ class Agent:
 
     def _save_pose(self, force: bool, clean_exit: bool = False) -> None:
         self.pose_keeper.save(
-            self._seq, time.monotonic_ns(), time.time_ns(), force=force, clean_exit=clean_exit
+            self._twist,
+            self._seq,
+            time.monotonic_ns(),
+            time.time_ns(),
+            force=force,
+            clean_exit=clean_exit,
         )
 
     def _run_controller(self, pose: Pose, sonar: SonarScan) -> None:

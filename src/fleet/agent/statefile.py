@@ -48,6 +48,9 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 _NS = 1_000_000_000
+# What a pose file may say of the robot's twist (m/s, rad/s): beyond any Pioneer's.
+_MAX_V_M_S = 3.0
+_MAX_OMEGA_RAD_S = 10.0
 
 
 class _RobotRecord(BaseModel):
@@ -63,8 +66,11 @@ class PoseRecord(_RobotRecord):
     """The robot's last world pose (m, m, rad) as its agent knew it.
 
     ``wall_ns`` is the writer's wall clock (``time.time_ns()``, ns since the epoch) and
-    ``seq`` the sample it came from. ``clean_exit``: written by an agent stopped on purpose (a
-    signal), after which the robot may be moved at will: a restart from it is no crash restart.
+    ``seq`` the sample it came from. ``v_m_s``, ``omega_rad_s``: the robot's twist in that
+    sample, from which a crash restart predicts where the robot came to rest
+    (:func:`fleet.control.braking.braking_pose`). ``clean_exit``: written by an agent stopped
+    on purpose (a signal), after which the robot may be moved at will: a restart from it is no
+    crash restart.
     """
 
     schema_name: ClassVar[str] = "fleet.AgentPose"
@@ -75,6 +81,8 @@ class PoseRecord(_RobotRecord):
     theta_rad: float
     wall_ns: int = Field(ge=0)
     seq: int = Field(ge=0)
+    v_m_s: float = Field(default=0.0, ge=-_MAX_V_M_S, le=_MAX_V_M_S)
+    omega_rad_s: float = Field(default=0.0, ge=-_MAX_OMEGA_RAD_S, le=_MAX_OMEGA_RAD_S)
     clean_exit: bool = False
 
 
@@ -218,10 +226,15 @@ def load_pose(path: Path, fleet: str, robot_id: int) -> tuple[PoseRecord | None,
     return record, ""
 
 
-# A moving robot's pose file is rewritten at most this often (ns): after a crash the robot
-# drives on blind until its 2 s watchdog stops it anyway, so 0.25 s adds little to what a
-# restart cannot know, and ten writes a second were a third of a relaying agent's CPU.
-MOVING_EVERY_NS = 250_000_000
+# A moving robot's pose file is rewritten at most this often (ns): what moved since the last
+# write is what a crash restart cannot know (0.12 m at 1.2 m/s). The cost of ten writes a
+# second was their fsyncs, which are rarer (``every_s``).
+MOVING_EVERY_NS = 100_000_000
+
+
+def _bounded(value: float, limit: float) -> float:
+    """``value`` within +-``limit``; 0 for a non-finite one (a SIP never carries one)."""
+    return min(max(value, -limit), limit) if math.isfinite(value) else 0.0
 
 
 class PoseWriter:
@@ -230,7 +243,7 @@ class PoseWriter:
     ``now_ns``, wall ``wall_ns``). One writer thread.
 
     A write is made durable (fsync'd, :func:`write_pose`) at most ``every_s`` after the last
-    durable one, and every forced write; the ones between (a moving robot's, 4 per second)
+    durable one, and every forced write; the ones between (a moving robot's, up to 10 per second)
     are only renamed into place: a restarted agent reads the newest, a rebooted machine one
     at most ``every_s`` old (or, rarely, none: the robot then waits for an operator).
 
@@ -263,6 +276,7 @@ class PoseWriter:
     def save(
         self,
         pose: Pose2D,
+        twist: tuple[float, float],
         seq: int,
         now_ns: int,
         wall_ns: int,
@@ -270,8 +284,9 @@ class PoseWriter:
         force: bool,
         clean_exit: bool = False,
     ) -> None:
-        """Write ``pose`` (sample ``seq``) if :meth:`due` or ``force`` (``clean_exit``: the
-        agent's last write before a requested stop); a failed write is logged."""
+        """Write ``pose`` and ``twist`` (m/s, rad/s; sample ``seq``) if :meth:`due` or
+        ``force`` (``clean_exit``: the agent's last write before a requested stop); a failed
+        write is logged."""
         if not force and not self.due(pose, now_ns):
             return
         record = PoseRecord(
@@ -282,6 +297,8 @@ class PoseWriter:
             theta_rad=pose[2],
             wall_ns=wall_ns,
             seq=seq,
+            v_m_s=_bounded(twist[0], _MAX_V_M_S),
+            omega_rad_s=_bounded(twist[1], _MAX_OMEGA_RAD_S),
             clean_exit=clean_exit,
         )
         sync = force or self._synced_ns is None or now_ns - self._synced_ns >= self._every_ns
