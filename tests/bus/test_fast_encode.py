@@ -90,13 +90,15 @@ def test_skip_repeats_hands_on_each_change_once_over_real_zenoh() -> None:
             warm.put(goal.model_copy(update={"robot_id": 4, "x_m": float(k)}))
             if wait_for(lambda: heard, 0.05):
                 break
+        assert heard, "the subscription never reached the publishers' session"
         heard.clear()
         reached = goal.model_copy(update={"reached": True})
-        # The last put tells when all before it (one key, in order) have arrived.
+        # The last put tells when all before it (one key, in order) have arrived. Every put
+        # must arrive: back to back, the express queue's DROP would lose some on a loaded box.
         for _ in range(5):
-            pub2.put(goal)
-        pub2.put(reached)
-        pub3.put(goal.model_copy(update={"robot_id": 3}))
+            pub2.put(goal, must_arrive=True)
+        pub2.put(reached, must_arrive=True)
+        pub3.put(goal.model_copy(update={"robot_id": 3}), must_arrive=True)
         assert wait_for(
             lambda: len(heard) >= 2 and any(k.endswith("/3/goal") for _, k in heard), 5.0
         )
@@ -104,8 +106,10 @@ def test_skip_repeats_hands_on_each_change_once_over_real_zenoh() -> None:
             lambda: [g.reached for g, k in heard if k.endswith("/2/goal")] == [False, True], 5.0
         )
         for _ in range(3):
-            pub2.put(reached)
-        pub2.put(goal)  # after the repeats on its key, in order: they came before it
+            pub2.put(reached, must_arrive=True)
+        pub2.put(
+            goal, must_arrive=True
+        )  # after the repeats on its key, in order: they came before it
         flags = [False, True, False]
         assert wait_for(lambda: [g.reached for g, k in heard if k.endswith("/2/goal")] == flags)
         for p in (pub2, pub3, warm):
