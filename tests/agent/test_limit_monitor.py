@@ -9,7 +9,9 @@ import pytest
 
 from fleet.agent.limit_monitor import LimitMonitor
 from fleet.agent.link import config_limits
+from fleet.control.governor import covered_speed_m_s
 from fleet.control.models import P3AT, P3DX, RobotLimits
+from fleet.control.safety_filter import FootprintFilter
 from fleet.sim_robot.server import sim_config
 
 _SIP_NS = 100_000_000
@@ -135,6 +137,19 @@ def test_config_current_maxima_and_ceilings_both_lower_the_limits():
     assert limits.max_v_m_s == pytest.approx(0.9)
     assert limits.max_omega_rad_s == pytest.approx(math.radians(200))
     assert (source, doubtful) == ("config", [])
+
+
+def test_a_robot_braking_slower_than_its_model_is_driven_no_faster_than_its_stop_fits():
+    # TransAccTop 300 mm/s²: the decel is capped there, so the top speed is what the footprint
+    # filter's 1.2 s roll-out covers of a stop at 0.3 m/s² (2 a (H - t) = 0.468 m/s).
+    config = dataclasses.replace(sim_config(P3DX, rear_sonar=True), trans_accel_top_mm_s2=300)
+    limits, source, _ = config_limits(P3DX, config)
+    expected = covered_speed_m_s(0.3, FootprintFilter.horizon_s)
+    assert limits.max_v_m_s == pytest.approx(expected)
+    assert expected < 0.5
+    assert source == "config"
+    # The model's own deceleration or more: the speed limit is the model's.
+    assert config_limits(P3DX, sim_config(P3DX, rear_sonar=True))[0] == P3DX.limits
 
 
 def test_config_placeholders_and_values_above_the_model_are_unknown():

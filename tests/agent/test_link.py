@@ -609,12 +609,14 @@ def test_config_read_and_limits_applied(client_factory: Callable[..., ArcosClien
         assert config is not None
         assert config.serial == "FAKE1"
         assert config.sonar_count == 16
-        assert client.limits.max_v_m_s == pytest.approx(1.0)
+        # TransVelTop 1.0 m/s, but it brakes at TransAccTop 0.3 m/s^2: no faster than the
+        # footprint filter's roll-out covers that stop (2 a (H - t) = 0.468 m/s).
+        assert client.limits.max_v_m_s == pytest.approx(0.468)
         assert client.limits.max_omega_rad_s == pytest.approx(math.radians(100))
         # Each set to the model's limit (P3-DX: accel 0.5, decel 0.8 m/s^2, 300 deg/s^2)
         # but never above the robot's ceiling.
         for cmd, arg in (
-            (Command.SETV, 1000),
+            (Command.SETV, 468),
             (Command.SETRV, 100),
             (Command.SETA, 300),
             (Command.SETA, -300),
@@ -622,7 +624,7 @@ def test_config_read_and_limits_applied(client_factory: Callable[..., ArcosClien
         ):
             assert robot.wait_for(lambda c=cmd, a=arg: robot.has(c, a)), (cmd, arg)
         config_at = robot.commands.index((Command.CONFIG, None))
-        assert config_at < robot.commands.index((Command.SETV, 1000))
+        assert config_at < robot.commands.index((Command.SETV, 468))
 
 
 def test_no_config_reply_keeps_model_limits(client_factory: Callable[..., ArcosClient]) -> None:

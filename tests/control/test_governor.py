@@ -77,6 +77,13 @@ def test_the_floor_keeps_a_creep_but_not_past_the_goal():
     assert gov.cap_m_s(room_m=0.0, goal_m=0.0) == 0.0
 
 
+def test_a_floor_above_the_top_speed_never_lifts_the_cap_past_it():
+    # A high robot number's creep floor (NewWay speed x robot number) beyond a P3-AT's top.
+    gov = _governor(P3AT, floor_m_s=0.72)
+    assert gov.cap_m_s(room_m=0.0) == gov.top_m_s
+    assert gov.top_m_s <= P3AT.max_v_m_s
+
+
 def test_a_robot_closing_in_slows_the_robot():
     gov = _governor()
     alone = gov.cap_m_s(room_m=5.0)

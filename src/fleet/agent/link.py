@@ -31,7 +31,9 @@ import numpy as np
 from fleet.agent.errors import AgentError
 from fleet.agent.transport import BaudTransport, Transport
 from fleet.control.errors import ControlError
+from fleet.control.governor import covered_speed_m_s
 from fleet.control.models import RobotLimits, RobotModel, get_model
+from fleet.control.safety_filter import FootprintFilter
 from fleet.schemas import arcos
 from fleet.schemas.arcos import Command, ConversionFactors, Rollover, StreamParser
 from fleet.schemas.errors import SchemaError
@@ -182,6 +184,13 @@ def config_limits(
             continue
         used = True
         limits[axis] = min(limits[axis], value)
+    # A robot that brakes slower than its model (TransAccTop, which the decel is capped at:
+    # _apply_limits) is driven no faster than the footprint filter's roll-out covers its stop.
+    decel = config.max_accel_m_s2
+    if decel is not None and decel < model.max_decel_m_s2:
+        covered = covered_speed_m_s(decel, FootprintFilter.horizon_s)
+        if covered < limits[0]:
+            limits[0], used = covered, True
     return RobotLimits(limits[0], limits[1]), "config" if used else "model", doubtful
 
 

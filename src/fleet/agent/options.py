@@ -57,7 +57,7 @@ class AgentOptions:
         pose_source: where ``initial_pose`` came from: "initial_pose" (given, or the
             config's) or "scenario_start_assumed" (the scenario's start pose).
         state_write_s: longest interval between pose-file writes (s); the file is also
-            written whenever the pose moved 1 cm or 0.01 rad, at most every 0.25 s (fsync'd
+            written whenever the pose moved 1 cm or 0.01 rad, at most every 0.1 s (fsync'd
             at most state_write_s apart: :class:`~fleet.agent.statefile.PoseWriter`).
         pose_from_sim: at every connection, ask a ``tcp:`` link (a simulator: MobileSim,
             AMRISim, ``fleet sim``) for the robot's true pose with SIM_STAT, anchor there and

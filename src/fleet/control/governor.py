@@ -34,6 +34,7 @@ __all__ = [
     "SONAR_AGE_S",
     "RobotApproach",
     "SpeedGovernor",
+    "covered_speed_m_s",
     "stopping_speed_m_s",
 ]
 
@@ -51,6 +52,13 @@ def stopping_speed_m_s(room_m: float, decel_m_s2: float, reaction_s: float) -> f
         return 0.0
     at = decel_m_s2 * reaction_s
     return math.sqrt(at * at + 2.0 * decel_m_s2 * room_m) - at
+
+
+def covered_speed_m_s(decel_m_s2: float, horizon_s: float, reaction_s: float = REACTION_S) -> float:
+    """The highest speed (m/s) whose stop (reacting after ``reaction_s``, braking at
+    ``decel_m_s2``) a roll-out over ``horizon_s`` (s) at that speed still covers:
+    v t + v²/(2 a) <= v H, i.e. v <= 2 a (H - t); 0 when the horizon is shorter."""
+    return max(0.0, 2.0 * decel_m_s2 * (horizon_s - reaction_s))
 
 
 @dataclass(frozen=True, slots=True)
@@ -102,8 +110,8 @@ class SpeedGovernor:
     @property
     def top_m_s(self) -> float:
         """The cap in the open (m/s): the top speed, or what the filter's horizon covers."""
-        covered = 2.0 * self.decel_m_s2 * (self.horizon_s - self.reaction_s)
-        return max(0.0, min(self.max_v_m_s, covered))
+        covered = covered_speed_m_s(self.decel_m_s2, self.horizon_s, self.reaction_s)
+        return min(self.max_v_m_s, covered)
 
     def cap_m_s(
         self, room_m: float, goal_m: float = math.inf, robots: Iterable[RobotApproach] = ()
@@ -115,7 +123,8 @@ class SpeedGovernor:
         for r in robots:
             if r.cos_bearing > 0.0:
                 cap = min(cap, (stopping_speed_m_s(r.gap_m, a, t) - r.closing_m_s) / r.cos_bearing)
-        cap = max(self.floor_m_s, cap)
+        # The floor never lifts the cap above the top speed (a high robot number's floor).
+        cap = min(self.top_m_s, max(self.floor_m_s, cap))
         # The goal is known, not sensed: only the command latency delays the braking for it.
         goal = min(stopping_speed_m_s(goal_m, a, COMMAND_LATENCY_S), self.goal_gain_per_s * goal_m)
         return min(cap, goal)
