@@ -37,3 +37,15 @@ def test_a_query_gets_the_goals_its_key_expression_matches():
     every = book.matching(zenoh.KeyExpr(keys.all_robots("f", "goal")))
     assert sorted(key for key, _goal in every) == [keys.goal("f", 1), keys.goal("f", 2)]
     assert [g.robot_id for _k, g in book.matching(zenoh.KeyExpr(keys.goal("f", 2)))] == [2]
+
+
+def test_a_querys_reply_fills_only_a_robot_none_was_heard_of():
+    # The subscription is declared before the query: what it heard is newer than any reply.
+    book = GoalBook("f", DropCounter())
+    book.hear(_goal(1, 2.0), keys.goal("f", 1))
+    book.recall(_goal(1, 1.0), keys.goal("f", 1))  # a stale reply
+    book.recall(_goal(2, 3.0), keys.goal("f", 2))
+    assert [book.get(r).x_m for r in (1, 2)] == [2.0, 3.0]
+    drops = DropCounter()
+    GoalBook("f", drops).recall(_goal(1, 1.0), keys.goal("f", 2))
+    assert drops.count == 1

@@ -29,12 +29,26 @@ class GoalBook:
         self._goals: dict[int, Goal] = {}
 
     def hear(self, goal: Goal, key: str) -> None:
-        """A goal from ``key`` (a subscriber's sample or a query's reply)."""
+        """A goal from ``key``, a subscriber's sample: the newest."""
+        if self._own_key(goal, key):
+            with self._lock:
+                self._goals[goal.robot_id] = goal
+
+    def recall(self, goal: Goal, key: str) -> None:
+        """A goal from ``key``, a query's reply: kept only for a robot none was heard of. The
+        subscription is declared before the query, so what it heard is newer; and goals
+        resent unchanged are not handed on again (``skip_repeats``), so a stale reply put
+        over it would stay until the goal changed."""
+        if self._own_key(goal, key):
+            with self._lock:
+                self._goals.setdefault(goal.robot_id, goal)
+
+    def _own_key(self, goal: Goal, key: str) -> bool:
+        """Whether ``goal`` came on its robot's key; dropped and counted if not."""
         if keys.robot_id_from_key(key) != goal.robot_id:
             self._drops.drop(key, f"goal of robot {goal.robot_id} on {key}")
-            return
-        with self._lock:
-            self._goals[goal.robot_id] = goal
+            return False
+        return True
 
     def get(self, robot_id: int) -> Goal | None:
         """Robot ``robot_id``'s newest goal, None when none was heard."""

@@ -829,7 +829,7 @@ class Agent:
             log.warning("robot %d: goals not fetched: %s", o.robot_id, exc)
             return
         for goal, key in goals:
-            self.goals.hear(goal, key)
+            self.goals.recall(goal, key)
         own = self.goals.get(o.robot_id)
         if own is not None:
             log.warning(

@@ -861,15 +861,15 @@ def subscribe_typed(
     def handler(sample: zenoh.Sample) -> None:
         source = str(sample.key_expr)
         data = sample.payload.to_bytes()
-        if skip_repeats:
-            if last.get(source) == data:
-                return
-            last[source] = data
+        if skip_repeats and last.get(source) == data:
+            return
         try:
             msg = decode(data, cls)
         except SchemaError as exc:
-            drops.drop(source, str(exc))
+            drops.drop(source, str(exc))  # every bad payload counted: none is kept to skip
             return
+        if skip_repeats:
+            last[source] = data
         callback(msg, source)
 
     return session.declare_subscriber(key, handler)
