@@ -348,12 +348,14 @@ class FootprintFilter:
         py: np.ndarray,
         r2: np.ndarray,
         floor: np.ndarray | None,
+        trig: dict[float, tuple[list[float], list[float]]] | None = None,
     ) -> list[bool]:
         """:meth:`safe` of each command against the points (px, py) (m), all rollouts at once.
 
         ``r2`` are the points' squared distances (m^2) and ``floor`` their floors (m,
-        :meth:`_floors`; computed here when None). Only points the body can reach within the
-        horizon at a command's speed take part in its check.
+        :meth:`_floors`; computed here when None); ``trig`` a cache of :meth:`_arc`'s to share.
+        Only points the body can reach within the horizon at a command's speed take part in its
+        check.
         """
         reach2 = []
         for v, _ in commands:
@@ -369,7 +371,8 @@ class FootprintFilter:
         todo = np.flatnonzero(near.any(axis=1)).tolist()
         if floor is None:
             floor = self._floors(px, py)
-        trig: dict[float, tuple[list[float], list[float]]] = {}
+        if trig is None:
+            trig = {}
         xs: list[float] = []
         ys: list[float] = []
         cs: list[float] = []
@@ -406,6 +409,39 @@ class FootprintFilter:
             self._floor = self._floors(self._px, self._py)
         return self._safe_batch(commands, self._px, self._py, self._r2, self._floor)
 
+    def _first_safe(self, commands: Sequence[tuple[float, float]]) -> int:
+        """Index of the first of ``commands`` that :meth:`safe_many` finds safe, -1 if none.
+
+        One command at a time: the first is safe in most steps, and each check is the same
+        element by element as in a batch, so rolling the others out too is wasted work.
+        """
+        if self._floor is None:
+            self._floor = self._floors(self._px, self._py)
+        trig: dict[float, tuple[list[float], list[float]]] = {}
+        for k, (v, w) in enumerate(commands):
+            if self._safe_one(v, w, self._floor, trig):
+                return k
+        return -1
+
+    def _safe_one(
+        self,
+        v_m_s: float,
+        omega_rad_s: float,
+        floor: np.ndarray,
+        trig: dict[float, tuple[list[float], list[float]]],
+    ) -> bool:
+        """:meth:`_safe_batch` of the one command (v, ω) against the points of the last
+        :meth:`observe` and their ``floor``, with the same float operations in fewer numpy
+        calls."""
+        reach = abs(v_m_s) * self.horizon_s + self._radius
+        cols = (self._r2 <= reach * reach).nonzero()[0]
+        if cols.shape[0] == 0:
+            return True
+        x, y, c, s = np.array(self._arc(v_m_s, omega_rad_s, trig))[:, :, None]
+        qx, qy = self._px.take(cols) - x, self._py.take(cols) - y
+        clear = np.maximum(np.abs(c * qx + s * qy) - self._hl0, np.abs(c * qy - s * qx) - self._hw0)
+        return not bool((clear < floor.take(cols)).any())
+
     def filter(self, v_m_s: float, omega_rad_s: float) -> tuple[float, float]:
         """The first of (v, ω), (v/2, ω), (0, ω), (0, ω/2), (0, 0) whose rollout is safe.
 
@@ -429,12 +465,13 @@ class FootprintFilter:
         reach = abs(commands[0][0]) * self.horizon_s + self._radius
         if self._r2_min > reach * reach:
             return commands[0]
-        for (v, w), ok in zip(commands, self.safe_many(commands), strict=True):
-            if ok:
-                if v == 0.0 and w == 0.0 and (v_m_s or omega_rad_s):
-                    return self._make_room(omega_rad_s)
-                return v, w
-        return 0.0, 0.0
+        k = self._first_safe(commands)
+        if k < 0:
+            return 0.0, 0.0
+        v, w = commands[k]
+        if v == 0.0 and w == 0.0 and (v_m_s or omega_rad_s):
+            return self._make_room(omega_rad_s)
+        return v, w
 
     def _make_room(self, omega_rad_s: float) -> tuple[float, float]:
         """Boxed in: move slowly away from the echo nearest the body (turning as asked if
@@ -452,7 +489,5 @@ class FootprintFilter:
             return 0.0, 0.0
         speed = -self.back_off_m_s if ahead else self.back_off_m_s
         commands = ((speed, omega_rad_s), (speed, 0.0))
-        for (v, w), ok in zip(commands, self.safe_many(commands), strict=True):
-            if ok:
-                return v, w
-        return 0.0, 0.0
+        k = self._first_safe(commands)
+        return commands[k] if k >= 0 else (0.0, 0.0)
