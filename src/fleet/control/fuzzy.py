@@ -131,6 +131,9 @@ class Regions:
     half_width_m: float
     disc_x_m: tuple[float, ...]
     disc_y_m: tuple[float, ...]
+    # Per disc, for _goal_visible: heading, position (m) and the cos and sin of the beam's left
+    # (h + half beam) and right (h - half beam) edges, where most goal directions clamp to.
+    beam_edges: tuple[tuple[float, float, float, float, float, float, float], ...]
 
 
 def build_regions(model: RobotModel, config: AvoidanceConfig) -> Regions:
@@ -145,16 +148,32 @@ def build_regions(model: RobotModel, config: AvoidanceConfig) -> Regions:
         elif a <= _SIDE_MAX_RAD:
             thr = config.side_front_m if a <= math.radians(60.0) else config.side_m
             (left if h > 0 else right).append((i, h, thr))
+    half_beam = 0.5 * model.sonar_beam_rad
+    disc_x = tuple(float(v) for v in model.sonar_xy_m[:, 0])
+    disc_y = tuple(float(v) for v in model.sonar_xy_m[:, 1])
+    edges = tuple(
+        (
+            h,
+            dx,
+            dy,
+            math.cos(h + half_beam),
+            math.sin(h + half_beam),
+            math.cos(h + -half_beam),
+            math.sin(h + -half_beam),
+        )
+        for h, dx, dy in zip(headings, disc_x, disc_y, strict=True)
+    )
     return Regions(
         front=tuple(front),
         left=tuple(left),
         right=tuple(right),
         headings=headings,
-        half_beam_rad=0.5 * model.sonar_beam_rad,
+        half_beam_rad=half_beam,
         max_range_m=model.sonar_max_m,
         half_width_m=0.5 * model.width_m,
-        disc_x_m=tuple(float(v) for v in model.sonar_xy_m[:, 0]),
-        disc_y_m=tuple(float(v) for v in model.sonar_xy_m[:, 1]),
+        disc_x_m=disc_x,
+        disc_y_m=disc_y,
+        beam_edges=edges,
     )
 
 
@@ -284,17 +303,22 @@ def _goal_visible(
     blocked = 0.0
     # This loop is about half of a decision's cost (fleet/bench/controller.py), so wrap_angle, the
     # clamp to the beam and _occupied are inlined; each keeps the exact float semantics
-    # (min(a, b) is ``b if b < a else a``, max(a, b) is ``b if b > a else a``).
-    discs = zip(regions.headings, regions.disc_x_m, regions.disc_y_m, strict=True)
-    for i, (h, dx, dy) in enumerate(discs):
+    # (min(a, b) is ``b if b < a else a``, max(a, b) is ``b if b > a else a``). A goal outside
+    # the beam clamps to an edge, whose cos and sin are the regions' (the same floats).
+    for i, (h, dx, dy, c_left, s_left, c_right, s_right) in enumerate(regions.beam_edges):
         gap = remainder(bearing - h, tau)
         if gap == -pi:
             gap = pi
-        gap = gap if gap < half_beam else half_beam
-        edge = h + (gap if gap > -half_beam else -half_beam)
+        if gap >= half_beam:
+            c_edge, s_edge = c_left, s_left
+        elif gap <= -half_beam:
+            c_edge, s_edge = c_right, s_right
+        else:
+            edge = h + gap
+            c_edge, s_edge = cos(edge), sin(edge)
         r = ranges[i]
-        px = dx + r * cos(edge)
-        py = dy + r * sin(edge)
+        px = dx + r * c_edge
+        py = dy + r * s_edge
         along = px * ux + py * uy
         if along <= 0.0 or abs(py * ux - px * uy) > half_corridor:
             continue
@@ -498,7 +522,7 @@ def evaluate(inp: FuzzyInput, ctx: FuzzyContext) -> Decision:
             v = 0.0
             break
     v, omega = ctx.model.clamp(v, omega)
-    best = max(range(7), key=w.__getitem__)
+    best = w.index(max(w))  # the first strongest, as max(range(7), key=...) picks it
     return Decision(
         v_m_s=v,
         omega_rad_s=omega,
