@@ -38,6 +38,8 @@ _SQRT2 = math.sqrt(2.0)
 _LEAVE_LETHAL_COST = 50.0
 # A segment's samples checked one by one before the rest go as one array expression.
 _SCALAR_SAMPLES = 64
+# Echo cells marked one by one rather than as one array expression (see ObstacleMemory._mark).
+_FEW_KEYS = 4
 _NEIGHBOURS = (
     (1, 0, 1.0),
     (-1, 0, 1.0),
@@ -220,15 +222,13 @@ class ObstacleMemory:
 
     def _mark(self, keys: list[tuple[int, int]], delta: int) -> None:
         """Add ``delta`` to every layer's marks of the echo cells ``keys``."""
-        ci = np.array([k[0] for k in keys], dtype=np.int64)
-        cj = np.array([k[1] for k in keys], dtype=np.int64)
         reach = self._reach
         layers = self.layers
         layers.hold(
-            int(ci.min()) - reach,
-            int(ci.max()) + reach,
-            int(cj.min()) - reach,
-            int(cj.max()) + reach,
+            min(k[0] for k in keys) - reach,
+            max(k[0] for k in keys) + reach,
+            min(k[1] for k in keys) - reach,
+            max(k[1] for k in keys) + reach,
         )
         _n_l, ni, nj = layers.a.shape
         if self._flat[0] != (ni, nj):
@@ -239,20 +239,30 @@ class ObstacleMemory:
                     [k * ni * nj + di * nj + dj for k, (di, dj) in enumerate(self._offsets)]
                 ),
             )
-        base = (ci - layers.i0) * nj + (cj - layers.j0)
         flat = layers.a.reshape(-1)
-        steps = (base[:, None] + self._flat[1][None, :]).ravel()
-        if len(keys) == 1:
-            # One cell's marks are distinct cells: a plain indexed add (np.add.at, which
-            # handles repeats, costs ten times more).
-            where, added = steps, delta
+        offsets = self._flat[1]
+        if len(keys) <= _FEW_KEYS:
+            # One cell's marks are distinct cells: a plain indexed add per cell (np.add.at,
+            # which handles repeats, costs ten times more; np.unique more than a few adds). A
+            # cell crosses (0 to covered, or back to 0) at the add that makes it so.
+            parts = []
+            for i, j in keys:
+                where = offsets + ((i - layers.i0) * nj + (j - layers.j0))
+                flat[where] += delta
+                now = flat[where]
+                parts.append(where[now == delta] if delta > 0 else where[now == 0])
+            crossed = parts[0] if len(parts) == 1 else np.concatenate(parts)
         else:
+            ci = np.array([k[0] for k in keys], dtype=np.int64)
+            cj = np.array([k[1] for k in keys], dtype=np.int64)
+            base = (ci - layers.i0) * nj + (cj - layers.j0)
+            steps = (base[:, None] + offsets[None, :]).ravel()
             where, times = np.unique(steps, return_counts=True)
             added = (times * delta).astype(flat.dtype)
-        flat[where] += added
+            flat[where] += added
+            now = flat[where]
+            crossed = where[now == added] if delta > 0 else where[now == 0]
         # Cells of the lethal and sight zones that came to be or ceased to be covered.
-        now = flat[where]
-        crossed = where[now == added] if delta > 0 else where[now == 0]
         layer, rest = np.divmod(crossed, ni * nj)
         ii, jj = np.divmod(rest, nj)
         for zone in (0, 1):
@@ -385,15 +395,14 @@ class RoutePlanner:
             math.floor((y_m - reach) * inv),
             math.floor((y_m + reach) * inv),
         ):
-            # Sample every beam centre at half cells, all beams at once.
+            # Sample every beam centre at half cells, all beams at once, x and y as one array
+            # (x, y) x beam x step.
             t = self._free_steps
-            lengths = np.array(free_len)
             heads = theta_rad + np.array([h for _x, _y, h in discs[: len(free_len)]])
-            px = np.array(free_x)[:, None] + np.cos(heads)[:, None] * t[None, :]
-            py = np.array(free_y)[:, None] + np.sin(heads)[:, None] * t[None, :]
-            keep = t[None, :] <= lengths[:, None]
-            ii = np.floor(px[keep] * inv).astype(np.int64)
-            jj = np.floor(py[keep] * inv).astype(np.int64)
+            units = np.array((np.cos(heads), np.sin(heads)))[:, :, None]
+            points = np.array((free_x, free_y))[:, :, None] + units * t
+            keep = t[None, :] <= np.array(free_len)[:, None]
+            ii, jj = np.floor(points[:, keep] * inv).astype(np.int64)
             # Only the cells the memory holds matter: found with one array lookup.
             held = mem.layers.any(0, ii, jj)
             if np.count_nonzero(held):
