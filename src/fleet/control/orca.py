@@ -21,16 +21,19 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from typing import NamedTuple
 
 __all__ = ["HalfPlane", "OrcaNeighbour", "orca_half_plane", "solve_velocity", "velocity_box"]
 
 _EPS = 1e-9
 
 
-@dataclass(frozen=True)
-class HalfPlane:
-    """Velocities v with det(direction, v - point) >= 0: the left of the directed line."""
+class HalfPlane(NamedTuple):
+    """Velocities v with det(direction, v - point) >= 0: the left of the directed line.
+
+    Immutable; a named tuple rather than a frozen dataclass because one is built per
+    neighbour and limit every control step, and a tuple is built several times faster.
+    """
 
     point: tuple[float, float]
     direction: tuple[float, float]
@@ -40,12 +43,12 @@ class HalfPlane:
         return _det(self.direction, (self.point[0] - v[0], self.point[1] - v[1]))
 
 
-@dataclass(frozen=True)
-class OrcaNeighbour:
+class OrcaNeighbour(NamedTuple):
     """Another disc as ORCA sees it: position (m), velocity (m/s), radius (m).
 
     ``responsibility`` is this agent's share of the avoidance: 0.5 for a neighbour running the
     same law (reciprocal), 1.0 for one that will not move out of the way (stopped, parked).
+    A named tuple, as :class:`HalfPlane`.
     """
 
     position: tuple[float, float]
@@ -79,14 +82,15 @@ def orca_half_plane(
     """
     rel_p = (other.position[0] - position[0], other.position[1] - position[1])
     rel_v = (velocity[0] - other.velocity[0], velocity[1] - other.velocity[1])
-    dist_sq = _dot(rel_p, rel_p)
+    # _dot and _det written out (same operations): this runs per neighbour and step.
+    dist_sq = rel_p[0] * rel_p[0] + rel_p[1] * rel_p[1]
     r = radius_m + other.radius_m
     r_sq = r * r
     if dist_sq > r_sq:
         inv_t = 1.0 / time_horizon_s
         w = (rel_v[0] - inv_t * rel_p[0], rel_v[1] - inv_t * rel_p[1])
-        w_len_sq = _dot(w, w)
-        dot1 = _dot(w, rel_p)
+        w_len_sq = w[0] * w[0] + w[1] * w[1]
+        dot1 = w[0] * rel_p[0] + w[1] * rel_p[1]
         if dot1 < 0.0 and dot1 * dot1 > r_sq * w_len_sq:
             # Nearest boundary point is on the cut-off circle.
             w_len = math.sqrt(w_len_sq)
@@ -98,11 +102,11 @@ def orca_half_plane(
             # Nearest boundary point is on a leg of the cone.
             leg = math.sqrt(dist_sq - r_sq)
             px, py = rel_p
-            if _det(rel_p, w) > 0.0:
+            if px * w[1] - py * w[0] > 0.0:
                 direction = ((px * leg - py * r) / dist_sq, (px * r + py * leg) / dist_sq)
             else:
                 direction = (-(px * leg + py * r) / dist_sq, -(-px * r + py * leg) / dist_sq)
-            dot2 = _dot(rel_v, direction)
+            dot2 = rel_v[0] * direction[0] + rel_v[1] * direction[1]
             u = (dot2 * direction[0] - rel_v[0], dot2 * direction[1] - rel_v[1])
     else:
         inv_t = 1.0 / time_step_s
@@ -157,9 +161,10 @@ def _lp1(
     root = math.sqrt(disc)
     t_left, t_right = -dot - root, -dot + root
     for i in range(k):
-        other = lines[i]
-        denom = _det(d, other.direction)
-        numer = _det(other.direction, (p[0] - other.point[0], p[1] - other.point[1]))
+        # _det(d, od) and _det(od, p - op) written out (the same operations): the LP's inner loop.
+        (o_x, o_y), (od_x, od_y) = lines[i]
+        denom = d[0] * od_y - d[1] * od_x
+        numer = od_x * (p[1] - o_y) - od_y * (p[0] - o_x)
         if abs(denom) <= _EPS:
             if numer < 0.0:
                 return None
@@ -193,8 +198,9 @@ def _lp2(
         result = (opt[0] / n * radius, opt[1] / n * radius)
     else:
         result = opt
-    for i, line in enumerate(lines):
-        if line.violation(result) > 0.0:
+    for i, ((pt_x, pt_y), (d_x, d_y)) in enumerate(lines):
+        # line.violation(result) written out (the same operations).
+        if d_x * (pt_y - result[1]) - d_y * (pt_x - result[0]) > 0.0:
             found = _lp1(lines, i, radius, opt, direction_opt)
             if found is None:
                 return i, result

@@ -238,9 +238,11 @@ class RobotAvoidance:
         hand = (x_m + hl * c, y_m + hl * s)
         reach = max_speed_m_s * cfg.time_horizon_s
         lines = []
+        # neighbour_radius and still written out (the same operations): per neighbour and step.
+        safety, corner_slack = cfg.safety_m, self._corner_slack
         for o in others:
-            radius = self.neighbour_radius(o)
-            still = self.still(o)
+            radius = o.radius_m + hl + o.margin_m + safety - corner_slack
+            still = o.still
             # Beside a robot standing still (passed like a box) see ``_beside_still_m``.
             own = self._beside_still_m if still else self.radius_m
             # Hands are L from their centres: the centres' distance less 2 L bounds the hands'
