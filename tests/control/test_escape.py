@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from fleet.control import escape
 from fleet.control.escape import EscapeConfig, ObstacleMemory, RoutePlanner
 from fleet.control.models import P3AT, P3DX
 
@@ -149,3 +150,26 @@ def test_phantoms_where_robots_stand_are_forgotten() -> None:
     p.memory.add([p.memory.cell(2.0, 2.0)], 0.0)
     p.clear_around([(2.0, 2.0, 0.5)])
     assert not p.memory.cells
+
+
+def test_marking_cells_one_by_one_or_as_one_array_gives_the_same_memory(monkeypatch) -> None:
+    # ObstacleMemory._mark adds a few cells one at a time and more through np.unique: both
+    # must leave the same counts and covering sets, whatever the batch sizes.
+    zones = (((0, 0), (1, 0), (0, -2)), ((-1, -1), (0, 0), (1, 1), (2, 2)), ((0, 1), (3, 0)))
+    memories = []
+    for few in (0, 1_000):
+        monkeypatch.setattr(escape, "_FEW_KEYS", few)
+        mem = ObstacleMemory(0.1, 100.0, zones)
+        rng = np.random.default_rng(11)
+        for t in range(120):
+            n = int(rng.integers(1, 9))
+            mem.add([tuple(int(v) for v in rng.integers(-30, 30, 2)) for _ in range(n)], float(t))
+            mem.clear([k for k in list(mem.cells) if rng.random() < 0.15])
+        memories.append(mem)
+    a, b = memories
+    assert a.cells == b.cells
+    assert a.covering == b.covering
+    for i in range(-35, 35):
+        for j in range(-35, 35):
+            for layer in range(4):
+                assert a.layers.get(layer, i, j) == b.layers.get(layer, i, j)

@@ -396,13 +396,14 @@ class RoutePlanner:
             math.floor((y_m + reach) * inv),
         ):
             # Sample every beam centre at half cells, all beams at once, x and y as one array
-            # (x, y) x beam x step.
+            # (x, y) x (beam, step); the samples within each beam's free stretch taken by
+            # index (a boolean mask over two axes costs more).
             t = self._free_steps
             heads = theta_rad + np.array([h for _x, _y, h in discs[: len(free_len)]])
             units = np.array((np.cos(heads), np.sin(heads)))[:, :, None]
-            points = np.array((free_x, free_y))[:, :, None] + units * t
-            keep = t[None, :] <= np.array(free_len)[:, None]
-            ii, jj = np.floor(points[:, keep] * inv).astype(np.int64)
+            points = (np.array((free_x, free_y))[:, :, None] + units * t).reshape(2, -1)
+            keep = (t[None, :] <= np.array(free_len)[:, None]).ravel().nonzero()[0]
+            ii, jj = np.floor(points.take(keep, axis=1) * inv).astype(np.int64)
             # Only the cells the memory holds matter: found with one array lookup.
             held = mem.layers.any(0, ii, jj)
             if np.count_nonzero(held):
