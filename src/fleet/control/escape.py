@@ -378,14 +378,16 @@ class RoutePlanner:
         free_y: list[float] = []
         free_len: list[float] = []
         # Disc by disc in Python: with 8 or 16 discs this beats numpy's per-call set-up.
+        echo_range_m, free_short_m = cfg.echo_range_m, cfg.free_short_m
+        hit_below_m = min(max_range_m - 1e-6, echo_range_m)
         for (dx, dy, h), r in zip(discs, ranges_m, strict=False):
             ox, oy = x_m + c * dx - s * dy, y_m + s * dx + c * dy
-            ux, uy = math.cos(theta_rad + h), math.sin(theta_rad + h)
-            if r < min(max_range_m - 1e-6, cfg.echo_range_m):
+            if r < hit_below_m:
+                ux, uy = math.cos(theta_rad + h), math.sin(theta_rad + h)
                 hits.append((math.floor((ox + r * ux) * inv), math.floor((oy + r * uy) * inv)))
             free_x.append(ox)
             free_y.append(oy)
-            free_len.append(min(r, cfg.echo_range_m) - cfg.free_short_m)
+            free_len.append(min(r, echo_range_m) - free_short_m)
         # Only if the memory holds a cell where the beams' free stretches may go.
         reach = cfg.echo_range_m + 1.0
         if mem.cells and mem.layers.any_in(
