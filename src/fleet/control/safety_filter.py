@@ -85,7 +85,10 @@ class FootprintFilter:
         self._ray_x = np.array([math.cos(h + d) for h in heading for d in offsets])
         self._ray_y = np.array([math.sin(h + d) for h in heading for d in offsets])
         self._disc_x, self._disc_y = xy[:, 0].copy(), xy[:, 1].copy()
-        self._base_x, self._base_y = np.repeat(self._disc_x, 3), np.repeat(self._disc_y, 3)
+        # Per echo point (2, 3 D): its disc's position and its direction.
+        self._base_xy = np.array((np.repeat(self._disc_x, 3), np.repeat(self._disc_y, 3)))
+        self._ray_xy = np.array((self._ray_x, self._ray_y))
+        self._no_echo_m = m.sonar_max_m - 1e-6
         self._dir_x, self._dir_y = self._ray_x[1::3].copy(), self._ray_y[1::3].copy()
         # Broad phase of _seen_through: x ax + y ay - offset gives, per disc (rows), the
         # distance of a robot-frame point along its beam axis (rows 0..D-1) and across it
@@ -137,15 +140,14 @@ class FootprintFilter:
 
         Disc by disc; a reading at the maximum range (no echo) or beyond ``_reach_m`` gives none.
         """
-        echo = ~((r >= self.model.sonar_max_m - 1e-6) | (r > self._reach_m))
-        if not np.count_nonzero(echo):
+        # Per point rather than per disc, x and y as one array: fewer numpy calls.
+        rs = r.repeat(3)
+        keep = ~((rs >= self._no_echo_m) | (rs > self._reach_m))
+        if not keep.any():
             return _NO_POINTS, _NO_POINTS
-        # All discs' points, then those of the echoing discs (cheaper than gathering first).
-        n = 3 * r.shape[0]
-        rs, keep = np.repeat(r, 3), np.repeat(echo, 3)
-        px = (self._base_x[:n] + rs * self._ray_x[:n])[keep]
-        py = (self._base_y[:n] + rs * self._ray_y[:n])[keep]
-        return px, py
+        n = rs.shape[0]
+        points = (self._base_xy[:, :n] + rs * self._ray_xy[:, :n])[:, keep]
+        return points[0], points[1]
 
     def echoes(self, ranges_m: Sequence[float]) -> list[tuple[float, float]]:
         """Echo points (x forward, y left, m) of the readings below the sonar's maximum range."""
