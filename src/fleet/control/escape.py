@@ -523,8 +523,9 @@ class RoutePlanner:
         # usually near; a set lookup beats numpy's set-up for such short runs); the rest of a
         # long segment (a far goal) as one array expression.
         covering = mem.covering[layer - 1]
+        floor, ax, ay = math.floor, a[0], a[1]  # locals: this loop runs a few times a step
         for k in range(1, min(n, _SCALAR_SAMPLES) + 1):
-            if (math.floor((a[0] + k * dx) * inv), math.floor((a[1] + k * dy) * inv)) in covering:
+            if (floor((ax + k * dx) * inv), floor((ay + k * dy) * inv)) in covering:
                 return False
         if n <= _SCALAR_SAMPLES:
             return True
