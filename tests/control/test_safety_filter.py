@@ -1,11 +1,13 @@
 """The footprint safety filter: rollouts against sonar echoes, memory, making room."""
 
 import math
+import random
 
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from fleet.control import safety_filter
 from fleet.control.models import P3AT, P3DX
 from fleet.control.safety_filter import FootprintFilter
 
@@ -239,3 +241,30 @@ def test_same_decisions_as_the_scalar_reference(model, scans, commands):
                 assert f.filter(v, w) == ref.filter(v, w)
                 assert f.safe(v, w, ref.points) == ref.safe(v, w, ref.points)
             assert f.safe_many(commands) == [ref.safe(v, w, ref.points) for v, w in commands]
+
+
+@pytest.mark.parametrize("model", [P3DX, P3AT])
+def test_seen_through_scalar_and_array_tests_forget_the_same_points(model, monkeypatch):
+    # _seen_through decides few broad-phase pairs in scalar floats and many as arrays: both
+    # must leave the same memory, bit for bit, whatever the scans.
+    rng = random.Random(7)
+    scans = []
+    x = y = th = 0.0
+    for _ in range(60):
+        x, y, th = (
+            x + rng.uniform(-0.1, 0.1),
+            y + rng.uniform(-0.1, 0.1),
+            th + rng.uniform(-0.3, 0.3),
+        )
+        readings = [FREE if rng.random() < 0.3 else rng.uniform(0.1, 2.5) for _ in range(16)]
+        scans.append((x, y, th, readings[: model.n_sonars]))
+    memories = []
+    for scalar_pairs in (0, 10_000):
+        monkeypatch.setattr(safety_filter, "_SCALAR_PAIRS", scalar_pairs)
+        f = FootprintFilter(model)
+        memory = []
+        for scan in scans:
+            f.observe(*scan)
+            memory.append(f._memory_bytes())
+        memories.append(memory)
+    assert memories[0] == memories[1]

@@ -43,6 +43,9 @@ _NO_POINTS = np.zeros(0)
 _NO_AGES = np.zeros(0, dtype=np.int64)
 _NO_CELLS = np.zeros(0, dtype=complex)
 _ANSWERS_CAP = 64  # filter answers kept for unchanged points at most
+# Broad-phase pairs of _seen_through up to this many are tested in scalar floats (numpy's
+# per-call set-up costs more for so few; measured on recorded scans).
+_SCALAR_PAIRS = 16
 
 
 @dataclass
@@ -90,6 +93,9 @@ class FootprintFilter:
         self._ray_xy = np.array((self._ray_x, self._ray_y))
         self._no_echo_m = m.sonar_max_m - 1e-6
         self._dir_x, self._dir_y = self._ray_x[1::3].copy(), self._ray_y[1::3].copy()
+        # The same per disc as Python floats, for the scalar exact test (_seen_pairs).
+        self._disc_xy = tuple(zip(self._disc_x.tolist(), self._disc_y.tolist(), strict=True))
+        self._dir_xy = tuple(zip(self._dir_x.tolist(), self._dir_y.tolist(), strict=True))
         # Broad phase of _seen_through: x ax + y ay - offset gives, per disc (rows), the
         # distance of a robot-frame point along its beam axis (rows 0..D-1) and across it
         # (rows D..2D-1). Broadcast products rather than a matrix product (BLAS's overhead and
@@ -288,6 +294,9 @@ class FootprintFilter:
         seen = np.zeros(m, dtype=bool)
         if pair.shape[0] == 0:
             return seen
+        if pair.shape[0] <= _SCALAR_PAIRS:
+            seen[self._seen_pairs(pair.tolist(), hx, hy, r)] = True
+            return seen
         j, i = pair // m, pair % m
         ex = hx.take(i) - self._disc_x.take(j)
         ey = hy.take(i) - self._disc_y.take(j)
@@ -303,6 +312,25 @@ class FootprintFilter:
             d_m = math.hypot(float(ex[k]), float(ey[k]))
             hit[k] = bool(along[k] >= self._cos_half_beam * d_m and rj[k] > d_m + _SEEN_THROUGH_M)
         seen[i[hit]] = True
+        return seen
+
+    def _seen_pairs(
+        self, pairs: list[int], hx: np.ndarray, hy: np.ndarray, r: np.ndarray
+    ) -> list[int]:
+        """The points (indices) of the broad phase's ``pairs`` (disc j, point i as j m + i)
+        that are seen through: the exact test of :meth:`_seen_through` in scalar floats."""
+        m, cos_half_beam = hx.shape[0], self._cos_half_beam
+        seen = []
+        for p in pairs:
+            j, i = divmod(p, m)
+            ex = hx.item(i) - self._disc_xy[j][0]
+            ey = hy.item(i) - self._disc_xy[j][1]
+            along = ex * self._dir_xy[j][0] + ey * self._dir_xy[j][1]
+            if along <= 0.0:
+                continue
+            d_m = math.hypot(ex, ey)
+            if along >= cos_half_beam * d_m and r.item(j) > d_m + _SEEN_THROUGH_M:
+                seen.append(i)
         return seen
 
     def _arc(
