@@ -43,6 +43,9 @@ _NO_POINTS = np.zeros(0)
 _NO_AGES = np.zeros(0, dtype=np.int64)
 _NO_CELLS = np.zeros(0, dtype=complex)
 _ANSWERS_CAP = 64  # filter answers kept for unchanged points at most
+# Broad-phase pairs of _seen_through up to this many are tested in scalar floats (numpy's
+# per-call set-up costs more for so few; measured on recorded scans).
+_SCALAR_PAIRS = 16
 
 
 @dataclass
@@ -85,8 +88,14 @@ class FootprintFilter:
         self._ray_x = np.array([math.cos(h + d) for h in heading for d in offsets])
         self._ray_y = np.array([math.sin(h + d) for h in heading for d in offsets])
         self._disc_x, self._disc_y = xy[:, 0].copy(), xy[:, 1].copy()
-        self._base_x, self._base_y = np.repeat(self._disc_x, 3), np.repeat(self._disc_y, 3)
+        # Per echo point (2, 3 D): its disc's position and its direction.
+        self._base_xy = np.array((np.repeat(self._disc_x, 3), np.repeat(self._disc_y, 3)))
+        self._ray_xy = np.array((self._ray_x, self._ray_y))
+        self._no_echo_m = m.sonar_max_m - 1e-6
         self._dir_x, self._dir_y = self._ray_x[1::3].copy(), self._ray_y[1::3].copy()
+        # The same per disc as Python floats, for the scalar exact test (_seen_pairs).
+        self._disc_xy = tuple(zip(self._disc_x.tolist(), self._disc_y.tolist(), strict=True))
+        self._dir_xy = tuple(zip(self._dir_x.tolist(), self._dir_y.tolist(), strict=True))
         # Broad phase of _seen_through: x ax + y ay - offset gives, per disc (rows), the
         # distance of a robot-frame point along its beam axis (rows 0..D-1) and across it
         # (rows D..2D-1). Broadcast products rather than a matrix product (BLAS's overhead and
@@ -137,15 +146,14 @@ class FootprintFilter:
 
         Disc by disc; a reading at the maximum range (no echo) or beyond ``_reach_m`` gives none.
         """
-        echo = ~((r >= self.model.sonar_max_m - 1e-6) | (r > self._reach_m))
-        if not np.count_nonzero(echo):
+        # Per point rather than per disc, x and y as one array: fewer numpy calls.
+        rs = r.repeat(3)
+        keep = ~((rs >= self._no_echo_m) | (rs > self._reach_m))
+        if not keep.any():
             return _NO_POINTS, _NO_POINTS
-        # All discs' points, then those of the echoing discs (cheaper than gathering first).
-        n = 3 * r.shape[0]
-        rs, keep = np.repeat(r, 3), np.repeat(echo, 3)
-        px = (self._base_x[:n] + rs * self._ray_x[:n])[keep]
-        py = (self._base_y[:n] + rs * self._ray_y[:n])[keep]
-        return px, py
+        n = rs.shape[0]
+        points = (self._base_xy[:, :n] + rs * self._ray_xy[:, :n])[:, keep]
+        return points[0], points[1]
 
     def echoes(self, ranges_m: Sequence[float]) -> list[tuple[float, float]]:
         """Echo points (x forward, y left, m) of the readings below the sonar's maximum range."""
@@ -286,6 +294,9 @@ class FootprintFilter:
         seen = np.zeros(m, dtype=bool)
         if pair.shape[0] == 0:
             return seen
+        if pair.shape[0] <= _SCALAR_PAIRS:
+            seen[self._seen_pairs(pair.tolist(), hx, hy, r)] = True
+            return seen
         j, i = pair // m, pair % m
         ex = hx.take(i) - self._disc_x.take(j)
         ey = hy.take(i) - self._disc_y.take(j)
@@ -301,6 +312,25 @@ class FootprintFilter:
             d_m = math.hypot(float(ex[k]), float(ey[k]))
             hit[k] = bool(along[k] >= self._cos_half_beam * d_m and rj[k] > d_m + _SEEN_THROUGH_M)
         seen[i[hit]] = True
+        return seen
+
+    def _seen_pairs(
+        self, pairs: list[int], hx: np.ndarray, hy: np.ndarray, r: np.ndarray
+    ) -> list[int]:
+        """The points (indices) of the broad phase's ``pairs`` (disc j, point i as j m + i)
+        that are seen through: the exact test of :meth:`_seen_through` in scalar floats."""
+        m, cos_half_beam = hx.shape[0], self._cos_half_beam
+        seen = []
+        for p in pairs:
+            j, i = divmod(p, m)
+            ex = hx.item(i) - self._disc_xy[j][0]
+            ey = hy.item(i) - self._disc_xy[j][1]
+            along = ex * self._dir_xy[j][0] + ey * self._dir_xy[j][1]
+            if along <= 0.0:
+                continue
+            d_m = math.hypot(ex, ey)
+            if along >= cos_half_beam * d_m and r.item(j) > d_m + _SEEN_THROUGH_M:
+                seen.append(i)
         return seen
 
     def _arc(
@@ -348,12 +378,14 @@ class FootprintFilter:
         py: np.ndarray,
         r2: np.ndarray,
         floor: np.ndarray | None,
+        trig: dict[float, tuple[list[float], list[float]]] | None = None,
     ) -> list[bool]:
         """:meth:`safe` of each command against the points (px, py) (m), all rollouts at once.
 
         ``r2`` are the points' squared distances (m^2) and ``floor`` their floors (m,
-        :meth:`_floors`; computed here when None). Only points the body can reach within the
-        horizon at a command's speed take part in its check.
+        :meth:`_floors`; computed here when None); ``trig`` a cache of :meth:`_arc`'s to share.
+        Only points the body can reach within the horizon at a command's speed take part in its
+        check.
         """
         reach2 = []
         for v, _ in commands:
@@ -369,7 +401,8 @@ class FootprintFilter:
         todo = np.flatnonzero(near.any(axis=1)).tolist()
         if floor is None:
             floor = self._floors(px, py)
-        trig: dict[float, tuple[list[float], list[float]]] = {}
+        if trig is None:
+            trig = {}
         xs: list[float] = []
         ys: list[float] = []
         cs: list[float] = []
@@ -406,6 +439,39 @@ class FootprintFilter:
             self._floor = self._floors(self._px, self._py)
         return self._safe_batch(commands, self._px, self._py, self._r2, self._floor)
 
+    def _first_safe(self, commands: Sequence[tuple[float, float]]) -> int:
+        """Index of the first of ``commands`` that :meth:`safe_many` finds safe, -1 if none.
+
+        One command at a time: the first is safe in most steps, and each check is the same
+        element by element as in a batch, so rolling the others out too is wasted work.
+        """
+        if self._floor is None:
+            self._floor = self._floors(self._px, self._py)
+        trig: dict[float, tuple[list[float], list[float]]] = {}
+        for k, (v, w) in enumerate(commands):
+            if self._safe_one(v, w, self._floor, trig):
+                return k
+        return -1
+
+    def _safe_one(
+        self,
+        v_m_s: float,
+        omega_rad_s: float,
+        floor: np.ndarray,
+        trig: dict[float, tuple[list[float], list[float]]],
+    ) -> bool:
+        """:meth:`_safe_batch` of the one command (v, ω) against the points of the last
+        :meth:`observe` and their ``floor``, with the same float operations in fewer numpy
+        calls."""
+        reach = abs(v_m_s) * self.horizon_s + self._radius
+        cols = (self._r2 <= reach * reach).nonzero()[0]
+        if cols.shape[0] == 0:
+            return True
+        x, y, c, s = np.array(self._arc(v_m_s, omega_rad_s, trig))[:, :, None]
+        qx, qy = self._px.take(cols) - x, self._py.take(cols) - y
+        clear = np.maximum(np.abs(c * qx + s * qy) - self._hl0, np.abs(c * qy - s * qx) - self._hw0)
+        return not bool((clear < floor.take(cols)).any())
+
     def filter(self, v_m_s: float, omega_rad_s: float) -> tuple[float, float]:
         """The first of (v, ω), (v/2, ω), (0, ω), (0, ω/2), (0, 0) whose rollout is safe.
 
@@ -429,12 +495,13 @@ class FootprintFilter:
         reach = abs(commands[0][0]) * self.horizon_s + self._radius
         if self._r2_min > reach * reach:
             return commands[0]
-        for (v, w), ok in zip(commands, self.safe_many(commands), strict=True):
-            if ok:
-                if v == 0.0 and w == 0.0 and (v_m_s or omega_rad_s):
-                    return self._make_room(omega_rad_s)
-                return v, w
-        return 0.0, 0.0
+        k = self._first_safe(commands)
+        if k < 0:
+            return 0.0, 0.0
+        v, w = commands[k]
+        if v == 0.0 and w == 0.0 and (v_m_s or omega_rad_s):
+            return self._make_room(omega_rad_s)
+        return v, w
 
     def _make_room(self, omega_rad_s: float) -> tuple[float, float]:
         """Boxed in: move slowly away from the echo nearest the body (turning as asked if
@@ -452,7 +519,5 @@ class FootprintFilter:
             return 0.0, 0.0
         speed = -self.back_off_m_s if ahead else self.back_off_m_s
         commands = ((speed, omega_rad_s), (speed, 0.0))
-        for (v, w), ok in zip(commands, self.safe_many(commands), strict=True):
-            if ok:
-                return v, w
-        return 0.0, 0.0
+        k = self._first_safe(commands)
+        return commands[k] if k >= 0 else (0.0, 0.0)
