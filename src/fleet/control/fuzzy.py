@@ -88,7 +88,6 @@ class AvoidanceConfig:
         omega_avoid_max_rad_s: NewWay turn-rate cap (rad/s, tuned).
         u_turn_omega_rad_s: the U-shape rule's 180° rotation rate (rad/s, tuned).
         stop_distance_m: a front echo this near stops forward motion (m, tuned; bumper guard).
-        slow_distance_m: the speed governor starts slowing here (m, tuned).
         turn_deadband_rad: heading errors below this need no turn, for TP (rad, tuned).
         speed_offset_frac: cruise speed lowered by this fraction per robot number (paper IV-C:
             "slightly different linear speed outputs"; the fraction is tuned).
@@ -110,7 +109,6 @@ class AvoidanceConfig:
     omega_avoid_max_rad_s: float = 1.0
     u_turn_omega_rad_s: float = 0.8
     stop_distance_m: float = 0.2
-    slow_distance_m: float = 1.0
     turn_deadband_rad: float = math.radians(10.0)
     speed_offset_frac: float = 0.05
     governed_offset_frac: float = 0.0
