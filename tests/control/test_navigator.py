@@ -269,6 +269,13 @@ def test_a_stage_reading_the_robots_seen_needs_others_before_it() -> None:
     assert Pipeline(PAPER.stages).stages == PAPER.stages
 
 
+def test_a_governed_pipeline_needs_the_footprint_filter_after_the_governor() -> None:
+    """The governor's top speed counts on the filter's roll-out: without it, refused."""
+    with pytest.raises(ControlError, match="Governor stage needs the Footprint"):
+        Pipeline(tuple(f for f in FULL.stages if f is not Footprint))
+    assert Pipeline(FULL.stages).stages == FULL.stages
+
+
 def test_the_others_stage_uses_the_sightings_it_is_handed(registry) -> None:
     """The pose book filters stale and far sightings; the navigator only extrapolates."""
     register_pipeline("probed", _full_with(Probe, before=Escape))

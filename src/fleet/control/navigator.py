@@ -97,10 +97,12 @@ class Pipeline:
         """A pipeline keeps the navigator's promises whatever stages a user adds: it ends with
         :class:`~fleet.control.stages.Limits` (every command within the robot's limits), and a
         stage that reads the robots seen comes after :class:`~fleet.control.stages.Others`
-        (without it, avoidance would see no robot at all).
+        (without it, avoidance would see no robot at all), and the
+        :class:`~fleet.control.stages.Governor`'s speeds are followed by the
+        :class:`~fleet.control.stages.Footprint` filter its law counts on.
 
         Raises:
-            ControlError: either rule is broken.
+            ControlError: a rule is broken.
         """
         if not self.stages or not _is(self.stages[-1], Limits):
             raise ControlError("a navigator pipeline must end with the Limits stage")
@@ -109,6 +111,12 @@ class Pipeline:
             if any(_is(f, reader) for reader in _READ_SEEN) and (others is None or others > k):
                 name = getattr(f, "__name__", repr(f))
                 raise ControlError(f"navigator stage {name} reads the robots seen: Others first")
+        governor = next((k for k, f in enumerate(self.stages) if _is(f, Governor)), None)
+        if governor is not None and not any(_is(f, Footprint) for f in self.stages[governor + 1 :]):
+            raise ControlError(
+                "a navigator pipeline with the Governor stage needs the Footprint stage after "
+                "it (the governor's speeds count on the footprint filter's roll-out)"
+            )
 
 
 # Stages that read ``NavContext.seen``, which the Others stage fills.
