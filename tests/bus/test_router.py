@@ -203,3 +203,35 @@ def test_peer_with_nobody_to_reach_is_refused_for_tools():
     with pytest.raises(BusError, match="start `fleet router`"):
         open_session(ZenohSettings(mode="peer", connect=(endpoint,)), wait_s=0.5, retry=False)
     assert time.monotonic() - t0 < 5.0
+
+
+def _tgkill(pid: int, tid: int, signum: int) -> None:
+    """Send ``signum`` to thread ``tid`` of process ``pid`` (Linux tgkill), as the kernel may
+    deliver a process's SIGINT to any thread that does not block it."""
+    import ctypes
+    import platform
+
+    sys_tgkill = {"x86_64": 234, "aarch64": 131}[platform.machine()]
+    libc = ctypes.CDLL(None, use_errno=True)
+    if libc.syscall(sys_tgkill, pid, tid, signum) != 0:
+        raise OSError(ctypes.get_errno(), f"tgkill({pid}, {tid}, {signum})")
+
+
+@pytest.mark.slow
+def test_fleet_router_stops_on_a_sigint_caught_by_one_of_zenohs_threads(tmp_path):
+    """Ctrl-C reaches a process, and the kernel hands it to any of its threads: one of Zenoh's
+    ones here. Python runs the handler only once the main thread runs again, so a main thread
+    blocked in a wait without timeout would never stop."""
+    import os
+
+    log = tmp_path / "router.log"
+    router = _start_router(log, "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}")
+    try:
+        assert wait_for(lambda: "listening on" in log.read_text(), 20.0), log.read_text()
+        others = [int(t) for t in os.listdir(f"/proc/{router.pid}/task") if int(t) != router.pid]
+        assert others, "the router has no thread but its main one"
+        _tgkill(router.pid, others[-1], signal.SIGINT)
+        assert router.wait(timeout=10) == 128 + signal.SIGINT, log.read_text()
+        assert "fleet router: stopped" in log.read_text()
+    finally:
+        _stop(router)

@@ -44,6 +44,10 @@ DEFAULT_LISTEN = "tcp/0.0.0.0:7447"
 DEFAULT_TLS_LISTEN = "tls/0.0.0.0:7447"
 
 
+# How often the router's main thread wakes to run a signal's handler (s).
+_SIGNAL_POLL_S = 0.2
+
+
 def router_settings(
     listen: Iterable[str] = (),
     tls: TlsFiles | None = None,
@@ -134,6 +138,10 @@ def run_router(
         session = stack.enter_context(open_router(settings, access_control))
         print(describe_router(settings, access_control), flush=True)
         log.info("router %s up", session.info.zid())
-        stop.wait()
+        # Waits with a timeout: a SIGINT the kernel hands to one of Zenoh's threads runs its
+        # Python handler only once the main thread runs bytecode, which a wait without a
+        # timeout never lets it do (the router then ignored Ctrl-C).
+        while not stop.wait(_SIGNAL_POLL_S):
+            pass
     print("fleet router: stopped", file=sys.stderr, flush=True)
     return signalled.exit_code() if signalled is not None else 0
