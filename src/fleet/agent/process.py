@@ -75,7 +75,8 @@ from fleet.bus import (
     subscribe_estop,
     subscribe_typed,
 )
-from fleet.control.estop_latch import EStopLatch
+from fleet.control.estop_latch import EStopLatch, Heard, counted_lines
+from fleet.control.log_throttle import LogThrottle
 from fleet.control.models import P3DX, RobotModel
 from fleet.schemas import keys
 from fleet.schemas.errors import SchemaError
@@ -157,6 +158,7 @@ class Agent:
         self._goal_drops = DropCounter()
         self.goals = GoalBook(options.fleet, self._goal_drops)  # fleet state it answers for
         self.latch = EStopLatch()  # the e-stop as this agent holds it; the gate enforces it
+        self._estop_lines = LogThrottle()  # e-stops counted, not acted on: a line a second
         self._latch_file = (
             LatchFile(
                 latch_path(options.state_dir, options.fleet, options.robot_id),
@@ -695,28 +697,27 @@ class Agent:
         self._apply(judge, key)
 
     def _on_estop(self, msg: EStop) -> None:
+        """Act on the first engage and on a release; count the rest (a flood of engages must
+        not write the latch file, burst statuses or log a line each)."""
         with self._tx_lock:
-            changed = self.latch.hear(msg)
+            heard = self.latch.hear(msg, time.time_ns())
             self.gate.set_estop(self.latch.engaged)
-            if msg.engaged and self._client.connected:
+            if heard is Heard.ENGAGED and self._client.connected:
                 try:
                     # Stop at once from the callback: VEL 0, RVEL 0 and ARCOS STOP.
                     self._client.stop(hard=True)
                     self._last_sent = (0.0, 0.0)
                 except AgentError as exc:
                     log.debug("robot %d: e-stop not sent: %s", self.options.robot_id, exc)
-        if changed:
-            what = "ENGAGED" if msg.engaged else "released"
-            log.warning(
-                "robot %d: e-stop %s (%s)",
-                self.options.robot_id,
-                what,
-                msg.reason or "no reason given",
-            )
+        rid = self.options.robot_id
+        for line in counted_lines(heard, self._estop_lines):
+            log.warning("robot %d: %s", rid, line)
+        if not heard.changed:
+            return
+        log.warning("robot %d: e-stop %s (%s)", rid, heard.word, msg.reason or "no reason given")
         # On disk before the confirmation: an e-stop the operator saw confirmed survives a
         # crash right after (the robot stopped above already; only the status waits the fsyncs).
-        if changed:
-            self._persist_latch()
+        self._persist_latch()
         # The status is the confirmation `fleet estop` waits for: send it now, not in 0.5 s.
         self._publish_status(time.monotonic_ns())
 

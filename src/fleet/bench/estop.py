@@ -203,7 +203,7 @@ class EstopTrials:
         """The command line of ``path`` for the trial ``tag``, and its extra environment."""
         flags = ["--fleet", self.fleet, "--zenoh-connect", self._endpoint, "--reason", tag]
         if path == "floor":
-            payload = estop_payload(True, time.monotonic_ns(), tag).hex()
+            payload = estop_payload(True, time.time_ns(), tag).hex()
             return [
                 sys.executable,
                 "-c",

@@ -8,7 +8,27 @@ The rules, in one place:
   release it (:meth:`EStopLatch.adopt`): a process that missed the release still holds;
 - an engaged latch kept on disk before a restart engages it again (:meth:`EStopLatch.resume`);
   persisting it is the caller's (``agent/statefile.py``), from :attr:`EStopLatch.state`;
-- a latch query is answered with the latch as held (:meth:`EStopLatch.message`).
+- a latch query is answered with the latch as held (:meth:`EStopLatch.message`);
+- one release ends a flood (:meth:`EStopLatch.hear`): it clears the latch, and every engage
+  stamped before it that arrives later (queued behind a flood in a router, a socket or a
+  callback thread) changes nothing; it is counted (:attr:`EStopLatch.stale_engages`). An
+  engage heard while the latch is held changes nothing either but its reason, and is counted
+  (:attr:`EStopLatch.held_engages`): the caller acts on the first engage only.
+
+Stamps are the senders' wall clocks (``time.time_ns()``), so the rule compares two hosts'
+clocks. Clock skew cuts one way only, toward staying stopped:
+
+- the horizon a release sets is its stamp, but never later than this process's own clock when
+  it heard it: a releaser whose clock runs ahead (or lies) cannot hide later engages;
+- an engage counts as "before the release" only when stamped more than
+  :data:`SKEW_TOLERANCE_NS` before that horizon: an engager whose clock lags this process's by
+  less than that is never ignored (an e-stop sent after a release must not be lost), and an
+  engage sent up to that long before the release, arriving after it, engages again (a second
+  release then ends it). A host whose clock lags by more than the tolerance could have an
+  engage sent just after a release ignored: keep the fleet's clocks synchronised (NTP keeps a
+  LAN within milliseconds);
+- an engage stamped in the future is acted on (engaging is every certificate's right) and the
+  next release clears it like any other.
 
 Pure (no I/O, no clock reads: stamps are given) and thread-safe: Zenoh callbacks of several
 threads may call it at once.
@@ -16,13 +36,27 @@ threads may call it at once.
 
 from __future__ import annotations
 
+import enum
 import threading
 from collections.abc import Iterable
 from dataclasses import dataclass
 
+from fleet.control.log_throttle import LogThrottle
 from fleet.schemas.messages import EStop
 
-__all__ = ["EStopLatch", "LatchState"]
+__all__ = [
+    "SKEW_TOLERANCE_NS",
+    "EStopLatch",
+    "Heard",
+    "LatchState",
+    "counted_lines",
+    "counted_note",
+]
+
+# How far (ns) an engager's wall clock may lag the receiver's before an engage sent just after a
+# release could be taken for one sent before it. The price: a release sent within this of a
+# flood's last engage may see queued engages engage again.
+SKEW_TOLERANCE_NS = 500_000_000
 
 
 @dataclass(frozen=True)
@@ -36,12 +70,35 @@ class LatchState:
 _RELEASED = LatchState()
 
 
+class Heard(enum.Enum):
+    """What one e-stop message did to the latch (:meth:`EStopLatch.hear`)."""
+
+    ENGAGED = "engaged"  # engaged a released latch: act (stop, persist, confirm, log)
+    RELEASED = "released"  # released an engaged latch: act
+    HELD = "held"  # an engage while engaged: counted, not acted on
+    STALE = "stale"  # an engage stamped before the last release: counted, changes nothing
+    IDLE = "idle"  # a release while released: changes nothing
+
+    @property
+    def changed(self) -> bool:
+        """True when the latch went from engaged to released or back."""
+        return self in (Heard.ENGAGED, Heard.RELEASED)
+
+    @property
+    def word(self) -> str:
+        """How a log line says it: ENGAGED in capitals (it stops the fleet), else as is."""
+        return self.value.upper() if self is Heard.ENGAGED else self.value
+
+
 class EStopLatch:
     """One process's e-stop latch; see the module docstring."""
 
     def __init__(self) -> None:
         self._lock = threading.Lock()
         self._state = _RELEASED
+        self._horizon_ns = 0  # engages stamped before this (less the tolerance) are stale
+        self._held = 0
+        self._stale = 0
 
     @property
     def state(self) -> LatchState:
@@ -64,10 +121,33 @@ class EStopLatch:
         self._state = state
         return changed
 
-    def hear(self, msg: EStop) -> bool:
-        """An e-stop (engaged) or a release this process received itself; True on a change."""
+    @property
+    def held_engages(self) -> int:
+        """Engages heard while the latch was held, since it last engaged (not acted on)."""
+        return self._held
+
+    @property
+    def stale_engages(self) -> int:
+        """Engages stamped before a release heard, since this latch was made (ignored)."""
+        return self._stale
+
+    def hear(self, msg: EStop, now_ns: int) -> Heard:
+        """An e-stop (engaged) or a release this process received itself, at ``now_ns`` by
+        this process's wall clock (ns): what it did (the module docstring has the rules)."""
         with self._lock:
-            return self._set(LatchState(True, msg.reason) if msg.engaged else _RELEASED)
+            if not msg.engaged:
+                self._horizon_ns = max(self._horizon_ns, min(msg.stamp_ns, now_ns))
+                return Heard.RELEASED if self._set(_RELEASED) else Heard.IDLE
+            if msg.stamp_ns <= self._horizon_ns - SKEW_TOLERANCE_NS:
+                self._stale += 1
+                return Heard.STALE
+            if self._state.engaged:
+                self._held += 1
+                self._state = LatchState(True, msg.reason)
+                return Heard.HELD
+            self._held = 0
+            self._set(LatchState(True, msg.reason))
+            return Heard.ENGAGED
 
     def adopt(self, answers: Iterable[EStop]) -> tuple[EStop | None, bool]:
         """The fleet's answers to a latch query: the first engaged one engages the latch; a
@@ -91,3 +171,23 @@ class EStopLatch:
         """The answer to a latch query: the latch as held, stamped ``stamp_ns``."""
         state = self._state
         return EStop(engaged=state.engaged, stamp_ns=stamp_ns, reason=state.reason)
+
+
+def counted_note(heard: Heard, count: int) -> str:
+    """A log line's text for ``count`` e-stop engages counted, not acted on (``heard`` is
+    :attr:`Heard.HELD` or :attr:`Heard.STALE`), since the last such line."""
+    if heard is Heard.STALE:
+        return f"{count} e-stop engage(s) stamped before the last release: ignored"
+    return f"e-stop still ENGAGED: {count} more engage(s) heard, not acted on"
+
+
+def counted_lines(heard: Heard, lines: LogThrottle) -> list[str]:
+    """What to log, besides an engage or release acted on, for one message ``heard``: for an
+    engage counted, not acted on, a line a second at most with the count since the last; on a
+    release, the held engages counted since the last such line."""
+    if heard is Heard.RELEASED:
+        n = lines.pending(Heard.HELD.value)
+        return [counted_note(Heard.HELD, n)] if n else []
+    if heard in (Heard.HELD, Heard.STALE) and (n := lines.hit(heard.value)) is not None:
+        return [counted_note(heard, n)]
+    return []

@@ -32,7 +32,8 @@ from fleet.bus import (
     subscribe_typed,
 )
 from fleet.control.driver import DriverGroup, GoalUpdate
-from fleet.control.estop_latch import EStopLatch
+from fleet.control.estop_latch import EStopLatch, counted_lines
+from fleet.control.log_throttle import LogThrottle
 from fleet.control.models import RobotLimits, RobotModel
 from fleet.control.spec import fleet_spec
 from fleet.control.values import PoseSample, SonarSample
@@ -137,6 +138,7 @@ class Master:
         self.commands_sent = 0
         self.cycle_ns: list[int] = []
         self.latch = EStopLatch()  # the fleet's e-stop as this master holds it
+        self._estop_lines = LogThrottle()  # e-stops counted, not acted on: a line a second
 
     def stop(self) -> None:
         """Ask :meth:`run` to return."""
@@ -266,8 +268,12 @@ class Master:
 
     # ------------------------------------------------------------------ e-stop latch
     def _on_estop(self, msg: EStop) -> None:
-        self.latch.hear(msg)
-        log.warning("master: fleet e-stop %s", "ENGAGED" if msg.engaged else "released")
+        """Log the first engage and a release; count the rest, a line a second at most."""
+        heard = self.latch.hear(msg, time.time_ns())
+        for line in counted_lines(heard, self._estop_lines):
+            log.warning("master: %s", line)
+        if heard.changed:
+            log.warning("master: fleet e-stop %s", heard.word)
 
     def _fetch_estop_latch(self) -> None:
         latches = query_typed(

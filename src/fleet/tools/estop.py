@@ -80,13 +80,15 @@ def estop_payload(engaged: bool, stamp_ns: int, reason: str = "") -> bytes:
 
 
 def put_estop(session: zenoh.Session, fleet: str, engaged: bool, reason: str = "") -> None:
-    """Put one EStop(``engaged``) now: express, real-time priority, never dropped.
+    """Put one EStop(``engaged``) now: express, real-time priority, never dropped. Stamped with
+    this host's wall clock: a release clears the engages stamped before it
+    (:mod:`fleet.control.estop_latch`).
 
     Engage and release have keys of their own (access control lets operators alone release).
     """
     session.put(
         keys.estop(fleet) if engaged else keys.estop_release(fleet),
-        estop_payload(engaged, time.monotonic_ns(), reason),
+        estop_payload(engaged, time.time_ns(), reason),
         express=True,
         congestion_control=zenoh.CongestionControl.BLOCK,
         priority=zenoh.Priority.REAL_TIME,
