@@ -78,12 +78,18 @@ def router_settings(
     )
 
 
-def open_router(settings: ZenohSettings, access_control: dict | None = None) -> zenoh.Session:
+def open_router(
+    settings: ZenohSettings,
+    access_control: dict | None = None,
+    downsampling: list[dict] | None = None,
+) -> zenoh.Session:
     """Open the router session (use it in a ``with`` block).
 
     Args:
         settings: router-mode settings (:func:`router_settings`).
         access_control: the Zenoh ``access_control`` section to apply, or None for none.
+        downsampling: the Zenoh ``downsampling`` section (rate limits,
+            :mod:`fleet.security.limits`), or None for none.
 
     Raises:
         BusError: not router mode, Zenoh refused the configuration, or it could not listen.
@@ -94,6 +100,8 @@ def open_router(settings: ZenohSettings, access_control: dict | None = None) -> 
     try:
         if access_control is not None:
             conf.insert_json5("access_control", json.dumps(access_control))
+        if downsampling is not None:
+            conf.insert_json5("downsampling", json.dumps(downsampling))
         return zenoh.open(conf)
     except zenoh.ZError as exc:
         what = f"cannot open the zenoh router on {list(settings.listen)}"
@@ -119,6 +127,7 @@ def run_router(
     settings: ZenohSettings,
     access_control: dict | None = None,
     *,
+    downsampling: list[dict] | None = None,
     stop: threading.Event | None = None,
 ) -> int:
     """Run the router until SIGINT or SIGTERM (from the main thread) or ``stop``; the exit code:
@@ -135,7 +144,7 @@ def run_router(
         # Python lets only the main thread set signal handlers (tests run routers in threads).
         if threading.current_thread() is threading.main_thread():
             signalled = stack.enter_context(stop_on_signals(stop.set))
-        session = stack.enter_context(open_router(settings, access_control))
+        session = stack.enter_context(open_router(settings, access_control, downsampling))
         print(describe_router(settings, access_control), flush=True)
         log.info("router %s up", session.info.zid())
         # Waits with a timeout: a SIGINT the kernel hands to one of Zenoh's threads runs its

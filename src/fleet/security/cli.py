@@ -32,6 +32,7 @@ from fleet.schemas.security import tls_endpoint
 from fleet.security.acl import access_control, acl_json5
 from fleet.security.authority import ROLES, init_ca, issue
 from fleet.security.errors import SecurityError
+from fleet.security.limits import downsampling
 
 __all__ = ["add_parsers"]
 
@@ -69,7 +70,7 @@ def _cmd_router(args: argparse.Namespace) -> int:
     if tls is not None:
         listen = tuple(tls_endpoint(e) for e in listen)
         connect = tuple(tls_endpoint(e) for e in connect)
-    acl = None
+    acl = limits = None
     if s.config is not None and s.config.security is not None and not args.no_acl:
         if connect:
             # The generated ACL names fleet processes only: another router's traffic (CN
@@ -79,9 +80,10 @@ def _cmd_router(args: argparse.Namespace) -> int:
                 "control grants other routers nothing"
             )
         acl = access_control(_with_fleet(s.config, s.fleet))
+        limits = downsampling(_with_fleet(s.config, s.fleet))  # e-stop engages per session
     # s.zenoh.multicast_scouting: --multicast, else the config's ([security] makes it off).
     settings = router_settings(listen, tls, connect=connect, multicast=s.zenoh.multicast_scouting)
-    return run_router(settings, acl)
+    return run_router(settings, acl, downsampling=limits)
 
 
 def _cmd_keys_init(args: argparse.Namespace) -> int:
