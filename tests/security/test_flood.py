@@ -102,10 +102,11 @@ class Fleet:
     observer: Observer
 
 
-@pytest.fixture
-def fleet3(tmp_path: Path) -> Iterator[Fleet]:
+@pytest.fixture(scope="module")
+def fleet3(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Fleet]:
     import numpy as np
 
+    tmp_path = tmp_path_factory.mktemp("flood")
     certs = make_certs(tmp_path / "certs")
     issue(certs, "robot", "robot-3")
     (tmp_path / "three.toml").write_text(THREE_ROBOTS, encoding="utf-8")
@@ -228,6 +229,37 @@ def test_an_estop_flood_from_one_robot_certificate(fleet3: Fleet):
         assert max(lines.values()) <= MAX_LOG_LINES, lines
     finally:
         arrivals.close()
+
+
+@pytest.mark.slow
+def test_a_release_with_a_robot_certificate_says_only_that_it_was_denied(fleet3: Fleet):
+    f = fleet3
+    assert estop_confirmed(f.operator, f.fleet, True, reason="test", confirm_s=10.0).confirmed
+    text = f.config.read_text(encoding="utf-8")
+    robot2 = text.replace(
+        "[security]\n", '[security]\ncert = "certs/robot-2.crt"\nkey = "certs/robot-2.key"\n'
+    )
+    as_robot2 = f.config.with_name("as-robot-2.toml")
+    as_robot2.write_text(robot2, encoding="utf-8")
+    argv = fleet_cmd("estop", "--release", "--config", str(as_robot2), "--confirm-s", "1")
+    out = subprocess.run(argv, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 1, out.stderr
+    assert out.stdout == ""
+    assert out.stderr.startswith(f"fleet estop: release DENIED for fleet {f.fleet}: "), out.stderr
+    assert "robot-2.crt is a robot certificate" in out.stderr
+    assert len(out.stderr.splitlines()) == 1
+    assert _estopped(f, (1, 2, 3), True)
+    # The operator's release, by the same command, is confirmed.
+    out = subprocess.run(
+        fleet_cmd("estop", "--release", "--config", str(f.config), "--confirm-s", "10"),
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.startswith(
+        f"e-stop released for fleet {f.fleet}: confirmed by robots [1, 2, 3]"
+    )
 
 
 def _flood(endpoint: str, certs: Path, fleet: str, duration_s: float) -> None:

@@ -221,6 +221,11 @@ def _cmd_estop(args: argparse.Namespace) -> int:
             result = estop_confirmed(
                 session, fleet, engaged, reason=args.reason, confirm_s=args.confirm_s, stop=stop
             )
+    if not engaged and not result.confirmed and not stop.is_set():
+        # Nothing was released: say only that, and why (never "released ... []" first).
+        why = _denied_why(settings, result, args.confirm_s)
+        print(f"fleet estop: release DENIED for fleet {fleet}: {why}", file=sys.stderr)
+        return 1
     what = "ENGAGED" if engaged else "released"
     print(
         f"e-stop {what} for fleet {fleet}: confirmed by robots {list(result.confirmed)} "
@@ -239,6 +244,39 @@ def _cmd_estop(args: argparse.Namespace) -> int:
         )
         return 1
     return 0
+
+
+def _denied_why(settings: PlainZenoh | ZenohSettings, result: EstopResult, confirm_s: float) -> str:
+    """Why no live robot confirmed a release: the certificate's role when it is not an
+    operator's (the router drops its release), else what was seen."""
+    cert = settings.tls.cert if settings.tls is not None else None
+    role = _certificate_role(cert) if cert is not None else None
+    if role is not None and role != _CERT_NAME:
+        return (
+            f"{cert} is a {role} certificate, and the router takes a release from "
+            "an operator certificate only (--config with the operator's [security])"
+        )
+    if not result.alive:
+        return "no live agent answered"
+    return (
+        f"no live robot of {list(result.alive)} confirmed it within {confirm_s:g} s: they stay "
+        "e-stopped (an engage still arriving, such as a flood, holds them; try again)"
+    )
+
+
+def _certificate_role(path: str) -> str | None:
+    """The role (OU) a fleet certificate names, or None when it cannot be read (the session
+    was opened with it, so that is rare; the message then omits the role)."""
+    from cryptography import x509
+    from cryptography.x509.oid import NameOID
+
+    try:
+        with open(path, "rb") as f:
+            cert = x509.load_pem_x509_certificate(f.read())
+    except (OSError, ValueError):
+        return None
+    units = cert.subject.get_attributes_for_oid(NameOID.ORGANIZATIONAL_UNIT_NAME)
+    return str(units[0].value) if units else None
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
