@@ -211,3 +211,39 @@ def test_no_router_is_one_line_exit_2() -> None:
     assert out.returncode == 2
     assert out.stderr.startswith("fleet estop: no Zenoh router reachable")
     assert len(out.stderr.strip().splitlines()) == 1
+
+
+def test_a_release_no_agent_answers_says_only_that_it_was_denied(
+    router: tuple[zenoh.Session, str, str],
+) -> None:
+    _session, endpoint, fleet = router
+    out = subprocess.run(
+        fleet_argv("estop", "--release", "--fleet", fleet, "--zenoh-connect", endpoint),
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
+    assert out.returncode == 1
+    assert out.stdout == ""
+    assert out.stderr == f"fleet estop: release DENIED for fleet {fleet}: no live agent answered\n"
+
+
+def test_a_release_no_live_robot_confirms_names_them_and_the_window(
+    router: tuple[zenoh.Session, str, str],
+) -> None:
+    session, endpoint, fleet = router
+    token = session.liveliness().declare_token(keys.alive_robot(fleet, 4))  # alive, no status
+    try:
+        argv = ("estop", "--release", "--fleet", fleet, "--zenoh-connect", endpoint)
+        out = subprocess.run(
+            fleet_argv(*argv, "--confirm-s", "0.3"), capture_output=True, text=True, timeout=30
+        )
+    finally:
+        token.undeclare()
+    assert out.returncode == 1, out.stderr
+    assert out.stdout == ""
+    assert out.stderr.startswith(
+        f"fleet estop: release DENIED for fleet {fleet}: no live robot of [4] confirmed it "
+        "within 0.3 s"
+    )
+    assert len(out.stderr.splitlines()) == 1
