@@ -9,6 +9,7 @@ SIGINT/SIGTERM.
 from __future__ import annotations
 
 import argparse
+import ipaddress
 import logging
 from collections.abc import Callable, Sequence
 
@@ -31,7 +32,13 @@ from fleet.sim_robot.localization import LocalizationSpec
 from fleet.sim_robot.server import DEFAULT_PORT_BASE, SimOptions, SimServer
 from fleet.sim_robot.world import OdometryErrors
 
-__all__ = ["add_parsers", "localization_spec", "odometry_error", "run_server"]
+__all__ = [
+    "add_parsers",
+    "arcos_exposure_warning",
+    "localization_spec",
+    "odometry_error",
+    "run_server",
+]
 
 log = logging.getLogger(__name__)
 
@@ -218,6 +225,24 @@ def _true_limits(text: str) -> tuple[int, RobotLimits]:
     return ROBOT_ID(robot), RobotLimits(values[0], values[1])
 
 
+def arcos_exposure_warning(host: str, ports: str) -> str | None:
+    """The warning for ARCOS ports (``ports``, e.g. "8101-8103") listening on ``host``, or None
+    when ``host`` is a loopback address (or ``localhost``): ARCOS has no authentication, as
+    MobileSim's has none, so whoever reaches a port drives that robot."""
+    try:
+        loopback = ipaddress.ip_address(host).is_loopback
+    except ValueError:  # a host name: only localhost is surely loopback
+        loopback = host == "localhost"
+    if loopback:
+        return None
+    return (
+        f"the ARCOS ports {ports} on {host} have NO authentication: anyone who "
+        "reaches them can drive the robots and set their poses (SIM_SET_POSE). Keep --host "
+        "127.0.0.1 and reach them by an SSH tunnel (ssh -L) or from a network namespace "
+        "(README, Deployment: ARCOS has no authentication)"
+    )
+
+
 def _cmd_sim(args: argparse.Namespace) -> int:
     configure_logging(args.log_level)
     scenario = load_scenario(args.scenario)
@@ -250,4 +275,9 @@ def _cmd_sim(args: argparse.Namespace) -> int:
         config_placeholders=args.config_placeholders,
         sim_stat=not args.no_sim_stat,
     )
+    base, n = args.port_base, len(scenario.ids)
+    ports = f"{base}-{base + n - 1}" if base else f"(free ports, {n})"
+    warning = arcos_exposure_warning(args.host, ports)
+    if warning is not None:
+        log.warning("%s", warning)
     return run_server(scenario, options)
