@@ -10,7 +10,8 @@ import time
 from pathlib import Path
 
 import pytest
-from securekit import write_config
+from securekit import make_certs, write_config
+from zenoh import CongestionControl
 
 from fleet.bus import BusError, free_port, open_router, open_session, router_settings
 from fleet.schemas import keys
@@ -19,6 +20,7 @@ from fleet.security.limits import ESTOP_ENGAGE_HZ, downsampling
 from testkit import wait_for
 
 FLOOD_S = 2.0
+N_RELEASES = 2000
 
 
 def _limits(tmp_path: Path) -> list[dict]:
@@ -55,33 +57,63 @@ def test_each_session_gets_its_own_engage_rate_at_the_router(tmp_path: Path):
         engage, release = keys.estop("lim"), keys.estop_release("lim")
         assert wait_for(lambda: (one.put(release, b"x"), counts[(release, b"x")] > 0)[1], 5.0)
 
-        def flood(session, key: str, tag: bytes) -> None:
-            pub = session.declare_publisher(key)
+        def flood(session, tag: bytes) -> None:
+            pub = session.declare_publisher(engage)
             end_s = time.monotonic() + FLOOD_S
             while time.monotonic() < end_s:
                 pub.put(tag)
             pub.undeclare()
 
+        def releases(session) -> None:
+            pub = session.declare_publisher(release, congestion_control=CongestionControl.BLOCK)
+            for _ in range(N_RELEASES):
+                pub.put(b"r")
+            pub.put(b"end")  # behind the others on one reliable, blocking publisher
+            pub.undeclare()
+
         floods = [
-            threading.Thread(target=flood, args=(one, engage, b"1")),
-            threading.Thread(target=flood, args=(two, engage, b"2")),
-            threading.Thread(target=flood, args=(two, release, b"r")),
+            threading.Thread(target=flood, args=(one, b"1")),
+            threading.Thread(target=flood, args=(two, b"2")),
+            threading.Thread(target=releases, args=(two,)),
         ]
         for t in floods:
             t.start()
         for t in floods:
             t.join(FLOOD_S + 10.0)
-        # A last put behind the floods: once it is in, so are they (one session, one order).
-        two.put(release, b"end")
         assert wait_for(lambda: counts[(release, b"end")] > 0, 10.0)
         sub.undeclare()
     bound = ESTOP_ENGAGE_HZ * FLOOD_S + 5
     assert 1 <= counts[(engage, b"1")] <= bound, counts
     assert 1 <= counts[(engage, b"2")] <= bound, counts
-    # Not limited: a release (the same session as a limited flood) gets through in bulk.
-    assert counts[(release, b"r")] > 10 * bound, counts
+    # Not limited: every release (from a session whose engages were limited) got through.
+    assert counts[(release, b"r")] == N_RELEASES, counts
 
 
 def test_a_bad_section_is_a_bus_error():
     with pytest.raises(BusError, match="cannot open the zenoh router"):
         open_router(router_settings((f"tcp/127.0.0.1:{free_port()}",)), downsampling=[{"x": 1}])
+
+
+def test_fleet_router_passes_the_limits_with_the_acl(tmp_path: Path, monkeypatch):
+    """``fleet router`` with [security] runs with the fleet's downsampling; ``--no-acl`` with
+    neither (what it would run is captured, no router is opened)."""
+    from fleet.cli import build_parser
+    from fleet.security import cli
+
+    make_certs(tmp_path / "certs")
+    config = write_config(
+        tmp_path / "fleet.toml", "t", "tls/127.0.0.1:7447", 8101, scenario="case1"
+    )
+    ran: list = []
+    monkeypatch.setattr(
+        cli, "run_router", lambda _settings, acl, *, downsampling: ran.append((acl, downsampling))
+    )
+    base = ["router", "--config", str(config), "--zenoh-listen", "tcp/127.0.0.1:7999"]
+    for extra in (["--fleet", "other"], ["--no-acl"]):
+        args = build_parser("router").parse_args([*base, *extra])
+        args.func(args)
+    (acl, limits), (no_acl, no_limits) = ran
+    assert acl is not None
+    assert limits is not None
+    assert limits[0]["rules"] == [{"key_expr": keys.estop("other"), "freq": ESTOP_ENGAGE_HZ}]
+    assert (no_acl, no_limits) == (None, None)
