@@ -21,7 +21,7 @@ clocks. Clock skew cuts one way only, toward staying stopped:
 - the horizon a release sets is its stamp, but never later than this process's own clock when
   it heard it: a releaser whose clock runs ahead (or lies) cannot hide later engages;
 - an engage counts as "before the release" only when stamped more than
-  :data:`SKEW_TOLERANCE_NS` before that horizon: an engager whose clock lags this process's by
+  :data:`SKEW_TOLERANCE_NS` before that horizon: an engager whose clock lags the releaser's by
   less than that is never ignored (an e-stop sent after a release must not be lost), and an
   engage sent up to that long before the release, arriving after it, engages again (a second
   release then ends it). A host whose clock lags by more than the tolerance could have an
@@ -30,7 +30,7 @@ clocks. Clock skew cuts one way only, toward staying stopped:
 - an engage stamped in the future is acted on (engaging is every certificate's right) and the
   next release clears it like any other.
 
-Pure (no I/O, no clock reads: stamps are given) and thread-safe: Zenoh callbacks of several
+The latch is pure (no I/O, no clock reads: stamps are given) and thread-safe: Zenoh callbacks of several
 threads may call it at once.
 """
 
@@ -53,7 +53,7 @@ __all__ = [
     "counted_note",
 ]
 
-# How far (ns) an engager's wall clock may lag the receiver's before an engage sent just after a
+# How far (ns) an engager's wall clock may lag the releaser's before an engage sent just after a
 # release could be taken for one sent before it. The price: a release sent within this of a
 # flood's last engage may see queued engages engage again.
 SKEW_TOLERANCE_NS = 500_000_000
