@@ -30,8 +30,8 @@ clocks. Clock skew cuts one way only, toward staying stopped:
 - an engage stamped in the future is acted on (engaging is every certificate's right) and the
   next release clears it like any other.
 
-The latch is pure (no I/O, no clock reads: stamps are given) and thread-safe: Zenoh callbacks of several
-threads may call it at once.
+The latch is pure (no I/O, no clock reads: stamps are given) and thread-safe: Zenoh callbacks
+of several threads may call it at once.
 """
 
 from __future__ import annotations
