@@ -42,3 +42,24 @@ def test_control_reads_a_scenario_through_its_protocol_only():
     spec = fleet_spec(explicit, style="online")
     assert spec.style == "online"
     assert spec.neighbours(spec.ids[0]) == {spec.ids[1]: 1.0}
+
+
+def test_every_goal_follows_from_the_goals_a_majority_of_the_others_hold():
+    # eq. (2): g_i = c + δ_i, so each held goal gives the centre.
+    spec = fleet_spec(load_scenario("case3"))
+    goals = spec.goals_from([(0.0, 0.0), (1.0, 3.0), (4.0, 1.0)])
+    held = {rid: (float(goals[k][0]), float(goals[k][1])) for k, rid in enumerate(spec.ids)}
+    first, *others = spec.ids
+    found = spec.goals_from_held({rid: held[rid] for rid in others})
+    assert found is not None
+    derived, votes = found
+    assert votes == len(others)
+    assert np.allclose(derived[first], held[first], atol=1e-9)
+    # One liar among two: no strict majority, no goal.
+    liar = {others[0]: held[others[0]], others[1]: (42.0, -7.0)}
+    assert spec.goals_from_held(liar) is None
+    # Two against one: the majority's centre, and the liar's own goal is kept as held.
+    three = {**{rid: held[rid] for rid in spec.ids[:2]}, spec.ids[2]: (42.0, -7.0)}
+    derived, votes = spec.goals_from_held(three)
+    assert votes == 2 and derived[spec.ids[2]] == (42.0, -7.0)
+    assert spec.goals_from_held({}) is None

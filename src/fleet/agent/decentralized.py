@@ -363,6 +363,10 @@ class DecentralizedController:
         if keys.robot_id_from_key(key) != goal.robot_id:
             self.drops.drop(key, f"goal of robot {goal.robot_id} on {key}")
             return
+        why = self.ctx.seal.check(goal)
+        if why is not None:
+            self.drops.drop(key, why)
+            return
         with self._lock:
             self.driver.observe_reached(goal.robot_id, goal.reached)
 
@@ -387,16 +391,15 @@ class DecentralizedController:
     def _publish_goal(self, update: GoalUpdate | None) -> None:
         if update is None:
             return
-        self._goal_pub.put(
-            Goal(
-                robot_id=self.rid,
-                x_m=update.x_m,
-                y_m=update.y_m,
-                tolerance_m=update.tolerance_m,
-                reached=update.reached,
-                source="agent",
-            )
+        goal = Goal(
+            robot_id=self.rid,
+            x_m=update.x_m,
+            y_m=update.y_m,
+            tolerance_m=update.tolerance_m,
+            reached=update.reached,
+            source="agent",
         )
+        self._goal_pub.put(self.ctx.seal.sign(goal))
 
     # ------------------------------------------------------------------ goal style
     def _accept(self, rounds: DistributedConsensus, msg: ConsensusState) -> None:

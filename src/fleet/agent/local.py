@@ -27,6 +27,7 @@ import zenoh
 from fleet.agent.errors import AgentError
 from fleet.schemas.config import FleetConfig
 from fleet.schemas.messages import Pose, RobotPhase, SonarScan
+from fleet.security.provenance import OPEN, GoalSeal
 
 __all__ = [
     "ControllerContext",
@@ -51,6 +52,8 @@ class ControllerContext:
         goal: the robot's agreed goal (m) when the fleet already holds one (a master's goal
             before a failover, or the fleet's answer to a restarted agent); None to agree on
             one first.
+        seal: signs the goals the controller publishes and checks those it hears
+            (:mod:`fleet.security.provenance`; open without ``[security]``).
     """
 
     session: zenoh.Session
@@ -59,6 +62,7 @@ class ControllerContext:
     config: FleetConfig
     link_delay_ns: int = 0
     goal: tuple[float, float] | None = None
+    seal: GoalSeal = OPEN
 
 
 @dataclass(frozen=True)

@@ -77,6 +77,7 @@ from fleet.bus import (
 )
 from fleet.control.estop_latch import EStopLatch
 from fleet.control.models import P3DX, RobotModel
+from fleet.control.spec import fleet_spec
 from fleet.schemas import keys
 from fleet.schemas.errors import SchemaError
 from fleet.schemas.messages import (
@@ -93,6 +94,7 @@ from fleet.schemas.messages import (
     decode,
     encode,
 )
+from fleet.security.provenance import one_per_robot, robots_set_goals, seal_for
 from fleet.signals import stop_on_signals
 
 __all__ = ["Agent", "run_agent"]
@@ -155,7 +157,14 @@ class Agent:
         # Serialises the controller's use (link thread) with a failover handover (tick thread).
         self._ctrl_lock = threading.Lock()
         self._goal_drops = DropCounter()
-        self.goals = GoalBook(options.fleet, self._goal_drops)  # fleet state it answers for
+        # Signs the goals its own controller sets; checks every goal it hears.
+        self.seal = seal_for(
+            options.config,
+            options.fleet,
+            options.zenoh.tls,
+            signs=robots_set_goals(options.config),
+        )
+        self.goals = GoalBook(options.fleet, options.robot_id, self._goal_drops, self.seal)
         self.latch = EStopLatch()  # the e-stop as this agent holds it; the gate enforces it
         self._latch_file = (
             LatchFile(
@@ -255,7 +264,7 @@ class Agent:
             )
         )
         self._fetch_goals()  # after subscribing: no goal published meanwhile is missed
-        entities.append(s.declare_queryable(keys.all_robots(o.fleet, "goal"), self._on_goal_query))
+        entities.append(s.declare_queryable(keys.goal(o.fleet, rid), self._on_goal_query))
         entities.append(s.liveliness().declare_token(keys.alive_robot(o.fleet, rid)))
         if o.mode == "decentralized" and o.controller_factory is not None:
             self._controller = o.controller_factory(self._context())
@@ -815,34 +824,74 @@ class Agent:
             config=o.config,
             link_delay_ns=o.link_delay_ns,
             goal=None if held is None else (held.x_m, held.y_m),
+            seal=self.seal,
         )
 
     def _fetch_goals(self) -> None:
-        """Ask the fleet for the goals it holds (the master's, kept by every agent): a
-        restarted agent gets its robot's agreed goal back."""
+        """Ask the fleet for the goals it holds: each agent answers its own robot's (the
+        master's or its own, signed by the setter). A restarted agent gets its robot's agreed
+        goal back from the others' (goal style, eq. 2: :meth:`FleetSpec.goals_from_held`),
+        trusting no answer that does not verify and no centre a majority does not give."""
         o = self.options
         try:
-            goals = query_typed(
+            answers = query_typed(
                 self._session, keys.all_robots(o.fleet, "goal"), Goal, 1.0, self._goal_drops.drop
             )
         except BusError as exc:
             log.warning("robot %d: goals not fetched: %s", o.robot_id, exc)
             return
-        for goal, key in goals:
-            self.goals.recall(goal, key)
-        own = self.goals.get(o.robot_id)
-        if own is not None:
+        for goal in one_per_robot(answers, self.seal, self._refused_goal).values():
+            self.goals.recall(goal)
+        if self.goals.get(o.robot_id) is None:
+            self._derive_own_goal()
+
+    def _refused_goal(self, key: str, why: str) -> None:
+        self._goal_drops.drop(key, why)
+        log.warning("robot %d: goal answer on %s refused: %s", self.options.robot_id, key, why)
+
+    def _derive_own_goal(self) -> None:
+        """This robot's goal from the others' agreed centre, if they agree (goal style)."""
+        o = self.options
+        held = {rid: g for rid, g in self.goals.held().items() if rid != o.robot_id}
+        spec = fleet_spec(o.config.load_scenario(), style=o.config.consensus)
+        if spec.style != "goal" or o.robot_id not in spec.ids or not held:
+            return
+        found = spec.goals_from_held({rid: (g.x_m, g.y_m) for rid, g in held.items()})
+        if found is None:
             log.warning(
-                "robot %d: the fleet holds its goal (%.3f, %.3f): kept",
+                "robot %d: the fleet's goals %s give no centre a majority agrees on: "
+                "waiting for the setter's goal or agreeing anew",
                 o.robot_id,
-                own.x_m,
-                own.y_m,
+                sorted(held),
             )
+            return
+        goals, votes = found
+        x_m, y_m = goals[o.robot_id]
+        sample = next(iter(held.values()))
+        self.goals.recall(
+            Goal(
+                robot_id=o.robot_id,
+                x_m=x_m,
+                y_m=y_m,
+                tolerance_m=sample.tolerance_m,
+                source=sample.source,
+            )
+        )
+        log.warning(
+            "robot %d: the fleet holds its goal (%.3f, %.3f): kept (the centre %d of %d "
+            "robots' goals give)",
+            o.robot_id,
+            x_m,
+            y_m,
+            votes,
+            len(held),
+        )
 
     def _on_goal_query(self, query: zenoh.Query) -> None:
-        """Answer for every goal this agent holds that the query's key expression matches."""
-        for key, goal in self.goals.matching(query.key_expr):
-            query.reply(key, encode(goal))
+        """Answer with this robot's own goal (its setter's), if the query covers it."""
+        found = self.goals.answer(query.key_expr)
+        if found is not None:
+            query.reply(found[0], encode(found[1]))
 
     def _on_stand_down(self, notice: MasterStandDown, _key: str) -> None:
         self.watch.on_stand_down()

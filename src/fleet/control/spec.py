@@ -14,7 +14,7 @@ Units: m, rad, s.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,6 +31,11 @@ __all__ = [
     "fleet_spec",
     "sonar_fresh",
 ]
+
+
+def _xy(v: np.ndarray) -> tuple[float, float]:
+    return float(v[0]), float(v[1])
+
 
 # A disc not read for this long (three 8-disc sweeps) is not trusted: the robot is held still.
 STALE_SONAR_S = 1.0
@@ -76,6 +81,37 @@ class FleetSpec:
         return {
             self.ids[j]: w for j, w in in_neighbours(self.adjacency, self.index(robot_id)).items()
         }
+
+    def goals_from_held(
+        self, held_m: Mapping[int, tuple[float, float]], agree_m: float = 0.01
+    ) -> tuple[dict[int, tuple[float, float]], int] | None:
+        """Every robot's goal from the goals ``held_m`` of some of them (robot id -> goal, m),
+        with the number of robots whose goals agree; None when no strict majority of them agree.
+
+        Goal style, eq. (2): every goal is the common centre plus the robot's offset,
+        ``g_i = c + δ_i``, so each held goal gives the centre ``c = g_j - δ_j``. The centre
+        that more than half of the held goals give (within ``agree_m``) is the fleet's; a robot
+        none holds a goal for gets ``c + δ_k``, and every held goal is kept as held.
+        """
+        centres = {
+            rid: np.asarray(xy, dtype=float) - self.offsets_m[self.index(rid)]
+            for rid, xy in held_m.items()
+            if rid in self.ids
+        }
+        if not centres:
+            return None
+        best, votes = None, 0
+        for c in centres.values():
+            n = sum(1 for other in centres.values() if np.hypot(*(other - c)) <= agree_m)
+            if n > votes:
+                best, votes = c, n
+        if best is None or 2 * votes <= len(centres):
+            return None
+        goals = {
+            rid: held_m[rid] if rid in centres else _xy(best + self.offsets_m[k])
+            for k, rid in enumerate(self.ids)
+        }
+        return goals, votes
 
     def goals_from(self, positions_m: Sequence[Sequence[float]]) -> np.ndarray:
         """Closed-form goals (N, 2) of eq. (2) from the robots' positions, in scenario order."""

@@ -15,6 +15,7 @@ from fleet.control.navigator import NAVIGATORS
 from fleet.master.errors import MasterError
 from fleet.master.process import MasterOptions, run_master
 from fleet.schemas.config import load_scenario
+from fleet.security.provenance import seal_for
 
 __all__ = ["add_parsers"]
 
@@ -43,6 +44,7 @@ def _cmd_master(args: argparse.Namespace) -> int:
         rate_hz=args.rate_hz or conf.control_rate_hz,
         lease_ms=conf.failover.master_lease_ms,
         new_goals=args.new_goals,
+        seal=seal_for(conf, common.fleet, common.zenoh.tls, signs=True),
     )
     return run_master(options)
 

@@ -18,7 +18,6 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections import Counter
 from dataclasses import dataclass, field
 
 import zenoh
@@ -52,6 +51,7 @@ from fleet.schemas.messages import (
     decode,
     encode,
 )
+from fleet.security.provenance import OPEN, GoalSeal, one_per_robot
 from fleet.signals import stop_on_signals
 
 __all__ = ["Master", "MasterOptions", "run_master"]
@@ -82,6 +82,8 @@ class MasterOptions:
             (``FleetConfig.failover``); None for Zenoh's default.
         new_goals: goal style: compute goals from the robots' poses even when the agents hold
             agreed goals (by default a starting master adopts those).
+        seal: signs the goals the master sets and checks those the agents answer with
+            (:mod:`fleet.security.provenance`; open without ``[security]``).
     """
 
     fleet: str
@@ -94,6 +96,7 @@ class MasterOptions:
     rate_hz: float = 10.0
     lease_ms: int | None = None
     new_goals: bool = False
+    seal: GoalSeal = OPEN
 
 
 class Master:
@@ -316,39 +319,43 @@ class Master:
         self._goals_ready.set()
 
     def _held_goals(self) -> dict[int, tuple[float, float]] | None:
-        """Every robot's goal as the agents hold it, or None unless all robots have one."""
-        found: dict[int, list[tuple[float, float]]] = {}
+        """Every robot's goal as the agents hold it, or None when they do not give them all.
+
+        Each agent answers for its own robot (:func:`~fleet.security.provenance.one_per_robot`:
+        one answer per robot, checked against its setter's signature); a robot whose agent
+        gave none gets the goal the others' agreed centre gives (eq. 2,
+        :meth:`~fleet.control.spec.FleetSpec.goals_from_held`)."""
         selector = keys.all_robots(self.options.fleet, "goal")
-        for goal, _key in query_typed(
+        answers = query_typed(
             self.session, selector, Goal, self.options.query_timeout_s, self.drops.drop
-        ):
-            if goal.robot_id in self.spec.ids:
-                found.setdefault(goal.robot_id, []).append((goal.x_m, goal.y_m))
-        missing = [rid for rid in self.spec.ids if rid not in found]
-        if missing:
-            if found:
-                log.warning(
-                    "master: agents hold goals for %s but not %s: computing new goals",
-                    sorted(found),
-                    missing,
-                )
+        )
+        trusted = one_per_robot(answers, self.options.seal, self._refused_goal)
+        held = {rid: (g.x_m, g.y_m) for rid, g in trusted.items() if rid in self.spec.ids}
+        if not held:
             return None
-        goals = {}
-        for rid, answers in found.items():
-            # Every agent answers for every goal it saw; they agree unless one missed an update.
-            # The goal most agents hold (to 1 cm): a goal some agent holds, never a blend.
-            votes = Counter((round(x, 2), round(y, 2)) for x, y in answers)
-            (best, count), *_ = votes.most_common(1)
-            goals[rid] = next(a for a in answers if (round(a[0], 2), round(a[1], 2)) == best)
-            if len(votes) > 1:
-                log.warning(
-                    "master: agents disagree on robot %d's goal %s: using the one %d of %d hold",
-                    rid,
-                    answers,
-                    count,
-                    len(answers),
-                )
-        return goals
+        found = self.spec.goals_from_held(held)
+        missing = [rid for rid in self.spec.ids if rid not in held]
+        if found is None and missing:
+            log.warning(
+                "master: agents hold goals for %s but not %s, and theirs agree on no centre: "
+                "computing new goals",
+                sorted(held),
+                missing,
+            )
+            return None
+        if missing and found is not None:
+            log.warning(
+                "master: no agent answered for robots %s: their goals from the centre %d of "
+                "%d robots' goals give",
+                missing,
+                found[1],
+                len(held),
+            )
+        return held if found is None else found[0]
+
+    def _refused_goal(self, key: str, why: str) -> None:
+        self.drops.drop(key, why)
+        log.warning("master: goal answer on %s refused: %s", key, why)
 
     def _publish_goal(self, rid: int, update: GoalUpdate) -> None:
         if update.reached and update.reached_changed:
@@ -366,7 +373,7 @@ class Master:
             if self._closing:
                 return
             try:
-                self._goal_pubs[rid].put(goal)
+                self._goal_pubs[rid].put(self.options.seal.sign(goal))
             except zenoh.ZError as exc:
                 log.warning("master: goal of robot %d not sent: %s", rid, exc)
 

@@ -117,7 +117,12 @@ class VelocityCommand(Message):
 
 class Goal(Message):
     """A robot's consensus goal (m), whether it has been reached, and whether its controller
-    found it unreachable (no route: the robot stands)."""
+    found it unreachable (no route: the robot stands).
+
+    With ``[security]`` its setter signs it (``fleet.security.provenance``): ``signer_b64`` is
+    the setter's certificate and ``signature_b64`` its ECDSA signature (base64 DER); both are
+    empty on an unsecured fleet.
+    """
 
     schema_name: ClassVar[str] = "fleet.Goal"
     robot_id: int = RobotId
@@ -127,6 +132,8 @@ class Goal(Message):
     reached: bool = False
     source: Literal["master", "agent"] = "master"
     unreachable: bool = False
+    signer_b64: str = Field(default="", max_length=4096)
+    signature_b64: str = Field(default="", max_length=256)
 
 
 class RobotPhase(StrEnum):

@@ -25,8 +25,10 @@ Who may do what (``P`` = ``fleet/<fleet>``):
 
 - robot k's agent (``robot-<k>``): publish its own ``pose``, ``sonar``, ``status`` and its
   consensus state ``P/consensus/k`` (and its own ``goal`` when the fleet is decentralized or
-  has master failover, where the agent computes goals), serve its own ``state`` and the goals
-  it holds (``P/robot/*/goal``) and the e-stop latch (``P/estop/latch``),
+  has master failover, where the agent computes goals), serve its own ``state``, its own robot's
+  goal (``P/robot/k/goal``: a goal query's answers for robot k come from robot k's agent alone,
+  and every goal is signed by its setter, ``fleet.security.provenance``) and the e-stop latch
+  (``P/estop/latch``),
   hold its token ``P/alive/robot/k``; subscribe to its own ``cmd_vel``, ``teleop``, ``status`` and
   ``pose_command``,
   the e-stop keys, its graph neighbours' consensus states, every robot's ``pose`` and ``goal``,
@@ -59,6 +61,7 @@ from fleet.control.graph import adjacency
 from fleet.schemas import keys
 from fleet.schemas.config import FleetConfig, Scenario
 from fleet.security.errors import SecurityError
+from fleet.security.provenance import robots_set_goals
 
 __all__ = ["access_control", "acl_json5", "robot_cn"]
 
@@ -115,13 +118,12 @@ def _robot_grants(config: FleetConfig, scenario: Scenario, robot_id: int) -> _Gr
     """What robot ``robot_id``'s agent may do (the module docstring lists it)."""
     f, rid = config.fleet, robot_id
     # The agent computes goals itself when the fleet is decentralized or has master failover.
-    own_goal = (
-        (keys.goal(f, rid),) if config.mode == "decentralized" or config.failover.enabled else ()
-    )
+    own_goal = (keys.goal(f, rid),) if robots_set_goals(config) else ()
     published = (keys.pose(f, rid), keys.sonar(f, rid), keys.status(f, rid), keys.consensus(f, rid))
     return _Grants(
         (_PUBLISH, (*published, keys.estop(f), *own_goal)),
-        (_SERVE, (keys.state(f, rid), keys.all_robots(f, "goal"), keys.estop_latch(f))),
+        # Its own robot's goal only: a goal query's answers on robot/<k>/goal are robot k's.
+        (_SERVE, (keys.state(f, rid), keys.goal(f, rid), keys.estop_latch(f))),
         (_TOKEN, (keys.alive_robot(f, rid),)),
         (
             _SUBSCRIBE,
