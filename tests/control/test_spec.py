@@ -61,5 +61,6 @@ def test_every_goal_follows_from_the_goals_a_majority_of_the_others_hold():
     # Two against one: the majority's centre, and the liar's own goal is kept as held.
     three = {**{rid: held[rid] for rid in spec.ids[:2]}, spec.ids[2]: (42.0, -7.0)}
     derived, votes = spec.goals_from_held(three)
-    assert votes == 2 and derived[spec.ids[2]] == (42.0, -7.0)
+    assert votes == 2
+    assert derived[spec.ids[2]] == (42.0, -7.0)
     assert spec.goals_from_held({}) is None

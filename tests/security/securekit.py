@@ -77,13 +77,14 @@ def write_config(
     scenario: str,
     mode: str = "centralized",
     extra: str = "",
+    failover: bool = False,
 ) -> Path:
     """A secured fleet config next to ``certs/`` (the default [security] paths)."""
     path.write_text(
         f'fleet = "{fleet}"\nscenario = "{scenario}"\nmode = "{mode}"\n'
         f'[zenoh]\nconnect = ["{endpoint}"]\n'
         f"[safety]\ncommand_timeout_s = 0.5\nallow_teleop = true\n"
-        f"[failover]\nenabled = false\n"
+        f"[failover]\nenabled = {str(failover).lower()}\n"
         f"[security]\n"
         f'[[robots]]\nid = 1\nlink = "tcp:127.0.0.1:{sim_base}"\n'
         f'[[robots]]\nid = 2\nlink = "tcp:127.0.0.1:{sim_base + 1}"\n{extra}',

@@ -44,7 +44,8 @@ def test_a_masters_goal_verifies_and_a_tampered_one_does_not(certs, tmp_path):
     master = seal_for(cfg, "f", tls_of(certs, "master"), signs=True)
     agent = seal_for(cfg, "f", tls_of(certs, "robot-2"), signs=False)
     signed = master.sign(_goal(1, 4.0))
-    assert signed.signer_b64 and signed.signature_b64
+    assert signed.signer_b64
+    assert signed.signature_b64
     # Over the wire and back, it still verifies.
     assert agent.check(decode(encode(signed), Goal)) is None
     assert agent.setter(signed).role == "master"
@@ -59,7 +60,8 @@ def test_a_masters_goal_verifies_and_a_tampered_one_does_not(certs, tmp_path):
 def test_a_robot_may_sign_only_its_own_goal_and_only_when_robots_set_goals(certs, tmp_path):
     central = _config(tmp_path, failover=False)
     failover = _config(tmp_path, failover=True)
-    assert not robots_set_goals(central) and robots_set_goals(failover)
+    assert not robots_set_goals(central)
+    assert robots_set_goals(failover)
     liar = seal_for(failover, "f", tls_of(certs, "robot-2"), signs=True)
     checker = seal_for(failover, "f", tls_of(certs, "robot-1"), signs=False)
     assert checker.check(liar.sign(_goal(2, 3.0))) is None
@@ -121,4 +123,5 @@ def test_one_answer_per_robot_however_often_a_liar_answers(certs, tmp_path):
         OPEN,
         lambda k, why: refused.append((k, why)),
     )
-    assert kept == {} and "disagree" in refused[-1][1]
+    assert kept == {}
+    assert "disagree" in refused[-1][1]

@@ -94,7 +94,7 @@ from fleet.schemas.messages import (
     decode,
     encode,
 )
-from fleet.security.provenance import one_per_robot, robots_set_goals, seal_for
+from fleet.security.provenance import one_per_robot, refusals_line, robots_set_goals, seal_for
 from fleet.signals import stop_on_signals
 
 __all__ = ["Agent", "run_agent"]
@@ -840,14 +840,30 @@ class Agent:
         except BusError as exc:
             log.warning("robot %d: goals not fetched: %s", o.robot_id, exc)
             return
-        for goal in one_per_robot(answers, self.seal, self._refused_goal).values():
+        refused: list[tuple[str, str]] = []
+        for goal in one_per_robot(answers, self.seal, lambda *r: refused.append(r)).values():
             self.goals.recall(goal)
-        if self.goals.get(o.robot_id) is None:
+        if refused:
+            for key, why in refused:
+                self._goal_drops.drop(key, why)
+            log.warning(
+                "robot %d: %d goal answers refused: %s",
+                o.robot_id,
+                len(refused),
+                refusals_line(refused),
+            )
+        own = self.goals.get(o.robot_id)
+        if own is None:
             self._derive_own_goal()
-
-    def _refused_goal(self, key: str, why: str) -> None:
-        self._goal_drops.drop(key, why)
-        log.warning("robot %d: goal answer on %s refused: %s", self.options.robot_id, key, why)
+        else:
+            setter = self.seal.setter(own)
+            log.warning(
+                "robot %d: the fleet holds its goal (%.3f, %.3f): kept (%s)",
+                o.robot_id,
+                own.x_m,
+                own.y_m,
+                "as heard" if setter is None else f"set by {setter.role} {setter.name!r}",
+            )
 
     def _derive_own_goal(self) -> None:
         """This robot's goal from the others' agreed centre, if they agree (goal style)."""

@@ -51,7 +51,7 @@ from fleet.schemas.messages import (
     decode,
     encode,
 )
-from fleet.security.provenance import OPEN, GoalSeal, one_per_robot
+from fleet.security.provenance import OPEN, GoalSeal, one_per_robot, refusals_line
 from fleet.signals import stop_on_signals
 
 __all__ = ["Master", "MasterOptions", "run_master"]
@@ -329,7 +329,12 @@ class Master:
         answers = query_typed(
             self.session, selector, Goal, self.options.query_timeout_s, self.drops.drop
         )
-        trusted = one_per_robot(answers, self.options.seal, self._refused_goal)
+        refused: list[tuple[str, str]] = []
+        trusted = one_per_robot(answers, self.options.seal, lambda *r: refused.append(r))
+        if refused:
+            for key, why in refused:
+                self.drops.drop(key, why)
+            log.warning("master: %d goal answers refused: %s", len(refused), refusals_line(refused))
         held = {rid: (g.x_m, g.y_m) for rid, g in trusted.items() if rid in self.spec.ids}
         if not held:
             return None
@@ -352,10 +357,6 @@ class Master:
                 len(held),
             )
         return held if found is None else found[0]
-
-    def _refused_goal(self, key: str, why: str) -> None:
-        self.drops.drop(key, why)
-        log.warning("master: goal answer on %s refused: %s", key, why)
 
     def _publish_goal(self, rid: int, update: GoalUpdate) -> None:
         if update.reached and update.reached_changed:

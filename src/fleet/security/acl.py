@@ -13,6 +13,8 @@ Capabilities, and the message kinds each needs at the router:
 - *subscribe* K: ``declare_subscriber`` in; ``put`` out;
 - *serve* K (a queryable): ``declare_queryable`` and ``reply`` in; ``query`` out;
 - *ask* K (``get``): ``query`` in; ``reply`` out;
+- *asked* K: ``query`` out (a query on K, a wildcard, reaches a queryable it serves on a key
+  within K: every robot's goal query reaches robot k's, which answers for robot k only);
 - and for everyone, ``declare_subscriber`` and ``declare_queryable`` out on ``P/**``: a client
   publishes (or queries) only toward the subscribers (queryables) it has heard of, and those are
   declared with wildcards (``P/robot/*/pose``) that no single-robot key includes. This tells a
@@ -69,6 +71,9 @@ _PUBLISH = (("put", "ingress"),)
 _SUBSCRIBE = (("declare_subscriber", "ingress"), ("put", "egress"))
 _SERVE = (("declare_queryable", "ingress"), ("reply", "ingress"), ("query", "egress"))
 _ASK = (("query", "ingress"), ("reply", "egress"))
+# Queries on these keys reach its queryables (which serve narrower keys): a query for every
+# robot's goal is declared with a wildcard that no one robot's key includes.
+_ASKED = (("query", "egress"),)
 _DISCOVER = (("declare_subscriber", "egress"), ("declare_queryable", "egress"))
 _TOKEN = (("liveliness_token", "ingress"),)
 _WATCH = (
@@ -124,6 +129,7 @@ def _robot_grants(config: FleetConfig, scenario: Scenario, robot_id: int) -> _Gr
         (_PUBLISH, (*published, keys.estop(f), *own_goal)),
         # Its own robot's goal only: a goal query's answers on robot/<k>/goal are robot k's.
         (_SERVE, (keys.state(f, rid), keys.goal(f, rid), keys.estop_latch(f))),
+        (_ASKED, (keys.all_robots(f, "goal"),)),
         (_TOKEN, (keys.alive_robot(f, rid),)),
         (
             _SUBSCRIBE,

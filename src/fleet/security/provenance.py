@@ -27,6 +27,7 @@ import base64
 import binascii
 import datetime as dt
 import threading
+from collections import Counter
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -51,6 +52,7 @@ __all__ = [
     "GoalSeal",
     "Setter",
     "one_per_robot",
+    "refusals_line",
     "robots_set_goals",
     "seal_for",
 ]
@@ -348,3 +350,10 @@ def one_per_robot(
         else:
             refuse(where[rid], f"{len(goals)} answers for robot {rid} disagree")
     return kept
+
+
+def refusals_line(refused: Iterable[tuple[str, str]]) -> str:
+    """``(key, why)`` refusals of one query as one log line's text: each reason once, with its
+    count, most frequent first, so a liar's hundred answers make one line."""
+    counts = Counter(why for _key, why in refused)
+    return "; ".join(f"{why} (x{n})" for why, n in counts.most_common())
