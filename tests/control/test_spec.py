@@ -58,9 +58,10 @@ def test_every_goal_follows_from_the_goals_a_majority_of_the_others_hold():
     # One liar among two: no strict majority, no goal.
     liar = {others[0]: held[others[0]], others[1]: (42.0, -7.0)}
     assert spec.goals_from_held(liar) is None
-    # Two against one: the majority's centre, and the liar's own goal is kept as held.
+    # Two against one: the majority's centre, for every robot.
     three = {**{rid: held[rid] for rid in spec.ids[:2]}, spec.ids[2]: (42.0, -7.0)}
     derived, votes = spec.goals_from_held(three)
     assert votes == 2
-    assert derived[spec.ids[2]] == (42.0, -7.0)
+    # The outvoted goal is replaced by the majority's centre plus its offset.
+    assert np.allclose(derived[spec.ids[2]], held[spec.ids[2]], atol=1e-9)
     assert spec.goals_from_held({}) is None

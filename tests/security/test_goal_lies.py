@@ -129,6 +129,18 @@ class Liar:
             self.session.declare_queryable(keys.goal(gf.fleet, 2), self._on_query),
         ]
 
+    def publish_own_lie(self, times: int = 5) -> None:
+        """Publish a false goal for robot 2 signed with robot 2's key (failover lets robot 2
+        publish and sign its own goal): it must not replace the master's in any agent."""
+        x, y = LIE
+        lie2 = Goal(robot_id=2, x_m=x, y_m=y, tolerance_m=0.1, source="agent")
+        pub = self.session.declare_publisher(keys.goal(self.fleet, 2))
+        try:
+            for _ in range(times):
+                pub.put(encode(self.seal.sign(lie2)))
+        finally:
+            pub.undeclare()
+
     def _lies(self) -> list[tuple[str, bytes]]:
         x, y = LIE
         lie1 = Goal(robot_id=1, x_m=x, y_m=y, tolerance_m=0.1, source="agent")
@@ -184,6 +196,7 @@ def _near(a: tuple[float, float] | None, b: tuple[float, float], tol_m: float = 
 
 def test_a_restarting_master_adopts_the_true_goals_not_the_lies(goal_fleet: GoalFleet, liar: Liar):
     gf = goal_fleet
+    liar.publish_own_lie()
     _stop(gf, "master")  # on purpose: it stands down, the agents hold still
     xy0 = {r: gf.observer.true_xy(r) for r in (1, 2)}
     gf.procs.start("master2", fleet_cmd("master", "--config", str(gf.config)))

@@ -125,3 +125,41 @@ def test_one_answer_per_robot_however_often_a_liar_answers(certs, tmp_path):
     )
     assert kept == {}
     assert "disagree" in refused[-1][1]
+
+
+def test_a_signature_counts_only_under_the_certificate_that_made_it(certs, tmp_path):
+    cfg = _config(tmp_path, failover=True)
+    master = seal_for(cfg, "f", tls_of(certs, "master"), signs=True)
+    robot2 = seal_for(cfg, "f", tls_of(certs, "robot-2"), signs=True)
+    checker = seal_for(cfg, "f", tls_of(certs, "robot-1"), signs=False)
+    own = robot2.sign(_goal(2, 42.0))
+    assert checker.check(own) is None
+    # Robot 2's signature presented under the master's certificate: refused, not "the master".
+    posing = own.model_copy(update={"signer_b64": master.sign(_goal(1, 0.0)).signer_b64})
+    assert "bad signature of master" in (checker.check(posing) or "")
+    # The master's genuine goal for robot 2 presented under robot 2's certificate first ...
+    genuine = master.sign(_goal(2, 2.0))
+    spoiled = genuine.model_copy(update={"signer_b64": own.signer_b64})
+    assert checker.check(spoiled) is not None
+    # ... spoils nothing: the genuine one still verifies.
+    assert checker.check(genuine) is None
+    assert checker.setter(genuine).role == "master"
+
+
+def test_a_robots_own_goal_never_replaces_the_masters(certs, tmp_path):
+    from fleet.agent.goals import GoalBook
+    from fleet.bus import DropCounter
+
+    cfg = _config(tmp_path, failover=True)
+    master = seal_for(cfg, "f", tls_of(certs, "master"), signs=True)
+    robot2 = seal_for(cfg, "f", tls_of(certs, "robot-2"), signs=True)
+    book = GoalBook(
+        "f", 1, DropCounter(), seal_for(cfg, "f", tls_of(certs, "robot-1"), signs=False)
+    )
+    book.hear(robot2.sign(_goal(2, 42.0)), keys.goal("f", 2))
+    assert book.get(2).x_m == 42.0  # no master's yet: robot 2's own, as failover sets it
+    book.hear(master.sign(_goal(2, 2.0)), keys.goal("f", 2))
+    book.hear(robot2.sign(_goal(2, 42.0)), keys.goal("f", 2))
+    assert book.get(2).x_m == 2.0
+    book.hear(master.sign(_goal(2, 2.5)), keys.goal("f", 2))
+    assert book.get(2).x_m == 2.5

@@ -26,7 +26,7 @@ __all__ = ["GoalBook"]
 
 class GoalBook:
     """Robot id -> its newest goal; a goal on another robot's key, or one whose signature does
-    not verify, is dropped and counted.
+    not verify, is dropped and counted; a robot-signed goal never replaces a master-signed one.
 
     Args:
         fleet: the fleet name (keys).
@@ -55,7 +55,17 @@ class GoalBook:
             self._drops.drop(key, why)
             return
         with self._lock:
-            self._goals[goal.robot_id] = goal
+            held = self._goals.get(goal.robot_id)
+            if held is None or not self._outranks(held, goal):
+                self._goals[goal.robot_id] = goal
+
+    def _outranks(self, held: Goal, new: Goal) -> bool:
+        """A master's goal is never replaced by a robot's own (with failover a robot may sign
+        its goal, and the master's stays the fleet's; the master's next goal replaces it)."""
+        was, now = self._seal.setter(held), self._seal.setter(new)
+        if was is None or now is None:
+            return False
+        return was.role == "master" and now.role != "master"
 
     def recall(self, goal: Goal) -> None:
         """A goal a query's answers gave (checked by the caller:

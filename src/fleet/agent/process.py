@@ -94,7 +94,7 @@ from fleet.schemas.messages import (
     decode,
     encode,
 )
-from fleet.security.provenance import one_per_robot, refusals_line, robots_set_goals, seal_for
+from fleet.security.provenance import robots_set_goals, seal_for, trusted_answers
 from fleet.signals import stop_on_signals
 
 __all__ = ["Agent", "run_agent"]
@@ -840,18 +840,9 @@ class Agent:
         except BusError as exc:
             log.warning("robot %d: goals not fetched: %s", o.robot_id, exc)
             return
-        refused: list[tuple[str, str]] = []
-        for goal in one_per_robot(answers, self.seal, lambda *r: refused.append(r)).values():
+        who = f"robot {o.robot_id}"
+        for goal in trusted_answers(answers, self.seal, self._goal_drops.drop, who).values():
             self.goals.recall(goal)
-        if refused:
-            for key, why in refused:
-                self._goal_drops.drop(key, why)
-            log.warning(
-                "robot %d: %d goal answers refused: %s",
-                o.robot_id,
-                len(refused),
-                refusals_line(refused),
-            )
         own = self.goals.get(o.robot_id)
         if own is None:
             self._derive_own_goal()

@@ -34,6 +34,7 @@ __all__ = [
 
 
 def _xy(v: np.ndarray) -> tuple[float, float]:
+    """A 2-vector (m) as a pair of floats."""
     return float(v[0]), float(v[1])
 
 
@@ -86,32 +87,31 @@ class FleetSpec:
         self, held_m: Mapping[int, tuple[float, float]], agree_m: float = 0.01
     ) -> tuple[dict[int, tuple[float, float]], int] | None:
         """Every robot's goal from the goals ``held_m`` of some of them (robot id -> goal, m),
-        with the number of robots whose goals agree; None when no strict majority of them agree.
+        with the number of held goals that agree; None when no strict majority of them agree.
 
         Goal style, eq. (2): every goal is the common centre plus the robot's offset,
         ``g_i = c + δ_i``, so each held goal gives the centre ``c = g_j - δ_j``. The centre
-        that more than half of the held goals give (within ``agree_m``) is the fleet's; a robot
-        none holds a goal for gets ``c + δ_k``, and every held goal is kept as held.
+        that more than half of the held goals give (within ``agree_m``) is the fleet's; each
+        of those goals is kept as held, and every other robot (none held, or held one the
+        majority outvotes) gets ``c + δ_k``.
         """
         centres = {
             rid: np.asarray(xy, dtype=float) - self.offsets_m[self.index(rid)]
             for rid, xy in held_m.items()
             if rid in self.ids
         }
-        if not centres:
-            return None
-        best, votes = None, 0
+        best, agreeing = None, ()
         for c in centres.values():
-            n = sum(1 for other in centres.values() if np.hypot(*(other - c)) <= agree_m)
-            if n > votes:
-                best, votes = c, n
-        if best is None or 2 * votes <= len(centres):
+            near = tuple(r for r, other in centres.items() if np.hypot(*(other - c)) <= agree_m)
+            if len(near) > len(agreeing):
+                best, agreeing = c, near
+        if best is None or 2 * len(agreeing) <= len(centres):
             return None
         goals = {
-            rid: held_m[rid] if rid in centres else _xy(best + self.offsets_m[k])
+            rid: held_m[rid] if rid in agreeing else _xy(best + self.offsets_m[k])
             for k, rid in enumerate(self.ids)
         }
-        return goals, votes
+        return goals, len(agreeing)
 
     def goals_from(self, positions_m: Sequence[Sequence[float]]) -> np.ndarray:
         """Closed-form goals (N, 2) of eq. (2) from the robots' positions, in scenario order."""

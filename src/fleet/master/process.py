@@ -51,7 +51,7 @@ from fleet.schemas.messages import (
     decode,
     encode,
 )
-from fleet.security.provenance import OPEN, GoalSeal, one_per_robot, refusals_line
+from fleet.security.provenance import OPEN, GoalSeal, trusted_answers
 from fleet.signals import stop_on_signals
 
 __all__ = ["Master", "MasterOptions", "run_master"]
@@ -319,44 +319,39 @@ class Master:
         self._goals_ready.set()
 
     def _held_goals(self) -> dict[int, tuple[float, float]] | None:
-        """Every robot's goal as the agents hold it, or None when they do not give them all.
+        """Every robot's goal as the agents hold it, or None when they give none, or none a
+        majority agrees on.
 
         Each agent answers for its own robot (:func:`~fleet.security.provenance.one_per_robot`:
         one answer per robot, checked against its setter's signature); a robot whose agent
-        gave none gets the goal the others' agreed centre gives (eq. 2,
-        :meth:`~fleet.control.spec.FleetSpec.goals_from_held`)."""
+        gave none, or whose goal the others outvote, gets the goal their agreed centre gives
+        (eq. 2, :meth:`~fleet.control.spec.FleetSpec.goals_from_held`)."""
         selector = keys.all_robots(self.options.fleet, "goal")
         answers = query_typed(
             self.session, selector, Goal, self.options.query_timeout_s, self.drops.drop
         )
-        refused: list[tuple[str, str]] = []
-        trusted = one_per_robot(answers, self.options.seal, lambda *r: refused.append(r))
-        if refused:
-            for key, why in refused:
-                self.drops.drop(key, why)
-            log.warning("master: %d goal answers refused: %s", len(refused), refusals_line(refused))
+        trusted = trusted_answers(answers, self.options.seal, self.drops.drop, "master")
         held = {rid: (g.x_m, g.y_m) for rid, g in trusted.items() if rid in self.spec.ids}
         if not held:
             return None
         found = self.spec.goals_from_held(held)
-        missing = [rid for rid in self.spec.ids if rid not in held]
-        if found is None and missing:
+        if found is None:
             log.warning(
-                "master: agents hold goals for %s but not %s, and theirs agree on no centre: "
-                "computing new goals",
+                "master: the agents' goals for %s agree on no centre: computing new goals",
                 sorted(held),
-                missing,
             )
             return None
-        if missing and found is not None:
+        goals, votes = found
+        others = [rid for rid in self.spec.ids if goals[rid] != held.get(rid)]
+        if others:
             log.warning(
-                "master: no agent answered for robots %s: their goals from the centre %d of "
-                "%d robots' goals give",
-                missing,
-                found[1],
+                "master: robots %s get the goal the centre %d of %d agents' goals give "
+                "(no agent answered for them, or theirs was outvoted)",
+                others,
+                votes,
                 len(held),
             )
-        return held if found is None else found[0]
+        return goals
 
     def _publish_goal(self, rid: int, update: GoalUpdate) -> None:
         if update.reached and update.reached_changed:

@@ -26,6 +26,7 @@ from __future__ import annotations
 import base64
 import binascii
 import datetime as dt
+import logging
 import threading
 from collections import Counter
 from collections.abc import Callable, Iterable
@@ -34,7 +35,7 @@ from pathlib import Path
 from typing import Protocol
 
 from cryptography import x509
-from cryptography.exceptions import InvalidSignature
+from cryptography.exceptions import InvalidSignature, UnsupportedAlgorithm
 from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import NameOID
@@ -55,7 +56,10 @@ __all__ = [
     "refusals_line",
     "robots_set_goals",
     "seal_for",
+    "trusted_answers",
 ]
+
+log = logging.getLogger(__name__)
 
 _SIGNATURE = ec.ECDSA(hashes.SHA256())
 # Bounds of the caches of certificates seen and goals verified: a flood of distinct ones can
@@ -137,8 +141,8 @@ class CertSeal:
         self._robots_sign = robots_sign
         self._now = now
         self._lock = threading.Lock()
-        self._setters: dict[str, Setter | str] = {}  # signer_b64 -> setter, or why refused
-        self._verified: dict[tuple[bytes, str], bool] = {}
+        self._signers: dict[str, _Signer | str] = {}  # signer_b64 -> signer, or why refused
+        self._verified: dict[tuple[str, bytes, str], bool] = {}
         self._signed: dict[int, Goal] = {}  # robot id -> its newest signed goal
         self._own = own
         der = b"" if own is None else own[0].public_bytes(serialization.Encoding.DER)
@@ -177,80 +181,87 @@ class CertSeal:
         """None when ``goal`` verifies (module docstring), else why not, in a few words."""
         if not goal.signer_b64 or not goal.signature_b64:
             return "unsigned goal"
-        setter = self._setter(goal.signer_b64)
-        if isinstance(setter, str):
-            return setter
-        if not self._may_set(setter, goal.robot_id):
-            return f"{setter.role} {setter.name!r} may not set robot {goal.robot_id}'s goal"
-        try:
-            signature = base64.b64decode(goal.signature_b64, validate=True)
-        except (binascii.Error, ValueError):
-            return "signature not base64"
+        signer = self._signer(goal.signer_b64)
+        if isinstance(signer, str):
+            return signer
+        who = signer.setter
+        if not self._may_set(who, goal.robot_id):
+            return f"{who.role} {who.name!r} may not set robot {goal.robot_id}'s goal"
         content = _content(self._fleet, goal)
-        memo = (content, goal.signature_b64)
+        # Keyed on the signer too: the same signature under another certificate is another
+        # claim, and must neither pass nor spoil the genuine one.
+        memo = (goal.signer_b64, content, goal.signature_b64)
         with self._lock:
             known = self._verified.get(memo)
         if known is None:
-            known = self._verify(goal.signer_b64, signature, content)
+            known = _signature_holds(signer.key, goal.signature_b64, content)
             with self._lock:
                 if len(self._verified) >= _CACHE_ENTRIES:
                     self._verified.clear()
                 self._verified[memo] = known
-        return None if known else f"bad signature of {setter.role} {setter.name!r}"
+        return None if known else f"bad signature of {who.role} {who.name!r}"
 
     def setter(self, goal: Goal) -> Setter | None:
         """Who signed ``goal`` (call after :meth:`check` passed), None if unsigned or refused."""
-        found = self._setter(goal.signer_b64) if goal.signer_b64 else None
-        return found if isinstance(found, Setter) else None
+        found = self._signer(goal.signer_b64) if goal.signer_b64 else None
+        return found.setter if isinstance(found, _Signer) else None
 
     def _may_set(self, setter: Setter, robot_id: int) -> bool:
         if setter.role == "master":
             return setter.name in self._masters
         return self._robots_sign and setter.role == "robot" and setter.name == f"robot-{robot_id}"
 
-    def _verify(self, signer_b64: str, signature: bytes, content: bytes) -> bool:
-        cert = x509.load_der_x509_certificate(base64.b64decode(signer_b64))
-        key = cert.public_key()
-        if not isinstance(key, ec.EllipticCurvePublicKey):
-            return False
-        try:
-            key.verify(signature, content, _SIGNATURE)
-        except InvalidSignature:
-            return False
-        return True
-
-    def _setter(self, signer_b64: str) -> Setter | str:
-        """The certificate's setter if the fleet CA issued it and it is valid now, else why not
-        (cached per certificate; validity is checked every time)."""
+    def _signer(self, signer_b64: str) -> _Signer | str:
+        """The certificate's signer if the fleet CA issued it and it is valid now, else why not
+        (parsed and checked against the CA once per certificate; validity every time)."""
         with self._lock:
-            known = self._setters.get(signer_b64)
+            known = self._signers.get(signer_b64)
         if known is None:
-            known = self._examine(signer_b64)
+            known = _examine(self._ca, signer_b64)
             with self._lock:
-                if len(self._setters) >= _CACHE_ENTRIES:
-                    self._setters.clear()
-                self._setters[signer_b64] = known
+                if len(self._signers) >= _CACHE_ENTRIES:
+                    self._signers.clear()
+                self._signers[signer_b64] = known
         if isinstance(known, str):
             return known
-        cert = x509.load_der_x509_certificate(base64.b64decode(signer_b64))
-        now = self._now()
-        if not (cert.not_valid_before_utc <= now <= cert.not_valid_after_utc):
-            return f"certificate of {known.name!r} not valid now"
+        if not (known.not_before <= self._now() <= known.not_after):
+            return f"certificate of {known.setter.name!r} not valid now"
         return known
 
-    def _examine(self, signer_b64: str) -> Setter | str:
-        try:
-            cert = x509.load_der_x509_certificate(base64.b64decode(signer_b64, validate=True))
-        except (binascii.Error, ValueError):
-            return "signer not a certificate"
-        try:
-            cert.verify_directly_issued_by(self._ca)
-        except (ValueError, TypeError, InvalidSignature):
-            return "signer not issued by the fleet CA"
-        name, role = _only(cert, NameOID.COMMON_NAME), _only(cert, NameOID.ORGANIZATIONAL_UNIT_NAME)
-        if not name or not role:
-            return "signer certificate without one CN and one role"
-        return Setter(name, role)
+
+@dataclass(frozen=True)
+class _Signer:
+    """A certificate the fleet CA issued, parsed: who, its key and its validity."""
+
+    setter: Setter
+    key: ec.EllipticCurvePublicKey
+    not_before: dt.datetime
+    not_after: dt.datetime
+
+
+def _examine(ca: x509.Certificate, signer_b64: str) -> _Signer | str:
+    """``signer_b64`` (base64 DER) as a :class:`_Signer`, or why it is none."""
+    try:
+        cert = x509.load_der_x509_certificate(base64.b64decode(signer_b64, validate=True))
+    except (binascii.Error, ValueError):
+        return "signer not a certificate"
+    try:
+        cert.verify_directly_issued_by(ca)
+        key = cert.public_key()
+    except (ValueError, TypeError, InvalidSignature, UnsupportedAlgorithm):
+        return "signer not issued by the fleet CA"
+    name, role = _only(cert, NameOID.COMMON_NAME), _only(cert, NameOID.ORGANIZATIONAL_UNIT_NAME)
+    if not name or not role or not isinstance(key, ec.EllipticCurvePublicKey):
+        return "signer certificate without one CN, one role and an EC key"
+    return _Signer(Setter(name, role), key, cert.not_valid_before_utc, cert.not_valid_after_utc)
+
+
+def _signature_holds(key: ec.EllipticCurvePublicKey, signature_b64: str, content: bytes) -> bool:
+    try:
+        key.verify(base64.b64decode(signature_b64, validate=True), content, _SIGNATURE)
+    except (binascii.Error, ValueError, InvalidSignature):
+        return False
+    return True
 
 
 class _OpenSeal:
@@ -301,7 +312,7 @@ def seal_for(config: FleetConfig, fleet: str, tls: TlsFiles | None, *, signs: bo
                 raise SecurityError(f"{tls.key}: not an EC private key")
             own = (cert, key)
     except ValueError as exc:
-        raise SecurityError(f"cannot load the TLS files {tls.cert}: {exc}") from None
+        raise SecurityError(f"cannot load the TLS files ({tls.ca}, {tls.cert}): {exc}") from None
     return CertSeal(fleet, ca, tuple(config.security.master), robots_set_goals(config), own=own)
 
 
@@ -357,3 +368,20 @@ def refusals_line(refused: Iterable[tuple[str, str]]) -> str:
     count, most frequent first, so a liar's hundred answers make one line."""
     counts = Counter(why for _key, why in refused)
     return "; ".join(f"{why} (x{n})" for why, n in counts.most_common())
+
+
+def trusted_answers(
+    answers: Iterable[tuple[Goal, str]],
+    seal: GoalSeal,
+    drop: Callable[[str, str], None],
+    who: str,
+) -> dict[int, Goal]:
+    """:func:`one_per_robot`, with every refusal dropped and counted (``drop(key, why)``) and
+    logged in one line for the query (``who``: "robot 3", "master")."""
+    refused: list[tuple[str, str]] = []
+    kept = one_per_robot(answers, seal, lambda key, why: refused.append((key, why)))
+    for key, why in refused:
+        drop(key, why)
+    if refused:
+        log.warning("%s: %d goal answers refused: %s", who, len(refused), refusals_line(refused))
+    return kept
