@@ -70,6 +70,7 @@ from fleet.schemas.messages import Goal, RobotStatus, SimTruth
 from fleet.schemas.security import CERT_NAME_ENV, SecurityConfig, TlsFiles, tls_endpoint
 from fleet.security.acl import access_control
 from fleet.security.authority import CA_CERT, issue_fleet
+from fleet.security.limits import downsampling
 from fleet.signals import poll_until, stop_on_signals
 from fleet.sim_robot.world import World
 
@@ -271,10 +272,12 @@ def _fleet_toml(o: LaunchOptions, site: _RunSite) -> str:
 
 @dataclass(frozen=True)
 class _Security:
-    """A secured run's router side: its TLS files and the access control it applies."""
+    """A secured run's router side: its TLS files, the access control and the rate limits
+    (``downsampling``) it applies, as ``fleet router --config`` does."""
 
     tls: TlsFiles
     access_control: dict
+    downsampling: list[dict]
 
 
 def _secure_setup(o: LaunchOptions, config: Path) -> _Security:
@@ -305,7 +308,7 @@ def _secure_setup(o: LaunchOptions, config: Path) -> _Security:
         cert=str(router.cert.resolve()),
         key=str(router.key.resolve()),
     )
-    return _Security(tls, access_control(fc, o.scenario))
+    return _Security(tls, access_control(fc, o.scenario), downsampling(fc))
 
 
 def _start(o: LaunchOptions, group: ProcessGroup, name: str, args: list[str], cert: str) -> Child:
@@ -565,7 +568,7 @@ def _open_hub(
             connect=tuple(tls_endpoint(e) for e in o.router_connect),
             multicast=o.multicast,
         )
-        return open_router(settings, security.access_control)
+        return open_router(settings, security.access_control, security.downsampling)
     listen = (endpoint, *_lan_endpoints(o, endpoint), *o.router_listen)
     if not o.router_process:
         return open_router(router_settings(listen, connect=o.router_connect, multicast=o.multicast))
