@@ -8,6 +8,8 @@ import pytest
 
 from fleet.control.estop_latch import (
     SKEW_TOLERANCE_NS,
+    STALE_MAX_AGE_S,
+    STALE_WINDOW_S,
     EStopLatch,
     Heard,
     LatchState,
@@ -144,3 +146,25 @@ def test_the_counted_engages_are_logged_a_line_a_second_with_counts():
         "1 e-stop engage(s) stamped before the last release: ignored"
     ]
     assert counted_lines(latch.hear(_msg(False), T0 + S), lines) == []
+
+
+def test_an_engage_is_taken_for_a_queued_one_only_just_after_a_release_and_never_far_back():
+    # A genuine engage from a host whose clock lags by more than the tolerance is the case
+    # the rule cannot tell from a queued one: it is bounded to the window after a release.
+    latch = EStopLatch()
+    release_ns = T0 + 100 * S
+    latch.hear(_msg(True, "first", T0), T0)
+    assert latch.hear(_msg(False, "operator", release_ns), release_ns) is Heard.RELEASED
+    lagging = release_ns - 2 * S  # stamped 2 s before the release by a clock 2 s behind
+    inside = release_ns + int((STALE_WINDOW_S - 0.1) * S)
+    assert latch.hear(_msg(True, "lagging", lagging), inside) is Heard.STALE
+    after = release_ns + int((STALE_WINDOW_S + 0.1) * S)
+    assert latch.hear(_msg(True, "lagging", lagging), after) is Heard.ENGAGED
+    # Released again: a stamp from another clock (monotonic, near uptime) or far behind acts
+    # at once, however soon after the release it arrives.
+    release2_ns = after + S
+    assert latch.hear(_msg(False, "operator", release2_ns), release2_ns) is Heard.RELEASED
+    far = release2_ns - int((STALE_MAX_AGE_S + 1) * S)
+    assert latch.hear(_msg(True, "far behind", far), release2_ns) is Heard.ENGAGED
+    latch.hear(_msg(False, "operator", release2_ns + S), release2_ns + S)
+    assert latch.hear(_msg(True, "monotonic", 12 * S), release2_ns + S) is Heard.ENGAGED

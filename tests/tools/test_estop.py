@@ -197,8 +197,11 @@ def test_a_live_robot_that_does_not_confirm_is_named_with_the_window(
     finally:
         token.undeclare()
     assert out.returncode == 1, out.stderr
-    assert "confirmed by robots [] of live robots [4]" in out.stdout
-    assert out.stderr == "fleet estop: robots [4] did not confirm within 0.3 s\n"
+    assert out.stdout == ""  # never "ENGAGED ... confirmed by robots []"
+    assert out.stderr.startswith(
+        f"fleet estop: e-stop NOT CONFIRMED for fleet {fleet}: no live robot of [4] confirmed "
+        "it within 0.3 s: robots may still be moving"
+    )
 
 
 def test_no_router_is_one_line_exit_2() -> None:
@@ -213,7 +216,7 @@ def test_no_router_is_one_line_exit_2() -> None:
     assert len(out.stderr.strip().splitlines()) == 1
 
 
-def test_a_release_no_agent_answers_says_only_that_it_was_denied(
+def test_a_release_no_agent_answers_says_only_that_it_was_not_confirmed(
     router: tuple[zenoh.Session, str, str],
 ) -> None:
     _session, endpoint, fleet = router
@@ -225,7 +228,10 @@ def test_a_release_no_agent_answers_says_only_that_it_was_denied(
     )
     assert out.returncode == 1
     assert out.stdout == ""
-    assert out.stderr == f"fleet estop: release DENIED for fleet {fleet}: no live agent answered\n"
+    assert out.stderr.startswith(
+        f"fleet estop: release NOT CONFIRMED for fleet {fleet}: no live agent answered: "
+    )
+    assert len(out.stderr.splitlines()) == 1
 
 
 def test_a_release_no_live_robot_confirms_names_them_and_the_window(
@@ -243,7 +249,21 @@ def test_a_release_no_live_robot_confirms_names_them_and_the_window(
     assert out.returncode == 1, out.stderr
     assert out.stdout == ""
     assert out.stderr.startswith(
-        f"fleet estop: release DENIED for fleet {fleet}: no live robot of [4] confirmed it "
+        f"fleet estop: release NOT CONFIRMED for fleet {fleet}: no live robot of [4] confirmed it "
         "within 0.3 s"
     )
+    assert len(out.stderr.splitlines()) == 1
+
+
+def test_an_engage_no_agent_confirms_says_only_that(router: tuple[zenoh.Session, str, str]) -> None:
+    _session, endpoint, fleet = router
+    out = subprocess.run(
+        fleet_argv("estop", "--fleet", fleet, "--zenoh-connect", endpoint, "--confirm-s", "0.3"),
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
+    assert out.returncode == 1
+    assert out.stdout == ""  # never "ENGAGED ... confirmed by robots []"
+    assert out.stderr.startswith(f"fleet estop: e-stop NOT CONFIRMED for fleet {fleet}: ")
     assert len(out.stderr.splitlines()) == 1

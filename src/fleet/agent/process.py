@@ -102,6 +102,9 @@ __all__ = ["Agent", "run_agent"]
 
 log = logging.getLogger(__name__)
 
+# Fastest e-stop confirmations (statuses) for repeated engages or releases (ns).
+_CONFIRM_EVERY_NS = 100_000_000
+
 _NS = 1_000_000_000
 _SonarModel = Literal["p3dx", "p3at"]  # SonarScan.model
 # SonarScan forbids inf: a disc never read is reported with this age (s), as the schema says.
@@ -168,6 +171,7 @@ class Agent:
         self.goals = GoalBook(options.fleet, options.robot_id, self._goal_drops, self.seal)
         self.latch = EStopLatch()  # the e-stop as this agent holds it; the gate enforces it
         self._estop_lines = LogThrottle()  # e-stops counted, not acted on: a line a second
+        self._confirmed_ns = 0  # when the last e-stop confirmation (status) went out
         self._latch_file = (
             LatchFile(
                 latch_path(options.state_dir, options.fleet, options.robot_id),
@@ -711,7 +715,12 @@ class Agent:
         with self._tx_lock:
             heard = self.latch.hear(msg, time.time_ns())
             self.gate.set_estop(self.latch.engaged)
-            if heard is Heard.ENGAGED and self._client.connected:
+            # The first engage stops the robot at once; a later one again if it still moves
+            # (a stop that did not get through is retried by the sender's repeats).
+            moving = self._client.motion != (0.0, 0.0)
+            if self._client.connected and (
+                heard is Heard.ENGAGED or (heard is Heard.HELD and moving)
+            ):
                 try:
                     # Stop at once from the callback: VEL 0, RVEL 0 and ARCOS STOP.
                     self._client.stop(hard=True)
@@ -721,14 +730,24 @@ class Agent:
         rid = self.options.robot_id
         for line in counted_lines(heard, self._estop_lines):
             log.warning("robot %d: %s", rid, line)
+        now_ns = time.monotonic_ns()
         if not heard.changed:
+            # A repeat still wants its confirmation (`fleet estop` waits for the status), at
+            # most one per _CONFIRM_EVERY_NS however many come.
+            if (
+                heard in (Heard.HELD, Heard.IDLE)
+                and now_ns - self._confirmed_ns >= _CONFIRM_EVERY_NS
+            ):
+                self._confirmed_ns = now_ns
+                self._publish_status(now_ns)
             return
         log.warning("robot %d: e-stop %s (%s)", rid, heard.word, msg.reason or "no reason given")
         # On disk before the confirmation: an e-stop the operator saw confirmed survives a
         # crash right after (the robot stopped above already; only the status waits the fsyncs).
         self._persist_latch()
         # The status is the confirmation `fleet estop` waits for: send it now, not in 0.5 s.
-        self._publish_status(time.monotonic_ns())
+        self._confirmed_ns = now_ns
+        self._publish_status(now_ns)
 
     def _on_pose_command(self, cmd: PoseCommand, key: str) -> None:
         """An operator's word on the pose (``fleet pose``): confirm keeps the belief, set
@@ -801,7 +820,7 @@ class Agent:
             )
 
     def _on_latch_query(self, query: zenoh.Query) -> None:
-        latch = self.latch.message(time.monotonic_ns())
+        latch = self.latch.message(time.time_ns())
         query.reply(keys.estop_latch(self.options.fleet), encode(latch))
 
     # ------------------------------------------------------------------ goals and failover

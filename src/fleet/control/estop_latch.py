@@ -24,9 +24,15 @@ clocks. Clock skew cuts one way only, toward staying stopped:
   :data:`SKEW_TOLERANCE_NS` before that horizon: an engager whose clock lags the releaser's by
   less than that is never ignored (an e-stop sent after a release must not be lost), and an
   engage sent up to that long before the release, arriving after it, engages again (a second
-  release then ends it). A host whose clock lags by more than the tolerance could have an
-  engage sent just after a release ignored: keep the fleet's clocks synchronised (NTP keeps a
-  LAN within milliseconds);
+  release then ends it);
+- and only when it arrives within :data:`STALE_WINDOW_S` of the release (by this process's
+  clock) and is stamped at most :data:`STALE_MAX_AGE_S` before it: what a queue behind a flood
+  still holds. So an engage is never ignored later than that window after a release, nor for a
+  stamp far in the past (a sender stamping with another clock, or one far behind): those act.
+  What is left: a host whose clock lags by more than the tolerance could have an engage sent
+  within the window after a release ignored (``fleet estop`` then says the engage was not
+  confirmed, and its repeats after the window act); keep the fleet's clocks synchronised (NTP
+  keeps a LAN within milliseconds);
 - an engage stamped in the future is acted on (engaging is every certificate's right) and the
   next release clears it like any other.
 
@@ -46,6 +52,8 @@ from fleet.schemas.messages import EStop
 
 __all__ = [
     "SKEW_TOLERANCE_NS",
+    "STALE_MAX_AGE_S",
+    "STALE_WINDOW_S",
     "EStopLatch",
     "Heard",
     "LatchState",
@@ -57,6 +65,14 @@ __all__ = [
 # release could be taken for one sent before it. The price: a release sent within this of a
 # flood's last engage may see queued engages engage again.
 SKEW_TOLERANCE_NS = 500_000_000
+# How long (s, receiver's clock) after a release an engage stamped before it is still taken for
+# one queued behind a flood: the router's and the agents' queues drain well within it (every
+# engage counted costs a decode only).
+STALE_WINDOW_S = 2.0
+# How far (s) before a release an engage may be stamped and still be taken for a queued one:
+# a flood queued longer is not one the router's limits let through; a stamp further back is
+# another clock, and acted on.
+STALE_MAX_AGE_S = 10.0
 
 
 @dataclass(frozen=True)
@@ -97,6 +113,7 @@ class EStopLatch:
         self._lock = threading.Lock()
         self._state = _RELEASED
         self._horizon_ns = 0  # engages stamped before this (less the tolerance) are stale
+        self._released_at_ns: int | None = None  # this process's clock at the last release
         self._held = 0
         self._stale = 0
 
@@ -137,8 +154,9 @@ class EStopLatch:
         with self._lock:
             if not msg.engaged:
                 self._horizon_ns = max(self._horizon_ns, min(msg.stamp_ns, now_ns))
+                self._released_at_ns = now_ns
                 return Heard.RELEASED if self._set(_RELEASED) else Heard.IDLE
-            if msg.stamp_ns <= self._horizon_ns - SKEW_TOLERANCE_NS:
+            if self._queued_before_release(msg.stamp_ns, now_ns):
                 self._stale += 1
                 return Heard.STALE
             if self._state.engaged:
@@ -148,6 +166,17 @@ class EStopLatch:
             self._held = 0
             self._set(LatchState(True, msg.reason))
             return Heard.ENGAGED
+
+    def _queued_before_release(self, stamp_ns: int, now_ns: int) -> bool:
+        """Under the lock: whether an engage stamped ``stamp_ns``, heard at ``now_ns``, is one
+        a queue held from before the last release (the module docstring's rule)."""
+        if self._released_at_ns is None:
+            return False
+        before_ns = self._horizon_ns - stamp_ns
+        return (
+            now_ns - self._released_at_ns <= STALE_WINDOW_S * 1e9
+            and SKEW_TOLERANCE_NS <= before_ns <= STALE_MAX_AGE_S * 1e9
+        )
 
     def adopt(self, answers: Iterable[EStop]) -> tuple[EStop | None, bool]:
         """The fleet's answers to a latch query: the first engaged one engages the latch; a

@@ -291,7 +291,7 @@ class Master:
             log.warning("master: the fleet's e-stop is ENGAGED (%s)", engaged.reason)
 
     def _on_latch_query(self, query: zenoh.Query) -> None:
-        latch = self.latch.message(time.monotonic_ns())
+        latch = self.latch.message(time.time_ns())
         query.reply(keys.estop_latch(self.options.fleet), encode(latch))
 
     # ------------------------------------------------------------------ start-up

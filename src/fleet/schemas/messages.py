@@ -324,7 +324,11 @@ class State(Message):
 
 
 class EStop(Message):
-    """Fleet emergency stop: ``engaged`` True stops every robot until a False arrives."""
+    """Fleet emergency stop: ``engaged`` True stops every robot until a False arrives.
+
+    ``stamp_ns`` is the sender's wall clock (``time.time_ns()``): a release clears the engages
+    stamped before it (``fleet.control.estop_latch``).
+    """
 
     schema_name: ClassVar[str] = "fleet.EStop"
     engaged: bool

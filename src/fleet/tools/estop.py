@@ -221,10 +221,12 @@ def _cmd_estop(args: argparse.Namespace) -> int:
             result = estop_confirmed(
                 session, fleet, engaged, reason=args.reason, confirm_s=args.confirm_s, stop=stop
             )
-    if not engaged and not result.confirmed and not stop.is_set():
-        # Nothing was released: say only that, and why (never "released ... []" first).
-        why = _denied_why(settings, result, args.confirm_s)
-        print(f"fleet estop: release DENIED for fleet {fleet}: {why}", file=sys.stderr)
+    if not result.confirmed and not stop.is_set():
+        # No robot confirmed: say only that, and why (never "released ... []" first).
+        print(
+            f"fleet estop: {_unconfirmed(settings, result, engaged, fleet, args.confirm_s)}",
+            file=sys.stderr,
+        )
         return 1
     what = "ENGAGED" if engaged else "released"
     print(
@@ -246,22 +248,36 @@ def _cmd_estop(args: argparse.Namespace) -> int:
     return 0
 
 
-def _denied_why(settings: PlainZenoh | ZenohSettings, result: EstopResult, confirm_s: float) -> str:
-    """Why no live robot confirmed a release: the certificate's role when it is not an
-    operator's (the router drops its release), else what was seen."""
+def _unconfirmed(
+    settings: PlainZenoh | ZenohSettings,
+    result: EstopResult,
+    engaged: bool,
+    fleet: str,
+    confirm_s: float,
+) -> str:
+    """What a stop or release no live robot confirmed means: a release from a certificate that
+    is not an operator's was DENIED (the router drops it); anything else is NOT CONFIRMED, with
+    what was seen (the message went out; what it did is unknown)."""
     cert = settings.tls.cert if settings.tls is not None else None
     role = _certificate_role(cert) if cert is not None else None
-    if role is not None and role != _CERT_NAME:
+    if not engaged and role is not None and role != _CERT_NAME:
         return (
-            f"{cert} is a {role} certificate, and the router takes a release from "
-            "an operator certificate only (--config with the operator's [security])"
+            f"release DENIED for fleet {fleet}: {cert} is a {role} certificate, and the router "
+            "takes a release from an operator certificate only (--config with the operator's "
+            "[security])"
         )
-    if not result.alive:
-        return "no live agent answered"
-    return (
-        f"no live robot of {list(result.alive)} confirmed it within {confirm_s:g} s: they stay "
-        "e-stopped (an engage still arriving, such as a flood, holds them; try again)"
+    what = "e-stop" if engaged else "release"
+    seen = (
+        "no live agent answered"
+        if not result.alive
+        else f"no live robot of {list(result.alive)} confirmed it within {confirm_s:g} s"
     )
+    hint = (
+        "robots may still be moving (a clock far behind the last releaser's? try again)"
+        if engaged
+        else "an engage still arriving, such as a flood, would hold them; try again"
+    )
+    return f"{what} NOT CONFIRMED for fleet {fleet}: {seen}: {hint}"
 
 
 def _certificate_role(path: str) -> str | None:
