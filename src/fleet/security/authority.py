@@ -1,19 +1,31 @@
-"""The fleet's certificate authority: ``fleet keys init DIR`` and ``fleet keys issue DIR ROLE
-NAME``.
+"""The fleet's certificate authority: ``fleet keys init DIR``, ``fleet keys issue DIR ROLE NAME``
+and ``fleet keys revoke DIR NAME``.
 
 One directory holds the fleet's keys, as PEM files:
 
 - ``ca.crt`` / ``ca.key``: the fleet CA (ECDSA P-256, self-signed, ``CA:TRUE, pathlen:0``);
+- ``ca.crl``: the certificates the CA has revoked (an X.509 CRL it signs; empty at ``init``),
+  which the router enforces (``fleet.security.gateway``);
 - ``<NAME>.crt`` / ``<NAME>.key``: one certificate per process, signed by the CA, whose subject
-  common name (CN) is ``NAME`` and organizational unit is its role. The router's access control
-  identifies every other process by that CN (``fleet.security.acl``).
+  common name (CN) is ``NAME`` and organizational unit (OU) is its role. The router's access
+  control identifies every other process by that CN (``fleet.security.acl``); its gateway
+  refuses a certificate whose OU is not the role the CN names.
 
-Roles and their names: ``router`` (any name; its certificate also names the hosts it is reached
-at, ``--hosts``), ``master``, ``robot`` (``robot-<id>``, the robot id of the fleet config),
-``operator`` (people and their tools: status, echo, drive, e-stop, record, view) and ``sim``
-(the simulator, which publishes ground truth). Every certificate is good for TLS server and
-client authentication, so any of them can be a router's or a client's. Private keys are written
-with mode 0600 and never overwritten; the CA key stays in DIR: keep DIR on the machine that issues.
+Roles and their names (:func:`fleet.schemas.security.name_fault`, one rule for ``issue`` and the
+config): ``router`` (``router`` or ``router-<suffix>``; its certificate also names the hosts it
+is reached at, ``--hosts``), ``master`` (``master``, ``master-<suffix>``), ``robot``
+(``robot-<id>``, the robot id of the fleet config), ``sim`` (``sim``, ``sim-<suffix>``: the
+simulator, which publishes ground truth) and ``operator`` (people and their tools: status, echo,
+drive, e-stop, record, view; any name the other roles do not reserve).
+
+Only a router's certificate can serve: it alone carries subject alternative names and the TLS
+server-auth extended key usage (beside client auth, as a router in a mesh connects to others).
+Every other certificate is client-auth only, with no SAN, so a client (rustls) refuses a
+listener presenting one, name checking on or off.
+
+Private keys are written with mode 0600 and never overwritten; the CA key stays in DIR: keep DIR
+on the machine that issues. ``revoke`` moves the revoked pair aside (``NAME.crt.revoked-<serial
+hex>``), so that NAME can be issued again.
 
 Everything here uses the ``cryptography`` package; no ``openssl`` binary is needed.
 """
@@ -23,7 +35,6 @@ from __future__ import annotations
 import datetime as dt
 import ipaddress
 import os
-import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -33,13 +44,16 @@ from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
+from fleet.schemas.security import CERT_ROLES, name_fault
 from fleet.security.errors import SecurityError
 
 __all__ = [
     "CA_CERT",
+    "CA_CRL",
     "CA_KEY",
     "ROLES",
     "Issued",
+    "Revoked",
     "cert_path",
     "check_name",
     "common_name_of",
@@ -47,14 +61,15 @@ __all__ = [
     "issue",
     "issue_fleet",
     "key_path",
+    "load_crl",
+    "revoke",
     "verify_issued",
 ]
 
 CA_CERT = "ca.crt"
 CA_KEY = "ca.key"
-ROLES = ("router", "master", "robot", "operator", "sim")
-_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]{0,62}$")
-_ROBOT = re.compile(r"^robot-([1-9][0-9]{0,4})$")
+CA_CRL = "ca.crl"
+ROLES = CERT_ROLES
 # Validity (days) of the CA and of the certificates it issues.
 CA_DAYS = 3650
 CERT_DAYS = 825
@@ -81,24 +96,16 @@ def key_path(directory: Path, name: str) -> Path:
 
 
 def check_name(role: str, name: str) -> str:
-    """``name`` if it is a valid certificate name for ``role``.
+    """``name`` if it is a valid certificate name for ``role``
+    (:func:`fleet.schemas.security.name_fault`).
 
     Raises:
         SecurityError: unknown role, a name that is not ``[A-Za-z0-9_.-]`` (1-63 characters,
-            not ``ca``), or a robot name that is not ``robot-<id>``.
+            not ``ca``), or a name that does not fit the role.
     """
-    if role not in ROLES:
-        raise SecurityError(f"unknown role {role!r}; roles: {', '.join(ROLES)}")
-    if not _NAME.match(name) or name == "ca":
-        raise SecurityError(
-            f"bad certificate name {name!r}: 1-63 letters, digits, '_', '.', '-', not 'ca'"
-        )
-    if role == "robot" and not _ROBOT.match(name):
-        raise SecurityError(
-            f"a robot's certificate is named robot-<id> (e.g. robot-1), not {name!r}"
-        )
-    if role != "robot" and _ROBOT.match(name):
-        raise SecurityError(f"{name!r} names a robot; issue it with role robot, not {role}")
+    fault = name_fault(role, name)
+    if fault is not None:
+        raise SecurityError(fault)
     return name
 
 
@@ -151,7 +158,8 @@ def _key_usage(*, ca: bool) -> x509.KeyUsage:
 
 
 def init_ca(directory: Path, fleet: str = "fleet", days: int = CA_DAYS) -> Path:
-    """Create the fleet CA in ``directory`` (made if missing): ``ca.crt`` and ``ca.key``.
+    """Create the fleet CA in ``directory`` (made if missing): ``ca.crt``, ``ca.key`` and an
+    empty CRL ``ca.crl``.
 
     Args:
         directory: where the keys live.
@@ -191,11 +199,12 @@ def init_ca(directory: Path, fleet: str = "fleet", days: int = CA_DAYS) -> Path:
         .add_extension(ski, critical=False)
         .sign(key, hashes.SHA256())
     )
-    crt, pem = directory / CA_CERT, directory / CA_KEY
+    crt, pem, crl = directory / CA_CERT, directory / CA_KEY, directory / CA_CRL
     if crt.exists() or pem.exists():
         raise SecurityError(f"{directory} already holds a CA ({CA_CERT}, {CA_KEY})")
     _write_private(pem, _key_pem(key))
     _write_public(crt, cert.public_bytes(serialization.Encoding.PEM))
+    _write_replacing(crl, _sign_crl((cert, key), [], 1))
     return crt
 
 
@@ -225,6 +234,50 @@ def _san(name: str, hosts: tuple[str, ...]) -> x509.SubjectAlternativeName:
     return x509.SubjectAlternativeName(list(dict.fromkeys(entries)))
 
 
+def _leaf(
+    ca: tuple[x509.Certificate, ec.EllipticCurvePrivateKey],
+    key: ec.EllipticCurvePrivateKey,
+    role: str,
+    name: str,
+    hosts: tuple[str, ...],
+    days: int,
+) -> x509.Certificate:
+    """A certificate for ``key`` with CN ``name`` and OU ``role``, signed by ``ca``: a router's
+    is good for server and client auth and names ``hosts``; any other is client auth only."""
+    ca_cert, ca_key = ca
+    now = _now()
+    subject = x509.Name(
+        [
+            x509.NameAttribute(NameOID.ORGANIZATION_NAME, "fleet"),
+            x509.NameAttribute(NameOID.ORGANIZATIONAL_UNIT_NAME, role),
+            x509.NameAttribute(NameOID.COMMON_NAME, name),
+        ]
+    )
+    ca_ski = ca_cert.extensions.get_extension_for_class(x509.SubjectKeyIdentifier).value
+    usages = [ExtendedKeyUsageOID.CLIENT_AUTH]
+    if role == "router":
+        usages.insert(0, ExtendedKeyUsageOID.SERVER_AUTH)
+    builder = (
+        x509.CertificateBuilder()
+        .subject_name(subject)
+        .issuer_name(ca_cert.subject)
+        .public_key(key.public_key())
+        .serial_number(x509.random_serial_number())
+        .not_valid_before(now - dt.timedelta(minutes=5))
+        .not_valid_after(min(now + dt.timedelta(days=days), ca_cert.not_valid_after_utc))
+        .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
+        .add_extension(_key_usage(ca=False), critical=True)
+        .add_extension(x509.ExtendedKeyUsage(usages), critical=False)
+        .add_extension(x509.SubjectKeyIdentifier.from_public_key(key.public_key()), critical=False)
+        .add_extension(
+            x509.AuthorityKeyIdentifier.from_issuer_subject_key_identifier(ca_ski), critical=False
+        )
+    )
+    if role == "router":
+        builder = builder.add_extension(_san(name, hosts), critical=False)
+    return builder.sign(ca_key, hashes.SHA256())
+
+
 def issue(
     directory: Path,
     role: str,
@@ -238,52 +291,26 @@ def issue(
         directory: the directory holding the CA (:func:`init_ca`).
         role: one of :data:`ROLES`.
         name: the certificate's common name (:func:`check_name`).
-        hosts: host names or IP addresses the process is reached at (subject alternative
-            names beside ``name``; a router needs the address clients connect to, e.g.
-            ``198.18.0.1`` or ``router.lab``; ``localhost`` and ``127.0.0.1`` are added for a
-            router).
+        hosts: a router's host names or IP addresses (subject alternative names beside
+            ``name``, ``localhost`` and ``127.0.0.1``): those clients connect to, e.g.
+            ``198.18.0.1`` or ``router.lab``. Only routers serve, so only they take hosts.
         days: validity (days).
 
     Raises:
-        SecurityError: bad role or name, no CA, or the files exist already.
+        SecurityError: bad role or name, hosts for another role than router, no CA, or the
+            files exist already.
     """
     check_name(role, name)
+    if hosts and role != "router":
+        raise SecurityError(
+            f"--hosts is for router certificates only: a {role} certificate cannot serve, so "
+            "it names no host"
+        )
     if role == "router":
         hosts = (*hosts, "localhost", "127.0.0.1")
-    ca_cert, ca_key = _load_ca(directory)
+    ca = _load_ca(directory)
     key = ec.generate_private_key(ec.SECP256R1())
-    now = _now()
-    subject = x509.Name(
-        [
-            x509.NameAttribute(NameOID.ORGANIZATION_NAME, "fleet"),
-            x509.NameAttribute(NameOID.ORGANIZATIONAL_UNIT_NAME, role),
-            x509.NameAttribute(NameOID.COMMON_NAME, name),
-        ]
-    )
-    ca_ski = ca_cert.extensions.get_extension_for_class(x509.SubjectKeyIdentifier).value
-    cert = (
-        x509.CertificateBuilder()
-        .subject_name(subject)
-        .issuer_name(ca_cert.subject)
-        .public_key(key.public_key())
-        .serial_number(x509.random_serial_number())
-        .not_valid_before(now - dt.timedelta(minutes=5))
-        .not_valid_after(min(now + dt.timedelta(days=days), ca_cert.not_valid_after_utc))
-        .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
-        .add_extension(_key_usage(ca=False), critical=True)
-        .add_extension(
-            x509.ExtendedKeyUsage(
-                [ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH]
-            ),
-            critical=False,
-        )
-        .add_extension(_san(name, tuple(hosts)), critical=False)
-        .add_extension(x509.SubjectKeyIdentifier.from_public_key(key.public_key()), critical=False)
-        .add_extension(
-            x509.AuthorityKeyIdentifier.from_issuer_subject_key_identifier(ca_ski), critical=False
-        )
-        .sign(ca_key, hashes.SHA256())
-    )
+    cert = _leaf(ca, key, role, name, tuple(hosts), days)
     crt, pem = cert_path(directory, name), key_path(directory, name)
     if crt.exists() or pem.exists():
         raise SecurityError(f"{crt} or {pem} exists already; remove both to issue {name!r} again")
@@ -368,3 +395,106 @@ def verify_issued(ca: Path, cert: Path) -> None:
             f"{cert} is not valid now (valid {leaf.not_valid_before_utc} to "
             f"{leaf.not_valid_after_utc})"
         )
+
+
+@dataclass(frozen=True)
+class Revoked:
+    """What :func:`revoke` did: the name and serial revoked, the CRL written (its CRL number
+    and how many serials it lists), and where the certificate's files went."""
+
+    name: str
+    serial: int
+    crl: Path
+    crl_number: int
+    listed: int
+    moved: tuple[Path, ...]
+
+
+def _sign_crl(
+    ca: tuple[x509.Certificate, ec.EllipticCurvePrivateKey],
+    revoked: list[x509.RevokedCertificate],
+    number: int,
+) -> bytes:
+    """A CRL (PEM) listing ``revoked``, CRL number ``number``, signed by ``ca``."""
+    ca_cert, ca_key = ca
+    now = _now()
+    ca_ski = ca_cert.extensions.get_extension_for_class(x509.SubjectKeyIdentifier).value
+    builder = (
+        x509.CertificateRevocationListBuilder()
+        .issuer_name(ca_cert.subject)
+        .last_update(now - dt.timedelta(minutes=5))
+        # Nothing re-signs it on a schedule: it holds until the CA itself expires.
+        .next_update(ca_cert.not_valid_after_utc)
+        .add_extension(x509.CRLNumber(number), critical=False)
+        .add_extension(
+            x509.AuthorityKeyIdentifier.from_issuer_subject_key_identifier(ca_ski), critical=False
+        )
+    )
+    for entry in revoked:
+        builder = builder.add_revoked_certificate(entry)
+    return builder.sign(ca_key, hashes.SHA256()).public_bytes(serialization.Encoding.PEM)
+
+
+def _write_replacing(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` at once (a reader sees the old file or the new, never half)."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        tmp.write_bytes(data)
+        os.replace(tmp, path)
+    except OSError as exc:
+        raise SecurityError(f"cannot write {path}: {exc}") from None
+
+
+def load_crl(crl: Path, ca: x509.Certificate) -> x509.CertificateRevocationList:
+    """The CRL at ``crl`` (PEM), checked to be signed by ``ca``.
+
+    Raises:
+        SecurityError: unreadable, not a CRL, or not signed by ``ca`` (the text names the file).
+    """
+    try:
+        loaded = x509.load_pem_x509_crl(Path(crl).read_bytes())
+    except (OSError, ValueError) as exc:
+        raise SecurityError(f"cannot read the CRL {crl}: {exc}") from None
+    if loaded.issuer != ca.subject or not loaded.is_signature_valid(ca.public_key()):
+        raise SecurityError(f"the CRL {crl} is not signed by the fleet CA ({ca.subject})")
+    return loaded
+
+
+def revoke(directory: Path, name: str) -> Revoked:
+    """Revoke ``DIR/<name>.crt``: add its serial to ``DIR/ca.crl`` (re-signed, CRL number + 1;
+    made if missing) and move ``<name>.crt`` and ``<name>.key`` aside to
+    ``<file>.revoked-<serial hex>``, so that ``name`` can be issued again.
+
+    Raises:
+        SecurityError: no CA, no certificate ``name`` (or it was revoked already), a
+            certificate another CA issued, or a CRL that does not verify.
+    """
+    directory = Path(directory)
+    ca = _load_ca(directory)
+    crt = cert_path(directory, name)
+    if not crt.exists():
+        gone = sorted(p.name for p in directory.glob(f"{name}.crt.revoked-*"))
+        if gone:
+            raise SecurityError(f"{name} is revoked already ({', '.join(gone)})")
+        raise SecurityError(f"no certificate {name!r} in {directory} ({crt.name} is absent)")
+    verify_issued(directory / CA_CERT, crt)
+    serial = x509.load_pem_x509_certificate(crt.read_bytes()).serial_number
+    crl_file = directory / CA_CRL
+    revoked: list[x509.RevokedCertificate] = []
+    number = 0
+    if crl_file.exists():
+        old = load_crl(crl_file, ca[0])
+        if old.get_revoked_certificate_by_serial_number(serial) is not None:
+            raise SecurityError(f"{name} (serial {serial:x}) is revoked already in {crl_file}")
+        revoked = list(old)
+        number = old.extensions.get_extension_for_class(x509.CRLNumber).value.crl_number
+    entry = x509.RevokedCertificateBuilder().serial_number(serial).revocation_date(_now()).build()
+    revoked.append(entry)
+    _write_replacing(crl_file, _sign_crl(ca, revoked, number + 1))
+    moved = []
+    for path in (crt, key_path(directory, name)):
+        if path.exists():
+            target = path.with_name(f"{path.name}.revoked-{serial:x}")
+            os.replace(path, target)
+            moved.append(target)
+    return Revoked(name, serial, crl_file, number + 1, len(revoked), tuple(moved))

@@ -1,4 +1,4 @@
-"""Argument parsing for ``fleet router``, ``fleet keys init|issue`` and ``fleet acl``; the work is
+"""Argument parsing for ``fleet router``, ``fleet keys init|issue|revoke`` and ``fleet acl``; the work is
 in :mod:`fleet.bus.router`, :mod:`fleet.security.authority` and :mod:`fleet.security.acl`.
 
 ``fleet router`` lives here rather than in ``fleet.bus`` because, with a ``[security]`` section,
@@ -30,7 +30,7 @@ from fleet.bus.router import DEFAULT_LISTEN, DEFAULT_TLS_LISTEN, router_settings
 from fleet.schemas.config import FleetConfig, load_fleet_config
 from fleet.schemas.security import tls_endpoint
 from fleet.security.acl import access_control, acl_json5
-from fleet.security.authority import ROLES, init_ca, issue
+from fleet.security.authority import ROLES, init_ca, issue, revoke
 from fleet.security.errors import SecurityError
 
 __all__ = ["add_parsers"]
@@ -98,6 +98,18 @@ def _cmd_keys_issue(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_keys_revoke(args: argparse.Namespace) -> int:
+    configure_logging(args.log_level)
+    done = revoke(args.dir, args.name)
+    moved = ", ".join(p.name for p in done.moved)
+    print(
+        f"revoked {done.name} (serial {done.serial:x}): {done.crl} (CRL number "
+        f"{done.crl_number}) lists {done.listed} revoked; moved aside: {moved}; a running "
+        f"router drops its sessions within about a second"
+    )
+    return 0
+
+
 def _cmd_acl(args: argparse.Namespace) -> int:
     configure_logging(args.log_level)
     config = load_fleet_config(args.config)
@@ -145,7 +157,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     )
     p.set_defaults(func=_cmd_router)
 
-    p = sub.add_parser("keys", help="the fleet's certificate authority: init, issue")
+    p = sub.add_parser("keys", help="the fleet's certificate authority: init, issue, revoke")
     ks = p.add_subparsers(dest="keys_command", required=True)
     # Nested parsers are the CLI's subcommand class, with no abbreviations: the old --host
     # must not pass as an abbreviation of --hosts.
@@ -162,20 +174,28 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     q.add_argument(
         "name",
         metavar="NAME",
-        help="the certificate's common name: router, master, robot-<id>, operator, "
-        "sim (the names [security] expects by default), or another operator's",
+        help="the certificate's common name, which must fit the role: robot-<id> for a "
+        "robot; master, router, sim or NAME-<suffix> for those; an operator's any other name",
     )
     q.add_argument(
         "--hosts",
         type=comma_list(),
         default=(),
         metavar="HOST,...",
-        help="host names or IP addresses the process is reached at, put in the certificate "
-        "(a router's: those clients connect to, e.g. 10.0.0.5,robot1.lab; localhost and "
-        "127.0.0.1 are always added for a router)",
+        help="router only: host names or IP addresses clients connect to, put in its "
+        "certificate (e.g. 10.0.0.5,robot1.lab; localhost and 127.0.0.1 are always added)",
     )
     _add_log_level(q)
     q.set_defaults(func=_cmd_keys_issue)
+    q = ks.add_parser(
+        "revoke",
+        help="revoke DIR/NAME.crt: its serial goes into DIR/ca.crl, which the router enforces; "
+        "the files are moved aside so NAME can be issued again",
+    )
+    q.add_argument("dir", type=Path, metavar="DIR", help="the CA's folder (fleet keys init)")
+    q.add_argument("name", metavar="NAME", help="the certificate's common name, e.g. robot-2")
+    _add_log_level(q)
+    q.set_defaults(func=_cmd_keys_revoke)
 
     p = sub.add_parser("acl", help="print the router's access control (JSON5) for a fleet config")
     p.add_argument(
