@@ -200,3 +200,67 @@ class Observer:
     def close(self) -> None:
         for s in self._subs:
             s.undeclare()
+
+
+def forge_cert(directory: Path, common_name: str, role: str) -> TlsFiles:
+    """A certificate with CN ``common_name`` and OU ``role`` signed by the CA in ``directory``,
+    made with the cryptography API directly (``fleet keys issue`` refuses a CN that does not fit
+    its role); written as ``forged-<CN>-<role>.crt``/``.key``; its TLS files."""
+    import datetime as dt
+
+    from cryptography import x509
+    from cryptography.hazmat.primitives import hashes, serialization
+    from cryptography.hazmat.primitives.asymmetric import ec
+    from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
+
+    d = Path(directory)
+    ca = x509.load_pem_x509_certificate((d / "ca.crt").read_bytes())
+    ca_key = serialization.load_pem_private_key((d / "ca.key").read_bytes(), password=None)
+    key = ec.generate_private_key(ec.SECP256R1())
+    now = dt.datetime.now(dt.UTC)
+    subject = x509.Name(
+        [
+            x509.NameAttribute(NameOID.ORGANIZATIONAL_UNIT_NAME, role),
+            x509.NameAttribute(NameOID.COMMON_NAME, common_name),
+        ]
+    )
+    cert = (
+        x509.CertificateBuilder()
+        .subject_name(subject)
+        .issuer_name(ca.subject)
+        .public_key(key.public_key())
+        .serial_number(x509.random_serial_number())
+        .not_valid_before(now - dt.timedelta(minutes=5))
+        .not_valid_after(now + dt.timedelta(days=1))
+        .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
+        .add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.CLIENT_AUTH]), critical=False)
+        .sign(ca_key, hashes.SHA256())  # type: ignore[arg-type]
+    )
+    stem = d / f"forged-{common_name}-{role}"
+    crt, pem = stem.with_suffix(".crt"), stem.with_suffix(".key")
+    crt.write_bytes(cert.public_bytes(serialization.Encoding.PEM))
+    pem.write_bytes(
+        key.private_bytes(
+            serialization.Encoding.PEM,
+            serialization.PrivateFormat.PKCS8,
+            serialization.NoEncryption(),
+        )
+    )
+    return TlsFiles(ca=str(d / "ca.crt"), cert=str(crt), key=str(pem))
+
+
+def start_secured_router(procs: Procs, config: Path, endpoint: str) -> subprocess.Popen:
+    """``fleet router --config CONFIG --zenoh-listen ENDPOINT`` (through its gateway), once it
+    says it listens."""
+    from testkit import wait_for
+
+    router = procs.start(
+        "router", fleet_cmd("router", "--config", str(config), "--zenoh-listen", endpoint)
+    )
+    if not wait_for(
+        lambda: "listening on" in procs.log("router") or router.poll() is not None, 20.0
+    ):
+        raise RuntimeError(procs.logs())
+    if router.poll() is not None:
+        raise RuntimeError(procs.logs())
+    return router

@@ -8,6 +8,10 @@ requires a certificate signed by the fleet CA from every client, and applies the
 section it is given (``fleet.security.acl``, generated from the fleet config). ``fleet run``
 opens its router with :func:`open_router` too.
 
+With a ``front`` (:class:`Front`; ``fleet router`` with ``[security]`` passes the TLS gateway
+of ``fleet.security.gateway``), the front listens on the router's endpoints and the Zenoh router
+itself listens behind it, where the front's :meth:`Front.behind` says.
+
 Routers can form a mesh: a router given ``connect`` endpoints (``fleet router --zenoh-connect``)
 connects to those routers and routes between its clients and theirs; it keeps retrying one that
 is not up yet, in the background, so start order does not matter.
@@ -21,6 +25,7 @@ import logging
 import sys
 import threading
 from collections.abc import Iterable
+from typing import Protocol
 
 import zenoh
 
@@ -32,6 +37,7 @@ from fleet.signals import StopEvent, stop_on_signals
 __all__ = [
     "DEFAULT_LISTEN",
     "DEFAULT_TLS_LISTEN",
+    "Front",
     "describe_router",
     "open_router",
     "router_settings",
@@ -42,6 +48,19 @@ log = logging.getLogger(__name__)
 
 DEFAULT_LISTEN = "tcp/0.0.0.0:7447"
 DEFAULT_TLS_LISTEN = "tls/0.0.0.0:7447"
+
+
+class Front(Protocol):
+    """Something that listens on the router's endpoints in its stead and passes the clients it
+    accepts on to the router (a context manager, entered before the router opens)."""
+
+    def behind(self, settings: ZenohSettings) -> ZenohSettings:
+        """The settings of the Zenoh router behind this (entered) front, given the router's."""
+        ...
+
+    def __enter__(self) -> object: ...
+
+    def __exit__(self, *exc: object) -> None: ...
 
 
 # How often the router's main thread wakes to run a signal's handler (s).
@@ -100,10 +119,14 @@ def open_router(settings: ZenohSettings, access_control: dict | None = None) -> 
         raise BusError(open_failed(what, exc)) from None
 
 
-def describe_router(settings: ZenohSettings, access_control: dict | None) -> str:
+def describe_router(
+    settings: ZenohSettings, access_control: dict | None, *, front: Front | None = None
+) -> str:
     """One line: where the router listens, whether TLS and access control are on, and (when
     set) the routers it connects to and multicast scouting."""
     tls = "mutual TLS" if settings.tls is not None else "plain TCP, no authentication"
+    if front is not None:
+        tls += " at its gateway, which checks revocation and roles"
     acl = (
         f"access control: {len(access_control.get('rules', []))} rules, default "
         f"{access_control.get('default_permission', 'allow')}"
@@ -120,14 +143,17 @@ def run_router(
     access_control: dict | None = None,
     *,
     stop: threading.Event | None = None,
+    front: Front | None = None,
 ) -> int:
     """Run the router until SIGINT or SIGTERM (from the main thread) or ``stop``; the exit code:
-    130 after SIGINT, 143 after SIGTERM, 0 after ``stop``.
+    130 after SIGINT, 143 after SIGTERM, 0 after ``stop``. With ``front``, the router listens
+    behind it (:meth:`Front.behind`) and the front on ``settings.listen``.
 
     Prints :func:`describe_router`'s line on stdout once it listens.
 
     Raises:
         BusError: the router could not be opened.
+        FleetError: the front could not start (its own error).
     """
     stop = stop or threading.Event()
     signalled: StopEvent | None = None
@@ -135,8 +161,13 @@ def run_router(
         # Python lets only the main thread set signal handlers (tests run routers in threads).
         if threading.current_thread() is threading.main_thread():
             signalled = stack.enter_context(stop_on_signals(stop.set))
-        session = stack.enter_context(open_router(settings, access_control))
-        print(describe_router(settings, access_control), flush=True)
+        inner = settings
+        if front is not None:
+            # First, so that its exit cleans up whatever fails after.
+            stack.enter_context(front)
+            inner = front.behind(settings)
+        session = stack.enter_context(open_router(inner, access_control))
+        print(describe_router(settings, access_control, front=front), flush=True)
         log.info("router %s up", session.info.zid())
         # Waits with a timeout: a SIGINT the kernel hands to one of Zenoh's threads runs its
         # Python handler only once the main thread runs bytecode, which a wait without a

@@ -62,7 +62,9 @@ __all__ = [
     "issue_fleet",
     "key_path",
     "load_crl",
+    "new_ca",
     "revoke",
+    "sign_leaf",
     "verify_issued",
 ]
 
@@ -157,6 +159,35 @@ def _key_usage(*, ca: bool) -> x509.KeyUsage:
     )
 
 
+def new_ca(
+    common_name: str, days: int = CA_DAYS
+) -> tuple[x509.Certificate, ec.EllipticCurvePrivateKey]:
+    """A new self-signed CA (certificate and key, in memory) whose CN is ``common_name``."""
+    key = ec.generate_private_key(ec.SECP256R1())
+    subject = x509.Name(
+        [
+            x509.NameAttribute(NameOID.ORGANIZATION_NAME, "fleet"),
+            x509.NameAttribute(NameOID.COMMON_NAME, common_name),
+        ]
+    )
+    now = _now()
+    ski = x509.SubjectKeyIdentifier.from_public_key(key.public_key())
+    cert = (
+        x509.CertificateBuilder()
+        .subject_name(subject)
+        .issuer_name(subject)
+        .public_key(key.public_key())
+        .serial_number(x509.random_serial_number())
+        .not_valid_before(now - dt.timedelta(minutes=5))
+        .not_valid_after(now + dt.timedelta(days=days))
+        .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
+        .add_extension(_key_usage(ca=True), critical=True)
+        .add_extension(ski, critical=False)
+        .sign(key, hashes.SHA256())
+    )
+    return cert, key
+
+
 def init_ca(directory: Path, fleet: str = "fleet", days: int = CA_DAYS) -> Path:
     """Create the fleet CA in ``directory`` (made if missing): ``ca.crt``, ``ca.key`` and an
     empty CRL ``ca.crl``.
@@ -177,28 +208,7 @@ def init_ca(directory: Path, fleet: str = "fleet", days: int = CA_DAYS) -> Path:
         directory.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise SecurityError(f"cannot create {directory}: {exc}") from None
-    key = ec.generate_private_key(ec.SECP256R1())
-    subject = x509.Name(
-        [
-            x509.NameAttribute(NameOID.ORGANIZATION_NAME, "fleet"),
-            x509.NameAttribute(NameOID.COMMON_NAME, f"{fleet} fleet CA"),
-        ]
-    )
-    now = _now()
-    ski = x509.SubjectKeyIdentifier.from_public_key(key.public_key())
-    cert = (
-        x509.CertificateBuilder()
-        .subject_name(subject)
-        .issuer_name(subject)
-        .public_key(key.public_key())
-        .serial_number(x509.random_serial_number())
-        .not_valid_before(now - dt.timedelta(minutes=5))
-        .not_valid_after(now + dt.timedelta(days=days))
-        .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
-        .add_extension(_key_usage(ca=True), critical=True)
-        .add_extension(ski, critical=False)
-        .sign(key, hashes.SHA256())
-    )
+    cert, key = new_ca(f"{fleet} fleet CA", days)
     crt, pem, crl = directory / CA_CERT, directory / CA_KEY, directory / CA_CRL
     if crt.exists() or pem.exists():
         raise SecurityError(f"{directory} already holds a CA ({CA_CERT}, {CA_KEY})")
@@ -234,7 +244,7 @@ def _san(name: str, hosts: tuple[str, ...]) -> x509.SubjectAlternativeName:
     return x509.SubjectAlternativeName(list(dict.fromkeys(entries)))
 
 
-def _leaf(
+def sign_leaf(
     ca: tuple[x509.Certificate, ec.EllipticCurvePrivateKey],
     key: ec.EllipticCurvePrivateKey,
     role: str,
@@ -310,7 +320,7 @@ def issue(
         hosts = (*hosts, "localhost", "127.0.0.1")
     ca = _load_ca(directory)
     key = ec.generate_private_key(ec.SECP256R1())
-    cert = _leaf(ca, key, role, name, tuple(hosts), days)
+    cert = sign_leaf(ca, key, role, name, tuple(hosts), days)
     crt, pem = cert_path(directory, name), key_path(directory, name)
     if crt.exists() or pem.exists():
         raise SecurityError(f"{crt} or {pem} exists already; remove both to issue {name!r} again")
@@ -455,7 +465,12 @@ def load_crl(crl: Path, ca: x509.Certificate) -> x509.CertificateRevocationList:
         loaded = x509.load_pem_x509_crl(Path(crl).read_bytes())
     except (OSError, ValueError) as exc:
         raise SecurityError(f"cannot read the CRL {crl}: {exc}") from None
-    if loaded.issuer != ca.subject or not loaded.is_signature_valid(ca.public_key()):
+    public = ca.public_key()
+    if (
+        loaded.issuer != ca.subject
+        or not isinstance(public, ec.EllipticCurvePublicKey)
+        or not loaded.is_signature_valid(public)
+    ):
         raise SecurityError(f"the CRL {crl} is not signed by the fleet CA ({ca.subject})")
     return loaded
 

@@ -1,5 +1,6 @@
-"""Argument parsing for ``fleet router``, ``fleet keys init|issue|revoke`` and ``fleet acl``; the work is
-in :mod:`fleet.bus.router`, :mod:`fleet.security.authority` and :mod:`fleet.security.acl`.
+"""Argument parsing for ``fleet router``, ``fleet keys init|issue|revoke`` and ``fleet acl``; the
+work is in :mod:`fleet.bus.router`, :mod:`fleet.security.gateway`, :mod:`fleet.security.authority`
+and :mod:`fleet.security.acl`.
 
 ``fleet router`` lives here rather than in ``fleet.bus`` because, with a ``[security]`` section,
 it needs the access-control list generated from the fleet config, and ``bus`` imports only
@@ -32,6 +33,7 @@ from fleet.schemas.security import tls_endpoint
 from fleet.security.acl import access_control, acl_json5
 from fleet.security.authority import ROLES, init_ca, issue, revoke
 from fleet.security.errors import SecurityError
+from fleet.security.gateway import Gateway
 
 __all__ = ["add_parsers"]
 
@@ -81,7 +83,10 @@ def _cmd_router(args: argparse.Namespace) -> int:
         acl = access_control(_with_fleet(s.config, s.fleet))
     # s.zenoh.multicast_scouting: --multicast, else the config's ([security] makes it off).
     settings = router_settings(listen, tls, connect=connect, multicast=s.zenoh.multicast_scouting)
-    return run_router(settings, acl)
+    if tls is None or s.config is None or s.config.security is None:
+        return run_router(settings, acl)
+    crl = s.config.security.crl_path(Path(s.config.source_dir))
+    return run_router(settings, acl, front=Gateway(settings.listen, tls, crl))
 
 
 def _cmd_keys_init(args: argparse.Namespace) -> int:
