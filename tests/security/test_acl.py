@@ -153,7 +153,7 @@ def test_router_applies_fleet_and_converts_endpoints_to_tls(tmp_path, monkeypatc
         tmp_path / "fleet.toml", "t", "tls/127.0.0.1:7447", 8101, scenario="case1"
     )
     ran: list = []
-    monkeypatch.setattr(cli, "run_router", lambda settings, acl: ran.append((settings, acl)))
+    monkeypatch.setattr(cli, "run_router", lambda settings, acl, **_: ran.append((settings, acl)))
     base = ["router", "--config", str(config), "--zenoh-listen", "tcp/127.0.0.1:7999"]
     for extra in (["--fleet", "other"], ["--no-acl", "--zenoh-connect", "tcp/10.0.0.2:7447"]):
         args = build_parser("router").parse_args([*base, *extra])

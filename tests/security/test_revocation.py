@@ -146,9 +146,10 @@ def test_a_revoked_certificate_gets_no_session_and_its_successor_does(secured: S
 
 def test_a_live_session_is_closed_when_its_certificate_is_revoked(secured: Secured) -> None:
     s = secured
-    with _session(s, tls_of(s.certs, "operator")) as operator, _session(
-        s, tls_of(s.certs, "robot-1")
-    ) as robot:
+    with (
+        _session(s, tls_of(s.certs, "operator")) as operator,
+        _session(s, tls_of(s.certs, "robot-1")) as robot,
+    ):
         heard = Heard(operator, keys.pose(s.fleet, 1))
         stop = threading.Event()
 

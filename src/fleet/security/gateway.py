@@ -434,7 +434,7 @@ class Gateway:
     def _refuse(self, peer: Peer, why: str) -> None:
         count = self._throttle.note(peer.common_name)
         if count is not None:
-            more = f" ({count} attempts in the last second)" if count > 1 else ""
+            more = f" ({count} attempts since the last such line)" if count > 1 else ""
             log.warning("refused a client: %s%s", why, more)
 
     async def _serve(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
