@@ -57,3 +57,30 @@ def test_tls_endpoint():
     assert tls_endpoint("tls/h:1") == "tls/h:1"
     with pytest.raises(SchemaError, match="tls/HOST:PORT"):
         tls_endpoint("udp/h:1")
+
+
+def test_security_name_lists_follow_the_role_rule_and_crl_resolves(tmp_path):
+    """``master``, ``operators`` and ``sims`` are held to the rule of ``fleet keys issue``
+    (fleet.schemas.security.name_fault); ``crl`` is relative to the config like the others."""
+    ok = load_fleet_config(
+        _write(
+            tmp_path,
+            BASE + '[security]\nmaster = ["master", "master-b"]\noperators = ["alice"]\n'
+            'sims = ["sim-2"]\ncrl = "keys/revoked.crl"\n',
+        )
+    )
+    assert ok.security.crl_path(tmp_path) == tmp_path / "keys" / "revoked.crl"
+    assert load_fleet_config(_write(tmp_path, BASE + "[security]\n")).security.crl_path(
+        tmp_path
+    ) == (tmp_path / "certs" / "ca.crl")
+    for field, value, role in (
+        ("master", "sim", "master"),
+        ("operators", "router", "operator"),
+        ("operators", "robot-2", "operator"),
+        ("sims", "simulator", "sim"),
+    ):
+        with pytest.raises(SchemaError) as info:
+            load_fleet_config(_write(tmp_path, BASE + f'[security]\n{field} = ["{value}"]\n'))
+        text = str(info.value)
+        assert f"fleet.toml: security.{field}: a certificate of role {role} is named " in text
+        assert text.endswith(f"not '{value}'"), text

@@ -73,8 +73,8 @@ _HANDSHAKE_S = 5.0
 _CHUNK = 65536
 # How long stopping waits for the gateway's thread (s).
 _STOP_S = 5.0
-# The inner hop's certificates last this long (days): the router's run.
-_INNER_DAYS = 30
+# The inner hop's certificates (days): they die with the process, so they need not expire sooner.
+_INNER_DAYS = 3650
 
 
 @dataclass(frozen=True)
