@@ -24,6 +24,11 @@ BENCHES: tuple[tuple[str, str, str], ...] = (
     ("soak", "fleet.bench.soak", "long run: memory growth, stale commands, process exits"),
     ("record", "fleet.bench.record", "fleet record CPU, messages/s and file size at N robots"),
     ("estop", "fleet.bench.estop", "fleet estop: launch to every agent's e-stop, vs the floor"),
+    (
+        "tls",
+        "fleet.bench.tls",
+        "secured router: put-to-subscriber latency, direct TLS vs its gateway",
+    ),
 )
 
 
