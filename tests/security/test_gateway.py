@@ -26,6 +26,7 @@ from securekit import (
 )
 
 from fleet.bus import BusError, free_port, open_session
+from fleet.schemas import keys
 from fleet.security.authority import init_ca, issue, revoke
 from fleet.security.errors import SecurityError
 from fleet.security.gateway import Peer, RevocationList, Throttle, refusal
@@ -175,5 +176,35 @@ def test_router_without_a_crl_warns_enforces_it_once_it_appears_and_stops_clean(
         assert router.wait(10.0) == 130, procs.logs()
         assert list(private_tmp.iterdir()) == []
         assert "Traceback" not in procs.log("router"), procs.logs()
+    finally:
+        procs.stop_all()
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(120)
+def test_a_mesh_of_secured_routers_routes_through_their_gateways(tmp_path: Path) -> None:
+    """Router B connects to router A (``--no-acl``, the mesh's rule): B's outgoing connection is
+    Zenoh's own, presenting the fleet's router certificate to A's gateway; a robot's pose put at
+    B reaches an operator at A."""
+    certs = make_certs(tmp_path / "certs")
+    (tmp_path / "two.toml").write_text(TWO_ROBOTS, encoding="utf-8")
+    a, b = (f"tls/127.0.0.1:{free_port()}" for _ in range(2))
+    config = write_config(tmp_path / "fleet.toml", "mesh", a, 9200, scenario="two.toml")
+    procs = Procs(tmp_path)
+    router = ("router", "--config", str(config), "--no-acl", "--zenoh-listen")
+    try:
+        procs.start("a", fleet_cmd(*router, a))
+        procs.start("b", fleet_cmd(*router, b, "--zenoh-connect", a))
+        assert wait_for(lambda: all("listening on" in procs.log(n) for n in ("a", "b")), 20.0), (
+            procs.logs()
+        )
+        with (
+            open_session(client(a, tls_of(certs, "operator")), wait_s=3.0, retry=False) as op,
+            open_session(client(b, tls_of(certs, "robot-1")), wait_s=3.0, retry=False) as robot,
+        ):
+            heard: list[object] = []
+            sub = op.declare_subscriber(keys.pose("mesh", 1), heard.append)
+            assert wait_for(lambda: robot.put(keys.pose("mesh", 1), b"p") or heard, 10.0)
+            sub.undeclare()
     finally:
         procs.stop_all()

@@ -269,7 +269,8 @@ class InnerHop:
         router (made once per CN)."""
         context = self._contexts.get(peer.common_name)
         if context is None:
-            crt, pem = self._mint(peer.role or "operator", peer.common_name)
+            # refusal() let the peer through, so its role is the one its name has.
+            crt, pem = self._mint(str(peer.role), peer.common_name)
             context = ssl.create_default_context(ssl.Purpose.SERVER_AUTH, cafile=self._trust)
             context.load_cert_chain(crt, pem)
             self._contexts[peer.common_name] = context
@@ -443,7 +444,11 @@ class Gateway:
         if der is None:  # CERT_REQUIRED makes this unreachable; a guard all the same
             writer.transport.abort()
             return
-        peer = Peer.from_der(der)
+        try:
+            peer = Peer.from_der(der)
+        except ValueError:  # the handshake verified it against the CA: not expected
+            writer.transport.abort()
+            return
         why = refusal(peer, self.crl.serials)
         if why is not None:
             self._refuse(peer, why)
@@ -452,12 +457,10 @@ class Gateway:
         pipe = _Pipe(peer, [writer])
         self._pipes.add(pipe)
         try:
+            context = self.inner.client_context(peer)
             inner_reader, inner_writer = await asyncio.wait_for(
                 asyncio.open_connection(
-                    "127.0.0.1",
-                    self.inner.port,
-                    ssl=self.inner.client_context(peer),
-                    server_hostname="127.0.0.1",
+                    "127.0.0.1", self.inner.port, ssl=context, server_hostname="127.0.0.1"
                 ),
                 _HANDSHAKE_S,
             )
