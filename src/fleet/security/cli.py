@@ -2,14 +2,15 @@
 work is in :mod:`fleet.bus.router`, :mod:`fleet.security.gateway`, :mod:`fleet.security.authority`
 and :mod:`fleet.security.acl`.
 
-``fleet router`` lives here rather than in ``fleet.bus`` because, with a ``[security]`` section,
-it needs the access-control list generated from the fleet config, and ``bus`` imports only
-``schemas`` and zenoh. It takes the common options of every subcommand that touches Zenoh
-(:func:`fleet.bus.options.add_common_options`), with a router's meaning: ``--zenoh-listen`` is
-where it listens (default ``tcp/0.0.0.0:7447``), ``--zenoh-connect`` the other routers it
-connects to (a mesh; the config's ``[zenoh] connect`` is where the fleet's clients find this
-router, so the router never connects there), ``--zenoh-mode`` may only say ``router``, and
-``--fleet`` names the fleet whose keys the generated access control covers.
+``fleet router`` lives here rather than in ``fleet.bus`` because, with a ``[security]`` section, it
+needs the access-control list generated from the fleet config and runs the TLS gateway that enforces
+the CRL and the roles (:class:`fleet.security.gateway.Gateway`, the router's front), and ``bus``
+imports only ``schemas`` and zenoh. It takes the common options of every subcommand that touches
+Zenoh (:func:`fleet.bus.options.add_common_options`), with a router's meaning: ``--zenoh-listen`` is
+where it listens (default ``tcp/0.0.0.0:7447``), ``--zenoh-connect`` the other routers it connects
+to (a mesh; the config's ``[zenoh] connect`` is where the fleet's clients find this router, so the
+router never connects there), ``--zenoh-mode`` may only say ``router``, and ``--fleet`` names the
+fleet whose keys the generated access control covers.
 
 ``fleet keys`` and ``fleet acl`` take ``--log-level`` but none of the Zenoh options: they open
 no Zenoh session. ``keys`` writes certificate files into a folder, ``acl`` prints the access
@@ -137,8 +138,9 @@ def _add_log_level(p: argparse.ArgumentParser) -> None:
 
 _ROUTER_HELP = {
     "--config": "fleet config: the fleet name and, with a [security] section, TLS only, fleet "
-    "certificates (mTLS) and the generated access control; its [zenoh] connect and listen "
-    "lists are for the fleet's clients and not used here",
+    "certificates (mTLS), the generated access control and a gateway enforcing the CRL "
+    "([security] crl) and roles; its [zenoh] connect and listen lists are for the fleet's "
+    "clients and not used here",
     "--fleet": "fleet name, whose keys fleet/NAME/... the generated access control covers "
     "(default: the config's)",
     "--zenoh-mode": "a router runs in mode router only: any other value is refused",
