@@ -41,6 +41,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from cryptography import x509
 from cryptography.hazmat.primitives import serialization
@@ -391,7 +392,7 @@ class Gateway:
 
     async def _main(self) -> None:
         self._loop = asyncio.get_running_loop()
-        self._loop.set_exception_handler(_quiet_loop_errors)
+        self._loop.set_exception_handler(self._loop_error)
         self._stopping = asyncio.Event()
         servers = []
         try:
@@ -429,11 +430,16 @@ class Gateway:
                     pipe.peer.serial,
                 )
                 pipe.cut()
-            for name, count in self._throttle.due():
-                log.warning("refused %r %d more times", name, count)
+            for who, count in self._throttle.due():
+                log.warning("refused %s %d more times", who, count)
+
+    def _loop_error(self, _loop: asyncio.AbstractEventLoop, context: dict[str, Any]) -> None:
+        """An error of the loop, in one line: asyncio's default handler prints a traceback.
+        (A failed client handshake never comes here: asyncio drops those, as OSErrors.)"""
+        log.error("gateway: %s: %r", context.get("message"), context.get("exception"))
 
     def _refuse(self, peer: Peer, why: str) -> None:
-        count = self._throttle.note(peer.common_name)
+        count = self._throttle.note(repr(peer.common_name))
         if count is not None:
             more = f" ({count} attempts since the last such line)" if count > 1 else ""
             log.warning("refused a client: %s%s", why, more)
@@ -487,9 +493,3 @@ async def _pump(source: asyncio.StreamReader, sink: asyncio.StreamWriter) -> Non
         pass  # a side went away (or was cut): the pipe ends
     finally:
         sink.transport.abort()
-
-
-def _quiet_loop_errors(loop: asyncio.AbstractEventLoop, context: dict[str, object]) -> None:
-    """Failed client handshakes (no certificate, another CA) at debug level: they are the
-    clients' errors, and asyncio's default handler would log each with a traceback."""
-    log.debug("gateway: %s: %s", context.get("message"), context.get("exception"))
