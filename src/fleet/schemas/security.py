@@ -12,6 +12,10 @@ and ``operator`` for the tools (status, echo, drive, estop, record, view). The e
 variable ``FLEET_CERT_NAME`` overrides that name (e.g. ``FLEET_CERT_NAME=alice fleet estop``);
 a ``cert`` without ``{name}`` is used by every process that reads the file (one file per laptop).
 
+A certificate name fits one role only (:func:`role_of_name`, :func:`name_fault`): the rule that
+``fleet keys issue`` applies, that the name lists here follow, and by which the router's gateway
+checks a client's role (its OU) against its name (CN).
+
 This module imports nothing from ``fleet.schemas.config`` (which imports it).
 """
 

@@ -1,7 +1,10 @@
 """Mutual TLS and access control for the fleet's Zenoh traffic.
 
-- :mod:`fleet.security.authority`: the fleet CA and one certificate per process (``fleet keys init
-  DIR``, ``fleet keys issue DIR ROLE NAME``), made with ``cryptography``;
+- :mod:`fleet.security.authority`: the fleet CA, one certificate per process and the CRL
+  (``fleet keys init DIR``, ``fleet keys issue DIR ROLE NAME``, ``fleet keys revoke DIR NAME``),
+  made with ``cryptography``;
+- :mod:`fleet.security.gateway`: the TLS gateway of ``fleet router`` with ``[security]``, which
+  enforces the CRL and the roles in front of the Zenoh router;
 - :mod:`fleet.security.acl`: the router's ``access_control`` section, generated from the fleet
   config (``fleet acl --config FLEET.toml``);
 - :mod:`fleet.security.cli`: those commands and ``fleet router``.
