@@ -93,7 +93,10 @@ def _cmd_router(args: argparse.Namespace) -> int:
 def _cmd_keys_init(args: argparse.Namespace) -> int:
     configure_logging(args.log_level)
     path = init_ca(args.dir, fleet=args.fleet)
-    print(f"fleet CA written: {path} and {path.with_suffix('.key')} (keep the key private)")
+    print(
+        f"fleet CA written: {path}, {path.with_suffix('.key')} (keep the key private) and an "
+        f"empty revocation list {path.with_suffix('.crl')}"
+    )
     return 0
 
 
@@ -168,7 +171,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     ks = p.add_subparsers(dest="keys_command", required=True)
     # Nested parsers are the CLI's subcommand class, with no abbreviations: the old --host
     # must not pass as an abbreviation of --hosts.
-    q = ks.add_parser("init", help="create the fleet CA (DIR/ca.crt, DIR/ca.key)")
+    q = ks.add_parser("init", help="create the fleet CA (DIR/ca.crt, DIR/ca.key, DIR/ca.crl)")
     q.add_argument("dir", type=Path, metavar="DIR", help="folder for the CA (made if missing)")
     q.add_argument(
         "--fleet", default="fleet", metavar="NAME", help="fleet name put in the CA's name"
