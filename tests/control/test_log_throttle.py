@@ -30,3 +30,23 @@ def test_one_line_per_source_per_period_with_the_count_since_the_last():
 def test_the_period_must_be_positive(period_s: float):
     with pytest.raises(ValueError, match="period_s"):
         LogThrottle(period_s)
+
+
+def test_throttle_logs_once_per_key_per_period_with_the_count() -> None:
+    now = [0.0]
+    throttle = LogThrottle(1.0, clock=lambda: now[0])
+    assert throttle.hit("robot-2") == 1
+    assert [throttle.hit("robot-2") for _ in range(5)] == [None] * 5
+    assert throttle.hit("sim") == 1  # another key: its own line
+    now[0] = 0.5
+    assert throttle.due() == []  # held back less than a period
+    now[0] = 1.2
+    assert throttle.hit("robot-2") == 6  # the five held back and this one
+    now[0] = 2.0
+    throttle.hit("robot-2")
+    assert throttle.due() == []  # sim: quiet for a period, forgotten; robot-2: too recent
+    now[0] = 2.3
+    assert throttle.due() == [("robot-2", 1)]
+    now[0] = 3.4
+    assert throttle.due() == []
+    assert throttle.hit("robot-2") == 1

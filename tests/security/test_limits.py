@@ -106,7 +106,9 @@ def test_fleet_router_passes_the_limits_with_the_acl(tmp_path: Path, monkeypatch
     )
     ran: list = []
     monkeypatch.setattr(
-        cli, "run_router", lambda _settings, acl, *, downsampling: ran.append((acl, downsampling))
+        cli,
+        "run_router",
+        lambda _settings, acl, *, downsampling, **_front: ran.append((acl, downsampling)),
     )
     base = ["router", "--config", str(config), "--zenoh-listen", "tcp/127.0.0.1:7999"]
     for extra in (["--fleet", "other"], ["--no-acl"]):

@@ -1,6 +1,6 @@
 """At most one log line per source per period, with the count since the last line:
-:class:`LogThrottle`, shared by agent and master for messages that can come in floods (an
-e-stop flood once wrote one master line per message, about 64k lines in 10 s).
+:class:`LogThrottle`, shared by agent, master and the router's gateway for events that can come
+in floods (an e-stop flood once wrote one master line per message, about 64k lines in 10 s).
 
 Pure: the clock is injected (``time.monotonic`` by default); thread-safe.
 """
@@ -57,3 +57,23 @@ class LogThrottle:
         reported by the caller now)."""
         with self._lock:
             return self._count.pop(source, 0)
+
+    def due(self) -> list[tuple[str, int]]:
+        """(source, count) of the events held back for a whole period with no line since,
+        which are then reported (their line is now); sources quiet for a period with nothing
+        held back are forgotten, so the table stays small. For a caller that flushes
+        periodically."""
+        now_s = self._clock()
+        out: list[tuple[str, int]] = []
+        with self._lock:
+            for source, last_s in list(self._last_s.items()):
+                if now_s - last_s < self._period_s:
+                    continue
+                held = self._count.get(source, 0)
+                if held:
+                    out.append((source, held))
+                    self._last_s[source], self._count[source] = now_s, 0
+                else:
+                    del self._last_s[source]
+                    self._count.pop(source, None)
+        return out
