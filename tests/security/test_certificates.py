@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shutil
 import stat
 import subprocess
 
@@ -236,3 +237,24 @@ def test_revoke_lists_the_serial_and_moves_the_pair_aside(tmp_path):
     init_ca(tmp_path / "other")
     with pytest.raises(SecurityError, match="is not signed by the fleet CA"):
         load_crl(tmp_path / "other" / "ca.crl", ca_cert)
+
+
+def test_revoke_takes_a_certificate_file_reissued_already(tmp_path):
+    # The issue's case: robot-2's certificate was deleted and reissued; the old copy is revoked.
+    init_ca(tmp_path)
+    issue(tmp_path, "robot", "robot-2")
+    old = tmp_path / "old-robot-2.crt"
+    shutil.copy(tmp_path / "robot-2.crt", old)
+    for ext in ("crt", "key"):
+        (tmp_path / f"robot-2.{ext}").unlink()
+    issue(tmp_path, "robot", "robot-2")
+    done = revoke(tmp_path, "robot-2", cert=old)
+    assert done.moved == ()  # the reissued pair stays
+    assert (tmp_path / "robot-2.crt").exists()
+    crl = load_crl(
+        tmp_path / "ca.crl", x509.load_pem_x509_certificate((tmp_path / "ca.crt").read_bytes())
+    )
+    serial = x509.load_pem_x509_certificate(old.read_bytes()).serial_number
+    assert crl.get_revoked_certificate_by_serial_number(serial) is not None
+    with pytest.raises(SecurityError, match="not 'robot-1'"):
+        revoke(tmp_path, "robot-1", cert=old)

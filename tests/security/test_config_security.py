@@ -84,3 +84,11 @@ def test_security_name_lists_follow_the_role_rule_and_crl_resolves(tmp_path):
         text = str(info.value)
         assert f"fleet.toml: security.{field}: a certificate of role {role} is named " in text
         assert text.endswith(f"not '{value}'"), text
+
+
+def test_a_name_with_a_trailing_newline_fits_no_role() -> None:
+    from fleet.schemas.security import name_fault, role_of_name
+
+    assert role_of_name("robot-1\n") is None
+    assert role_of_name("alice\n") is None
+    assert name_fault("operator", "alice\n") is not None

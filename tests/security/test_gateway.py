@@ -188,3 +188,40 @@ def test_a_mesh_of_secured_routers_routes_through_their_gateways(tmp_path: Path)
             sub.undeclare()
     finally:
         procs.stop_all()
+
+
+def test_an_older_crl_never_replaces_the_list_in_force(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    # The empty CRL `fleet keys init` wrote, put back: it would un-revoke robot-1.
+    ca = init_ca(tmp_path)
+    serial = _peer(issue(tmp_path, "robot", "robot-1").cert).serial
+    crl = tmp_path / "ca.crl"
+    empty = crl.read_bytes()
+    revoke(tmp_path, "robot-1")
+    watch = RevocationList(crl, str(ca))
+    assert watch.serials == frozenset({serial})
+    with caplog.at_level(logging.ERROR, "fleet.security.gateway"):
+        crl.write_bytes(empty)
+        assert watch.poll() == frozenset()
+    assert watch.serials == frozenset({serial})
+    assert "older than the list in force" in caplog.text
+
+
+def test_a_client_certificate_cannot_overwrite_the_inner_hops_own_files(tmp_path: Path) -> None:
+    from fleet.security.gateway import InnerHop
+
+    hop = InnerHop()
+    try:
+        router = Path(hop.router_tls(tls_of(make_certs(tmp_path), "router"), mesh=False).cert)
+        before = router.read_bytes()
+        cert = tmp_path / "router.crt"  # a client (a mesh's router) named like the hop's files
+        peer = Peer.from_der(
+            x509.load_pem_x509_certificate(cert.read_bytes()).public_bytes(
+                serialization.Encoding.DER
+            )
+        )
+        hop.client_context(peer)
+        assert router.read_bytes() == before
+    finally:
+        hop.close()

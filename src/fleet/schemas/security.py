@@ -63,9 +63,9 @@ def role_of_name(name: str) -> str | None:
     those roles'; any other valid name is an operator's unless it is reserved (starts with
     ``robot-``, ``master``, ``router`` or ``sim`` in any case, or is ``ca``).
     """
-    if not _CN.match(name) or name == "ca":
+    if not _CN.fullmatch(name) or name == "ca":
         return None
-    if _ROBOT_CN.match(name):
+    if _ROBOT_CN.fullmatch(name):
         return "robot"
     for role in _SUFFIXED:
         if name == role or (name.startswith(f"{role}-") and len(name) > len(role) + 1):
@@ -78,7 +78,7 @@ def name_fault(role: str, name: str) -> str | None:
     can. The one rule for ``fleet keys issue`` and the ``[security]`` name lists."""
     if role not in _RULES:
         return f"unknown role {role!r}; roles: {', '.join(CERT_ROLES)}"
-    if not _CN.match(name) or name == "ca":
+    if not _CN.fullmatch(name) or name == "ca":
         return f"bad certificate name {name!r}: 1-63 letters, digits, '_', '.', '-', not 'ca'"
     if role_of_name(name) != role:
         return f"a certificate of role {role} is named {_RULES[role]}, not {name!r}"

@@ -323,7 +323,10 @@ def issue(
     cert = sign_leaf(ca, key, role, name, tuple(hosts), days)
     crt, pem = cert_path(directory, name), key_path(directory, name)
     if crt.exists() or pem.exists():
-        raise SecurityError(f"{crt} or {pem} exists already; remove both to issue {name!r} again")
+        raise SecurityError(
+            f"{crt} or {pem} exists already; `fleet keys revoke {directory} {name}` first to "
+            "issue it again (it moves them aside)"
+        )
     _write_private(pem, _key_pem(key))
     _write_public(crt, cert.public_bytes(serialization.Encoding.PEM))
     return Issued(crt, pem, name, role)
@@ -475,10 +478,24 @@ def load_crl(crl: Path, ca: x509.Certificate) -> x509.CertificateRevocationList:
     return loaded
 
 
-def revoke(directory: Path, name: str) -> Revoked:
-    """Revoke ``DIR/<name>.crt``: add its serial to ``DIR/ca.crl`` (re-signed, CRL number + 1;
-    made if missing) and move ``<name>.crt`` and ``<name>.key`` aside to
-    ``<file>.revoked-<serial hex>``, so that ``name`` can be issued again.
+def crl_number(crl: x509.CertificateRevocationList) -> int:
+    """The CRL's number (every fleet CRL has one: it orders them).
+
+    Raises:
+        SecurityError: the CRL has no CRL number.
+    """
+    try:
+        return int(crl.extensions.get_extension_for_class(x509.CRLNumber).value.crl_number)
+    except x509.ExtensionNotFound:
+        raise SecurityError("the CRL has no CRL number (not one fleet keys wrote)") from None
+
+
+def revoke(directory: Path, name: str, cert: Path | None = None) -> Revoked:
+    """Revoke ``DIR/<name>.crt``, or the certificate file ``cert`` (one of ``name``'s that is
+    no longer in DIR, such as a copy from the lost laptop): add its serial to ``DIR/ca.crl``
+    (re-signed, CRL number + 1; made if missing) and move ``<name>.crt`` and ``<name>.key``
+    aside to ``<file>.revoked-<serial hex>`` when they are the ones revoked, so that ``name``
+    can be issued again.
 
     Raises:
         SecurityError: no CA, no certificate ``name`` (or it was revoked already), a
@@ -486,7 +503,10 @@ def revoke(directory: Path, name: str) -> Revoked:
     """
     directory = Path(directory)
     ca = _load_ca(directory)
-    crt = cert_path(directory, name)
+    own = cert_path(directory, name)
+    crt = Path(cert) if cert is not None else own
+    if cert is not None and common_name_of(crt) != name:
+        raise SecurityError(f"{crt} is {common_name_of(crt)!r}'s certificate, not {name!r}")
     if not crt.exists():
         gone = sorted(p.name for p in directory.glob(f"{name}.crt.revoked-*"))
         if gone:
@@ -502,12 +522,13 @@ def revoke(directory: Path, name: str) -> Revoked:
         if old.get_revoked_certificate_by_serial_number(serial) is not None:
             raise SecurityError(f"{name} (serial {serial:x}) is revoked already in {crl_file}")
         revoked = list(old)
-        number = old.extensions.get_extension_for_class(x509.CRLNumber).value.crl_number
+        number = crl_number(old)
     entry = x509.RevokedCertificateBuilder().serial_number(serial).revocation_date(_now()).build()
     revoked.append(entry)
     _write_replacing(crl_file, _sign_crl(ca, revoked, number + 1))
-    moved = []
-    for path in (crt, key_path(directory, name)):
+    moved: list[Path] = []
+    same = crt.resolve() == own.resolve() if own.exists() else False
+    for path in (own, key_path(directory, name)) if same else ():
         if path.exists():
             target = path.with_name(f"{path.name}.revoked-{serial:x}")
             os.replace(path, target)

@@ -111,7 +111,7 @@ def _cmd_keys_issue(args: argparse.Namespace) -> int:
 
 def _cmd_keys_revoke(args: argparse.Namespace) -> int:
     configure_logging(args.log_level)
-    done = revoke(args.dir, args.name)
+    done = revoke(args.dir, args.name, cert=args.cert)
     moved = ", ".join(p.name for p in done.moved)
     print(
         f"revoked {done.name} (serial {done.serial:x}): {done.crl} (CRL number "
@@ -206,6 +206,14 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     )
     q.add_argument("dir", type=Path, metavar="DIR", help="the CA's folder (fleet keys init)")
     q.add_argument("name", metavar="NAME", help="the certificate's common name, e.g. robot-2")
+    q.add_argument(
+        "--cert",
+        type=Path,
+        default=None,
+        metavar="PATH",
+        help="revoke this certificate file of NAME instead of DIR/NAME.crt (one reissued "
+        "already, or a copy from a lost machine)",
+    )
     _add_log_level(q)
     q.set_defaults(func=_cmd_keys_revoke)
 

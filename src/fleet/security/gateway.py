@@ -50,7 +50,7 @@ from fleet.bus import free_port
 from fleet.control.log_throttle import LogThrottle
 from fleet.schemas.config import ZenohSettings
 from fleet.schemas.security import TlsFiles, role_of_name
-from fleet.security.authority import load_crl, new_ca, sign_leaf
+from fleet.security.authority import crl_number, load_crl, new_ca, sign_leaf
 from fleet.security.errors import SecurityError
 
 __all__ = [
@@ -69,7 +69,9 @@ CRL_POLL_S = 1.0
 # A client's TLS handshake, and the inner hop's connect, each get at most this (s).
 _HANDSHAKE_S = 5.0
 # Bytes read at once from either side of a piped connection.
-_CHUNK = 65536
+_CHUNK_BYTES = 65536
+# How long a closing pipe waits for its last bytes to go out (s).
+_FLUSH_S = 1.0
 # How long stopping waits for the gateway's thread (s).
 _STOP_S = 5.0
 # The inner hop's certificates (days): they die with the process, so they need not expire sooner.
@@ -132,7 +134,8 @@ class RevocationList:
         except (OSError, ValueError) as exc:
             raise SecurityError(f"cannot read the fleet CA {ca_file}: {exc}") from None
         self.serials: frozenset[int] = frozenset()
-        self._stamp: tuple[int, int] | None = None
+        self._stamp: tuple[int, ...] | None = None
+        self._number = -1  # the newest CRL number loaded: an older list never replaces it
         if self._stat() is None:
             log.warning(
                 "no CRL at %s: revocation is not enforced until it appears (fleet keys init "
@@ -142,16 +145,29 @@ class RevocationList:
             return
         self._load()
 
-    def _stat(self) -> tuple[int, int] | None:
+    def _stat(self) -> tuple[int, ...] | None:
+        """What tells a changed file (inode and ctime too: a copy keeping mtime and size)."""
         try:
             st = self.path.stat()
         except OSError:
             return None
-        return (st.st_mtime_ns, st.st_size)
+        return (st.st_ino, st.st_mtime_ns, st.st_ctime_ns, st.st_size)
 
     def _load(self) -> None:
+        """Read the file; a list older than the one in force (a lower CRL number, such as
+        the empty one ``fleet keys init`` wrote) is refused: it would un-revoke.
+
+        Raises:
+            SecurityError: unreadable, not the CA's, or older than the list in force.
+        """
         self._stamp = self._stat()
         crl = load_crl(self.path, self._ca)
+        number = crl_number(crl)
+        if number < self._number:
+            raise SecurityError(
+                f"{self.path}: CRL number {number} is older than the list in force ({self._number})"
+            )
+        self._number = number
         self.serials = frozenset(entry.serial_number for entry in crl)
 
     def poll(self) -> frozenset[int]:
@@ -181,11 +197,14 @@ class InnerHop:
     def __init__(self) -> None:
         self._ca = new_ca("fleet router's internal hop CA", days=_INNER_DAYS)
         self._dir = Path(tempfile.mkdtemp(prefix="fleet-gateway-"))  # mode 0700
+        # Clients' certificates apart from the hop's own files, so no CN names one of those.
+        self._clients = self._dir / "clients"
+        self._clients.mkdir(mode=0o700)
         self.port = free_port()
         self._contexts: dict[str, ssl.SSLContext] = {}
         self._trust = self._dir / "ca.crt"
         self._trust.write_bytes(self._ca[0].public_bytes(serialization.Encoding.PEM))
-        cert, key = self._mint("router", "router", ("127.0.0.1",))
+        cert, key = self._mint(self._dir, "router", "router", ("127.0.0.1",))
         self._tls = TlsFiles(ca=str(self._trust), cert=str(cert), key=str(key))
 
     @property
@@ -205,11 +224,13 @@ class InnerHop:
         self._trust = bundle
         return fleet.model_copy(update={"ca": str(bundle)})
 
-    def _mint(self, role: str, name: str, hosts: tuple[str, ...] = ()) -> tuple[Path, Path]:
+    def _mint(
+        self, folder: Path, role: str, name: str, hosts: tuple[str, ...] = ()
+    ) -> tuple[Path, Path]:
         key = ec.generate_private_key(ec.SECP256R1())
         cert = sign_leaf(self._ca, key, role, name, hosts, _INNER_DAYS)
         # name is a checked certificate name (role_of_name), so a safe file name.
-        crt, pem = self._dir / f"{name}.crt", self._dir / f"{name}.key"
+        crt, pem = folder / f"{name}.crt", folder / f"{name}.key"
         crt.write_bytes(cert.public_bytes(serialization.Encoding.PEM))
         pem.write_bytes(
             key.private_bytes(
@@ -227,7 +248,7 @@ class InnerHop:
         context = self._contexts.get(peer.common_name)
         if context is None:
             # refusal() let the peer through, so its role is the one its name has.
-            crt, pem = self._mint(str(peer.role), peer.common_name)
+            crt, pem = self._mint(self._clients, str(peer.role), peer.common_name)
             context = ssl.create_default_context(ssl.Purpose.SERVER_AUTH, cafile=self._trust)
             context.load_cert_chain(crt, pem)
             self._contexts[peer.common_name] = context
@@ -259,6 +280,7 @@ class _Pipe:
     ends: list[asyncio.StreamWriter] = field(default_factory=list)
 
     def cut(self) -> None:
+        """Abort both ends at once (the Zenoh router then ends that session)."""
         for writer in self.ends:
             writer.transport.abort()
 
@@ -277,6 +299,9 @@ def server_context(tls: TlsFiles) -> ssl.SSLContext:
         raise SecurityError(f"cannot load the router's certificate {tls.cert}: {exc}") from None
     context.verify_mode = ssl.CERT_REQUIRED
     context.minimum_version = ssl.TLSVersion.TLSv1_2
+    # No session tickets: a resumed session would skip the certificate checks (and the CRL).
+    context.options |= ssl.OP_NO_TICKET
+    context.num_tickets = 0
     return context
 
 
@@ -350,7 +375,7 @@ class Gateway:
         self._loop = asyncio.get_running_loop()
         self._loop.set_exception_handler(self._loop_error)
         self._stopping = asyncio.Event()
-        servers = []
+        servers: list[asyncio.Server] = []
         try:
             for host, port in self._addresses:
                 servers.append(
@@ -367,6 +392,7 @@ class Gateway:
         self._ready.set()
         if self._failure is None:
             watch = asyncio.create_task(self._watch())
+            watch.add_done_callback(self._watch_ended)
             await self._stopping.wait()
             watch.cancel()
         for server in servers:
@@ -374,9 +400,17 @@ class Gateway:
         for pipe in list(self._pipes):
             pipe.cut()
 
+    def _watch_ended(self, task: asyncio.Task[None]) -> None:
+        """The CRL watch must not die quietly: revocation would freeze while clients are
+        served. If it failed, log it and stop the gateway (fail closed: no client is served)."""
+        if task.cancelled() or self._stopping is None or self._stopping.is_set():
+            return
+        log.error("gateway: the CRL watch failed (%r): stopping the gateway", task.exception())
+        self._stopping.set()
+
     async def _watch(self) -> None:
         """Every CRL_POLL_S: cut the pipes of newly revoked serials; flush held-back counts."""
-        while True:
+        while self._stopping is not None and not self._stopping.is_set():
             await asyncio.sleep(CRL_POLL_S)
             revoked = self.crl.poll()
             for pipe in [p for p in self._pipes if p.peer.serial in revoked]:
@@ -419,20 +453,18 @@ class Gateway:
         pipe = _Pipe(peer, [writer])
         self._pipes.add(pipe)
         try:
-            context = self.inner.client_context(peer)
-            inner_reader, inner_writer = await asyncio.wait_for(
-                asyncio.open_connection(
-                    "127.0.0.1", self.inner.port, ssl=context, server_hostname="127.0.0.1"
-                ),
-                _HANDSHAKE_S,
-            )
-        except (OSError, TimeoutError, ssl.SSLError) as exc:
-            log.error("cannot reach the inner router for %r: %s", peer.common_name, exc)
-            self._pipes.discard(pipe)
-            writer.transport.abort()
-            return
-        pipe.ends.append(inner_writer)
-        try:
+            try:
+                context = self.inner.client_context(peer)
+                inner_reader, inner_writer = await asyncio.wait_for(
+                    asyncio.open_connection(
+                        "127.0.0.1", self.inner.port, ssl=context, server_hostname="127.0.0.1"
+                    ),
+                    _HANDSHAKE_S,
+                )
+            except (OSError, ValueError) as exc:  # ssl.SSLError and TimeoutError are OSErrors
+                log.error("cannot reach the inner router for %r: %s", peer.common_name, exc)
+                return
+            pipe.ends.append(inner_writer)
             await asyncio.gather(_pump(reader, inner_writer), _pump(inner_reader, writer))
         finally:
             self._pipes.discard(pipe)
@@ -442,10 +474,16 @@ class Gateway:
 async def _pump(source: asyncio.StreamReader, sink: asyncio.StreamWriter) -> None:
     """Copy ``source`` to ``sink`` until either side ends; then close ``sink``."""
     try:
-        while data := await source.read(_CHUNK):
+        while data := await source.read(_CHUNK_BYTES):
             sink.write(data)
             await sink.drain()
-    except (OSError, ssl.SSLError):
+    except OSError:
         pass  # a side went away (or was cut): the pipe ends
     finally:
-        sink.transport.abort()
+        # The other side's last bytes (a Zenoh close and its reason) go out before the end;
+        # abort only if they cannot within _FLUSH_S.
+        sink.close()
+        try:
+            await asyncio.wait_for(sink.wait_closed(), _FLUSH_S)
+        except (OSError, TimeoutError):
+            sink.transport.abort()
