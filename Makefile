@@ -10,7 +10,7 @@ $(BIN)/python:
 	$(BIN)/python -m pip install -q --upgrade pip
 
 $(STAMP): $(BIN)/python pyproject.toml Makefile
-	$(BIN)/python -m pip install -q -e '.[dev,bench,console]'
+	$(BIN)/python -m pip install -q -e '.[dev,bench,console,ros2]'
 	touch $(STAMP)
 
 setup: $(STAMP)
