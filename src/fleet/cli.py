@@ -117,6 +117,13 @@ def _add_security(sub: argparse._SubParsersAction) -> None:
     add_parsers(sub)
 
 
+def _add_ros2(sub: argparse._SubParsersAction) -> None:
+    # Loads without rclpy: the ros2 extra is needed only when the bridge runs.
+    from fleet.ros2.cli import add_parser
+
+    add_parser(sub)
+
+
 def _add_bench(sub: argparse._SubParsersAction) -> None:
     from fleet.bench.cli import add_bench_parsers
 
@@ -144,6 +151,7 @@ _REGISTRARS = {
     "view": _add_observe,
     "replay": _add_observe,
     "bench": _add_bench,
+    "ros2": _add_ros2,
     "router": _add_security,
     "keys": _add_security,
     "acl": _add_security,

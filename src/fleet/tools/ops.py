@@ -45,6 +45,9 @@ __all__ = [
     "echo_line",
     "format_status",
     "row_cells",
+    "teleop_command",
+    "teleop_publisher",
+    "teleop_sender",
 ]
 
 _NS = 1_000_000_000
@@ -201,32 +204,50 @@ def drive(
     return DriveResult(sent, accepted, None)
 
 
-def _send_teleop(
-    session: zenoh.Session, fleet: str, robot_id: int, plan: TeleopPlan, stop: threading.Event
-) -> int:
-    """Publish the teleop commands and the final zeros; the number sent."""
-    pub = session.declare_publisher(
+def teleop_sender(tool: str) -> str:
+    """The sender a teleop command names: ``tool@host:pid`` (at most 100 characters)."""
+    return f"{tool}@{socket.gethostname()}:{os.getpid()}"[:100]
+
+
+def teleop_publisher(session: zenoh.Session, fleet: str, robot_id: int) -> zenoh.Publisher:
+    """The publisher of teleop commands to ``robot_id``: express, real-time, never dropped."""
+    return session.declare_publisher(
         keys.teleop(fleet, robot_id),
         express=True,
         congestion_control=zenoh.CongestionControl.BLOCK,
         priority=zenoh.Priority.REAL_TIME,
     )
-    sender = f"drive@{socket.gethostname()}:{os.getpid()}"[:100]
+
+
+def teleop_command(
+    robot_id: int, v_m_s: float, omega_rad_s: float, seq: int, *, sender: str, valid_s: float
+) -> bytes:
+    """One encoded teleop ``VelocityCommand``, stamped with the wall clock now and valid for
+    ``valid_s`` (s) from then (the agent drops it after)."""
+    return encode(
+        VelocityCommand(
+            robot_id=robot_id,
+            v_m_s=v_m_s,
+            omega_rad_s=omega_rad_s,
+            answers_seq=seq,
+            answers_stamp_ns=0,
+            source="teleop",
+            sender=sender,
+            sent_ns=time.time_ns(),
+            valid_s=valid_s,
+        )
+    )
+
+
+def _send_teleop(
+    session: zenoh.Session, fleet: str, robot_id: int, plan: TeleopPlan, stop: threading.Event
+) -> int:
+    """Publish the teleop commands and the final zeros; the number sent."""
+    pub = teleop_publisher(session, fleet, robot_id)
+    sender = teleop_sender("drive")
 
     def command(v: float, w: float, seq: int) -> bytes:
-        return encode(
-            VelocityCommand(
-                robot_id=robot_id,
-                v_m_s=v,
-                omega_rad_s=w,
-                answers_seq=seq,
-                answers_stamp_ns=0,
-                source="teleop",
-                sender=sender,
-                sent_ns=time.time_ns(),
-                valid_s=plan.valid_s,
-            )
-        )
+        return teleop_command(robot_id, v, w, seq, sender=sender, valid_s=plan.valid_s)
 
     sent = 0
     try:

@@ -1,0 +1,13 @@
+"""``fleet ros2``: the fleet seen from ROS 2, under RosAria's topic names, and driven from it.
+
+- :mod:`~fleet.ros2.convert`: fleet messages -> ROS 2 message fields as plain data (no rclpy,
+  no zenoh: unit-tested alone);
+- :mod:`~fleet.ros2.node`: the rclpy node that publishes them and forwards ``cmd_vel`` and
+  ``/fleet/estop`` to the fleet's Zenoh keys (needs the ``ros2`` extra);
+- :mod:`~fleet.ros2.cli`: the command line; it loads without rclpy, and a missing extra is
+  one line (:class:`~fleet.ros2.errors.Ros2ExtraMissingError`).
+
+Layering: on top of ``fleet.schemas``, ``fleet.control`` (models, the hand point), ``fleet.bus``
+and ``fleet.tools`` (teleop and e-stop puts, reused); nothing but the CLI imports this package.
+Nothing is imported here.
+"""
