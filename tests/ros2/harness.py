@@ -1,0 +1,291 @@
+"""The ROS 2 tests' harness: run inside a network namespace that has only loopback
+(``unshare -n``, ``ip link set lo up``), it starts the fleet's processes and ``fleet ros2``,
+checks them with a third-party rclpy node and a plain Zenoh session, and prints one JSON
+object on its last line. Every process it starts is stopped by PID before it exits.
+
+``python harness.py stream OUT_DIR``: ``fleet run case3``, the bridge, and a ROS 2 subscriber of
+every robot's odometry and sonar, compared with the fleet's own Zenoh poses; then
+``/fleet/estop`` True and False from ROS 2.
+
+``python harness.py teleop OUT_DIR``: ``fleet sim`` with one robot, its agent with and then
+without ``--allow-teleop``, the bridge, and a ROS 2 ``cmd_vel`` publisher.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+import threading
+import time
+from collections import defaultdict
+from contextlib import ExitStack
+from pathlib import Path
+from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # testkit, simkit
+
+from geometry_msgs.msg import Twist
+from nav_msgs.msg import Odometry
+from rosside import RosSide, reliable
+from sensor_msgs.msg import PointCloud2
+from std_msgs.msg import Bool
+from testkit import fleet_argv, stop_processes, wait_for
+
+from fleet.bus import DropCounter, free_port, open_session, subscribe_typed
+from fleet.schemas import keys
+from fleet.schemas.config import ZenohSettings
+from fleet.schemas.messages import Pose, RobotStatus, SimTruth
+from fleet.signals import stop_on_signals
+
+_ROBOTS = (1, 2, 3)
+_WINDOW_S = 4.0
+
+
+class Procs:
+    """Processes started with their output in ``OUT/<name>.log``; all stopped at close."""
+
+    def __init__(self, out: Path) -> None:
+        self.out = out
+        self.procs: list[subprocess.Popen] = []
+
+    def start(self, name: str, *argv: str, env: dict[str, str] | None = None) -> subprocess.Popen:
+        with (self.out / f"{name}.log").open("wb") as log:
+            proc = subprocess.Popen(
+                fleet_argv(*argv), stdout=log, stderr=subprocess.STDOUT, env=env or os.environ
+            )
+        self.procs.append(proc)
+        return proc
+
+    def log(self, name: str) -> str:
+        path = self.out / f"{name}.log"
+        return path.read_text(errors="replace") if path.exists() else ""
+
+    def close(self) -> None:
+        stop_processes(self.procs)
+
+
+class FleetSide:
+    """A Zenoh client of the run's router: every robot's poses, newest statuses, sim truth."""
+
+    def __init__(self, stack: ExitStack, endpoint: str, fleet: str) -> None:
+        settings = ZenohSettings(connect=(endpoint,), multicast_scouting=False)
+        self.session = stack.enter_context(open_session(settings, wait_s=10.0, retry=False))
+        self._lock = threading.Lock()
+        self.poses: dict[int, list[Pose]] = defaultdict(list)
+        self.status: dict[int, RobotStatus] = {}
+        self.truth: SimTruth | None = None
+        drops = DropCounter()
+        for sub in (
+            subscribe_typed(self.session, keys.all_robots(fleet, "pose"), Pose, self._pose, drops),
+            subscribe_typed(
+                self.session, keys.all_robots(fleet, "status"), RobotStatus, self._status, drops
+            ),
+            subscribe_typed(self.session, keys.sim_truth(fleet), SimTruth, self._truth, drops),
+        ):
+            stack.callback(sub.undeclare)
+
+    def _pose(self, msg: Pose, _key: str) -> None:
+        with self._lock:
+            self.poses[msg.robot_id].append(msg)
+
+    def _status(self, msg: RobotStatus, _key: str) -> None:
+        with self._lock:
+            self.status[msg.robot_id] = msg
+
+    def _truth(self, msg: SimTruth, _key: str) -> None:
+        with self._lock:
+            self.truth = msg
+
+    def all_estopped(self, engaged: bool, ids: tuple[int, ...]) -> bool:
+        with self._lock:
+            return all(rid in self.status and self.status[rid].estopped == engaged for rid in ids)
+
+    def speeds(self) -> dict[int, float]:
+        with self._lock:
+            truth = self.truth
+        return {r.robot_id: abs(r.v_m_s) for r in truth.robots} if truth else {}
+
+
+def _yaw(msg: Odometry) -> float:
+    q = msg.pose.pose.orientation
+    return 2.0 * math.atan2(q.z, q.w)
+
+
+def _match(ros: list[Odometry], fleet: list[Pose]) -> tuple[int, float]:
+    """How many ROS odometry messages equal some fleet Pose of the same robot (x, y, theta, v,
+    omega), and the largest difference of a matched one."""
+    matched, worst = 0, 0.0
+    for m in ros:
+        p = m.pose.pose.position
+        t = m.twist.twist
+        best = min(
+            (
+                max(
+                    abs(p.x - f.x_m),
+                    abs(p.y - f.y_m),
+                    abs(math.remainder(_yaw(m) - f.theta_rad, math.tau)),
+                    abs(t.linear.x - f.v_m_s),
+                    abs(t.angular.z - f.omega_rad_s),
+                )
+                for f in fleet
+            ),
+            default=math.inf,
+        )
+        if best < 1e-9:
+            matched += 1
+            worst = max(worst, best)
+    return matched, worst
+
+
+def _collect(ros: RosSide) -> tuple[dict[int, list[Odometry]], dict[int, list[PointCloud2]]]:
+    odom: dict[int, list[Odometry]] = defaultdict(list)
+    sonar: dict[int, list[PointCloud2]] = defaultdict(list)
+    for rid in _ROBOTS:
+        ros.subscribe(Odometry, f"/robot{rid}/RosAria/pose", odom[rid].append)
+        ros.subscribe(PointCloud2, f"/robot{rid}/RosAria/sonar", sonar[rid].append)
+    return odom, sonar
+
+
+def _stream_checks(ros: RosSide, fleet: FleetSide) -> dict[str, Any]:
+    odom, sonar = _collect(ros)
+    started = wait_for(lambda: all(odom[r] and sonar[r] for r in _ROBOTS), 60.0)
+    if not started:
+        return {"started": False}
+    counts0 = {r: (len(odom[r]), len(sonar[r])) for r in _ROBOTS}
+    t0 = time.monotonic()
+    time.sleep(_WINDOW_S)  # a fixed measuring window, not a wait for a condition
+    dt = time.monotonic() - t0
+    out: dict[str, Any] = {"started": True, "robots": {}}
+    for r in _ROBOTS:
+        got = list(odom[r])
+        matched, worst = _match(got, list(fleet.poses[r]))
+        out["robots"][str(r)] = {
+            "odom_hz": (len(got) - counts0[r][0]) / dt,
+            "sonar_hz": (len(sonar[r]) - counts0[r][1]) / dt,
+            "odom": len(got),
+            "matched": matched,
+            "worst": worst,
+            "frame": got[-1].header.frame_id,
+            "child": got[-1].child_frame_id,
+            "sonar_frame": sonar[r][-1].header.frame_id,
+            "sonar_points": max(c.width for c in sonar[r]),
+        }
+    return out
+
+
+def _estop_checks(ros: RosSide, fleet: FleetSide) -> dict[str, Any]:
+    pub = ros.node.create_publisher(Bool, "/fleet/estop", reliable())
+    wait_for(lambda: pub.get_subscription_count() > 0, 10.0)
+    t0 = time.monotonic()
+    pub.publish(Bool(data=True))
+    engaged = wait_for(lambda: fleet.all_estopped(True, _ROBOTS), 5.0)
+    engage_s = time.monotonic() - t0
+    still = wait_for(lambda: max(fleet.speeds().values(), default=1.0) < 1e-3, 10.0)
+    latched: list[bool] = []
+    ros.subscribe(Bool, "/fleet/estop", lambda m: latched.append(m.data), reliable(1, True))
+    wait_for(lambda: latched, 5.0)
+    pub.publish(Bool(data=False))
+    released = wait_for(lambda: fleet.all_estopped(False, _ROBOTS), 5.0)
+    return {
+        "engaged": bool(engaged),
+        "engage_s": engage_s,
+        "stopped": bool(still),
+        "speeds": fleet.speeds(),
+        "latched": latched[:1],
+        "released": bool(released),
+    }
+
+
+def stream(out: Path) -> dict[str, Any]:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    fleet_name = f"ros{os.getpid()}"
+    procs = Procs(out)
+    with ExitStack() as stack:
+        stack.callback(procs.close)
+        procs.start(
+            "run", "run", "case3", "--fleet", fleet_name, "--zenoh-listen", endpoint,
+            "--out", str(out / "run"), "--quiet",
+        )  # fmt: skip
+        fleet = FleetSide(stack, endpoint, fleet_name)
+        bridge = procs.start(
+            "bridge", "ros2", "--fleet", fleet_name, "--zenoh-connect", endpoint,
+            "--robots", ",".join(map(str, _ROBOTS)),
+        )  # fmt: skip
+        ros = RosSide("third_party")
+        stack.callback(ros.close)
+        result = _stream_checks(ros, fleet)
+        if result.get("started"):
+            result["estop"] = _estop_checks(ros, fleet)
+        bridge.terminate()
+        result["bridge_exit"] = bridge.wait(timeout=10.0)
+    result["bridge_log"] = procs.log("bridge")[-3000:]
+    return result
+
+
+def main() -> int:
+    mode, out = sys.argv[1], Path(sys.argv[2])
+    out.mkdir(parents=True, exist_ok=True)
+    with stop_on_signals():
+        result = {"stream": stream, "teleop": teleop}[mode](out)
+    print(json.dumps(result))
+    return 0
+
+
+def teleop(out: Path) -> dict[str, Any]:
+    from simkit import Rig
+
+    procs = Procs(out)
+    result: dict[str, Any] = {}
+    with Rig(out, ()) as rig, ExitStack() as stack:
+        stack.callback(procs.close)
+        ros = RosSide("teleop_client")
+        stack.callback(ros.close)
+        pub = ros.node.create_publisher(Twist, "/robot1/RosAria/cmd_vel", reliable())
+        bridge = procs.start("bridge", "ros2", "--config", str(rig.cfg), env=rig.env)
+        wait_for(lambda: pub.get_subscription_count() > 0, 20.0)
+        for allow in (True, False):
+            agent_argv = ["agent", "--config", str(rig.cfg), "--robot", "1", "--no-pose-file"]
+            name = f"agent-{'allow' if allow else 'deny'}"
+            agent = rig.start(name, *agent_argv, *(["--allow-teleop"] if allow else []))
+            wait_for(lambda n=name: "link up" in rig.log(n), 30.0)
+            truth0 = rig.truth()
+            start = (truth0.x_m, truth0.y_m) if truth0 else (math.nan, math.nan)
+            t_end = time.monotonic() + 2.0
+            twist = Twist()
+            twist.linear.x, twist.angular.z = 0.3, 0.0
+
+            def drive(t_end: float = t_end, msg: Twist = twist) -> bool:
+                pub.publish(msg)
+                return time.monotonic() >= t_end
+
+            wait_for(drive, 5.0, poll_s=0.1)  # 10 Hz cmd_vel for 2 s
+            wait_for(lambda: rig.truth() is not None and abs(rig.truth().v_m_s) < 1e-3, 20.0)
+            end = rig.truth()
+            moved = math.hypot(end.x_m - start[0], end.y_m - start[1]) if end else math.nan
+            status = next(
+                (
+                    json.loads(line)
+                    for line in subprocess.run(
+                        fleet_argv("status", "--config", str(rig.cfg), "--json"),
+                        capture_output=True, text=True, timeout=30, env=rig.env,
+                    ).stdout.splitlines()
+                ),
+                {},
+            )  # fmt: skip
+            result["allow" if allow else "deny"] = {
+                "moved_m": moved,
+                "teleop_accepted": status.get("teleop_accepted"),
+                "teleop_rejected": status.get("teleop_rejected"),
+            }
+            stop_processes([agent])
+        bridge.terminate()
+        result["bridge_exit"] = bridge.wait(timeout=10.0)
+    result["bridge_log"] = procs.log("bridge")[-3000:]
+    return result
+
+
+if __name__ == "__main__":
+    sys.exit(main())
