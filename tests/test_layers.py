@@ -3,8 +3,9 @@
 ``schemas`` <- ``control`` <- {``sim_robot``, ``agent``, ``master``}; ``control`` has no
 middleware (no zenoh, no pyserial); ``sim_robot``, ``agent`` and ``master`` never import one
 another; the operator tools are no part of the agent; no product package imports the
-benchmarks (``fleet.bench``). Every import counts, at module level or
-inside a function.
+benchmarks (``fleet.bench``); nothing but the CLI's lazy ``fleet ros2`` registration imports
+the ROS 2 bridge (``fleet.ros2``), and no package but it and the benchmarks imports rclpy.
+Every import counts, at module level or inside a function.
 """
 
 from __future__ import annotations
@@ -92,7 +93,12 @@ FORBIDDEN: dict[str, tuple[str, ...]] = {
     # Benchmarks sit on top of everything; no product package imports them.
     "runner": ("fleet.bench",),
     "security": ("fleet.bench",),
+    "ros2": ("fleet.bench", "fleet.agent", "fleet.master", "fleet.sim_robot", "fleet.runner"),
 }
+# The ROS 2 bridge and rclpy stay out of every other product package (control above all).
+for _package, _forbidden in FORBIDDEN.items():
+    if _package != "ros2":
+        FORBIDDEN[_package] = (*_forbidden, "fleet.ros2", "rclpy")
 
 
 def _imports(path: Path) -> list[tuple[int, str]]:
@@ -130,6 +136,17 @@ def test_base_modules_import_no_package(name: str) -> None:
         f"fleet/{name}:{line}: imports {module}"
         for line, module in _imports(SRC / name)
         if module.startswith(BASE_MODULES[name]) or module in ("zenoh", "serial")
+    ]
+    assert not problems, "\n".join(problems)
+
+
+def test_only_the_cli_imports_the_ros2_bridge() -> None:
+    product = [p for p in SRC.glob("*.py") if p.name != "cli.py"]
+    problems = [
+        f"{path.relative_to(SRC.parent)}:{line}: imports {module}"
+        for path in product
+        for line, module in _imports(path)
+        if module.split(".")[0] in ("rclpy", "fleet.ros2") or module.startswith("fleet.ros2.")
     ]
     assert not problems, "\n".join(problems)
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import signal
 import subprocess
 import sys
 import threading
@@ -29,16 +30,16 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # testkit, simkit
 
 from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry
-from rosside import RosSide, reliable
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Bool
-from testkit import fleet_argv, stop_processes, wait_for
 
+from fleet.bench.ros2 import RosSide, reliable_qos
 from fleet.bus import DropCounter, free_port, open_session, subscribe_typed
 from fleet.schemas import keys
 from fleet.schemas.config import ZenohSettings
 from fleet.schemas.messages import Pose, RobotStatus, SimTruth
 from fleet.signals import stop_on_signals
+from testkit import fleet_argv, stop_processes, wait_for
 
 _ROBOTS = (1, 2, 3)
 _WINDOW_S = 4.0
@@ -177,7 +178,7 @@ def _stream_checks(ros: RosSide, fleet: FleetSide) -> dict[str, Any]:
 
 
 def _estop_checks(ros: RosSide, fleet: FleetSide) -> dict[str, Any]:
-    pub = ros.node.create_publisher(Bool, "/fleet/estop", reliable())
+    pub = ros.node.create_publisher(Bool, "/fleet/estop", reliable_qos())
     wait_for(lambda: pub.get_subscription_count() > 0, 10.0)
     t0 = time.monotonic()
     pub.publish(Bool(data=True))
@@ -185,7 +186,7 @@ def _estop_checks(ros: RosSide, fleet: FleetSide) -> dict[str, Any]:
     engage_s = time.monotonic() - t0
     still = wait_for(lambda: max(fleet.speeds().values(), default=1.0) < 1e-3, 10.0)
     latched: list[bool] = []
-    ros.subscribe(Bool, "/fleet/estop", lambda m: latched.append(m.data), reliable(1, True))
+    ros.subscribe(Bool, "/fleet/estop", lambda m: latched.append(m.data), reliable_qos(1, True))
     wait_for(lambda: latched, 5.0)
     pub.publish(Bool(data=False))
     released = wait_for(lambda: fleet.all_estopped(False, _ROBOTS), 5.0)
@@ -243,7 +244,7 @@ def teleop(out: Path) -> dict[str, Any]:
         stack.callback(procs.close)
         ros = RosSide("teleop_client")
         stack.callback(ros.close)
-        pub = ros.node.create_publisher(Twist, "/robot1/RosAria/cmd_vel", reliable())
+        pub = ros.node.create_publisher(Twist, "/robot1/RosAria/cmd_vel", reliable_qos())
         bridge = procs.start("bridge", "ros2", "--config", str(rig.cfg), env=rig.env)
         wait_for(lambda: pub.get_subscription_count() > 0, 20.0)
         for allow in (True, False):
@@ -281,7 +282,7 @@ def teleop(out: Path) -> dict[str, Any]:
                 "teleop_rejected": status.get("teleop_rejected"),
             }
             stop_processes([agent])
-        bridge.terminate()
+        bridge.send_signal(signal.SIGINT)
         result["bridge_exit"] = bridge.wait(timeout=10.0)
     result["bridge_log"] = procs.log("bridge")[-3000:]
     return result

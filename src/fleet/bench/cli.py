@@ -24,6 +24,7 @@ BENCHES: tuple[tuple[str, str, str], ...] = (
     ("soak", "fleet.bench.soak", "long run: memory growth, stale commands, process exits"),
     ("record", "fleet.bench.record", "fleet record CPU, messages/s and file size at N robots"),
     ("estop", "fleet.bench.estop", "fleet estop: launch to every agent's e-stop, vs the floor"),
+    ("ros2", "fleet.bench.ros2", "fleet ros2: latency it adds, pose to ROS 2, vs plain Zenoh"),
 )
 
 

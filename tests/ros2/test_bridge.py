@@ -1,0 +1,67 @@
+"""``fleet ros2`` against real processes and a third-party rclpy node, DDS kept on loopback.
+
+Each test runs ``harness.py`` (the fleet's processes, the bridge, the ROS 2 client and a plain
+Zenoh session) inside a network namespace that has only loopback, with discovery range
+LOCALHOST, a fixed ROS_DOMAIN_ID and a loopback-only Fast DDS profile, and asserts on the JSON
+it prints. One fleet run serves several checks.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from fleet.bench.ros2 import dds_env, loopback_unavailable, run_in_loopback, write_profile
+
+HARNESS = Path(__file__).with_name("harness.py")
+_UNAVAILABLE = loopback_unavailable()
+pytestmark = [
+    pytest.mark.slow,
+    pytest.mark.skipif(_UNAVAILABLE is not None, reason=_UNAVAILABLE or ""),
+]
+
+
+def _harness(mode: str, tmp_path: Path, domain_id: int) -> dict[str, Any]:
+    env = {**os.environ, **dds_env(write_profile(tmp_path), domain_id)}
+    done = run_in_loopback(
+        [sys.executable, str(HARNESS), mode, str(tmp_path / "out")], env, timeout_s=100.0
+    )
+    assert done.returncode == 0, done.stderr[-4000:]
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def test_case3_odometry_sonar_and_estop_reach_ros2(tmp_path: Path) -> None:
+    result = _harness("stream", tmp_path, domain_id=61)
+    assert result["started"], result
+    for rid, robot in result["robots"].items():
+        # Every robot's Odometry and sonar at >= 9 Hz (the agents publish at 10 Hz).
+        assert robot["odom_hz"] >= 9.0, (rid, robot)
+        assert robot["sonar_hz"] >= 9.0, (rid, robot)
+        # Every odometry message is one of the fleet's own poses, field for field.
+        assert robot["matched"] == robot["odom"], (rid, robot)
+        assert robot["worst"] < 1e-9
+        assert (robot["frame"], robot["child"]) == (f"robot{rid}/odom", f"robot{rid}/base_link")
+        assert robot["sonar_frame"] == f"robot{rid}/base_link"
+        assert robot["sonar_points"] > 0  # case3 has walls and robots within 5 m
+    estop = result["estop"]
+    assert estop["engaged"], estop  # /fleet/estop True from ROS 2: every agent e-stopped
+    assert estop["stopped"], estop  # and every robot still in the simulator's truth
+    assert estop["latched"] == [True]  # a late subscriber gets the latch (transient local)
+    assert estop["released"], estop  # False from ROS 2 releases it (operator certificate)
+    assert result["bridge_exit"] == 143  # SIGTERM: stopped quietly
+
+
+def test_twist_from_ros2_drives_only_an_agent_that_allows_teleop(tmp_path: Path) -> None:
+    result = _harness("teleop", tmp_path, domain_id=62)
+    allow, deny = result["allow"], result["deny"]
+    assert allow["moved_m"] > 0.5, result  # 0.3 m/s for 2 s at time scale 5
+    assert allow["teleop_accepted"] > 0
+    assert deny["moved_m"] < 1e-3, result
+    assert deny["teleop_accepted"] == 0
+    assert deny["teleop_rejected"] > 0
+    assert result["bridge_exit"] == 130  # SIGINT: rclpy installed no handler of its own
