@@ -9,6 +9,10 @@ every robot's odometry and sonar, compared with the fleet's own Zenoh poses; the
 
 ``python harness.py teleop OUT_DIR``: ``fleet sim`` with one robot, its agent with and then
 without ``--allow-teleop``, the bridge, and a ROS 2 ``cmd_vel`` publisher.
+
+``python harness.py secure OUT_DIR``: a secured fleet (mutual TLS, the router's access control)
+of two robots, a bridge with the operator certificate on ROS_DOMAIN_ID D and one with the
+simulator's on D + 1, each with its own ROS 2 ``/fleet/estop`` publisher.
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ from pathlib import Path
 from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # testkit, simkit
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "security"))  # securekit
 
 from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry
@@ -71,12 +76,15 @@ class Procs:
 class FleetSide:
     """A Zenoh client of the run's router: every robot's poses, newest statuses, sim truth."""
 
-    def __init__(self, stack: ExitStack, endpoint: str, fleet: str) -> None:
-        settings = ZenohSettings(connect=(endpoint,), multicast_scouting=False)
+    def __init__(
+        self, stack: ExitStack, endpoint: str, fleet: str, settings: ZenohSettings | None = None
+    ) -> None:
+        settings = settings or ZenohSettings(connect=(endpoint,), multicast_scouting=False)
         self.session = stack.enter_context(open_session(settings, wait_s=10.0, retry=False))
         self._lock = threading.Lock()
         self.poses: dict[int, list[Pose]] = defaultdict(list)
         self.status: dict[int, RobotStatus] = {}
+        self.status_at: dict[int, int] = {}
         self.truth: SimTruth | None = None
         drops = DropCounter()
         for sub in (
@@ -95,6 +103,16 @@ class FleetSide:
     def _status(self, msg: RobotStatus, _key: str) -> None:
         with self._lock:
             self.status[msg.robot_id] = msg
+            self.status_at[msg.robot_id] = time.monotonic_ns()
+
+    def all_linked(self, ids: tuple[int, ...]) -> bool:
+        with self._lock:
+            return all(rid in self.status and self.status[rid].link_up for rid in ids)
+
+    def statuses_after(self, after_ns: int, ids: tuple[int, ...]) -> bool:
+        """Whether every robot's newest status arrived after ``after_ns`` (monotonic ns)."""
+        with self._lock:
+            return all(self.status_at.get(rid, 0) > after_ns for rid in ids)
 
     def _truth(self, msg: SimTruth, _key: str) -> None:
         with self._lock:
@@ -230,7 +248,7 @@ def main() -> int:
     mode, out = sys.argv[1], Path(sys.argv[2])
     out.mkdir(parents=True, exist_ok=True)
     with stop_on_signals():
-        result = {"stream": stream, "teleop": teleop}[mode](out)
+        result = {"stream": stream, "teleop": teleop, "secure": secure}[mode](out)
     print(json.dumps(result))
     return 0
 
@@ -286,6 +304,74 @@ def teleop(out: Path) -> dict[str, Any]:
         result["bridge_exit"] = bridge.wait(timeout=10.0)
     result["bridge_log"] = procs.log("bridge")[-3000:]
     return result
+
+
+def _secure_fleet(stack: ExitStack, root: Path, procs: Procs) -> tuple[Path, FleetSide, str]:
+    """Router, simulator and two agents of a secured fleet; (config, observer, fleet name)."""
+    from securekit import TWO_ROBOTS, make_certs, write_config
+
+    from fleet.bus import free_port_block
+
+    make_certs(root / "certs")
+    (root / "two.toml").write_text(TWO_ROBOTS, encoding="utf-8")
+    fleet_name, endpoint = f"sec{os.getpid()}", f"tls/127.0.0.1:{free_port()}"
+    base = free_port_block(2)
+    config = write_config(root / "fleet.toml", fleet_name, endpoint, base, scenario="two.toml")
+    cfg = ("--config", str(config))
+    procs.start("router", "router", *cfg, "--zenoh-listen", endpoint)
+    wait_for(lambda: "listening on" in procs.log("router"), 20.0)
+    procs.start("sim", "sim", str(root / "two.toml"), *cfg, "--port-base", str(base))
+    for rid in (1, 2):
+        procs.start(f"agent{rid}", "agent", *cfg, "--robot", str(rid), "--no-pose-file")
+    from securekit import client, tls_of
+
+    settings = client(endpoint, tls_of(root / "certs", "operator"))
+    fleet = FleetSide(stack, endpoint, fleet_name, settings)
+    return config, fleet, fleet_name
+
+
+def secure(out: Path) -> dict[str, Any]:
+    domain = int(os.environ["ROS_DOMAIN_ID"])
+    procs = Procs(out)
+    ids = (1, 2)
+    with ExitStack() as stack:
+        stack.callback(procs.close)
+        config, fleet, _name = _secure_fleet(stack, out, procs)
+        up = wait_for(lambda: fleet.all_linked(ids), 60.0)
+        bridges = {
+            "operator": procs.start("bridge-operator", "ros2", "--config", str(config)),
+            "sim": procs.start(
+                "bridge-sim", "ros2", "--config", str(config),
+                env={**os.environ, "FLEET_CERT_NAME": "sim", "ROS_DOMAIN_ID": str(domain + 1)},
+            ),
+        }  # fmt: skip
+        pubs = {}
+        for who, dom in (("operator", domain), ("sim", domain + 1)):
+            ros = RosSide(f"estop_{who}", domain_id=dom)
+            stack.callback(ros.close)
+            pubs[who] = ros.node.create_publisher(Bool, "/fleet/estop", reliable_qos())
+        wait_for(lambda: all(p.get_subscription_count() > 0 for p in pubs.values()), 20.0)
+        pubs["operator"].publish(Bool(data=True))
+        engaged = wait_for(lambda: fleet.all_estopped(True, ids), 5.0)
+        pubs["sim"].publish(Bool(data=False))
+        denied = wait_for(lambda: "DENIED" in procs.log("bridge-sim"), 10.0)
+        after_ns = time.monotonic_ns()
+        wait_for(lambda: fleet.statuses_after(after_ns, ids), 5.0)
+        still = fleet.all_estopped(True, ids)
+        pubs["operator"].publish(Bool(data=False))
+        released = wait_for(lambda: fleet.all_estopped(False, ids), 5.0)
+        for bridge in bridges.values():
+            bridge.terminate()
+        exits = {who: b.wait(timeout=10.0) for who, b in bridges.items()}
+    return {
+        "up": bool(up),
+        "engaged": bool(engaged),
+        "denied_logged": bool(denied),
+        "still_estopped": still,
+        "released": bool(released),
+        "bridge_exits": exits,
+        "bridge_sim_log": procs.log("bridge-sim")[-2000:],
+    }
 
 
 if __name__ == "__main__":

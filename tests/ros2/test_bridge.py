@@ -65,3 +65,15 @@ def test_twist_from_ros2_drives_only_an_agent_that_allows_teleop(tmp_path: Path)
     assert deny["teleop_accepted"] == 0
     assert deny["teleop_rejected"] > 0
     assert result["bridge_exit"] == 130  # SIGINT: rclpy installed no handler of its own
+
+
+def test_release_from_a_non_operator_bridge_is_refused(tmp_path: Path) -> None:
+    result = _harness("secure", tmp_path, domain_id=63)  # and 64 for the non-operator bridge
+    assert result["up"], result
+    assert result["engaged"], result  # True from the operator bridge's ROS 2 side
+    # False through a bridge with the simulator's certificate: the router refuses the release,
+    # the bridge logs it as denied and every robot stays e-stopped.
+    assert result["denied_logged"], result
+    assert result["still_estopped"], result
+    assert result["released"], result  # False through the operator's bridge releases it
+    assert result["bridge_exits"] == {"operator": 143, "sim": 143}

@@ -171,9 +171,12 @@ def reliable_qos(depth: int = 10, latched: bool = False) -> Any:
 
 
 class RosSide:
-    """A third-party rclpy node (its own context, no signal handlers), spun on a thread."""
+    """A third-party rclpy node (its own context, no signal handlers, ``$ROS_DOMAIN_ID`` or
+    ``domain_id``), spun on a thread."""
 
-    def __init__(self, name: str, *, events_executor: bool = False) -> None:
+    def __init__(
+        self, name: str, *, events_executor: bool = False, domain_id: int | None = None
+    ) -> None:
         import rclpy
         import rclpy.node
         from rclpy.context import Context
@@ -182,7 +185,11 @@ class RosSide:
         from rclpy.signals import SignalHandlerOptions
 
         self.context = Context()
-        rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
+        rclpy.init(
+            context=self.context,
+            domain_id=domain_id,
+            signal_handler_options=SignalHandlerOptions.NO,
+        )
         self.node = rclpy.node.Node(name, context=self.context)
         make = EventsExecutor if events_executor else SingleThreadedExecutor
         self._executor = make(context=self.context)
@@ -261,10 +268,10 @@ def _zenoh_subscriber(session: Any, fleet: str, arrivals: _Arrivals) -> Any:
 
 
 def _publish(
-    session: Any, fleet: str, n: int, rate_hz: float, until_ns: int, first_seq: int
+    session: Any, fleet: str, n: int, rate_hz: float, duration_s: float, first_seq: int
 ) -> dict[tuple[int, int], int]:
-    """Poses of robots 1..n at ``rate_hz`` each, evenly spread, until ``until_ns``; seq in x.
-    Returns when each (robot, seq) was put (monotonic ns)."""
+    """Poses of robots 1..n at ``rate_hz`` each, evenly spread, for ``duration_s`` (s); seq in
+    x. Returns when each (robot, seq) was put (monotonic ns)."""
     from fleet.schemas import keys
     from fleet.schemas.messages import Pose, encode
 
@@ -273,11 +280,8 @@ def _publish(
     sent: dict[tuple[int, int], int] = {}
     pause = threading.Event()
     start = time.monotonic_ns()
-    for k in range(int((until_ns - start) / slot_ns) + 1):
-        due = start + k * slot_ns
-        if due >= until_ns:
-            break
-        pause.wait(max(0.0, (due - time.monotonic_ns()) / _NS))
+    for k in range(round(duration_s * rate_hz) * n):
+        pause.wait(max(0.0, (start + k * slot_ns - time.monotonic_ns()) / _NS))
         rid, seq = k % n + 1, first_seq + k // n
         payload = encode(
             Pose(
@@ -339,13 +343,13 @@ def _run_one(n: int, args: argparse.Namespace, workdir: Path) -> dict[str, Any]:
         deadline = time.monotonic_ns() + int(_DISCOVERY_S * _NS)
         seq = 1
         while len(r_at.robots()) < n and time.monotonic_ns() < deadline:
-            _publish(router, fleet, n, args.rate_hz, time.monotonic_ns() + _NS // 2, seq)
+            _publish(router, fleet, n, args.rate_hz, 0.5, seq)
             seq += 1_000
         if len(r_at.robots()) < n:
             raise BenchError(f"N={n}: the ROS 2 subscriber heard {len(r_at.robots())} robots")
         ticks0 = proc_cpu_ticks(bridge.pid) or 0
         t0 = time.monotonic_ns()
-        sent = _publish(router, fleet, n, args.rate_hz, t0 + int(args.duration_s * _NS), 10**6)
+        sent = _publish(router, fleet, n, args.rate_hz, args.duration_s, 10**6)
         window_s = (time.monotonic_ns() - t0) / _NS
         ticks = (proc_cpu_ticks(bridge.pid) or 0) - ticks0
         threading.Event().wait(_DRAIN_S)  # late poses still count; then the rest are drops

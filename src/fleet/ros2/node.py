@@ -366,10 +366,15 @@ class Bridge:
                 self._session, self._options.fleet, engaged, reason="ros2", confirm_s=confirm_s
             )
             if not engaged and (result.missing or not result.alive):
+                who = (
+                    f"robots {list(result.missing)} did not confirm"
+                    if result.missing
+                    else "no live robot confirmed"
+                )
                 log.warning(
-                    "e-stop release DENIED: robots %s did not confirm within %g s (does this "
-                    "bridge's certificate carry the operator's rights?)",
-                    list(result.missing),
+                    "e-stop release DENIED: %s within %g s (does this bridge's certificate "
+                    "carry the operator's rights?)",
+                    who,
                     confirm_s,
                 )
             elif result.missing:
