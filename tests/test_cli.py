@@ -36,6 +36,7 @@ CONFIG_COMMANDS: dict[str, tuple[str, ...]] = {
     "pose": ("confirm", "--robot", "1", "--timeout-s", "0.1"),
     "estop": (),
     "console": (),
+    "ros2": (),
     "record": ("--duration-s", "0.1"),
     "view": ("--duration-s", "0.1", "--port", "0"),
     "replay": ("missing.mcap",),
