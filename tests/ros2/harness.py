@@ -33,10 +33,11 @@ from typing import Any
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # testkit, simkit
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "security"))  # securekit
 
-from geometry_msgs.msg import Twist
+from geometry_msgs.msg import PointStamped, Twist
 from nav_msgs.msg import Odometry
-from sensor_msgs.msg import PointCloud2
-from std_msgs.msg import Bool
+from sensor_msgs.msg import PointCloud2, Range
+from std_msgs.msg import Bool, String
+from visualization_msgs.msg import MarkerArray
 
 from fleet.bench.ros2 import RosSide, reliable_qos
 from fleet.bus import DropCounter, free_port, open_session, subscribe_typed
@@ -195,6 +196,28 @@ def _stream_checks(ros: RosSide, fleet: FleetSide) -> dict[str, Any]:
     return out
 
 
+def _extras_checks(ros: RosSide) -> dict[str, Any]:
+    """Goal, status, a disc's Range (--sonar-ranges) and the markers, as a late subscriber."""
+    got: dict[str, list[Any]] = defaultdict(list)
+    ros.subscribe(PointStamped, "/robot1/goal", got["goal"].append, reliable_qos(1, True))
+    ros.subscribe(String, "/robot1/status", got["status"].append, reliable_qos())
+    ros.subscribe(Range, "/robot1/RosAria/sonar/disc3", got["range"].append)
+    ros.subscribe(MarkerArray, "/fleet/markers", got["markers"].append, reliable_qos(1, True))
+    wait_for(lambda: all(got[k] for k in ("goal", "status", "range", "markers")), 10.0)
+    goal = got["goal"][-1] if got["goal"] else None
+    status = json.loads(got["status"][-1].data) if got["status"] else {}
+    rng = got["range"][-1] if got["range"] else None
+    markers = got["markers"][-1].markers if got["markers"] else []
+    return {
+        "goal": [goal.header.frame_id, goal.point.x, goal.point.y] if goal else None,
+        "status_goal": [status.get("goal_x_m"), status.get("goal_y_m")],
+        "status_keys": sorted(status),
+        "range": [rng.header.frame_id, rng.min_range, rng.max_range] if rng else None,
+        "markers": sorted({(m.ns, m.id) for m in markers}),
+        "marker_frames": sorted({m.header.frame_id for m in markers}),
+    }
+
+
 def _estop_checks(ros: RosSide, fleet: FleetSide) -> dict[str, Any]:
     pub = ros.node.create_publisher(Bool, "/fleet/estop", reliable_qos())
     wait_for(lambda: pub.get_subscription_count() > 0, 10.0)
@@ -231,12 +254,13 @@ def stream(out: Path) -> dict[str, Any]:
         fleet = FleetSide(stack, endpoint, fleet_name)
         bridge = procs.start(
             "bridge", "ros2", "--fleet", fleet_name, "--zenoh-connect", endpoint,
-            "--robots", ",".join(map(str, _ROBOTS)),
+            "--robots", ",".join(map(str, _ROBOTS)), "--sonar-ranges",
         )  # fmt: skip
         ros = RosSide("third_party")
         stack.callback(ros.close)
         result = _stream_checks(ros, fleet)
         if result.get("started"):
+            result["extras"] = _extras_checks(ros)
             result["estop"] = _estop_checks(ros, fleet)
         bridge.terminate()
         result["bridge_exit"] = bridge.wait(timeout=10.0)

@@ -48,6 +48,17 @@ def test_case3_odometry_sonar_and_estop_reach_ros2(tmp_path: Path) -> None:
         assert (robot["frame"], robot["child"]) == (f"robot{rid}/odom", f"robot{rid}/base_link")
         assert robot["sonar_frame"] == f"robot{rid}/base_link"
         assert robot["sonar_points"] > 0  # case3 has walls and robots within 5 m
+    extras = result["extras"]
+    frame, gx, gy = extras["goal"]  # the consensus goal, latched, in the world frame
+    assert frame == "map"
+    assert [gx, gy] == pytest.approx(extras["status_goal"])
+    assert {"robot_id", "phase", "estopped", "allow_teleop", "reached"} <= set(
+        extras["status_keys"]
+    )
+    assert extras["range"] == ["robot1/sonar3", pytest.approx(0.1), pytest.approx(5.0)]
+    # Every robot's footprint, hand point and goal, in the world frame.
+    assert extras["markers"] == [[ns, r] for ns in ("footprint", "goal", "hand") for r in (1, 2, 3)]
+    assert extras["marker_frames"] == ["map"]
     estop = result["estop"]
     assert estop["engaged"], estop  # /fleet/estop True from ROS 2: every agent e-stopped
     assert estop["stopped"], estop  # and every robot still in the simulator's truth
