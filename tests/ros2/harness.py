@@ -324,6 +324,13 @@ def teleop(out: Path) -> dict[str, Any]:
                 "teleop_rejected": status.get("teleop_rejected"),
             }
             stop_processes([agent])
+        garbage = Twist()
+        garbage.linear.x = math.nan
+        for _ in range(5):
+            pub.publish(garbage)
+        result["garbage_logged"] = wait_for(
+            lambda: procs.log("bridge").count("cmd_vel not finite") == 1, 5.0
+        )
         bridge.send_signal(signal.SIGINT)
         result["bridge_exit"] = bridge.wait(timeout=10.0)
     result["bridge_log"] = procs.log("bridge")[-3000:]

@@ -75,6 +75,7 @@ def test_twist_from_ros2_drives_only_an_agent_that_allows_teleop(tmp_path: Path)
     assert deny["moved_m"] < 1e-3, result
     assert deny["teleop_accepted"] == 0
     assert deny["teleop_rejected"] > 0
+    assert result["garbage_logged"], result  # a NaN cmd_vel is dropped (logged once)
     assert result["bridge_exit"] == 130  # SIGINT: rclpy installed no handler of its own
 
 

@@ -138,6 +138,7 @@ class _Robot:
         self.pose_pub = node.create_publisher(Odometry, f"{ns}/RosAria/pose", qos.sensor)
         self.sonar_pub = node.create_publisher(PointCloud2, f"{ns}/RosAria/sonar", qos.sensor)
         self.range_pubs: dict[int, rclpy.publisher.Publisher] = {}
+        self._range_lock = threading.Lock()
         self.goal_pub = node.create_publisher(PointStamped, f"{ns}/goal", qos.latched)
         self.status_pub = node.create_publisher(String, f"{ns}/status", qos.command)
         self.teleop = teleop_publisher(session, fleet, frames.robot_id)
@@ -150,11 +151,12 @@ class _Robot:
     def range_pub(self, node: rclpy.node.Node, disc: int) -> rclpy.publisher.Publisher:
         """Disc ``disc``'s Range publisher, made at its first reading (a model's disc count is
         known from its first scan)."""
-        pub = self.range_pubs.get(disc)
-        if pub is None:
-            topic = f"{self.frames.namespace}/RosAria/sonar/disc{disc}"
-            pub = node.create_publisher(Range, topic, qos_profiles().sensor)
-            self.range_pubs[disc] = pub
+        with self._range_lock:  # Zenoh may call back on more than one thread
+            pub = self.range_pubs.get(disc)
+            if pub is None:
+                topic = f"{self.frames.namespace}/RosAria/sonar/disc{disc}"
+                pub = node.create_publisher(Range, topic, qos_profiles().sensor)
+                self.range_pubs[disc] = pub
         return pub
 
 
@@ -176,8 +178,8 @@ class Bridge:
             for rid in options.robot_ids
         }
         self._sender = teleop_sender("ros2")
-        self.drops = DropCounter()
-        self.rejected_twists = 0
+        self._drops = DropCounter()
+        self._bad_twist_logged: set[int] = set()
         qos = qos_profiles()
         self._estop_pub = node.create_publisher(Bool, ESTOP_TOPIC, qos.latched)
         self._estop_state: bool | None = None
@@ -195,7 +197,7 @@ class Bridge:
         self._subs = self._subscribe_fleet()
 
     def _subscribe_fleet(self) -> list[zenoh.Subscriber]:
-        f, d = self._options.fleet, self.drops
+        f, d = self._options.fleet, self._drops
         return [
             subscribe_typed(self._session, keys.all_robots(f, "pose"), Pose, self._on_pose, d),
             subscribe_typed(
@@ -327,9 +329,10 @@ class Bridge:
 
         def forward(msg: Twist) -> None:
             v, w = float(msg.linear.x), float(msg.angular.z)
-            if not (math.isfinite(v) and math.isfinite(w)):
-                self.rejected_twists += 1  # a robot never moves on garbage
-                log.warning("robot %d: cmd_vel not finite (%r, %r), dropped", robot_id, v, w)
+            if not (math.isfinite(v) and math.isfinite(w)):  # a robot never moves on garbage
+                if robot_id not in self._bad_twist_logged:  # once a robot: a flood stays quiet
+                    self._bad_twist_logged.add(robot_id)
+                    log.warning("robot %d: cmd_vel not finite (%r, %r), dropped", robot_id, v, w)
                 return
             robot.teleop_seq += 1
             robot.teleop.put(
