@@ -75,8 +75,10 @@ from fleet.bus import (
     subscribe_estop,
     subscribe_typed,
 )
-from fleet.control.estop_latch import EStopLatch
+from fleet.control.estop_latch import EStopLatch, Heard, counted_lines
+from fleet.control.log_throttle import LogThrottle
 from fleet.control.models import P3DX, RobotModel
+from fleet.control.spec import fleet_spec
 from fleet.schemas import keys
 from fleet.schemas.errors import SchemaError
 from fleet.schemas.messages import (
@@ -93,11 +95,15 @@ from fleet.schemas.messages import (
     decode,
     encode,
 )
+from fleet.security.provenance import robots_set_goals, seal_for, trusted_answers
 from fleet.signals import stop_on_signals
 
 __all__ = ["Agent", "run_agent"]
 
 log = logging.getLogger(__name__)
+
+# Fastest e-stop confirmations (statuses) for repeated engages or releases (ns).
+_CONFIRM_EVERY_NS = 100_000_000
 
 _NS = 1_000_000_000
 _SonarModel = Literal["p3dx", "p3at"]  # SonarScan.model
@@ -155,8 +161,17 @@ class Agent:
         # Serialises the controller's use (link thread) with a failover handover (tick thread).
         self._ctrl_lock = threading.Lock()
         self._goal_drops = DropCounter()
-        self.goals = GoalBook(options.fleet, self._goal_drops)  # fleet state it answers for
+        # Signs the goals its own controller sets; checks every goal it hears.
+        self.seal = seal_for(
+            options.config,
+            options.fleet,
+            options.zenoh.tls,
+            signs=robots_set_goals(options.config),
+        )
+        self.goals = GoalBook(options.fleet, options.robot_id, self._goal_drops, self.seal)
         self.latch = EStopLatch()  # the e-stop as this agent holds it; the gate enforces it
+        self._estop_lines = LogThrottle()  # e-stops counted, not acted on: a line a second
+        self._confirmed_ns = 0  # when the last e-stop confirmation (status) went out
         self._latch_file = (
             LatchFile(
                 latch_path(options.state_dir, options.fleet, options.robot_id),
@@ -255,7 +270,7 @@ class Agent:
             )
         )
         self._fetch_goals()  # after subscribing: no goal published meanwhile is missed
-        entities.append(s.declare_queryable(keys.all_robots(o.fleet, "goal"), self._on_goal_query))
+        entities.append(s.declare_queryable(keys.goal(o.fleet, rid), self._on_goal_query))
         entities.append(s.liveliness().declare_token(keys.alive_robot(o.fleet, rid)))
         if o.mode == "decentralized" and o.controller_factory is not None:
             self._controller = o.controller_factory(self._context())
@@ -695,30 +710,44 @@ class Agent:
         self._apply(judge, key)
 
     def _on_estop(self, msg: EStop) -> None:
+        """Act on the first engage and on a release; count the rest (a flood of engages must
+        not write the latch file, burst statuses or log a line each)."""
         with self._tx_lock:
-            changed = self.latch.hear(msg)
+            heard = self.latch.hear(msg, time.time_ns())
             self.gate.set_estop(self.latch.engaged)
-            if msg.engaged and self._client.connected:
+            # The first engage stops the robot at once; a later one again if it still moves
+            # (a stop that did not get through is retried by the sender's repeats).
+            moving = self._client.motion != (0.0, 0.0)
+            if self._client.connected and (
+                heard is Heard.ENGAGED or (heard is Heard.HELD and moving)
+            ):
                 try:
                     # Stop at once from the callback: VEL 0, RVEL 0 and ARCOS STOP.
                     self._client.stop(hard=True)
                     self._last_sent = (0.0, 0.0)
                 except AgentError as exc:
                     log.debug("robot %d: e-stop not sent: %s", self.options.robot_id, exc)
-        if changed:
-            what = "ENGAGED" if msg.engaged else "released"
-            log.warning(
-                "robot %d: e-stop %s (%s)",
-                self.options.robot_id,
-                what,
-                msg.reason or "no reason given",
-            )
+        rid = self.options.robot_id
+        for line in counted_lines(heard, self._estop_lines):
+            log.warning("robot %d: %s", rid, line)
+        now_ns = time.monotonic_ns()
+        if not heard.changed:
+            # A repeat still wants its confirmation (`fleet estop` waits for the status), at
+            # most one per _CONFIRM_EVERY_NS however many come.
+            if (
+                heard in (Heard.HELD, Heard.IDLE)
+                and now_ns - self._confirmed_ns >= _CONFIRM_EVERY_NS
+            ):
+                self._confirmed_ns = now_ns
+                self._publish_status(now_ns)
+            return
+        log.warning("robot %d: e-stop %s (%s)", rid, heard.word, msg.reason or "no reason given")
         # On disk before the confirmation: an e-stop the operator saw confirmed survives a
         # crash right after (the robot stopped above already; only the status waits the fsyncs).
-        if changed:
-            self._persist_latch()
+        self._persist_latch()
         # The status is the confirmation `fleet estop` waits for: send it now, not in 0.5 s.
-        self._publish_status(time.monotonic_ns())
+        self._confirmed_ns = now_ns
+        self._publish_status(now_ns)
 
     def _on_pose_command(self, cmd: PoseCommand, key: str) -> None:
         """An operator's word on the pose (``fleet pose``): confirm keeps the belief, set
@@ -791,7 +820,7 @@ class Agent:
             )
 
     def _on_latch_query(self, query: zenoh.Query) -> None:
-        latch = self.latch.message(time.monotonic_ns())
+        latch = self.latch.message(time.time_ns())
         query.reply(keys.estop_latch(self.options.fleet), encode(latch))
 
     # ------------------------------------------------------------------ goals and failover
@@ -815,34 +844,81 @@ class Agent:
             config=o.config,
             link_delay_ns=o.link_delay_ns,
             goal=None if held is None else (held.x_m, held.y_m),
+            seal=self.seal,
         )
 
     def _fetch_goals(self) -> None:
-        """Ask the fleet for the goals it holds (the master's, kept by every agent): a
-        restarted agent gets its robot's agreed goal back."""
+        """Ask the fleet for the goals it holds: each agent answers its own robot's (the
+        master's or its own, signed by the setter). A restarted agent gets its robot's agreed
+        goal back from the others' (goal style, eq. 2: :meth:`FleetSpec.goals_from_held`),
+        trusting no answer that does not verify and no centre a majority does not give."""
         o = self.options
         try:
-            goals = query_typed(
+            answers = query_typed(
                 self._session, keys.all_robots(o.fleet, "goal"), Goal, 1.0, self._goal_drops.drop
             )
         except BusError as exc:
             log.warning("robot %d: goals not fetched: %s", o.robot_id, exc)
             return
-        for goal, key in goals:
-            self.goals.recall(goal, key)
+        who = f"robot {o.robot_id}"
+        for goal in trusted_answers(answers, self.seal, self._goal_drops.drop, who).values():
+            self.goals.recall(goal)
         own = self.goals.get(o.robot_id)
-        if own is not None:
+        if own is None:
+            self._derive_own_goal()
+        else:
+            setter = self.seal.setter(own)
             log.warning(
-                "robot %d: the fleet holds its goal (%.3f, %.3f): kept",
+                "robot %d: the fleet holds its goal (%.3f, %.3f): kept (%s)",
                 o.robot_id,
                 own.x_m,
                 own.y_m,
+                "as heard" if setter is None else f"set by {setter.role} {setter.name!r}",
             )
 
+    def _derive_own_goal(self) -> None:
+        """This robot's goal from the others' agreed centre, if they agree (goal style)."""
+        o = self.options
+        held = {rid: g for rid, g in self.goals.held().items() if rid != o.robot_id}
+        spec = fleet_spec(o.config.load_scenario(), style=o.config.consensus)
+        if spec.style != "goal" or o.robot_id not in spec.ids or not held:
+            return
+        found = spec.goals_from_held({rid: (g.x_m, g.y_m) for rid, g in held.items()})
+        if found is None:
+            log.warning(
+                "robot %d: the fleet's goals %s give no centre a majority agrees on: "
+                "waiting for the setter's goal or agreeing anew",
+                o.robot_id,
+                sorted(held),
+            )
+            return
+        goals, votes = found
+        x_m, y_m = goals[o.robot_id]
+        sample = next(iter(held.values()))
+        self.goals.recall(
+            Goal(
+                robot_id=o.robot_id,
+                x_m=x_m,
+                y_m=y_m,
+                tolerance_m=sample.tolerance_m,
+                source=sample.source,
+            )
+        )
+        log.warning(
+            "robot %d: the fleet holds its goal (%.3f, %.3f): kept (the centre %d of %d "
+            "robots' goals give)",
+            o.robot_id,
+            x_m,
+            y_m,
+            votes,
+            len(held),
+        )
+
     def _on_goal_query(self, query: zenoh.Query) -> None:
-        """Answer for every goal this agent holds that the query's key expression matches."""
-        for key, goal in self.goals.matching(query.key_expr):
-            query.reply(key, encode(goal))
+        """Answer with this robot's own goal (its setter's), if the query covers it."""
+        found = self.goals.answer(query.key_expr)
+        if found is not None:
+            query.reply(found[0], encode(found[1]))
 
     def _on_stand_down(self, notice: MasterStandDown, _key: str) -> None:
         self.watch.on_stand_down()

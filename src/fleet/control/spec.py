@@ -14,7 +14,7 @@ Units: m, rad, s.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,6 +31,12 @@ __all__ = [
     "fleet_spec",
     "sonar_fresh",
 ]
+
+
+def _xy(v: np.ndarray) -> tuple[float, float]:
+    """A 2-vector (m) as a pair of floats."""
+    return float(v[0]), float(v[1])
+
 
 # A disc not read for this long (three 8-disc sweeps) is not trusted: the robot is held still.
 STALE_SONAR_S = 1.0
@@ -76,6 +82,36 @@ class FleetSpec:
         return {
             self.ids[j]: w for j, w in in_neighbours(self.adjacency, self.index(robot_id)).items()
         }
+
+    def goals_from_held(
+        self, held_m: Mapping[int, tuple[float, float]], agree_m: float = 0.01
+    ) -> tuple[dict[int, tuple[float, float]], int] | None:
+        """Every robot's goal from the goals ``held_m`` of some of them (robot id -> goal, m),
+        with the number of held goals that agree; None when no strict majority of them agree.
+
+        Goal style, eq. (2): every goal is the common centre plus the robot's offset,
+        ``g_i = c + δ_i``, so each held goal gives the centre ``c = g_j - δ_j``. The centre
+        that more than half of the held goals give (within ``agree_m``) is the fleet's; each
+        of those goals is kept as held, and every other robot (none held, or held one the
+        majority outvotes) gets ``c + δ_k``.
+        """
+        centres = {
+            rid: np.asarray(xy, dtype=float) - self.offsets_m[self.index(rid)]
+            for rid, xy in held_m.items()
+            if rid in self.ids
+        }
+        best, agreeing = None, ()
+        for c in centres.values():
+            near = tuple(r for r, other in centres.items() if np.hypot(*(other - c)) <= agree_m)
+            if len(near) > len(agreeing):
+                best, agreeing = c, near
+        if best is None or 2 * len(agreeing) <= len(centres):
+            return None
+        goals = {
+            rid: held_m[rid] if rid in agreeing else _xy(best + self.offsets_m[k])
+            for k, rid in enumerate(self.ids)
+        }
+        return goals, len(agreeing)
 
     def goals_from(self, positions_m: Sequence[Sequence[float]]) -> np.ndarray:
         """Closed-form goals (N, 2) of eq. (2) from the robots' positions, in scenario order."""

@@ -18,7 +18,6 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections import Counter
 from dataclasses import dataclass, field
 
 import zenoh
@@ -32,7 +31,8 @@ from fleet.bus import (
     subscribe_typed,
 )
 from fleet.control.driver import DriverGroup, GoalUpdate
-from fleet.control.estop_latch import EStopLatch
+from fleet.control.estop_latch import EStopLatch, counted_lines
+from fleet.control.log_throttle import LogThrottle
 from fleet.control.models import RobotLimits, RobotModel
 from fleet.control.spec import fleet_spec
 from fleet.control.values import PoseSample, SonarSample
@@ -52,6 +52,7 @@ from fleet.schemas.messages import (
     decode,
     encode,
 )
+from fleet.security.provenance import OPEN, GoalSeal, trusted_answers
 from fleet.signals import stop_on_signals
 
 __all__ = ["Master", "MasterOptions", "run_master"]
@@ -82,6 +83,8 @@ class MasterOptions:
             (``FleetConfig.failover``); None for Zenoh's default.
         new_goals: goal style: compute goals from the robots' poses even when the agents hold
             agreed goals (by default a starting master adopts those).
+        seal: signs the goals the master sets and checks those the agents answer with
+            (:mod:`fleet.security.provenance`; open without ``[security]``).
     """
 
     fleet: str
@@ -94,6 +97,7 @@ class MasterOptions:
     rate_hz: float = 10.0
     lease_ms: int | None = None
     new_goals: bool = False
+    seal: GoalSeal = OPEN
 
 
 class Master:
@@ -137,6 +141,7 @@ class Master:
         self.commands_sent = 0
         self.cycle_ns: list[int] = []
         self.latch = EStopLatch()  # the fleet's e-stop as this master holds it
+        self._estop_lines = LogThrottle()  # e-stops counted, not acted on: a line a second
 
     def stop(self) -> None:
         """Ask :meth:`run` to return."""
@@ -266,8 +271,12 @@ class Master:
 
     # ------------------------------------------------------------------ e-stop latch
     def _on_estop(self, msg: EStop) -> None:
-        self.latch.hear(msg)
-        log.warning("master: fleet e-stop %s", "ENGAGED" if msg.engaged else "released")
+        """Log the first engage and a release; count the rest, a line a second at most."""
+        heard = self.latch.hear(msg, time.time_ns())
+        for line in counted_lines(heard, self._estop_lines):
+            log.warning("master: %s", line)
+        if heard.changed:
+            log.warning("master: fleet e-stop %s", heard.word)
 
     def _fetch_estop_latch(self) -> None:
         latches = query_typed(
@@ -282,7 +291,7 @@ class Master:
             log.warning("master: the fleet's e-stop is ENGAGED (%s)", engaged.reason)
 
     def _on_latch_query(self, query: zenoh.Query) -> None:
-        latch = self.latch.message(time.monotonic_ns())
+        latch = self.latch.message(time.time_ns())
         query.reply(keys.estop_latch(self.options.fleet), encode(latch))
 
     # ------------------------------------------------------------------ start-up
@@ -316,38 +325,38 @@ class Master:
         self._goals_ready.set()
 
     def _held_goals(self) -> dict[int, tuple[float, float]] | None:
-        """Every robot's goal as the agents hold it, or None unless all robots have one."""
-        found: dict[int, list[tuple[float, float]]] = {}
+        """Every robot's goal as the agents hold it, or None when they give none, or none a
+        majority agrees on.
+
+        Each agent answers for its own robot (:func:`~fleet.security.provenance.one_per_robot`:
+        one answer per robot, checked against its setter's signature); a robot whose agent
+        gave none, or whose goal the others outvote, gets the goal their agreed centre gives
+        (eq. 2, :meth:`~fleet.control.spec.FleetSpec.goals_from_held`)."""
         selector = keys.all_robots(self.options.fleet, "goal")
-        for goal, _key in query_typed(
+        answers = query_typed(
             self.session, selector, Goal, self.options.query_timeout_s, self.drops.drop
-        ):
-            if goal.robot_id in self.spec.ids:
-                found.setdefault(goal.robot_id, []).append((goal.x_m, goal.y_m))
-        missing = [rid for rid in self.spec.ids if rid not in found]
-        if missing:
-            if found:
-                log.warning(
-                    "master: agents hold goals for %s but not %s: computing new goals",
-                    sorted(found),
-                    missing,
-                )
+        )
+        trusted = trusted_answers(answers, self.options.seal, self.drops.drop, "master")
+        held = {rid: (g.x_m, g.y_m) for rid, g in trusted.items() if rid in self.spec.ids}
+        if not held:
             return None
-        goals = {}
-        for rid, answers in found.items():
-            # Every agent answers for every goal it saw; they agree unless one missed an update.
-            # The goal most agents hold (to 1 cm): a goal some agent holds, never a blend.
-            votes = Counter((round(x, 2), round(y, 2)) for x, y in answers)
-            (best, count), *_ = votes.most_common(1)
-            goals[rid] = next(a for a in answers if (round(a[0], 2), round(a[1], 2)) == best)
-            if len(votes) > 1:
-                log.warning(
-                    "master: agents disagree on robot %d's goal %s: using the one %d of %d hold",
-                    rid,
-                    answers,
-                    count,
-                    len(answers),
-                )
+        found = self.spec.goals_from_held(held)
+        if found is None:
+            log.warning(
+                "master: the agents' goals for %s agree on no centre: computing new goals",
+                sorted(held),
+            )
+            return None
+        goals, votes = found
+        others = [rid for rid in self.spec.ids if goals[rid] != held.get(rid)]
+        if others:
+            log.warning(
+                "master: robots %s get the goal the centre %d of %d agents' goals give "
+                "(no agent answered for them, or theirs was outvoted)",
+                others,
+                votes,
+                len(held),
+            )
         return goals
 
     def _publish_goal(self, rid: int, update: GoalUpdate) -> None:
@@ -366,7 +375,7 @@ class Master:
             if self._closing:
                 return
             try:
-                self._goal_pubs[rid].put(goal)
+                self._goal_pubs[rid].put(self.options.seal.sign(goal))
             except zenoh.ZError as exc:
                 log.warning("master: goal of robot %d not sent: %s", rid, exc)
 

@@ -1,14 +1,16 @@
-"""Argument parsing for ``fleet router``, ``fleet keys init|issue`` and ``fleet acl``; the work is
-in :mod:`fleet.bus.router`, :mod:`fleet.security.authority` and :mod:`fleet.security.acl`.
+"""Argument parsing for ``fleet router``, ``fleet keys init|issue|revoke`` and ``fleet acl``; the
+work is in :mod:`fleet.bus.router`, :mod:`fleet.security.gateway`, :mod:`fleet.security.authority`
+and :mod:`fleet.security.acl`.
 
-``fleet router`` lives here rather than in ``fleet.bus`` because, with a ``[security]`` section,
-it needs the access-control list generated from the fleet config, and ``bus`` imports only
-``schemas`` and zenoh. It takes the common options of every subcommand that touches Zenoh
-(:func:`fleet.bus.options.add_common_options`), with a router's meaning: ``--zenoh-listen`` is
-where it listens (default ``tcp/0.0.0.0:7447``), ``--zenoh-connect`` the other routers it
-connects to (a mesh; the config's ``[zenoh] connect`` is where the fleet's clients find this
-router, so the router never connects there), ``--zenoh-mode`` may only say ``router``, and
-``--fleet`` names the fleet whose keys the generated access control covers.
+``fleet router`` lives here rather than in ``fleet.bus`` because, with a ``[security]`` section, it
+needs the access-control list generated from the fleet config and runs the TLS gateway that enforces
+the CRL and the roles (:class:`fleet.security.gateway.Gateway`, the router's front), and ``bus``
+imports only ``schemas`` and zenoh. It takes the common options of every subcommand that touches
+Zenoh (:func:`fleet.bus.options.add_common_options`), with a router's meaning: ``--zenoh-listen`` is
+where it listens (default ``tcp/0.0.0.0:7447``), ``--zenoh-connect`` the other routers it connects
+to (a mesh; the config's ``[zenoh] connect`` is where the fleet's clients find this router, so the
+router never connects there), ``--zenoh-mode`` may only say ``router``, and ``--fleet`` names the
+fleet whose keys the generated access control covers.
 
 ``fleet keys`` and ``fleet acl`` take ``--log-level`` but none of the Zenoh options: they open
 no Zenoh session. ``keys`` writes certificate files into a folder, ``acl`` prints the access
@@ -30,8 +32,10 @@ from fleet.bus.router import DEFAULT_LISTEN, DEFAULT_TLS_LISTEN, router_settings
 from fleet.schemas.config import FleetConfig, load_fleet_config
 from fleet.schemas.security import tls_endpoint
 from fleet.security.acl import access_control, acl_json5
-from fleet.security.authority import ROLES, init_ca, issue
+from fleet.security.authority import ROLES, init_ca, issue, revoke
 from fleet.security.errors import SecurityError
+from fleet.security.gateway import Gateway
+from fleet.security.limits import downsampling
 
 __all__ = ["add_parsers"]
 
@@ -69,7 +73,7 @@ def _cmd_router(args: argparse.Namespace) -> int:
     if tls is not None:
         listen = tuple(tls_endpoint(e) for e in listen)
         connect = tuple(tls_endpoint(e) for e in connect)
-    acl = None
+    acl = limits = None
     if s.config is not None and s.config.security is not None and not args.no_acl:
         if connect:
             # The generated ACL names fleet processes only: another router's traffic (CN
@@ -79,15 +83,22 @@ def _cmd_router(args: argparse.Namespace) -> int:
                 "control grants other routers nothing"
             )
         acl = access_control(_with_fleet(s.config, s.fleet))
+        limits = downsampling(_with_fleet(s.config, s.fleet))  # e-stop engages per session
     # s.zenoh.multicast_scouting: --multicast, else the config's ([security] makes it off).
     settings = router_settings(listen, tls, connect=connect, multicast=s.zenoh.multicast_scouting)
-    return run_router(settings, acl)
+    if tls is None or s.config is None or s.config.security is None:
+        return run_router(settings, acl, downsampling=limits)
+    crl = s.config.security.crl_path(Path(s.config.source_dir))
+    return run_router(settings, acl, downsampling=limits, front=Gateway(settings.listen, tls, crl))
 
 
 def _cmd_keys_init(args: argparse.Namespace) -> int:
     configure_logging(args.log_level)
     path = init_ca(args.dir, fleet=args.fleet)
-    print(f"fleet CA written: {path} and {path.with_suffix('.key')} (keep the key private)")
+    print(
+        f"fleet CA written: {path}, {path.with_suffix('.key')} (keep the key private) and an "
+        f"empty revocation list {path.with_suffix('.crl')}"
+    )
     return 0
 
 
@@ -95,6 +106,18 @@ def _cmd_keys_issue(args: argparse.Namespace) -> int:
     configure_logging(args.log_level)
     done = issue(args.dir, args.role, args.name, hosts=tuple(args.hosts))
     print(f"issued {args.role} certificate CN={done.common_name}: {done.cert}, {done.key}")
+    return 0
+
+
+def _cmd_keys_revoke(args: argparse.Namespace) -> int:
+    configure_logging(args.log_level)
+    done = revoke(args.dir, args.name)
+    moved = ", ".join(p.name for p in done.moved)
+    print(
+        f"revoked {done.name} (serial {done.serial:x}): {done.crl} (CRL number "
+        f"{done.crl_number}) lists {done.listed} revoked; moved aside: {moved}; a running "
+        f"router drops its sessions within about a second"
+    )
     return 0
 
 
@@ -120,8 +143,9 @@ def _add_log_level(p: argparse.ArgumentParser) -> None:
 
 _ROUTER_HELP = {
     "--config": "fleet config: the fleet name and, with a [security] section, TLS only, fleet "
-    "certificates (mTLS) and the generated access control; its [zenoh] connect and listen "
-    "lists are for the fleet's clients and not used here",
+    "certificates (mTLS), the generated access control and a gateway enforcing the CRL "
+    "([security] crl) and roles; its [zenoh] connect and listen lists are for the fleet's "
+    "clients and not used here",
     "--fleet": "fleet name, whose keys fleet/NAME/... the generated access control covers "
     "(default: the config's)",
     "--zenoh-mode": "a router runs in mode router only: any other value is refused",
@@ -145,11 +169,11 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     )
     p.set_defaults(func=_cmd_router)
 
-    p = sub.add_parser("keys", help="the fleet's certificate authority: init, issue")
+    p = sub.add_parser("keys", help="the fleet's certificate authority: init, issue, revoke")
     ks = p.add_subparsers(dest="keys_command", required=True)
     # Nested parsers are the CLI's subcommand class, with no abbreviations: the old --host
     # must not pass as an abbreviation of --hosts.
-    q = ks.add_parser("init", help="create the fleet CA (DIR/ca.crt, DIR/ca.key)")
+    q = ks.add_parser("init", help="create the fleet CA (DIR/ca.crt, DIR/ca.key, DIR/ca.crl)")
     q.add_argument("dir", type=Path, metavar="DIR", help="folder for the CA (made if missing)")
     q.add_argument(
         "--fleet", default="fleet", metavar="NAME", help="fleet name put in the CA's name"
@@ -162,20 +186,28 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     q.add_argument(
         "name",
         metavar="NAME",
-        help="the certificate's common name: router, master, robot-<id>, operator, "
-        "sim (the names [security] expects by default), or another operator's",
+        help="the certificate's common name, which must fit the role: robot-<id> for a "
+        "robot; master, router, sim or NAME-<suffix> for those; an operator's any other name",
     )
     q.add_argument(
         "--hosts",
         type=comma_list(),
         default=(),
         metavar="HOST,...",
-        help="host names or IP addresses the process is reached at, put in the certificate "
-        "(a router's: those clients connect to, e.g. 10.0.0.5,robot1.lab; localhost and "
-        "127.0.0.1 are always added for a router)",
+        help="router only: host names or IP addresses clients connect to, put in its "
+        "certificate (e.g. 10.0.0.5,robot1.lab; localhost and 127.0.0.1 are always added)",
     )
     _add_log_level(q)
     q.set_defaults(func=_cmd_keys_issue)
+    q = ks.add_parser(
+        "revoke",
+        help="revoke DIR/NAME.crt: its serial goes into DIR/ca.crl, which the router enforces; "
+        "the files are moved aside so NAME can be issued again",
+    )
+    q.add_argument("dir", type=Path, metavar="DIR", help="the CA's folder (fleet keys init)")
+    q.add_argument("name", metavar="NAME", help="the certificate's common name, e.g. robot-2")
+    _add_log_level(q)
+    q.set_defaults(func=_cmd_keys_revoke)
 
     p = sub.add_parser("acl", help="print the router's access control (JSON5) for a fleet config")
     p.add_argument(

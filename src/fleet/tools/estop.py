@@ -80,13 +80,15 @@ def estop_payload(engaged: bool, stamp_ns: int, reason: str = "") -> bytes:
 
 
 def put_estop(session: zenoh.Session, fleet: str, engaged: bool, reason: str = "") -> None:
-    """Put one EStop(``engaged``) now: express, real-time priority, never dropped.
+    """Put one EStop(``engaged``) now: express, real-time priority, never dropped. Stamped with
+    this host's wall clock: a release clears the engages stamped before it
+    (:mod:`fleet.control.estop_latch`).
 
     Engage and release have keys of their own (access control lets operators alone release).
     """
     session.put(
         keys.estop(fleet) if engaged else keys.estop_release(fleet),
-        estop_payload(engaged, time.monotonic_ns(), reason),
+        estop_payload(engaged, time.time_ns(), reason),
         express=True,
         congestion_control=zenoh.CongestionControl.BLOCK,
         priority=zenoh.Priority.REAL_TIME,
@@ -219,6 +221,13 @@ def _cmd_estop(args: argparse.Namespace) -> int:
             result = estop_confirmed(
                 session, fleet, engaged, reason=args.reason, confirm_s=args.confirm_s, stop=stop
             )
+    if not result.confirmed and not stop.is_set():
+        # No robot confirmed: say only that, and why (never "released ... []" first).
+        print(
+            f"fleet estop: {_unconfirmed(settings, result, engaged, fleet, args.confirm_s)}",
+            file=sys.stderr,
+        )
+        return 1
     what = "ENGAGED" if engaged else "released"
     print(
         f"e-stop {what} for fleet {fleet}: confirmed by robots {list(result.confirmed)} "
@@ -237,6 +246,53 @@ def _cmd_estop(args: argparse.Namespace) -> int:
         )
         return 1
     return 0
+
+
+def _unconfirmed(
+    settings: PlainZenoh | ZenohSettings,
+    result: EstopResult,
+    engaged: bool,
+    fleet: str,
+    confirm_s: float,
+) -> str:
+    """What a stop or release no live robot confirmed means: a release from a certificate that
+    is not an operator's was DENIED (the router drops it); anything else is NOT CONFIRMED, with
+    what was seen (the message went out; what it did is unknown)."""
+    cert = settings.tls.cert if settings.tls is not None else None
+    role = _certificate_role(cert) if cert is not None else None
+    if not engaged and role is not None and role != _CERT_NAME:
+        return (
+            f"release DENIED for fleet {fleet}: {cert} is a {role} certificate, and the router "
+            "takes a release from an operator certificate only (--config with the operator's "
+            "[security])"
+        )
+    what = "e-stop" if engaged else "release"
+    seen = (
+        "no live agent answered"
+        if not result.alive
+        else f"no live robot of {list(result.alive)} confirmed it within {confirm_s:g} s"
+    )
+    hint = (
+        "robots may still be moving (a clock far behind the last releaser's? try again)"
+        if engaged
+        else "an engage still arriving, such as a flood, would hold them; try again"
+    )
+    return f"{what} NOT CONFIRMED for fleet {fleet}: {seen}: {hint}"
+
+
+def _certificate_role(path: str) -> str | None:
+    """The role (OU) a fleet certificate names, or None when it cannot be read (the session
+    was opened with it, so that is rare; the message then omits the role)."""
+    from cryptography import x509
+    from cryptography.x509.oid import NameOID
+
+    try:
+        with open(path, "rb") as f:
+            cert = x509.load_pem_x509_certificate(f.read())
+    except (OSError, ValueError):
+        return None
+    units = cert.subject.get_attributes_for_oid(NameOID.ORGANIZATIONAL_UNIT_NAME)
+    return str(units[0].value) if units else None
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
