@@ -128,7 +128,8 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
     from fleet.bench.cli import add_bench_parsers
 
     bench = sub.add_parser(
-        "bench", help="benchmarks: controller, sim, latency, nav, faults, soak, record, estop, tls, ros2"
+        "bench",
+        help="benchmarks: controller, sim, latency, nav, faults, soak, record, estop, tls, ros2",
     )
     add_bench_parsers(bench.add_subparsers(dest="bench", required=True))
 
