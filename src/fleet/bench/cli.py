@@ -29,6 +29,7 @@ BENCHES: tuple[tuple[str, str, str], ...] = (
         "fleet.bench.tls",
         "secured router: put-to-subscriber latency, direct TLS vs its gateway",
     ),
+    ("ros2", "fleet.bench.ros2", "fleet ros2: latency it adds, pose to ROS 2, vs plain Zenoh"),
 )
 
 
