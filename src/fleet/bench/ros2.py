@@ -501,7 +501,9 @@ def build_parser() -> argparse.ArgumentParser:
         "the SingleThreadedExecutor",
     )
     p.add_argument("--inside", action="store_true", help=argparse.SUPPRESS)
-    p.add_argument("--floor-publisher", type=int, default=0, help=argparse.SUPPRESS)
+    p.add_argument(
+        "--floor-publisher", type=integer(ge=0, le=100_000), default=0, help=argparse.SUPPRESS
+    )
     add_output_options(p, out_default=DEFAULT_OUT, out_help="results folder")
     return p
 
