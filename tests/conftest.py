@@ -51,6 +51,8 @@ _SHARED_SETUP = (
     "tests/observe/test_run_record.py",
     "tests/bench/test_controller.py",
     "tests/security/test_attacks.py",
+    "tests/security/test_flood.py",
+    "tests/security/test_goal_lies.py",
 )
 
 
