@@ -225,3 +225,23 @@ def test_a_client_certificate_cannot_overwrite_the_inner_hops_own_files(tmp_path
         assert router.read_bytes() == before
     finally:
         hop.close()
+
+
+def test_a_failed_handshake_is_refused_and_logged(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    import socket
+
+    from fleet.security.gateway import Gateway
+
+    certs = make_certs(tmp_path / "certs")
+    port = free_port()
+    gateway = Gateway((f"tls/127.0.0.1:{port}",), tls_of(certs, "router"), certs / "ca.crl")
+    with caplog.at_level(logging.WARNING, "fleet.security.gateway"), gateway:
+        for _ in range(3):  # plain bytes where a TLS ClientHello belongs
+            with socket.create_connection(("127.0.0.1", port), timeout=5.0) as sock:
+                sock.sendall(b"GET / HTTP/1.0\r\n\r\n")
+                sock.settimeout(5.0)
+                assert sock.recv(100) == b""  # closed by the gateway
+        assert wait_for(lambda: "TLS handshake failed" in caplog.text, 5.0)
+    assert "refused a client (127.0.0.1): TLS handshake failed" in caplog.text

@@ -139,7 +139,7 @@ def test_a_revoked_certificate_gets_no_session_and_its_successor_does(secured: S
         assert _refused(s, old)
         assert heard.count == 0
     assert wait_for(lambda: "is revoked" in s.router_log(), 5.0), s.router_log()
-    assert "refused a client: certificate 'robot-2' (serial " in s.router_log()
+    assert "refused a client ('robot-2'): certificate 'robot-2' (serial " in s.router_log()
     issue(s.certs, "robot", "robot-2")  # its successor, with a new serial
     assert _delivers(s, tls_of(s.certs, "robot-2"), 2), s.router_log()
 

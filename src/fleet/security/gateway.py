@@ -70,6 +70,8 @@ CRL_POLL_S = 1.0
 _HANDSHAKE_S = 5.0
 # Bytes read at once from either side of a piped connection.
 _CHUNK_BYTES = 65536
+# Connections in TLS handshake or piped at once, at most.
+_MAX_CLIENTS = 512
 # How long a closing pipe waits for its last bytes to go out (s).
 _FLUSH_S = 1.0
 # How long stopping waits for the gateway's thread (s).
@@ -327,6 +329,7 @@ class Gateway:
         self._inner: InnerHop | None = None
         self._throttle = LogThrottle()
         self._pipes: set[_Pipe] = set()
+        self._clients = 0  # connections in handshake or piped (the loop's thread only)
         self._loop: asyncio.AbstractEventLoop | None = None
         self._stopping: asyncio.Event | None = None
         self._ready = threading.Event()
@@ -378,15 +381,7 @@ class Gateway:
         servers: list[asyncio.Server] = []
         try:
             for host, port in self._addresses:
-                servers.append(
-                    await asyncio.start_server(
-                        self._serve,
-                        host,
-                        port,
-                        ssl=self._context,
-                        ssl_handshake_timeout=_HANDSHAKE_S,
-                    )
-                )
+                servers.append(await asyncio.start_server(self._accept, host, port))
         except OSError as exc:
             self._failure = f"the router's gateway cannot listen on {list(self.listen)}: {exc}"
         self._ready.set()
@@ -429,10 +424,35 @@ class Gateway:
         log.error("gateway: %s: %r", context.get("message"), context.get("exception"))
 
     def _refuse(self, peer: Peer, why: str) -> None:
-        count = self._throttle.hit(repr(peer.common_name))
+        self._refuse_line(repr(peer.common_name), why)
+
+    async def _accept(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        """A new TCP connection: at most _MAX_CLIENTS in handshake or piped at once (a flood of
+        connections must not take the process's file descriptors, Zenoh's included); the TLS
+        handshake here, so that a failed one is logged (throttled per address)."""
+        address = str((writer.get_extra_info("peername") or ("?",))[0])
+        if self._clients >= _MAX_CLIENTS:
+            self._refuse_line(address, f"{self._clients} clients at once already")
+            writer.transport.abort()
+            return
+        self._clients += 1
+        try:
+            try:
+                await writer.start_tls(self._context, ssl_handshake_timeout=_HANDSHAKE_S)
+            except OSError as exc:  # ssl.SSLError and TimeoutError are OSErrors
+                self._refuse_line(address, f"TLS handshake failed: {exc}")
+                writer.transport.abort()
+                return
+            await self._serve(reader, writer)
+        finally:
+            self._clients -= 1
+
+    def _refuse_line(self, who: str, why: str) -> None:
+        """One refusal, logged at most once a second per ``who`` with the count since."""
+        count = self._throttle.hit(who)
         if count is not None:
             more = f" ({count} attempts since the last such line)" if count > 1 else ""
-            log.warning("refused a client: %s%s", why, more)
+            log.warning("refused a client (%s): %s%s", who, why, more)
 
     async def _serve(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         ssl_object = writer.get_extra_info("ssl_object")
