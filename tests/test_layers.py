@@ -146,7 +146,9 @@ def test_only_the_cli_imports_the_ros2_bridge() -> None:
         f"{path.relative_to(SRC.parent)}:{line}: imports {module}"
         for path in product
         for line, module in _imports(path)
-        if module.split(".")[0] in ("rclpy", "fleet.ros2") or module.startswith("fleet.ros2.")
+        if module.split(".")[0] == "rclpy"
+        or module == "fleet.ros2"
+        or module.startswith("fleet.ros2.")
     ]
     assert not problems, "\n".join(problems)
 

@@ -385,7 +385,7 @@ def secure(out: Path) -> dict[str, Any]:
         pubs["operator"].publish(Bool(data=True))
         engaged = wait_for(lambda: fleet.all_estopped(True, ids), 5.0)
         pubs["sim"].publish(Bool(data=False))
-        denied = wait_for(lambda: "DENIED" in procs.log("bridge-sim"), 10.0)
+        denied = wait_for(lambda: "release NOT CONFIRMED" in procs.log("bridge-sim"), 10.0)
         after_ns = time.monotonic_ns()
         wait_for(lambda: fleet.statuses_after(after_ns, ids), 5.0)
         still = fleet.all_estopped(True, ids)

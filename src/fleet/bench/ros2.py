@@ -140,8 +140,11 @@ def run_in_loopback(
     )
     try:
         out, err = proc.communicate(timeout=timeout_s)
-    except subprocess.TimeoutExpired:
-        os.killpg(proc.pid, signal.SIGKILL)
+    except BaseException:
+        # A timeout, Ctrl-C or a test's timeout: the namespaced group is in its own session
+        # and never saw the signal, so it is killed here, whole.
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
         proc.communicate(timeout=10)
         raise
     return subprocess.CompletedProcess(cmd, proc.returncode, out, err)

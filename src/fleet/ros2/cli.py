@@ -58,11 +58,11 @@ def _robot_ids(args: argparse.Namespace, s: CommonSetup) -> tuple[int, ...]:
 def _cmd_ros2(args: argparse.Namespace) -> int:
     with stop_on_signals() as stop:
         configure_logging(args.log_level)
-        node = _node_module()
         s = common_setup(args, _CERT_NAME)
         robot_ids = _robot_ids(args, s)
         for rid in robot_ids:
             namespace_for(args.namespace, rid)  # a bad template fails here, before ROS 2 starts
+        node = _node_module()  # bad options are said first, with or without the extra
         hand_length_m = (
             s.config.load_scenario().hand_length_m
             if s.config is not None

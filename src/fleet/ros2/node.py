@@ -51,7 +51,7 @@ from fleet.ros2 import convert
 from fleet.ros2.convert import WORLD_FRAME, RobotFrames
 from fleet.schemas import keys
 from fleet.schemas.messages import Goal, Pose, RobotStatus, SonarScan
-from fleet.tools.estop import estop_confirmed
+from fleet.tools.estop import estop_confirmed, put_estop
 from fleet.tools.ops import teleop_command, teleop_publisher, teleop_sender
 
 __all__ = ["ESTOP_TOPIC", "MARKERS_TOPIC", "Bridge", "BridgeOptions", "qos_profiles", "serve"]
@@ -59,6 +59,8 @@ __all__ = ["ESTOP_TOPIC", "MARKERS_TOPIC", "Bridge", "BridgeOptions", "qos_profi
 log = logging.getLogger("fleet.ros2")
 
 ESTOP_TOPIC = "/fleet/estop"
+# Every bridge's node name starts so (``fleet_ros2_<pid>``): its /fleet/estop is a report.
+BRIDGE_NODE_PREFIX = "fleet_ros2_"
 MARKERS_TOPIC = "/fleet/markers"
 _NS = 1_000_000_000
 # A status older than this (s; agents publish at 2 Hz) no longer counts for /fleet/estop.
@@ -71,16 +73,21 @@ _SPIN_S = 0.1
 
 @dataclass(frozen=True)
 class _Qos:
+    """The bridge's QoS profiles (:func:`qos_profiles`)."""
+
     sensor: QoSProfile
     latched: QoSProfile
     command: QoSProfile
+    teleop: QoSProfile
 
 
 def qos_profiles() -> _Qos:
     """Sensor data: best effort, keep last 1. Latched state (``/fleet/estop``, goals): reliable,
     transient local, depth 1, so a late subscriber gets the current value. Commands taken in
     (``cmd_vel``, ``/fleet/estop``): reliable, volatile, depth 10, which matches any publisher's
-    durability and never acts on a value latched before the bridge started."""
+    durability and never acts on a value latched before the bridge started. Teleop taken in
+    (``cmd_vel``): best effort, keep last 1, which matches reliable and best-effort publishers
+    alike and never forwards a backlog of old commands as fresh ones."""
     return _Qos(
         sensor=QoSProfile(
             history=HistoryPolicy.KEEP_LAST,
@@ -98,6 +105,12 @@ def qos_profiles() -> _Qos:
             history=HistoryPolicy.KEEP_LAST,
             depth=10,
             reliability=ReliabilityPolicy.RELIABLE,
+            durability=DurabilityPolicy.VOLATILE,
+        ),
+        teleop=QoSProfile(
+            history=HistoryPolicy.KEEP_LAST,
+            depth=1,
+            reliability=ReliabilityPolicy.BEST_EFFORT,
             durability=DurabilityPolicy.VOLATILE,
         ),
     )
@@ -183,15 +196,24 @@ class Bridge:
         qos = qos_profiles()
         self._estop_pub = node.create_publisher(Bool, ESTOP_TOPIC, qos.latched)
         self._estop_state: bool | None = None
-        self._own_estop_gid = self._publisher_gid(ESTOP_TOPIC)
+        # GIDs of every fleet bridge's /fleet/estop publisher: their reports of the latch are
+        # no requests (one bridge's "not engaged" must not release what another engaged).
+        self._bridge_gids: set[bytes] = set()
+        # Serialises an engage's put with a release's check-and-put: a release queued before
+        # an engage is never put after it.
+        self._order = threading.Lock()
+        self._requests = 0  # e-stop requests heard (the executor thread only, under _order)
+        self._engaged_at = 0  # the request number of the newest engage
         self._markers_pub = node.create_publisher(MarkerArray, MARKERS_TOPIC, qos.latched)
         for rid, robot in self._robots.items():
             node.create_subscription(
-                Twist, f"{robot.frames.namespace}/RosAria/cmd_vel", self._on_twist(rid), qos.command
+                Twist, f"{robot.frames.namespace}/RosAria/cmd_vel", self._on_twist(rid), qos.teleop
             )
         node.create_subscription(Bool, ESTOP_TOPIC, self._on_estop_msg, qos.command)
         node.create_timer(1.0 / options.markers_hz, self._publish_markers)
-        self._estop_requests: queue.Queue[bool | None] = queue.Queue(maxsize=_ESTOP_QUEUE)
+        self._estop_requests: queue.Queue[tuple[bool, int] | None] = queue.Queue(
+            maxsize=_ESTOP_QUEUE
+        )
         self._worker = threading.Thread(target=self._estop_worker, name="ros2-estop", daemon=True)
         self._worker.start()
         self._subs = self._subscribe_fleet()
@@ -211,13 +233,15 @@ class Bridge:
             ),
         ]
 
-    def _publisher_gid(self, topic: str) -> bytes:
-        """This node's publisher's GID on ``topic`` (to tell its own samples from others')."""
-        name, ns = self._node.get_name(), self._node.get_namespace()
-        for info in self._node.get_publishers_info_by_topic(topic):
-            if info.node_name == name and info.node_namespace == ns:
-                return bytes(info.endpoint_gid)
-        return b""
+    def _is_bridge(self, gid: bytes) -> bool:
+        """Whether ``gid`` is a fleet bridge's /fleet/estop publisher (this one's or another's);
+        the graph is asked again for a GID not seen yet."""
+        if gid in self._bridge_gids:
+            return True
+        for info in self._node.get_publishers_info_by_topic(ESTOP_TOPIC):
+            if info.node_name.startswith(BRIDGE_NODE_PREFIX):
+                self._bridge_gids.add(bytes(info.endpoint_gid)[:16])
+        return gid in self._bridge_gids
 
     # --- fleet -> ROS 2 (Zenoh callback threads) ---------------------------------------------
 
@@ -349,48 +373,82 @@ class Bridge:
         return forward
 
     def _on_estop_msg(self, msg: Bool, info: MessageInfo) -> None:
-        if not self._own_estop_gid:
-            self._own_estop_gid = self._publisher_gid(ESTOP_TOPIC)
+        """A ROS 2 node's request: an engage is put at once (never behind a release); a release
+        is queued for the worker, which puts it only if no engage came after it."""
         gid = info["publisher_gid"]
-        if gid is not None and bytes(gid["data"])[:16] == self._own_estop_gid[:16]:
-            return  # the bridge's own report of the fleet's latch, not a request
+        if gid is None or self._is_bridge(bytes(gid["data"])[:16]):
+            return  # a bridge's report of the fleet's latch (or no sender): not a request
+        engaged = bool(msg.data)
+        with self._order:
+            self._requests += 1
+            number = self._requests
+            if engaged:
+                self._engaged_at = number
+                put_estop(self._session, self._options.fleet, True, "ros2")
         try:
-            self._estop_requests.put_nowait(bool(msg.data))
+            self._estop_requests.put_nowait((engaged, number))
         except queue.Full:
-            log.warning("e-stop requests pile up: %s dropped", "engage" if msg.data else "release")
+            what = "engage (put, not confirmed)" if engaged else "release"
+            log.warning("e-stop requests pile up: %s dropped", what)
 
     def _estop_worker(self) -> None:
-        while True:
-            engaged = self._estop_requests.get()
-            if engaged is None:
-                return
-            confirm_s = 1.0 if engaged else self._options.release_confirm_s
-            result = estop_confirmed(
-                self._session, self._options.fleet, engaged, reason="ros2", confirm_s=confirm_s
+        """Confirms engages and puts releases, in order; an error is logged, never fatal (every
+        later request still needs it)."""
+        while (request := self._estop_requests.get()) is not None:
+            try:
+                self._estop_request(*request)
+            except Exception:  # the worker must outlive any one request's failure
+                log.exception("e-stop request from ROS 2 failed")
+
+    def _estop_request(self, engaged: bool, number: int) -> None:
+        fleet = self._options.fleet
+        if not engaged:
+            with self._order:
+                if self._engaged_at > number:
+                    log.warning("e-stop release from ROS 2 not sent: an engage came after it")
+                    return
+                put_estop(self._session, fleet, False, "ros2")
+        confirm_s = 1.0 if engaged else self._options.release_confirm_s
+        result = estop_confirmed(
+            self._session, fleet, engaged, reason="ros2", confirm_s=confirm_s, put=engaged
+        )
+        if not engaged and (result.missing or not result.alive):
+            who = (
+                f"robots {list(result.missing)} did not confirm"
+                if result.missing
+                else "no live robot confirmed"
             )
-            if not engaged and (result.missing or not result.alive):
-                who = (
-                    f"robots {list(result.missing)} did not confirm"
-                    if result.missing
-                    else "no live robot confirmed"
-                )
-                log.warning(
-                    "e-stop release DENIED: %s within %g s (does this bridge's certificate "
-                    "carry the operator's rights?)",
-                    who,
-                    confirm_s,
-                )
-            elif result.missing:
-                log.warning("e-stop engage: robots %s did not confirm", list(result.missing))
-            else:
-                what = "ENGAGED" if engaged else "released"
-                log.info("e-stop %s from ROS 2: robots %s", what, list(result.confirmed))
+            log.warning(
+                "e-stop release NOT CONFIRMED: %s within %g s (does this bridge's certificate "
+                "carry the operator's rights?)",
+                who,
+                confirm_s,
+            )
+        elif result.missing:
+            log.warning("e-stop engage: robots %s did not confirm", list(result.missing))
+        else:
+            what = "ENGAGED" if engaged else "released"
+            log.info("e-stop %s from ROS 2: robots %s", what, list(result.confirmed))
 
     def close(self) -> None:
-        """Stop listening to the fleet and end the e-stop worker (after its current request)."""
+        """Stop listening to the fleet, stop every robot this bridge drove by teleop (a zero
+        command, as ``fleet drive`` ends), and end the e-stop worker (after its current
+        request)."""
         for sub in self._subs:
             sub.undeclare()
-        for robot in self._robots.values():
+        for rid, robot in self._robots.items():
+            if robot.teleop_seq:
+                robot.teleop_seq += 1
+                robot.teleop.put(
+                    teleop_command(
+                        rid,
+                        0.0,
+                        0.0,
+                        robot.teleop_seq,
+                        sender=self._sender,
+                        valid_s=self._options.teleop_valid_s,
+                    )
+                )
             robot.teleop.undeclare()
         self._estop_requests.put(None)
         self._worker.join(timeout=2.0 * self._options.release_confirm_s + 2.0)
@@ -422,7 +480,7 @@ def serve(settings: SessionSettings, options: BridgeOptions, stop: threading.Eve
     context = Context()
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
     try:
-        node = rclpy.node.Node(f"fleet_ros2_{os.getpid()}", context=context)
+        node = rclpy.node.Node(f"{BRIDGE_NODE_PREFIX}{os.getpid()}", context=context)
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
         with open_session(settings, stop=stop) as session:

@@ -118,9 +118,12 @@ def estop_confirmed(
     confirm_s: float = 1.0,
     alive_wait_s: float = 1.0,
     stop: threading.Event | None = None,
+    put: bool = True,
 ) -> EstopResult:
     """Engage (or release) the e-stop at once, then collect, within ``confirm_s`` (s) of the
-    put, the live robots whose status shows ``estopped == engaged``.
+    put, the live robots whose status shows ``estopped == engaged``. ``put=False``: the caller
+    has just put it (``fleet ros2`` orders a release behind later engages itself); only the
+    confirmation, and an engage's repeats.
 
     The first put goes out before anything else; statuses are listened to from just before it
     (an agent confirms at once). An engage is put twice more 50 ms apart, and twice 0.1 s apart
@@ -133,7 +136,8 @@ def estop_confirmed(
     watch = StatusWatch(session, fleet)
     try:
         sent_ns = time.monotonic_ns()
-        put_estop(session, fleet, engaged, reason)
+        if put:
+            put_estop(session, fleet, engaged, reason)
         alive = alive_robots(session, fleet, alive_wait_s, stop=stop)
         if engaged:
             _repeat(session, fleet, engaged, reason, _CONFIRM_REPEATS, stop)
