@@ -269,6 +269,9 @@ def stream(out: Path) -> dict[str, Any]:
 
 
 def main() -> int:
+    from fleet.bench.ros2 import require_loopback_only
+
+    require_loopback_only()  # never a ROS 2 participant outside the test's namespace
     mode, out = sys.argv[1], Path(sys.argv[2])
     out.mkdir(parents=True, exist_ok=True)
     with stop_on_signals():

@@ -5,6 +5,8 @@ from __future__ import annotations
 import subprocess
 import sys
 
+import pytest
+
 # Runs fleet.cli.main with rclpy unimportable (None in sys.modules: import raises ImportError).
 _WITHOUT_RCLPY = (
     "import sys; sys.modules['rclpy'] = None; from fleet.cli import main; "
@@ -51,3 +53,13 @@ def test_bad_namespace_and_no_robots_are_one_line_errors() -> None:
         assert done.stderr.startswith("fleet ros2: ")
         assert text in done.stderr
         assert len(done.stderr.splitlines()) == 1
+
+
+def test_the_bench_refuses_ros2_outside_a_loopback_only_namespace() -> None:
+    from fleet.bench.errors import BenchError
+    from fleet.bench.ros2 import main
+
+    # This test process has more than loopback (or no LOCALHOST range): the internal flags
+    # that would start a ROS 2 participant here are refused.
+    with pytest.raises(BenchError, match=r"loopback-only|LOCALHOST"):
+        main(["--inside", "--robots", "1", "--duration-s", "1"])

@@ -29,6 +29,7 @@ import os
 import platform
 import shutil
 import signal
+import socket
 import subprocess
 import sys
 import tempfile
@@ -519,9 +520,32 @@ def _inside(args: argparse.Namespace) -> int:
     return 0
 
 
+def require_loopback_only() -> None:
+    """Refuse to start ROS 2 here unless this is a namespace with loopback alone and DDS kept
+    to this host (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``): no DDS packet may leave.
+
+    Raises:
+        BenchError: another interface is up here, or discovery is not kept local.
+    """
+    try:
+        # This namespace's interfaces (sysfs would show the one it was mounted in).
+        interfaces = sorted(name for _index, name in socket.if_nameindex())
+    except OSError as exc:
+        raise BenchError(f"cannot list the network interfaces: {exc}") from None
+    if interfaces != ["lo"]:
+        raise BenchError(
+            f"ROS 2 runs only in a loopback-only namespace (interfaces here: {interfaces}); "
+            "run `fleet bench ros2` without the internal flags"
+        )
+    if os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE") != "LOCALHOST":
+        raise BenchError("ROS 2 runs only with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST")
+
+
 def main(argv: list[str] | None = None) -> int:
     """``fleet bench ros2``: re-runs itself (``--inside``) in a loopback-only namespace."""
     args = build_parser().parse_args(argv)
+    if args.floor_publisher or args.inside:
+        require_loopback_only()
     if args.floor_publisher:
         return _floor_publisher(args)
     if args.inside:
