@@ -23,7 +23,7 @@ from fleet.schemas.config import ZenohSettings
 from fleet.schemas.messages import Pose, RobotStatus, SimTruth
 from fleet.schemas.security import TlsFiles
 from fleet.security.authority import init_ca, issue
-from testkit import fleet_argv, stop_processes
+from testkit import fleet_argv, stop_processes, wait_for
 
 TWO_ROBOTS = """
 name = "secure-two"
@@ -131,6 +131,35 @@ class Procs:
 
     def stop_all(self, timeout_s: float = 8.0) -> None:
         stop_processes([proc for _n, proc, _l in reversed(self.started)], timeout_s)
+
+
+def agent_cmd(config: Path, rid: int) -> list[str]:
+    """argv of robot ``rid``'s agent of the fleet ``config`` (no pose file)."""
+    return fleet_cmd("agent", "--config", str(config), "--robot", str(rid), "--no-pose-file")
+
+
+def start_fleet(
+    procs: Procs,
+    config: Path,
+    endpoint: str,
+    scenario: Path,
+    base: int,
+    robot_ids: tuple[int, ...],
+    *,
+    master: bool = False,
+) -> None:
+    """Start a secured fleet's processes, in order: the router on ``endpoint`` (waited for
+    until it listens), the simulator of ``scenario`` with ports from ``base``, an agent per
+    robot of ``robot_ids`` and, with ``master``, the master."""
+    cfg = ("--config", str(config))
+    router = procs.start("router", fleet_cmd("router", *cfg, "--zenoh-listen", endpoint))
+    assert wait_for(lambda: "listening on" in procs.log("router"), 20.0), procs.logs()
+    assert router.poll() is None
+    procs.start("sim", fleet_cmd("sim", str(scenario), *cfg, "--port-base", str(base)))
+    for rid in robot_ids:
+        procs.start(f"agent{rid}", agent_cmd(config, rid))
+    if master:
+        procs.start("master", fleet_cmd("master", *cfg))
 
 
 class Observer:

@@ -26,6 +26,7 @@ from securekit import (
     client,
     fleet_cmd,
     make_certs,
+    start_fleet,
     tls_of,
     write_config,
 )
@@ -70,22 +71,7 @@ def secure_fleet(tmp_path_factory: pytest.TempPathFactory) -> Iterator[SecureFle
     operator = None
     observer = None
     try:
-        router = procs.start(
-            "router", fleet_cmd("router", "--config", str(config), "--zenoh-listen", endpoint)
-        )
-        assert wait_for(lambda: "listening on" in procs.log("router"), 20.0), procs.logs()
-        assert router.poll() is None
-        procs.start(
-            "sim",
-            fleet_cmd(
-                "sim", str(root / "two.toml"), "--config", str(config), "--port-base", str(base)
-            ),
-        )
-        for rid in (1, 2):
-            procs.start(
-                f"agent{rid}",
-                fleet_cmd("agent", "--config", str(config), "--robot", str(rid), "--no-pose-file"),
-            )
+        start_fleet(procs, config, endpoint, root / "two.toml", base, (1, 2))
         operator = open_session(client(endpoint, tls_of(certs, "operator")), retry=False)
         observer = Observer(operator, fleet)
         up = wait_for(

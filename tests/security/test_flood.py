@@ -25,7 +25,16 @@ from pathlib import Path
 
 import pytest
 import zenoh
-from securekit import Observer, Procs, client, fleet_cmd, make_certs, tls_of, write_config
+from securekit import (
+    Observer,
+    Procs,
+    client,
+    fleet_cmd,
+    make_certs,
+    start_fleet,
+    tls_of,
+    write_config,
+)
 
 from fleet.bus import free_port, free_port_block, open_session
 from fleet.schemas import keys
@@ -120,23 +129,7 @@ def fleet3(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Fleet]:
     procs = Procs(tmp_path)
     operator = observer = None
     try:
-        procs.start(
-            "router", fleet_cmd("router", "--config", str(config), "--zenoh-listen", endpoint)
-        )
-        assert wait_for(lambda: "listening on" in procs.log("router"), 20.0), procs.logs()
-        sim = (
-            "sim",
-            str(tmp_path / "three.toml"),
-            "--config",
-            str(config),
-            "--port-base",
-            str(base),
-        )
-        procs.start("sim", fleet_cmd(*sim))
-        for rid in (1, 2, 3):
-            agent = ("agent", "--config", str(config), "--robot", str(rid), "--no-pose-file")
-            procs.start(f"agent{rid}", fleet_cmd(*agent))
-        procs.start("master", fleet_cmd("master", "--config", str(config)))
+        start_fleet(procs, config, endpoint, tmp_path / "three.toml", base, (1, 2, 3), master=True)
         operator = open_session(client(endpoint, tls_of(certs, "operator")), retry=False)
         observer = Observer(operator, fleet)
         up = wait_for(

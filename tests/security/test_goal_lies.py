@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
-from securekit import Observer, Procs, client, fleet_cmd, make_certs, tls_of
+from securekit import Observer, Procs, agent_cmd, client, fleet_cmd, make_certs, start_fleet, tls_of
 from securekit import write_config as secure_config
 
 from fleet.bus import free_port, free_port_block, open_session
@@ -63,10 +63,6 @@ class GoalFleet:
     goals: dict[int, tuple[float, float]]
 
 
-def _agent(gf_config: Path, rid: int) -> list[str]:
-    return fleet_cmd("agent", "--config", str(gf_config), "--robot", str(rid), "--no-pose-file")
-
-
 def _held(observer: Observer, rid: int) -> tuple[float, float] | None:
     st = observer.latest_status(rid)
     return (st.goal_x_m, st.goal_y_m) if st is not None and st.has_goal else None
@@ -86,15 +82,7 @@ def goal_fleet(tmp_path_factory: pytest.TempPathFactory) -> Iterator[GoalFleet]:
     procs = Procs(root)
     operator = observer = None
     try:
-        procs.start(
-            "router", fleet_cmd("router", "--config", str(config), "--zenoh-listen", endpoint)
-        )
-        assert wait_for(lambda: "listening on" in procs.log("router"), 20.0), procs.logs()
-        sim = ["sim", str(root / "two.toml"), "--config", str(config), "--port-base", str(base)]
-        procs.start("sim", fleet_cmd(*sim))
-        for rid in (1, 2):
-            procs.start(f"agent{rid}", _agent(config, rid))
-        procs.start("master", fleet_cmd("master", "--config", str(config)))
+        start_fleet(procs, config, endpoint, root / "two.toml", base, (1, 2), master=True)
         operator = open_session(client(endpoint, tls_of(certs, "operator")), retry=False)
         observer = Observer(operator, fleet)
         # Both at their goals: from here on, a robot that moves was misled.
@@ -220,7 +208,7 @@ def test_a_restarted_agent_takes_the_true_goal_not_the_lies(goal_fleet: GoalFlee
     _stop(gf, "agent1")
     xy0 = gf.observer.true_xy(1)
     queries0 = liar.queries
-    gf.procs.start("agent1b", _agent(gf.config, 1))
+    gf.procs.start("agent1b", agent_cmd(gf.config, 1))
     assert wait_for(lambda: "the fleet holds its goal" in gf.procs.log("agent1b"), 40.0), (
         gf.procs.logs()
     )

@@ -83,36 +83,26 @@ class _Qos:
 
 def qos_profiles() -> _Qos:
     """Sensor data: best effort, keep last 1. Latched state (``/fleet/estop``, goals): reliable,
-    transient local, depth 1, so a late subscriber gets the current value. Commands taken in
-    (``cmd_vel``, ``/fleet/estop``): reliable, volatile, depth 10, which matches any publisher's
+    transient local, depth 1, so a late subscriber gets the current value. E-stop requests
+    taken in (``/fleet/estop``): reliable, volatile, depth 10, which matches any publisher's
     durability and never acts on a value latched before the bridge started. Teleop taken in
     (``cmd_vel``): best effort, keep last 1, which matches reliable and best-effort publishers
     alike and never forwards a backlog of old commands as fresh ones."""
+    best_effort, reliable = ReliabilityPolicy.BEST_EFFORT, ReliabilityPolicy.RELIABLE
+    volatile, latched = DurabilityPolicy.VOLATILE, DurabilityPolicy.TRANSIENT_LOCAL
     return _Qos(
-        sensor=QoSProfile(
-            history=HistoryPolicy.KEEP_LAST,
-            depth=1,
-            reliability=ReliabilityPolicy.BEST_EFFORT,
-            durability=DurabilityPolicy.VOLATILE,
-        ),
-        latched=QoSProfile(
-            history=HistoryPolicy.KEEP_LAST,
-            depth=1,
-            reliability=ReliabilityPolicy.RELIABLE,
-            durability=DurabilityPolicy.TRANSIENT_LOCAL,
-        ),
-        command=QoSProfile(
-            history=HistoryPolicy.KEEP_LAST,
-            depth=10,
-            reliability=ReliabilityPolicy.RELIABLE,
-            durability=DurabilityPolicy.VOLATILE,
-        ),
-        teleop=QoSProfile(
-            history=HistoryPolicy.KEEP_LAST,
-            depth=1,
-            reliability=ReliabilityPolicy.BEST_EFFORT,
-            durability=DurabilityPolicy.VOLATILE,
-        ),
+        sensor=_keep_last(1, best_effort, volatile),
+        latched=_keep_last(1, reliable, latched),
+        command=_keep_last(10, reliable, volatile),
+        teleop=_keep_last(1, best_effort, volatile),
+    )
+
+
+def _keep_last(
+    depth: int, reliability: ReliabilityPolicy, durability: DurabilityPolicy
+) -> QoSProfile:
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=reliability, durability=durability
     )
 
 
