@@ -35,6 +35,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "security"))  # sec
 
 from geometry_msgs.msg import PointStamped, Twist
 from nav_msgs.msg import Odometry
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import PointCloud2, Range
 from std_msgs.msg import Bool, String
 from visualization_msgs.msg import MarkerArray
@@ -48,7 +49,7 @@ from fleet.signals import stop_on_signals
 from testkit import fleet_argv, stop_processes, wait_for
 
 _ROBOTS = (1, 2, 3)
-_WINDOW_S = 4.0
+_WINDOW_S = 5.0
 
 
 class Procs:
@@ -119,6 +120,11 @@ class FleetSide:
         with self._lock:
             self.truth = msg
 
+    def sim_time_ns(self) -> int | None:
+        """The simulator's time in its newest truth message."""
+        with self._lock:
+            return self.truth.sim_time_ns if self.truth else None
+
     def all_estopped(self, engaged: bool, ids: tuple[int, ...]) -> bool:
         with self._lock:
             return all(rid in self.status and self.status[rid].estopped == engaged for rid in ids)
@@ -163,28 +169,43 @@ def _match(ros: list[Odometry], fleet: list[Pose]) -> tuple[int, float]:
 def _collect(ros: RosSide) -> tuple[dict[int, list[Odometry]], dict[int, list[PointCloud2]]]:
     odom: dict[int, list[Odometry]] = defaultdict(list)
     sonar: dict[int, list[PointCloud2]] = defaultdict(list)
+    # Best effort as the bridge publishes, but deep: a stall of this test's own (Python) executor
+    # on a loaded box must delay messages here, not overwrite them before they are counted.
+    deep = QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT)
     for rid in _ROBOTS:
-        ros.subscribe(Odometry, f"/robot{rid}/RosAria/pose", odom[rid].append)
-        ros.subscribe(PointCloud2, f"/robot{rid}/RosAria/sonar", sonar[rid].append)
+        ros.subscribe(Odometry, f"/robot{rid}/RosAria/pose", odom[rid].append, deep)
+        ros.subscribe(PointCloud2, f"/robot{rid}/RosAria/sonar", sonar[rid].append, deep)
     return odom, sonar
 
 
 def _stream_checks(ros: RosSide, fleet: FleetSide) -> dict[str, Any]:
     odom, sonar = _collect(ros)
-    started = wait_for(lambda: all(odom[r] and sonar[r] for r in _ROBOTS), 60.0)
-    if not started:
+    # Past the start-up transient (processes still importing, discovery): a second of stream.
+    started = wait_for(lambda: all(len(odom[r]) >= 10 and sonar[r] for r in _ROBOTS), 60.0)
+    if not started or fleet.sim_time_ns() is None:
         return {"started": False}
-    counts0 = {r: (len(odom[r]), len(sonar[r])) for r in _ROBOTS}
-    t0 = time.monotonic()
+
+    def counts() -> dict[int, tuple[int, int, int]]:
+        return {r: (len(odom[r]), len(sonar[r]), len(fleet.poses[r])) for r in _ROBOTS}
+
+    # Rates on the robots' clock (the simulator's time, from its truth), not the wall clock: a
+    # loaded box slows the simulated world and with it the 10 Hz of every robot's SIPs.
+    counts0, sim0 = counts(), fleet.sim_time_ns() or 0
     time.sleep(_WINDOW_S)  # a fixed measuring window, not a wait for a condition
-    dt = time.monotonic() - t0
-    out: dict[str, Any] = {"started": True, "robots": {}}
+    counts1, sim1 = counts(), fleet.sim_time_ns() or 0
+    dt_s = (sim1 - sim0) / 1e9
+    out: dict[str, Any] = {"started": True, "window_sim_s": dt_s, "robots": {}}
     for r in _ROBOTS:
         got = list(odom[r])
+        # A message can reach ROS 2 before this process's own Zenoh subscriber has it: wait
+        # (bounded) until the fleet side holds every pose the ROS side has.
+        wait_for(lambda got=got, r=r: _match(got, list(fleet.poses[r]))[0] == len(got), 5.0)
         matched, worst = _match(got, list(fleet.poses[r]))
+        rates = [(c1 - c0) / dt_s for c0, c1 in zip(counts0[r], counts1[r], strict=True)]
         out["robots"][str(r)] = {
-            "odom_hz": (len(got) - counts0[r][0]) / dt,
-            "sonar_hz": (len(sonar[r]) - counts0[r][1]) / dt,
+            "odom_hz": rates[0],
+            "sonar_hz": rates[1],
+            "fleet_hz": rates[2],
             "odom": len(got),
             "matched": matched,
             "worst": worst,

@@ -39,7 +39,8 @@ def test_case3_odometry_sonar_and_estop_reach_ros2(tmp_path: Path) -> None:
     result = _harness("stream", tmp_path, domain_id=61)
     assert result["started"], result
     for rid, robot in result["robots"].items():
-        # Every robot's Odometry and sonar at >= 9 Hz (the agents publish at 10 Hz).
+        # Every robot's Odometry and sonar at >= 9 Hz of the robots' clock (the agents publish
+        # one of each per 100 ms SIP).
         assert robot["odom_hz"] >= 9.0, (rid, robot)
         assert robot["sonar_hz"] >= 9.0, (rid, robot)
         # Every odometry message is one of the fleet's own poses, field for field.
