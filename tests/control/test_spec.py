@@ -28,7 +28,7 @@ def test_control_reads_a_scenario_through_its_protocol_only():
         for r in scenario.robots
     )
     fields = {"graph": scenario.graph, "adjacency": None, "goal_tolerance_m": 0.1}
-    plain = SimpleNamespace(robots=robots, consensus="goal", hand_length_m=0.3, **fields)
+    plain = SimpleNamespace(robots=robots, consensus="goal", hand_length_m=0.3, models=(), **fields)
     spec, same = fleet_spec(scenario), fleet_spec(plain)
     assert same.ids == spec.ids
     assert same.models == spec.models

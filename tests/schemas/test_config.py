@@ -1,5 +1,6 @@
 """Scenario and fleet files: built-ins load; bad files name the file, the field and the reason."""
 
+import math
 from pathlib import Path
 
 import pytest
@@ -221,3 +222,23 @@ def test_bad_pose_from_sim_names_file_field_reason(tmp_path, edit, field, reason
     text = str(info.value)
     assert text.startswith(f"{path}: {field}: "), text
     assert reason in text
+
+
+def test_a_scenario_defines_a_robot_model_that_is_not_a_pioneer() -> None:
+    from fleet.control.spec import fleet_spec
+
+    root = Path(__file__).resolve().parents[2]
+    scenario = load_scenario(str(root / "deploy" / "turtlebot3.toml"), root)
+    burger = fleet_spec(scenario).models[1]
+    assert (burger.name, burger.n_sonars, burger.max_v_m_s) == ("turtlebot3-burger", 8, 0.22)
+    assert burger.sonar_heading_rad[2] == pytest.approx(math.pi / 2)
+    text = (root / "deploy" / "turtlebot3.toml").read_text(encoding="utf-8")
+    cases = (
+        (text.replace('model = "turtlebot3-burger"', 'model = "roomba"'), "unknown model 'roomba'"),
+        (text.replace('name = "turtlebot3-burger"', 'name = "p3dx"'), "is a built-in model"),
+        (text.replace("sonar_min_m = 0.12", "sonar_min_m = 4.0"), "must be below sonar_max_m"),
+        (text.replace("max_v_m_s = 0.22", "max_v_m_s = -1"), "max_v_m_s"),
+    )
+    for bad, reason in cases:
+        with pytest.raises(SchemaError, match=reason):
+            parse_scenario(bad, "tb.toml")

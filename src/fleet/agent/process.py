@@ -45,7 +45,7 @@ import logging
 import threading
 import time
 from collections.abc import Callable
-from typing import Any, Literal, cast
+from typing import Any
 
 import numpy as np
 import zenoh
@@ -106,7 +106,6 @@ log = logging.getLogger(__name__)
 _CONFIRM_EVERY_NS = 100_000_000
 
 _NS = 1_000_000_000
-_SonarModel = Literal["p3dx", "p3at"]  # SonarScan.model
 # SonarScan forbids inf: a disc never read is reported with this age (s), as the schema says.
 NEVER_READ_AGE_S = 1e9
 _READ_SLICE_S = 0.2
@@ -498,7 +497,7 @@ class Agent:
             seq=self._seq,
             stamp_ns=stamp,
             # 16 discs once a rear ring reports; a model's name is one the schema knows.
-            model=cast(_SonarModel, self._client.model.name),
+            model=self._client.model.name,
             # Python floats straight from numpy (tolist), not one float() per disc.
             ranges_m=tuple(ranges[:32].tolist()),
             ages_s=_finite_ages(self._client.sonar_ages_s(stamp)[:32]),

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from fleet.control.errors import ControlError
+from fleet.control.scenario import ModelView
 
 __all__ = [
     "MODELS",
@@ -26,6 +27,7 @@ __all__ = [
     "RobotLimits",
     "RobotModel",
     "get_model",
+    "model_from",
     "with_discs",
 ]
 
@@ -171,22 +173,56 @@ MODELS: dict[str, RobotModel] = {"p3dx": P3DX, "p3at": P3AT}
 _WITH_REAR: dict[str, RobotModel] = {"p3dx": P3DX, "p3at": P3AT_REAR}
 
 
-def get_model(name: str, *, rear_ring: bool = False) -> RobotModel:
-    """The model for an ARCOS subclass name; "-sh" variants share their base model.
+def model_from(spec: ModelView) -> RobotModel:
+    """The :class:`RobotModel` of a model a scenario defines (``[[models]]``): its limits,
+    footprint and range sensors as discs."""
+    xy = np.array([[d.x_m, d.y_m] for d in spec.discs], dtype=float)
+    heading = np.radians(np.array([d.heading_deg for d in spec.discs], dtype=float))
+    xy.setflags(write=False)
+    heading.setflags(write=False)
+    return RobotModel(
+        name=spec.name,
+        max_v_m_s=spec.max_v_m_s,
+        max_omega_rad_s=spec.max_omega_rad_s,
+        max_accel_m_s2=spec.max_accel_m_s2,
+        max_decel_m_s2=spec.max_decel_m_s2,
+        max_alpha_rad_s2=spec.max_alpha_rad_s2,
+        length_m=spec.length_m,
+        width_m=spec.width_m,
+        sonar_xy_m=xy,
+        sonar_heading_rad=heading,
+        sonar_min_m=spec.sonar_min_m,
+        sonar_max_m=spec.sonar_max_m,
+        sonar_beam_rad=math.radians(spec.sonar_beam_deg),
+    )
+
+
+def get_model(
+    name: str, *, rear_ring: bool = False, defined: tuple[ModelView, ...] = ()
+) -> RobotModel:
+    """The model for an ARCOS subclass name ("-sh" variants share their base model), or for
+    one of the models a scenario ``defined`` (``Scenario.models``: robots that are not
+    Pioneers).
 
     Args:
-        name: "p3dx", "p3at" (any case, optional "-sh").
+        name: "p3dx", "p3at" (any case, optional "-sh"), or a defined model's name.
         rear_ring: the robot carries the rear sonar ring: the P3-AT then has 16 discs
-            (:data:`P3AT_REAR`); the P3-DX always has its 16.
+            (:data:`P3AT_REAR`); the P3-DX always has its 16. A defined model has the
+            discs it defines.
+        defined: the scenario's own models.
 
     Raises:
         ControlError: the name is not a known model.
     """
     base = name.lower().removesuffix("-sh")
-    try:
-        return (_WITH_REAR if rear_ring else MODELS)[base]
-    except KeyError:
-        raise ControlError(f"unknown robot model {name!r}; known: {sorted(MODELS)}") from None
+    builtin = (_WITH_REAR if rear_ring else MODELS).get(base)
+    if builtin is not None:
+        return builtin
+    for spec in defined:
+        if spec.name == name.lower():
+            return model_from(spec)
+    known = [*sorted(MODELS), *(s.name for s in defined)]
+    raise ControlError(f"unknown robot model {name!r}; known: {known}")
 
 
 def with_discs(model: RobotModel, n_discs: int) -> RobotModel | None:

@@ -10,7 +10,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Protocol
 
-__all__ = ["RobotView", "ScenarioView"]
+__all__ = ["DiscView", "ModelView", "RobotView", "ScenarioView"]
 
 
 class RobotView(Protocol):
@@ -30,6 +30,59 @@ class RobotView(Protocol):
 
     @property
     def offset_m(self) -> Sequence[float]: ...
+
+
+class DiscView(Protocol):
+    """One range sensor of a model, as a sonar-like disc: place (m) and heading (deg)."""
+
+    @property
+    def x_m(self) -> float: ...
+
+    @property
+    def y_m(self) -> float: ...
+
+    @property
+    def heading_deg(self) -> float: ...
+
+
+class ModelView(Protocol):
+    """A robot model a scenario defines (not a Pioneer): limits, footprint, range discs."""
+
+    @property
+    def name(self) -> str: ...
+
+    @property
+    def max_v_m_s(self) -> float: ...
+
+    @property
+    def max_omega_rad_s(self) -> float: ...
+
+    @property
+    def max_accel_m_s2(self) -> float: ...
+
+    @property
+    def max_decel_m_s2(self) -> float: ...
+
+    @property
+    def max_alpha_rad_s2(self) -> float: ...
+
+    @property
+    def length_m(self) -> float: ...
+
+    @property
+    def width_m(self) -> float: ...
+
+    @property
+    def discs(self) -> Sequence[DiscView]: ...
+
+    @property
+    def sonar_min_m(self) -> float: ...
+
+    @property
+    def sonar_max_m(self) -> float: ...
+
+    @property
+    def sonar_beam_deg(self) -> float: ...
 
 
 class ScenarioView(Protocol):
@@ -53,3 +106,6 @@ class ScenarioView(Protocol):
 
     @property
     def goal_tolerance_m(self) -> float: ...
+
+    @property
+    def models(self) -> Sequence[ModelView]: ...

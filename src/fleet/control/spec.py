@@ -132,7 +132,10 @@ def fleet_spec(
     matrix = scenario.adjacency if kind == "explicit" else None
     return FleetSpec(
         ids=tuple(r.id for r in robots),
-        models=tuple(get_model(r.model, rear_ring=r.rear_sonar) for r in robots),
+        models=tuple(
+            get_model(r.model, rear_ring=r.rear_sonar, defined=tuple(scenario.models))
+            for r in robots
+        ),
         offsets_m=np.array([r.offset_m for r in robots], dtype=float),
         adjacency=adjacency(kind, len(robots), matrix),
         style=style or scenario.consensus,

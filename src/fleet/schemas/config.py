@@ -11,6 +11,7 @@ whole at load time; the Laplacian algebra itself lives in ``fleet.control.graph`
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from importlib import resources
 from pathlib import Path
@@ -82,6 +83,53 @@ def _pair(name: str) -> BeforeValidator:
 Vec = tuple[float, float]  # (x, y)
 
 
+MODEL_NAME = r"^[a-z][a-z0-9_\-]{0,31}$"
+
+
+class DiscSpec(_Strict):
+    """One sonar disc of a robot model: its place in the robot frame (m, x forward, y left) and
+    its heading (deg, counter-clockwise from forward)."""
+
+    x_m: float
+    y_m: float
+    heading_deg: float = Field(ge=-180.0, le=180.0)
+
+
+class ModelSpec(_Strict):
+    """A robot model that is not a Pioneer (``[[models]]`` of a scenario): a differential-drive
+    robot's limits, rectangular footprint (centred on the wheel axis) and range sensors, each
+    reduced to a sonar-like disc (a Range topic, or a laser scan's beams toward its heading).
+    """
+
+    name: str = Field(pattern=MODEL_NAME)
+    max_v_m_s: float = Field(gt=0.0, le=5.0)
+    max_omega_rad_s: float = Field(gt=0.0, le=20.0)
+    max_accel_m_s2: float = Field(gt=0.0, le=10.0)
+    max_decel_m_s2: float = Field(gt=0.0, le=10.0)
+    max_alpha_rad_s2: float = Field(gt=0.0, le=50.0)
+    length_m: float = Field(gt=0.0, le=5.0)
+    width_m: float = Field(gt=0.0, le=5.0)
+    discs: tuple[DiscSpec, ...] = Field(min_length=1, max_length=32)
+    sonar_min_m: float = Field(default=0.1, ge=0.0)
+    sonar_max_m: float = Field(default=5.0, gt=0.0, le=50.0)
+    sonar_beam_deg: float = Field(default=30.0, gt=0.0, le=180.0)
+
+    @field_validator("name")
+    @classmethod
+    def _not_builtin(cls, value: str) -> str:
+        if value.removesuffix("-sh") in KNOWN_MODELS:
+            raise ValueError(f"{value!r} is a built-in model; name yours otherwise")
+        return value
+
+    @model_validator(mode="after")
+    def _range_order(self) -> ModelSpec:
+        if self.sonar_min_m >= self.sonar_max_m:
+            raise _FieldError(
+                "sonar_min_m", f"sonar_min_m {self.sonar_min_m} must be below sonar_max_m"
+            )
+        return self
+
+
 class RobotSpec(_Strict):
     """One robot: id, model, start pose, formation offset δ_i (eq. 2), rear sonar ring."""
 
@@ -95,9 +143,10 @@ class RobotSpec(_Strict):
 
     @field_validator("model")
     @classmethod
-    def _known_model(cls, value: str) -> str:
-        if value.lower().removesuffix("-sh") not in KNOWN_MODELS:
-            raise ValueError(f"unknown model {value!r}; known: {', '.join(KNOWN_MODELS)}")
+    def _model_name(cls, value: str) -> str:
+        # Which names exist is the scenario's to say (the built-ins and its [[models]]).
+        if not re.match(MODEL_NAME, value.lower()):
+            raise ValueError(f"bad model name {value!r}")
         return value.lower()
 
     @property
@@ -215,6 +264,22 @@ class Scenario(_Strict):
     time_limit_s: float = Field(default=120.0, gt=0.0)
     obstacles: Obstacles = Obstacles()
     noise: NoiseConfig = NoiseConfig()
+    models: tuple[ModelSpec, ...] = ()
+
+    @model_validator(mode="after")
+    def _known_models(self) -> Scenario:
+        names = [m.name for m in self.models]
+        dupes = sorted({n for n in names if names.count(n) > 1})
+        if dupes:
+            raise _FieldError("models", f"models defined twice: {dupes}")
+        known = (*KNOWN_MODELS, *names)
+        for k, r in enumerate(self.robots):
+            if r.model.removesuffix("-sh") not in known:
+                raise _FieldError(
+                    f"robots.{k}.model",
+                    f"unknown model {r.model!r}; known: {', '.join(known)}",
+                )
+        return self
 
     @field_validator("robots")
     @classmethod

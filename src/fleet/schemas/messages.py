@@ -74,7 +74,7 @@ class SonarScan(Message):
     robot_id: int = RobotId
     seq: int = Field(ge=0, le=_I64)
     stamp_ns: int = Field(ge=0, le=_I64)
-    model: Literal["p3dx", "p3at"]
+    model: str = Field(pattern=r"^[a-z][a-z0-9_\-]{0,31}$")  # a built-in or a scenario's own
     ranges_m: tuple[Annotated[float, Field(ge=0.0)], ...] = Field(max_length=32)
     # A disc never read has age 1e9 s (msgpack and pydantic forbid inf here).
     ages_s: tuple[Annotated[float, Field(ge=0.0)], ...] = Field(max_length=32)

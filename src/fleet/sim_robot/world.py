@@ -111,7 +111,8 @@ class World:
         self.ids: tuple[int, ...] = scenario.ids
         self._index = {rid: i for i, rid in enumerate(self.ids)}
         self.models: tuple[RobotModel, ...] = tuple(
-            get_model(r.model, rear_ring=r.id in rear_ring) for r in scenario.robots
+            get_model(r.model, rear_ring=r.id in rear_ring, defined=scenario.models)
+            for r in scenario.robots
         )
         obstacles, bodies = Obstacles(scenario.obstacles), Bodies(self.models)
         # Index order of obstacles everywhere: rectangles (boxes, walls), then circles.
