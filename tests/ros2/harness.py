@@ -13,6 +13,14 @@ without ``--allow-teleop``, the bridge, and a ROS 2 ``cmd_vel`` publisher.
 ``python harness.py secure OUT_DIR``: a secured fleet (mutual TLS, the router's access control)
 of two robots, a bridge with the operator certificate on ROS_DOMAIN_ID D and one with the
 simulator's on D + 1, each with its own ROS 2 ``/fleet/estop`` publisher.
+
+``python harness.py link OUT_DIR [MODEL]``: ``fleet sim`` with three robots (deploy/turtlebot3.toml,
+robot 2 of ``MODEL``, p3dx by default), ``ros_robot.py`` on robot 2's port as a ROS 2 robot in
+``/robot2``, agents 1 and 3 on the simulator's ports and agent 2 on ``ros2:/robot2``, the master;
+until every robot reports ``reached``: goal errors from the simulator's truth, contacts.
+
+``python harness.py cmdvel OUT_DIR``: ``fleet sim`` with one robot and ``ros_robot.py`` on it; a
+ROS 2 ``cmd_vel`` publisher drives it, then falls silent (the node's cmd_vel timeout stops it).
 """
 
 from __future__ import annotations
@@ -41,9 +49,15 @@ from std_msgs.msg import Bool, String
 from visualization_msgs.msg import MarkerArray
 
 from fleet.bench.ros2 import RosSide, reliable_qos
-from fleet.bus import DropCounter, free_port, open_session, subscribe_typed
+from fleet.bus import DropCounter, free_port, free_port_block, open_session, subscribe_typed
 from fleet.schemas import keys
-from fleet.schemas.config import ZenohSettings
+from fleet.schemas.config import (
+    Scenario,
+    ZenohSettings,
+    dump_scenario,
+    load_scenario,
+    parse_scenario,
+)
 from fleet.schemas.messages import Pose, RobotStatus, SimTruth
 from fleet.signals import stop_on_signals
 from testkit import fleet_argv, stop_processes, wait_for
@@ -124,6 +138,14 @@ class FleetSide:
         """The simulator's time in its newest truth message."""
         with self._lock:
             return self.truth.sim_time_ns if self.truth else None
+
+    def all_reached(self, ids: tuple[int, ...]) -> bool:
+        with self._lock:
+            return all(rid in self.status and self.status[rid].reached for rid in ids)
+
+    def newest_status(self, rid: int) -> RobotStatus | None:
+        with self._lock:
+            return self.status.get(rid)
 
     def all_estopped(self, engaged: bool, ids: tuple[int, ...]) -> bool:
         with self._lock:
@@ -296,7 +318,8 @@ def main() -> int:
     mode, out = sys.argv[1], Path(sys.argv[2])
     out.mkdir(parents=True, exist_ok=True)
     with stop_on_signals():
-        result = {"stream": stream, "teleop": teleop, "secure": secure}[mode](out)
+        modes = {"stream": stream, "teleop": teleop, "secure": secure, "cmdvel": cmdvel}
+        result = link(out, *sys.argv[3:]) if mode == "link" else modes[mode](out)
     print(json.dumps(result))
     return 0
 
@@ -427,6 +450,206 @@ def secure(out: Path) -> dict[str, Any]:
         "bridge_exits": exits,
         "bridge_sim_log": procs.log("bridge-sim")[-2000:],
     }
+
+
+# --------------------------------------------------------------------------- mode "link"
+
+_REPO = Path(__file__).resolve().parents[2]
+_ROS_ROBOT = Path(__file__).with_name("ros_robot.py")
+_LINKED = 2  # the robot a ros2: link drives
+# A ROS 2 robot lives on the wall clock (its cmd_vel timeout, the link's 10 Hz cmd_vel): the
+# simulated world runs at the same pace.
+_LINK_TIME_SCALE = 1.0
+_REACH_S = 120.0
+
+
+def start_ros_robot(procs: Procs, name: str, port: int, *argv: str) -> subprocess.Popen:
+    """``ros_robot.py --port PORT ARGV`` with its output in ``OUT/<name>.log``, stopped (by PID)
+    with the other processes."""
+    cmd = [sys.executable, str(_ROS_ROBOT), "--port", str(port), *argv]
+    with (procs.out / f"{name}.log").open("wb") as log:
+        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
+    procs.procs.append(proc)
+    return proc
+
+
+def link_scenario(out: Path, model: str) -> Scenario:
+    """deploy/turtlebot3.toml with robot 2 of ``model``, validated and written to
+    ``OUT/scenario.toml``."""
+    base = load_scenario(_REPO / "deploy" / "turtlebot3.toml")
+    robots = tuple(
+        r.model_copy(update={"model": model}) if r.id == _LINKED else r for r in base.robots
+    )
+    text = dump_scenario(base.model_copy(update={"robots": robots}))
+    scenario = parse_scenario(text, f"deploy/turtlebot3.toml with robot {_LINKED} a {model}")
+    (out / "scenario.toml").write_text(text, encoding="utf-8")
+    return scenario
+
+
+def link_config(out: Path, fleet: str, endpoint: str, port_base: int, ids: tuple[int, ...]) -> Path:
+    """The run's fleet.toml: robot 2 on ``ros2:/robot2``, the others on the simulator's ports
+    (robot k's is ``port_base`` + its index); every process a client of ``endpoint``."""
+    lines = [
+        f'fleet = "{fleet}"',
+        f'scenario = "{out / "scenario.toml"}"',
+        'mode = "centralized"',
+        "[zenoh]",
+        'mode = "client"',
+        f'connect = ["{endpoint}"]',
+        "multicast_scouting = false",
+    ]
+    for k, rid in enumerate(ids):
+        link = f"ros2:/robot{rid}" if rid == _LINKED else f"tcp:127.0.0.1:{port_base + k}"
+        lines += ["[[robots]]", f"id = {rid}", f'link = "{link}"']
+    path = out / "fleet.toml"
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return path
+
+
+def _start_link_fleet(
+    procs: Procs, stack: ExitStack, out: Path, scenario: Scenario
+) -> tuple[FleetSide, subprocess.Popen]:
+    """Router, simulator, the ROS 2 robot on robot 2's port, every agent and the master; the
+    run's observer and the ROS 2 robot's process."""
+    ids = scenario.ids
+    endpoint, fleet_name = f"tcp/127.0.0.1:{free_port()}", f"link{os.getpid()}"
+    port_base = free_port_block(len(ids))
+    config = str(link_config(out, fleet_name, endpoint, port_base, ids))
+    procs.start("router", "router", "--zenoh-listen", endpoint)
+    wait_for(lambda: "listening on" in procs.log("router"), 20.0)
+    fleet = FleetSide(stack, endpoint, fleet_name)
+    procs.start(
+        "sim", "sim", str(out / "scenario.toml"), "--port-base", str(port_base),
+        "--fleet", fleet_name, "--zenoh-connect", endpoint,
+        "--time-scale", f"{_LINK_TIME_SCALE:g}",
+    )  # fmt: skip
+    wait_for(lambda: f"robot {ids[-1]} (" in procs.log("sim"), 30.0)  # every port listens
+    ns = f"/robot{_LINKED}"
+    robot = start_ros_robot(procs, "ros_robot", port_base + ids.index(_LINKED), "--ns", ns)
+    for rid in ids:
+        procs.start(
+            f"agent{rid}", "agent", "--config", config, "--robot", str(rid),
+            "--no-pose-from-sim", "--assume-start", "--no-pose-file",
+        )  # fmt: skip
+    rate_hz = f"{10.0 * _LINK_TIME_SCALE:g}"  # one round per SIP, as fleet run does
+    procs.start("master", "master", "--config", config, "--rate-hz", rate_hz)
+    return fleet, robot
+
+
+def _goal_errors(fleet: FleetSide, scenario: Scenario) -> dict[str, Any]:
+    """Per robot: the simulator's true position against the goal its agent holds, and that goal
+    against eq. (2)'s closed form (``testkit.reference_goals``)."""
+    import numpy as np
+
+    from fleet.control.spec import fleet_spec
+    from testkit import reference_goals
+
+    spec = fleet_spec(scenario)
+    starts = np.array([r.start_m for r in scenario.robots], dtype=float)
+    expected = reference_goals(spec.adjacency, starts, spec.offsets_m)
+    truth = fleet.truth
+    true_xy = {r.robot_id: (r.x_m, r.y_m) for r in truth.robots} if truth else {}
+    out: dict[str, Any] = {}
+    for k, rid in enumerate(scenario.ids):
+        status = fleet.newest_status(rid)
+        goal = (status.goal_x_m, status.goal_y_m) if status and status.has_goal else None
+        xy = true_xy.get(rid)
+        out[str(rid)] = {
+            "goal": goal,
+            "true": xy,
+            "goal_error_m": math.dist(xy, goal) if xy and goal else None,
+            "goal_vs_eq2_m": math.dist(goal, expected[k]) if goal else None,
+        }
+    return out
+
+
+def link(out: Path, model: str = "p3dx") -> dict[str, Any]:
+    scenario = link_scenario(out, model)
+    ids = scenario.ids
+    procs = Procs(out)
+    result: dict[str, Any] = {"model": model, "tolerance_m": scenario.goal_tolerance_m}
+    with ExitStack() as stack:
+        stack.callback(procs.close)
+        fleet, robot = _start_link_fleet(procs, stack, out, scenario)
+        result["ros_robot_up"] = bool(wait_for(lambda: "up:" in procs.log("ros_robot"), 30.0))
+        result["linked"] = bool(wait_for(lambda: fleet.all_linked(ids), 60.0))
+        t0, sim0 = time.monotonic(), fleet.sim_time_ns() or 0
+        reached = wait_for(lambda: fleet.all_reached(ids), _REACH_S if result["linked"] else 0.0)
+        result["reach_wall_s"] = time.monotonic() - t0
+        result["reach_sim_s"] = ((fleet.sim_time_ns() or 0) - sim0) / 1e9
+        result["reached"] = {
+            str(rid): bool((s := fleet.newest_status(rid)) and s.reached) for rid in ids
+        }
+        result["all_reached"] = bool(reached)
+        result["robots"] = _goal_errors(fleet, scenario)
+        truth = fleet.truth
+        result["contacts_robot_robot"] = truth.contacts_robot_robot if truth else None
+        result["contacts_robot_obstacle"] = truth.contacts_robot_obstacle if truth else None
+        robot.terminate()
+        result["ros_robot_exit"] = robot.wait(timeout=10.0)
+    result["agent2_log"] = procs.log(f"agent{_LINKED}")[-3000:]
+    result["ros_robot_log"] = procs.log("ros_robot")[-2000:]
+    return result
+
+
+# --------------------------------------------------------------------------- mode "cmdvel"
+
+
+def _drive_for(pub: Any, twist: Twist, duration_s: float) -> None:
+    """Publish ``twist`` at 10 Hz for ``duration_s`` (s)."""
+    t_end = time.monotonic() + duration_s
+
+    def publish() -> bool:
+        pub.publish(twist)
+        return time.monotonic() >= t_end
+
+    wait_for(publish, duration_s + 5.0, poll_s=0.1)
+
+
+def cmdvel(out: Path) -> dict[str, Any]:
+    from simkit import Rig
+
+    procs = Procs(out)
+    result: dict[str, Any] = {}
+    with Rig(out, ()) as rig, ExitStack() as stack:
+        stack.callback(procs.close)
+        wait_for(lambda: "robot 1 (" in rig.log("sim"), 30.0)
+        robot = start_ros_robot(procs, "ros_robot", rig.base, "--ns", "/robot1")
+        ros = RosSide("cmdvel_client")
+        stack.callback(ros.close)
+        odom: list[Odometry] = []
+        ranges: list[Range] = []
+        ros.subscribe(Odometry, "/robot1/odom", odom.append)
+        ros.subscribe(Range, "/robot1/sonar/disc0", ranges.append)
+        pub = ros.node.create_publisher(Twist, "/robot1/cmd_vel", reliable_qos())
+        result["up"] = bool(wait_for(lambda: pub.get_subscription_count() > 0 and odom, 30.0))
+        garbage = Twist()
+        garbage.linear.x = math.nan
+        _drive_for(pub, garbage, 0.5)
+        result["garbage_speed"] = abs(rig.truth().v_m_s) if rig.truth() else None
+        twist = Twist()
+        twist.linear.x = 0.3
+        speeds: list[float] = []
+
+        def drive_and_watch(t_end: float = time.monotonic() + 1.5) -> bool:
+            pub.publish(twist)
+            truth = rig.truth()
+            speeds.append(abs(truth.v_m_s) if truth else 0.0)
+            return time.monotonic() >= t_end
+
+        wait_for(drive_and_watch, 10.0, poll_s=0.1)
+        silent_at = time.monotonic()
+        still = wait_for(lambda: rig.truth() is not None and abs(rig.truth().v_m_s) < 1e-3, 10.0)
+        result["stopped_after_s"] = time.monotonic() - silent_at if still else None
+        result["max_speed_m_s"] = max(speeds, default=0.0)
+        last = odom[-1]
+        result["odom_frames"] = [last.header.frame_id, last.child_frame_id]
+        result["odom_v_m_s"] = max(m.twist.twist.linear.x for m in odom)
+        result["range"] = [ranges[-1].min_range, ranges[-1].max_range] if ranges else None
+        robot.terminate()
+        result["ros_robot_exit"] = robot.wait(timeout=10.0)
+    result["ros_robot_log"] = procs.log("ros_robot")[-2000:]
+    return result
 
 
 if __name__ == "__main__":
