@@ -14,10 +14,11 @@ without ``--allow-teleop``, the bridge, and a ROS 2 ``cmd_vel`` publisher.
 of two robots, a bridge with the operator certificate on ROS_DOMAIN_ID D and one with the
 simulator's on D + 1, each with its own ROS 2 ``/fleet/estop`` publisher.
 
-``python harness.py link OUT_DIR [MODEL]``: ``fleet sim`` with three robots (deploy/turtlebot3.toml,
-robot 2 of ``MODEL``, p3dx by default), ``ros_robot.py`` on robot 2's port as a ROS 2 robot in
-``/robot2``, agents 1 and 3 on the simulator's ports and agent 2 on ``ros2:/robot2``, the master;
-until every robot reports ``reached``: goal errors from the simulator's truth, contacts.
+``python harness.py link OUT_DIR [MODEL [ranges|scan]]``: ``fleet sim`` with three robots
+(deploy/turtlebot3.toml, robot 2 of ``MODEL``, p3dx by default), ``ros_robot.py`` on robot 2's
+port as a ROS 2 robot in ``/robot2`` (a Range a disc, or a LaserScan), agents 1 and 3 on the
+simulator's ports and agent 2 on ``ros2:/robot2``, the master; until every robot reports
+``reached``: goal errors from the simulator's truth, contacts.
 
 ``python harness.py cmdvel OUT_DIR``: ``fleet sim`` with one robot and ``ros_robot.py`` on it; a
 ROS 2 ``cmd_vel`` publisher drives it, then falls silent (the node's cmd_vel timeout stops it).
@@ -507,7 +508,7 @@ def link_config(out: Path, fleet: str, endpoint: str, port_base: int, ids: tuple
 
 
 def _start_link_fleet(
-    procs: Procs, stack: ExitStack, out: Path, scenario: Scenario
+    procs: Procs, stack: ExitStack, out: Path, scenario: Scenario, robot_args: tuple[str, ...]
 ) -> tuple[FleetSide, subprocess.Popen]:
     """Router, simulator, the ROS 2 robot on robot 2's port, every agent and the master; the
     run's observer and the ROS 2 robot's process."""
@@ -525,7 +526,8 @@ def _start_link_fleet(
     )  # fmt: skip
     wait_for(lambda: f"robot {ids[-1]} (" in procs.log("sim"), 30.0)  # every port listens
     ns = f"/robot{_LINKED}"
-    robot = start_ros_robot(procs, "ros_robot", port_base + ids.index(_LINKED), "--ns", ns)
+    port = port_base + ids.index(_LINKED)
+    robot = start_ros_robot(procs, "ros_robot", port, "--ns", ns, *robot_args)
     for rid in ids:
         procs.start(
             f"agent{rid}", "agent", "--config", config, "--robot", str(rid),
@@ -563,16 +565,26 @@ def _goal_errors(fleet: FleetSide, scenario: Scenario) -> dict[str, Any]:
     return out
 
 
-def link(out: Path, model: str = "p3dx") -> dict[str, Any]:
+def link(out: Path, model: str = "p3dx", sensors: str = "ranges") -> dict[str, Any]:
+    """Mode "link": robot 2 of ``model`` a ROS 2 robot with one Range a disc (``sensors``
+    "ranges") or a LaserScan ("scan")."""
+    if sensors not in ("ranges", "scan"):
+        raise ValueError(f"sensors {sensors!r} is neither 'ranges' nor 'scan'")
     scenario = link_scenario(out, model)
     ids = scenario.ids
     procs = Procs(out)
-    result: dict[str, Any] = {"model": model, "tolerance_m": scenario.goal_tolerance_m}
+    result: dict[str, Any] = {
+        "model": model,
+        "sensors": sensors,
+        "tolerance_m": scenario.goal_tolerance_m,
+    }
     with ExitStack() as stack:
         stack.callback(procs.close)
-        fleet, robot = _start_link_fleet(procs, stack, out, scenario)
-        result["ros_robot_up"] = bool(wait_for(lambda: "up:" in procs.log("ros_robot"), 30.0))
+        scan = ("--scan",) if sensors == "scan" else ()
+        fleet, robot = _start_link_fleet(procs, stack, out, scenario, scan)
+        # Time to reach: from every agent's link up (the master's goals come right after).
         result["linked"] = bool(wait_for(lambda: fleet.all_linked(ids), 60.0))
+        result["ros_robot_up"] = "up:" in procs.log("ros_robot")
         t0, sim0 = time.monotonic(), fleet.sim_time_ns() or 0
         reached = wait_for(lambda: fleet.all_reached(ids), _REACH_S if result["linked"] else 0.0)
         result["reach_wall_s"] = time.monotonic() - t0
@@ -581,6 +593,10 @@ def link(out: Path, model: str = "p3dx") -> dict[str, Any]:
             str(rid): bool((s := fleet.newest_status(rid)) and s.reached) for rid in ids
         }
         result["all_reached"] = bool(reached)
+        # Goal errors where the robots come to rest.
+        result["still"] = bool(
+            reached and wait_for(lambda: max(fleet.speeds().values(), default=1.0) < 1e-3, 10.0)
+        )
         result["robots"] = _goal_errors(fleet, scenario)
         truth = fleet.truth
         result["contacts_robot_robot"] = truth.contacts_robot_robot if truth else None

@@ -1,0 +1,74 @@
+"""A ``ros2:`` robot link in a scenario, and the ROS 2 robot node it drives, DDS kept on loopback.
+
+``harness.py link`` runs ``fleet sim`` with three robots; robot 2 is a ROS 2 robot
+(``ros_robot.py``: odometry and ranges from the fleet's own world, ``cmd_vel`` in) that its agent
+drives over ``ros2:/robot2``, robots 1 and 3 are Pioneers on the simulator's ARCOS ports. As in
+test_bridge.py, each harness runs in a network namespace that has only loopback, with discovery
+range LOCALHOST, a fixed ROS_DOMAIN_ID and a loopback-only Fast DDS profile.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from fleet.bench.ros2 import dds_env, loopback_unavailable, run_in_loopback, write_profile
+
+HARNESS = Path(__file__).with_name("harness.py")
+_UNAVAILABLE = loopback_unavailable()
+pytestmark = [
+    pytest.mark.slow,
+    pytest.mark.skipif(_UNAVAILABLE is not None, reason=_UNAVAILABLE or ""),
+]
+
+
+def _harness(
+    tmp_path: Path, domain_id: int, mode: str, *args: str, timeout_s: float
+) -> dict[str, Any]:
+    env = {**os.environ, **dds_env(write_profile(tmp_path), domain_id)}
+    argv = [sys.executable, str(HARNESS), mode, str(tmp_path / "out"), *args]
+    done = run_in_loopback(argv, env, timeout_s=timeout_s)
+    assert done.returncode == 0, done.stderr[-4000:]
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def test_a_ros2_robot_reaches_its_consensus_goal_beside_two_pioneers(tmp_path: Path) -> None:
+    result = _harness(tmp_path, 65, "link", "p3dx", "ranges", timeout_s=240.0)
+    assert result["ros_robot_up"], result["ros_robot_log"]
+    assert result["linked"], result
+    # Robot 2's agent drove it over ROS 2: its link is the ros2: one.
+    assert "link up to ros2:/robot2" in result["agent2_log"], result["agent2_log"]
+    assert result["reached"] == {"1": True, "2": True, "3": True}, result
+    assert result["still"], result
+    assert result["contacts_robot_robot"] == 0, result
+    assert result["contacts_robot_obstacle"] == 0, result
+    for rid, robot in result["robots"].items():
+        # The master's goals are eq. (2)'s, and every robot rests within the scenario's goal
+        # tolerance of its own in the simulator's truth (as tests/runner/test_inproc.py asks).
+        assert robot["goal_vs_eq2_m"] < 0.01, (rid, robot)
+        assert robot["goal_error_m"] <= result["tolerance_m"] + 1e-6, (rid, robot)
+    assert result["ros_robot_exit"] == 143  # SIGTERM: the robot stopped, the link closed
+
+
+def test_the_ros2_robot_stops_when_cmd_vel_stops(tmp_path: Path) -> None:
+    result = _harness(tmp_path, 66, "cmdvel", timeout_s=100.0)
+    assert result["up"], result
+    log = result["ros_robot_log"]
+    # A Twist with a NaN never moves the robot: dropped, logged once.
+    assert result["garbage_speed"] == 0.0, result
+    assert log.count("cmd_vel not finite") == 1, log
+    # 0.3 m/s while cmd_vel comes at 10 Hz; its odometry reaches ROS 2 in frame odom.
+    assert result["max_speed_m_s"] == pytest.approx(0.3, abs=0.01), result
+    assert result["odom_v_m_s"] == pytest.approx(0.3, abs=0.01), result
+    assert result["odom_frames"] == ["odom", "base_link"]
+    assert result["range"] == [pytest.approx(0.1), pytest.approx(5.0)]  # a P3-DX's sonar
+    # Silent cmd_vel: stopped by the 0.5 s timeout (a generous bound on it: 2 s).
+    assert result["stopped_after_s"] is not None, result
+    assert result["stopped_after_s"] < 2.0, result
+    assert "cmd_vel timeout: stopped (1)" in log, log
+    assert result["ros_robot_exit"] == 143
