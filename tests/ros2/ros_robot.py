@@ -63,16 +63,19 @@ def echo_or_inf(range_m: float, model: RobotModel) -> float:
 
 
 def beam_discs(model: RobotModel, n_beams: int = SCAN_BEAMS) -> np.ndarray:
-    """For each of ``n_beams`` beams from -pi, evenly spread, the disc whose heading is nearest."""
+    """(n_beams, K) bool: for each of ``n_beams`` beams from -pi, evenly spread, the discs whose
+    heading is nearest (several where discs share a heading, as a P3-DX's side discs do)."""
     beams = -math.pi + np.arange(n_beams) * (math.tau / n_beams)
     diff = np.remainder(beams[:, None] - model.sonar_heading_rad[None, :] + math.pi, math.tau)
-    return np.argmin(np.abs(diff - math.pi), axis=1)
+    off = np.abs(diff - math.pi)
+    return off <= off.min(axis=1, keepdims=True) + 1e-9
 
 
 def scan_ranges(ranges_m: np.ndarray, discs: np.ndarray, model: RobotModel) -> list[float]:
-    """The LaserScan ranges (m): every beam its nearest disc's reading (+inf without an echo)."""
-    per_disc = [echo_or_inf(float(r), model) for r in ranges_m]
-    return [per_disc[int(k)] for k in discs]
+    """The LaserScan ranges (m): every beam its nearest disc's reading, the nearest echo of
+    discs that share a heading (+inf without an echo)."""
+    per_disc = np.array([echo_or_inf(float(r), model) for r in ranges_m[: discs.shape[1]]])
+    return np.where(discs, per_disc[None, :], math.inf).min(axis=1).tolist()
 
 
 class CmdVelWatch:

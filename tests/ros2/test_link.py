@@ -9,22 +9,29 @@ range LOCALHOST, a fixed ROS_DOMAIN_ID and a loopback-only Fast DDS profile.
 
 from __future__ import annotations
 
+import importlib.util
 import json
+import math
 import os
 import sys
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from fleet.bench.ros2 import dds_env, loopback_unavailable, run_in_loopback, write_profile
+from fleet.control.models import P3DX, RobotModel, get_model
+from fleet.schemas.config import load_scenario
 
 HARNESS = Path(__file__).with_name("harness.py")
+_REPO = Path(__file__).resolve().parents[2]
 _UNAVAILABLE = loopback_unavailable()
-pytestmark = [
-    pytest.mark.slow,
-    pytest.mark.skipif(_UNAVAILABLE is not None, reason=_UNAVAILABLE or ""),
-]
+in_namespace = pytest.mark.skipif(_UNAVAILABLE is not None, reason=_UNAVAILABLE or "")
+needs_rclpy = pytest.mark.skipif(
+    importlib.util.find_spec("rclpy") is None,
+    reason="the ros2 extra is not installed (pip install 'fleet[ros2]')",
+)
 
 
 def _harness(
@@ -37,6 +44,8 @@ def _harness(
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
+@pytest.mark.slow
+@in_namespace
 def test_a_ros2_robot_reaches_its_consensus_goal_beside_two_pioneers(tmp_path: Path) -> None:
     result = _harness(tmp_path, 65, "link", "p3dx", "ranges", timeout_s=240.0)
     assert result["ros_robot_up"], result["ros_robot_log"]
@@ -55,6 +64,8 @@ def test_a_ros2_robot_reaches_its_consensus_goal_beside_two_pioneers(tmp_path: P
     assert result["ros_robot_exit"] == 143  # SIGTERM: the robot stopped, the link closed
 
 
+@pytest.mark.slow
+@in_namespace
 def test_the_ros2_robot_stops_when_cmd_vel_stops(tmp_path: Path) -> None:
     result = _harness(tmp_path, 66, "cmdvel", timeout_s=100.0)
     assert result["up"], result
@@ -72,3 +83,49 @@ def test_the_ros2_robot_stops_when_cmd_vel_stops(tmp_path: Path) -> None:
     assert result["stopped_after_s"] < 2.0, result
     assert "cmd_vel timeout: stopped (1)" in log, log
     assert result["ros_robot_exit"] == 143
+
+
+def _turtlebot() -> RobotModel:
+    scenario = load_scenario(_REPO / "deploy" / "turtlebot3.toml")
+    return get_model("turtlebot3-burger", defined=scenario.models)
+
+
+@needs_rclpy
+def test_every_scan_beam_takes_its_nearest_disc() -> None:
+    import ros_robot  # the node imports rclpy (the ros2 extra)
+
+    inc_deg = 360.0 / ros_robot.SCAN_BEAMS
+    for model in (P3DX, _turtlebot()):
+        discs = ros_robot.beam_discs(model)
+        assert discs.shape == (ros_robot.SCAN_BEAMS, model.n_sonars)
+        assert discs.any(axis=1).all()  # every beam has its disc
+        for k, heading in enumerate(model.sonar_heading_rad):
+            beam = round((math.degrees(heading) + 180.0) / inc_deg) % ros_robot.SCAN_BEAMS
+            assert discs[beam, k], (model.name, k)
+    # A P3-DX's discs 7 and 8 both look right (-90 degrees): that beam has both.
+    assert np.flatnonzero(ros_robot.beam_discs(P3DX)[90]).tolist() == [7, 8]
+    # Eight discs 45 degrees apart: the beam at 22 degrees is disc 0's, at 23 degrees disc 1's,
+    # and the first beam (-180 degrees) disc 4's (180 degrees).
+    discs = ros_robot.beam_discs(_turtlebot())
+    assert discs.sum(axis=1).max() == 1
+    assert [np.flatnonzero(discs[b]).tolist() for b in (180 + 22, 180 + 23, 0)] == [[0], [1], [4]]
+
+
+@needs_rclpy
+def test_a_scan_reports_no_echo_as_inf() -> None:
+    import ros_robot
+
+    model = _turtlebot()
+    ranges_m = np.full(model.n_sonars, model.sonar_max_m)  # ARCOS: no echo reads the maximum
+    ranges_m[0], ranges_m[2] = 1.25, 0.5
+    scan = ros_robot.scan_ranges(ranges_m, ros_robot.beam_discs(model), model)
+    assert len(scan) == ros_robot.SCAN_BEAMS
+    assert scan[180] == 1.25  # straight ahead: disc 0
+    assert scan[180 + 90] == 0.5  # to the left: disc 2
+    assert scan[180 + 45] == math.inf  # disc 1 reads nothing
+    assert sum(math.isfinite(r) for r in scan) == 2 * 45  # two discs, 45 beams each
+    assert ros_robot.echo_or_inf(0.0, model) == math.inf
+    # Discs that share a heading: the beam takes the nearer echo.
+    p3dx = np.full(P3DX.n_sonars, P3DX.sonar_max_m)
+    p3dx[8] = 2.0
+    assert ros_robot.scan_ranges(p3dx, ros_robot.beam_discs(P3DX), P3DX)[90] == 2.0
