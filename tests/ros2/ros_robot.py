@@ -20,6 +20,7 @@ A link that fails or dies is one line on stderr and exit code 1.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import math
 import sys
@@ -200,7 +201,8 @@ def _drive(client: ArcosClient, args: argparse.Namespace, stop: StopEvent) -> No
         finally:
             spinning.set()
             spinner.join(timeout=5.0)
-            client.stop()
+            with contextlib.suppress(AgentError):  # a dead link has nothing left to stop
+                client.stop()
             executor.shutdown()
             node.destroy_node()
     finally:
