@@ -3,8 +3,10 @@
 ``schemas`` <- ``control`` <- {``sim_robot``, ``agent``, ``master``}; ``control`` has no
 middleware (no zenoh, no pyserial); ``sim_robot``, ``agent`` and ``master`` never import one
 another; the operator tools are no part of the agent; no product package imports the
-benchmarks (``fleet.bench``); nothing but the CLI's lazy ``fleet ros2`` registration imports
-the ROS 2 bridge (``fleet.ros2``), and no package but it and the benchmarks imports rclpy.
+benchmarks (``fleet.bench``); nothing but the CLI's lazy ``fleet ros2`` registration and the
+agent's lazy ``ros2:`` link (``fleet.ros2.link``, inside a function of ``agent/transport.py``)
+imports the ROS 2 package (``fleet.ros2``), and no package but it and the benchmarks imports
+rclpy.
 Every import counts, at module level or inside a function.
 """
 
@@ -112,6 +114,22 @@ def _imports(path: Path) -> list[tuple[int, str]]:
     return found
 
 
+# (file, module) imports allowed over FORBIDDEN, and only inside a function (lazily): the
+# agent opens a ROS 2 robot's link only when its config says ``ros2:``.
+LAZY_ALLOWED = {("agent/transport.py", "fleet.ros2.link")}
+
+
+def _lazy_imports(path: Path) -> set[tuple[int, str]]:
+    """(line, module) of the absolute imports inside a function of ``path``."""
+    found = set()
+    for fn in ast.walk(ast.parse(path.read_text(encoding="utf-8"), str(path))):
+        if isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            for node in ast.walk(fn):
+                if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                    found.add((node.lineno, node.module))
+    return found
+
+
 @pytest.mark.parametrize("package", sorted(FORBIDDEN))
 def test_package_imports_point_one_way(package: str) -> None:
     files = sorted((SRC / package).rglob("*.py"))
@@ -121,6 +139,10 @@ def test_package_imports_point_one_way(package: str) -> None:
         for path in files
         for line, module in _imports(path)
         if any(module == bad or module.startswith(bad + ".") for bad in FORBIDDEN[package])
+        and not (
+            (str(path.relative_to(SRC)), module) in LAZY_ALLOWED
+            and (line, module) in _lazy_imports(path)
+        )
     ]
     assert not problems, "\n".join(problems)
 

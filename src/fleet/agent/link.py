@@ -32,8 +32,9 @@ from fleet.agent.errors import AgentError
 from fleet.agent.transport import BaudTransport, Transport
 from fleet.control.errors import ControlError
 from fleet.control.governor import covered_speed_m_s
-from fleet.control.models import RobotLimits, RobotModel, get_model
+from fleet.control.models import RobotLimits, RobotModel, arcos_factors, get_model
 from fleet.control.safety_filter import FootprintFilter
+from fleet.control.scenario import ModelView
 from fleet.schemas import arcos
 from fleet.schemas.arcos import Command, ConversionFactors, Rollover, StreamParser
 from fleet.schemas.errors import SchemaError
@@ -235,6 +236,7 @@ class ArcosClient:
         dead_after_s: float = 2.0,
         refresh_s: float = 0.5,
         switch_baud: int | None = 38400,
+        models: tuple[ModelView, ...] = (),
     ) -> None:
         """Args:
         transport_factory: opens a fresh transport (e.g. ``parse_link(spec).open``).
@@ -244,6 +246,8 @@ class ArcosClient:
         refresh_s: keepalive period (s): motion resent, PULSE when otherwise silent.
         switch_baud: bit rate to move a serial link to with HOSTBAUD after OPEN (bit/s),
             or None to stay at the opening rate.
+        models: the models the scenario defines (``[[models]]``), for a robot that is not a
+            Pioneer and announces one of them in its SYNC2 reply.
         """
         if sync_attempts < 1:
             raise AgentError(f"sync_attempts must be >= 1, got {sync_attempts}")
@@ -258,6 +262,7 @@ class ArcosClient:
         self._dead_after_ns = int(dead_after_s * _NS)
         self._refresh_ns = int(refresh_s * _NS)
         self._switch_baud = switch_baud
+        self._models = models
 
         self._tx_lock = threading.Lock()
         self._transport: Transport | None = None
@@ -575,15 +580,15 @@ class ArcosClient:
 
     def _setup_model(self, name: str, cls: str, sub: str) -> None:
         try:
-            factors = arcos.factors_for(sub)
-            model = get_model(sub.strip())
+            model = get_model(sub.strip(), defined=self._models)
+            factors = arcos_factors(model)
         except (SchemaError, ControlError) as exc:
             raise AgentError(f"{self._name} is a robot this link does not know: {exc}") from exc
         self._robot_name, self._robot_class, self._subclass = name, cls, sub
         self._factors = factors
         self._model = model
         # Every disc the model's geometry can have (a P3-AT's rear ring is optional).
-        self._full_model = get_model(sub.strip(), rear_ring=True)
+        self._full_model = get_model(sub.strip(), rear_ring=True, defined=self._models)
         self._rear_present = model.n_sonars >= self._full_model.n_sonars
         self._config = None
         self._limits = None

@@ -11,8 +11,11 @@ from fleet.agent.errors import AgentError
 from fleet.agent.local import ControllerFactory
 from fleet.agent.pose_anchor import configured_start
 from fleet.agent.safety import Mode
-from fleet.agent.transport import parse_link
-from fleet.schemas.config import FleetConfig, SafetyConfig, ZenohSettings
+from fleet.agent.transport import LinkSpec, parse_link
+from fleet.control.errors import ControlError
+from fleet.control.models import RobotModel, get_model
+from fleet.schemas.config import FleetConfig, ModelSpec, SafetyConfig, ZenohSettings
+from fleet.schemas.errors import SchemaError
 from fleet.schemas.geometry import Pose2D
 
 __all__ = ["AgentOptions", "AgentOverrides", "options_from_config"]
@@ -24,7 +27,11 @@ class AgentOptions:
 
     Attributes:
         robot_id: the robot this agent drives.
-        link: ARCOS link spec, ``tcp:HOST:PORT`` or ``serial:DEVICE[@BAUD]``.
+        link: the robot link spec, ``tcp:HOST:PORT``, ``serial:DEVICE[@BAUD]`` or
+            ``ros2:/NAMESPACE``.
+        models: the robot models the scenario defines (``[[models]]``), for a robot that
+            announces one of them.
+        link_model: a ``ros2:`` robot's model (the scenario's for this robot); None otherwise.
         fleet: fleet name (Zenoh key prefix).
         mode: centralized, sequential or decentralized.
         zenoh: how to join Zenoh.
@@ -89,6 +96,8 @@ class AgentOptions:
     state_write_s: float = 1.0
     pose_from_sim: bool = True
     assume_start: bool = False
+    models: tuple[ModelSpec, ...] = ()
+    link_model: RobotModel | None = field(default=None, compare=False)
 
 
 @dataclass(frozen=True)
@@ -147,7 +156,8 @@ def options_from_config(
                 f"robot {robot_id} is not in fleet {config.fleet!r} (robots {ids}); "
                 "add it to the config or give --link"
             ) from None
-    parse_link(link)  # fail now, naming the spec, rather than on every reconnect
+    spec = parse_link(link)  # fail now, naming the spec, rather than on every reconnect
+    models, link_model = _models(config, robot_id, spec)
     safety = config.safety
     if o.allow_teleop and not safety.allow_teleop:
         safety = safety.model_copy(update={"allow_teleop": True})
@@ -173,4 +183,41 @@ def options_from_config(
             config.pose_from_sim_for(robot_id, link) if o.pose_from_sim is None else o.pose_from_sim
         ),
         assume_start=o.assume_start,
+        models=models,
+        link_model=link_model,
     )
+
+
+def _models(
+    config: FleetConfig, robot_id: int, spec: LinkSpec
+) -> tuple[tuple[ModelSpec, ...], RobotModel | None]:
+    """The scenario's defined models and, for a ``ros2:`` link, the robot's model.
+
+    An ARCOS robot announces its model itself, so a scenario that cannot be loaded only
+    leaves the built-in models; a ROS 2 robot's model must come from the scenario.
+
+    Raises:
+        AgentError: a ``ros2:`` link whose robot's model the scenario does not give.
+    """
+    try:
+        scenario = config.load_scenario()
+    except SchemaError as exc:
+        if spec.kind == "ros2":
+            raise AgentError(
+                f"robot {robot_id}: link {spec} takes the robot's model from the scenario, "
+                f"which cannot be loaded: {exc}"
+            ) from None
+        return (), None
+    if spec.kind != "ros2":
+        return scenario.models, None
+    entry = next((r for r in scenario.robots if r.id == robot_id), None)
+    if entry is None:
+        raise AgentError(
+            f"robot {robot_id}: link {spec} takes the robot's model from the scenario, and "
+            f"scenario {config.scenario!r} has no robot {robot_id}"
+        )
+    try:
+        model = get_model(entry.model, rear_ring=entry.rear_sonar, defined=scenario.models)
+    except ControlError as exc:
+        raise AgentError(f"robot {robot_id}: {exc}") from None
+    return scenario.models, model

@@ -41,6 +41,7 @@ the delay shows in the sense-to-command latency of every command computed off th
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import threading
 import time
@@ -132,7 +133,8 @@ class Agent:
     ) -> None:
         self.options = options
         self._session = session
-        self._client = ArcosClient(parse_link(options.link).open)
+        link = dataclasses.replace(parse_link(options.link), model=options.link_model)
+        self._client = ArcosClient(link.open, models=options.models)
         # Until the robot reports its model, clamp to the P3-DX limits: nothing is sent before
         # the link is up, and connecting sets the real model, which drops any earlier command.
         self.gate = SafetyGate(options.robot_id, P3DX, options.mode, options.safety)

@@ -5,7 +5,10 @@
 ``name`` for messages (:class:`Transport`; a serial port also changes its bit rate,
 :class:`BaudTransport`). :func:`parse_link` turns ``"tcp:HOST:PORT"`` or
 ``"serial:/dev/ttyUSB0[@BAUD]"`` into a :class:`LinkSpec` whose ``open`` is a transport factory
-for :class:`~fleet.agent.link.ArcosClient`. Every failure is an
+for :class:`~fleet.agent.link.ArcosClient`. ``"ros2:/robot1"`` is a ROS 2 robot: its transport
+(:class:`fleet.ros2.link.Ros2Transport`, imported only then, as rclpy is an optional extra) is
+the robot's ARCOS side emulated over its ``odom``, range and ``cmd_vel`` topics, so the client
+and every safety rule run unchanged. Every failure is an
 :class:`~fleet.agent.errors.AgentError` naming the device or host.
 """
 
@@ -17,16 +20,19 @@ import re
 import select
 import socket
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal, Protocol, runtime_checkable
 
 import serial
 
 from fleet.agent.errors import AgentError
+from fleet.control.models import RobotModel
+from fleet.errors import FleetError
 
 __all__ = [
     "BaudTransport",
     "LinkSpec",
+    "ReadableTransport",
     "SerialTransport",
     "TcpTransport",
     "Transport",
@@ -58,6 +64,15 @@ class Transport(Protocol):
 
     def close(self) -> None:
         """Release the device; idempotent, never raises."""
+        ...
+
+
+@runtime_checkable
+class ReadableTransport(Transport, Protocol):
+    """A transport that also hands out what it holds without waiting."""
+
+    def read_available(self) -> bytes:
+        """The bytes already received (``b""`` if none)."""
         ...
 
 
@@ -234,25 +249,66 @@ class SerialTransport:
                 _log.debug("closing %s: %s", self._name, exc)
 
 
+class _AgentErrors:
+    """A transport of another package (the ``ros2:`` link) whose errors (``FleetError``) the
+    client gets as the ``AgentError`` every transport raises."""
+
+    def __init__(self, inner: ReadableTransport) -> None:
+        self._inner = inner
+
+    @property
+    def name(self) -> str:
+        """The inner transport's name."""
+        return self._inner.name
+
+    def write(self, data: bytes) -> None:
+        """As the inner transport's, its failure an AgentError."""
+        try:
+            self._inner.write(data)
+        except FleetError as exc:
+            raise AgentError(str(exc)) from None
+
+    def read(self, timeout_s: float) -> bytes:
+        """As the inner transport's, its failure an AgentError."""
+        try:
+            return self._inner.read(timeout_s)
+        except FleetError as exc:
+            raise AgentError(str(exc)) from None
+
+    def read_available(self) -> bytes:
+        """As the inner transport's, its failure an AgentError."""
+        try:
+            return self._inner.read_available()
+        except FleetError as exc:
+            raise AgentError(str(exc)) from None
+
+    def close(self) -> None:
+        """Close the inner transport."""
+        self._inner.close()
+
+
 @dataclass(frozen=True)
 class LinkSpec:
     """A parsed link spec; :meth:`open` is a transport factory for :class:`ArcosClient`.
 
     Attributes:
-        kind: "tcp" or "serial".
-        address: host name/address (tcp) or device path (serial).
-        port: TCP port (tcp only; 0 for serial).
+        kind: "tcp", "serial" or "ros2".
+        address: host name/address (tcp), device path (serial) or ROS 2 namespace (ros2).
+        port: TCP port (tcp only; 0 otherwise).
         baud: initial bit rate for serial (bit/s; 9600 unless given as ``@BAUD``).
+        model: a ros2 robot's model (its emulated ARCOS side announces it; the agent sets it
+            from the scenario); None otherwise.
     """
 
-    kind: Literal["tcp", "serial"]
+    kind: Literal["tcp", "serial", "ros2"]
     address: str
     port: int = 0
     baud: int = 9600
+    model: RobotModel | None = field(default=None, compare=False)
 
     @property
     def name(self) -> str:
-        """``host:port`` or the device path."""
+        """``host:port``, the device path or the namespace."""
         return f"{self.address}:{self.port}" if self.kind == "tcp" else self.address
 
     def __str__(self) -> str:
@@ -262,15 +318,31 @@ class LinkSpec:
         """Open a new transport; AgentError when the device or host does not answer."""
         if self.kind == "tcp":
             return TcpTransport(self.address, self.port)
-        return SerialTransport(self.address, self.baud)
+        if self.kind == "serial":
+            return SerialTransport(self.address, self.baud)
+        if self.model is None:
+            raise AgentError(f"link {self}: the robot's model is not known (not in the scenario)")
+        try:
+            from fleet.ros2.link import Ros2Transport  # rclpy: only for a robot on ROS 2
+        except ImportError as exc:
+            raise AgentError(
+                f"link {self} needs the ROS 2 extra (pip install 'fleet[ros2]'): {exc}"
+            ) from None
+        try:
+            return _AgentErrors(Ros2Transport(self.address, self.model))
+        except FleetError as exc:
+            raise AgentError(str(exc)) from None
 
 
+# A ROS 2 namespace: absolute, names of letters, digits and underscores (no leading digit).
+_ROS2_RE = re.compile(r"^ros2:(?P<ns>(?:/[A-Za-z_][A-Za-z0-9_]*)+)$")
 _TCP_RE = re.compile(r"^tcp:(?:\[(?P<v6>[^\]]+)\]|(?P<host>[^:\[\]]+)):(?P<port>\d+)$")
 _SERIAL_RE = re.compile(r"^serial:(?P<path>[^@]+?)(?:@(?P<baud>\d+))?$")
 
 
 def parse_link(spec: str) -> LinkSpec:
-    """Parse ``"tcp:HOST:PORT"`` (``"tcp:[::1]:8101"`` for IPv6) or ``"serial:PATH[@BAUD]"``.
+    """Parse ``"tcp:HOST:PORT"`` (``"tcp:[::1]:8101"`` for IPv6), ``"serial:PATH[@BAUD]"`` or
+    ``"ros2:/NAMESPACE"``.
 
     Raises:
         AgentError: the spec does not match either form, or the port/baud is out of range.
@@ -288,4 +360,10 @@ def parse_link(spec: str) -> LinkSpec:
         if baud <= 0:
             raise AgentError(f"bad link {spec!r}: baud must be positive")
         return LinkSpec("serial", m["path"], 0, baud)
-    raise AgentError(f"bad link {spec!r}: expected 'tcp:HOST:PORT' or 'serial:/dev/ttyX[@BAUD]'")
+    m = _ROS2_RE.match(text)
+    if m:
+        return LinkSpec("ros2", m["ns"])
+    raise AgentError(
+        f"bad link {spec!r}: expected 'tcp:HOST:PORT', 'serial:/dev/ttyX[@BAUD]' or "
+        "'ros2:/NAMESPACE'"
+    )

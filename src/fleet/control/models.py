@@ -18,6 +18,8 @@ import numpy as np
 
 from fleet.control.errors import ControlError
 from fleet.control.scenario import ModelView
+from fleet.schemas import arcos
+from fleet.schemas.errors import SchemaError
 
 __all__ = [
     "MODELS",
@@ -26,6 +28,7 @@ __all__ = [
     "P3DX",
     "RobotLimits",
     "RobotModel",
+    "arcos_factors",
     "get_model",
     "model_from",
     "with_discs",
@@ -73,6 +76,8 @@ class RobotModel:
         sonar_heading_rad: (K,) disc headings, counter-clockwise from forward (rad).
         sonar_min_m, sonar_max_m: sonar range limits (m).
         sonar_beam_rad: full beam width (rad).
+        wheelbase_m: the wheel separation a defined model's odometry assumes (m); None for a
+            Pioneer, whose ARIA params file gives it (:func:`arcos_factors`).
     """
 
     name: str
@@ -88,6 +93,7 @@ class RobotModel:
     sonar_min_m: float = 0.1
     sonar_max_m: float = 5.0
     sonar_beam_rad: float = math.radians(30.0)
+    wheelbase_m: float | None = None
 
     @property
     def n_sonars(self) -> int:
@@ -194,7 +200,23 @@ def model_from(spec: ModelView) -> RobotModel:
         sonar_min_m=spec.sonar_min_m,
         sonar_max_m=spec.sonar_max_m,
         sonar_beam_rad=math.radians(spec.sonar_beam_deg),
+        wheelbase_m=spec.wheelbase_m or spec.width_m,
     )
+
+
+def arcos_factors(model: RobotModel) -> arcos.ConversionFactors:
+    """The ARCOS conversion factors of ``model``'s robot: ARIA's params for a Pioneer, the
+    generic ones (mm, 4096 per turn, its wheelbase) for a model a scenario defines.
+
+    Raises:
+        ControlError: a Pioneer subclass ARCOS does not know.
+    """
+    try:
+        if model.wheelbase_m is not None:
+            return arcos.generic_factors(model.wheelbase_m)
+        return arcos.factors_for(model.name)
+    except SchemaError as exc:
+        raise ControlError(str(exc)) from None
 
 
 def get_model(

@@ -73,6 +73,9 @@ class ModelView(Protocol):
     def width_m(self) -> float: ...
 
     @property
+    def wheelbase_m(self) -> float | None: ...
+
+    @property
     def discs(self) -> Sequence[DiscView]: ...
 
     @property

@@ -848,6 +848,19 @@ def factors_for(subclass: str) -> ConversionFactors:
         ) from None
 
 
+def generic_factors(wheelbase_m: float) -> ConversionFactors:
+    """The factors of an ARCOS face for a robot that is not a Pioneer (the ``ros2:`` link's,
+    or the simulator's for a model a scenario defines): positions, speeds and ranges in mm,
+    4096 heading units per turn, DiffConvFactor ``2 / wheelbase`` (1/mm).
+
+    Raises:
+        SchemaError: a wheelbase that is not positive and finite.
+    """
+    if not (math.isfinite(wheelbase_m) and wheelbase_m > 0.0):
+        raise SchemaError(f"wheelbase {wheelbase_m!r} m must be positive")
+    return ConversionFactors(1.0, 2.0 * math.pi / 4096.0, 1.0, 1.0, 2.0 / (1000.0 * wheelbase_m))
+
+
 def signed_pos15(raw: int) -> int:
     """A 15-bit position field read as a signed value in -0x4000..0x3FFF (units unchanged)."""
     raw &= 0x7FFF

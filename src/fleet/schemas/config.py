@@ -109,6 +109,8 @@ class ModelSpec(_Strict):
     max_alpha_rad_s2: float = Field(gt=0.0, le=50.0)
     length_m: float = Field(gt=0.0, le=5.0)
     width_m: float = Field(gt=0.0, le=5.0)
+    # The wheel separation (m) its odometry assumes; unset: the footprint's width.
+    wheelbase_m: float | None = Field(default=None, gt=0.0, le=5.0)
     discs: tuple[DiscSpec, ...] = Field(min_length=1, max_length=32)
     sonar_min_m: float = Field(default=0.1, ge=0.0)
     sonar_max_m: float = Field(default=5.0, gt=0.0, le=50.0)
@@ -439,7 +441,8 @@ class LocalizationConfig(_Strict):
 
 
 class FleetRobot(_Strict):
-    """One robot laptop: robot id, its ARCOS link (``tcp:HOST:PORT`` or ``serial:DEV``) and,
+    """One robot laptop: robot id, its link (ARCOS over ``tcp:HOST:PORT`` or ``serial:DEV``, or
+    a ROS 2 robot's topics under ``ros2:NAMESPACE``, its model the scenario's) and,
     optionally, the robot's world pose ``[x_m, y_m, heading_deg]`` at the agent's first
     connection (where its odometry reads 0), overriding the scenario's start pose.
 
@@ -468,8 +471,10 @@ class FleetRobot(_Strict):
     @classmethod
     def _link(cls, value: str) -> str:
         kind = value.split(":", 1)[0]
-        if kind not in ("tcp", "serial") or ":" not in value:
-            raise ValueError(f"link must be 'tcp:HOST:PORT' or 'serial:DEVICE', got {value!r}")
+        if kind not in ("tcp", "serial", "ros2") or ":" not in value:
+            raise ValueError(
+                f"link must be 'tcp:HOST:PORT', 'serial:DEVICE' or 'ros2:NAMESPACE', got {value!r}"
+            )
         return value
 
     @model_validator(mode="after")

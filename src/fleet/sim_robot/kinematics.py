@@ -20,8 +20,7 @@ from typing import NamedTuple, TypeVar
 
 import numpy as np
 
-from fleet.control.models import RobotModel
-from fleet.schemas.arcos import factors_for
+from fleet.control.models import RobotModel, arcos_factors
 from fleet.schemas.config import NoiseConfig, Scenario
 from fleet.sim_robot.errors import SimError
 
@@ -116,8 +115,9 @@ class OdometryErrors:
 
 def odometry_wheelbase_m(model: RobotModel) -> float:
     """The wheelbase (m) a Pioneer's odometry assumes: ``2 / DiffConvFactor`` of ARIA's
-    params (P3-DX 0.357 m; P3-AT 0.588 m, an effective one that already covers its usual slip)."""
-    return 2.0 / (1000.0 * factors_for(model.name).diff_conv)
+    params (P3-DX 0.357 m; P3-AT 0.588 m, an effective one that already covers its usual slip);
+    a model a scenario defines gives its own."""
+    return 2.0 / (1000.0 * arcos_factors(model).diff_conv)
 
 
 def draw_odometry_errors(

@@ -67,7 +67,7 @@ import zenoh
 
 from fleet.bus import BusError, TypedPublisher, open_session, zenoh_config
 from fleet.bus.session import DelayLine
-from fleet.control.models import RobotLimits, RobotModel
+from fleet.control.models import RobotLimits, RobotModel, arcos_factors
 from fleet.schemas import arcos
 from fleet.schemas import keys as wire_keys
 from fleet.schemas.arcos import Command
@@ -531,7 +531,7 @@ class SimServer:
         slot = _Slot(
             robot_id,
             model,
-            arcos.factors_for(model),
+            arcos_factors(world_model),
             sock,
             sock.getsockname()[1],
             config,
