@@ -7,8 +7,9 @@ robot port and a plain rclpy node (a context of its own, no rclpy signal handler
 - every SIP -> ``NS/odom`` (nav_msgs/Odometry, frame ``odom``, child ``base_link``: the SIP's
   odometry pose, and its v and omega as the twist), reliable depth 10 as a ROS base publishes it;
 - the newest range of every disc -> ``NS/sonar/disc<i>`` (sensor_msgs/Range, +inf where the disc
-  reads no echo), or with ``--scan`` one ``NS/scan`` (sensor_msgs/LaserScan, 360 beams from -pi,
-  each the range of the disc whose heading is nearest), best effort;
+  reads no echo), or with ``--scan`` one ``NS/scan`` (sensor_msgs/LaserScan from the robot's
+  centre, 360 beams from -pi, each ending on the nearest disc echo it meets inside that disc's
+  cone, inf where none: :func:`scan_ranges`), best effort;
 - ``NS/cmd_vel`` (geometry_msgs/Twist, reliable) -> the robot's velocity; a Twist with a
   non-finite field is dropped (logged once), and when no cmd_vel came for ``--cmd-timeout-s``
   (0.5 s) the robot is stopped, as a ROS base with a cmd_vel timeout does.
@@ -63,20 +64,41 @@ def echo_or_inf(range_m: float, model: RobotModel) -> float:
     return range_m if 0.0 < range_m < model.sonar_max_m else math.inf
 
 
-def beam_discs(model: RobotModel, n_beams: int = SCAN_BEAMS) -> np.ndarray:
-    """(n_beams, K) bool: for each of ``n_beams`` beams from -pi, evenly spread, the discs whose
-    heading is nearest (several where discs share a heading, as a P3-DX's side discs do)."""
-    beams = -math.pi + np.arange(n_beams) * (math.tau / n_beams)
-    diff = np.remainder(beams[:, None] - model.sonar_heading_rad[None, :] + math.pi, math.tau)
-    off = np.abs(diff - math.pi)
-    return off <= off.min(axis=1, keepdims=True) + 1e-9
+def beam_angles_rad(n_beams: int = SCAN_BEAMS) -> np.ndarray:
+    """The scan's beam angles (rad): ``n_beams`` from -pi, evenly spread."""
+    return -math.pi + np.arange(n_beams) * (math.tau / n_beams)
 
 
-def scan_ranges(ranges_m: np.ndarray, discs: np.ndarray, model: RobotModel) -> list[float]:
-    """The LaserScan ranges (m): every beam its nearest disc's reading, the nearest echo of
-    discs that share a heading (+inf without an echo)."""
-    per_disc = np.array([echo_or_inf(float(r), model) for r in ranges_m[: discs.shape[1]]])
-    return np.where(discs, per_disc[None, :], math.inf).min(axis=1).tolist()
+def scan_ranges(ranges_m: np.ndarray, model: RobotModel, n_beams: int = SCAN_BEAMS) -> list[float]:
+    """The LaserScan ranges (m, from the robot's centre, ``base_link``): every beam ends on the
+    nearest disc echo it meets where that disc saw it, the arc at the disc's range around the
+    disc within its cone (heading +- half the beam width); +inf where it meets none. So the
+    ros2: link, which reads each disc back as the nearest beam end inside its cone, gets the
+    discs' own ranges (where cones overlap, as a P3-DX's do, a neighbour's nearer echo)."""
+    per_disc = np.array([echo_or_inf(float(r), model) for r in ranges_m[: model.n_sonars]])
+    a = beam_angles_rad(n_beams)
+    ux, uy = np.cos(a)[:, None], np.sin(a)[:, None]
+    dx, dy = model.sonar_xy_m[None, :, 0], model.sonar_xy_m[None, :, 1]
+    # The beam t * u meets disc k's circle |t u - d| = r where t = u.d +- sqrt(root).
+    ud = ux * dx + uy * dy
+    root = ud**2 - (dx**2 + dy**2) + per_disc[None, :] ** 2
+    with np.errstate(invalid="ignore"):
+        sq = np.sqrt(np.where(root >= 0.0, root, np.nan))  # NaN: the beam misses the circle
+    half_cone_rad = 0.5 * model.sonar_beam_rad + 1e-9
+    best = np.full(n_beams, np.inf)
+    for t in (ud - sq, ud + sq):
+        with np.errstate(invalid="ignore"):
+            off = np.arctan2(t * uy - dy, t * ux - dx) - model.sonar_heading_rad[None, :]
+            seen = (t > 0.0) & (np.abs(np.arctan2(np.sin(off), np.cos(off))) <= half_cone_rad)
+        best = np.minimum(best, np.where(seen, t, np.inf).min(axis=1))
+    return best.tolist()
+
+
+def scan_limits_m(model: RobotModel) -> tuple[float, float]:
+    """The scan's (range_min, range_max) (m): the model's sonar range, widened by the discs'
+    distance from the centre, so that every echo fits."""
+    reach_m = float(np.hypot(model.sonar_xy_m[:, 0], model.sonar_xy_m[:, 1]).max())
+    return max(0.0, model.sonar_min_m - reach_m), model.sonar_max_m + reach_m
 
 
 class CmdVelWatch:
@@ -125,7 +147,6 @@ class RosRobot:
         self._odom = node.create_publisher(Odometry, f"{ns}/odom", QoSProfile(depth=10))
         sensor = qos_profile_sensor_data
         self._scan = node.create_publisher(LaserScan, f"{ns}/scan", sensor) if scan else None
-        self._beam_discs = beam_discs(model)
         self._ranges = (
             []
             if scan
@@ -160,12 +181,12 @@ class RosRobot:
 
     def _publish_scan(self, pub: Publisher, stamp: Time, ranges_m: np.ndarray) -> None:
         msg = LaserScan()
-        msg.header.stamp, msg.header.frame_id = stamp, "base_scan"
+        msg.header.stamp, msg.header.frame_id = stamp, "base_link"
         msg.angle_increment = math.tau / SCAN_BEAMS
         msg.angle_min = -math.pi
         msg.angle_max = -math.pi + (SCAN_BEAMS - 1) * msg.angle_increment
-        msg.range_min, msg.range_max = self._model.sonar_min_m, self._model.sonar_max_m
-        msg.ranges = scan_ranges(ranges_m, self._beam_discs, self._model)
+        msg.range_min, msg.range_max = scan_limits_m(self._model)
+        msg.ranges = scan_ranges(ranges_m, self._model)
         pub.publish(msg)
 
 

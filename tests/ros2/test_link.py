@@ -90,42 +90,49 @@ def _turtlebot() -> RobotModel:
     return get_model("turtlebot3-burger", defined=scenario.models)
 
 
-@needs_rclpy
-def test_every_scan_beam_takes_its_nearest_disc() -> None:
+def _scan(model: RobotModel, ranges_m: np.ndarray) -> list[float]:
     import ros_robot  # the node imports rclpy (the ros2 extra)
 
-    inc_deg = 360.0 / ros_robot.SCAN_BEAMS
-    for model in (P3DX, _turtlebot()):
-        discs = ros_robot.beam_discs(model)
-        assert discs.shape == (ros_robot.SCAN_BEAMS, model.n_sonars)
-        assert discs.any(axis=1).all()  # every beam has its disc
-        for k, heading in enumerate(model.sonar_heading_rad):
-            beam = round((math.degrees(heading) + 180.0) / inc_deg) % ros_robot.SCAN_BEAMS
-            assert discs[beam, k], (model.name, k)
-    # A P3-DX's discs 7 and 8 both look right (-90 degrees): that beam has both.
-    assert np.flatnonzero(ros_robot.beam_discs(P3DX)[90]).tolist() == [7, 8]
-    # Eight discs 45 degrees apart: the beam at 22 degrees is disc 0's, at 23 degrees disc 1's,
-    # and the first beam (-180 degrees) disc 4's (180 degrees).
-    discs = ros_robot.beam_discs(_turtlebot())
-    assert discs.sum(axis=1).max() == 1
-    assert [np.flatnonzero(discs[b]).tolist() for b in (180 + 22, 180 + 23, 0)] == [[0], [1], [4]]
+    return ros_robot.scan_ranges(ranges_m, model)
+
+
+def _reduced(model: RobotModel, scan: list[float]) -> np.ndarray:
+    """The scan as the ros2: link reads it: one range per disc (fleet.ros2.face)."""
+    import ros_robot
+
+    from fleet.ros2.face import scan_to_discs
+
+    low_m, high_m = ros_robot.scan_limits_m(model)
+    return scan_to_discs(model, -math.pi, math.tau / len(scan), scan, low_m, high_m)
 
 
 @needs_rclpy
-def test_a_scan_reports_no_echo_as_inf() -> None:
-    import ros_robot
-
+def test_the_link_reads_a_turtlebots_scan_back_as_its_disc_ranges() -> None:
     model = _turtlebot()
     ranges_m = np.full(model.n_sonars, model.sonar_max_m)  # ARCOS: no echo reads the maximum
-    ranges_m[0], ranges_m[2] = 1.25, 0.5
-    scan = ros_robot.scan_ranges(ranges_m, ros_robot.beam_discs(model), model)
-    assert len(scan) == ros_robot.SCAN_BEAMS
-    assert scan[180] == 1.25  # straight ahead: disc 0
-    assert scan[180 + 90] == 0.5  # to the left: disc 2
+    ranges_m[0], ranges_m[2], ranges_m[5] = 1.25, 0.5, model.sonar_min_m
+    scan = _scan(model, ranges_m)
+    assert len(scan) == 360
+    # From the centre, 32 mm ahead of the discs: straight ahead 32 mm nearer, left about as far.
+    assert scan[180] == pytest.approx(1.25 - 0.032)
+    assert scan[180 + 90] == pytest.approx(math.sqrt(0.5**2 - 0.032**2))
     assert scan[180 + 45] == math.inf  # disc 1 reads nothing
-    assert sum(math.isfinite(r) for r in scan) == 2 * 45  # two discs, 45 beams each
-    assert ros_robot.echo_or_inf(0.0, model) == math.inf
-    # Discs that share a heading: the beam takes the nearer echo.
-    p3dx = np.full(P3DX.n_sonars, P3DX.sonar_max_m)
-    p3dx[8] = 2.0
-    assert ros_robot.scan_ranges(p3dx, ros_robot.beam_discs(P3DX), P3DX)[90] == 2.0
+    expected = np.where(ranges_m < model.sonar_max_m, ranges_m, math.inf)
+    np.testing.assert_allclose(_reduced(model, scan), expected, atol=1e-9)
+
+
+@needs_rclpy
+def test_a_p3dx_scan_is_read_back_within_its_overlapping_cones() -> None:
+    # Every disc 2 m: each disc reads 2 m back, or a little less where a neighbour's cone
+    # overlaps its own (discs 10 cm to 26 cm off the centre): never farther than it saw.
+    ranges_m = np.full(P3DX.n_sonars, 2.0)
+    reduced = _reduced(P3DX, _scan(P3DX, ranges_m))
+    assert (reduced <= 2.0 + 1e-9).all(), reduced
+    assert (reduced >= 2.0 - 0.1).all(), reduced
+    # One echo: read back exactly by its disc; its neighbours, whose cones overlap it, at most
+    # as near; every other disc nothing.
+    ranges_m = np.full(P3DX.n_sonars, P3DX.sonar_max_m)
+    ranges_m[3] = 1.5
+    reduced = _reduced(P3DX, _scan(P3DX, ranges_m))
+    assert reduced[3] == pytest.approx(1.5)
+    assert np.isinf(np.delete(reduced, [2, 3, 4])).all(), reduced
