@@ -580,10 +580,12 @@ def link(out: Path, model: str = "p3dx", sensors: str = "ranges") -> dict[str, A
     }
     with ExitStack() as stack:
         stack.callback(procs.close)
-        scan = ("--scan",) if sensors == "scan" else ()
-        fleet, robot = _start_link_fleet(procs, stack, out, scenario, scan)
+        robot_args = ("--scenario", str(out / "scenario.toml"))
+        robot_args += ("--scan",) if sensors == "scan" else ()
+        fleet, robot = _start_link_fleet(procs, stack, out, scenario, robot_args)
         # Time to reach: from every agent's link up (the master's goals come right after).
-        result["linked"] = bool(wait_for(lambda: fleet.all_linked(ids), 60.0))
+        wait_for(lambda: fleet.all_linked(ids) or robot.poll() is not None, 60.0)
+        result["linked"] = fleet.all_linked(ids)
         result["ros_robot_up"] = "up:" in procs.log("ros_robot")
         t0, sim0 = time.monotonic(), fleet.sim_time_ns() or 0
         reached = wait_for(lambda: fleet.all_reached(ids), _REACH_S if result["linked"] else 0.0)

@@ -1,8 +1,9 @@
 """A ROS 2 robot node backed by the fleet's own world: "RosAria for ``fleet sim``", the robot
 that a ``ros2:`` link drives in the tests.
 
-``python ros_robot.py --port PORT --ns /robot2 [--scan]`` is an ARCOS client of one ``fleet sim``
-robot port and a plain rclpy node (a context of its own, no rclpy signal handlers):
+``python ros_robot.py --port PORT --ns /robot2 [--scenario FILE] [--scan]`` is an ARCOS client of
+one ``fleet sim`` robot port (of a model the scenario FILE defines, or a Pioneer) and a plain
+rclpy node (a context of its own, no rclpy signal handlers):
 
 - every SIP -> ``NS/odom`` (nav_msgs/Odometry, frame ``odom``, child ``base_link``: the SIP's
   odometry pose, and its v and omega as the twist), reliable depth 10 as a ROS base publishes it;
@@ -28,6 +29,7 @@ import sys
 import threading
 import time
 from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
 import rclpy
@@ -46,6 +48,8 @@ from fleet.agent.errors import AgentError
 from fleet.agent.link import ArcosClient, RobotSample
 from fleet.agent.transport import parse_link
 from fleet.control.models import RobotModel
+from fleet.schemas.config import load_scenario
+from fleet.schemas.errors import SchemaError
 from fleet.signals import StopEvent, stop_on_signals
 
 SCAN_BEAMS = 360
@@ -234,6 +238,7 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="ros_robot.py", description=__doc__.splitlines()[0])
     p.add_argument("--port", type=int, required=True, help="the fleet sim robot's TCP port")
     p.add_argument("--ns", required=True, help="ROS 2 namespace of the topics, e.g. /robot2")
+    p.add_argument("--scenario", type=Path, help="scenario whose [[models]] the robot may be")
     p.add_argument("--scan", action="store_true", help="a LaserScan instead of one Range a disc")
     p.add_argument(
         "--cmd-timeout-s", type=float, default=CMD_TIMEOUT_S, help="stop after this without cmd_vel"
@@ -245,11 +250,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     with stop_on_signals() as stop:
         args = _parser().parse_args(argv)
         logging.basicConfig(level=logging.INFO, format="ros_robot: %(message)s", stream=sys.stderr)
-        client = ArcosClient(parse_link(f"tcp:127.0.0.1:{args.port}").open)
+        models = load_scenario(args.scenario).models if args.scenario else ()
+        client = ArcosClient(parse_link(f"tcp:127.0.0.1:{args.port}").open, models=models)
         try:
             client.connect(timeout_s=_CONNECT_S, abort=stop)
             _drive(client, args, stop)
-        except AgentError as exc:
+        except (AgentError, SchemaError) as exc:
             if stop.is_set():
                 return stop.exit_code()
             log.error("%s", exc)  # one line, no traceback

@@ -46,12 +46,19 @@ def _harness(
 
 @pytest.mark.slow
 @in_namespace
-def test_a_ros2_robot_reaches_its_consensus_goal_beside_two_pioneers(tmp_path: Path) -> None:
-    result = _harness(tmp_path, 65, "link", "p3dx", "ranges", timeout_s=240.0)
+@pytest.mark.parametrize(
+    ("model", "sensors", "domain_id"),
+    [("p3dx", "ranges", 65), ("turtlebot3-burger", "scan", 67)],
+)
+def test_a_ros2_robot_reaches_its_consensus_goal_beside_two_pioneers(
+    tmp_path: Path, model: str, sensors: str, domain_id: int
+) -> None:
+    # Robot 2 a P3-DX with a Range a disc, or deploy/turtlebot3.toml's TurtleBot3 with a scan.
+    result = _harness(tmp_path, domain_id, "link", model, sensors, timeout_s=240.0)
     assert result["ros_robot_up"], result["ros_robot_log"]
     assert result["linked"], result
-    # Robot 2's agent drove it over ROS 2: its link is the ros2: one.
-    assert "link up to ros2:/robot2" in result["agent2_log"], result["agent2_log"]
+    # Robot 2's agent drove it over ROS 2: its link is the ros2: one, of the scenario's model.
+    assert f"link up to ros2:/robot2 ({model})" in result["agent2_log"], result["agent2_log"]
     assert result["reached"] == {"1": True, "2": True, "3": True}, result
     assert result["still"], result
     assert result["contacts_robot_robot"] == 0, result
