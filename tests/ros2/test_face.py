@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -27,7 +28,8 @@ from fleet.schemas.arcos import Command
 from fleet.schemas.config import load_scenario
 from testkit import wait_for
 
-_TURTLEBOT = next(iter(load_scenario("deploy/turtlebot3.toml").models))
+_DEPLOY = Path(__file__).resolve().parents[2] / "deploy"
+_TURTLEBOT = next(iter(load_scenario(str(_DEPLOY / "turtlebot3.toml")).models))
 
 
 class _Robot:

@@ -162,6 +162,18 @@ def test_builtin_scenario_reaches_distributed(name: str, mode: str, tmp_path: Pa
         assert "master" in report["processes"]
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("mode", ["centralized", "decentralized"])
+def test_a_robot_of_a_model_the_scenario_defines_reaches(mode: str, tmp_path: Path) -> None:
+    # deploy/turtlebot3.toml: a TurtleBot3 Burger-class robot ([[models]]) with two P3-DX, in
+    # the simulator, its agent, the master and the agents' own controllers.
+    ref = str(Path(__file__).resolve().parents[2] / "deploy" / "turtlebot3.toml")
+    report = _run(ref, mode, tmp_path / "out")
+    _assert_no_child_left(report)
+    _assert_reached(report)
+    assert [r["model"] for r in report["robots"]] == ["p3dx", "turtlebot3-burger", "p3dx"]
+
+
 class _StartLog:
     """Stands in for a ProcessGroup: records the command line of every child it is asked to
     start."""

@@ -109,7 +109,7 @@ class SceneBuilder:
         self._models: dict[int, RobotModel] = {}
         if scenario is not None:
             for r in scenario.robots:
-                self._models[r.id] = get_model(r.model)
+                self._models[r.id] = get_model(r.model, defined=scenario.models)
         self._poses: dict[int, Pose] = {}
         self._goals: dict[int, Goal] = {}
         # Colours by place among the scenario's robots, as in fleet run's figures.
@@ -198,7 +198,8 @@ class SceneBuilder:
         A scan names its robot's model, which then also sizes its footprint.
         """
         try:
-            self._models.setdefault(scan.robot_id, get_model(scan.model))
+            defined = self.scenario.models if self.scenario is not None else ()
+            self._models.setdefault(scan.robot_id, get_model(scan.model, defined=defined))
         except ControlError:
             return None
         pose = self._poses.get(scan.robot_id)

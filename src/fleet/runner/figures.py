@@ -62,7 +62,7 @@ def plot_trajectory(recorder: RunRecorder, path: Path, outline_every_s: float = 
     for tr in recorder.tracks.values():
         style = robot_style(tr.robot_id, ids)
         colour = style.colour
-        model = get_model(tr.model)
+        model = get_model(tr.model, defined=recorder.scenario.models)
         if tr.rows:
             xs = [r[1] for r in tr.rows]
             ys = [r[2] for r in tr.rows]
