@@ -5,12 +5,14 @@ from __future__ import annotations
 import json
 import math
 import struct
+from pathlib import Path
 
 import pytest
 
 from fleet.control.models import P3AT, P3AT_REAR, P3DX
 from fleet.ros2 import convert
 from fleet.ros2.errors import Ros2Error
+from fleet.schemas.config import load_scenario
 from fleet.schemas.messages import Goal, Pose, RobotStatus, SonarScan
 
 
@@ -66,6 +68,12 @@ def test_model_for_follows_the_disc_count() -> None:
     assert convert.model_for("p3at", 8) is P3AT
     assert convert.model_for("p3at", 5) is None
     assert convert.model_for("turtlebot") is None
+    # A model the scenario defines, once the bridge is given the scenario's models.
+    root = Path(__file__).resolve().parents[2]
+    defined = load_scenario(str(root / "deploy" / "turtlebot3.toml")).models
+    assert convert.model_for("turtlebot3-burger", 8) is None
+    burger = convert.model_for("turtlebot3-burger", 8, defined)
+    assert burger is not None and (burger.n_sonars, burger.max_v_m_s) == (8, 0.22)
 
 
 def test_namespaces_and_frames() -> None:

@@ -63,18 +63,15 @@ def _cmd_ros2(args: argparse.Namespace) -> int:
         for rid in robot_ids:
             namespace_for(args.namespace, rid)  # a bad template fails here, before ROS 2 starts
         node = _node_module()  # bad options are said first, with or without the extra
-        hand_length_m = (
-            s.config.load_scenario().hand_length_m
-            if s.config is not None
-            else _DEFAULT_HAND_LENGTH_M
-        )
+        scenario = s.config.load_scenario() if s.config is not None else None
         options = node.BridgeOptions(
             fleet=s.fleet,
             robot_ids=robot_ids,
             namespace=args.namespace,
             sonar_ranges=args.sonar_ranges,
-            hand_length_m=hand_length_m,
+            hand_length_m=scenario.hand_length_m if scenario else _DEFAULT_HAND_LENGTH_M,
             teleop_valid_s=args.teleop_valid_s,
+            models=scenario.models if scenario else (),
         )
         node.serve(s.zenoh, options, stop)
     return stop.exit_code()

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from fleet.control.errors import ControlError
 from fleet.control.models import RobotModel, get_model, with_discs
 from fleet.control.position import hand_position
+from fleet.control.scenario import ModelView
 from fleet.ros2.errors import Ros2Error
 from fleet.schemas.messages import Goal, Pose, RobotStatus, SonarScan
 
@@ -117,11 +118,14 @@ def odometry(pose: Pose) -> Odometry2D:
     )
 
 
-def model_for(name: str, n_discs: int | None = None) -> RobotModel | None:
-    """The robot model a scan or status names, with ``n_discs`` discs when given (a P3-AT's
-    optional rear ring); None when the name or the disc count is unknown."""
+def model_for(
+    name: str, n_discs: int | None = None, defined: tuple[ModelView, ...] = ()
+) -> RobotModel | None:
+    """The robot model a scan or status names (a built-in one, or one of the scenario's
+    ``defined``), with ``n_discs`` discs when given (a P3-AT's optional rear ring); None when
+    the name or the disc count is unknown."""
     try:
-        model = get_model(name)
+        model = get_model(name, defined=defined)
     except ControlError:
         return None
     return model if n_discs is None else with_discs(model, n_discs)

@@ -50,6 +50,7 @@ from fleet.control.models import RobotModel
 from fleet.ros2 import convert
 from fleet.ros2.convert import WORLD_FRAME, RobotFrames
 from fleet.schemas import keys
+from fleet.schemas.config import ModelSpec
 from fleet.schemas.messages import Goal, Pose, RobotStatus, SonarScan
 from fleet.tools.estop import estop_confirmed, put_estop
 from fleet.tools.ops import teleop_command, teleop_publisher, teleop_sender
@@ -112,7 +113,7 @@ class BridgeOptions:
     (``{id}`` replaced); ``sonar_ranges`` adds a Range per disc; ``hand_length_m`` (m) places
     the hand-point markers (the scenario's L); teleop commands are valid ``teleop_valid_s`` (s);
     a release not confirmed within ``release_confirm_s`` (s) is logged as denied; markers go
-    out at ``markers_hz``."""
+    out at ``markers_hz``; ``models``: the scenario's own robot models (``[[models]]``)."""
 
     fleet: str
     robot_ids: tuple[int, ...]
@@ -122,6 +123,7 @@ class BridgeOptions:
     teleop_valid_s: float = 0.5
     release_confirm_s: float = 2.0
     markers_hz: float = 5.0
+    models: tuple[ModelSpec, ...] = ()
 
 
 def _stamp(wall_ns: int) -> Time:
@@ -254,7 +256,7 @@ class Bridge:
 
     def _on_sonar(self, scan: SonarScan, _key: str) -> None:
         robot = self._robots.get(scan.robot_id)
-        model = convert.model_for(scan.model, len(scan.ranges_m))
+        model = convert.model_for(scan.model, len(scan.ranges_m), self._options.models)
         if robot is None or model is None:
             return
         stamp = _stamp(time.time_ns())
@@ -307,7 +309,7 @@ class Bridge:
         with self._lock:
             robot.status = (status, now_ns)
             if robot.model is None:
-                robot.model = convert.model_for(status.model)
+                robot.model = convert.model_for(status.model, defined=self._options.models)
             fresh = [
                 st.estopped
                 for st, at_ns in (r.status for r in self._robots.values() if r.status)
