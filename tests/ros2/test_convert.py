@@ -73,7 +73,8 @@ def test_model_for_follows_the_disc_count() -> None:
     defined = load_scenario(str(root / "deploy" / "turtlebot3.toml")).models
     assert convert.model_for("turtlebot3-burger", 8) is None
     burger = convert.model_for("turtlebot3-burger", 8, defined)
-    assert burger is not None and (burger.n_sonars, burger.max_v_m_s) == (8, 0.22)
+    assert burger is not None
+    assert (burger.n_sonars, burger.max_v_m_s) == (8, 0.22)
 
 
 def test_namespaces_and_frames() -> None:
