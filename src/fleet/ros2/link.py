@@ -79,7 +79,7 @@ class Ros2Transport:
         namespace: str,
         model: RobotModel,
         *,
-        first_odometry_s: float = 5.0,
+        first_odometry_s: float = 3.0,
         clock: Callable[[], int] = time.monotonic_ns,
     ) -> None:
         """Start the node and wait for the robot's first odometry.
