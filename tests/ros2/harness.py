@@ -659,6 +659,9 @@ def cmdvel(out: Path) -> dict[str, Any]:
         silent_at = time.monotonic()
         still = wait_for(lambda: rig.truth() is not None and abs(rig.truth().v_m_s) < 1e-3, 10.0)
         result["stopped_after_s"] = time.monotonic() - silent_at if still else None
+        # The simulator (time scale 5) may stop the robot first, by its own 2 s (sim) watchdog,
+        # while a loaded box stalls the node: the node's timeout then fires when it runs again.
+        wait_for(lambda: "cmd_vel timeout: stopped" in procs.log("ros_robot"), 5.0)
         result["max_speed_m_s"] = max(speeds, default=0.0)
         last = odom[-1]
         result["odom_frames"] = [last.header.frame_id, last.child_frame_id]
