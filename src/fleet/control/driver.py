@@ -145,6 +145,11 @@ class PoseBook:
         self.spec.index(sample.robot_id)  # raises for a robot outside the fleet
         self._seen[sample.robot_id] = sample
 
+    def held(self, robot_id: int) -> PoseSample | None:
+        """The newest pose sample of ``robot_id`` (what its sighting is built of), None before
+        its first."""
+        return self._seen.get(robot_id)
+
     def position(self, robot_id: int) -> tuple[float, float] | None:
         """The newest position (m) of ``robot_id``, None before its first pose."""
         seen = self._seen.get(robot_id)

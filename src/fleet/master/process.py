@@ -34,6 +34,7 @@ from fleet.control.driver import DriverGroup, GoalUpdate
 from fleet.control.estop_latch import EStopLatch, counted_lines
 from fleet.control.log_throttle import LogThrottle
 from fleet.control.models import RobotLimits, RobotModel
+from fleet.control.neighbours import RobotSighting
 from fleet.control.spec import fleet_spec
 from fleet.control.values import PoseSample, SonarSample
 from fleet.master.errors import MasterError
@@ -499,9 +500,22 @@ class Master:
                 PoseSample.from_pose(pose, now), SonarSample.from_scan(sonar), now
             )
             update = self.group.drivers[rid].goal_due(now)
-        self._send(rid, result.v_m_s, result.omega_rad_s, pose)
+            sightings = self._sightings(result.others, now)
+        self._send(rid, result.v_m_s, result.omega_rad_s, pose, sightings=sightings)
         if update is not None:
             self._publish_goal(rid, update)
+
+    def _sightings(
+        self, others: tuple[RobotSighting, ...], now_ns: int
+    ) -> tuple[tuple[int, int, int], ...]:
+        """The command's ``sightings``: (robot id, pose seq, age ns) of each robot the step
+        avoided, read under the drive lock (the pose book it used)."""
+        out = []
+        for o in others:
+            held = self.group.book.held(o.robot_id)
+            if held is not None:
+                out.append((o.robot_id, held.seq, max(0, now_ns - held.arrived_ns)))
+        return tuple(out)
 
     def _sonar_model(self, rid: int, n_ranges: int) -> RobotModel:
         """Robot ``rid``'s model, on as many discs as the robot reports when its model has
@@ -533,8 +547,18 @@ class Master:
             )
         return model
 
-    def _send(self, rid: int, v: float, w: float, pose: Pose | None, final: bool = False) -> None:
-        """Command robot ``rid``, answering ``pose``; once closing, only a ``final`` stop goes."""
+    def _send(
+        self,
+        rid: int,
+        v: float,
+        w: float,
+        pose: Pose | None,
+        final: bool = False,
+        sightings: tuple[tuple[int, int, int], ...] | None = None,
+    ) -> None:
+        """Command robot ``rid``, answering ``pose``; once closing, only a ``final`` stop goes.
+        ``sightings``: the other robots the step avoided (``VelocityCommand.sightings``), None
+        for a command no step computed."""
         pub = self._cmd_pubs.get(rid)
         if pub is None or pose is None:
             return
@@ -548,6 +572,7 @@ class Master:
             answers_seq=pose.seq,
             answers_stamp_ns=pose.stamp_ns,
             source="master",
+            sightings=sightings,
         )
         with self._tx_lock:
             if self._closing and not final:

@@ -25,7 +25,7 @@ import logging
 import threading
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import zenoh
@@ -36,6 +36,7 @@ from pydantic import ValidationError
 from fleet.bus import BusError, open_session
 from fleet.control.driver import DriverGroup
 from fleet.control.errors import ControlError
+from fleet.control.neighbours import MAX_SIGHTING_AGE_S
 from fleet.control.spec import fleet_spec
 from fleet.control.values import PoseSample, SonarSample
 from fleet.observe.errors import ObserveError
@@ -254,6 +255,7 @@ def check_inproc(
     """
     rec = load_recording(path)
     sc, group = _checked_group(path, rec, scenario, navigator)
+    held = _MasterView(rec)
     poses: dict[int, Pose] = {}
     sonars: dict[int, SonarScan] = {}
     answered: dict[int, int] = {}
@@ -287,6 +289,7 @@ def check_inproc(
             answered[rid] = pose.seq
             if len(sonar.ranges_m) != group.drivers[rid].model.n_sonars:
                 continue
+            held.restore(group, rid, pose.seq, now)
             group.share_states(now, to=(rid,))
             res = group.step(PoseSample.from_pose(pose, now), SonarSample.from_scan(sonar), now)
             if robot in (None, rid):
@@ -297,6 +300,52 @@ def check_inproc(
     if result.matched == 0:
         raise ObserveError(f"{path}: cannot check: {_nothing_matched(rec, sc, robot, result)}")
     return result
+
+
+class _MasterView:
+    """What the recorded master's steps held of the other robots, from its commands'
+    ``sightings``: the recorder and the master are different subscribers, so on a loaded box
+    they get the poses in other orders and at other times, and which pose of another robot was
+    newest at a step, and how old, can differ; a discrete navigator decision that it flips then
+    persists for several samples."""
+
+    def __init__(self, rec: Recording) -> None:
+        self._poses: dict[tuple[int, int], Pose] = {}
+        self._used: dict[tuple[int, int], tuple[tuple[int, int, int], ...]] = {}
+        for m in rec.messages:
+            c = m.msg
+            if isinstance(c, Pose):
+                self._poses[(c.robot_id, c.seq)] = c
+            elif (
+                isinstance(c, VelocityCommand) and c.source == "master" and c.sightings is not None
+            ):
+                self._used.setdefault((c.robot_id, c.answers_seq), c.sightings)
+
+    def restore(self, group: DriverGroup, rid: int, seq: int, now_ns: int) -> None:
+        """Before robot ``rid``'s step on sample ``seq`` at ``now_ns``: put in ``group``'s pose
+        book the other robots' poses the master's step used, aged as there, and every other
+        robot as too old to be sighted (the master did not avoid it). Nothing for a step whose
+        command does not say (an older recording, a command the recorder missed): the recorder's
+        arrivals stand. A sighted pose the recorder missed keeps the book's newest, aged as the
+        master's."""
+        used = self._used.get((rid, seq))
+        if used is None:
+            return
+        sighted = {j: (s, age_ns) for j, s, age_ns in used}
+        unseen_ns = round(MAX_SIGHTING_AGE_S * _NS) + 1
+        for j in group.spec.ids:
+            held = group.book.held(j)
+            if j == rid or held is None:
+                continue
+            s, age_ns = sighted.get(j, (held.seq, unseen_ns))
+            pose = self._poses.get((j, s))
+            arrived_ns = now_ns - age_ns
+            # Into the book alone: robot j's own driver keeps its own newest pose.
+            group.book.observe(
+                replace(held, arrived_ns=arrived_ns)
+                if pose is None
+                else PoseSample.from_pose(pose, arrived_ns)
+            )
 
 
 def _checked_group(

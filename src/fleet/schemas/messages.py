@@ -51,6 +51,8 @@ class Message(BaseModel):
 
 
 RobotId = Field(ge=1, le=10_000, description="robot id, a positive integer")
+# The most other robots one command may say its step avoided (a fleet far larger than any run).
+_MAX_SIGHTINGS = 256
 
 
 class Pose(Message):
@@ -101,6 +103,11 @@ class VelocityCommand(Message):
     ``"drive@host:pid"``), the sender's wall-clock time of sending (``sent_ns``,
     ``time.time_ns()``, ns since the epoch) and how long they stay valid after it
     (``valid_s``, s): the agent drops one that arrives expired.
+
+    A master's command says which other robots its step avoided (``sightings``): each as
+    (robot id, the ``seq`` of its pose used, that pose's age in ns on the master's clock at the
+    step), so that ``fleet replay --check`` recomputes the step on what the master held rather
+    than on a recorder's arrival order and times. None: not reported (agents, teleop).
     """
 
     schema_name: ClassVar[str] = "fleet.VelocityCommand"
@@ -113,6 +120,17 @@ class VelocityCommand(Message):
     sender: str = Field(default="", max_length=100)
     sent_ns: int = Field(default=0, ge=0, le=_I64)
     valid_s: float = Field(default=0.0, ge=0.0, le=10.0)
+    sightings: (
+        tuple[
+            tuple[
+                Annotated[int, Field(ge=1, le=10_000)],
+                Annotated[int, Field(ge=0, le=_I64)],
+                Annotated[int, Field(ge=0, le=_I64)],
+            ],
+            ...,
+        ]
+        | None
+    ) = Field(default=None, max_length=_MAX_SIGHTINGS)
 
 
 class Goal(Message):
