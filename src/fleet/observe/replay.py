@@ -34,7 +34,7 @@ from mcap.reader import make_reader
 from pydantic import ValidationError
 
 from fleet.bus import BusError, open_session
-from fleet.control.driver import DriverGroup
+from fleet.control.driver import DriveResult, DriverGroup
 from fleet.control.errors import ControlError
 from fleet.control.neighbours import MAX_SIGHTING_AGE_S
 from fleet.control.spec import fleet_spec
@@ -255,45 +255,13 @@ def check_inproc(
     """
     rec = load_recording(path)
     sc, group = _checked_group(path, rec, scenario, navigator)
-    held = _MasterView(rec)
-    poses: dict[int, Pose] = {}
-    sonars: dict[int, SonarScan] = {}
-    answered: dict[int, int] = {}
-    goals_ready = False
+    steps = _MasterSteps(group, rec)
     computed: dict[tuple[int, int], tuple[float, float]] = {}
-    ids = set(group.drivers)
     try:
         for m in rec.messages:
-            msg, now = m.msg, m.log_time_ns
-            if isinstance(msg, Pose) and msg.robot_id in ids:
-                group.observe_pose(PoseSample.from_pose(msg, now))
-                poses[msg.robot_id] = msg
-                if not goals_ready and set(poses) == ids:
-                    if group.spec.style == "goal":
-                        group.fix_goals()
-                    goals_ready = True
-            elif isinstance(msg, SonarScan) and msg.robot_id in ids:
-                sonars[msg.robot_id] = msg
-            else:
-                continue
-            rid = msg.robot_id
-            pose, sonar = poses.get(rid), sonars.get(rid)
-            if (
-                not goals_ready
-                or pose is None
-                or sonar is None
-                or pose.seq != sonar.seq
-                or answered.get(rid, -1) >= pose.seq
-            ):
-                continue
-            answered[rid] = pose.seq
-            if len(sonar.ranges_m) != group.drivers[rid].model.n_sonars:
-                continue
-            held.restore(group, rid, pose.seq, now)
-            group.share_states(now, to=(rid,))
-            res = group.step(PoseSample.from_pose(pose, now), SonarSample.from_scan(sonar), now)
-            if robot in (None, rid):
-                computed[(rid, pose.seq)] = (res.v_m_s, res.omega_rad_s)
+            done = steps.feed(m)
+            if done is not None and robot in (None, done[0]):
+                computed[done[:2]] = (done[2].v_m_s, done[2].omega_rad_s)
     except ControlError as exc:
         raise ObserveError(f"{path}: {exc}") from None
     result = CheckResult.compare(_recorded_commands(rec, robot), computed)
@@ -302,46 +270,104 @@ def check_inproc(
     return result
 
 
-class _MasterView:
-    """What the recorded master's steps held of the other robots, from its commands'
-    ``sightings``: the recorder and the master are different subscribers, so on a loaded box
-    they get the poses in other orders and at other times, and which pose of another robot was
-    newest at a step, and how old, can differ; a discrete navigator decision that it flips then
-    persists for several samples."""
+class _MasterSteps:
+    """The recorded master's steps, recomputed by ``group`` from the recording's messages fed
+    in log-time order (:meth:`feed`).
 
-    def __init__(self, rec: Recording) -> None:
+    The recorder and the master are different subscribers: on a loaded box they get the
+    samples in other orders and at other times, so which samples complete (a sonar scan
+    overtaken by the next pose is never answered), which pose of another robot was the newest
+    at a step and how old it was can differ, and a discrete navigator decision flipped by that
+    persists for several samples. A master's command says what its step avoided
+    (``VelocityCommand.sightings``); when the recording's commands do, the steps follow them:
+    one per recorded command, on the recorded pose and sonar of the sample it answers, at its
+    log time, with exactly those poses in the pose book, aged as at the master (every other
+    robot too old to be sighted). A command the recorder missed is a step missed here. Older
+    recordings are stepped as their master would have on the recorder's arrivals.
+    """
+
+    def __init__(self, group: DriverGroup, rec: Recording) -> None:
+        self.group = group
+        self._ids = set(group.drivers)
+        self._by_commands = any(
+            isinstance(m.msg, VelocityCommand) and m.msg.sightings is not None for m in rec.messages
+        )
         self._poses: dict[tuple[int, int], Pose] = {}
-        self._used: dict[tuple[int, int], tuple[tuple[int, int, int], ...]] = {}
-        for m in rec.messages:
-            c = m.msg
-            if isinstance(c, Pose):
-                self._poses[(c.robot_id, c.seq)] = c
-            elif (
-                isinstance(c, VelocityCommand) and c.source == "master" and c.sightings is not None
-            ):
-                self._used.setdefault((c.robot_id, c.answers_seq), c.sightings)
+        self._scans: dict[tuple[int, int], SonarScan] = {}
+        # Each robot's newest pose and sonar scan.
+        self._pose: dict[int, Pose] = {}
+        self._scan: dict[int, SonarScan] = {}
+        self._answered: dict[int, int] = {}
+        self._goals_ready = False
 
-    def restore(self, group: DriverGroup, rid: int, seq: int, now_ns: int) -> None:
-        """Before robot ``rid``'s step on sample ``seq`` at ``now_ns``: put in ``group``'s pose
-        book the other robots' poses the master's step used, aged as there, and every other
-        robot as too old to be sighted (the master did not avoid it). Nothing for a step whose
-        command does not say (an older recording, a command the recorder missed): the recorder's
-        arrivals stand. A sighted pose the recorder missed keeps the book's newest, aged as the
-        master's."""
-        used = self._used.get((rid, seq))
-        if used is None:
-            return
-        sighted = {j: (s, age_ns) for j, s, age_ns in used}
+    def feed(self, m: Recorded) -> tuple[int, int, DriveResult] | None:
+        """Take one recorded message; (robot id, sample seq, result) of the step it completes."""
+        msg, now_ns = m.msg, m.log_time_ns
+        if isinstance(msg, Pose) and msg.robot_id in self._ids:
+            self._poses[(msg.robot_id, msg.seq)] = msg
+            self._pose[msg.robot_id] = msg
+            self._observe(msg, now_ns)
+        elif isinstance(msg, SonarScan) and msg.robot_id in self._ids:
+            self._scans[(msg.robot_id, msg.seq)] = msg
+            self._scan[msg.robot_id] = msg
+        elif (
+            self._by_commands
+            and isinstance(msg, VelocityCommand)
+            and msg.sightings is not None
+            and msg.robot_id in self._ids
+        ):
+            key = (msg.robot_id, msg.answers_seq)
+            pose, scan = self._poses.get(key), self._scans.get(key)
+            if pose is None or scan is None:
+                return None
+            self._show(msg.robot_id, msg.sightings, now_ns)
+            return self._step(pose, scan, now_ns)
+        else:
+            return None
+        if self._by_commands:
+            return None
+        pose, scan = self._pose.get(msg.robot_id), self._scan.get(msg.robot_id)
+        if pose is None or scan is None or pose.seq != scan.seq:
+            return None
+        return self._step(pose, scan, now_ns)
+
+    def _observe(self, pose: Pose, now_ns: int) -> None:
+        """Every pose to every driver; the goals once every robot has been seen."""
+        self.group.observe_pose(PoseSample.from_pose(pose, now_ns))
+        if not self._goals_ready and self._ids <= self._pose.keys():
+            if self.group.spec.style == "goal":
+                self.group.fix_goals()
+            self._goals_ready = True
+
+    def _step(
+        self, pose: Pose, scan: SonarScan, now_ns: int
+    ) -> tuple[int, int, DriveResult] | None:
+        rid, group = pose.robot_id, self.group
+        if not self._goals_ready or self._answered.get(rid, -1) >= pose.seq:
+            return None
+        self._answered[rid] = pose.seq
+        if len(scan.ranges_m) != group.drivers[rid].model.n_sonars:
+            return None
+        group.share_states(now_ns, to=(rid,))
+        res = group.step(PoseSample.from_pose(pose, now_ns), SonarSample.from_scan(scan), now_ns)
+        return rid, pose.seq, res
+
+    def _show(self, rid: int, sightings: tuple[tuple[int, int, int], ...], now_ns: int) -> None:
+        """Put in the pose book what robot ``rid``'s step at the master held of the others:
+        the sighted poses, aged as there (a sighted pose the recorder missed: the book's
+        newest, so aged), every other robot as too old to be sighted."""
+        sighted = {j: (seq, age_ns) for j, seq, age_ns in sightings}
         unseen_ns = round(MAX_SIGHTING_AGE_S * _NS) + 1
-        for j in group.spec.ids:
-            held = group.book.held(j)
+        book = self.group.book
+        for j in self.group.spec.ids:
+            held = book.held(j)
             if j == rid or held is None:
                 continue
-            s, age_ns = sighted.get(j, (held.seq, unseen_ns))
-            pose = self._poses.get((j, s))
+            seq, age_ns = sighted.get(j, (held.seq, unseen_ns))
+            pose = self._poses.get((j, seq))
             arrived_ns = now_ns - age_ns
             # Into the book alone: robot j's own driver keeps its own newest pose.
-            group.book.observe(
+            book.observe(
                 replace(held, arrived_ns=arrived_ns)
                 if pose is None
                 else PoseSample.from_pose(pose, arrived_ns)
