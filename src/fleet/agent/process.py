@@ -149,6 +149,8 @@ class Agent:
         self._sample_lock = threading.Lock()
         self._latest: tuple[Pose, SonarScan] | None = None
         self._latest_sample: RobotSample | None = None
+        # Set at every sample: wakes the pose file's writer (``_state_loop``).
+        self._sampled = threading.Event()
         self._seq = 0
         self._twist = (0.0, 0.0)  # the last sample's (v m/s, omega rad/s), for the pose file
         # The anchor, the belief and the pose file; the gate drives only on a verified pose.
@@ -506,6 +508,7 @@ class Agent:
         with self._sample_lock:
             self._latest = (pose, sonar)
             self._latest_sample = sample
+        self._sampled.set()
         # A local controller answers first: its command's latency does not wait for the puts.
         self._run_controller(pose, sonar)
         if self._pose_pub is not None and self._sonar_pub is not None:
@@ -566,7 +569,11 @@ class Agent:
     # ------------------------------------------------------------------ pose file
 
     def _state_loop(self) -> None:
-        while not self._stop.wait(0.1):
+        # Woken by every sample (else every 0.1 s): what a kill loses is the motion since the
+        # newest sample, not a timer's period more (at time scale 2 that was 0.14 m at 0.7 m/s).
+        while not self._stop.is_set():
+            self._sampled.wait(0.1)
+            self._sampled.clear()
             self._save_pose(force=False)
 
     def _save_pose(self, force: bool, clean_exit: bool = False) -> None:

@@ -226,26 +226,23 @@ def load_pose(path: Path, fleet: str, robot_id: int) -> tuple[PoseRecord | None,
     return record, ""
 
 
-# A moving robot's pose file is rewritten at most this often (ns): what moved since the last
-# write is what a crash restart cannot know (0.12 m at 1.2 m/s). The cost of ten writes a
-# second was their fsyncs, which are rarer (``every_s``).
-MOVING_EVERY_NS = 100_000_000
-
-
 def _bounded(value: float, limit: float) -> float:
     """``value`` within +-``limit``; 0 for a non-finite one (a SIP never carries one)."""
     return min(max(value, -limit), limit) if math.isfinite(value) else 0.0
 
 
 class PoseWriter:
-    """Writes the robot's pose file when it moved (1 cm, 0.01 rad; at most every
-    :data:`MOVING_EVERY_NS`), ``every_s`` passed, or on demand; times are arguments (monotonic
-    ``now_ns``, wall ``wall_ns``). One writer thread.
+    """Writes the robot's pose file when it moved (1 cm, 0.01 rad) in a new sample (``seq``),
+    ``every_s`` passed, or on demand; times are arguments (monotonic ``now_ns``, wall
+    ``wall_ns``). One writer thread.
 
-    A write is made durable (fsync'd, :func:`write_pose`) at most ``every_s`` after the last
-    durable one, and every forced write; the ones between (a moving robot's, up to 10 per second)
-    are only renamed into place: a restarted agent reads the newest, a rebooted machine one
-    at most ``every_s`` old (or, rarely, none: the robot then waits for an operator).
+    A moving robot's file follows its samples (10 per second of robot time), not a wall-clock
+    period: what moved since the last write is what a crash restart cannot know, and a wall
+    period is several samples of motion at a time scale above 1 or on a loaded box. A write is
+    made durable (fsync'd, :func:`write_pose`) at most ``every_s`` after the last durable one,
+    and every forced write; the ones between are only renamed into place: a restarted agent
+    reads the newest, a rebooted machine one at most ``every_s`` old (or, rarely, none: the
+    robot then waits for an operator).
 
     Args:
         path: the pose file.
@@ -258,20 +255,20 @@ class PoseWriter:
         self._fleet = fleet
         self._robot_id = robot_id
         self._every_ns = int(every_s * _NS)
-        self._written: tuple[Pose2D, int] | None = None
+        # (pose, sample seq, now_ns) of the last write.
+        self._written: tuple[Pose2D, int, int] | None = None
         self._synced_ns: int | None = None
 
-    def due(self, pose: Pose2D, now_ns: int) -> bool:
-        """Whether ``pose`` at ``now_ns`` should be written."""
+    def due(self, pose: Pose2D, seq: int, now_ns: int) -> bool:
+        """Whether ``pose`` of sample ``seq`` at ``now_ns`` should be written."""
         last = self._written
         if last is None:
             return True
-        (lx, ly, lth), at_ns = last
+        (lx, ly, lth), last_seq, at_ns = last
         moved = (
             math.hypot(pose[0] - lx, pose[1] - ly) >= 0.01 or abs(wrap_angle(pose[2] - lth)) >= 0.01
         )
-        since_ns = now_ns - at_ns
-        return (moved and since_ns >= MOVING_EVERY_NS) or since_ns >= self._every_ns
+        return (moved and seq != last_seq) or now_ns - at_ns >= self._every_ns
 
     def save(
         self,
@@ -287,7 +284,7 @@ class PoseWriter:
         """Write ``pose`` and ``twist`` (m/s, rad/s; sample ``seq``) if :meth:`due` or
         ``force`` (``clean_exit``: the agent's last write before a requested stop); a failed
         write is logged."""
-        if not force and not self.due(pose, now_ns):
+        if not force and not self.due(pose, seq, now_ns):
             return
         record = PoseRecord(
             fleet=self._fleet,
@@ -307,6 +304,6 @@ class PoseWriter:
         except AgentError as exc:
             log.warning("robot %d: %s", self._robot_id, exc)
             return
-        self._written = (pose, now_ns)
+        self._written = (pose, seq, now_ns)
         if sync:
             self._synced_ns = now_ns
