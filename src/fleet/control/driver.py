@@ -457,10 +457,16 @@ class DriverGroup:
     """
 
     def __init__(
-        self, spec: FleetSpec, navigator: str = "full", config: AvoidanceConfig | None = None
+        self,
+        spec: FleetSpec,
+        navigator: str = "full",
+        config: AvoidanceConfig | None = None,
+        reached: Callable[[int], bool] | None = None,
     ) -> None:
         self.spec = spec
-        self.book = PoseBook(spec, reached=self._reached)
+        # ``reached``: where the sightings' flags come from instead of the drivers (a replay
+        # gives the flags its recorded master's steps saw).
+        self.book = PoseBook(spec, reached=reached or self._reached)
         self.drivers = {
             rid: RobotDriver(spec, rid, navigator, config, book=self.book) for rid in spec.ids
         }

@@ -507,14 +507,14 @@ class Master:
 
     def _sightings(
         self, others: tuple[RobotSighting, ...], now_ns: int
-    ) -> tuple[tuple[int, int, int], ...]:
-        """The command's ``sightings``: (robot id, pose seq, age ns) of each robot the step
-        avoided, read under the drive lock (the pose book it used)."""
+    ) -> tuple[tuple[int, int, int, bool], ...]:
+        """The command's ``sightings``: (robot id, pose seq, age ns, reached) of each robot the
+        step avoided, read under the drive lock (the pose book it used)."""
         out = []
         for o in others:
             held = self.group.book.held(o.robot_id)
             if held is not None:
-                out.append((o.robot_id, held.seq, max(0, now_ns - held.arrived_ns)))
+                out.append((o.robot_id, held.seq, max(0, now_ns - held.arrived_ns), o.reached))
         return tuple(out)
 
     def _sonar_model(self, rid: int, n_ranges: int) -> RobotModel:
@@ -554,7 +554,7 @@ class Master:
         w: float,
         pose: Pose | None,
         final: bool = False,
-        sightings: tuple[tuple[int, int, int], ...] | None = None,
+        sightings: tuple[tuple[int, int, int, bool], ...] | None = None,
     ) -> None:
         """Command robot ``rid``, answering ``pose``; once closing, only a ``final`` stop goes.
         ``sightings``: the other robots the step avoided (``VelocityCommand.sightings``), None

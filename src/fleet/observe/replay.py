@@ -152,6 +152,12 @@ class CheckResult:
         max_dv_m_s, max_domega_rad_s: largest absolute differences.
         worst: (robot id, answers_seq) of the largest speed difference, None if nothing matched.
         p99_dv_m_s, p99_domega_rad_s: 99th percentiles of the differences.
+        gap: (robot id, answers_seq) of the first recorded command whose sample the recording
+            lacks (its pose or sonar, lost on the way to the recorder): a step not recomputed,
+            after which the recomputed navigators may differ from the master's (one missed
+            step can flip a decision for dozens of samples). None: none lacking.
+        complete: matched commands recomputed before that gap, on the master's whole history.
+        complete_max_dv_m_s, complete_max_domega_rad_s: their largest differences.
     """
 
     recorded: int = 0
@@ -162,6 +168,10 @@ class CheckResult:
     p99_dv_m_s: float = 0.0
     p99_domega_rad_s: float = 0.0
     worst: tuple[int, int] | None = None
+    gap: tuple[int, int] | None = None
+    complete: int = 0
+    complete_max_dv_m_s: float = 0.0
+    complete_max_domega_rad_s: float = 0.0
     dv: list[float] = field(default_factory=list, repr=False)
     domega: list[float] = field(default_factory=list, repr=False)
 
@@ -169,9 +179,12 @@ class CheckResult:
     def compare(
         recorded: dict[tuple[int, int], tuple[float, float]],
         computed: dict[tuple[int, int], tuple[float, float]],
+        complete: frozenset[tuple[int, int]] | None = None,
+        gap: tuple[int, int] | None = None,
     ) -> CheckResult:
-        """Match by (robot id, answers_seq) and measure the differences."""
-        r = CheckResult(recorded=len(recorded), computed=len(computed))
+        """Match by (robot id, answers_seq) and measure the differences; ``complete``: the
+        computed ones recomputed before the recording's first ``gap`` (None: all)."""
+        r = CheckResult(recorded=len(recorded), computed=len(computed), gap=gap)
         worst = -1.0
         for k in sorted(recorded.keys() & computed.keys()):
             (v0, w0), (v1, w1) = recorded[k], computed[k]
@@ -180,6 +193,10 @@ class CheckResult:
             r.domega.append(dw)
             if dv > worst:
                 worst, r.worst = dv, k
+            if complete is None or k in complete:
+                r.complete += 1
+                r.complete_max_dv_m_s = max(r.complete_max_dv_m_s, dv)
+                r.complete_max_domega_rad_s = max(r.complete_max_domega_rad_s, dw)
         r.matched = len(r.dv)
         if r.dv:
             r.max_dv_m_s, r.max_domega_rad_s = max(r.dv), max(r.domega)
@@ -215,16 +232,28 @@ class CheckResult:
             "p99_dv_m_s": self.p99_dv_m_s,
             "p99_domega_rad_s": self.p99_domega_rad_s,
             "worst": list(self.worst) if self.worst else None,
+            "gap": list(self.gap) if self.gap else None,
+            "complete": self.complete,
+            "complete_max_dv_m_s": self.complete_max_dv_m_s,
+            "complete_max_domega_rad_s": self.complete_max_domega_rad_s,
         }
 
     def describe(self) -> str:
         """One human line."""
         where = f" (robot {self.worst[0]}, sample {self.worst[1]})" if self.worst else ""
+        gap = (
+            ""
+            if self.gap is None
+            else f"; the recording lacks robot {self.gap[0]}'s sample {self.gap[1]}: before "
+            f"it {self.complete} commands, largest difference |dv| "
+            f"{self.complete_max_dv_m_s:.4f} m/s, |domega| {self.complete_max_domega_rad_s:.4f} "
+            "rad/s"
+        )
         return (
             f"commands: {self.matched} matched of {self.recorded} recorded, "
             f"{self.computed} computed; largest difference |dv| {self.max_dv_m_s:.4f} m/s"
             f"{where}, |domega| {self.max_domega_rad_s:.4f} rad/s; p99 |dv| "
-            f"{self.p99_dv_m_s:.4f} m/s, |domega| {self.p99_domega_rad_s:.4f} rad/s"
+            f"{self.p99_dv_m_s:.4f} m/s, |domega| {self.p99_domega_rad_s:.4f} rad/s{gap}"
         )
 
 
@@ -254,17 +283,24 @@ def check_inproc(
             poses, sonar or commands of a robot, nothing to compare): the text says which.
     """
     rec = load_recording(path)
-    sc, group = _checked_group(path, rec, scenario, navigator)
-    steps = _MasterSteps(group, rec)
+    flags: dict[int, bool] = {}
+    sc, group = _checked_group(path, rec, scenario, navigator, flags)
+    steps = _MasterSteps(group, rec, flags)
     computed: dict[tuple[int, int], tuple[float, float]] = {}
+    complete: set[tuple[int, int]] = set()
     try:
         for m in rec.messages:
             done = steps.feed(m)
             if done is not None and robot in (None, done[0]):
                 computed[done[:2]] = (done[2].v_m_s, done[2].omega_rad_s)
+                if done[0] not in steps.gaps:
+                    complete.add(done[:2])
     except ControlError as exc:
         raise ObserveError(f"{path}: {exc}") from None
-    result = CheckResult.compare(_recorded_commands(rec, robot), computed)
+    recorded = _recorded_commands(rec, robot)
+    first_gap = min(steps.gaps.items(), key=lambda g: g[1][1], default=None)
+    gap = None if first_gap is None else (first_gap[0], first_gap[1][0])
+    result = CheckResult.compare(recorded, computed, frozenset(complete), gap)
     if result.matched == 0:
         raise ObserveError(f"{path}: cannot check: {_nothing_matched(rec, sc, robot, result)}")
     return result
@@ -282,12 +318,16 @@ class _MasterSteps:
     (``VelocityCommand.sightings``); when the recording's commands do, the steps follow them:
     one per recorded command, on the recorded pose and sonar of the sample it answers, at its
     log time, with exactly those poses in the pose book, aged as at the master (every other
-    robot too old to be sighted). A command the recorder missed is a step missed here. Older
-    recordings are stepped as their master would have on the recorder's arrivals.
+    robot too old to be sighted) and their reached flags as it saw them (``flags``, which the
+    group's pose book reads), so that a robot's steps depend on the recording and its own
+    history alone. A command the recorder missed is a step missed here, and so is one whose
+    sample the recorder missed (:attr:`gaps`). Older recordings are stepped as their master
+    would have on the recorder's arrivals.
     """
 
-    def __init__(self, group: DriverGroup, rec: Recording) -> None:
+    def __init__(self, group: DriverGroup, rec: Recording, flags: dict[int, bool]) -> None:
         self.group = group
+        self._flags = flags
         self._ids = set(group.drivers)
         self._by_commands = any(
             isinstance(m.msg, VelocityCommand) and m.msg.sightings is not None for m in rec.messages
@@ -299,6 +339,9 @@ class _MasterSteps:
         self._scan: dict[int, SonarScan] = {}
         self._answered: dict[int, int] = {}
         self._goals_ready = False
+        # Robot id -> (seq, log time ns) of its first master's step whose sample the
+        # recording lacks: its later steps may differ from the master's.
+        self.gaps: dict[int, tuple[int, int]] = {}
 
     def feed(self, m: Recorded) -> tuple[int, int, DriveResult] | None:
         """Take one recorded message; (robot id, sample seq, result) of the step it completes."""
@@ -319,6 +362,8 @@ class _MasterSteps:
             key = (msg.robot_id, msg.answers_seq)
             pose, scan = self._poses.get(key), self._scans.get(key)
             if pose is None or scan is None:
+                if self._goals_ready:
+                    self.gaps.setdefault(msg.robot_id, (msg.answers_seq, now_ns))
                 return None
             self._show(msg.robot_id, msg.sightings, now_ns)
             return self._step(pose, scan, now_ns)
@@ -352,11 +397,16 @@ class _MasterSteps:
         res = group.step(PoseSample.from_pose(pose, now_ns), SonarSample.from_scan(scan), now_ns)
         return rid, pose.seq, res
 
-    def _show(self, rid: int, sightings: tuple[tuple[int, int, int], ...], now_ns: int) -> None:
+    def _show(
+        self, rid: int, sightings: tuple[tuple[int, int, int, bool], ...], now_ns: int
+    ) -> None:
         """Put in the pose book what robot ``rid``'s step at the master held of the others:
         the sighted poses, aged as there (a sighted pose the recorder missed: the book's
-        newest, so aged), every other robot as too old to be sighted."""
-        sighted = {j: (seq, age_ns) for j, seq, age_ns in sightings}
+        newest, so aged), with their reached flags; every other robot as too old to be
+        sighted."""
+        sighted = {j: (seq, age_ns) for j, seq, age_ns, _ in sightings}
+        self._flags.clear()
+        self._flags.update((j, reached) for j, _, _, reached in sightings)
         unseen_ns = round(MAX_SIGHTING_AGE_S * _NS) + 1
         book = self.group.book
         for j in self.group.spec.ids:
@@ -375,10 +425,11 @@ class _MasterSteps:
 
 
 def _checked_group(
-    path: Path, rec: Recording, scenario: Scenario | None, navigator: str
+    path: Path, rec: Recording, scenario: Scenario | None, navigator: str, flags: dict[int, bool]
 ) -> tuple[Scenario, DriverGroup]:
     """The scenario (``scenario``, else the attached one) and the drivers that recompute the
-    commands of ``rec``, read from ``path``.
+    commands of ``rec``, read from ``path``; their sightings take a robot's reached flag from
+    ``flags`` where it has one, else from its driver.
 
     Raises:
         ObserveError: no scenario, a decentralized run, a recording that starts mid-run, or a
@@ -395,9 +446,14 @@ def _checked_group(
     _check_from_start(rec, sc)
     style = rec.metadata.get("consensus") or None
     try:
-        return sc, DriverGroup(fleet_spec(sc, style=style), navigator=navigator)
+        group = DriverGroup(
+            fleet_spec(sc, style=style),
+            navigator=navigator,
+            reached=lambda rid: flags.get(rid, group.drivers[rid].reached),
+        )
     except ControlError as exc:
         raise ObserveError(f"{path}: {exc}") from None
+    return sc, group
 
 
 def _check_from_start(rec: Recording, scenario: Scenario) -> None:

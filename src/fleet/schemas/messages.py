@@ -106,8 +106,9 @@ class VelocityCommand(Message):
 
     A master's command says which other robots its step avoided (``sightings``): each as
     (robot id, the ``seq`` of its pose used, that pose's age in ns on the master's clock at the
-    step), so that ``fleet replay --check`` recomputes the step on what the master held rather
-    than on a recorder's arrival order and times. None: not reported (agents, teleop).
+    step, whether it held its goal then), so that ``fleet replay --check`` recomputes the step
+    on what the master held rather than on a recorder's arrival order and times. None: not
+    reported (agents, teleop).
     """
 
     schema_name: ClassVar[str] = "fleet.VelocityCommand"
@@ -126,6 +127,7 @@ class VelocityCommand(Message):
                 Annotated[int, Field(ge=1, le=10_000)],
                 Annotated[int, Field(ge=0, le=_I64)],
                 Annotated[int, Field(ge=0, le=_I64)],
+                bool,
             ],
             ...,
         ]
