@@ -20,13 +20,16 @@ from testkit import fleet_argv, wait_for
 
 pytestmark = pytest.mark.slow
 
-# Replayed commands match the recorded ones within these (m/s, rad/s): measured p99 |dv| ~0.0004,
-# |domega| ~0.02. The recorder and the master receive the same samples in slightly different
-# orders and times (sighting ages, which pose of another robot was newest), which can flip one
-# discrete decision now and then (seen: one sample of ~460 off by 0.2 m/s), hence the 99 %.
+# Replayed commands match the recorded ones within these (m/s, rad/s). ``--check`` steps on what
+# the master's commands say it held (the samples it answered, the other robots' poses, their ages
+# and reached flags), not on the recorder's arrivals, so a robot's commands come out as the
+# master's (measured: 0.0000 in most runs, at most 0.017 m/s) until the first sample of that
+# robot the recorder lost (poses and scans reach it best effort: ~1 % of samples on a box at
+# load 10): a step missed there can flip a navigator decision for dozens of samples (one lost
+# scan: 40), so the commands after it are not held to the tolerances. A real master on Zenoh
+# steps on its own arrivals: its commands differ by about that much.
 TOL_V_M_S = 0.05
 TOL_OMEGA_RAD_S = 0.1
-SHARE_WITHIN = 0.99
 
 
 @pytest.fixture(scope="module")
@@ -115,9 +118,8 @@ def test_recording_of_a_run(recorded_run):
 def test_replay_check_reproduces_commands(recorded_run):
     result = check_inproc(recorded_run / "run.mcap")
     assert result.matched >= 0.95 * result.recorded
-    assert result.p99_dv_m_s <= TOL_V_M_S, result.describe()
-    assert result.p99_domega_rad_s <= TOL_OMEGA_RAD_S, result.describe()
-    assert result.fraction_within(TOL_V_M_S, TOL_OMEGA_RAD_S) >= SHARE_WITHIN, result.describe()
+    assert result.complete_max_dv_m_s <= TOL_V_M_S, result.describe()
+    assert result.complete_max_domega_rad_s <= TOL_OMEGA_RAD_S, result.describe()
 
 
 def test_replay_check_cli(recorded_run):
@@ -137,7 +139,7 @@ def test_replay_check_cli(recorded_run):
     )
     assert out.returncode in (0, 1), out.stderr  # 1: some difference beyond the tolerances
     body = json.loads(out.stdout)
-    assert body["p99_dv_m_s"] <= TOL_V_M_S
+    assert body["complete_max_dv_m_s"] <= TOL_V_M_S
     assert body["matched"] > 0
     assert body["worst"][0] == 1
 

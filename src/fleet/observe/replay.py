@@ -7,14 +7,20 @@
   matched to the recorded ones by (robot, ``answers_seq``) and compared.
 - :func:`check_inproc` (``--check``) runs the master's controller in process, no Zenoh: a
   :class:`~fleet.control.driver.DriverGroup` built from the attached scenario is fed the recorded
-  poses and sonar scans in log-time order exactly as the centralized master is (every pose to
-  every driver, a step when both halves of a sample are in, goals fixed from the first poses),
-  with the recorder's receive times as the master's arrival and step times. It is a regression
-  tool for the navigator: commands are compared with the recorded ones, largest difference
-  reported. Sequential recordings are compared the same way (their master stepped on queried
-  states at its own pace, so differences are larger); decentralized ones are not supported. A
-  recording it cannot check (decentralized, started mid-run, missing a robot's poses, sonar or
-  commands) is refused with one line saying what is missing (:class:`ObserveError`).
+  poses and sonar scans in log-time order as the centralized master is (every pose to every
+  driver, goals fixed from the first poses), and steps as the master did: once per recorded
+  master's command, on the pose and sonar of the sample it answers, with the other robots'
+  poses, ages and reached flags the command says the master's step held
+  (``VelocityCommand.sightings``; :class:`_MasterSteps`). The recorder is another subscriber,
+  whose arrival orders and times differ from the master's on a loaded box; recordings without
+  sightings (older ones) are stepped on them, when both halves of a sample are in. It is a
+  regression tool for the navigator: commands are compared with the recorded ones, largest
+  difference reported, and apart those of each robot before the first of its samples the
+  recording lacks (lost on the way to the recorder: a step that cannot be recomputed, after
+  which the navigators may differ). Sequential recordings are compared the same way;
+  decentralized ones are not supported. A recording it cannot check (decentralized, started
+  mid-run, missing a robot's poses, sonar or commands) is refused with one line saying what is
+  missing (:class:`ObserveError`).
 
 Units: m/s and rad/s for the differences; times integer ns.
 """
