@@ -58,12 +58,19 @@ def test_fault_is_survived(fault, tmp_path):
         assert f"fleet{os.getpid()}" not in ip("netns", "list").stdout
     assert result.all_reached, (result.notes, report["robots"])
     assert result.max_goal_error_m is not None
-    # A killed agent resumes where the robot's stop from the pose file's twist ended (0.3 m
-    # from 0.7 m/s; 0.4-0.8 m off when it resumed at the file's pose), but cannot know what
-    # moved between the last write and the kill (up to 0.1 s: 0.14 m at 0.7 m/s, time scale
-    # 2): its robot's belief may be off by that much at its goal.
-    bound_m = 0.3 if fault == "agent-kill" else 0.15
-    assert result.max_goal_error_m <= bound_m
+    # Every robot ends within 0.15 m of its goal in its own belief, which is the truth (the
+    # simulator's odometry is exact) but for a killed agent's robot: that agent resumes where
+    # the stop from its pose file's newest sample ends (written at every sample), and cannot
+    # know what the robot did after that sample (one in flight, and until the simulator saw
+    # the link drop: about 0.2 s of robot time); turning at 0.6 rad/s then, its heading is
+    # off by ~3 deg, which turns the 5 m left to its goal into 0.3 m (measured, whatever the
+    # box's load). The bench measures that belief error at the end (the agent's last pose
+    # file against the simulator): the goal error is at most the usual plus it.
+    bound_m = 0.15
+    if fault == "agent-kill":
+        assert result.belief_error_m is not None, result.notes
+        bound_m += result.belief_error_m
+    assert result.max_goal_error_m <= bound_m, (result.belief_error_m, report["robots"])
     if fault == "master-restart":
         assert "adopted from the agents" in (logs / "master.log").read_text()
     if fault == "agent-kill":

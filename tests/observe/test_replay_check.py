@@ -161,9 +161,16 @@ def _master_run(path: Path, *, lag_ns: int, drop: tuple[int, int] | None = None)
                     for o in res.others
                     if (held := group.book.held(o.robot_id)) is not None
                 )
-                cmd = VelocityCommand(robot_id=rid, v_m_s=res.v_m_s, omega_rad_s=res.omega_rad_s,
-                                      answers_seq=seq, answers_stamp_ns=t, source="master",
-                                      sightings=seen)  # fmt: skip
+                cmd = VelocityCommand(
+                    robot_id=rid,
+                    v_m_s=res.v_m_s,
+                    omega_rad_s=res.omega_rad_s,
+                    answers_seq=seq,
+                    answers_stamp_ns=t,
+                    source="master",
+                    sightings=seen,
+                    previous_seq=seq - 1 if k > 1 else -1,
+                )
                 log(keys.cmd_vel(FLEET, rid), cmd, now + 1)
                 x, y, th, _, _ = state[rid]
                 dt_s = STEP_NS / 1e9
@@ -191,4 +198,4 @@ def test_the_check_recomputes_the_masters_steps_on_what_it_held(tmp_path):
     assert lost.recorded == result.recorded
     assert lost.complete == (STEPS * 3 - 1) + 28  # robot 2's, and robot 1's samples 2-29
     assert lost.complete_max_dv_m_s == 0.0
-    assert "the recording lacks robot 1's sample 30: before it 87 commands" in lost.describe()
+    assert "robot 1's step on sample 30 is not in the recording" in lost.describe()

@@ -28,8 +28,10 @@ which one fault is injected, once, while robots are moving (at least two robots 
 Per run: the time from the fault until every robot was stopped or driven by a new controller,
 the time from the fault until every interrupted robot moved again, the time from the end of the
 fault (kill, SIGCONT or restart) until every interrupted robot
-moved again, contacts, whether every robot reached the goals agreed before the fault, and the
-largest final distance to those goals. Targets: 0 contacts and every goal reached in every run;
+moved again, contacts, whether every robot reached the goals agreed before the fault, the
+largest final distance to those goals, and for ``agent-kill`` how far the killed robot's belief
+ended off the truth (its agent's last pose file against the simulator: what a resume from the
+pose file could not know). Targets: 0 contacts and every goal reached in every run;
 resumption <= 1.5 s after the fault ends.
 
 The robots that had reached their goal before the fault, or that never stopped, count as
@@ -52,6 +54,8 @@ import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from fleet.agent.errors import AgentError
+from fleet.agent.statefile import read_pose
 from fleet.argtypes import TIME_SCALE, comma_list, number, one_of
 from fleet.bench.args import add_output_options, bench_parser
 from fleet.bench.errors import BenchError
@@ -98,6 +102,8 @@ class FaultResult:
     contacts: int = 0
     all_reached: bool = False
     max_goal_error_m: float | None = None
+    # agent-kill: how far the killed robot's belief was off the truth at the end (m).
+    belief_error_m: float | None = None
     handovers: int = 0
     outcome: str = ""
     skipped: str = ""
@@ -126,6 +132,8 @@ class FaultInjector:
         inject_after_s: earliest simulated time of the fault (s).
         agent_robot: whose agent ``agent-kill`` kills; whose link ``link-down`` cuts.
         link: for ``link-down``, the namespace of robot ``agent_robot``'s agent.
+        state_dir: the run's agents' state directory, where ``agent-kill`` reads the killed
+            robot's last pose file (its belief at the end).
     """
 
     def __init__(
@@ -135,6 +143,7 @@ class FaultInjector:
         inject_after_s: float = 4.0,
         agent_robot: int = VICTIM_ROBOT,
         link: RobotNetns | None = None,
+        state_dir: Path | None = None,
     ) -> None:
         if fault not in FAULTS:
             raise BenchError(f"unknown fault {fault!r}; expected one of {', '.join(FAULTS)}")
@@ -143,6 +152,7 @@ class FaultInjector:
         self.inject_after_s = inject_after_s
         self.agent_robot = agent_robot
         self.link = link
+        self.state_dir = state_dir
         self.result = FaultResult(fault)
         self._t0_ns: int | None = None
         self._end_ns: int | None = None
@@ -315,6 +325,8 @@ class FaultInjector:
                 if robot["id"] in r.goals_before
             ]
             r.max_goal_error_m = round(max(errors), 3) if errors else None
+            if self.fault == "agent-kill":
+                r.belief_error_m = self._belief_error(report)
             moved_goals = [
                 rid
                 for rid, g in r.goals_before.items()
@@ -352,6 +364,25 @@ class FaultInjector:
         )
         r.resumed_after_start_s = round((max(resumed) - self._t0_ns) / _NS, 3) if resumed else 0.0
         return r
+
+    def _belief_error(self, report: dict) -> float | None:
+        """agent-kill: the killed robot's belief at the end (its agent's last pose file, written
+        as it stopped) against its true final position (m); None without either. The resumed
+        agent cannot know what its robot did after the newest sample in the file (a sample in
+        flight, the simulator noticing the disconnect), and a heading off by that much turns
+        the rest of its path: its belief carries that error to the goal."""
+        rid = self.agent_robot
+        final = next((r["final"] for r in report["robots"] if r["id"] == rid), None)
+        suffix = f"-robot{rid}.json"
+        files = sorted(self.state_dir.glob(f"*{suffix}")) if self.state_dir is not None else []
+        if final is None or len(files) != 1:
+            return None
+        try:
+            record = read_pose(files[0], files[0].name.removesuffix(suffix), rid)
+        except AgentError as exc:
+            self.result.notes.append(f"robot {rid}'s pose file not read: {exc}")
+            return None
+        return None if record is None else round(math.dist(final, (record.x_m, record.y_m)), 3)
 
     def _note_link_down(self, robots: set[int], t0: int, end_ns: int) -> None:
         """link-down's notes: the cut-off robot's own times, a failover of it (it must not
@@ -403,7 +434,7 @@ def run_fault(
                     reason = f"cannot make the robot's network namespace: {exc}"
             if reason is not None:
                 return FaultResult(fault, skipped=reason, notes=[f"skipped: {reason}"]), {}
-        injector = FaultInjector(fault, pause_s=pause_s, link=link)
+        injector = FaultInjector(fault, pause_s=pause_s, link=link, state_dir=out_dir / "state")
         options = LaunchOptions(
             scenario_ref=scenario,
             scenario=load_scenario(scenario),
@@ -446,6 +477,7 @@ FAULTS_TABLE = Table(
                 "contacts",
                 "all reached",
                 "max goal error (m)",
+                "belief error (m)",
                 "handovers",
             )
         ),
@@ -466,6 +498,7 @@ def format_table(results: list[FaultResult]) -> str:
             r.contacts,
             r.all_reached,
             r.max_goal_error_m,
+            r.belief_error_m,
             r.handovers,
             "skipped" if r.skipped else _fmt(r.met),
         )

@@ -128,6 +128,8 @@ class Master:
         self._sonar: dict[int, SonarScan] = {}
         self._answered: dict[int, int] = {}
         self._last_cmd: dict[int, tuple[int, float, float]] = {}
+        # Robot id -> the sample its driver last stepped on (under ``_drive_lock``).
+        self._stepped: dict[int, int] = {}
         self._alive: set[int] = set()
         self._lost: set[int] = set()
         self._goals_ready = threading.Event()
@@ -501,7 +503,9 @@ class Master:
             )
             update = self.group.drivers[rid].goal_due(now)
             sightings = self._sightings(result.others, now)
-        self._send(rid, result.v_m_s, result.omega_rad_s, pose, sightings=sightings)
+            previous = self._stepped.get(rid, -1)
+            self._stepped[rid] = pose.seq
+        self._send(rid, result.v_m_s, result.omega_rad_s, pose, sightings, previous)
         if update is not None:
             self._publish_goal(rid, update)
 
@@ -553,12 +557,13 @@ class Master:
         v: float,
         w: float,
         pose: Pose | None,
-        final: bool = False,
         sightings: tuple[tuple[int, int, int, bool], ...] | None = None,
+        previous_seq: int = -1,
+        final: bool = False,
     ) -> None:
         """Command robot ``rid``, answering ``pose``; once closing, only a ``final`` stop goes.
-        ``sightings``: the other robots the step avoided (``VelocityCommand.sightings``), None
-        for a command no step computed."""
+        ``sightings``, ``previous_seq``: what the step held (``VelocityCommand``'s), None and
+        -1 for a command no step computed."""
         pub = self._cmd_pubs.get(rid)
         if pub is None or pose is None:
             return
@@ -573,6 +578,7 @@ class Master:
             answers_stamp_ns=pose.stamp_ns,
             source="master",
             sightings=sightings,
+            previous_seq=previous_seq,
         )
         with self._tx_lock:
             if self._closing and not final:

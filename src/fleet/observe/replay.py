@@ -158,11 +158,12 @@ class CheckResult:
         max_dv_m_s, max_domega_rad_s: largest absolute differences.
         worst: (robot id, answers_seq) of the largest speed difference, None if nothing matched.
         p99_dv_m_s, p99_domega_rad_s: 99th percentiles of the differences.
-        gap: (robot id, answers_seq) of the first recorded command whose sample the recording
-            lacks (its pose or sonar, lost on the way to the recorder): a step not recomputed,
-            after which the recomputed navigators may differ from the master's (one missed
-            step can flip a decision for dozens of samples). None: none lacking.
-        complete: matched commands recomputed before that gap, on the master's whole history.
+        gap: (robot id, sample seq) of the first master's step the recording cannot redo (its
+            sample, a pose it sighted, or its command lost on the way to the recorder), after
+            which that robot's recomputed navigator may differ from the master's (one missed
+            step can flip a decision for dozens of samples). None: none.
+        complete: matched commands of each robot recomputed before its first such step, on
+            the master's whole history.
         complete_max_dv_m_s, complete_max_domega_rad_s: their largest differences.
     """
 
@@ -250,8 +251,9 @@ class CheckResult:
         gap = (
             ""
             if self.gap is None
-            else f"; the recording lacks robot {self.gap[0]}'s sample {self.gap[1]}: before "
-            f"it {self.complete} commands, largest difference |dv| "
+            else f"; robot {self.gap[0]}'s step on sample {self.gap[1]} is not in the recording "
+            f"(lost on the way to the recorder); before each robot's first such step "
+            f"{self.complete} commands, largest difference |dv| "
             f"{self.complete_max_dv_m_s:.4f} m/s, |domega| {self.complete_max_domega_rad_s:.4f} "
             "rad/s"
         )
@@ -327,8 +329,9 @@ class _MasterSteps:
     robot too old to be sighted) and their reached flags as it saw them (``flags``, which the
     group's pose book reads), so that a robot's steps depend on the recording and its own
     history alone. A command the recorder missed is a step missed here, and so is one whose
-    sample the recorder missed (:attr:`gaps`). Older recordings are stepped as their master
-    would have on the recorder's arrivals.
+    sample, or a pose it sighted, the recorder missed (:attr:`gaps`, which a command's
+    ``previous_seq`` also reveals). Older recordings are stepped as their master would have on
+    the recorder's arrivals.
     """
 
     def __init__(self, group: DriverGroup, rec: Recording, flags: dict[int, bool]) -> None:
@@ -365,14 +368,7 @@ class _MasterSteps:
             and msg.sightings is not None
             and msg.robot_id in self._ids
         ):
-            key = (msg.robot_id, msg.answers_seq)
-            pose, scan = self._poses.get(key), self._scans.get(key)
-            if pose is None or scan is None:
-                if self._goals_ready:
-                    self.gaps.setdefault(msg.robot_id, (msg.answers_seq, now_ns))
-                return None
-            self._show(msg.robot_id, msg.sightings, now_ns)
-            return self._step(pose, scan, now_ns)
+            return self._step_as(msg, msg.sightings, now_ns)
         else:
             return None
         if self._by_commands:
@@ -380,6 +376,32 @@ class _MasterSteps:
         pose, scan = self._pose.get(msg.robot_id), self._scan.get(msg.robot_id)
         if pose is None or scan is None or pose.seq != scan.seq:
             return None
+        return self._step(pose, scan, now_ns)
+
+    def _step_as(
+        self,
+        cmd: VelocityCommand,
+        sightings: tuple[tuple[int, int, int, bool], ...],
+        now_ns: int,
+    ) -> tuple[int, int, DriveResult] | None:
+        """The step that computed the master's command ``cmd``. A step the recording cannot
+        redo is noted as its robot's gap: a sample (or a sighted pose) lost on the way to the
+        recorder, or a previous step whose command it lost."""
+        rid, seq = cmd.robot_id, cmd.answers_seq
+        pose, scan = self._poses.get((rid, seq)), self._scans.get((rid, seq))
+        previous = cmd.previous_seq  # -1: the robot's first step (or not said)
+        if self._goals_ready and previous >= 0 and previous != self._answered.get(rid, -1):
+            self.gaps.setdefault(rid, (previous, now_ns))
+        if (
+            pose is None
+            or scan is None
+            or any((j, s) not in self._poses for j, s, _, _ in sightings)
+        ):
+            if self._goals_ready:
+                self.gaps.setdefault(rid, (seq, now_ns))
+            if pose is None or scan is None:
+                return None
+        self._show(rid, sightings, now_ns)
         return self._step(pose, scan, now_ns)
 
     def _observe(self, pose: Pose, now_ns: int) -> None:

@@ -106,9 +106,10 @@ class VelocityCommand(Message):
 
     A master's command says which other robots its step avoided (``sightings``): each as
     (robot id, the ``seq`` of its pose used, that pose's age in ns on the master's clock at the
-    step, whether it held its goal then), so that ``fleet replay --check`` recomputes the step
-    on what the master held rather than on a recorder's arrival order and times. None: not
-    reported (agents, teleop).
+    step, whether it held its goal then) and the sample its previous step for this robot
+    answered (``previous_seq``, -1: none), so that ``fleet replay --check`` recomputes the step
+    on what the master held rather than on a recorder's arrival order and times, and knows a
+    step it lacks. None and -1: not reported (agents, teleop).
     """
 
     schema_name: ClassVar[str] = "fleet.VelocityCommand"
@@ -133,6 +134,7 @@ class VelocityCommand(Message):
         ]
         | None
     ) = Field(default=None, max_length=_MAX_SIGHTINGS)
+    previous_seq: int = Field(default=-1, ge=-1, le=_I64)
 
 
 class Goal(Message):
