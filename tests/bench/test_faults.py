@@ -62,10 +62,11 @@ def test_fault_is_survived(fault, tmp_path):
     # simulator's odometry is exact) but for a killed agent's robot: that agent resumes where
     # the stop from its pose file's newest sample ends (written at every sample), and cannot
     # know what the robot did after that sample (one in flight, and until the simulator saw
-    # the link drop: about 0.2 s of robot time); turning at 0.6 rad/s then, its heading is
-    # off by ~3 deg, which turns the 5 m left to its goal into 0.3 m (measured, whatever the
-    # box's load). The bench measures that belief error at the end (the agent's last pose
-    # file against the simulator): the goal error is at most the usual plus it.
+    # the link drop: 0.1-0.2 s of robot time); killed while turning in place at 0.6 rad/s (a
+    # loaded box starts robot 2 late, so the kill finds it turning), its heading is off by
+    # 3-6 deg, which the 5.5 m left to its goal turn into 0.3-0.6 m (measured). The bench
+    # measures that belief error at the end (the agent's last pose file against the
+    # simulator): the goal error is at most the usual plus it.
     bound_m = 0.15
     if fault == "agent-kill":
         assert result.belief_error_m is not None, result.notes
