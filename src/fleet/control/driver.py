@@ -145,6 +145,11 @@ class PoseBook:
         self.spec.index(sample.robot_id)  # raises for a robot outside the fleet
         self._seen[sample.robot_id] = sample
 
+    def held(self, robot_id: int) -> PoseSample | None:
+        """The newest pose sample of ``robot_id`` (what its sighting is built of), None before
+        its first."""
+        return self._seen.get(robot_id)
+
     def position(self, robot_id: int) -> tuple[float, float] | None:
         """The newest position (m) of ``robot_id``, None before its first pose."""
         seen = self._seen.get(robot_id)
@@ -452,10 +457,16 @@ class DriverGroup:
     """
 
     def __init__(
-        self, spec: FleetSpec, navigator: str = "full", config: AvoidanceConfig | None = None
+        self,
+        spec: FleetSpec,
+        navigator: str = "full",
+        config: AvoidanceConfig | None = None,
+        reached: Callable[[int], bool] | None = None,
     ) -> None:
         self.spec = spec
-        self.book = PoseBook(spec, reached=self._reached)
+        # ``reached``: where the sightings' flags come from instead of the drivers (a replay
+        # gives the flags its recorded master's steps saw).
+        self.book = PoseBook(spec, reached=reached or self._reached)
         self.drivers = {
             rid: RobotDriver(spec, rid, navigator, config, book=self.book) for rid in spec.ids
         }

@@ -7,14 +7,20 @@
   matched to the recorded ones by (robot, ``answers_seq``) and compared.
 - :func:`check_inproc` (``--check``) runs the master's controller in process, no Zenoh: a
   :class:`~fleet.control.driver.DriverGroup` built from the attached scenario is fed the recorded
-  poses and sonar scans in log-time order exactly as the centralized master is (every pose to
-  every driver, a step when both halves of a sample are in, goals fixed from the first poses),
-  with the recorder's receive times as the master's arrival and step times. It is a regression
-  tool for the navigator: commands are compared with the recorded ones, largest difference
-  reported. Sequential recordings are compared the same way (their master stepped on queried
-  states at its own pace, so differences are larger); decentralized ones are not supported. A
-  recording it cannot check (decentralized, started mid-run, missing a robot's poses, sonar or
-  commands) is refused with one line saying what is missing (:class:`ObserveError`).
+  poses and sonar scans in log-time order as the centralized master is (every pose to every
+  driver, goals fixed from the first poses), and steps as the master did: once per recorded
+  master's command, on the pose and sonar of the sample it answers, with the other robots'
+  poses, ages and reached flags the command says the master's step held
+  (``VelocityCommand.sightings``; :class:`_MasterSteps`). The recorder is another subscriber,
+  whose arrival orders and times differ from the master's on a loaded box; recordings without
+  sightings (older ones) are stepped on them, when both halves of a sample are in. It is a
+  regression tool for the navigator: commands are compared with the recorded ones, largest
+  difference reported, and apart those of each robot before the first of its samples the
+  recording lacks (lost on the way to the recorder: a step that cannot be recomputed, after
+  which the navigators may differ). Sequential recordings are compared the same way;
+  decentralized ones are not supported. A recording it cannot check (decentralized, started
+  mid-run, missing a robot's poses, sonar or commands) is refused with one line saying what is
+  missing (:class:`ObserveError`).
 
 Units: m/s and rad/s for the differences; times integer ns.
 """
@@ -25,7 +31,7 @@ import logging
 import threading
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import zenoh
@@ -34,8 +40,9 @@ from mcap.reader import make_reader
 from pydantic import ValidationError
 
 from fleet.bus import BusError, open_session
-from fleet.control.driver import DriverGroup
+from fleet.control.driver import DriveResult, DriverGroup
 from fleet.control.errors import ControlError
+from fleet.control.neighbours import MAX_SIGHTING_AGE_S
 from fleet.control.spec import fleet_spec
 from fleet.control.values import PoseSample, SonarSample
 from fleet.observe.errors import ObserveError
@@ -151,6 +158,13 @@ class CheckResult:
         max_dv_m_s, max_domega_rad_s: largest absolute differences.
         worst: (robot id, answers_seq) of the largest speed difference, None if nothing matched.
         p99_dv_m_s, p99_domega_rad_s: 99th percentiles of the differences.
+        gap: (robot id, sample seq) of the first master's step the recording cannot redo (its
+            sample, a pose it sighted, or its command lost on the way to the recorder), after
+            which that robot's recomputed navigator may differ from the master's (one missed
+            step can flip a decision for dozens of samples). None: none.
+        complete: matched commands of each robot recomputed before its first such step, on
+            the master's whole history.
+        complete_max_dv_m_s, complete_max_domega_rad_s: their largest differences.
     """
 
     recorded: int = 0
@@ -161,6 +175,10 @@ class CheckResult:
     p99_dv_m_s: float = 0.0
     p99_domega_rad_s: float = 0.0
     worst: tuple[int, int] | None = None
+    gap: tuple[int, int] | None = None
+    complete: int = 0
+    complete_max_dv_m_s: float = 0.0
+    complete_max_domega_rad_s: float = 0.0
     dv: list[float] = field(default_factory=list, repr=False)
     domega: list[float] = field(default_factory=list, repr=False)
 
@@ -168,9 +186,12 @@ class CheckResult:
     def compare(
         recorded: dict[tuple[int, int], tuple[float, float]],
         computed: dict[tuple[int, int], tuple[float, float]],
+        complete: frozenset[tuple[int, int]] | None = None,
+        gap: tuple[int, int] | None = None,
     ) -> CheckResult:
-        """Match by (robot id, answers_seq) and measure the differences."""
-        r = CheckResult(recorded=len(recorded), computed=len(computed))
+        """Match by (robot id, answers_seq) and measure the differences; ``complete``: the
+        computed ones recomputed before the recording's first ``gap`` (None: all)."""
+        r = CheckResult(recorded=len(recorded), computed=len(computed), gap=gap)
         worst = -1.0
         for k in sorted(recorded.keys() & computed.keys()):
             (v0, w0), (v1, w1) = recorded[k], computed[k]
@@ -179,6 +200,10 @@ class CheckResult:
             r.domega.append(dw)
             if dv > worst:
                 worst, r.worst = dv, k
+            if complete is None or k in complete:
+                r.complete += 1
+                r.complete_max_dv_m_s = max(r.complete_max_dv_m_s, dv)
+                r.complete_max_domega_rad_s = max(r.complete_max_domega_rad_s, dw)
         r.matched = len(r.dv)
         if r.dv:
             r.max_dv_m_s, r.max_domega_rad_s = max(r.dv), max(r.domega)
@@ -214,16 +239,29 @@ class CheckResult:
             "p99_dv_m_s": self.p99_dv_m_s,
             "p99_domega_rad_s": self.p99_domega_rad_s,
             "worst": list(self.worst) if self.worst else None,
+            "gap": list(self.gap) if self.gap else None,
+            "complete": self.complete,
+            "complete_max_dv_m_s": self.complete_max_dv_m_s,
+            "complete_max_domega_rad_s": self.complete_max_domega_rad_s,
         }
 
     def describe(self) -> str:
         """One human line."""
         where = f" (robot {self.worst[0]}, sample {self.worst[1]})" if self.worst else ""
+        gap = (
+            ""
+            if self.gap is None
+            else f"; robot {self.gap[0]}'s step on sample {self.gap[1]} is not in the recording "
+            f"(lost on the way to the recorder); before each robot's first such step "
+            f"{self.complete} commands, largest difference |dv| "
+            f"{self.complete_max_dv_m_s:.4f} m/s, |domega| {self.complete_max_domega_rad_s:.4f} "
+            "rad/s"
+        )
         return (
             f"commands: {self.matched} matched of {self.recorded} recorded, "
             f"{self.computed} computed; largest difference |dv| {self.max_dv_m_s:.4f} m/s"
             f"{where}, |domega| {self.max_domega_rad_s:.4f} rad/s; p99 |dv| "
-            f"{self.p99_dv_m_s:.4f} m/s, |domega| {self.p99_domega_rad_s:.4f} rad/s"
+            f"{self.p99_dv_m_s:.4f} m/s, |domega| {self.p99_domega_rad_s:.4f} rad/s{gap}"
         )
 
 
@@ -253,57 +291,173 @@ def check_inproc(
             poses, sonar or commands of a robot, nothing to compare): the text says which.
     """
     rec = load_recording(path)
-    sc, group = _checked_group(path, rec, scenario, navigator)
-    poses: dict[int, Pose] = {}
-    sonars: dict[int, SonarScan] = {}
-    answered: dict[int, int] = {}
-    goals_ready = False
+    flags: dict[int, bool] = {}
+    sc, group = _checked_group(path, rec, scenario, navigator, flags)
+    steps = _MasterSteps(group, rec, flags)
     computed: dict[tuple[int, int], tuple[float, float]] = {}
-    ids = set(group.drivers)
+    complete: set[tuple[int, int]] = set()
     try:
         for m in rec.messages:
-            msg, now = m.msg, m.log_time_ns
-            if isinstance(msg, Pose) and msg.robot_id in ids:
-                group.observe_pose(PoseSample.from_pose(msg, now))
-                poses[msg.robot_id] = msg
-                if not goals_ready and set(poses) == ids:
-                    if group.spec.style == "goal":
-                        group.fix_goals()
-                    goals_ready = True
-            elif isinstance(msg, SonarScan) and msg.robot_id in ids:
-                sonars[msg.robot_id] = msg
-            else:
-                continue
-            rid = msg.robot_id
-            pose, sonar = poses.get(rid), sonars.get(rid)
-            if (
-                not goals_ready
-                or pose is None
-                or sonar is None
-                or pose.seq != sonar.seq
-                or answered.get(rid, -1) >= pose.seq
-            ):
-                continue
-            answered[rid] = pose.seq
-            if len(sonar.ranges_m) != group.drivers[rid].model.n_sonars:
-                continue
-            group.share_states(now, to=(rid,))
-            res = group.step(PoseSample.from_pose(pose, now), SonarSample.from_scan(sonar), now)
-            if robot in (None, rid):
-                computed[(rid, pose.seq)] = (res.v_m_s, res.omega_rad_s)
+            done = steps.feed(m)
+            if done is not None and robot in (None, done[0]):
+                computed[done[:2]] = (done[2].v_m_s, done[2].omega_rad_s)
+                if done[0] not in steps.gaps:
+                    complete.add(done[:2])
     except ControlError as exc:
         raise ObserveError(f"{path}: {exc}") from None
-    result = CheckResult.compare(_recorded_commands(rec, robot), computed)
+    recorded = _recorded_commands(rec, robot)
+    first_gap = min(steps.gaps.items(), key=lambda g: g[1][1], default=None)
+    gap = None if first_gap is None else (first_gap[0], first_gap[1][0])
+    result = CheckResult.compare(recorded, computed, frozenset(complete), gap)
     if result.matched == 0:
         raise ObserveError(f"{path}: cannot check: {_nothing_matched(rec, sc, robot, result)}")
     return result
 
 
+class _MasterSteps:
+    """The recorded master's steps, recomputed by ``group`` from the recording's messages fed
+    in log-time order (:meth:`feed`).
+
+    The recorder and the master are different subscribers: on a loaded box they get the
+    samples in other orders and at other times, so which samples complete (a sonar scan
+    overtaken by the next pose is never answered), which pose of another robot was the newest
+    at a step and how old it was can differ, and a discrete navigator decision flipped by that
+    persists for several samples. A master's command says what its step avoided
+    (``VelocityCommand.sightings``); when the recording's commands do, the steps follow them:
+    one per recorded command, on the recorded pose and sonar of the sample it answers, at its
+    log time, with exactly those poses in the pose book, aged as at the master (every other
+    robot too old to be sighted) and their reached flags as it saw them (``flags``, which the
+    group's pose book reads), so that a robot's steps depend on the recording and its own
+    history alone. A command the recorder missed is a step missed here, and so is one whose
+    sample, or a pose it sighted, the recorder missed (:attr:`gaps`, which a command's
+    ``previous_seq`` also reveals). Older recordings are stepped as their master would have on
+    the recorder's arrivals.
+    """
+
+    def __init__(self, group: DriverGroup, rec: Recording, flags: dict[int, bool]) -> None:
+        self.group = group
+        self._flags = flags
+        self._ids = set(group.drivers)
+        self._by_commands = any(
+            isinstance(m.msg, VelocityCommand) and m.msg.sightings is not None for m in rec.messages
+        )
+        self._poses: dict[tuple[int, int], Pose] = {}
+        self._scans: dict[tuple[int, int], SonarScan] = {}
+        # Each robot's newest pose and sonar scan.
+        self._pose: dict[int, Pose] = {}
+        self._scan: dict[int, SonarScan] = {}
+        self._answered: dict[int, int] = {}
+        self._goals_ready = False
+        # Robot id -> (seq, log time ns) of its first master's step whose sample the
+        # recording lacks: its later steps may differ from the master's.
+        self.gaps: dict[int, tuple[int, int]] = {}
+
+    def feed(self, m: Recorded) -> tuple[int, int, DriveResult] | None:
+        """Take one recorded message; (robot id, sample seq, result) of the step it completes."""
+        msg, now_ns = m.msg, m.log_time_ns
+        if isinstance(msg, Pose) and msg.robot_id in self._ids:
+            self._poses[(msg.robot_id, msg.seq)] = msg
+            self._pose[msg.robot_id] = msg
+            self._observe(msg, now_ns)
+        elif isinstance(msg, SonarScan) and msg.robot_id in self._ids:
+            self._scans[(msg.robot_id, msg.seq)] = msg
+            self._scan[msg.robot_id] = msg
+        elif (
+            self._by_commands
+            and isinstance(msg, VelocityCommand)
+            and msg.sightings is not None
+            and msg.robot_id in self._ids
+        ):
+            return self._step_as(msg, msg.sightings, now_ns)
+        else:
+            return None
+        if self._by_commands:
+            return None
+        pose, scan = self._pose.get(msg.robot_id), self._scan.get(msg.robot_id)
+        if pose is None or scan is None or pose.seq != scan.seq:
+            return None
+        return self._step(pose, scan, now_ns)
+
+    def _step_as(
+        self,
+        cmd: VelocityCommand,
+        sightings: tuple[tuple[int, int, int, bool], ...],
+        now_ns: int,
+    ) -> tuple[int, int, DriveResult] | None:
+        """The step that computed the master's command ``cmd``. A step the recording cannot
+        redo is noted as its robot's gap: a sample (or a sighted pose) lost on the way to the
+        recorder, or a previous step whose command it lost."""
+        rid, seq = cmd.robot_id, cmd.answers_seq
+        pose, scan = self._poses.get((rid, seq)), self._scans.get((rid, seq))
+        previous = cmd.previous_seq  # -1: the robot's first step (or not said)
+        if self._goals_ready and previous >= 0 and previous != self._answered.get(rid, -1):
+            self.gaps.setdefault(rid, (previous, now_ns))
+        if (
+            pose is None
+            or scan is None
+            or any((j, s) not in self._poses for j, s, _, _ in sightings)
+        ):
+            if self._goals_ready:
+                self.gaps.setdefault(rid, (seq, now_ns))
+            if pose is None or scan is None:
+                return None
+        self._show(rid, sightings, now_ns)
+        return self._step(pose, scan, now_ns)
+
+    def _observe(self, pose: Pose, now_ns: int) -> None:
+        """Every pose to every driver; the goals once every robot has been seen."""
+        self.group.observe_pose(PoseSample.from_pose(pose, now_ns))
+        if not self._goals_ready and self._ids <= self._pose.keys():
+            if self.group.spec.style == "goal":
+                self.group.fix_goals()
+            self._goals_ready = True
+
+    def _step(
+        self, pose: Pose, scan: SonarScan, now_ns: int
+    ) -> tuple[int, int, DriveResult] | None:
+        rid, group = pose.robot_id, self.group
+        if not self._goals_ready or self._answered.get(rid, -1) >= pose.seq:
+            return None
+        self._answered[rid] = pose.seq
+        if len(scan.ranges_m) != group.drivers[rid].model.n_sonars:
+            return None
+        group.share_states(now_ns, to=(rid,))
+        res = group.step(PoseSample.from_pose(pose, now_ns), SonarSample.from_scan(scan), now_ns)
+        return rid, pose.seq, res
+
+    def _show(
+        self, rid: int, sightings: tuple[tuple[int, int, int, bool], ...], now_ns: int
+    ) -> None:
+        """Put in the pose book what robot ``rid``'s step at the master held of the others:
+        the sighted poses, aged as there (a sighted pose the recorder missed: the book's
+        newest, so aged), with their reached flags; every other robot as too old to be
+        sighted."""
+        sighted = {j: (seq, age_ns) for j, seq, age_ns, _ in sightings}
+        self._flags.clear()
+        self._flags.update((j, reached) for j, _, _, reached in sightings)
+        unseen_ns = round(MAX_SIGHTING_AGE_S * _NS) + 1
+        book = self.group.book
+        for j in self.group.spec.ids:
+            held = book.held(j)
+            if j == rid or held is None:
+                continue
+            seq, age_ns = sighted.get(j, (held.seq, unseen_ns))
+            pose = self._poses.get((j, seq))
+            arrived_ns = now_ns - age_ns
+            # Into the book alone: robot j's own driver keeps its own newest pose.
+            book.observe(
+                replace(held, arrived_ns=arrived_ns)
+                if pose is None
+                else PoseSample.from_pose(pose, arrived_ns)
+            )
+
+
 def _checked_group(
-    path: Path, rec: Recording, scenario: Scenario | None, navigator: str
+    path: Path, rec: Recording, scenario: Scenario | None, navigator: str, flags: dict[int, bool]
 ) -> tuple[Scenario, DriverGroup]:
     """The scenario (``scenario``, else the attached one) and the drivers that recompute the
-    commands of ``rec``, read from ``path``.
+    commands of ``rec``, read from ``path``; their sightings take a robot's reached flag from
+    ``flags`` where it has one, else from its driver.
 
     Raises:
         ObserveError: no scenario, a decentralized run, a recording that starts mid-run, or a
@@ -320,9 +474,14 @@ def _checked_group(
     _check_from_start(rec, sc)
     style = rec.metadata.get("consensus") or None
     try:
-        return sc, DriverGroup(fleet_spec(sc, style=style), navigator=navigator)
+        group = DriverGroup(
+            fleet_spec(sc, style=style),
+            navigator=navigator,
+            reached=lambda rid: flags.get(rid, group.drivers[rid].reached),
+        )
     except ControlError as exc:
         raise ObserveError(f"{path}: {exc}") from None
+    return sc, group
 
 
 def _check_from_start(rec: Recording, scenario: Scenario) -> None:
