@@ -118,6 +118,10 @@ def test_recording_of_a_run(recorded_run):
 def test_replay_check_reproduces_commands(recorded_run):
     result = check_inproc(recorded_run / "run.mcap")
     assert result.matched >= 0.95 * result.recorded
+    # Recomputed on exactly what the master held (a robot's commands before a sample the
+    # recorder lost), and none differs: some are always there (the first command of a robot
+    # answers its first recorded sample).
+    assert result.complete > 0, result.describe()
     assert result.complete_max_dv_m_s <= TOL_V_M_S, result.describe()
     assert result.complete_max_domega_rad_s <= TOL_OMEGA_RAD_S, result.describe()
 
