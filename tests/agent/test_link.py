@@ -290,6 +290,21 @@ def test_unknown_model_is_an_agent_error(client_factory: Callable[..., ArcosClie
             client.connect(timeout_s=3.0)
 
 
+def test_an_sh_robot_keeps_its_own_distance_unit(
+    client_factory: Callable[..., ArcosClient],
+) -> None:
+    # A P3-DX-SH shares the P3-DX's model but counts positions in mm (DistConv 1.0, not 0.485).
+    robot = FakeRobot(subclass="p3dx-sh")
+    with tcp_robot(robot) as port:
+        client = client_factory(f"tcp:127.0.0.1:{port}", reply_timeout_s=0.5)
+        client.connect(timeout_s=3.0)
+        try:
+            assert client.model.name == "p3dx"
+            assert client.factors == arcos.factors_for("p3dx-sh")
+        finally:
+            client.close()
+
+
 # ----------------------------------------------------------------- fake robot over TCP
 
 

@@ -8,9 +8,9 @@ rclpy node (a context of its own, no rclpy signal handlers):
 - every SIP -> ``NS/odom`` (nav_msgs/Odometry, frame ``odom``, child ``base_link``: the SIP's
   odometry pose, and its v and omega as the twist), reliable depth 10 as a ROS base publishes it;
 - the newest range of every disc -> ``NS/sonar/disc<i>`` (sensor_msgs/Range, +inf where the disc
-  reads no echo), or with ``--scan`` one ``NS/scan`` (sensor_msgs/LaserScan from the robot's
-  centre, 360 beams from -pi, each ending on the nearest disc echo it meets inside that disc's
-  cone, inf where none: :func:`scan_ranges`), best effort;
+  reads no echo), or with ``--scan`` one ``NS/scan`` (sensor_msgs/LaserScan from the model's
+  scanner place, 360 beams from -pi, each ending on the nearest disc echo it meets inside that
+  disc's cone, inf where none: :func:`scan_ranges`), best effort;
 - ``NS/cmd_vel`` (geometry_msgs/Twist, reliable) -> the robot's velocity; a Twist with a
   non-finite field is dropped (logged once), and when no cmd_vel came for ``--cmd-timeout-s``
   (0.5 s) the robot is stopped, as a ROS base with a cmd_vel timeout does.
@@ -74,7 +74,7 @@ def beam_angles_rad(n_beams: int = SCAN_BEAMS) -> np.ndarray:
 
 
 def scan_ranges(ranges_m: np.ndarray, model: RobotModel, n_beams: int = SCAN_BEAMS) -> list[float]:
-    """The LaserScan ranges (m, from the robot's centre, ``base_link``): every beam ends on the
+    """The LaserScan ranges (m, from the model's ``scanner_xy_m``): every beam ends on the
     nearest disc echo it meets where that disc saw it, the arc at the disc's range around the
     disc within its cone (heading +- half the beam width); +inf where it meets none. So the
     ros2: link, which reads each disc back as the nearest beam end inside its cone, gets the
@@ -82,7 +82,8 @@ def scan_ranges(ranges_m: np.ndarray, model: RobotModel, n_beams: int = SCAN_BEA
     per_disc = np.array([echo_or_inf(float(r), model) for r in ranges_m[: model.n_sonars]])
     a = beam_angles_rad(n_beams)
     ux, uy = np.cos(a)[:, None], np.sin(a)[:, None]
-    dx, dy = model.sonar_xy_m[None, :, 0], model.sonar_xy_m[None, :, 1]
+    ox, oy = model.scanner_xy_m  # beams start at the scanner, discs are seen from there
+    dx, dy = model.sonar_xy_m[None, :, 0] - ox, model.sonar_xy_m[None, :, 1] - oy
     # The beam t * u meets disc k's circle |t u - d| = r where t = u.d +- sqrt(root).
     ud = ux * dx + uy * dy
     root = ud**2 - (dx**2 + dy**2) + per_disc[None, :] ** 2
@@ -100,8 +101,9 @@ def scan_ranges(ranges_m: np.ndarray, model: RobotModel, n_beams: int = SCAN_BEA
 
 def scan_limits_m(model: RobotModel) -> tuple[float, float]:
     """The scan's (range_min, range_max) (m): the model's sonar range, widened by the discs'
-    distance from the centre, so that every echo fits."""
-    reach_m = float(np.hypot(model.sonar_xy_m[:, 0], model.sonar_xy_m[:, 1]).max())
+    distance from the scanner, so that every echo fits."""
+    ox, oy = model.scanner_xy_m
+    reach_m = float(np.hypot(model.sonar_xy_m[:, 0] - ox, model.sonar_xy_m[:, 1] - oy).max())
     return max(0.0, model.sonar_min_m - reach_m), model.sonar_max_m + reach_m
 
 

@@ -4,6 +4,7 @@ and the firmware's stops (watchdog, stale odometry, CLOSE)."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import threading
 import time
@@ -28,6 +29,7 @@ from fleet.schemas.arcos import Command
 from fleet.schemas.config import load_scenario
 from testkit import wait_for
 
+_S = 1_000_000_000
 _DEPLOY = Path(__file__).resolve().parents[2] / "deploy"
 _TURTLEBOT = next(iter(load_scenario(str(_DEPLOY / "turtlebot3.toml")).models))
 
@@ -68,6 +70,13 @@ def robot():
     r.close()
 
 
+def _reading(client: ArcosClient, pred) -> bool:
+    """Read a SIP (as the agent's link thread does: the pipe publishes at its SIPs), then
+    ``pred()``."""
+    client.read_sip(0.05)
+    return bool(pred())
+
+
 def _client(robot: _Robot, **kw) -> ArcosClient:
     return ArcosClient(lambda: robot.pipe, switch_baud=None, **kw)
 
@@ -105,7 +114,9 @@ def test_ranges_reach_the_client_and_motion_reaches_the_robot(robot: _Robot) -> 
         assert ranges[4] == pytest.approx(P3DX.sonar_max_m)  # nothing seen: the maximum
         client.send_velocity(0.4, 0.2)  # RVEL is in whole deg/s: 0.2 rad/s goes as 11 deg/s
         asked = (0.4, math.radians(11))
-        assert wait_for(lambda: robot.twists and robot.twists[-1] == pytest.approx(asked), 3.0)
+        assert wait_for(
+            lambda: _reading(client, lambda: robot.twists[-1] == pytest.approx(asked)), 5.0
+        )
         client.send_velocity(9.0, 0.0)  # over the model's top speed: capped as firmware does
         assert wait_for(lambda: robot.twists[-1][0] <= P3DX.max_v_m_s + 1e-9, 3.0)
         client.stop()
@@ -120,7 +131,7 @@ def test_a_robot_that_stops_publishing_odometry_is_stopped_and_goes_silent(robot
     client.connect(timeout_s=5.0)
     try:
         client.send_velocity(0.3, 0.0)
-        assert wait_for(lambda: robot.twists and robot.twists[-1][0] > 0.2, 3.0)
+        assert wait_for(lambda: _reading(client, lambda: robot.twists[-1][0] > 0.2), 5.0)
         robot.publishing.clear()
         # Stale odometry: the robot is asked to stop, and no SIP comes (the link goes down).
         assert wait_for(lambda: robot.twists[-1] == (0.0, 0.0), 3.0)
@@ -136,29 +147,76 @@ def test_a_robot_that_stops_publishing_odometry_is_stopped_and_goes_silent(robot
         client.close()
 
 
-def test_firmware_rules_on_a_clock_of_its_own() -> None:
+def _opened(t_ns: int) -> ArcosFace:
     face = ArcosFace(P3DX, "test")
-    t = 1_000_000_000
-    face.set_odometry(Odometry(0.0, 0.0, 0.0, 0.0, 0.0, t))
+    face.set_odometry(Odometry(0.0, 0.0, 0.0, 0.0, 0.0, t_ns))
     for cmd in (arcos.SYNC0, arcos.SYNC1, arcos.SYNC2, Command.OPEN):
-        face.feed(arcos.encode_command(cmd), t)
+        face.feed(arcos.encode_command(cmd), t_ns)
     assert face.is_open
-    assert b"p3dx" in face.take_output(t)  # the SYNC echoes and the SYNC2 reply
+    assert b"p3dx" in face.take_output(t_ns)  # the SYNC echoes and the SYNC2 reply
+    return face
+
+
+def test_firmware_rules_on_a_clock_of_its_own() -> None:
+    t = 1_000_000_000
+    face = _opened(t)
     face.feed(arcos.encode_vel(0.5), t)
-    assert face.twist(t) == (0.5, 0.0)
-    # The firmware watchdog: no packet for 2 s stops the robot; a packet brings it back.
-    face.set_odometry(Odometry(0.0, 0.0, 0.0, 0.5, 0.0, t + WATCHDOG_NS))
-    assert face.twist(t + WATCHDOG_NS + 1) == (0.0, 0.0)
-    face.feed(arcos.encode_command(Command.PULSE), t + WATCHDOG_NS + 2)
-    assert face.twist(t + WATCHDOG_NS + 2) == (0.5, 0.0)
+    # Speeding up follows the model's acceleration: 0.1 s later at most a * 0.1.
+    assert face.twist(t) == (0.0, 0.0)
+    v, _ = face.twist(t + 100_000_000)
+    assert v == pytest.approx(min(0.5, P3DX.max_accel_m_s2 * 0.1))
+    fresh = Odometry(0.0, 0.0, 0.0, 0.5, 0.0, t + 5 * _S)
+    face.set_odometry(fresh)
+    face.feed(arcos.encode_command(Command.PULSE), t + 5 * _S - WATCHDOG_NS // 2)
+    assert face.twist(t + 5 * _S) == (0.5, 0.0)  # up to speed
+    # Slowing down is passed at once.
+    face.feed(arcos.encode_vel(0.1), t + 5 * _S)
+    assert face.twist(t + 5 * _S) == (pytest.approx(0.1), 0.0)
+    # The firmware watchdog: no packet for 2 s stops the robot and drops the command: a packet
+    # after it (a PULSE) does not bring the old command back.
+    late = t + 5 * _S + WATCHDOG_NS + 1
+    face.set_odometry(Odometry(0.0, 0.0, 0.0, 0.1, 0.0, late))
+    assert face.twist(late) == (0.0, 0.0)
+    face.feed(arcos.encode_command(Command.PULSE), late)
+    assert face.twist(late + _S) == (0.0, 0.0)
     # Garbage odometry is not taken (counted); SIM_STAT is no simulator's: ignored.
-    face.set_odometry(Odometry(math.nan, 0.0, 0.0, 0.0, 0.0, t + WATCHDOG_NS + 3))
-    assert face.undecodable == 1
-    face.feed(arcos.encode_command(Command.SIM_STAT), t + WATCHDOG_NS + 3)
+    face.set_odometry(Odometry(math.nan, 0.0, 0.0, 0.0, 0.0, late))
+    face.set_odometry(Odometry(1e306, 0.0, 0.0, 1e306, 0.0, late))  # finite, not a robot's
+    assert face.undecodable == 2
+    face.feed(arcos.encode_command(Command.SIM_STAT), late)
     assert face.ignored == 1
-    face.feed(arcos.encode_command(Command.CLOSE), t + WATCHDOG_NS + 4)
-    assert face.twist(t + WATCHDOG_NS + 4) == (0.0, 0.0)
-    assert face.take_output(t + WATCHDOG_NS + 4) == b""
+    face.feed(arcos.encode_command(Command.CLOSE), late)
+    assert face.twist(late) == (0.0, 0.0)
+    assert face.take_output(late + _S) == b""  # closed: no SIP
+
+
+def test_ranges_read_as_rep_117_says() -> None:
+    t = 1_000_000_000
+    face = _opened(t)
+    face.set_range(0, math.inf)  # no echo: the maximum
+    face.set_range(1, -math.inf)  # too close to measure: the minimum
+    face.set_range(2, math.nan)  # no reading at all: not taken, counted
+    face.set_range(3, 0.01)  # below the minimum: the minimum
+    sip = arcos.decode_sip(face.take_output(t + 200_000_000)[3:-2], arcos.factors_for("p3dx"))
+    readings = dict(sip.sonars)
+    assert sorted(readings) == [0, 1, 3]
+    assert readings[0] == arcos.range_m_to_raw(P3DX.sonar_max_m, arcos.factors_for("p3dx"))
+    assert (
+        readings[1]
+        == readings[3]
+        == arcos.range_m_to_raw(P3DX.sonar_min_m, arcos.factors_for("p3dx"))
+    )
+    assert face.undecodable == 1
+
+
+def test_a_stopped_open_robot_still_gets_zero_twists_at_the_sip_rate(robot: _Robot) -> None:
+    # A base with a cmd_vel timeout of its own stops if this process dies: it hears zeros.
+    client = _client(robot)
+    client.connect(timeout_s=5.0)
+    try:
+        assert wait_for(lambda: client.read_sip(0.3) and robot.twists.count((0.0, 0.0)) >= 5, 5.0)
+    finally:
+        client.close()
 
 
 def test_a_defined_model_is_announced_with_its_limits() -> None:
@@ -183,9 +241,13 @@ def test_a_defined_model_is_announced_with_its_limits() -> None:
 def test_a_laser_scan_reduces_to_the_model_discs() -> None:
     model = model_from(_TURTLEBOT)  # 8 discs, 45 deg apart, beam 45 deg, at x = -0.032
     ranges = np.full(360, np.inf)
-    ranges[0] = 1.0  # straight ahead, 1 m from the scanner at the robot's centre
+    ranges[0] = 1.0  # straight ahead, 1 m from the scanner (at the discs' place, x = -0.032)
     ranges[90] = 0.05  # below range_min: no echo
     got = scan_to_discs(model, 0.0, math.radians(1.0), ranges, 0.12, 3.5)
-    assert got[0] == pytest.approx(1.032)
+    assert got[0] == pytest.approx(1.0)
     assert np.isinf(got[1:]).all()
+    # A scanner at the robot's centre, 32 mm ahead of the discs: 32 mm farther from them.
+    centred = dataclasses.replace(model, scanner_xy_m=(0.0, 0.0))
+    got = scan_to_discs(centred, 0.0, math.radians(1.0), ranges, 0.12, 3.5)
+    assert got[0] == pytest.approx(1.032)
     assert np.isinf(scan_to_discs(model, 0.0, 0.1, [], 0.1, 3.5)).all()

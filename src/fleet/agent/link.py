@@ -581,7 +581,7 @@ class ArcosClient:
     def _setup_model(self, name: str, cls: str, sub: str) -> None:
         try:
             model = get_model(sub.strip(), defined=self._models)
-            factors = arcos_factors(model)
+            factors = arcos_factors(model, sub)
         except (SchemaError, ControlError) as exc:
             raise AgentError(f"{self._name} is a robot this link does not know: {exc}") from exc
         self._robot_name, self._robot_class, self._subclass = name, cls, sub

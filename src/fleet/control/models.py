@@ -78,6 +78,7 @@ class RobotModel:
         sonar_beam_rad: full beam width (rad).
         wheelbase_m: the wheel separation a defined model's odometry assumes (m); None for a
             Pioneer, whose ARIA params file gives it (:func:`arcos_factors`).
+        scanner_xy_m: where a laser scan's frame sits in the robot frame (m).
     """
 
     name: str
@@ -94,6 +95,7 @@ class RobotModel:
     sonar_max_m: float = 5.0
     sonar_beam_rad: float = math.radians(30.0)
     wheelbase_m: float | None = None
+    scanner_xy_m: tuple[float, float] = (0.0, 0.0)
 
     @property
     def n_sonars(self) -> int:
@@ -201,12 +203,15 @@ def model_from(spec: ModelView) -> RobotModel:
         sonar_max_m=spec.sonar_max_m,
         sonar_beam_rad=math.radians(spec.sonar_beam_deg),
         wheelbase_m=spec.wheelbase_m or spec.width_m,
+        scanner_xy_m=(spec.scanner_x_m, spec.scanner_y_m),
     )
 
 
-def arcos_factors(model: RobotModel) -> arcos.ConversionFactors:
-    """The ARCOS conversion factors of ``model``'s robot: ARIA's params for a Pioneer, the
-    generic ones (mm, 4096 per turn, its wheelbase) for a model a scenario defines.
+def arcos_factors(model: RobotModel, subclass: str | None = None) -> arcos.ConversionFactors:
+    """The ARCOS conversion factors of ``model``'s robot: ARIA's params for a Pioneer, by its
+    ``subclass`` when given (a "-sh" variant has its own distance unit, on the same model),
+    else its name; the generic ones (mm, 4096 per turn, its wheelbase) for a model a scenario
+    defines.
 
     Raises:
         ControlError: a Pioneer subclass ARCOS does not know.
@@ -214,7 +219,7 @@ def arcos_factors(model: RobotModel) -> arcos.ConversionFactors:
     try:
         if model.wheelbase_m is not None:
             return arcos.generic_factors(model.wheelbase_m)
-        return arcos.factors_for(model.name)
+        return arcos.factors_for(subclass or model.name)
     except SchemaError as exc:
         raise ControlError(str(exc)) from None
 

@@ -110,7 +110,9 @@ def _cmd_replay(args: argparse.Namespace) -> int:
             scenario=load_scenario(args.scenario) if args.scenario else None,
         )
         print(json.dumps(result.summary()) if args.json else result.describe())
-        return 0 if result.within(args.tolerance_v_m_s, args.tolerance_omega_rad_s) else 1
+        # Commands after a robot's first gap (a sample the recorder lost) may differ; those
+        # before it are recomputed on exactly what the master held.
+        return 0 if result.complete_within(args.tolerance_v_m_s, args.tolerance_omega_rad_s) else 1
     s = _setup(args)
     recorded_fleet = args.fleet is None and args.config is None
     report = run_replay(

@@ -211,12 +211,13 @@ class CheckResult:
             r.p99_domega_rad_s = sorted(r.domega)[min(len(r.dv) - 1, int(0.99 * len(r.dv)))]
         return r
 
-    def within(self, tol_v_m_s: float, tol_omega_rad_s: float) -> bool:
-        """Something matched and every difference is within the tolerances."""
+    def complete_within(self, tol_v_m_s: float, tol_omega_rad_s: float) -> bool:
+        """Some command was recomputed on what the master held (before its robot's first gap),
+        and every such one is within the tolerances."""
         return (
-            self.matched > 0
-            and self.max_dv_m_s <= tol_v_m_s
-            and self.max_domega_rad_s <= tol_omega_rad_s
+            self.complete > 0
+            and self.complete_max_dv_m_s <= tol_v_m_s
+            and self.complete_max_domega_rad_s <= tol_omega_rad_s
         )
 
     def fraction_within(self, tol_v_m_s: float, tol_omega_rad_s: float) -> float:

@@ -7,11 +7,13 @@ echoes and SYNC2 reply (the scenario's model as the subclass), a CONFIG reply wi
 limits, and a SIP every 100 ms with the odometry since OPEN and the ranges read since the last
 SIP. Motion commands (VEL, RVEL, VEL2, STOP, E_STOP, ENABLE, SETV, SETRV) set the velocity it
 asks of the robot (:meth:`ArcosFace.twist`), capped at the model's limits as the firmware caps
-them. Its safety rules are a Pioneer's, plus one for a robot it can no longer see:
+them, speeding up at the model's accelerations (SETA/SETRA are ignored, as ``fleet sim`` does).
+Its safety rules are a Pioneer's, plus those for a robot it can no longer trust:
 
-- no packet from the client for 2 s (the firmware watchdog): stop until packets come again;
+- no packet from the client for 2 s (the firmware watchdog): stop, and the command is dropped;
 - odometry older than 0.5 s: stop, and no SIPs until it is fresh again, so the agent's own
   link rules (no SIP for 2 s: link down) act as for an unplugged Pioneer;
+- odometry that is no robot's (:meth:`Odometry.plausible`) or a NaN range: dropped, counted;
 - CLOSE, ENABLE 0, STOP, E_STOP: stop.
 
 :class:`FacePipe` makes it a byte pipe for the client's threads (a lock, a condition, SIPs
@@ -27,6 +29,7 @@ import threading
 import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
@@ -45,6 +48,7 @@ STALE_ODOMETRY_NS = 500_000_000
 _MOVING_EPS = 1e-3
 _NS = 1_000_000_000
 _MAX_READINGS = 32  # range readings per SIP
+_MAX_ODOM_M = 100_000.0
 
 
 @dataclass(frozen=True)
@@ -59,12 +63,17 @@ class Odometry:
     omega_rad_s: float
     t_ns: int
 
-    @property
-    def finite(self) -> bool:
-        """Whether every value is a number (a robot never moves on garbage)."""
-        return all(
-            math.isfinite(v) for v in (self.x_m, self.y_m, self.theta_rad, self.v_m_s)
-        ) and math.isfinite(self.omega_rad_s)
+    def plausible(self, model: RobotModel) -> bool:
+        """Whether every value is a number a robot of ``model`` can report: finite, within
+        100 km of its odom origin, speeds within 10x its top speeds (a robot never moves on
+        garbage)."""
+        values = (self.x_m, self.y_m, self.theta_rad, self.v_m_s, self.omega_rad_s)
+        return (
+            all(math.isfinite(v) for v in values)
+            and max(abs(self.x_m), abs(self.y_m)) <= _MAX_ODOM_M
+            and abs(self.v_m_s) <= 10.0 * model.max_v_m_s
+            and abs(self.omega_rad_s) <= 10.0 * model.max_omega_rad_s
+        )
 
 
 class ArcosFace:
@@ -96,6 +105,8 @@ class ArcosFace:
         self._max_v_m_s = model.max_v_m_s
         self._max_omega_rad_s = model.max_omega_rad_s
         self._last_rx_ns: int | None = None
+        self._asked = (0.0, 0.0)  # the velocity last asked of the robot (m/s, rad/s)
+        self._asked_ns: int | None = None
         self._next_sip_ns = 0
         self.undecodable = 0
         self.ignored = 0
@@ -113,21 +124,26 @@ class ArcosFace:
     # --- the robot's side ----------------------------------------------------------------
 
     def set_odometry(self, odom: Odometry) -> None:
-        """The robot's newest odometry; a reading with a NaN or inf is ignored (counted)."""
-        if not odom.finite:
+        """The robot's newest odometry; one that is not :meth:`Odometry.plausible` is ignored
+        (counted in :attr:`undecodable`), so garbage goes stale rather than drives."""
+        if not odom.plausible(self.model):
             self.undecodable += 1
             return
         self._odom = odom
 
     def set_range(self, disc: int, range_m: float) -> None:
-        """Disc ``disc``'s newest range (m): nothing seen (inf, NaN, beyond the model's
-        maximum) reads the maximum, as a sonar without an echo; below the minimum, the minimum.
-        A disc the model does not have is ignored."""
+        """Disc ``disc``'s newest range (m), as REP 117 reads a Range: +inf (and anything beyond
+        the model's maximum) is nothing seen, the maximum, as a sonar without an echo; -inf is
+        too close to measure, the minimum, as is anything below it. A NaN is no reading
+        (ignored, counted: the disc's age grows, and the agent's stale-input rule acts). A disc
+        the model does not have is ignored."""
         if not 0 <= disc < self.model.n_sonars:
             return
+        if math.isnan(range_m):
+            self.undecodable += 1
+            return
         m = self.model
-        r = range_m if math.isfinite(range_m) else m.sonar_max_m
-        self._readings[disc] = min(max(r, m.sonar_min_m), m.sonar_max_m)
+        self._readings[disc] = min(max(range_m, m.sonar_min_m), m.sonar_max_m)
 
     def fresh(self, now_ns: int) -> bool:
         """Whether the robot's odometry is fresh enough to report and drive on."""
@@ -135,17 +151,28 @@ class ArcosFace:
 
     def twist(self, now_ns: int) -> tuple[float, float]:
         """The velocity (m/s, rad/s) to ask of the robot now: the client's command, or 0 when
-        closed, disabled, its watchdog has tripped, or the odometry is stale."""
+        closed, disabled or the odometry is stale. The watchdog (no packet for 2 s) drops the
+        command, as the firmware does: the robot stays stopped until the next motion command.
+        Speeding up follows the model's acceleration limits (a Pioneer's firmware ramps;
+        a ROS base may not); slowing down is passed at once (the base brakes within its own
+        limits)."""
         rx = self._last_rx_ns
-        if (
-            not self._open
-            or not self._enabled
-            or rx is None
-            or now_ns - rx > WATCHDOG_NS
-            or not self.fresh(now_ns)
-        ):
-            return 0.0, 0.0
-        return self._v_m_s, self._omega_rad_s
+        if rx is not None and now_ns - rx > WATCHDOG_NS:
+            self._v_m_s = self._omega_rad_s = 0.0
+        target = (
+            (self._v_m_s, self._omega_rad_s)
+            if self._open and self._enabled and self.fresh(now_ns)
+            else (0.0, 0.0)
+        )
+        dt_s = max(0.0, (now_ns - self._asked_ns) / _NS) if self._asked_ns is not None else 0.0
+        m = self.model
+        v, w = self._asked
+        self._asked = (
+            _ramp(v, target[0], m.max_accel_m_s2 * dt_s),
+            _ramp(w, target[1], m.max_alpha_rad_s2 * dt_s),
+        )
+        self._asked_ns = now_ns
+        return self._asked
 
     # --- the client's side ---------------------------------------------------------------
 
@@ -293,9 +320,11 @@ class FacePipe:
     ``ros2:`` link does, without ROS (:class:`fleet.ros2.link.Ros2Transport` feeds it the
     robot's topics and publishes what ``on_twist`` is given).
 
-    ``on_twist(v_m_s, omega_rad_s)`` is called (under the pipe's lock) when the velocity asked
-    of the robot changes, and at every SIP while it is not zero. The owner calls :meth:`tick`
-    every few tens of ms, so that a stop for silence does not wait for the client.
+    ``on_twist(v_m_s, omega_rad_s)`` is called (under the pipe's lock) at every SIP while the
+    robot is open, zero included (a base with a cmd_vel timeout of its own then stops if this
+    process dies), when a command from the client changes it, and when time alone slows it
+    (the watchdog, stale odometry): the owner calls :meth:`tick` every few tens of ms, so that
+    such a stop does not wait for the client.
 
     Raises (``write``, ``read``): :class:`~fleet.ros2.errors.Ros2Error` once closed.
     """
@@ -348,7 +377,7 @@ class FacePipe:
         that trips or odometry that goes stale asks the robot to stop now."""
         with self._cond:
             if not self._closed:
-                self._twist(self._clock(), tick=False)
+                self._twist(self._clock(), "timer")
 
     def write(self, data: bytes) -> None:
         """Packets from the client, acted on at once (a motion command goes out now)."""
@@ -356,7 +385,7 @@ class FacePipe:
             self._check_open()
             now = self._clock()
             self.face.feed(data, now)
-            self._twist(now, tick=False)
+            self._twist(now, "write")
             self._cond.notify_all()
 
     def read(self, timeout_s: float) -> bytes:
@@ -369,7 +398,7 @@ class FacePipe:
                 due = self.face.next_due_ns()
                 out = self.face.take_output(now)
                 if due is not None and now >= due:
-                    self._twist(now, tick=True)
+                    self._twist(now, "sip")
                 if out or now >= deadline:
                     return out
                 wake = deadline if due is None or due <= now else min(deadline, due)
@@ -393,13 +422,28 @@ class FacePipe:
         if self._closed:
             raise Ros2Error(f"link {self._name} is closed")
 
-    def _twist(self, now_ns: int, *, tick: bool) -> None:
+    def _twist(self, now_ns: int, why: Literal["sip", "write", "timer"]) -> None:
         v, w = self.face.twist(now_ns)
-        moving = (v, w) != (0.0, 0.0)
-        if (v, w) == self._last_twist and not (tick and moving):
-            return
-        self._on_twist(v, w)
-        self._last_twist = (v, w)
+        last = self._last_twist
+        if why == "sip":
+            send = self.face.is_open or (v, w) != last
+        elif why == "write" or last is None:
+            send = (v, w) != last
+        else:  # the timer: only a slow-down
+            send = abs(v) < abs(last[0]) or abs(w) < abs(last[1])
+        if send:
+            self._on_twist(v, w)
+            self._last_twist = (v, w)
+
+
+def _ramp(current: float, target: float, max_step: float) -> float:
+    """``current`` toward ``target``: at once when slowing down (toward 0, or through it to 0),
+    by at most ``max_step`` when speeding up."""
+    if abs(target) <= abs(current) and target * current >= 0.0:
+        return target
+    if target * current < 0.0:
+        return 0.0  # reversing: stop first (at once), then speed up the other way
+    return current + max(-max_step, min(max_step, target - current))
 
 
 def _cap(value: float, limit: float) -> float:
@@ -414,14 +458,16 @@ def scan_to_discs(
     range_min_m: float,
     range_max_m: float,
 ) -> np.ndarray:
-    """A laser scan (from the robot's centre, ``base_link``) as one range per disc of
-    ``model``: for each disc, the distance from the disc to the nearest beam end inside its
-    cone (heading +- half the beam width, seen from the disc); inf where none is (nothing
-    seen). Beams outside [range_min, range_max] or not finite are no echo."""
+    """A laser scan (its frame at the model's ``scanner_xy_m``, not turned against the robot)
+    as one range per disc of ``model``: for each disc, the distance from the disc to the
+    nearest beam end inside its cone (heading +- half the beam width, seen from the disc); inf
+    where none is (nothing seen). Beams outside [range_min, range_max] or not finite are no
+    echo."""
     r = np.asarray(ranges_m, dtype=float)
     a = angle_min_rad + angle_increment_rad * np.arange(r.shape[0])
     echo = np.isfinite(r) & (r >= range_min_m) & (r <= range_max_m)
-    px, py = (r * np.cos(a))[echo], (r * np.sin(a))[echo]
+    ox, oy = model.scanner_xy_m
+    px, py = ox + (r * np.cos(a))[echo], oy + (r * np.sin(a))[echo]
     dx = px[None, :] - model.sonar_xy_m[:, 0:1]
     dy = py[None, :] - model.sonar_xy_m[:, 1:2]
     off = np.arctan2(dy, dx) - model.sonar_heading_rad[:, None]

@@ -14,7 +14,9 @@ Topics, for namespace ``NS`` (QoS in brackets):
   effort]) and ``NS/scan`` (sensor_msgs/LaserScan [best effort], from the robot's centre,
   reduced to the model's discs by :func:`fleet.ros2.face.scan_to_discs`);
 - published ``NS/cmd_vel`` (geometry_msgs/Twist [reliable, depth 10]) at every SIP (10 Hz)
-  while the robot is asked to move, and one zero Twist when it is asked to stop.
+  while the link is open, zeros included, and at once when a command changes it or a stop
+  for silence slows it. The robot should have a cmd_vel timeout of its own (under 1 s): if
+  this process dies, nothing else stops it.
 
 The robot's model (footprint, limits, discs) is the scenario's (``[[models]]`` for a robot that
 is not a Pioneer); opening waits up to ``first_odometry_s`` for the robot's odometry and fails
@@ -105,6 +107,7 @@ class Ros2Transport:
         self._executor = SingleThreadedExecutor(context=self._context)
         self._executor.add_node(self._node)
         self._closed = threading.Event()
+        self._close_lock = threading.Lock()
         self._spinner = threading.Thread(target=self._spin, name="ros2-link", daemon=True)
         self._spinner.start()
         if not self._pipe.wait_fresh(first_odometry_s):
@@ -132,8 +135,12 @@ class Ros2Transport:
             try:
                 self._executor.spin_once(timeout_sec=_SPIN_S)
             except rclpy.executors.ExternalShutdownException:
-                return
+                break
+            except Exception:  # a dead executor must not leave a robot driven blind
+                log.exception("%s: the ROS 2 executor failed; the link closes", self.name)
+                break
             self._pipe.tick()
+        self._pipe.close()  # the client's next read or write fails: link down
 
     # --- ROS 2 callbacks (executor thread) ------------------------------------------------
 
@@ -144,7 +151,8 @@ class Ros2Transport:
 
     def _on_range(self, disc: int) -> Callable[[Range], None]:
         def on_range(msg: Range) -> None:
-            self._pipe.ranges([(disc, msg.range if msg.range <= msg.max_range else math.inf)])
+            beyond = msg.max_range > 0.0 and msg.range > msg.max_range  # REP 117: no echo
+            self._pipe.ranges([(disc, math.inf if beyond else msg.range)])
 
         return on_range
 
@@ -184,10 +192,11 @@ class Ros2Transport:
     def close(self) -> None:
         """Stop the robot (one zero Twist if it was asked to move), then the node; idempotent,
         never raises."""
-        if self._closed.is_set():
-            return
+        with self._close_lock:
+            if self._closed.is_set():
+                return
+            self._closed.set()
         self._pipe.close()
-        self._closed.set()
         self._spinner.join(timeout=1.0)
         self._executor.shutdown()
         try:

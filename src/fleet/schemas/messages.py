@@ -109,10 +109,12 @@ class VelocityCommand(Message):
     step, whether it held its goal then) and the sample its previous step for this robot
     answered (``previous_seq``, -1: none), so that ``fleet replay --check`` recomputes the step
     on what the master held rather than on a recorder's arrival order and times, and knows a
-    step it lacks. None and -1: not reported (agents, teleop).
+    step it lacks. None and -1: not reported (agents, teleop). Version 2: these two fields (a
+    version-1 reader refuses them by the version, not as unknown fields).
     """
 
     schema_name: ClassVar[str] = "fleet.VelocityCommand"
+    schema_version: ClassVar[int] = 2
     robot_id: int = RobotId
     v_m_s: float
     omega_rad_s: float
@@ -135,6 +137,15 @@ class VelocityCommand(Message):
         | None
     ) = Field(default=None, max_length=_MAX_SIGHTINGS)
     previous_seq: int = Field(default=-1, ge=-1, le=_I64)
+
+    @model_validator(mode="after")
+    def _sightings(self) -> VelocityCommand:
+        # previous_seq may exceed answers_seq: a restarted agent numbers its samples from 0.
+        if self.sightings:
+            ids = [s[0] for s in self.sightings]
+            if len(set(ids)) != len(ids) or self.robot_id in ids:
+                raise ValueError(f"sightings name a robot twice or the command's own robot: {ids}")
+        return self
 
 
 class Goal(Message):

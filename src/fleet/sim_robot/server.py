@@ -531,7 +531,7 @@ class SimServer:
         slot = _Slot(
             robot_id,
             model,
-            arcos_factors(world_model),
+            arcos_factors(world_model, model),
             sock,
             sock.getsockname()[1],
             config,

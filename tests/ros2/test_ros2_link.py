@@ -120,9 +120,10 @@ def test_the_link_reads_a_turtlebots_scan_back_as_its_disc_ranges() -> None:
     ranges_m[0], ranges_m[2], ranges_m[5] = 1.25, 0.5, model.sonar_min_m
     scan = _scan(model, ranges_m)
     assert len(scan) == 360
-    # From the centre, 32 mm ahead of the discs: straight ahead 32 mm nearer, left about as far.
-    assert scan[180] == pytest.approx(1.25 - 0.032)
-    assert scan[180 + 90] == pytest.approx(math.sqrt(0.5**2 - 0.032**2))
+    # From the scanner (base_scan, where its discs are): each echo at its disc's own range.
+    assert model.scanner_xy_m == (-0.032, 0.0)
+    assert scan[180] == pytest.approx(1.25)
+    assert scan[180 + 90] == pytest.approx(0.5)
     assert scan[180 + 45] == math.inf  # disc 1 reads nothing
     expected = np.where(ranges_m < model.sonar_max_m, ranges_m, math.inf)
     np.testing.assert_allclose(_reduced(model, scan), expected, atol=1e-9)
