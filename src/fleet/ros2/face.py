@@ -401,7 +401,8 @@ class FacePipe:
                     self._twist(now, "sip")
                 if out or now >= deadline:
                     return out
-                wake = deadline if due is None or due <= now else min(deadline, due)
+                nxt = self.face.next_due_ns()  # past ``now`` once a due SIP was taken
+                wake = deadline if nxt is None else min(deadline, nxt)
                 self._cond.wait((wake - now) / _NS)
 
     def read_available(self) -> bytes:
