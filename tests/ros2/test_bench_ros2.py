@@ -44,3 +44,20 @@ def test_short_run_pairs_every_pose(tmp_path: Path, capsys: pytest.CaptureFixtur
     assert row["floor_received"] > 0
     assert (tmp_path / "table.txt").is_file()
     assert json.loads((tmp_path / "results.json").read_text())["rows"] == summary["rows"]
+
+
+@pytest.mark.skipif(
+    ros2.loopback_unavailable() is not None, reason=ros2.loopback_unavailable() or ""
+)
+def test_without_root_the_namespace_comes_from_a_user_namespace(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # A lab's own machine runs the tests as a user: unshare -rn (this user root in a new user
+    # namespace) gives the same loopback-only network namespace as root's unshare -n.
+    monkeypatch.setattr(ros2.os, "geteuid", lambda: 1000)
+    assert ros2.loopback_unavailable() is None
+    probe = "import socket; print([name for _, name in socket.if_nameindex()])"
+    done = ros2.run_in_loopback(["python3", "-c", probe], {"PATH": "/usr/bin:/bin"}, 20.0)
+    assert done.returncode == 0, done.stderr
+    assert done.args[:2] == ["unshare", "-rn"]
+    assert done.stdout.strip() == "['lo']"

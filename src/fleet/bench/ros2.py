@@ -99,24 +99,30 @@ def write_profile(directory: Path) -> Path:
     return path
 
 
+def _unshare() -> list[str]:
+    """``unshare`` with a new network namespace: as root ``-n``; otherwise ``-rn``, inside a
+    new user namespace where this user is root (unprivileged user namespaces, on by default
+    on most Linux distributions)."""
+    return ["unshare", "-n"] if os.geteuid() == 0 else ["unshare", "-rn"]
+
+
 def loopback_unavailable() -> str | None:
     """Why a ROS 2 side cannot run in a loopback-only namespace here, or None when it can: the
-    ``ros2`` extra is absent, or ``unshare -n`` fails (it needs root)."""
+    ``ros2`` extra is absent, or ``unshare -n`` (``-rn`` when not root) fails."""
     if importlib.util.find_spec("rclpy") is None:
         return "the ros2 extra is not installed (pip install 'fleet[ros2]')"
-    if os.geteuid() != 0:
-        return "a network namespace (unshare -n) needs root"
     if shutil.which("unshare") is None or shutil.which("ip") is None:
         return "no unshare or ip (util-linux, iproute2) on this machine"
     probe = subprocess.run(
-        ["unshare", "-n", "ip", "link", "set", "lo", "up"],
+        [*_unshare(), "ip", "link", "set", "lo", "up"],
         capture_output=True,
         text=True,
         timeout=10,
         check=False,
     )
     if probe.returncode != 0:
-        return f"unshare -n fails: {probe.stderr.strip()}"
+        how = " ".join(_unshare())
+        return f"{how} fails (a network namespace for DDS on loopback): {probe.stderr.strip()}"
     return None
 
 
@@ -130,7 +136,7 @@ def run_in_loopback(
     Raises:
         subprocess.TimeoutExpired: it ran longer than ``timeout_s`` (s).
     """
-    cmd = ["unshare", "-n", "sh", "-c", 'ip link set lo up && exec "$@"', "sh", *argv]
+    cmd = [*_unshare(), "sh", "-c", 'ip link set lo up && exec "$@"', "sh", *argv]
     proc = subprocess.Popen(
         cmd,
         env=env,
