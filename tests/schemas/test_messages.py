@@ -155,3 +155,26 @@ def test_errors_say_what_is_wrong():
     body["version"] = 99
     with pytest.raises(SchemaError, match="version 99"):
         decode(msgpack.packb(body), Pose)
+
+
+def test_a_command_of_version_1_is_still_read_and_sightings_are_checked():
+    # A master not yet upgraded sends version-1 commands (no sightings): still read.
+    v2 = VelocityCommand(
+        robot_id=2, v_m_s=0.3, omega_rad_s=0.0, answers_seq=9, answers_stamp_ns=1,
+        source="master", sightings=((1, 4, 1_000, False),), previous_seq=8,
+    )  # fmt: skip
+    body = msgpack.unpackb(encode(v2))
+    assert body["version"] == 2
+    del body["sightings"], body["previous_seq"]
+    body["version"] = 1
+    old = decode(msgpack.packb(body), VelocityCommand)
+    assert (old.sightings, old.previous_seq) == (None, -1)
+    body["version"] = 3
+    with pytest.raises(SchemaError, match="version 3, expected 2"):
+        decode(msgpack.packb(body), VelocityCommand)
+    # A sighting of the command's own robot, or one robot twice, is no master's.
+    for bad in (((2, 4, 0, False),), ((1, 4, 0, False), (1, 5, 0, False))):
+        body = msgpack.unpackb(encode(v2))
+        body["sightings"] = [list(s) for s in bad]
+        with pytest.raises(SchemaError, match="sightings"):
+            decode(msgpack.packb(body), VelocityCommand)

@@ -48,6 +48,9 @@ class Message(BaseModel):
 
     schema_name: ClassVar[str] = "fleet.Message"
     schema_version: ClassVar[int] = 1
+    # Older versions this one still reads (their fields a subset, the rest defaulted): a
+    # fleet upgraded one laptop at a time keeps working in one direction.
+    schema_reads: ClassVar[frozenset[int]] = frozenset()
 
 
 RobotId = Field(ge=1, le=10_000, description="robot id, a positive integer")
@@ -110,11 +113,13 @@ class VelocityCommand(Message):
     answered (``previous_seq``, -1: none), so that ``fleet replay --check`` recomputes the step
     on what the master held rather than on a recorder's arrival order and times, and knows a
     step it lacks. None and -1: not reported (agents, teleop). Version 2: these two fields (a
-    version-1 reader refuses them by the version, not as unknown fields).
+    version-1 reader refuses them by the version, not as unknown fields; this one reads a
+    version-1 command, without them).
     """
 
     schema_name: ClassVar[str] = "fleet.VelocityCommand"
     schema_version: ClassVar[int] = 2
+    schema_reads: ClassVar[frozenset[int]] = frozenset({1})
     robot_id: int = RobotId
     v_m_s: float
     omega_rad_s: float
@@ -449,7 +454,7 @@ def _unpack(data: bytes | bytearray | memoryview) -> dict[str, Any]:
 def _validate(obj: dict[str, Any], cls: type[M]) -> M:
     version = obj.pop("version", None)
     obj.pop("schema", None)
-    if version != cls.schema_version:
+    if version != cls.schema_version and version not in cls.schema_reads:
         raise SchemaError(f"{cls.schema_name}: version {version!r}, expected {cls.schema_version}")
     try:
         return cls.model_validate(obj)
