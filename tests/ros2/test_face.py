@@ -165,16 +165,24 @@ def test_firmware_rules_on_a_clock_of_its_own() -> None:
     assert face.twist(t) == (0.0, 0.0)
     v, _ = face.twist(t + 100_000_000)
     assert v == pytest.approx(min(0.5, P3DX.max_accel_m_s2 * 0.1))
-    fresh = Odometry(0.0, 0.0, 0.0, 0.5, 0.0, t + 5 * _S)
-    face.set_odometry(fresh)
-    face.feed(arcos.encode_command(Command.PULSE), t + 5 * _S - WATCHDOG_NS // 2)
-    assert face.twist(t + 5 * _S) == (0.5, 0.0)  # up to speed
+    # Called every 0.1 s (the link does, and more often), it reaches 0.5 m/s; never faster, and
+    # no acceleration is saved up by calls far apart (at most one SIP period per call).
+    speeds = []
+    for k in range(2, 51):
+        now = t + k * 100_000_000
+        face.set_odometry(Odometry(0.0, 0.0, 0.0, 0.5, 0.0, now))
+        face.feed(arcos.encode_command(Command.PULSE), now)
+        speeds.append(face.twist(now)[0])
+    steps = np.diff([v, *speeds])
+    assert (steps <= P3DX.max_accel_m_s2 * 0.1 + 1e-9).all()
+    assert speeds[-1] == 0.5  # up to speed
+    up = now
     # Slowing down is passed at once.
-    face.feed(arcos.encode_vel(0.1), t + 5 * _S)
-    assert face.twist(t + 5 * _S) == (pytest.approx(0.1), 0.0)
+    face.feed(arcos.encode_vel(0.1), up)
+    assert face.twist(up) == (pytest.approx(0.1), 0.0)
     # The firmware watchdog: no packet for 2 s stops the robot and drops the command: a packet
     # after it (a PULSE) does not bring the old command back.
-    late = t + 5 * _S + WATCHDOG_NS + 1
+    late = up + WATCHDOG_NS + 1
     face.set_odometry(Odometry(0.0, 0.0, 0.0, 0.1, 0.0, late))
     assert face.twist(late) == (0.0, 0.0)
     face.feed(arcos.encode_command(Command.PULSE), late)
@@ -182,12 +190,23 @@ def test_firmware_rules_on_a_clock_of_its_own() -> None:
     # Garbage odometry is not taken (counted); SIM_STAT is no simulator's: ignored.
     face.set_odometry(Odometry(math.nan, 0.0, 0.0, 0.0, 0.0, late))
     face.set_odometry(Odometry(1e306, 0.0, 0.0, 1e306, 0.0, late))  # finite, not a robot's
-    assert face.undecodable == 2
+    assert face.odometry_rejected == 2
     face.feed(arcos.encode_command(Command.SIM_STAT), late)
     assert face.ignored == 1
     face.feed(arcos.encode_command(Command.CLOSE), late)
     assert face.twist(late) == (0.0, 0.0)
     assert face.take_output(late + _S) == b""  # closed: no SIP
+
+
+def test_no_acceleration_is_saved_up_by_calls_far_apart() -> None:
+    t = 1_000_000_000
+    face = _opened(t)
+    face.feed(arcos.encode_vel(0.5), t)
+    face.twist(t)
+    later = t + _S  # a second without a call: still one SIP period's acceleration at most
+    face.set_odometry(Odometry(0.0, 0.0, 0.0, 0.0, 0.0, later))
+    face.feed(arcos.encode_command(Command.PULSE), later)
+    assert face.twist(later)[0] == pytest.approx(P3DX.max_accel_m_s2 * 0.1)
 
 
 def test_ranges_read_as_rep_117_says() -> None:
@@ -250,4 +269,9 @@ def test_a_laser_scan_reduces_to_the_model_discs() -> None:
     centred = dataclasses.replace(model, scanner_xy_m=(0.0, 0.0))
     got = scan_to_discs(centred, 0.0, math.radians(1.0), ranges, 0.12, 3.5)
     assert got[0] == pytest.approx(1.032)
+    # A scanner mounted turned round (yaw 180 deg): its beam 0 looks backwards, to disc 4.
+    turned = dataclasses.replace(model, scanner_yaw_rad=math.pi)
+    got = scan_to_discs(turned, 0.0, math.radians(1.0), ranges, 0.12, 3.5)
+    assert got[4] == pytest.approx(1.0)
+    assert np.isinf(np.delete(got, 4)).all()
     assert np.isinf(scan_to_discs(model, 0.0, 0.1, [], 0.1, 3.5)).all()

@@ -78,7 +78,8 @@ class RobotModel:
         sonar_beam_rad: full beam width (rad).
         wheelbase_m: the wheel separation a defined model's odometry assumes (m); None for a
             Pioneer, whose ARIA params file gives it (:func:`arcos_factors`).
-        scanner_xy_m: where a laser scan's frame sits in the robot frame (m).
+        scanner_xy_m, scanner_yaw_rad: where a laser scan's frame sits in the robot frame (m)
+            and how it is turned (rad); a built-in model's scanner is at its centre, forward.
     """
 
     name: str
@@ -96,6 +97,7 @@ class RobotModel:
     sonar_beam_rad: float = math.radians(30.0)
     wheelbase_m: float | None = None
     scanner_xy_m: tuple[float, float] = (0.0, 0.0)
+    scanner_yaw_rad: float = 0.0
 
     @property
     def n_sonars(self) -> int:
@@ -204,6 +206,7 @@ def model_from(spec: ModelView) -> RobotModel:
         sonar_beam_rad=math.radians(spec.sonar_beam_deg),
         wheelbase_m=spec.wheelbase_m or spec.width_m,
         scanner_xy_m=(spec.scanner_x_m, spec.scanner_y_m),
+        scanner_yaw_rad=math.radians(spec.scanner_yaw_deg),
     )
 
 

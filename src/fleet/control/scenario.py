@@ -82,6 +82,9 @@ class ModelView(Protocol):
     def scanner_y_m(self) -> float: ...
 
     @property
+    def scanner_yaw_deg(self) -> float: ...
+
+    @property
     def discs(self) -> Sequence[DiscView]: ...
 
     @property

@@ -79,8 +79,9 @@ class Odometry:
 class ArcosFace:
     """One robot's ARCOS firmware, emulated (see the module docstring).
 
-    Counters: :attr:`undecodable` (packets that are no ARCOS command), :attr:`ignored`
-    (commands a ROS 2 robot has no use for, SIM_STAT among them: it is no simulator).
+    Counters: :attr:`undecodable` (packets that are no ARCOS command, NaN ranges),
+    :attr:`odometry_rejected` (odometry no robot reports), :attr:`ignored` (commands a ROS 2
+    robot has no use for, SIM_STAT among them: it is no simulator).
     """
 
     def __init__(self, model: RobotModel, robot_name: str) -> None:
@@ -109,6 +110,7 @@ class ArcosFace:
         self._asked_ns: int | None = None
         self._next_sip_ns = 0
         self.undecodable = 0
+        self.odometry_rejected = 0
         self.ignored = 0
 
     @property
@@ -125,9 +127,9 @@ class ArcosFace:
 
     def set_odometry(self, odom: Odometry) -> None:
         """The robot's newest odometry; one that is not :meth:`Odometry.plausible` is ignored
-        (counted in :attr:`undecodable`), so garbage goes stale rather than drives."""
+        (counted in :attr:`odometry_rejected`), so garbage goes stale rather than drives."""
         if not odom.plausible(self.model):
-            self.undecodable += 1
+            self.odometry_rejected += 1
             return
         self._odom = odom
 
@@ -164,7 +166,9 @@ class ArcosFace:
             if self._open and self._enabled and self.fresh(now_ns)
             else (0.0, 0.0)
         )
-        dt_s = max(0.0, (now_ns - self._asked_ns) / _NS) if self._asked_ns is not None else 0.0
+        # At most one SIP period of acceleration per call: no credit saved up while idle.
+        since_ns = now_ns - self._asked_ns if self._asked_ns is not None else 0
+        dt_s = min(max(0, since_ns), SIP_PERIOD_NS) / _NS
         m = self.model
         v, w = self._asked
         self._asked = (
@@ -459,13 +463,13 @@ def scan_to_discs(
     range_min_m: float,
     range_max_m: float,
 ) -> np.ndarray:
-    """A laser scan (its frame at the model's ``scanner_xy_m``, not turned against the robot)
+    """A laser scan (its frame at the model's ``scanner_xy_m``, turned by ``scanner_yaw_rad``)
     as one range per disc of ``model``: for each disc, the distance from the disc to the
     nearest beam end inside its cone (heading +- half the beam width, seen from the disc); inf
     where none is (nothing seen). Beams outside [range_min, range_max] or not finite are no
     echo."""
     r = np.asarray(ranges_m, dtype=float)
-    a = angle_min_rad + angle_increment_rad * np.arange(r.shape[0])
+    a = model.scanner_yaw_rad + angle_min_rad + angle_increment_rad * np.arange(r.shape[0])
     echo = np.isfinite(r) & (r >= range_min_m) & (r <= range_max_m)
     ox, oy = model.scanner_xy_m
     px, py = ox + (r * np.cos(a))[echo], oy + (r * np.sin(a))[echo]

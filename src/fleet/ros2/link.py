@@ -108,12 +108,16 @@ class Ros2Transport:
         self._executor.add_node(self._node)
         self._closed = threading.Event()
         self._close_lock = threading.Lock()
+        self._rejection_logged = False
         self._spinner = threading.Thread(target=self._spin, name="ros2-link", daemon=True)
         self._spinner.start()
         if not self._pipe.wait_fresh(first_odometry_s):
             self.close()
+            rejected = self._pipe.face.odometry_rejected
+            what = f"{rejected} messages, none a robot's odometry" if rejected else "none"
             raise Ros2Error(
-                f"ros2:{self._ns}: no odometry on {self._ns}/odom within {first_odometry_s:g} s"
+                f"ros2:{self._ns}: no odometry on {self._ns}/odom within "
+                f"{first_odometry_s:g} s ({what})"
             )
 
     @property
@@ -131,23 +135,27 @@ class Ros2Transport:
             )
 
     def _spin(self) -> None:
-        while not self._closed.is_set():
-            try:
+        try:
+            while not self._closed.is_set():
                 self._executor.spin_once(timeout_sec=_SPIN_S)
-            except rclpy.executors.ExternalShutdownException:
-                break
-            except Exception:  # a dead executor must not leave a robot driven blind
-                log.exception("%s: the ROS 2 executor failed; the link closes", self.name)
-                break
-            self._pipe.tick()
-        self._pipe.close()  # the client's next read or write fails: link down
+                self._pipe.tick()
+        except rclpy.executors.ExternalShutdownException:
+            pass
+        except Exception:  # a dead executor must not leave a robot driven blind
+            log.exception("%s: the ROS 2 executor failed; the link closes", self.name)
+        finally:
+            self._pipe.close()  # the client's next read or write fails: link down
 
     # --- ROS 2 callbacks (executor thread) ------------------------------------------------
 
     def _on_odometry(self, msg: OdometryMsg) -> None:
         t = msg.twist.twist
         p = msg.pose.pose.position
-        self._pipe.odometry(Odometry(p.x, p.y, _yaw(msg), t.linear.x, t.angular.z, self._clock()))
+        odom = Odometry(p.x, p.y, _yaw(msg), t.linear.x, t.angular.z, self._clock())
+        self._pipe.odometry(odom)
+        if self._pipe.face.odometry_rejected == 1 and not self._rejection_logged:
+            self._rejection_logged = True
+            log.warning("%s: odometry that is no robot's dropped (counted): %s", self.name, odom)
 
     def _on_range(self, disc: int) -> Callable[[Range], None]:
         def on_range(msg: Range) -> None:

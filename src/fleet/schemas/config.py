@@ -111,10 +111,11 @@ class ModelSpec(_Strict):
     width_m: float = Field(gt=0.0, le=5.0)
     # The wheel separation (m) its odometry assumes; unset: the footprint's width.
     wheelbase_m: float | None = Field(default=None, gt=0.0, le=5.0)
-    # Where a laser scan's frame sits in the robot frame (m): the ros2: link reads a
+    # Where a laser scan's frame sits in the robot frame (m, deg): the ros2: link reads a
     # sensor_msgs/LaserScan's beams from there.
     scanner_x_m: float = Field(default=0.0, ge=-5.0, le=5.0)
     scanner_y_m: float = Field(default=0.0, ge=-5.0, le=5.0)
+    scanner_yaw_deg: float = Field(default=0.0, ge=-180.0, le=180.0)  # a lidar mounted turned
     discs: tuple[DiscSpec, ...] = Field(min_length=1, max_length=32)
     sonar_min_m: float = Field(default=0.1, ge=0.0)
     sonar_max_m: float = Field(default=5.0, gt=0.0, le=50.0)
