@@ -75,6 +75,10 @@ class _ForkServer:
             text=True,
         )
         self._lock = threading.Lock()
+        # Replies read from the pipe's descriptor and split here: a buffered readline() could
+        # take both replies of a fast child ("pid", then "code") at once, and select() would
+        # then wait on an empty pipe for the second one, which sits in the buffer.
+        self._pending = b""
         atexit.register(self.close)
 
     def _read(self, deadline: float) -> dict[str, int] | None:
@@ -82,12 +86,16 @@ class _ForkServer:
         out = self._proc.stdout
         if out is None:
             raise RuntimeError("the CLI fork server has no stdout")
-        ready, _, _ = select.select([out], [], [], max(0.0, deadline - time.monotonic()))
-        if not ready:
-            return None
-        line = out.readline()
-        if not line:
-            raise RuntimeError(f"the CLI fork server exited ({self._proc.poll()})")
+        fd = out.fileno()
+        while b"\n" not in self._pending:
+            ready, _, _ = select.select([fd], [], [], max(0.0, deadline - time.monotonic()))
+            if not ready:
+                return None
+            chunk = os.read(fd, 4096)
+            if not chunk:
+                raise RuntimeError(f"the CLI fork server exited ({self._proc.poll()})")
+            self._pending += chunk
+        line, self._pending = self._pending.split(b"\n", 1)
         return json.loads(line)
 
     def run(self, argv: list[str], cwd: Path) -> subprocess.CompletedProcess[str]:
@@ -105,7 +113,8 @@ class _ForkServer:
                 raise RuntimeError("the CLI fork server did not fork in time")
             done = self._read(deadline)
             if done is None:
-                os.kill(started["pid"], signal.SIGKILL)
+                with contextlib.suppress(ProcessLookupError):  # it may end meanwhile
+                    os.kill(started["pid"], signal.SIGKILL)
                 self._read(time.monotonic() + TIMEOUT_S)
                 raise subprocess.TimeoutExpired(["fleet", *argv], TIMEOUT_S)
             return subprocess.CompletedProcess(

@@ -9,13 +9,16 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import pkgutil
 import re
 import subprocess
+import time
 from pathlib import Path
 
 import pytest
 
+import clikit
 import fleet
 from clikit import help_usage, run_fleet, subcommands
 from fleet.bus import BusError
@@ -376,3 +379,26 @@ def test_a_bad_choice_is_one_line_naming_the_flag(command: str, capsys):
     assert err.startswith(f"fleet {command}"), err
     assert "invalid choice" in err, err
     assert err.endswith("--help)\n"), err
+
+
+def test_the_fork_server_client_reads_two_replies_that_came_at_once() -> None:
+    # A child that fails at once makes the server write "pid" and "code" together; both must
+    # be read, the second from what the first read already took off the pipe.
+    r, w = os.pipe()
+
+    class _Proc:
+        stdout = os.fdopen(r, "r")
+
+        def poll(self) -> None:
+            return None
+
+    client = object.__new__(clikit._ForkServer)
+    client._proc = _Proc()  # type: ignore[assignment]
+    client._pending = b""
+    os.write(w, b'{"pid": 7}\n{"code": 2}\n')
+    deadline = time.monotonic() + 5.0
+    assert client._read(deadline) == {"pid": 7}
+    assert client._read(deadline) == {"code": 2}
+    assert client._read(time.monotonic()) is None  # nothing more: no wait beyond the deadline
+    os.close(w)
+    _Proc.stdout.close()
