@@ -8,35 +8,16 @@ it prints. One fleet run serves several checks.
 
 from __future__ import annotations
 
-import json
-import os
-import sys
 from pathlib import Path
-from typing import Any
 
 import pytest
+from roskit import in_namespace, run_harness
 
-from fleet.bench.ros2 import dds_env, loopback_unavailable, run_in_loopback, write_profile
-
-HARNESS = Path(__file__).with_name("harness.py")
-_UNAVAILABLE = loopback_unavailable()
-pytestmark = [
-    pytest.mark.slow,
-    pytest.mark.skipif(_UNAVAILABLE is not None, reason=_UNAVAILABLE or ""),
-]
-
-
-def _harness(mode: str, tmp_path: Path, domain_id: int) -> dict[str, Any]:
-    env = {**os.environ, **dds_env(write_profile(tmp_path), domain_id)}
-    done = run_in_loopback(
-        [sys.executable, str(HARNESS), mode, str(tmp_path / "out")], env, timeout_s=100.0
-    )
-    assert done.returncode == 0, done.stderr[-4000:]
-    return json.loads(done.stdout.strip().splitlines()[-1])
+pytestmark = [pytest.mark.slow, in_namespace]
 
 
 def test_case3_odometry_sonar_and_estop_reach_ros2(tmp_path: Path) -> None:
-    result = _harness("stream", tmp_path, domain_id=61)
+    result = run_harness(tmp_path, 61, "stream")
     assert result["started"], result
     for rid, robot in result["robots"].items():
         # Every robot's Odometry and sonar at >= 9 Hz of the robots' clock (the agents publish
@@ -69,7 +50,7 @@ def test_case3_odometry_sonar_and_estop_reach_ros2(tmp_path: Path) -> None:
 
 
 def test_twist_from_ros2_drives_only_an_agent_that_allows_teleop(tmp_path: Path) -> None:
-    result = _harness("teleop", tmp_path, domain_id=62)
+    result = run_harness(tmp_path, 62, "teleop")
     allow, deny = result["allow"], result["deny"]
     assert allow["moved_m"] > 0.5, result  # 0.3 m/s for 2 s at time scale 5
     assert allow["teleop_accepted"] > 0
@@ -81,7 +62,7 @@ def test_twist_from_ros2_drives_only_an_agent_that_allows_teleop(tmp_path: Path)
 
 
 def test_release_from_a_non_operator_bridge_is_refused(tmp_path: Path) -> None:
-    result = _harness("secure", tmp_path, domain_id=63)  # and 64 for the non-operator bridge
+    result = run_harness(tmp_path, 63, "secure")  # and 64 for the non-operator bridge
     assert result["up"], result
     assert result["engaged"], result  # True from the operator bridge's ROS 2 side
     # False through a bridge with the simulator's certificate: the router refuses the release,

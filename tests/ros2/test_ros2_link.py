@@ -10,38 +10,21 @@ range LOCALHOST, a fixed ROS_DOMAIN_ID and a loopback-only Fast DDS profile.
 from __future__ import annotations
 
 import importlib.util
-import json
 import math
-import os
-import sys
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pytest
+from roskit import in_namespace, run_harness
 
-from fleet.bench.ros2 import dds_env, loopback_unavailable, run_in_loopback, write_profile
 from fleet.control.models import P3DX, RobotModel, get_model
 from fleet.schemas.config import load_scenario
 
-HARNESS = Path(__file__).with_name("harness.py")
 _REPO = Path(__file__).resolve().parents[2]
-_UNAVAILABLE = loopback_unavailable()
-in_namespace = pytest.mark.skipif(_UNAVAILABLE is not None, reason=_UNAVAILABLE or "")
 needs_rclpy = pytest.mark.skipif(
     importlib.util.find_spec("rclpy") is None,
     reason="the ros2 extra is not installed (pip install 'fleet[ros2]')",
 )
-
-
-def _harness(
-    tmp_path: Path, domain_id: int, mode: str, *args: str, timeout_s: float
-) -> dict[str, Any]:
-    env = {**os.environ, **dds_env(write_profile(tmp_path), domain_id)}
-    argv = [sys.executable, str(HARNESS), mode, str(tmp_path / "out"), *args]
-    done = run_in_loopback(argv, env, timeout_s=timeout_s)
-    assert done.returncode == 0, done.stderr[-4000:]
-    return json.loads(done.stdout.strip().splitlines()[-1])
 
 
 @pytest.mark.slow
@@ -54,7 +37,7 @@ def test_a_ros2_robot_reaches_its_consensus_goal_beside_two_pioneers(
     tmp_path: Path, model: str, sensors: str, domain_id: int
 ) -> None:
     # Robot 2 a P3-DX with a Range a disc, or deploy/turtlebot3.toml's TurtleBot3 with a scan.
-    result = _harness(tmp_path, domain_id, "link", model, sensors, timeout_s=240.0)
+    result = run_harness(tmp_path, domain_id, "link", model, sensors, timeout_s=240.0)
     assert result["ros_robot_up"], result["ros_robot_log"]
     assert result["linked"], result
     # Robot 2's agent drove it over ROS 2: its link is the ros2: one, of the scenario's model.
@@ -74,7 +57,7 @@ def test_a_ros2_robot_reaches_its_consensus_goal_beside_two_pioneers(
 @pytest.mark.slow
 @in_namespace
 def test_the_ros2_robot_stops_when_cmd_vel_stops(tmp_path: Path) -> None:
-    result = _harness(tmp_path, 66, "cmdvel", timeout_s=100.0)
+    result = run_harness(tmp_path, 66, "cmdvel")
     assert result["up"], result
     log = result["ros_robot_log"]
     # A Twist with a NaN never moves the robot: dropped, logged once.

@@ -20,6 +20,7 @@ import re
 import select
 import socket
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Literal, Protocol, runtime_checkable
 
@@ -249,6 +250,15 @@ class SerialTransport:
                 _log.debug("closing %s: %s", self._name, exc)
 
 
+@contextlib.contextmanager
+def _as_agent_error() -> Iterator[None]:
+    """Another package's ``FleetError`` as the ``AgentError`` every transport raises."""
+    try:
+        yield
+    except FleetError as exc:
+        raise AgentError(str(exc)) from None
+
+
 class _AgentErrors:
     """A transport of another package (the ``ros2:`` link) whose errors (``FleetError``) the
     client gets as the ``AgentError`` every transport raises."""
@@ -263,24 +273,18 @@ class _AgentErrors:
 
     def write(self, data: bytes) -> None:
         """As the inner transport's, its failure an AgentError."""
-        try:
+        with _as_agent_error():
             self._inner.write(data)
-        except FleetError as exc:
-            raise AgentError(str(exc)) from None
 
     def read(self, timeout_s: float) -> bytes:
         """As the inner transport's, its failure an AgentError."""
-        try:
+        with _as_agent_error():
             return self._inner.read(timeout_s)
-        except FleetError as exc:
-            raise AgentError(str(exc)) from None
 
     def read_available(self) -> bytes:
         """As the inner transport's, its failure an AgentError."""
-        try:
+        with _as_agent_error():
             return self._inner.read_available()
-        except FleetError as exc:
-            raise AgentError(str(exc)) from None
 
     def close(self) -> None:
         """Close the inner transport."""
@@ -328,10 +332,8 @@ class LinkSpec:
             raise AgentError(
                 f"link {self} needs the ROS 2 extra (pip install 'fleet[ros2]'): {exc}"
             ) from None
-        try:
+        with _as_agent_error():
             return _AgentErrors(Ros2Transport(self.address, self.model))
-        except FleetError as exc:
-            raise AgentError(str(exc)) from None
 
 
 # A ROS 2 namespace: absolute, names of letters, digits and underscores (no leading digit).

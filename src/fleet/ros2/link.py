@@ -140,7 +140,7 @@ class Ros2Transport:
                 self._executor.spin_once(timeout_sec=_SPIN_S)
                 self._pipe.tick()
         except rclpy.executors.ExternalShutdownException:
-            pass
+            log.debug("%s: the ROS 2 context shut down", self.name)
         except Exception:  # a dead executor must not leave a robot driven blind
             log.exception("%s: the ROS 2 executor failed; the link closes", self.name)
         finally:
