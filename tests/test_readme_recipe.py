@@ -18,7 +18,6 @@ status says the truth in centralized mode too: phase ``reached``, reached, pose 
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import re
@@ -34,6 +33,7 @@ from pathlib import Path
 
 import pytest
 
+from fleet.agent.statefile import read_pose
 from fleet.bus import DropCounter, free_port, free_port_block, open_session, subscribe_typed
 from fleet.control.consensus import scenario_goals
 from fleet.schemas import keys
@@ -304,10 +304,11 @@ def test_the_by_hand_recipe_runs_twice_in_a_row(tmp_path: Path) -> None:
             if attempt == "first":
                 # The trap is set: pose files say the robots stand at their goals.
                 for rid in ids:
-                    record = json.loads(
-                        (tmp_path / "state" / f"{config.fleet}-robot{rid}.json").read_text()
+                    record = read_pose(
+                        tmp_path / "state" / f"{config.fleet}-robot{rid}.json", config.fleet, rid
                     )
-                    assert math.dist((record["x_m"], record["y_m"]), goals[rid]) < 0.3, record
+                    assert record is not None
+                    assert math.dist((record.x_m, record.y_m), goals[rid]) < 0.3, record
         anchored = sum(
             p.read_text(errors="replace").count("ANCHORED to the simulator's true pose")
             for p in recipe.logs.glob("run*-agent.log")

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import signal
@@ -12,6 +11,7 @@ from collections.abc import Iterator
 import pytest
 from agentkit import ESTOP_CONFIRM, ONE_ROBOT, ROBOT, Hub
 
+from fleet.agent.statefile import read_pose
 from fleet.bus import free_port
 from fleet.control.models import RobotLimits
 from fleet.schemas import keys
@@ -120,9 +120,9 @@ def test_killed_agent_resumes_its_pose(hub, start_agent, master, sim, tmp_path):
     assert wait_for(lambda: not sim.connected(ROBOT), 5.0)
     files = list((tmp_path / "state").glob("*.json"))
     assert len(files) == 1
-    record = json.loads(files[0].read_text())
-    assert record["schema"] == "fleet.AgentPose"
-    assert record["robot_id"] == ROBOT
+    record = read_pose(files[0], files[0].name.removesuffix(f"-robot{ROBOT}.json"), ROBOT)
+    assert record is not None
+    assert not record.clean_exit
     n = hub.n_poses()
     again = start_agent("--no-pose-from-sim")
     assert wait_for(lambda: hub.n_poses() > n + 3, 15.0), again.output()

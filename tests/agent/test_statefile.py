@@ -11,6 +11,7 @@ from fleet.agent.statefile import (
     PoseRecord,
     PoseWriter,
     latch_path,
+    load_pose,
     read_latch,
     read_pose,
     state_path,
@@ -97,8 +98,9 @@ def test_the_latch_file_keeps_what_the_latch_holds_and_an_unreadable_one_counts_
 def test_a_moving_robots_pose_file_is_written_10_times_a_second_and_fsynced_once(
     tmp_path, monkeypatch
 ):
-    """At 10 Hz and 2 cm per sample, a write every 0.1 s (a restart reads the newest), and
-    only one per ``every_s``, and the forced ones, pay the two fsyncs (file and directory)."""
+    """At 10 Hz and 2 cm per sample, a write every 0.1 s (a restart reads the newest), each one
+    ``pwrite`` in place; the file is laid out (file and directory fsynced) once, and then
+    fsynced by ``flush`` once per ``every_s``, and by every forced write."""
     import fleet.schemas.records as records
 
     synced: list[int] = []
@@ -111,16 +113,77 @@ def test_a_moving_robots_pose_file_is_written_10_times_a_second_and_fsynced_once
     for k in range(10):  # 10 Hz for 1 s, at 0.2 m/s
         pose, now_ns = (0.02 * k, 0.0, 0.0), 10 * s + k * s // 10
         writer.save(pose, (0.2, 0.0), k + 1, now_ns, 99 * s, force=False)
+        writer.flush(now_ns)
         written.append(read_pose(path, "f", 1).seq)
     assert written == list(range(1, 11))
     assert len(synced) == 2  # the first write only: file and directory
+    inode = path.stat().st_ino
     writer.save((0.3, 0.0, 0.0), (0.2, 0.0), 11, 11 * s + s // 5, 99 * s, force=False)  # 1.2 s on
-    assert len(synced) == 4
+    assert len(synced) == 2  # writing never fsyncs ...
+    writer.flush(11 * s + s // 5)
+    assert len(synced) == 3  # ... flush does, once every_s passed
+    writer.flush(11 * s + s // 4)
+    assert len(synced) == 3  # nothing new to sync
     writer.save(
         (0.32, 0.0, 0.0), (0.0, 0.0), 12, 11 * s + s // 4, 99 * s, force=True, clean_exit=True
     )
-    assert len(synced) == 6
+    assert len(synced) == 4
     assert read_pose(path, "f", 1).clean_exit
+    assert path.stat().st_ino == inode  # rewritten in place, not renamed per write
+
+
+def _slots(path):
+    raw = path.read_bytes()
+    return raw[:512], raw[512:]
+
+
+def test_a_torn_slot_leaves_the_other_one(tmp_path):
+    """A write the agent did not finish (a crash or power loss mid-pwrite) tears its own slot
+    only: the reader takes the other, one sample older, and says nothing is wrong."""
+    path = tmp_path / "f-robot1.json"
+    writer = PoseWriter(path, "f", 1, every_s=1.0)
+    for k in range(1, 4):
+        writer.save((0.1 * k, 0.0, 0.0), (0.0, 0.0), k, k * 10**9, k, force=True)
+    assert read_pose(path, "f", 1).seq == 3
+    lines = path.read_text().splitlines()
+    assert len(lines) == 2
+    assert all('"schema":"fleet.AgentPose"' in line for line in lines)
+    newest, older = sorted(_slots(path), key=lambda slot: slot[:16], reverse=True)
+    assert b'"seq":3' in newest
+    assert b'"seq":2' in older
+    raw = path.read_bytes()
+    at = raw.index(newest) + 60
+    path.write_bytes(raw[:at] + b"9" * 8 + raw[at + 8 :])  # half the new bytes landed
+    assert read_pose(path, "f", 1).seq == 2
+
+
+def test_a_file_with_no_intact_slot_names_the_file_and_why(tmp_path):
+    path = tmp_path / "f-robot1.json"
+    writer = PoseWriter(path, "f", 1, every_s=1.0)
+    writer.save((0.1, 0.0, 0.0), (0.0, 0.0), 1, 0, 0, force=True)
+    raw = bytearray(path.read_bytes())
+    raw[100] ^= 0x01
+    raw[612] ^= 0x01
+    path.write_bytes(bytes(raw))
+    with pytest.raises(AgentError, match=r"pose file .*f-robot1.json: no intact slot .*CRC"):
+        read_pose(path, "f", 1)
+    record, note = load_pose(path, "f", 1)
+    assert record is None
+    assert "no intact slot" in note
+
+
+def test_a_pose_file_of_one_json_record_still_reads(tmp_path):
+    """The earlier layout (one JSON object, renamed into place) is read as before, and the
+    writer's first write replaces it with the slot layout."""
+    path = state_path(tmp_path, "f", 1)
+    write_pose(
+        path, PoseRecord(fleet="f", robot_id=1, x_m=1.0, y_m=2.0, theta_rad=0.5, wall_ns=1, seq=7)
+    )
+    assert read_pose(path, "f", 1).seq == 7
+    writer = PoseWriter(path, "f", 1, every_s=1.0)
+    writer.save((1.0, 2.0, 0.5), (0.0, 0.0), 8, 0, 2, force=False)
+    assert read_pose(path, "f", 1).seq == 8
+    assert path.stat().st_size == 1024
 
 
 def test_the_pose_file_keeps_the_twist_within_what_a_robot_can_do(tmp_path):

@@ -137,6 +137,16 @@ class PoseKeeper:
             return
         self._writer.save(pose, twist, seq, now_ns, wall_ns, force=force, clean_exit=clean_exit)
 
+    def flush(self, now_ns: int) -> None:
+        """Make the pose file's writes durable when they are due (:meth:`PoseWriter.flush`)."""
+        if self._writer is not None:
+            self._writer.flush(now_ns)
+
+    def close(self) -> None:
+        """Close the pose file (:meth:`PoseWriter.close`)."""
+        if self._writer is not None:
+            self._writer.close()
+
 
 def keep_pose(o: AgentOptions, set_verified: Callable[[bool], None]) -> PoseKeeper:
     """The agent's pose keeper: the belief from its start pose, calibration and fusion; the pose

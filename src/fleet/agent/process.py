@@ -110,6 +110,8 @@ _NS = 1_000_000_000
 # SonarScan forbids inf: a disc never read is reported with this age (s), as the schema says.
 NEVER_READ_AGE_S = 1e9
 _READ_SLICE_S = 0.2
+# The state thread's period (s): a still robot's pose file and the fsyncs are that late at most.
+_STATE_SLICE_S = 0.1
 # Wheel speeds under these (m/s, rad/s): the robot stands still (a simulator's pose is compared).
 _STILL_M_S = 0.02
 _STILL_RAD_S = 0.02
@@ -150,8 +152,6 @@ class Agent:
         self._sample_lock = threading.Lock()
         self._latest: tuple[Pose, SonarScan] | None = None
         self._latest_sample: RobotSample | None = None
-        # Set at every sample: wakes the pose file's writer (``_state_loop``).
-        self._sampled = threading.Event()
         self._seq = 0
         self._twist = (0.0, 0.0)  # the last sample's (v m/s, omega rad/s), for the pose file
         # The anchor, the belief and the pose file; the gate drives only on a verified pose.
@@ -325,6 +325,7 @@ class Agent:
         self._publish_status(time.monotonic_ns())  # phase "stopped": the robot stands
         status_pub.undeclare()
         self._save_pose(force=True, clean_exit=requested)
+        self.pose_keeper.close()
         with self._ctrl_lock:
             if self._controller is not None:
                 self._controller.close()
@@ -509,7 +510,6 @@ class Agent:
         with self._sample_lock:
             self._latest = (pose, sonar)
             self._latest_sample = sample
-        self._sampled.set()
         # A local controller answers first: its command's latency does not wait for the puts.
         self._run_controller(pose, sonar)
         if self._pose_pub is not None and self._sonar_pub is not None:
@@ -518,6 +518,8 @@ class Agent:
                 self._sonar_pub.put(sonar)
             except zenoh.ZError as exc:
                 log.warning("robot %d: sample %d not published: %s", o.robot_id, self._seq, exc)
+        # The pose file last, on this thread: one pwrite, no other thread woken per sample.
+        self._save_pose(force=False)
 
     def _follow_late_config(self) -> None:
         """A CONFIG reply that came after the connection (the robot was slow to answer) lowers
@@ -570,12 +572,12 @@ class Agent:
     # ------------------------------------------------------------------ pose file
 
     def _state_loop(self) -> None:
-        # Woken by every sample (else every 0.1 s): what a kill loses is the motion since the
-        # newest sample, not a timer's period more (at time scale 2 that was 0.14 m at 0.7 m/s).
-        while not self._stop.is_set():
-            self._sampled.wait(0.1)
-            self._sampled.clear()
+        # Each sample's pose is written by the link thread (_on_sample): what a kill loses is
+        # the motion since the newest sample. This thread writes a still or unlinked robot's
+        # file every state_write_s and makes the writes durable (fsync) off the link thread.
+        while not self._stop.wait(_STATE_SLICE_S):
             self._save_pose(force=False)
+            self.pose_keeper.flush(time.monotonic_ns())
 
     def _save_pose(self, force: bool, clean_exit: bool = False) -> None:
         self.pose_keeper.save(

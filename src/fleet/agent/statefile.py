@@ -3,10 +3,12 @@ restart resumes from them.
 
 Small JSON files per fleet and robot in the state directory: ``<fleet>-robot<id>.json`` (the
 pose, :class:`PoseRecord`) and ``<fleet>-robot<id>-estop.json`` (the latch, :class:`LatchRecord`),
-validated when read. Written atomically: the bytes go to a temporary file beside it, which is
-flushed and fsynced, renamed over the old file, and the directory fsynced; a crash at any point
-leaves either the old or the new file, never a torn one. The pose file of a moving robot is
-fsynced at most once per ``state_write_s`` (:class:`PoseWriter`).
+validated when read. The latch file is written atomically: the bytes go to a temporary file
+beside it, which is flushed and fsynced, renamed over the old file, and the directory fsynced;
+a crash at any point leaves either the old or the new file, never a torn one. The pose file of
+a moving robot is rewritten at every sample, in place (one ``pwrite`` into the older of two
+slots, each with a CRC: :class:`~fleet.schemas.records.SlotWriter`), and fsynced at most once
+per ``state_write_s`` (:class:`PoseWriter`).
 
 The default directory is ``$FLEET_STATE_DIR``, else ``$XDG_STATE_HOME/fleet``, else
 ``~/.local/state/fleet``. Reading, writing and paths are :mod:`fleet.schemas.records`'s.
@@ -28,7 +30,13 @@ from fleet.agent.errors import AgentError
 from fleet.control.estop_latch import EStopLatch
 from fleet.schemas.errors import SchemaError
 from fleet.schemas.geometry import Pose2D, wrap_angle
-from fleet.schemas.records import default_state_dir, read_record, robot_file, write_record
+from fleet.schemas.records import (
+    SlotWriter,
+    default_state_dir,
+    read_record,
+    robot_file,
+    write_record,
+)
 
 __all__ = [
     "LatchFile",
@@ -234,15 +242,17 @@ def _bounded(value: float, limit: float) -> float:
 class PoseWriter:
     """Writes the robot's pose file when it moved (1 cm, 0.01 rad) in a new sample (``seq``),
     ``every_s`` passed, or on demand; times are arguments (monotonic ``now_ns``, wall
-    ``wall_ns``). One writer thread.
+    ``wall_ns``). Thread-safe: the link thread writes at its samples, the state thread when
+    the robot is still and for :meth:`flush`.
 
     A moving robot's file follows its samples (10 per second of robot time), not a wall-clock
     period: what moved since the last write is what a crash restart cannot know, and a wall
-    period is several samples of motion at a time scale above 1 or on a loaded box. A write is
-    made durable (fsync'd, :func:`write_pose`) at most ``every_s`` after the last durable one,
-    and every forced write; the ones between are only renamed into place: a restarted agent
-    reads the newest, a rebooted machine one at most ``every_s`` old (or, rarely, none: the
-    robot then waits for an operator).
+    period is several samples of motion at a time scale above 1 or on a loaded box. Each write
+    is one ``pwrite`` into the file's older slot (:class:`~fleet.schemas.records.SlotWriter`:
+    no JSON file renamed into place per sample, no fsync on the writer's thread). The writes
+    are made durable by :meth:`flush` at most ``every_s`` after the last durable one, and at
+    once by a forced write: a restarted agent reads the newest slot, a rebooted machine one at
+    most ``every_s`` old (or, rarely, none: the robot then waits for an operator).
 
     Args:
         path: the pose file.
@@ -255,9 +265,12 @@ class PoseWriter:
         self._fleet = fleet
         self._robot_id = robot_id
         self._every_ns = int(every_s * _NS)
+        self._file = SlotWriter(path, "pose file")
+        self._lock = threading.Lock()
         # (pose, sample seq, now_ns) of the last write.
         self._written: tuple[Pose2D, int, int] | None = None
         self._synced_ns: int | None = None
+        self._unsynced = False
 
     def due(self, pose: Pose2D, seq: int, now_ns: int) -> bool:
         """Whether ``pose`` of sample ``seq`` at ``now_ns`` should be written."""
@@ -282,28 +295,54 @@ class PoseWriter:
         clean_exit: bool = False,
     ) -> None:
         """Write ``pose`` and ``twist`` (m/s, rad/s; sample ``seq``) if :meth:`due` or
-        ``force`` (``clean_exit``: the agent's last write before a requested stop); a failed
-        write is logged."""
-        if not force and not self.due(pose, seq, now_ns):
-            return
-        record = PoseRecord(
-            fleet=self._fleet,
-            robot_id=self._robot_id,
-            x_m=pose[0],
-            y_m=pose[1],
-            theta_rad=pose[2],
-            wall_ns=wall_ns,
-            seq=seq,
-            v_m_s=_bounded(twist[0], _MAX_V_M_S),
-            omega_rad_s=_bounded(twist[1], _MAX_OMEGA_RAD_S),
-            clean_exit=clean_exit,
-        )
-        sync = force or self._synced_ns is None or now_ns - self._synced_ns >= self._every_ns
+        ``force`` (``clean_exit``: the agent's last write before a requested stop; a forced
+        write is made durable at once); a failed write is logged."""
+        with self._lock:
+            if not force and not self.due(pose, seq, now_ns):
+                return
+            record = PoseRecord(
+                fleet=self._fleet,
+                robot_id=self._robot_id,
+                x_m=pose[0],
+                y_m=pose[1],
+                theta_rad=pose[2],
+                wall_ns=wall_ns,
+                seq=seq,
+                v_m_s=_bounded(twist[0], _MAX_V_M_S),
+                omega_rad_s=_bounded(twist[1], _MAX_OMEGA_RAD_S),
+                clean_exit=clean_exit,
+            )
+            try:
+                durable = self._file.write(record)
+            except SchemaError as exc:
+                log.warning("robot %d: %s", self._robot_id, exc)
+                return
+            self._written = (pose, seq, now_ns)
+            if durable:
+                self._synced_ns, self._unsynced = now_ns, False
+            elif force:
+                self._sync(now_ns)
+            else:
+                self._unsynced = True
+
+    def flush(self, now_ns: int) -> None:
+        """Make the writes durable if ``every_s`` passed since the last durable one."""
+        with self._lock:
+            if self._unsynced and (
+                self._synced_ns is None or now_ns - self._synced_ns >= self._every_ns
+            ):
+                self._sync(now_ns)
+
+    def close(self) -> None:
+        """Close the file; a later write lays it out anew."""
+        with self._lock:
+            self._file.close()
+
+    def _sync(self, now_ns: int) -> None:
         try:
-            write_pose(self.path, record, sync=sync)
-        except AgentError as exc:
+            self._file.sync()
+        except SchemaError as exc:
             log.warning("robot %d: %s", self._robot_id, exc)
             return
-        self._written = (pose, seq, now_ns)
-        if sync:
-            self._synced_ns = now_ns
+        self._synced_ns = now_ns
+        self._unsynced = False

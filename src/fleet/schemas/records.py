@@ -5,7 +5,10 @@ A record is a frozen pydantic model with ``fleet`` and ``robot_id`` fields and c
 ``version`` beside the fields. :func:`write_record` writes atomically (temporary file beside it,
 flushed and fsynced, renamed over the old file, the directory fsynced: a crash leaves the old
 or the new file, never a torn one); :func:`read_record` validates and names the file, field
-and reason of anything wrong. The agent's pose and e-stop latch files
+and reason of anything wrong. :class:`SlotWriter` rewrites one record many times a second in
+place, without a new file each time (two alternating fixed-size slots, each with a write counter
+and a CRC: a crash or power loss tears at most the slot being written, and the reader takes the
+newest intact one); :func:`read_record` reads both layouts. The agent's pose and e-stop latch files
 (``fleet.agent.statefile``) and the calibration record below are such records, so both the
 agent and ``fleet calibrate`` (an operator tool, which imports no agent code) use them.
 
@@ -19,6 +22,7 @@ import contextlib
 import json
 import os
 import re
+import zlib
 from pathlib import Path
 from typing import ClassVar, Literal, Protocol, TypeVar
 
@@ -28,6 +32,7 @@ from fleet.schemas.errors import SchemaError
 
 __all__ = [
     "CalibrationRecord",
+    "SlotWriter",
     "calibration_path",
     "default_state_dir",
     "read_record",
@@ -36,6 +41,11 @@ __all__ = [
 ]
 
 _SAFE = re.compile(r"[^A-Za-z0-9_.-]")
+# One slot of a slot file: "<counter, 16 hex> <crc32 of the JSON, 8 hex> <JSON>", padded with
+# spaces and ended by a newline (so ``cat`` shows two records). 512 bytes: a disk sector, so a
+# torn sector tears one slot, never both.
+_SLOT_BYTES = 512
+_SLOT_HEAD = 26
 
 
 class _Record(Protocol):
@@ -75,9 +85,21 @@ def write_record(path: Path, record: _Record, what: str, *, sync: bool = True) -
     Raises:
         SchemaError: the directory cannot be made or the file cannot be written.
     """
+    _replace(path, _json(record), what, sync=sync)
+
+
+def _json(record: _Record) -> bytes:
     body: dict[str, object] = {"schema": record.schema_name, "version": record.schema_version}
     body.update(record.model_dump(mode="json"))
-    data = json.dumps(body, separators=(",", ":")).encode("utf-8")
+    return json.dumps(body, separators=(",", ":")).encode("utf-8")
+
+
+def _replace(path: Path, data: bytes, what: str, *, sync: bool) -> None:
+    """``data`` to ``path`` through a temporary file renamed over it (see :func:`write_record`).
+
+    Raises:
+        SchemaError: the directory cannot be made or the file cannot be written.
+    """
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -102,6 +124,120 @@ def write_record(path: Path, record: _Record, what: str, *, sync: bool = True) -
         raise SchemaError(f"cannot write {what} {path}: {exc}") from None
 
 
+def _slot(data: bytes, counter: int, path: Path, what: str) -> bytes:
+    """One slot holding the record's JSON ``data``, written as the ``counter``-th.
+
+    Raises:
+        SchemaError: the record does not fit a slot.
+    """
+    line = b"%016x %08x " % (counter, zlib.crc32(data)) + data
+    if len(line) >= _SLOT_BYTES:
+        raise SchemaError(
+            f"cannot write {what} {path}: a record of {len(data)} bytes does not fit its "
+            f"{_SLOT_BYTES}-byte slot"
+        )
+    return line.ljust(_SLOT_BYTES - 1) + b"\n"
+
+
+class SlotWriter:
+    """Rewrites one record file in place, many times a second: each write is one ``pwrite`` of
+    a slot, alternating between the file's two, and :meth:`sync` makes the writes durable.
+
+    The first write lays the file out anew (both slots, through a renamed temporary file and
+    fsynced, as :func:`write_record`), so whatever was there before is gone. Then a crashed
+    writer leaves the newest slot it finished (a write that did not finish tears only its own
+    slot, whose CRC then fails), and a power loss the newest one synced. One writer at a time.
+
+    Args:
+        path: the file.
+        what: names the file in errors.
+    """
+
+    def __init__(self, path: Path, what: str) -> None:
+        self.path = path
+        self._what = what
+        self._fd: int | None = None
+        self._counter = 0
+
+    def write(self, record: _Record) -> bool:
+        """Write ``record`` into the older slot; True when this write laid the file out anew
+        (and so is durable already).
+
+        Raises:
+            SchemaError: the record does not fit, or the file cannot be written.
+        """
+        data = _json(record)
+        if self._fd is None:
+            fresh = _slot(data, 0, self.path, self._what) + _slot(data, 1, self.path, self._what)
+            _replace(self.path, fresh, self._what, sync=True)
+            try:
+                self._fd = os.open(self.path, os.O_WRONLY)
+            except OSError as exc:
+                raise SchemaError(f"cannot write {self._what} {self.path}: {exc}") from None
+            self._counter = 1
+            return True
+        self._counter += 1
+        line = _slot(data, self._counter, self.path, self._what)
+        try:
+            os.pwrite(self._fd, line, (self._counter % 2) * _SLOT_BYTES)
+        except OSError as exc:
+            raise SchemaError(f"cannot write {self._what} {self.path}: {exc}") from None
+        return False
+
+    def sync(self) -> None:
+        """Make the writes so far durable (fsync); nothing before the first write.
+
+        Raises:
+            SchemaError: the fsync failed.
+        """
+        if self._fd is None:
+            return
+        try:
+            os.fsync(self._fd)
+        except OSError as exc:
+            raise SchemaError(f"cannot sync {self._what} {self.path}: {exc}") from None
+
+    def close(self) -> None:
+        """Close the file (the next write lays it out anew)."""
+        if self._fd is not None:
+            with contextlib.suppress(OSError):
+                os.close(self._fd)
+            self._fd = None
+
+
+def _newest_slot(raw: bytes, path: Path, what: str) -> str:
+    """The JSON of the newest intact slot of a slot file's bytes ``raw``.
+
+    Raises:
+        SchemaError: no slot is intact; the message says why of each.
+    """
+    best: tuple[int, bytes] | None = None
+    why = []
+    for k in (0, 1):
+        line = raw[k * _SLOT_BYTES : (k + 1) * _SLOT_BYTES].rstrip()
+        head, data = line[:_SLOT_HEAD], line[_SLOT_HEAD:]
+        try:
+            counter, crc = int(head[:16], 16), int(head[17:25], 16)
+        except ValueError:
+            why.append(f"slot {k}: no counter and CRC")
+            continue
+        if zlib.crc32(data) != crc:
+            why.append(f"slot {k}: CRC mismatch (a torn write)")
+            continue
+        if best is None or counter > best[0]:
+            best = (counter, data)
+    if best is None:
+        raise SchemaError(f"{what} {path}: no intact slot ({'; '.join(why)})")
+    try:
+        return best[1].decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise SchemaError(f"{what} {path} is not UTF-8: {exc}") from None
+
+
+def _is_slot_file(raw: bytes) -> bool:
+    return len(raw) == 2 * _SLOT_BYTES and raw[16:17] == b" " and raw[_SLOT_BYTES - 1] == 0x0A
+
+
 def read_record(path: Path, model: type[R], fleet: str, robot_id: int, what: str) -> R | None:
     """The ``model`` record in ``path``, None when there is no file.
 
@@ -110,11 +246,18 @@ def read_record(path: Path, model: type[R], fleet: str, robot_id: int, what: str
             to another fleet or robot; the message names the file, the field and the reason.
     """
     try:
-        text = path.read_text(encoding="utf-8")
+        raw = path.read_bytes()
     except FileNotFoundError:
         return None
     except OSError as exc:
         raise SchemaError(f"cannot read {what} {path}: {exc}") from None
+    if _is_slot_file(raw):
+        text = _newest_slot(raw, path, what)
+    else:
+        try:
+            text = raw.decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise SchemaError(f"{what} {path} is not UTF-8: {exc}") from None
     try:
         obj = json.loads(text)
     except ValueError as exc:
