@@ -9,6 +9,7 @@ long run keeps constant memory. Times in integer ns inside, milliseconds in repo
 from __future__ import annotations
 
 import json
+import math
 import threading
 from dataclasses import dataclass
 from pathlib import Path
@@ -64,11 +65,21 @@ class _Window:
 
 
 def _percentiles(values_ns: np.ndarray) -> Percentiles:
-    if not values_ns.size:
+    """p50, p99 (linear interpolation between the nearest ranks, numpy's default) and max.
+
+    The status asks for them twice a second over windows of 10,000: the ranks are picked
+    with one ``np.partition`` (linear time) rather than ``np.percentile``'s full sort."""
+    n = int(values_ns.size)
+    if not n:
         return Percentiles(0, 0.0, 0.0, 0.0)
-    arr = values_ns / 1e6
-    p50, p99 = np.percentile(arr, [50.0, 99.0])
-    return Percentiles(int(arr.size), float(p50), float(p99), float(arr.max()))
+    ranks = [(q * (n - 1), math.floor(q * (n - 1))) for q in (0.5, 0.99)]
+    kth = sorted({k for _x, lo in ranks for k in (lo, min(lo + 1, n - 1))} | {n - 1})
+    part = np.partition(values_ns, kth)
+    p50, p99 = (
+        float(part[lo]) + (float(part[min(lo + 1, n - 1)]) - float(part[lo])) * (x - lo)
+        for x, lo in ranks
+    )
+    return Percentiles(n, p50 / 1e6, p99 / 1e6, float(part[n - 1]) / 1e6)
 
 
 class LatencyRecorder:

@@ -82,7 +82,7 @@ class AgentOptions:
     safety: SafetyConfig
     config: FleetConfig
     latency_out: Path | None = None
-    output_rate_hz: float = 20.0
+    output_rate_hz: float = 10.0
     status_rate_hz: float = 2.0
     connect_timeout_s: float = 5.0
     backoff_s: tuple[float, float] = (0.25, 2.0)

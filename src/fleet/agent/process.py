@@ -15,9 +15,10 @@ Threads (all stopped through one :class:`threading.Event`):
   :class:`LocalController` (first: its command waits for nothing else), and publishes
   :class:`Pose` and :class:`SonarScan` (express); reconnects
   after the link drops, keeping the robot stopped (phase ``link_down``);
-- **tick** (``output_rate_hz``, 20 Hz): sends the :class:`SafetyGate` output whenever it changes
-  (so a timed-out command becomes a stop within one tick), calls the client's keepalive so the
-  robot's watchdog never trips, and publishes :class:`RobotStatus` at ``status_rate_hz``;
+- **tick** (``output_rate_hz``, 10 Hz, and at the deadline of the command in force): sends
+  the :class:`SafetyGate` output whenever it changes (so a timed-out command becomes a stop at
+  its deadline), calls the client's keepalive so the robot's watchdog never trips, and
+  publishes :class:`RobotStatus` at ``status_rate_hz``;
 - **Zenoh callbacks**: ``cmd_vel`` commands go through the gate and, once accepted, are sent at
   once; an engaged ``estop`` stops the robot at once from the callback itself.
 
@@ -111,7 +112,7 @@ _NS = 1_000_000_000
 NEVER_READ_AGE_S = 1e9
 _READ_SLICE_S = 0.2
 # The state thread's period (s): a still robot's pose file and the fsyncs are that late at most.
-_STATE_SLICE_S = 0.1
+_STATE_SLICE_S = 0.25
 # Wheel speeds under these (m/s, rad/s): the robot stands still (a simulator's pose is compared).
 _STILL_M_S = 0.02
 _STILL_RAD_S = 0.02
@@ -1060,10 +1061,16 @@ class Agent:
             if now >= next_status_ns:
                 self._publish_status(now)
                 next_status_ns = now + status_every_ns
-            next_ns += period_ns
-            # After a stall, skip the missed ticks instead of bursting to catch up.
-            next_ns = max(next_ns, time.monotonic_ns())
-            self._stop.wait((next_ns - time.monotonic_ns()) / _NS)
+            if now >= next_ns:
+                # After a stall, skip the missed ticks instead of bursting to catch up.
+                next_ns = max(next_ns + period_ns, time.monotonic_ns())
+            # A command that expires before the next tick wakes the loop at its deadline: the
+            # robot stops when the silence reaches the timeout, not up to a tick later.
+            wake_ns = next_ns
+            deadline_ns = self.gate.deadline_ns()
+            if deadline_ns is not None and now < deadline_ns < wake_ns:
+                wake_ns = deadline_ns
+            self._stop.wait(max(0, wake_ns - time.monotonic_ns()) / _NS)
 
     def _tick(self, now_ns: int) -> None:
         client = self._client

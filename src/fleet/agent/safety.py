@@ -363,6 +363,12 @@ class SafetyGate:
                 return 0.0, 0.0
             return active.v_m_s, active.omega_rad_s
 
+    def deadline_ns(self) -> int | None:
+        """When the command in force expires (monotonic ns), None without one."""
+        with self._lock:
+            active = self._active
+            return None if active is None else active.deadline_ns
+
     def commanding(self, now_ns: int) -> bool:
         """True while a fresh accepted command (possibly zero) is in force."""
         with self._lock:
