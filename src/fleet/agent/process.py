@@ -263,14 +263,18 @@ class Agent:
         self._fetch_estop_latch()
         entities.append(s.declare_queryable(keys.estop_latch(o.fleet), self._on_latch_query))
         entities.append(s.declare_queryable(keys.state(o.fleet, rid), self._on_state_query))
+        # Its own robot's goal only: the others' come from the start-up query (a restart's
+        # majority), and a controller that needs them (decentralized, failover) subscribes
+        # itself. Every robot's, at 2 Hz each, cost a relaying agent at N = 48 more CPU
+        # than its own robot's samples.
         entities.append(
             subscribe_typed(
                 s,
-                keys.all_robots(o.fleet, "goal"),
+                keys.goal(o.fleet, rid),
                 Goal,
                 self.goals.hear,
                 self._goal_drops,
-                skip_repeats=True,  # resent unchanged at 2 Hz per robot; hear() keeps the newest
+                skip_repeats=True,  # resent unchanged at 2 Hz; hear() keeps the newest
             )
         )
         self._fetch_goals()  # after subscribing: no goal published meanwhile is missed
