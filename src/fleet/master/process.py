@@ -38,6 +38,7 @@ from fleet.control.neighbours import RobotSighting
 from fleet.control.spec import fleet_spec
 from fleet.control.values import PoseSample, SonarSample
 from fleet.master.errors import MasterError
+from fleet.master.pairing import SamplePairs
 from fleet.schemas import keys
 from fleet.schemas.config import Scenario, ZenohSettings
 from fleet.schemas.errors import SchemaError
@@ -125,7 +126,8 @@ class Master:
         # before ``_lock`` when both are held.
         self._drive_lock = threading.Lock()
         self._pose: dict[int, Pose] = {}
-        self._sonar: dict[int, SonarScan] = {}
+        # Centralized: each sample's pose and sonar, paired whichever comes first.
+        self._pairs: SamplePairs[Pose, SonarScan] = SamplePairs()
         self._answered: dict[int, int] = {}
         self._last_cmd: dict[int, tuple[int, float, float]] = {}
         # Robot id -> the sample its driver last stepped on (under ``_drive_lock``).
@@ -393,6 +395,7 @@ class Master:
                 self._lost.discard(rid)
                 # A restarted agent counts its samples from 1 again.
                 self._answered.pop(rid, None)
+                self._pairs.forget(rid)
                 log.info("master: robot %d is alive", rid)
             else:
                 self._alive.discard(rid)
@@ -410,7 +413,9 @@ class Master:
         if self._from_key(pose.robot_id, key):
             self._observe(pose)
             if self.options.mode == "centralized":
-                self._maybe_control(pose.robot_id)
+                with self._lock:
+                    pair = self._pairs.pose(pose.robot_id, pose.seq, pose)
+                self._maybe_control(pair)
 
     def _on_status(self, status: RobotStatus, key: str) -> None:
         if not self._from_key(status.robot_id, key):
@@ -423,8 +428,8 @@ class Master:
     def _on_sonar(self, sonar: SonarScan, key: str) -> None:
         if self._from_key(sonar.robot_id, key):
             with self._lock:
-                self._sonar[sonar.robot_id] = sonar
-            self._maybe_control(sonar.robot_id)
+                pair = self._pairs.sonar(sonar.robot_id, sonar.seq, sonar)
+            self._maybe_control(pair)
 
     def _observe(self, pose: Pose) -> None:
         """A robot's newest pose: for the replies (``_pose``) and for every driver."""
@@ -434,14 +439,14 @@ class Master:
             with self._lock:
                 self._pose[pose.robot_id] = pose
 
-    def _maybe_control(self, rid: int) -> None:
-        """Centralized: run robot ``rid``'s controller once both halves of a sample are in."""
-        if not self._goals_ready.is_set():
+    def _maybe_control(self, pair: tuple[Pose, SonarScan] | None) -> None:
+        """Centralized: run the robot's controller on a sample both of whose halves are in,
+        unless a newer sample of it was answered already."""
+        if pair is None or not self._goals_ready.is_set():
             return
+        pose, sonar = pair
+        rid = pose.robot_id
         with self._lock:
-            pose, sonar = self._pose.get(rid), self._sonar.get(rid)
-            if pose is None or sonar is None or pose.seq != sonar.seq:
-                return
             if self._answered.get(rid, -1) >= pose.seq:
                 return
             self._answered[rid] = pose.seq
