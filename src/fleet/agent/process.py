@@ -247,8 +247,19 @@ class Agent:
         controller in decentralized mode; each entity joins ``entities`` as it is made, so
         that a failure half-way still undeclares the ones made."""
         o, s, rid = self.options, self._session, self.options.robot_id
-        entities.append(s.declare_subscriber(keys.cmd_vel(o.fleet, rid), self._on_cmd_vel))
-        entities.append(s.declare_subscriber(keys.teleop(o.fleet, rid), self._on_teleop))
+        # Commands are judged and sent on Zenoh's network thread that received them (no
+        # Python thread hand-off per command: _on_command waits on nothing of Zenoh's).
+        entities.append(
+            s.declare_subscriber(
+                keys.cmd_vel(o.fleet, rid),
+                zenoh.handlers.Callback(self._on_cmd_vel, indirect=False),
+            )
+        )
+        entities.append(
+            s.declare_subscriber(
+                keys.teleop(o.fleet, rid), zenoh.handlers.Callback(self._on_teleop, indirect=False)
+            )
+        )
         if self.pose_keeper.belief.fusing:
             entities.append(
                 subscribe_typed(

@@ -121,6 +121,10 @@ def _tls_json(settings: SessionSettings) -> str | None:
     )
 
 
+# Batches in each link's real-time queue (see zenoh_config).
+_REAL_TIME_QUEUE = 16
+
+
 def zenoh_config(
     settings: SessionSettings, *, connect_timeout_s: float | None = None
 ) -> zenoh.Config:
@@ -147,6 +151,12 @@ def zenoh_config(
             conf.insert_json5("transport/link/tx/keep_alive", "4")
         if tls is not None:
             conf.insert_json5("transport/link/tls", tls)
+        # Express samples (poses, sonar, commands) are one batch each, and Zenoh queues one
+        # real-time batch per link by default: a router forwarding one 20 ms SIP slot's
+        # samples of ten robots to the master dropped one sample in twenty (congestion
+        # control DROP). Sixteen, Zenoh's largest, holds such a burst; a stalled link still
+        # drops rather than blocking the sender.
+        conf.insert_json5("transport/link/tx/queue/size/real_time", json.dumps(_REAL_TIME_QUEUE))
         if settings.connect:
             conf.insert_json5("connect/endpoints", json.dumps(list(settings.connect)))
             # Reconnect within about a second of a router restart (Zenoh's default backs off
@@ -846,9 +856,15 @@ def subscribe_typed(
     drops: DropCounter,
     *,
     skip_repeats: bool = False,
+    direct: bool = False,
 ) -> zenoh.Subscriber:
     """Subscribe to ``key``; decoded ``cls`` messages go to ``callback(msg, key)``,
     bad ones to ``drops``.
+
+    ``direct``: the callback runs on Zenoh's network thread that received the sample, not on
+    a Python thread of this subscriber's own (zenoh-python's default): no thread hand-off per
+    sample, and samples that came in one order over one link are handled in that order, across
+    subscribers too. For callbacks that never wait on Zenoh (no query, no blocking put).
 
     ``skip_repeats``: a payload byte for byte the same as the previous one on its key is
     neither decoded nor handed on (for an idempotent ``callback`` of a message resent
@@ -872,7 +888,7 @@ def subscribe_typed(
             last[source] = data
         callback(msg, source)
 
-    return session.declare_subscriber(key, handler)
+    return session.declare_subscriber(key, zenoh.handlers.Callback(handler, indirect=not direct))
 
 
 def query_typed(

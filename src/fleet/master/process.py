@@ -178,12 +178,19 @@ class Master:
             self._goal_pubs[rid] = TypedPublisher(s, keys.goal(o.fleet, rid), express=False)
         # Both modes listen to poses: the first ones fix the consensus goals.
         entities.append(
-            subscribe_typed(s, keys.all_robots(o.fleet, "pose"), Pose, self._on_pose, self.drops)
+            subscribe_typed(
+                s, keys.all_robots(o.fleet, "pose"), Pose, self._on_pose, self.drops, direct=True
+            )
         )
         if o.mode == "centralized":
             entities.append(
                 subscribe_typed(
-                    s, keys.all_robots(o.fleet, "sonar"), SonarScan, self._on_sonar, self.drops
+                    s,
+                    keys.all_robots(o.fleet, "sonar"),
+                    SonarScan,
+                    self._on_sonar,
+                    self.drops,
+                    direct=True,
                 )
             )
         # The agents publish the limits their robots accept (CONFIG): commands stay within them.
