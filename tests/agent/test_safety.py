@@ -122,6 +122,20 @@ def test_timeout_stops_master_command():
     assert not g.commanding(T0 + S // 2)
 
 
+def test_the_tick_loop_wakes_at_the_deadline_of_the_command_in_force():
+    """Between 10 Hz ticks the loop wakes when the command expires: the robot stops when the
+    silence reaches the timeout, not up to a tick later."""
+    g = gate()
+    tick = S // 10
+    assert g.wake_ns(T0, T0 + tick) == T0 + tick  # no command
+    g.submit(cmd(stamp=T0), T0 + S // 10)  # expires at T0 + 0.5 s
+    assert g.wake_ns(T0 + 4 * tick, T0 + 5 * tick) == T0 + 5 * tick  # at the tick itself
+    assert g.wake_ns(T0 + 4 * tick - 1, T0 + 5 * tick + 7) == T0 + S // 2
+    assert g.output(g.wake_ns(T0 + 4 * tick - 1, T0 + 5 * tick + 7)) == (0.0, 0.0)
+    # A deadline already past is this tick's to handle, never a wake in the past.
+    assert g.wake_ns(T0 + S, T0 + S + tick) == T0 + S + tick
+
+
 W0 = 1_700_000_000 * S  # an arbitrary wall-clock "now" (time.time_ns) of the agent
 
 

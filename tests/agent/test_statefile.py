@@ -104,8 +104,9 @@ def test_a_moving_robots_pose_file_is_written_10_times_a_second_and_fsynced_once
     import fleet.schemas.records as records
 
     synced: list[int] = []
-    real_fsync = records.os.fsync
+    real_fsync, real_fdatasync = records.os.fsync, records.os.fdatasync
     monkeypatch.setattr(records.os, "fsync", lambda fd: (synced.append(fd), real_fsync(fd)))
+    monkeypatch.setattr(records.os, "fdatasync", lambda fd: (synced.append(fd), real_fdatasync(fd)))
     path = tmp_path / "f-robot1.json"
     writer = PoseWriter(path, "f", 1, every_s=1.0)
     s = 1_000_000_000
@@ -134,7 +135,7 @@ def test_a_moving_robots_pose_file_is_written_10_times_a_second_and_fsynced_once
 
 def _slots(path):
     raw = path.read_bytes()
-    return raw[:512], raw[512:]
+    return raw[:4096], raw[4096:]
 
 
 def test_a_torn_slot_leaves_the_other_one(tmp_path):
@@ -163,7 +164,7 @@ def test_a_file_with_no_intact_slot_names_the_file_and_why(tmp_path):
     writer.save((0.1, 0.0, 0.0), (0.0, 0.0), 1, 0, 0, force=True)
     raw = bytearray(path.read_bytes())
     raw[100] ^= 0x01
-    raw[612] ^= 0x01
+    raw[4196] ^= 0x01
     path.write_bytes(bytes(raw))
     with pytest.raises(AgentError, match=r"pose file .*f-robot1.json: no intact slot .*CRC"):
         read_pose(path, "f", 1)
@@ -183,7 +184,7 @@ def test_a_pose_file_of_one_json_record_still_reads(tmp_path):
     writer = PoseWriter(path, "f", 1, every_s=1.0)
     writer.save((1.0, 2.0, 0.5), (0.0, 0.0), 8, 0, 2, force=False)
     assert read_pose(path, "f", 1).seq == 8
-    assert path.stat().st_size == 1024
+    assert path.stat().st_size == 8192
 
 
 def test_the_pose_file_keeps_the_twist_within_what_a_robot_can_do(tmp_path):
@@ -196,3 +197,75 @@ def test_the_pose_file_keeps_the_twist_within_what_a_robot_can_do(tmp_path):
     writer.save((1.0, 0.0, 0.0), (40.0, float("nan")), 2, 0, 0, force=True)
     rec = read_pose(path, "f", 1)
     assert (rec.v_m_s, rec.omega_rad_s) == (3.0, 0.0)
+
+
+def test_after_the_last_write_nothing_overwrites_the_clean_exit(tmp_path):
+    """A link thread still in its sample when the agent winds down writes no more: the clean
+    exit stays the file's newest record."""
+    path = tmp_path / "f-robot1.json"
+    writer = PoseWriter(path, "f", 1, every_s=1.0)
+    writer.save((0.1, 0.0, 0.0), (0.0, 0.0), 1, 0, 0, force=False)
+    writer.save((0.2, 0.0, 0.0), (0.0, 0.0), 2, 10**8, 1, force=True, clean_exit=True, last=True)
+    writer.save((0.5, 0.0, 0.0), (0.3, 0.0), 3, 2 * 10**8, 2, force=False)
+    writer.save((0.6, 0.0, 0.0), (0.3, 0.0), 4, 3 * 10**8, 3, force=True)
+    record = read_pose(path, "f", 1)
+    assert record.seq == 2
+    assert record.clean_exit
+
+
+def test_the_state_threads_writes_are_timed_only_and_never_go_back_in_samples(tmp_path):
+    path = tmp_path / "f-robot1.json"
+    s = 1_000_000_000
+    writer = PoseWriter(path, "f", 1, every_s=1.0)
+    writer.save((0.0, 0.0, 0.0), (0.0, 0.0), 5, 0, 0, force=False)
+    # Moved, but the state thread writes only once every_s passed since the last write.
+    writer.save((0.5, 0.0, 0.0), (0.0, 0.0), 6, s // 2, 0, force=False, timed_only=True)
+    assert read_pose(path, "f", 1).seq == 5
+    writer.save((0.5, 0.0, 0.0), (0.0, 0.0), 6, s, 0, force=False, timed_only=True)
+    assert read_pose(path, "f", 1).seq == 6
+    writer.save((0.9, 0.0, 0.0), (0.0, 0.0), 4, 3 * s, 0, force=False)  # an older sample
+    assert read_pose(path, "f", 1).seq == 6
+
+
+def test_flush_syncs_a_duplicate_descriptor(tmp_path, monkeypatch):
+    """The fsync runs on a duplicate of the file's descriptor, outside the writer's lock, and
+    counts as durable only when it succeeded."""
+    import fleet.schemas.records as records
+
+    synced: list[int] = []
+    monkeypatch.setattr(records.os, "fdatasync", synced.append)
+    path = tmp_path / "f-robot1.json"
+    writer = PoseWriter(path, "f", 1, every_s=1.0)
+    s = 1_000_000_000
+    writer.save((0.0, 0.0, 0.0), (0.0, 0.0), 1, 0, 0, force=False)  # laid out: durable
+    writer.save((0.1, 0.0, 0.0), (0.0, 0.0), 2, s // 10, 0, force=False)
+    writer.flush(s // 10)
+    assert synced == []  # every_s has not passed since the layout
+    writer.flush(2 * s)
+    assert len(synced) == 1
+    writer.flush(3 * s)
+    assert len(synced) == 1  # nothing new
+
+    def fail(_fd: int) -> None:
+        raise OSError(5, "Input/output error")
+
+    monkeypatch.setattr(records.os, "fdatasync", fail)
+    writer.save((0.2, 0.0, 0.0), (0.0, 0.0), 3, 4 * s, 0, force=False)
+    writer.flush(5 * s)
+    inode = path.stat().st_ino
+    monkeypatch.setattr(records.os, "fdatasync", synced.append)
+    writer.save((0.3, 0.0, 0.0), (0.0, 0.0), 4, 6 * s, 0, force=False)
+    # A failed fsync may have lost writes: the next write lays the file out anew.
+    assert path.stat().st_ino != inode
+    assert read_pose(path, "f", 1).seq == 4
+
+
+def test_a_torn_first_slot_still_reads_the_second(tmp_path):
+    path = tmp_path / "f-robot1.json"
+    writer = PoseWriter(path, "f", 1, every_s=1.0)
+    writer.save((0.1, 0.0, 0.0), (0.0, 0.0), 1, 0, 0, force=True)
+    writer.save((0.2, 0.0, 0.0), (0.0, 0.0), 2, 10**8, 0, force=True)  # slot 0
+    raw = bytearray(path.read_bytes())
+    raw[0:40] = b"\0" * 40  # slot 0's head and the start of its record are gone
+    path.write_bytes(bytes(raw))
+    assert read_pose(path, "f", 1).seq == 1

@@ -1,10 +1,11 @@
-"""Every robot's newest goal as this agent heard it: :class:`GoalBook`.
+"""The goals this agent holds: :class:`GoalBook`.
 
-Every agent keeps every robot's newest :class:`Goal` (``robot/*/goal``: the master's, or the
-decentralized agents'), so the fleet's agreed goals outlive any one process: a starting master
-adopts them from the agents, a restarted agent gets its own back from the others' (eq. 2: one
-centre plus each robot's offset, :meth:`~fleet.control.spec.FleetSpec.goals_from_held`), and
-the status says the distance to the goal in every mode. With ``[security]`` a goal is kept only
+Every agent keeps its own robot's newest :class:`Goal` as heard on ``robot/<k>/goal`` (the
+master's, or its own agent's), and the others' as they answered its start-up query, so the
+fleet's agreed goals outlive any one process: a starting master adopts them from the agents, a
+restarted agent gets its own back from the others' (eq. 2: one centre plus each robot's offset,
+:meth:`~fleet.control.spec.FleetSpec.goals_from_held`), and the status says the distance to
+the goal in every mode. With ``[security]`` a goal is kept only
 if its setter's signature verifies (:mod:`fleet.security.provenance`), and an agent answers a
 goal query for its own robot alone, with a goal so signed. Thread-safe: Zenoh's threads write
 it, the link and tick threads read it.

@@ -128,24 +128,36 @@ class PoseKeeper:
         *,
         force: bool,
         clean_exit: bool = False,
+        timed_only: bool = False,
+        last: bool = False,
     ) -> None:
-        """Write the pose file (:class:`PoseWriter`), only while the pose is verified: an
+        """Write the pose file (:meth:`PoseWriter.save`), only while the pose is verified: an
         unverified pose written with a fresh stamp would pass for a crash restart's.
-        ``twist``: the robot's last measured (v m/s, omega rad/s)."""
+        ``twist``: the robot's last measured (v m/s, omega rad/s). ``last``: the final write;
+        the file is closed even when this one is not made (an unverified pose)."""
         pose = self.belief.last_world
-        if self._writer is None or pose is None or not self.anchor.verified:
+        if self._writer is None:
             return
-        self._writer.save(pose, twist, seq, now_ns, wall_ns, force=force, clean_exit=clean_exit)
+        if pose is None or not self.anchor.verified:
+            if last:
+                self._writer.close()
+            return
+        self._writer.save(
+            pose,
+            twist,
+            seq,
+            now_ns,
+            wall_ns,
+            force=force,
+            clean_exit=clean_exit,
+            timed_only=timed_only,
+            last=last,
+        )
 
     def flush(self, now_ns: int) -> None:
         """Make the pose file's writes durable when they are due (:meth:`PoseWriter.flush`)."""
         if self._writer is not None:
             self._writer.flush(now_ns)
-
-    def close(self) -> None:
-        """Close the pose file (:meth:`PoseWriter.close`)."""
-        if self._writer is not None:
-            self._writer.close()
 
 
 def keep_pose(o: AgentOptions, set_verified: Callable[[bool], None]) -> PoseKeeper:

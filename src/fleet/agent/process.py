@@ -153,6 +153,10 @@ class Agent:
         self._sample_lock = threading.Lock()
         self._latest: tuple[Pose, SonarScan] | None = None
         self._latest_sample: RobotSample | None = None
+        # Wakes the tick loop before its planned time (self._tick_wake_ns, monotonic ns): a
+        # command that expires sooner, or the wind-down.
+        self._tick_wake = threading.Event()
+        self._tick_wake_ns = 0
         self._seq = 0
         self._twist = (0.0, 0.0)  # the last sample's (v m/s, omega rad/s), for the pose file
         # The anchor, the belief and the pose file; the gate drives only on a verified pose.
@@ -247,19 +251,10 @@ class Agent:
         controller in decentralized mode; each entity joins ``entities`` as it is made, so
         that a failure half-way still undeclares the ones made."""
         o, s, rid = self.options, self._session, self.options.robot_id
-        # Commands are judged and sent on Zenoh's network thread that received them (no
-        # Python thread hand-off per command: _on_command waits on nothing of Zenoh's).
-        entities.append(
-            s.declare_subscriber(
-                keys.cmd_vel(o.fleet, rid),
-                zenoh.handlers.Callback(self._on_cmd_vel, indirect=False),
-            )
-        )
-        entities.append(
-            s.declare_subscriber(
-                keys.teleop(o.fleet, rid), zenoh.handlers.Callback(self._on_teleop, indirect=False)
-            )
-        )
+        # On a Python thread of their own, not Zenoh's network thread: a command's write to
+        # the robot may wait on the link, and the e-stop must not wait behind it.
+        entities.append(s.declare_subscriber(keys.cmd_vel(o.fleet, rid), self._on_cmd_vel))
+        entities.append(s.declare_subscriber(keys.teleop(o.fleet, rid), self._on_teleop))
         if self.pose_keeper.belief.fusing:
             entities.append(
                 subscribe_typed(
@@ -330,6 +325,7 @@ class Agent:
         # Stopped on request (a signal, stop()): the last pose file write says so.
         requested = self._stop.is_set()
         self._stop.set()
+        self._tick_wake.set()
         for thread in threads:
             if thread.is_alive():
                 thread.join(timeout=2.0)
@@ -340,8 +336,8 @@ class Agent:
         self._shutdown_link()
         self._publish_status(time.monotonic_ns())  # phase "stopped": the robot stands
         status_pub.undeclare()
-        self._save_pose(force=True, clean_exit=requested)
-        self.pose_keeper.close()
+        # The last write: a link thread still in its sample (not joined in time) writes no more.
+        self._save_pose(force=True, clean_exit=requested, last=True)
         with self._ctrl_lock:
             if self._controller is not None:
                 self._controller.close()
@@ -592,10 +588,12 @@ class Agent:
         # the motion since the newest sample. This thread writes a still or unlinked robot's
         # file every state_write_s and makes the writes durable (fsync) off the link thread.
         while not self._stop.wait(_STATE_SLICE_S):
-            self._save_pose(force=False)
+            self._save_pose(force=False, timed_only=True)
             self.pose_keeper.flush(time.monotonic_ns())
 
-    def _save_pose(self, force: bool, clean_exit: bool = False) -> None:
+    def _save_pose(
+        self, force: bool, clean_exit: bool = False, timed_only: bool = False, last: bool = False
+    ) -> None:
         self.pose_keeper.save(
             self._twist,
             self._seq,
@@ -603,6 +601,8 @@ class Agent:
             time.time_ns(),
             force=force,
             clean_exit=clean_exit,
+            timed_only=timed_only,
+            last=last,
         )
 
     def _run_controller(self, pose: Pose, sonar: SonarScan) -> None:
@@ -688,6 +688,9 @@ class Agent:
         if decision is None:
             return None
         if decision.accepted:
+            deadline_ns = self.gate.deadline_ns()
+            if deadline_ns is not None and deadline_ns < self._tick_wake_ns:
+                self._tick_wake.set()
             if decision.age_ns is not None:
                 self.latency.record(now, decision.age_ns)
         else:
@@ -1079,13 +1082,11 @@ class Agent:
             if now >= next_ns:
                 # After a stall, skip the missed ticks instead of bursting to catch up.
                 next_ns = max(next_ns + period_ns, time.monotonic_ns())
-            # A command that expires before the next tick wakes the loop at its deadline: the
-            # robot stops when the silence reaches the timeout, not up to a tick later.
-            wake_ns = next_ns
-            deadline_ns = self.gate.deadline_ns()
-            if deadline_ns is not None and now < deadline_ns < wake_ns:
-                wake_ns = deadline_ns
-            self._stop.wait(max(0, wake_ns - time.monotonic_ns()) / _NS)
+            wake_ns = self.gate.wake_ns(now, next_ns)
+            # A command accepted meanwhile that expires sooner wakes the loop (_apply).
+            self._tick_wake_ns = wake_ns
+            self._tick_wake.wait(max(0, wake_ns - time.monotonic_ns()) / _NS)
+            self._tick_wake.clear()
 
     def _tick(self, now_ns: int) -> None:
         client = self._client

@@ -369,6 +369,16 @@ class SafetyGate:
             active = self._active
             return None if active is None else active.deadline_ns
 
+    def wake_ns(self, now_ns: int, next_tick_ns: int) -> int:
+        """When the agent's tick loop should wake next (monotonic ns): at its next tick, or
+        sooner at the deadline of the command in force, so that the robot stops when the
+        silence reaches the command timeout, not up to a tick later. A deadline at or before
+        ``now_ns`` was this tick's to handle."""
+        deadline_ns = self.deadline_ns()
+        if deadline_ns is not None and now_ns < deadline_ns < next_tick_ns:
+            return deadline_ns
+        return next_tick_ns
+
     def commanding(self, now_ns: int) -> bool:
         """True while a fresh accepted command (possibly zero) is in force."""
         with self._lock:

@@ -28,6 +28,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from fleet.agent.errors import AgentError
 from fleet.control.estop_latch import EStopLatch
+from fleet.control.log_throttle import LogThrottle
 from fleet.schemas.errors import SchemaError
 from fleet.schemas.geometry import Pose2D, wrap_angle
 from fleet.schemas.records import (
@@ -271,6 +272,8 @@ class PoseWriter:
         self._written: tuple[Pose2D, int, int] | None = None
         self._synced_ns: int | None = None
         self._unsynced = False
+        self._closed = False
+        self._failures = LogThrottle(period_s=60.0)
 
     def due(self, pose: Pose2D, seq: int, now_ns: int) -> bool:
         """Whether ``pose`` of sample ``seq`` at ``now_ns`` should be written."""
@@ -293,13 +296,26 @@ class PoseWriter:
         *,
         force: bool,
         clean_exit: bool = False,
+        timed_only: bool = False,
+        last: bool = False,
     ) -> None:
-        """Write ``pose`` and ``twist`` (m/s, rad/s; sample ``seq``) if :meth:`due` or
-        ``force`` (``clean_exit``: the agent's last write before a requested stop; a forced
-        write is made durable at once); a failed write is logged."""
+        """Write ``pose`` and ``twist`` (m/s, rad/s; sample ``seq``) if :meth:`due` (only the
+        ``every_s`` part with ``timed_only``: the state thread's writes, so that it never
+        writes a sample's pose the link thread is still making) or ``force``; never a sample
+        older than the last written, unless forced. A forced write is made durable at once.
+        ``last``: the agent's final write (``clean_exit``: before a requested stop): the file
+        is closed and every later write refused, so that nothing overwrites it. A failed write
+        is logged."""
         with self._lock:
-            if not force and not self.due(pose, seq, now_ns):
+            if self._closed:
                 return
+            if not force:
+                written = self._written
+                if written is not None and seq < written[1]:
+                    return
+                timed = written is None or now_ns - written[2] >= self._every_ns
+                if not (timed if timed_only else self.due(pose, seq, now_ns)):
+                    return
             record = PoseRecord(
                 fleet=self._fleet,
                 robot_id=self._robot_id,
@@ -315,34 +331,63 @@ class PoseWriter:
             try:
                 durable = self._file.write(record)
             except SchemaError as exc:
-                log.warning("robot %d: %s", self._robot_id, exc)
-                return
-            self._written = (pose, seq, now_ns)
-            if durable:
-                self._synced_ns, self._unsynced = now_ns, False
-            elif force:
-                self._sync(now_ns)
-            else:
-                self._unsynced = True
+                self._warn(str(exc))
+                durable = None
+            if durable is not None:
+                self._written = (pose, seq, now_ns)
+                if durable:
+                    self._synced_ns, self._unsynced = now_ns, False
+                elif force:
+                    self._sync_locked(now_ns)
+                else:
+                    self._unsynced = True
+            if last:
+                self._file.close()
+                self._closed = True
 
     def flush(self, now_ns: int) -> None:
-        """Make the writes durable if ``every_s`` passed since the last durable one."""
+        """Make the writes durable if ``every_s`` passed since the last durable one. The fsync
+        runs outside the writer's lock (on a duplicate descriptor): an fsync of 100 ms on a
+        slow disk must not hold up the link thread's next write."""
         with self._lock:
-            if self._unsynced and (
-                self._synced_ns is None or now_ns - self._synced_ns >= self._every_ns
-            ):
-                self._sync(now_ns)
+            if self._closed or not self._unsynced:
+                return
+            if self._synced_ns is not None and now_ns - self._synced_ns < self._every_ns:
+                return
+            fd = self._file.sync_handle()
+            if fd is None:
+                return
+            self._unsynced = False
+        try:
+            self._file.sync_fd(fd)
+        except SchemaError as exc:
+            with self._lock:
+                self._warn(str(exc))
+                # Lost writes are not reported twice: lay the file out anew at the next write.
+                self._file.close()
+                self._unsynced = True
+            return
+        with self._lock:
+            self._synced_ns = now_ns
 
     def close(self) -> None:
-        """Close the file; a later write lays it out anew."""
+        """Close the file and refuse every later write."""
         with self._lock:
             self._file.close()
+            self._closed = True
 
-    def _sync(self, now_ns: int) -> None:
+    def _warn(self, why: str) -> None:
+        """A failed write or sync, logged once a minute at most (it may fail at every sample)."""
+        count = self._failures.hit("pose file")
+        if count is not None:
+            log.warning("robot %d: %s (%d such since the last line)", self._robot_id, why, count)
+
+    def _sync_locked(self, now_ns: int) -> None:
         try:
             self._file.sync()
         except SchemaError as exc:
-            log.warning("robot %d: %s", self._robot_id, exc)
+            self._warn(str(exc))
+            self._unsynced = True
             return
         self._synced_ns = now_ns
         self._unsynced = False

@@ -41,10 +41,10 @@ __all__ = [
 ]
 
 _SAFE = re.compile(r"[^A-Za-z0-9_.-]")
-# One slot of a slot file: "<counter, 16 hex> <crc32 of the JSON, 8 hex> <JSON>", padded with
-# spaces and ended by a newline (so ``cat`` shows two records). 512 bytes: a disk sector, so a
-# torn sector tears one slot, never both.
-_SLOT_BYTES = 512
+# One slot of a slot file: "<counter, 16 hex> <crc32 of counter and JSON, 8 hex> <JSON>",
+# padded with spaces and ended by a newline (so ``cat`` shows two records). 4096 bytes: a page
+# and a 4Kn sector each, so a write torn by a power loss tears one slot, never both.
+_SLOT_BYTES = 4096
 _SLOT_HEAD = 26
 
 
@@ -130,7 +130,8 @@ def _slot(data: bytes, counter: int, path: Path, what: str) -> bytes:
     Raises:
         SchemaError: the record does not fit a slot.
     """
-    line = b"%016x %08x " % (counter, zlib.crc32(data)) + data
+    head = b"%016x" % counter
+    line = head + b" %08x " % zlib.crc32(data, zlib.crc32(head)) + data
     if len(line) >= _SLOT_BYTES:
         raise SchemaError(
             f"cannot write {what} {path}: a record of {len(data)} bytes does not fit its "
@@ -146,7 +147,9 @@ class SlotWriter:
     The first write lays the file out anew (both slots, through a renamed temporary file and
     fsynced, as :func:`write_record`), so whatever was there before is gone. Then a crashed
     writer leaves the newest slot it finished (a write that did not finish tears only its own
-    slot, whose CRC then fails), and a power loss the newest one synced. One writer at a time.
+    slot, whose CRC then fails), and a power loss the newest one synced. A failed write or
+    fsync closes the file, so the next write lays it out anew (a failed fsync may have lost
+    writes the kernel will not report again). One writer at a time.
 
     Args:
         path: the file.
@@ -176,13 +179,34 @@ class SlotWriter:
                 raise SchemaError(f"cannot write {self._what} {self.path}: {exc}") from None
             self._counter = 1
             return True
-        self._counter += 1
-        line = _slot(data, self._counter, self.path, self._what)
+        counter = self._counter + 1
+        line = _slot(data, counter, self.path, self._what)
         try:
-            os.pwrite(self._fd, line, (self._counter % 2) * _SLOT_BYTES)
+            os.pwrite(self._fd, line, (counter % 2) * _SLOT_BYTES)
         except OSError as exc:
+            self.close()
             raise SchemaError(f"cannot write {self._what} {self.path}: {exc}") from None
+        self._counter = counter
         return False
+
+    def sync_handle(self) -> int | None:
+        """A duplicate of the file's descriptor for :meth:`sync_fd` on another thread (the
+        caller closes it), None before the first write."""
+        return None if self._fd is None else os.dup(self._fd)
+
+    def sync_fd(self, fd: int) -> None:
+        """Make the writes made through ``fd`` (from :meth:`sync_handle`) durable and close it.
+
+        Raises:
+            SchemaError: the fsync failed.
+        """
+        try:
+            os.fdatasync(fd)
+        except OSError as exc:
+            raise SchemaError(f"cannot sync {self._what} {self.path}: {exc}") from None
+        finally:
+            with contextlib.suppress(OSError):
+                os.close(fd)
 
     def sync(self) -> None:
         """Make the writes so far durable (fsync); nothing before the first write.
@@ -193,8 +217,9 @@ class SlotWriter:
         if self._fd is None:
             return
         try:
-            os.fsync(self._fd)
+            os.fdatasync(self._fd)
         except OSError as exc:
+            self.close()
             raise SchemaError(f"cannot sync {self._what} {self.path}: {exc}") from None
 
     def close(self) -> None:
@@ -221,7 +246,7 @@ def _newest_slot(raw: bytes, path: Path, what: str) -> str:
         except ValueError:
             why.append(f"slot {k}: no counter and CRC")
             continue
-        if zlib.crc32(data) != crc:
+        if zlib.crc32(data, zlib.crc32(head[:16])) != crc:
             why.append(f"slot {k}: CRC mismatch (a torn write)")
             continue
         if best is None or counter > best[0]:
@@ -235,7 +260,12 @@ def _newest_slot(raw: bytes, path: Path, what: str) -> str:
 
 
 def _is_slot_file(raw: bytes) -> bool:
-    return len(raw) == 2 * _SLOT_BYTES and raw[16:17] == b" " and raw[_SLOT_BYTES - 1] == 0x0A
+    """Two slots' size, and either slot's head (the other may be torn)."""
+    if len(raw) != 2 * _SLOT_BYTES:
+        return False
+    return any(
+        raw[k + 16 : k + 17] == b" " and raw[k + 25 : k + 26] == b" " for k in (0, _SLOT_BYTES)
+    )
 
 
 def read_record(path: Path, model: type[R], fleet: str, robot_id: int, what: str) -> R | None:
