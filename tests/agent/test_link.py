@@ -348,7 +348,7 @@ def test_fake_robot_over_tcp(robot: FakeRobot, client_factory: Callable[..., Arc
         assert robot.commands[0] == (Command.OPEN, None)
 
         before = client.sonar_ages_s(time.monotonic_ns())
-        assert before.shape == (N_DISCS,)
+        assert len(before) == N_DISCS
 
         samples = read_samples(client, 12)  # crosses the fake's 16-bit x wrap at 65536
         xs = [s.x_m for s in samples]
@@ -371,9 +371,10 @@ def test_fake_robot_over_tcp(robot: FakeRobot, client_factory: Callable[..., Arc
         ages = client.sonar_ages_s(now)
         assert ranges.shape == (N_DISCS,)
         np.testing.assert_allclose(ranges, [sonar_raw(d) / 1000 for d in range(N_DISCS)])
+        assert len(ages) == N_DISCS
         assert np.all(np.isfinite(ages))
-        assert np.all(ages >= 0)
-        assert np.all(ages < 2.0)
+        assert min(ages) >= 0
+        assert max(ages) < 2.0
 
         client.send_velocity(0.3, 0.5)
         assert robot.wait_for(lambda: robot.has(Command.VEL, 300) and robot.has(Command.RVEL, 29))
@@ -588,6 +589,8 @@ def test_sonar_bank() -> None:
     assert ages[1] == pytest.approx(2.5)
     assert np.isinf(ages[0])
     assert np.isinf(ages[2])
+    # A disc never read as the caller asks (a schema's stand-in for inf).
+    assert bank.ages_s(3_500_000_000, never_s=1e9) == (1e9, 2.5, 1e9)
 
 
 # ----------------------------------------------------------------- CONFIG, sonar rings, bursts

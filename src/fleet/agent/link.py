@@ -118,8 +118,9 @@ class SonarBank:
         self._lock = threading.Lock()
         self._max = float(max_range_m)
         self._range_m = np.full(n_discs, self._max, dtype=float)
-        self._t_ns = np.zeros(n_discs, dtype=np.int64)
-        self._seen = np.zeros(n_discs, dtype=bool)
+        # Python lists: each sample reads every disc's age, and numpy's per-call cost on so few
+        # values is most of it.
+        self._t_ns: list[int | None] = [None] * n_discs
 
     @property
     def n_discs(self) -> int:
@@ -132,8 +133,7 @@ class SonarBank:
             return False
         with self._lock:
             self._range_m[disc] = range_m
-            self._t_ns[disc] = t_ns
-            self._seen[disc] = True
+            self._t_ns[disc] = int(t_ns)
         return True
 
     def ranges_m(self) -> np.ndarray:
@@ -141,11 +141,11 @@ class SonarBank:
         with self._lock:
             return self._range_m.copy()
 
-    def ages_s(self, now_ns: int) -> np.ndarray:
-        """Age of each disc's latest reading at now_ns (s); inf for discs never read."""
+    def ages_s(self, now_ns: int, never_s: float = math.inf) -> tuple[float, ...]:
+        """Age of each disc's latest reading at now_ns (s); ``never_s`` for discs never read."""
         with self._lock:
-            age = (now_ns - self._t_ns).astype(float) / _NS
-            return np.where(self._seen, age, math.inf)
+            stamps = tuple(self._t_ns)
+        return tuple(never_s if t is None else (now_ns - t) / _NS for t in stamps)
 
 
 # --------------------------------------------------------------------------- CONFIG limits
@@ -924,12 +924,12 @@ class ArcosClient:
             raise AgentError(f"{self._name}: not connected yet, sonar ring unknown")
         return self._sonars.ranges_m()[: self.n_sonars]
 
-    def sonar_ages_s(self, now_ns: int) -> np.ndarray:
-        """Age of each disc's latest reading at now_ns (monotonic ns), in s; inf if never;
-        one per disc of :attr:`model`."""
+    def sonar_ages_s(self, now_ns: int, never_s: float = math.inf) -> tuple[float, ...]:
+        """Age of each disc's latest reading at now_ns (monotonic ns), in s; ``never_s`` if
+        never; one per disc of :attr:`model`."""
         if self._sonars is None:
             raise AgentError(f"{self._name}: not connected yet, sonar ring unknown")
-        return self._sonars.ages_s(now_ns)[: self.n_sonars]
+        return self._sonars.ages_s(now_ns, never_s)[: self.n_sonars]
 
     # ----------------------------------------------------------------- commands
 

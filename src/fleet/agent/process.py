@@ -49,7 +49,6 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-import numpy as np
 import zenoh
 from pydantic import ValidationError
 
@@ -116,11 +115,6 @@ _STATE_SLICE_S = 0.25
 # Wheel speeds under these (m/s, rad/s): the robot stands still (a simulator's pose is compared).
 _STILL_M_S = 0.02
 _STILL_RAD_S = 0.02
-
-
-def _finite_ages(ages_s: np.ndarray) -> tuple[float, ...]:
-    """The ages as Python floats, a disc never read (inf) as :data:`NEVER_READ_AGE_S`."""
-    return tuple(np.where(np.isfinite(ages_s), ages_s, NEVER_READ_AGE_S).tolist())
 
 
 class Agent:
@@ -517,7 +511,7 @@ class Agent:
             model=self._client.model.name,
             # Python floats straight from numpy (tolist), not one float() per disc.
             ranges_m=tuple(ranges[:32].tolist()),
-            ages_s=_finite_ages(self._client.sonar_ages_s(stamp)[:32]),
+            ages_s=self._client.sonar_ages_s(stamp, NEVER_READ_AGE_S)[:32],
         )
         with self._sample_lock:
             self._latest = (pose, sonar)
