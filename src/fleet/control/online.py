@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fleet.control.errors import ControlError
-from fleet.control.position import hand_position
+from fleet.control.position import hand_position, hand_xy
 from fleet.control.spec import FleetSpec
 
 __all__ = ["HandTarget", "OnlineTracker", "hand_state"]
@@ -64,18 +64,22 @@ class OnlineTracker:
         self.robot_id = robot_id
         self.weights = spec.neighbours(robot_id)
         self.offset_m = spec.offsets_m[index]
+        self._offset_xy = (float(self.offset_m[0]), float(self.offset_m[1]))
         self._gain = spec.online_gain
         self._length_m = spec.hand_length_m
         self._tolerance_m = spec.tolerance_m
         self._cruise_m_s = cruise_m_s
-        self._xi: np.ndarray | None = None
+        # ξ_i as two floats: a step is a dozen operations on 2-vectors, for which numpy's
+        # per-call cost would be most of the time (the same IEEE operations, the same bits).
+        self._xi: tuple[float, float] | None = None
         self._last_s: float | None = None
 
     def start(self, x_m: float, y_m: float, theta_rad: float) -> None:
         """Initialise ξ_i = h_i - δ_i (eq. 3) from this pose, the first one seen; once started,
         later poses leave it alone (only :meth:`step` advances it)."""
         if self._xi is None:
-            self._xi = hand_state(x_m, y_m, theta_rad, self._length_m, self.offset_m)
+            xi = hand_state(x_m, y_m, theta_rad, self._length_m, self.offset_m)
+            self._xi = (float(xi[0]), float(xi[1]))
 
     def state(self) -> np.ndarray:
         """ξ_i (m), a copy, to share with the neighbours.
@@ -85,7 +89,7 @@ class OnlineTracker:
         """
         if self._xi is None:
             raise ControlError(f"robot {self.robot_id} has no online state before its first pose")
-        return self._xi.copy()
+        return np.array(self._xi)
 
     def step(
         self,
@@ -108,22 +112,32 @@ class OnlineTracker:
         missing = [j for j in self.weights if j not in neighbour_xi]
         if missing:
             raise ControlError(f"robot {self.robot_id} lacks neighbour states {missing}")
-        xi = self.state()
-        drift = np.zeros(2)
+        if self._xi is None:
+            raise ControlError(f"robot {self.robot_id} has no online state before its first pose")
+        xi_x, xi_y = self._xi
+        drift_x = drift_y = 0.0
         for j, a in self.weights.items():
-            drift += a * (np.asarray(neighbour_xi[j], dtype=float) - xi)
-        rate = self._gain * drift
+            xi_j = neighbour_xi[j]
+            drift_x += a * (float(xi_j[0]) - xi_x)
+            drift_y += a * (float(xi_j[1]) - xi_y)
+        rate_x, rate_y = self._gain * drift_x, self._gain * drift_y
         dt = 0.0 if self._last_s is None else robot_time_s - self._last_s
         self._last_s = robot_time_s
-        self._xi = xi + min(max(dt, 0.0), MAX_DT_S) * rate
-        target = self._xi + self.offset_m
-        u = rate + K_TRACK * (target - hand_position(x_m, y_m, theta_rad, self._length_m))
-        speed = float(np.hypot(u[0], u[1]))
+        dt = min(max(dt, 0.0), MAX_DT_S)
+        xi_x, xi_y = xi_x + dt * rate_x, xi_y + dt * rate_y
+        self._xi = (xi_x, xi_y)
+        target_x, target_y = xi_x + self._offset_xy[0], xi_y + self._offset_xy[1]
+        hand_x, hand_y = hand_xy(x_m, y_m, theta_rad, self._length_m)
+        u_x = rate_x + K_TRACK * (target_x - hand_x)
+        u_y = rate_y + K_TRACK * (target_y - hand_y)
+        # np.hypot, not math.hypot: the same rounding as before, bit for bit.
+        speed = float(np.hypot(u_x, u_y))
         if speed > self._cruise_m_s:
-            u *= self._cruise_m_s / speed
+            cap = self._cruise_m_s / speed
+            u_x, u_y = u_x * cap, u_y * cap
         goal = (
-            target[0] - self._length_m * math.cos(theta_rad),
-            target[1] - self._length_m * math.sin(theta_rad),
+            target_x - self._length_m * math.cos(theta_rad),
+            target_y - self._length_m * math.sin(theta_rad),
         )
-        settled = float(np.hypot(drift[0], drift[1])) <= self._tolerance_m
-        return HandTarget(goal, (float(u[0]), float(u[1])), settled)
+        settled = float(np.hypot(drift_x, drift_y)) <= self._tolerance_m
+        return HandTarget(goal, (u_x, u_y), settled)

@@ -17,6 +17,7 @@ __all__ = [
     "PGains",
     "hand_position",
     "hand_to_unicycle",
+    "hand_xy",
     "p_control",
     "unicycle_to_hand_velocity",
 ]
@@ -65,9 +66,14 @@ def p_control(
     return v, w, dr, dth
 
 
+def hand_xy(x_m: float, y_m: float, theta_rad: float, length_m: float) -> tuple[float, float]:
+    """Eq. (3): h = r + L (cos θ, sin θ), as two floats."""
+    return (x_m + length_m * math.cos(theta_rad), y_m + length_m * math.sin(theta_rad))
+
+
 def hand_position(x_m: float, y_m: float, theta_rad: float, length_m: float) -> np.ndarray:
     """Eq. (3): h = r + L (cos θ, sin θ)."""
-    return np.array([x_m + length_m * math.cos(theta_rad), y_m + length_m * math.sin(theta_rad)])
+    return np.array(hand_xy(x_m, y_m, theta_rad, length_m))
 
 
 def unicycle_to_hand_velocity(
