@@ -25,6 +25,9 @@ class ForwardController:
             return 0.0, 0.0
         return 0.3, 0.0
 
+    def after_sample(self) -> None:
+        """Nothing to publish."""
+
     def report(self) -> ControllerReport:
         return ControllerReport(
             phase=self.phase,

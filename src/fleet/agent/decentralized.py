@@ -41,6 +41,7 @@ import logging
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -167,6 +168,8 @@ class DecentralizedController:
         self._phase = RobotPhase.CONSENSUS
         self._waiting: tuple[int, ...] = ()
         self._age_ms = 0.0
+        # What on_sample left to publish once the agent has judged its command (after_sample).
+        self._after: list[Callable[[], None]] = []
         # Online style: per command and neighbour, age (ns) of its newest state (see module doc).
         self._ages_ns: deque[int] = deque(maxlen=_AGE_WINDOW)
         self._arrival_ages_ns: deque[int] = deque(maxlen=_AGE_WINDOW)
@@ -244,14 +247,14 @@ class DecentralizedController:
             missing = tuple(self.spec.ids[j] for j in rounds.missing())
             # Until the rounds are done the driver has no goal: it holds the robot still.
             result, update = self._drive(pose, sonar, now)
-        self._publish_round()
+        self._after.append(self._publish_round)
         if not done:
             self._waiting = missing
             self._phase = RobotPhase.WAITING_NEIGHBOURS if missing else RobotPhase.CONSENSUS
         elif not result.held:
             self._waiting = ()
             self._phase = self._driving_phase()
-        self._publish_goal(update)
+        self._defer_goal(update)
         return result.v_m_s, result.omega_rad_s
 
     def _adopted_goal(self, pose: Pose, sonar: SonarScan, now: int) -> tuple[float, float]:
@@ -269,8 +272,19 @@ class DecentralizedController:
         if not result.held:
             self._waiting = ()
             self._phase = self._driving_phase()
-        self._publish_goal(update)
+        self._defer_goal(update)
         return result.v_m_s, result.omega_rad_s
+
+    def after_sample(self) -> None:
+        """Publish what the last :meth:`on_sample` computed: its consensus state and its goal
+        (signed, with ``[security]``), once the agent has judged its command."""
+        pending, self._after = self._after, []
+        for publish in pending:
+            publish()
+
+    def _defer_goal(self, update: GoalUpdate | None) -> None:
+        if update is not None:
+            self._after.append(lambda: self._publish_goal(update))
 
     def _driving_phase(self) -> RobotPhase:
         """Reached, unreachable (the navigator found no route) or driving."""
@@ -461,24 +475,24 @@ class DecentralizedController:
             for j, age_s in used.items():
                 self._ages_ns.append(now - self._neighbour[j][0].stamp_ns)
                 self._arrival_ages_ns.append(round(age_s * 1e9))
-        # Published after the step: neighbours get the state it has just advanced to.
-        self._state_pub.put(
-            ConsensusState(
-                robot_id=self.rid,
-                iteration=pose.seq,
-                stamp_ns=now,
-                x_m=float(xi[0]),
-                y_m=float(xi[1]),
-                style="online",
-            )
+        # Published after the step (after_sample): neighbours get the state it has just
+        # advanced to.
+        state = ConsensusState(
+            robot_id=self.rid,
+            iteration=pose.seq,
+            stamp_ns=now,
+            x_m=float(xi[0]),
+            y_m=float(xi[1]),
+            style="online",
         )
+        self._after.append(lambda: self._state_pub.put(state))
         if result.waiting_for:
             self._waiting, self._phase = result.waiting_for, RobotPhase.WAITING_NEIGHBOURS
         elif not result.held:
             self._waiting = ()
             self._age_ms = max(used.values(), default=0.0) * 1e3
             self._phase = self._driving_phase()
-        self._publish_goal(update)
+        self._defer_goal(update)
         return result.v_m_s, result.omega_rad_s
 
 

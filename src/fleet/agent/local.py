@@ -89,7 +89,15 @@ class LocalController(Protocol):
         """A command (m/s, rad/s) answering this sample, or None for no new command.
 
         Called in the link loop for every SIP: keep it well under the 100 ms SIP period.
+        What the step has to tell others (a consensus state, a goal) waits for
+        :meth:`after_sample`.
         """
+        ...
+
+    def after_sample(self) -> None:
+        """Publish what the last :meth:`on_sample` left to send; called right after the agent
+        judged (and sent) its command, so that the command's latency does not wait for these
+        puts."""
         ...
 
     def report(self) -> ControllerReport:

@@ -605,8 +605,15 @@ class Agent:
             if controller is None:
                 return
             result = controller.on_sample(pose, sonar)
-        if result is None:
-            return
+        if result is not None:
+            self._judge_local(pose, result)
+        with self._ctrl_lock:
+            # A controller replaced meanwhile (a failover) was closed: it publishes no more.
+            if self._controller is controller:
+                controller.after_sample()
+
+    def _judge_local(self, pose: Pose, result: tuple[float, float]) -> None:
+        """The local controller's command answering ``pose``, through the gate to the robot."""
         try:
             cmd = VelocityCommand(
                 robot_id=pose.robot_id,
