@@ -315,14 +315,17 @@ def test_signal_stops_cleanly_and_writes_latency(hub, start_agent, master, sim, 
         assert not sim.world.motors_enabled(ROBOT)
 
 
-def test_decentralized_local_controller_drives_through_the_gate(hub, start_agent, master):
+@pytest.mark.parametrize("factory", ["make", "make_plain"])
+def test_decentralized_local_controller_drives_through_the_gate(hub, start_agent, master, factory):
+    """``make_plain``: a controller without ``after_sample`` (written before that hook) drives
+    as well."""
     here = str(Path(__file__).parent)
     path = os.pathsep.join(p for p in (here, os.environ.get("PYTHONPATH", "")) if p)
     agent = start_agent(
         "--mode",
         "decentralized",
         "--controller",
-        "forward_controller:make",
+        f"forward_controller:{factory}",
         env={"PYTHONPATH": path},
     )
     _up(hub, agent)
@@ -337,3 +340,7 @@ def test_decentralized_local_controller_drives_through_the_gate(hub, start_agent
     assert s.commands_accepted > 0
     assert s.commands_rejected > 0  # the master's
     assert hub.pose().x_m >= 0.3
+    if factory == "make":
+        # The hook runs once per sample, after the command was judged.
+        calls = int(s.note.rpartition("after_sample ")[2])
+        assert calls > 0

@@ -97,7 +97,7 @@ class LocalController(Protocol):
     def after_sample(self) -> None:
         """Publish what the last :meth:`on_sample` left to send; called right after the agent
         judged (and sent) its command, so that the command's latency does not wait for these
-        puts."""
+        puts. Optional: a controller without it is called as before this hook existed."""
         ...
 
     def report(self) -> ControllerReport:

@@ -608,9 +608,11 @@ class Agent:
         if result is not None:
             self._judge_local(pose, result)
         with self._ctrl_lock:
-            # A controller replaced meanwhile (a failover) was closed: it publishes no more.
-            if self._controller is controller:
-                controller.after_sample()
+            # A controller replaced meanwhile (a failover) was closed: it publishes no more. A
+            # plugin written before the hook has none (it publishes in on_sample).
+            after = getattr(controller, "after_sample", None)
+            if self._controller is controller and callable(after):
+                after()
 
     def _judge_local(self, pose: Pose, result: tuple[float, float]) -> None:
         """The local controller's command answering ``pose``, through the gate to the robot."""

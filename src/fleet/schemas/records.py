@@ -54,7 +54,7 @@ class _Record(Protocol):
     fleet: str
     robot_id: int
 
-    def model_dump_json(self) -> str: ...
+    def model_dump(self, *, mode: str) -> dict[str, object]: ...
 
 
 R = TypeVar("R", bound=BaseModel)
@@ -89,12 +89,9 @@ def write_record(path: Path, record: _Record, what: str, *, sync: bool = True) -
 
 
 def _json(record: _Record) -> bytes:
-    """The record as one compact JSON object, ``schema`` and ``version`` first. The fields by
-    pydantic's own serializer (a moving robot's pose file is written at every sample: a tenth
-    of the cost of ``json.dumps`` of ``model_dump``; floats as the same shortest round trip)."""
-    head = f'{{"schema":{json.dumps(record.schema_name)},"version":{record.schema_version:d}'
-    fields = record.model_dump_json()
-    return (head + ("}" if fields == "{}" else "," + fields[1:])).encode("utf-8")
+    body: dict[str, object] = {"schema": record.schema_name, "version": record.schema_version}
+    body.update(record.model_dump(mode="json"))
+    return json.dumps(body, separators=(",", ":")).encode("utf-8")
 
 
 def _replace(path: Path, data: bytes, what: str, *, sync: bool) -> None:
