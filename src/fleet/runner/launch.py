@@ -3,9 +3,9 @@
 The runner opens the fleet's router (:func:`fleet.bus.open_router`, what ``fleet router`` runs)
 on a fresh loopback port (multicast scouting off); ``fleet sim``, one ``fleet agent`` per robot
 and, except in decentralized mode, ``fleet master`` are its clients. The runner records the
-simulator's ground truth and the goals, shows a progress line, stops when every robot holds its
-goal or the scenario's time limit (simulated) passes, then stops every child (SIGTERM, then
-SIGKILL) and writes the report.
+simulator's ground truth and the goals, shows a progress line, stops when every robot has held
+its goal for a second (simulated) or the scenario's time limit (simulated) passes, then stops
+every child (SIGTERM, then SIGKILL) and writes the report.
 
 A run normally stops on goals; with ``stop_on_goals`` off it goes on until its
 :data:`RunHook` stops it (a benchmark's measurement window, :mod:`fleet.bench.window`) or the
@@ -85,6 +85,10 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 _POLL_S = 0.05
+# A run stops on goals once every robot has held its goal this long (s, simulated): a robot
+# that arrives fast may overshoot past the goal's hold band (a late stop on a loaded machine)
+# and drive back, and the run must not end on the moment it passed through.
+_SETTLE_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -691,6 +695,7 @@ def _supervise(
     next_progress = t0
     rec = monitor.recorder
     verdict = HookVerdict()
+    held_since_s: float | None = None  # every robot holds its goal since (simulated s)
     # Bounded by the deadline; the count only backs it up (each pass waits _POLL_S at least).
     for _ in range(int(wall_limit_s / _POLL_S) + 1):
         if interrupted.wait(_POLL_S):
@@ -719,11 +724,16 @@ def _supervise(
         if monitor.truth_seen == 0 and now - t0 > o.startup_timeout_s:
             rec.notes.append("no ground truth from the simulator")
             return Outcome.FAILED
+        all_held = rec.all_reached and len(monitor.goals) == len(sc.robots)
+        if not all_held:
+            held_since_s = None
+        elif held_since_s is None:
+            held_since_s = monitor.sim_time_s
         if (
             o.stop_on_goals
             and not verdict.hold
-            and rec.all_reached
-            and len(monitor.goals) == len(sc.robots)
+            and held_since_s is not None
+            and monitor.sim_time_s - held_since_s >= _SETTLE_S
         ):
             _progress(o, monitor, now - t0)
             _progress_end(o)
