@@ -34,6 +34,8 @@ import numpy as np
 __all__ = ["EscapeConfig", "ObstacleMemory", "Route", "RoutePlanner"]
 
 _SQRT2 = math.sqrt(2.0)
+# The octile distance of (di, dj) cells is di + dj + (sqrt 2 - 2) min(di, dj).
+_OCTILE = _SQRT2 - 2.0
 # Extra cost (cells) of each step between lethal cells: leaving them is allowed, dearly (tuned).
 _LEAVE_LETHAL_COST = 50.0
 # A segment's samples checked one by one before the rest go as one array expression.
@@ -701,9 +703,13 @@ def _astar(
     cells (so a robot already too close may leave). Without a route, the path to the expanded
     cell nearest the goal.
 
-    Cells are flat indices i * n_j + j (ordered as the (i, j) pairs, so that ties in the heap
-    break as they would on the pairs) with flat lists for the costs, the parents and the closed
-    set: the same search, without a tuple and a dictionary lookup per neighbour.
+    The heuristic is the octile distance, the exact cost of the free 8-connected grid (every
+    step costs at least its length: consistent, so the route is a cheapest one), and among
+    equal estimates the deeper cell goes first: on open ground the search runs down one
+    cheapest line instead of widening over all of them (about half the time of the Euclidean
+    estimate and ties to the shallower, on routes recorded in `fleet bench nav` runs, the same
+    costs). Cells are flat indices i * n_j + j with flat lists for the costs, the parents and
+    the closed set: no tuple and dictionary lookup per neighbour.
     """
     n_i, n_j = lethal.shape
     gi, gj = goal
@@ -715,13 +721,16 @@ def _astar(
     closed = bytearray(n_cells)
     start_k, goal_k = start[0] * n_j + start[1], gi * n_j + gj
     best_g[start_k] = 0.0
-    heap = [(math.hypot(start[0] - gi, start[1] - gj), 0.0, start_k)]
+    di0, dj0 = abs(start[0] - gi), abs(start[1] - gj)
+    # (estimate, -cost so far, cell): the deeper of equal estimates first.
+    heap = [(di0 + dj0 + _OCTILE * min(di0, dj0), -0.0, start_k)]
     nearest, nearest_h = start_k, math.inf
     hypot, push, pop = math.hypot, heapq.heappush, heapq.heappop
     for _ in range(max_expansions):
         if not heap:
             break
-        _f, g_cost, cur = pop(heap)
+        _f, neg_g, cur = pop(heap)
+        g_cost = -neg_g
         if closed[cur]:
             continue
         closed[cur] = 1
@@ -749,7 +758,8 @@ def _astar(
             if ng < best_g[nxt]:
                 best_g[nxt] = ng
                 parent[nxt] = cur
-                push(heap, (ng + hypot(ni - gi, nj - gj), ng, nxt))
+                ai, aj = abs(ni - gi), abs(nj - gj)
+                push(heap, (ng + ai + aj + _OCTILE * (ai if ai < aj else aj), -ng, nxt))
     path = [nearest]
     for _ in range(n_cells):
         node = path[-1]
