@@ -235,13 +235,14 @@ def test_inproc_commands_equal_those_of_one_driver_per_robot(monkeypatch, style)
 
     monkeypatch.setattr(inproc, "DriverGroup", recording)
     scenario = load_scenario("case3")
-    # 9 s: before the first robot reaches its goal (at full speed), as the replay below carries
-    # no goal messages, so the drivers fed as agents would not hear of it.
-    inproc.run_inproc(scenario, inproc.InprocOptions(style=style, time_limit_s=9.0))
+    # 8 s: before the first robot reaches its goal (robot 2 at 8.9 s in the goal style), as
+    # the replay below carries no goal messages, so the drivers fed as agents would not hear
+    # of it.
+    inproc.run_inproc(scenario, inproc.InprocOptions(style=style, time_limit_s=8.0))
     (group,) = groups
     calls = group.calls
     steps = [c for c in calls if c[0] == "step"]
-    assert len(steps) > 80 * len(scenario.robots)
+    assert len(steps) > 75 * len(scenario.robots)
     assert any(not c[3].held and c[3].others for c in steps)
 
     spec = fleet_spec(scenario, style=style)
