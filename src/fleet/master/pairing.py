@@ -33,23 +33,11 @@ class SamplePairs(Generic[P, S]):
 
     def pose(self, robot_id: int, seq: int, pose: P) -> tuple[P, S] | None:
         """Add sample ``seq``'s pose; the pair when its sonar is already in."""
-        held = self._open.setdefault(robot_id, {})
-        _old_pose, sonar = held.get(seq, (None, None))
-        if sonar is not None:
-            del held[seq]
-            return pose, sonar
-        self._hold(held, seq, (pose, None))
-        return None
+        return self._add(robot_id, seq, pose, None)
 
     def sonar(self, robot_id: int, seq: int, sonar: S) -> tuple[P, S] | None:
         """Add sample ``seq``'s sonar; the pair when its pose is already in."""
-        held = self._open.setdefault(robot_id, {})
-        pose, _old_sonar = held.get(seq, (None, None))
-        if pose is not None:
-            del held[seq]
-            return pose, sonar
-        self._hold(held, seq, (None, sonar))
-        return None
+        return self._add(robot_id, seq, None, sonar)
 
     def forget(self, robot_id: int) -> None:
         """Drop robot ``robot_id``'s halves (its agent restarted: it counts from 1 again)."""
@@ -59,9 +47,17 @@ class SamplePairs(Generic[P, S]):
         """How many of robot ``robot_id``'s samples wait for their other half."""
         return len(self._open.get(robot_id, ()))
 
-    def _hold(
-        self, held: dict[int, tuple[P | None, S | None]], seq: int, half: tuple[P | None, S | None]
-    ) -> None:
-        held[seq] = half
+    def _add(self, robot_id: int, seq: int, pose: P | None, sonar: S | None) -> tuple[P, S] | None:
+        """Add one half of sample ``seq`` (the other None); the pair once both are in. A half
+        that comes again replaces the one held."""
+        held = self._open.setdefault(robot_id, {})
+        held_pose, held_sonar = held.get(seq, (None, None))
+        pose = held_pose if pose is None else pose
+        sonar = held_sonar if sonar is None else sonar
+        if pose is not None and sonar is not None:
+            held.pop(seq, None)
+            return pose, sonar
+        held[seq] = (pose, sonar)
         for _ in range(len(held) - self._keep):
             del held[min(held)]
+        return None
