@@ -8,7 +8,7 @@ import pytest
 
 from fleet.control.fuzzy import AvoidanceConfig
 from fleet.control.governor import (
-    COMMAND_LATENCY_S,
+    GOAL_REACTION_S,
     REACTION_S,
     RobotApproach,
     SpeedGovernor,
@@ -113,8 +113,9 @@ def test_it_brakes_for_the_goal():
     gov = _governor()
     assert gov.cap_m_s(5.0, goal_m=10.0) == P3DX.max_v_m_s
     far = gov.cap_m_s(5.0, goal_m=1.0)
-    assert far == pytest.approx(stopping_speed_m_s(1.0, P3DX.max_decel_m_s2, COMMAND_LATENCY_S))
-    assert _stop_distance_m(far, P3DX.max_decel_m_s2, COMMAND_LATENCY_S) == pytest.approx(1.0)
+    assert far == pytest.approx(stopping_speed_m_s(1.0, P3DX.max_decel_m_s2, GOAL_REACTION_S))
+    # It stops at the goal though its next command comes a period late.
+    assert _stop_distance_m(far, P3DX.max_decel_m_s2, GOAL_REACTION_S) == pytest.approx(1.0)
     # Close to it, the goal gain: the heading error still shrinks as the goal nears.
     assert gov.cap_m_s(5.0, goal_m=0.1) == pytest.approx(0.15)
     assert gov.cap_m_s(5.0, goal_m=0.0) == 0.0

@@ -11,8 +11,10 @@ It stops within the room ``d`` ahead of it when
 For the static world ``d`` is the clearance ahead less the bumper guard; for another robot, the
 gap between their enclosing circles, and the speed that must fit is the closing speed (this
 robot's forward speed toward it plus the other's speed toward this one): v cos b + u <= S(gap).
-The goal is room too: the cap brakes for it, S(goal distance) with the command latency
-alone for t (the goal is known, not sensed), and within k_goal d (k_goal
+The goal is room too: the cap brakes for it, S(goal distance) with the command latency and
+one late command for t (:data:`GOAL_REACTION_S`; the goal is known, not sensed, but a robot
+whose next command comes a period late coasts on at its speed, which at 1 m/s carries it a
+tenth of a metre past a goal it was braking for), and within k_goal d (k_goal
 about the turn gain, so that the heading error still shrinks as the goal nears, rather than
 the robot circling it). The footprint filter is the last guard: it rolls each command out as
 a constant twist for its horizon H, so it sees an obstacle in time only when v H covers the
@@ -30,6 +32,7 @@ from fleet.control.models import RobotModel
 
 __all__ = [
     "COMMAND_LATENCY_S",
+    "GOAL_REACTION_S",
     "REACTION_S",
     "SONAR_AGE_S",
     "RobotApproach",
@@ -43,6 +46,8 @@ SONAR_AGE_S = 0.32
 # From a pose and scan to the command acting at the wheels: one SIP period (s).
 COMMAND_LATENCY_S = 0.1
 REACTION_S = SONAR_AGE_S + COMMAND_LATENCY_S
+# Braking for the goal: the command latency plus one command a SIP period late (s).
+GOAL_REACTION_S = 2.0 * COMMAND_LATENCY_S
 
 
 def stopping_speed_m_s(room_m: float, decel_m_s2: float, reaction_s: float) -> float:
@@ -125,6 +130,6 @@ class SpeedGovernor:
                 cap = min(cap, (stopping_speed_m_s(r.gap_m, a, t) - r.closing_m_s) / r.cos_bearing)
         # The floor never lifts the cap above the top speed (a high robot number's floor).
         cap = min(self.top_m_s, max(self.floor_m_s, cap))
-        # The goal is known, not sensed: only the command latency delays the braking for it.
-        goal = min(stopping_speed_m_s(goal_m, a, COMMAND_LATENCY_S), self.goal_gain_per_s * goal_m)
+        # The goal is known, not sensed: only the command chain delays the braking for it.
+        goal = min(stopping_speed_m_s(goal_m, a, GOAL_REACTION_S), self.goal_gain_per_s * goal_m)
         return min(cap, goal)
