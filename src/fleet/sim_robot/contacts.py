@@ -262,8 +262,9 @@ class Contacts:
             self._n_ro = int(self._ro.sum())
 
         if rr_i.shape[0]:
-            pairs = np.unique(np.stack((rr_i, rr_j), axis=1), axis=0)
-            rr_i, rr_j = pairs[:, 0], pairs[:, 1]
+            # Each pair once (the blocking passes can find one twice); a dict keeps the order.
+            pairs = dict.fromkeys(zip(rr_i.tolist(), rr_j.tolist(), strict=True))
+            rr_i, rr_j = np.array([p[0] for p in pairs]), np.array([p[1] for p in pairs])
             fresh = ~self._rr[rr_i, rr_j]
             self.events_robot_robot += int(fresh.sum())
         if self._n_rr or rr_i.shape[0]:
@@ -278,7 +279,8 @@ class Contacts:
                 far = rect_rect_distance(c[i], h[i], u[i], c[j], h[j], u[j]) > CONTACT_RELEASE_M
                 self._rr[i[far], j[far]] = False
                 self._rr[j[far], i[far]] = False
-            self._n_rr = int(np.triu(self._rr, 1).sum())
+            # Symmetric with a clear diagonal: each open pair is two entries.
+            self._n_rr = int(self._rr.sum()) // 2
 
     def _robot_obstacle_distance(
         self, i: np.ndarray, k: np.ndarray, x: np.ndarray, y: np.ndarray, th: np.ndarray
