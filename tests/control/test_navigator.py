@@ -308,3 +308,28 @@ def test_a_scenarios_hand_length_is_every_stages(registry) -> None:
     assert status is NavStatus.YIELDING
     assert (v, w) == hand_to_unicycle(0.0, 0.0, -speed, 0.3)
     assert (v, w) != pytest.approx(hand_to_unicycle(0.0, 0.0, -speed, 0.1))
+
+
+def test_a_parked_robot_stays_in_the_way_out_of_sight_until_seen_moving_or_forgotten() -> None:
+    """The escape stage remembers robots seen standing still: a crowd parked round a goal
+    walls it in on the far side too, beyond sensing range (the route round to that side used
+    to look open, and a formation's last robot circled the crowd)."""
+    nav = Navigator(P3DX, 1, 0.1)
+    nav.set_goal(6.0, 0.0)
+    parked = RobotSighting(2, 3.0, 0.0, 0.0, 0.0, 0.0, 0.0, P3DX.radius_m, 2)
+
+    def route_at(t_s: float, *others: RobotSighting):
+        nav.step(NavInput(0.0, 0.0, 0.0, FREE_DX, robot_time_s=t_s, others=others))
+        return nav.escape.route
+
+    seen = route_at(0.0, parked)
+    assert seen is not None  # round the parked robot, not through it
+    assert min(math.dist(p, (3.0, 0.0)) for p in seen.points) > P3DX.radius_m
+    assert route_at(0.1) is not None  # out of sight: still in the way
+    moving = replace(parked, v_m_s=0.5)
+    assert route_at(0.2, moving) is None  # seen moving: the straight line again
+    route_at(0.3, parked)
+    assert route_at(0.4) is not None
+    memory_s = nav.escape.memory.memory_s
+    assert route_at(0.3 + memory_s - 0.05) is not None
+    assert route_at(0.3 + memory_s + 0.05) is None  # forgotten like an echo

@@ -247,7 +247,15 @@ class Others:
 
 class Escape:
     """Stage 3: the sonar memory and a route give the subgoal; robots standing still are in
-    the way like obstacles."""
+    the way like obstacles, and remembered like echoes.
+
+    A robot seen standing still stays in the way once it is out of sensing range, until it is
+    seen moving or the memory's ``memory_s`` passes. Without that, robots parked round a goal
+    (a formation's last robot arriving) wall it in only as far as the robot can see: the far
+    side looked open, the route went round to it, and there the near side had gone out of
+    range. The robot circled the crowd until the time limit. With the whole crowd in the way
+    the planner heads through it (its walled-in rule), and the parked robots make way.
+    """
 
     name = "escape"
     guard = False
@@ -255,17 +263,23 @@ class Escape:
     def __init__(self, nav: Navigator) -> None:
         self.nav = nav
         self._discs = disc_geometry(nav.model)
+        # Robot id -> (x m, y m, radius m, t s when last seen standing still).
+        self._parked: dict[int, tuple[float, float, float, float]] = {}
 
     def run(self, ctx: NavContext) -> None:
         nav, escape, avoidance, seen = self.nav, self.nav.escape, self.nav.avoidance, ctx.seen
         x, y, th = ctx.pose
-        escape.set_discs(
-            [
-                (o.x_m, o.y_m, avoidance.combined_radius(o) + _STILL_CLEARANCE_M)
-                for o in seen
-                if avoidance.still(o)
-            ]
-        )
+        parked, t_s = self._parked, ctx.t_s
+        for o in seen:
+            if avoidance.still(o):
+                radius = avoidance.combined_radius(o) + _STILL_CLEARANCE_M
+                parked[o.robot_id] = (o.x_m, o.y_m, radius, t_s)
+            else:
+                parked.pop(o.robot_id, None)
+        forget = t_s - escape.memory.memory_s
+        for rid in [rid for rid, p in parked.items() if p[3] < forget]:
+            del parked[rid]
+        escape.set_discs([p[:3] for p in parked.values()])
         if abs(nav.last_omega_rad_s) <= _MEMORY_MAX_TURN_RAD_S:
             escape.observe(
                 x, y, th, ctx.static_ranges_m, self._discs, nav.model.sonar_max_m, ctx.t_s
