@@ -8,6 +8,7 @@ import pytest
 
 from fleet.control.fuzzy import AvoidanceConfig
 from fleet.control.governor import (
+    COMMAND_LATENCY_S,
     GOAL_REACTION_S,
     REACTION_S,
     RobotApproach,
@@ -114,8 +115,17 @@ def test_it_brakes_for_the_goal():
     assert gov.cap_m_s(5.0, goal_m=10.0) == P3DX.max_v_m_s
     far = gov.cap_m_s(5.0, goal_m=1.0)
     assert far == pytest.approx(stopping_speed_m_s(1.0, P3DX.max_decel_m_s2, GOAL_REACTION_S))
-    # It stops at the goal though its next command comes a period late.
-    assert _stop_distance_m(far, P3DX.max_decel_m_s2, GOAL_REACTION_S) == pytest.approx(1.0)
+    a = P3DX.max_decel_m_s2
+    # It stops at the goal though its next command comes a period late: it coasts on at its
+    # speed for that period, then stops as one command period of latency allows ...
+    late = far * COMMAND_LATENCY_S + _stop_distance_m(far, a, COMMAND_LATENCY_S)
+    assert late == pytest.approx(1.0)
+    # ... where the speed that allows for the latency alone carries it over 0.1 m past.
+    latency_only = stopping_speed_m_s(1.0, a, COMMAND_LATENCY_S)
+    assert (
+        latency_only * COMMAND_LATENCY_S + _stop_distance_m(latency_only, a, COMMAND_LATENCY_S)
+        > 1.0 + 0.1
+    )
     # Close to it, the goal gain: the heading error still shrinks as the goal nears.
     assert gov.cap_m_s(5.0, goal_m=0.1) == pytest.approx(0.15)
     assert gov.cap_m_s(5.0, goal_m=0.0) == 0.0

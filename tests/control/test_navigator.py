@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 from fleet.control import navigator
 from fleet.control.driver import RobotDriver
 from fleet.control.errors import ControlError
+from fleet.control.escape import Route
 from fleet.control.fuzzy import AvoidanceConfig, FuzzyContext, FuzzyInput, Rule, evaluate
 from fleet.control.models import P3AT, P3DX, RobotLimits
 from fleet.control.navigator import (
@@ -23,7 +24,7 @@ from fleet.control.navigator import (
     Pipeline,
     register_pipeline,
 )
-from fleet.control.neighbours import RobotSighting, extrapolate
+from fleet.control.neighbours import SENSING_RANGE_M, RobotSighting, extrapolate
 from fleet.control.position import hand_to_unicycle
 from fleet.control.robot_avoidance import mask_robot_echoes
 from fleet.control.rules import PaperRules
@@ -317,19 +318,25 @@ def test_a_parked_robot_stays_in_the_way_out_of_sight_until_seen_moving_or_forgo
     nav = Navigator(P3DX, 1, 0.1)
     nav.set_goal(6.0, 0.0)
     parked = RobotSighting(2, 3.0, 0.0, 0.0, 0.0, 0.0, 0.0, P3DX.radius_m, 2)
+    far_x = 3.0 - SENSING_RANGE_M - 1.0  # from here the parked robot's spot is out of range
 
-    def route_at(t_s: float, *others: RobotSighting):
-        nav.step(NavInput(0.0, 0.0, 0.0, FREE_DX, robot_time_s=t_s, others=others))
+    def route_at(t_s: float, x_m: float, *others: RobotSighting) -> Route | None:
+        nav.step(NavInput(x_m, 0.0, 0.0, FREE_DX, robot_time_s=t_s, others=others))
         return nav.escape.route
 
-    seen = route_at(0.0, parked)
+    seen = route_at(0.0, 0.0, parked)
     assert seen is not None  # round the parked robot, not through it
     assert min(math.dist(p, (3.0, 0.0)) for p in seen.points) > P3DX.radius_m
-    assert route_at(0.1) is not None  # out of sight: still in the way
-    moving = replace(parked, v_m_s=0.5)
-    assert route_at(0.2, moving) is None  # seen moving: the straight line again
-    route_at(0.3, parked)
-    assert route_at(0.4) is not None
+    assert route_at(0.1, far_x) is not None  # out of range: still in the way
+    assert route_at(0.2, far_x, replace(parked, v_m_s=0.5)) is None  # seen moving
+    route_at(0.3, 0.0, parked)
+    assert route_at(0.4, far_x) is not None
+    # Its spot back in range without it: it has gone (the pose book would hand it in).
+    assert route_at(0.5, 0.0) is None
+    route_at(0.6, 0.0, parked)
     memory_s = nav.escape.memory.memory_s
-    assert route_at(0.3 + memory_s - 0.05) is not None
-    assert route_at(0.3 + memory_s + 0.05) is None  # forgotten like an echo
+    assert route_at(0.6 + memory_s - 0.05, far_x) is not None
+    assert route_at(0.6 + memory_s + 0.05, far_x) is None  # forgotten like an echo
+    route_at(100.0, 0.0, parked)
+    # Samples numbered from 1 again (a restarted agent's link): the old sighting goes.
+    assert route_at(1.0, far_x) is None

@@ -18,13 +18,13 @@ import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from enum import StrEnum
-from typing import TYPE_CHECKING, Protocol
+from typing import TYPE_CHECKING, NamedTuple, Protocol
 
 from fleet.control.escape import Route
 from fleet.control.fuzzy import Rule
 from fleet.control.governor import RobotApproach, SpeedGovernor
 from fleet.control.models import RobotLimits, RobotModel
-from fleet.control.neighbours import RobotSighting, extrapolate
+from fleet.control.neighbours import SENSING_RANGE_M, RobotSighting, extrapolate
 from fleet.control.position import hand_to_unicycle
 from fleet.control.robot_avoidance import EchoMask
 from fleet.control.rules import FREE_RULES
@@ -245,16 +245,26 @@ class Others:
         ctx.static_ranges_m = self.echoes.mask(ctx.ranges_m, x, y, th, seen)
 
 
+class _Parked(NamedTuple):
+    """A robot last seen standing still: where, its disc's radius about there, and when."""
+
+    x_m: float
+    y_m: float
+    radius_m: float
+    t_s: float
+
+
 class Escape:
     """Stage 3: the sonar memory and a route give the subgoal; robots standing still are in
     the way like obstacles, and remembered like echoes.
 
     A robot seen standing still stays in the way once it is out of sensing range, until it is
-    seen moving or the memory's ``memory_s`` passes. Without that, robots parked round a goal
-    (a formation's last robot arriving) wall it in only as far as the robot can see: the far
-    side looked open, the route went round to it, and there the near side had gone out of
-    range. The robot circled the crowd until the time limit. With the whole crowd in the way
-    the planner heads through it (its walled-in rule), and the parked robots make way.
+    seen moving, its spot comes into range without it, or the memory's ``memory_s`` passes.
+    Without that, robots parked round a goal (a formation's last robot arriving) wall it in
+    only as far as the robot can see: the far side looked open, the route went round to it,
+    and there the near side had gone out of range. The robot circled the crowd until the time
+    limit. With the whole crowd in the way the planner heads through it (its walled-in rule),
+    and the parked robots make way.
     """
 
     name = "escape"
@@ -263,23 +273,13 @@ class Escape:
     def __init__(self, nav: Navigator) -> None:
         self.nav = nav
         self._discs = disc_geometry(nav.model)
-        # Robot id -> (x m, y m, radius m, t s when last seen standing still).
-        self._parked: dict[int, tuple[float, float, float, float]] = {}
+        self._parked: dict[int, _Parked] = {}
 
     def run(self, ctx: NavContext) -> None:
-        nav, escape, avoidance, seen = self.nav, self.nav.escape, self.nav.avoidance, ctx.seen
+        nav, escape, seen = self.nav, self.nav.escape, ctx.seen
         x, y, th = ctx.pose
-        parked, t_s = self._parked, ctx.t_s
-        for o in seen:
-            if avoidance.still(o):
-                radius = avoidance.combined_radius(o) + _STILL_CLEARANCE_M
-                parked[o.robot_id] = (o.x_m, o.y_m, radius, t_s)
-            else:
-                parked.pop(o.robot_id, None)
-        forget = t_s - escape.memory.memory_s
-        for rid in [rid for rid, p in parked.items() if p[3] < forget]:
-            del parked[rid]
-        escape.set_discs([p[:3] for p in parked.values()])
+        self._remember_parked(x, y, ctx.t_s, seen)
+        escape.set_discs([(p.x_m, p.y_m, p.radius_m) for p in self._parked.values()])
         if abs(nav.last_omega_rad_s) <= _MEMORY_MAX_TURN_RAD_S:
             escape.observe(
                 x, y, th, ctx.static_ranges_m, self._discs, nav.model.sonar_max_m, ctx.t_s
@@ -287,6 +287,32 @@ class Escape:
         escape.clear_around([(o.x_m, o.y_m, o.radius_m + _PHANTOM_SLACK_M) for o in seen])
         ctx.subgoal, ctx.route = escape.subgoal((x, y), ctx.goal, ctx.t_s)
         nav.subgoal = ctx.subgoal
+
+    def _remember_parked(
+        self, x_m: float, y_m: float, t_s: float, seen: Sequence[RobotSighting]
+    ) -> None:
+        """Update the parked robots from this step's sightings (see the class docstring)."""
+        parked, avoidance = self._parked, self.nav.avoidance
+        for o in seen:
+            if avoidance.still(o):
+                radius_m = avoidance.combined_radius(o) + _STILL_CLEARANCE_M
+                parked[o.robot_id] = _Parked(o.x_m, o.y_m, radius_m, t_s)
+            else:
+                parked.pop(o.robot_id, None)
+        forget_before_s = t_s - self.nav.escape.memory.memory_s
+        present = {o.robot_id for o in seen}
+        range2 = SENSING_RANGE_M * SENSING_RANGE_M
+        gone = [
+            rid
+            for rid, p in parked.items()
+            # Forgotten; stamped on a robot clock that has since restarted (an agent's new
+            # link numbers its samples from 1); or its spot is in sensing range without it,
+            # where the pose book would have handed it in, had it stayed.
+            if not forget_before_s <= p.t_s <= t_s
+            or (rid not in present and (p.x_m - x_m) ** 2 + (p.y_m - y_m) ** 2 <= range2)
+        ]
+        for rid in gone:
+            del parked[rid]
 
 
 class Progress:
