@@ -3,7 +3,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: setup test demo lint typecheck format bench clean
+.PHONY: setup compile test demo lint typecheck format bench clean
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -14,6 +14,13 @@ $(STAMP): $(BIN)/python pyproject.toml Makefile
 	touch $(STAMP)
 
 setup: $(STAMP)
+
+# The package's bytecode, written once: where PYTHONDONTWRITEBYTECODE is set (as on this
+# machine) no process writes it, and every agent, master and test worker compiled src/ afresh
+# at start (~0.15 s of CPU each; the suite took 392 s without, 326 s with). Only files changed
+# since are recompiled.
+compile: setup
+	$(BIN)/python -m compileall -q src
 
 lint: setup
 	$(BIN)/ruff check src tests
@@ -27,10 +34,10 @@ format: setup
 	$(BIN)/ruff check --fix src tests
 	$(BIN)/ruff format src tests
 
-test: lint
+test: lint compile
 	$(BIN)/python -m pytest -q -n 3 --dist loadgroup
 
-demo: setup
+demo: compile
 	$(BIN)/fleet run case3 --mode centralized
 
 bench: setup
