@@ -278,13 +278,18 @@ class PoseWriter:
     def due(self, pose: Pose2D, seq: int, now_ns: int) -> bool:
         """Whether ``pose`` of sample ``seq`` at ``now_ns`` should be written."""
         last = self._written
-        if last is None:
+        if last is None or self._timed(now_ns):
             return True
-        (lx, ly, lth), last_seq, at_ns = last
+        (lx, ly, lth), last_seq, _at_ns = last
         moved = (
             math.hypot(pose[0] - lx, pose[1] - ly) >= 0.01 or abs(wrap_angle(pose[2] - lth)) >= 0.01
         )
-        return (moved and seq != last_seq) or now_ns - at_ns >= self._every_ns
+        return moved and seq != last_seq
+
+    def _timed(self, now_ns: int) -> bool:
+        """Whether ``every_s`` has passed since the last write (or there was none)."""
+        last = self._written
+        return last is None or now_ns - last[2] >= self._every_ns
 
     def save(
         self,
@@ -313,8 +318,7 @@ class PoseWriter:
                 written = self._written
                 if written is not None and seq < written[1]:
                     return
-                timed = written is None or now_ns - written[2] >= self._every_ns
-                if not (timed if timed_only else self.due(pose, seq, now_ns)):
+                if not (self._timed(now_ns) if timed_only else self.due(pose, seq, now_ns)):
                     return
             record = PoseRecord(
                 fleet=self._fleet,
