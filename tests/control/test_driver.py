@@ -146,6 +146,21 @@ def test_sightings_are_the_other_robots_in_range_and_young_aged_on_the_local_clo
     assert res.others[1].age_s == 0.0
 
 
+def test_a_navigator_that_reads_no_robot_is_handed_none():
+    # The bare paper controller has no Others stage: the driver builds it no sightings, and
+    # the step reports that it avoided no robot (the master's command lists none).
+    spec = fleet_spec(load_scenario("crossing4"))
+    driver = RobotDriver(spec, 1, "paper")
+    assert not driver.navigator.sees_robots
+    assert RobotDriver(spec, 1).navigator.sees_robots
+    driver.set_goal(6.0, 3.0)
+    ranges, ages = _free(driver)
+    driver.observe_pose(_pose(2, 900, 1.0, 3.0, math.pi, 0.2, 0.1, T0_NS))
+    res = _step(driver, 8, 0.0, 3.0, 0.0, ranges, ages, T0_NS)
+    assert not res.held
+    assert res.others == ()
+
+
 def test_a_robot_outside_the_fleet_is_rejected():
     spec = fleet_spec(load_scenario("case1"))
     with pytest.raises(ControlError):

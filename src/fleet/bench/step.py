@@ -7,8 +7,9 @@ reads its whole sonar ring and steps its :class:`~fleet.control.driver.RobotDriv
 100 ms, one shared :class:`~fleet.control.driver.PoseBook`). Every robot-step in which the
 robot has exactly N others in range (the pose book's filter: centre to centre within 5 m) is
 a sample: each stage's time (the navigator's stage objects wrapped, the Stage protocol: a
-stage skipped costs 0), their sum, the pose book's ``sightings`` and the whole
-``RobotDriver.step`` (the robot step: sightings, sonar gate and the pipeline). Median, p99
+stage skipped costs 0), their sum, the pose book's ``sightings`` (0 for a navigator that
+reads no other robot, such as ``paper``) and the whole ``RobotDriver.step`` (the robot step:
+sightings, sonar gate and the pipeline). Median, p99
 and mean in µs per navigator (``full`` and ``paper`` side by side, the same scene and seed).
 The per-stage clocks cost ~0.1 µs each; the robot step includes them.
 
@@ -42,7 +43,7 @@ from fleet.argtypes import SEED, comma_list, integer
 from fleet.bench.args import add_output_options, bench_parser
 from fleet.bench.table import GROUP, Column, Table
 from fleet.control.driver import PoseBook, RobotDriver
-from fleet.control.neighbours import RobotSighting
+from fleet.control.neighbours import SENSING_RANGE_M, RobotSighting
 from fleet.control.spec import fleet_spec
 from fleet.control.stages import NavContext, Stage
 from fleet.control.values import PoseSample, SonarSample
@@ -133,12 +134,11 @@ class _TimedStage:
 
 
 class _TimedBook(PoseBook):
-    """The fleet's pose book, its :meth:`sightings` timed; it remembers how many it gave."""
+    """The fleet's pose book, its :meth:`sightings` timed."""
 
     def __init__(self, spec: Any, reached: Callable[[int], bool], clock: _Clock) -> None:
         super().__init__(spec, reached=reached)
         self.clock = clock
-        self.last_count = 0
 
     def sightings(
         self, robot_id: int, x_m: float, y_m: float, now_ns: int
@@ -146,7 +146,6 @@ class _TimedBook(PoseBook):
         t0 = time.perf_counter_ns()
         out = super().sightings(robot_id, x_m, y_m, now_ns)
         self.clock.add(SIGHTINGS, time.perf_counter_ns() - t0)
-        self.last_count = len(out)
         return out
 
 
@@ -228,7 +227,7 @@ def run_step(
             if profile is not None:
                 profile.disable()
             world.set_command(rid, res.v_m_s, res.omega_rad_s)
-            if book.last_count != n_others:
+            if _in_range(poses, rid) != n_others:
                 continue
             sampled.add(rid)
             times = clock.now
@@ -238,6 +237,18 @@ def run_step(
                 samples.setdefault(name, []).append(times.get(name, 0))
         world.step(_CONTROL_EVERY)
     return StepRun(navigator, n_others, stage_names, samples, len(sampled))
+
+
+def _in_range(poses: dict[int, PoseSample], robot_id: int) -> int:
+    """How many other robots are within sensing range of ``robot_id`` (what a navigator that
+    reads them is handed: all poses here are of this instant)."""
+    me = poses[robot_id]
+    reach2 = SENSING_RANGE_M**2
+    return sum(
+        1
+        for rid, p in poses.items()
+        if rid != robot_id and (p.x_m - me.x_m) ** 2 + (p.y_m - me.y_m) ** 2 <= reach2
+    )
 
 
 def _us(value: object) -> str:

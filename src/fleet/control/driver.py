@@ -76,7 +76,8 @@ class DriveResult:
         waiting_for: neighbour ids whose online states are missing or stale.
         neighbour_ages_s: online style: neighbour id -> age (s, since its arrival here) of the
             state used.
-        others: the other robots handed to the navigator.
+        others: the other robots handed to the navigator (none to one that reads none, such
+            as ``paper``).
     """
 
     v_m_s: float
@@ -390,7 +391,11 @@ class RobotDriver:
             )
             self.navigator.set_goal(*target.goal_m)
             hand, may_reach = target.hand_m_s, target.settled
-        others = self.book.sightings(self.robot_id, pose.x_m, pose.y_m, now_ns)
+        others = (
+            self.book.sightings(self.robot_id, pose.x_m, pose.y_m, now_ns)
+            if self.navigator.sees_robots
+            else ()
+        )
         cmd = self.navigator.step(
             NavInput(
                 pose.x_m, pose.y_m, pose.theta_rad, ranges_m, robot_time_s, others, hand, may_reach

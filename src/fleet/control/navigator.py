@@ -226,6 +226,9 @@ class Navigator:
         self._t_s: float | None = None
         self._steps = 0
         self.stages: tuple[Stage, ...] = tuple(make(self) for make in chosen.stages)
+        # Only a pipeline with the Others stage reads NavInput.others (Pipeline's rule): the
+        # driver builds the other robots' sightings for no other.
+        self.sees_robots = any(isinstance(s, Others) for s in self.stages)
 
     @property
     def unreachable(self) -> bool:
