@@ -34,6 +34,7 @@ from fleet.control.stages import (
     Footprint,
     GoalCheck,
     Limits,
+    MakeWay,
     NavContext,
     Others,
     PaperRulesStage,
@@ -285,6 +286,18 @@ def test_the_others_stage_uses_the_sightings_it_is_handed(registry) -> None:
     far_and_old = RobotSighting(1, 9.0, 0.0, 0.0, 0.2, 0.0, 3.0, P3DX.radius_m, 1)
     nav.step(NavInput(0.0, 0.0, 0.0, FREE_DX, robot_time_s=0.0, others=(far_and_old,)))
     assert _probe(nav).seen == [[extrapolate(far_and_old)]]
+
+
+def test_only_a_pipeline_none_of_whose_stages_reads_the_others_is_handed_none(registry) -> None:
+    """``sees_robots`` (the driver builds sightings only then): the paper pipeline reads no
+    robot; make-way reads them without Others; a user stage that does not say counts as
+    reading them."""
+    assert not Navigator(P3DX, 1, 0.1, pipeline="paper").sees_robots
+    assert Navigator(P3DX, 1, 0.1).sees_robots
+    register_pipeline("making way", Pipeline((MakeWay, GoalCheck, PaperRulesStage, Limits)))
+    assert Navigator(P3DX, 1, 0.1, pipeline="making way").sees_robots
+    register_pipeline("probed paper", Pipeline((GoalCheck, Probe, PaperRulesStage, Limits)))
+    assert Navigator(P3DX, 1, 0.1, pipeline="probed paper").sees_robots
 
 
 def test_a_scenarios_hand_length_is_every_stages(registry) -> None:

@@ -126,6 +126,7 @@ class _TimedStage:
     def __init__(self, stage: Stage, clock: _Clock) -> None:
         self.stage, self.clock = stage, clock
         self.name, self.guard = stage.name, stage.guard
+        self.reads_others = getattr(stage, "reads_others", True)
 
     def run(self, ctx: NavContext) -> None:
         t0 = time.perf_counter_ns()

@@ -76,8 +76,8 @@ class DriveResult:
         waiting_for: neighbour ids whose online states are missing or stale.
         neighbour_ages_s: online style: neighbour id -> age (s, since its arrival here) of the
             state used.
-        others: the other robots handed to the navigator (none to one that reads none, such
-            as ``paper``).
+        others: the other robots handed to the navigator (none to one none of whose stages
+            reads them, such as ``paper``: ``Navigator.sees_robots``).
     """
 
     v_m_s: float

@@ -226,9 +226,9 @@ class Navigator:
         self._t_s: float | None = None
         self._steps = 0
         self.stages: tuple[Stage, ...] = tuple(make(self) for make in chosen.stages)
-        # Only a pipeline with the Others stage reads NavInput.others (Pipeline's rule): the
-        # driver builds the other robots' sightings for no other.
-        self.sees_robots = any(isinstance(s, Others) for s in self.stages)
+        # The driver builds the other robots' sightings only for a pipeline that reads them
+        # (the Stage protocol's ``reads_others``; a stage that does not say counts as reading).
+        self.sees_robots = any(getattr(s, "reads_others", True) for s in self.stages)
 
     @property
     def unreachable(self) -> bool:

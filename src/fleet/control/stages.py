@@ -144,6 +144,10 @@ class Stage(Protocol):
 
     ``guard`` True: the stage keeps every command safe, so it runs even after an earlier stage
     has settled the command (robot avoidance, the footprint filter, the limits).
+
+    A stage may also say ``reads_others = False``: it never reads ``ctx.others``. A navigator
+    none of whose stages reads them is handed no sightings (``Navigator.sees_robots``); a
+    stage without the attribute counts as reading them.
     """
 
     name: str
@@ -185,6 +189,7 @@ class MakeWay:
 
     name = "make way"
     guard = False
+    reads_others = True
 
     def __init__(self, nav: Navigator) -> None:
         self.nav = nav
@@ -209,6 +214,7 @@ class GoalCheck:
 
     name = "goal check"
     guard = False
+    reads_others = False
 
     def __init__(self, nav: Navigator) -> None:
         self.nav = nav
@@ -234,6 +240,7 @@ class Others:
 
     name = "others"
     guard = False
+    reads_others = True
 
     def __init__(self, nav: Navigator) -> None:
         self.echoes = EchoMask(nav.model)
@@ -269,6 +276,7 @@ class Escape:
 
     name = "escape"
     guard = False
+    reads_others = False
 
     def __init__(self, nav: Navigator) -> None:
         self.nav = nav
@@ -321,6 +329,7 @@ class Progress:
 
     name = "progress"
     guard = False
+    reads_others = False
 
     def __init__(self, nav: Navigator) -> None:
         self.nav = nav
@@ -359,6 +368,7 @@ class Governor:
 
     name = "governor"
     guard = False
+    reads_others = False
 
     def __init__(self, nav: Navigator) -> None:
         self.nav = nav
@@ -418,6 +428,7 @@ class PaperRulesStage:
 
     name = "paper rules"
     guard = False
+    reads_others = False
 
     def __init__(self, nav: Navigator) -> None:
         self.rules = nav.rules
@@ -446,6 +457,7 @@ class TurnTakingStage:
 
     name = "turn-taking"
     guard = False
+    reads_others = False
 
     def __init__(self, nav: Navigator) -> None:
         self.nav = nav
@@ -463,6 +475,7 @@ class RobotAvoidanceStage:
 
     name = "robot avoidance"
     guard = True
+    reads_others = False
 
     def __init__(self, nav: Navigator) -> None:
         self.avoidance = nav.avoidance
@@ -481,6 +494,7 @@ class Footprint:
 
     name = "footprint filter"
     guard = True
+    reads_others = False
 
     def __init__(self, nav: Navigator) -> None:
         self.nav = nav
@@ -531,6 +545,7 @@ class Limits:
 
     name = "limits"
     guard = True
+    reads_others = False
 
     def __init__(self, nav: Navigator) -> None:
         self.nav = nav
