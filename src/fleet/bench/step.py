@@ -43,7 +43,7 @@ from fleet.argtypes import SEED, comma_list, integer
 from fleet.bench.args import add_output_options, bench_parser
 from fleet.bench.table import GROUP, Column, Table
 from fleet.control.driver import PoseBook, RobotDriver
-from fleet.control.neighbours import SENSING_RANGE_M, RobotSighting
+from fleet.control.neighbours import RobotSighting
 from fleet.control.spec import fleet_spec
 from fleet.control.stages import NavContext, Stage
 from fleet.control.values import PoseSample, SonarSample
@@ -228,7 +228,9 @@ def run_step(
             if profile is not None:
                 profile.disable()
             world.set_command(rid, res.v_m_s, res.omega_rad_s)
-            if _in_range(poses, rid) != n_others:
+            # The pose book's own filter, untimed: a navigator that reads no robot asks none.
+            me = poses[rid]
+            if len(PoseBook.sightings(book, rid, me.x_m, me.y_m, now_ns)) != n_others:
                 continue
             sampled.add(rid)
             times = clock.now
@@ -238,18 +240,6 @@ def run_step(
                 samples.setdefault(name, []).append(times.get(name, 0))
         world.step(_CONTROL_EVERY)
     return StepRun(navigator, n_others, stage_names, samples, len(sampled))
-
-
-def _in_range(poses: dict[int, PoseSample], robot_id: int) -> int:
-    """How many other robots are within sensing range of ``robot_id`` (what a navigator that
-    reads them is handed: all poses here are of this instant)."""
-    me = poses[robot_id]
-    reach2 = SENSING_RANGE_M**2
-    return sum(
-        1
-        for rid, p in poses.items()
-        if rid != robot_id and (p.x_m - me.x_m) ** 2 + (p.y_m - me.y_m) ** 2 <= reach2
-    )
 
 
 def _us(value: object) -> str:
